@@ -1,0 +1,40 @@
+"""``drope-bench SUITE [options]``: benchmarks that write figures into ``results/``.
+
+Each suite is a module ``drope_traj.bench.<suite>`` exposing ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their suite is chosen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUITES = {
+    "attention": "attention variants: time, memory, FLOPs vs tokens and width",
+    "model": "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
+    "womd": "TFRecord read + parse + convert throughput",
+    "generate": "SUMO scene generation rate",
+    "preprocess": "preprocessing and loader throughput",
+    "kinematics": "action-label reconstruction error table",
+    "rollout": "closed-loop rollout time and KV-cache speed-up",
+    "wosac": "WOSAC metric speed per scenario",
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="drope-bench", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="suite", required=True, metavar="SUITE")
+    argv = sys.argv[1:] if argv is None else argv
+    chosen = argv[0] if argv and argv[0] in SUITES else None
+    for name, help_text in SUITES.items():
+        p = sub.add_parser(name, help=help_text)
+        if name == chosen:
+            importlib.import_module(f"drope_traj.bench.{name}").add_arguments(p)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(f"drope_traj.bench.{args.suite}")
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

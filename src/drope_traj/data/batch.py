@@ -1,0 +1,67 @@
+"""``SceneBatch``: the padded, model-ready batch the DataModule yields.
+
+Time axis: 2 Hz steps taken from WOMD's 10 Hz indices 0, 5, ..., 90, so T = 19 with the current
+step at ``CURRENT_STEP = 2`` (3 history steps incl. current, 16 future steps = 8 s).
+
+Positions are in a per-scene frame: the scenario frame translated by ``origin`` (the sdc's
+position at the current step) so that float32 keeps millimetre precision. No rotation is
+applied, so headings are the scenario's (wrapped to [-pi, pi)). Add ``origin`` back to get the
+scenario frame (for metrics and submissions).
+
+Shapes: B scenes, A agents (padded), T 2 Hz steps, M map tokens (padded), P points per token.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+NUM_STEPS = 19
+CURRENT_STEP = 2
+NUM_FUTURE = NUM_STEPS - CURRENT_STEP - 1  # 16
+
+
+@dataclass
+class SceneBatch:
+    # --- agents ---------------------------------------------------------------------------------
+    agent_mask: torch.Tensor  # [B, A] bool, real (not padding) agent
+    agent_id: torch.Tensor  # [B, A] int64, WOMD Track.id
+    agent_type: torch.Tensor  # [B, A] int64, ObjectType (1 vehicle, 2 pedestrian, 3 cyclist)
+    agent_size: torch.Tensor  # [B, A, 3] float, length / width / height at the current step
+    agent_pos: torch.Tensor  # [B, A, T, 2] float, scene frame (relative to origin)
+    agent_heading: torch.Tensor  # [B, A, T] float, rad in [-pi, pi)
+    agent_speed: torch.Tensor  # [B, A, T] float, m/s (signed along heading)
+    agent_vel_local: torch.Tensor  # [B, A, T, 2] float, velocity in the agent's own frame
+    agent_valid: torch.Tensor  # [B, A, T] bool
+    action: torch.Tensor  # [B, A, T] int64, action taken from step t to t+1; -1 = masked
+    prev_action: torch.Tensor  # [B, A, T] int64, action from t-1 to t (feature); -1 = unknown
+    agent_sim_mask: torch.Tensor  # [B, A] bool, must be simulated (WOSAC: valid at current)
+    agent_eval_mask: torch.Tensor  # [B, A] bool, scored (sdc + tracks_to_predict)
+    agent_z: torch.Tensor  # [B, A] float, centre z at the current step (submissions need z)
+    sdc_index: torch.Tensor  # [B] int64, index of the sdc on the agent axis
+    # --- map ------------------------------------------------------------------------------------
+    map_mask: torch.Tensor  # [B, M] bool
+    map_points: torch.Tensor  # [B, M, P, 2] float, points in the segment's own frame
+    map_pos: torch.Tensor  # [B, M, 2] float, segment midpoint, scene frame
+    map_heading: torch.Tensor  # [B, M] float
+    map_kind: torch.Tensor  # [B, M] int64, MapKind
+    map_subtype: torch.Tensor  # [B, M] int64
+    map_light: torch.Tensor  # [B, M, T] int64, SignalState per 2 Hz step (0 = none / unknown)
+    # --- provenance -----------------------------------------------------------------------------
+    origin: torch.Tensor  # [B, 2] float64, scene-frame origin in scenario coordinates
+    scenario_id: list[str]
+    source: list[str]  # TFRecord path the scenario came from
+    record_index: torch.Tensor  # [B] int64, record number in that file
+
+    def to(self, device: torch.device | str) -> "SceneBatch":
+        """Move every tensor field to ``device`` (Lightning calls this via ``transfer_batch``)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.to(device) if isinstance(v, torch.Tensor) else v
+        return SceneBatch(**out)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.agent_mask.shape[0])
