@@ -1,0 +1,152 @@
+"""Token encoders of DRoPE-Traj: pose-free agent tokens and map-segment tokens.
+
+Neither encoder sees an absolute position or heading: agent tokens are built from type, box size,
+speed, velocity in the agent's own frame and the previous action; map tokens from the segment's
+points in the segment's own frame, its kind / subtype and its traffic-light state. Pose enters the
+network only through the attention variant (rotations of queries and keys, or RPE), which is what
+makes head-by-head DRoPE invariant to where the scene sits and how it is turned.
+
+Shapes: B scenes, A agents, T steps, M map tokens, P points per token, C channels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import torch
+from torch import nn
+
+from drope_traj.data.batch import CURRENT_STEP, SceneBatch
+from drope_traj.nn.layers import MLP
+
+
+@dataclass
+class AgentInputs:
+    """What the network reads about agents over a window of steps (ground truth or simulated)."""
+
+    agent_type: torch.Tensor  # [B, A] int64
+    size: torch.Tensor  # [B, A, 3] float, length / width / height
+    speed: torch.Tensor  # [B, A, T] float, m/s
+    vel_local: torch.Tensor  # [B, A, T, 2] float, velocity in the agent's own frame
+    prev_action: torch.Tensor  # [B, A, T] int64, -1 = unknown
+    pos: torch.Tensor  # [B, A, T, 2] float, scene frame
+    heading: torch.Tensor  # [B, A, T] float
+    valid: torch.Tensor  # [B, A, T] bool
+
+    @classmethod
+    def from_batch(cls, batch: SceneBatch, steps: slice) -> "AgentInputs":
+        """Ground-truth inputs of ``batch`` at ``steps``; padded agents are invalid everywhere."""
+        valid = batch.agent_valid[:, :, steps] & batch.agent_mask[:, :, None]
+        return cls(
+            agent_type=batch.agent_type, size=batch.agent_size, speed=batch.agent_speed[:, :, steps],
+            vel_local=batch.agent_vel_local[:, :, steps], prev_action=batch.prev_action[:, :, steps],
+            pos=batch.agent_pos[:, :, steps], heading=batch.agent_heading[:, :, steps], valid=valid,
+        )
+
+    @property
+    def pose(self) -> torch.Tensor:
+        """``[B, A, T, 3]`` (x, y, heading), what the attention variants rotate by."""
+        return torch.cat((self.pos, self.heading[..., None]), dim=-1)
+
+    def repeat_interleave(self, r: int) -> "AgentInputs":
+        """Each scene ``r`` times in a row along B (``[B, ...] -> [B * r, ...]``), for rollouts."""
+        return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
+
+
+@dataclass
+class MapInputs:
+    """Map segments: static geometry plus the traffic-light state last observed."""
+
+    points: torch.Tensor  # [B, M, P, 2] float, segment's own frame
+    kind: torch.Tensor  # [B, M] int64, MapKind
+    subtype: torch.Tensor  # [B, M] int64
+    light: torch.Tensor  # [B, M] int64, SignalState
+    pos: torch.Tensor  # [B, M, 2] float
+    heading: torch.Tensor  # [B, M] float
+    mask: torch.Tensor  # [B, M] bool
+
+    @classmethod
+    def from_batch(cls, batch: SceneBatch) -> "MapInputs":
+        """Map of ``batch``. Lights are taken at the current step: a simulator does not know the
+        future signal phases (WOSAC gives none), so training must not see them either."""
+        return cls(
+            points=batch.map_points, kind=batch.map_kind, subtype=batch.map_subtype,
+            light=batch.map_light[:, :, CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
+            mask=batch.map_mask,
+        )
+
+    @property
+    def pose(self) -> torch.Tensor:
+        """``[B, M, 3]`` (x, y, heading)."""
+        return torch.cat((self.pos, self.heading[..., None]), dim=-1)
+
+    def repeat_interleave(self, r: int) -> "MapInputs":
+        """Each scene ``r`` times in a row along B."""
+        return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
+
+
+class AgentEncoder(nn.Module):
+    """Agent token from pose-free attributes: ``[B, A, T, ...] -> [B, A, T, C]``.
+
+    Args:
+        dim: token channels C.
+        num_actions: size of the action vocabulary (previous-action embedding; -1 = unknown).
+        num_agent_types: size of the ObjectType vocabulary.
+    """
+
+    #: Rough unit scales (speed, vx, vy in m/s; length, width, height in m) so that the first
+    #: linear layer starts well conditioned.
+    FEATURE_SCALE = (10.0, 10.0, 2.0, 5.0, 2.0, 2.0)
+
+    def __init__(self, dim: int, num_actions: int, num_agent_types: int = 5) -> None:
+        super().__init__()
+        self.register_buffer("scale", torch.tensor(self.FEATURE_SCALE), persistent=False)
+        self.motion = MLP(len(self.FEATURE_SCALE), dim, dim)
+        self.type_emb = nn.Embedding(num_agent_types, dim)
+        self.action_emb = nn.Embedding(num_actions + 1, dim)
+        self.out = MLP(dim, dim, dim)
+
+    def forward(self, agents: AgentInputs) -> torch.Tensor:
+        """Shapes: returns ``[B, A, T, C]``."""
+        t = agents.speed.shape[-1]
+        size = agents.size[:, :, None, :].expand(-1, -1, t, -1)  # [B, A, T, 3]
+        feats = torch.cat((agents.speed[..., None], agents.vel_local, size), dim=-1)  # [B, A, T, 6]
+        x = self.motion(feats / self.scale)  # [B, A, T, C]
+        x = x + self.type_emb(agents.agent_type)[:, :, None] + self.action_emb(agents.prev_action + 1)
+        return self.out(x)  # [B, A, T, C]
+
+
+class MapEncoder(nn.Module):
+    """PointNet-style segment encoder: shared point MLP, max-pool, then kind / light embeddings.
+
+    Args:
+        dim: token channels C.
+        num_map_kinds: size of the MapKind vocabulary.
+        num_map_subtypes: subtypes per kind (lane / road-line / road-edge types); the embedding
+            is over (kind, subtype) pairs because a subtype's meaning depends on the kind.
+        num_light_states: size of the SignalState vocabulary.
+        point_scale: metres per unit of the point coordinates fed to the MLP.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_map_kinds: int = 8,
+        num_map_subtypes: int = 16,
+        num_light_states: int = 9,
+        point_scale: float = 10.0,
+    ) -> None:
+        super().__init__()
+        self.num_map_subtypes, self.point_scale = num_map_subtypes, point_scale
+        self.point_mlp = MLP(4, dim, dim)
+        self.kind_emb = nn.Embedding(num_map_kinds * num_map_subtypes, dim)
+        self.light_emb = nn.Embedding(num_light_states, dim)
+        self.out = MLP(dim, dim, dim)
+
+    def forward(self, map_inputs: MapInputs) -> torch.Tensor:
+        """Shapes: returns ``[B, M, C]``."""
+        pts = map_inputs.points / self.point_scale  # [B, M, P, 2]
+        step = torch.diff(pts, dim=2, append=pts[:, :, -1:])  # [B, M, P, 2], last point: 0
+        x = self.point_mlp(torch.cat((pts, step), dim=-1)).amax(dim=2)  # [B, M, C]
+        kind = map_inputs.kind * self.num_map_subtypes + map_inputs.subtype  # [B, M]
+        return self.out(x + self.kind_emb(kind) + self.light_emb(map_inputs.light))  # [B, M, C]

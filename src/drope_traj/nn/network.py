@@ -1,0 +1,195 @@
+"""The DRoPE-Traj network: pose-free tokens, pose-aware attention, logits over actions.
+
+Each of the ``num_layers`` blocks runs, in order,
+
+1. agent-agent self-attention among the agents of each step,
+2. map-map self-attention among the map segments,
+3. agent->map cross-attention from every agent token to the map,
+4. causal temporal self-attention along each agent's own sequence,
+
+each followed by a feed-forward sub-layer (pre-norm residuals). The three spatial attentions are
+built from one ``attention`` partial (the config choice ``model/net/attention``), called as
+``attention(dim=..., num_heads=...)``; poses ``(x, y, heading)`` go to it with every call. The
+temporal attention encodes the step index with a 1-D rotary embedding and keeps a KV cache for
+rollout (:mod:`drope_traj.nn.temporal`). An MLP head gives logits over the action vocabulary.
+
+The map does not change over a rollout (lights are the last observed ones), so its tokens are
+computed once per scene (:meth:`DRoPETraj.encode_map`) and reused at every rollout step.
+
+References:
+    Zhao et al., "DRoPE: Directional Rotary Position Embedding for Efficient Agent Interaction
+    Modeling", 2025. Zhou et al., "Query-Centric Trajectory Prediction" (QCNet), CVPR 2023, for the
+    factorised agent / map / time attention.
+
+Shapes: B scenes, A agents, T steps, M map tokens, C channels, V actions.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+import torch
+from einops import rearrange
+from torch import nn
+
+from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
+from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
+from drope_traj.nn.temporal import KVCache, TemporalAttention
+
+log = logging.getLogger(__name__)
+
+#: ``attention(dim=..., num_heads=...)`` -> a pose attention module (see ``drope_traj.nn.attention``).
+AttentionFactory = Callable[..., nn.Module]
+
+
+class Block(nn.Module):
+    """One layer of factorised attention (agent-agent, map-map, agent->map, time)."""
+
+    def __init__(
+        self, attention: AttentionFactory, dim: int, num_heads: int, ff_mult: int, dropout: float, rope_base: float
+    ) -> None:
+        super().__init__()
+        self.map_norm, self.map_attn = nn.LayerNorm(dim), attention(dim=dim, num_heads=num_heads)
+        self.map_ff = FeedForward(dim, ff_mult, dropout)
+        self.a2a_norm, self.a2a_attn = nn.LayerNorm(dim), attention(dim=dim, num_heads=num_heads)
+        self.a2a_ff = FeedForward(dim, ff_mult, dropout)
+        self.a2m_norm, self.a2m_kv_norm = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.a2m_attn = attention(dim=dim, num_heads=num_heads)
+        self.a2m_ff = FeedForward(dim, ff_mult, dropout)
+        self.time_norm = nn.LayerNorm(dim)
+        self.time_attn = TemporalAttention(dim, num_heads, rope_base, dropout)
+        self.time_ff = FeedForward(dim, ff_mult, dropout)
+
+    def forward_map(self, m: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``."""
+        h = self.map_norm(m)
+        m = m + self.map_attn(
+            x_q=h, x_kv=h, pose_q=pose, pose_kv=pose, key_padding_mask=nonempty_key_mask(mask), causal=False
+        )
+        return self.map_ff(m)  # [B, M, C]
+
+    def forward_agents(
+        self,
+        x: torch.Tensor,
+        pose: torch.Tensor,
+        valid: torch.Tensor,
+        map_ctx: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        cache: KVCache | None,
+    ) -> torch.Tensor:
+        """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
+        ``map_ctx`` = this layer's map tokens ``[B, M, C]``, poses ``[B, M, 3]``, mask ``[B, M]``."""
+        b, a, t, _ = x.shape
+        h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
+        p = rearrange(pose, "b a t s -> (b t) a s")
+        key_mask = nonempty_key_mask(rearrange(valid, "b a t -> (b t) a"))
+        y = self.a2a_attn(x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False)
+        x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
+
+        m, m_pose, m_mask = map_ctx
+        h = rearrange(self.a2m_norm(x), "b a t c -> b (a t) c")
+        y = self.a2m_attn(
+            x_q=h, x_kv=self.a2m_kv_norm(m), pose_q=rearrange(pose, "b a t s -> b (a t) s"), pose_kv=m_pose,
+            key_padding_mask=nonempty_key_mask(m_mask), causal=False,
+        )
+        x = self.a2m_ff(x + rearrange(y, "b (a t) c -> b a t c", a=a))  # [B, A, T, C]
+
+        h = rearrange(self.time_norm(x), "b a t c -> (b a) t c")
+        y = self.time_attn(h, rearrange(valid, "b a t -> (b a) t"), cache)  # [B * A, T, C]
+        return self.time_ff(x + rearrange(y, "(b a) t c -> b a t c", b=b))  # [B, A, T, C]
+
+
+class DRoPETraj(nn.Module):
+    """Next-action model over agent tokens, map tokens and time.
+
+    Args:
+        attention: partial building every spatial attention layer (``model/net/attention``).
+        num_actions: size V of the action vocabulary (from the kinematic action space).
+        dim: token channels C (paper: 64).
+        num_heads: attention heads H.
+        num_layers: number of :class:`Block` s.
+        ff_mult: feed-forward width as a multiple of ``dim``.
+        dropout: dropout in feed-forward and temporal attention.
+        max_steps: longest token sequence per agent (sizes the rollout KV cache).
+        temporal_rope_base: wavelength scale of the temporal rotary encoding.
+        num_agent_types: ObjectType vocabulary size.
+        num_map_kinds: MapKind vocabulary size.
+        num_map_subtypes: subtypes per map kind.
+        num_light_states: SignalState vocabulary size.
+    """
+
+    def __init__(
+        self,
+        attention: AttentionFactory,
+        num_actions: int,
+        dim: int = 64,
+        num_heads: int = 4,
+        num_layers: int = 4,
+        ff_mult: int = 4,
+        dropout: float = 0.0,
+        max_steps: int = 18,
+        temporal_rope_base: float = 100.0,
+        num_agent_types: int = 5,
+        num_map_kinds: int = 8,
+        num_map_subtypes: int = 16,
+        num_light_states: int = 9,
+    ) -> None:
+        super().__init__()
+        if num_actions < 1:
+            raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
+        self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
+        self.agent_encoder = AgentEncoder(dim, num_actions, num_agent_types)
+        self.map_encoder = MapEncoder(dim, num_map_kinds, num_map_subtypes, num_light_states)
+        self.blocks = nn.ModuleList(
+            Block(attention, dim, num_heads, ff_mult, dropout, temporal_rope_base) for _ in range(num_layers)
+        )
+        self.head = nn.Sequential(nn.LayerNorm(dim), MLP(dim, dim, num_actions))
+        log.info("DRoPETraj: %d layers, dim %d, %s trainable parameters", num_layers, dim, f"{self.num_parameters:,}")
+
+    @property
+    def num_parameters(self) -> int:
+        """Trainable parameter count."""
+        return sum(p.numel() for p in self.parameters() if p.requires_grad)
+
+    def encode_map(self, map_inputs: MapInputs) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """Map tokens after each block's map-map attention, with their poses and mask.
+
+        Returns:
+            one ``(tokens [B, M, C], pose [B, M, 3], mask [B, M])`` per block.
+        """
+        m, pose, mask = self.map_encoder(map_inputs), map_inputs.pose, map_inputs.mask  # [B, M, C]
+        out = []
+        for block in self.blocks:
+            m = block.forward_map(m, pose, mask)
+            out.append((m, pose, mask))
+        return out
+
+    def decode(
+        self,
+        agents: AgentInputs,
+        map_ctx: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+        caches: list[KVCache] | None = None,
+    ) -> torch.Tensor:
+        """Action logits for agent tokens, given the encoded map.
+
+        Args:
+            agents: inputs over T steps; with ``caches`` they continue the cached steps.
+            map_ctx: output of :meth:`encode_map`.
+            caches: one :class:`KVCache` per block (rollout), extended in place; None = the
+                sequence starts at step 0 and nothing is kept.
+
+        Returns:
+            ``[B, A, T, V]`` logits of the action from each step to the next.
+        """
+        x, pose, valid = self.agent_encoder(agents), agents.pose, agents.valid  # [B, A, T, C]
+        for i, block in enumerate(self.blocks):
+            x = block.forward_agents(x, pose, valid, map_ctx[i], None if caches is None else caches[i])
+        return self.head(x)  # [B, A, T, V]
+
+    def forward(self, agents: AgentInputs, map_inputs: MapInputs) -> torch.Tensor:
+        """Teacher-forced logits ``[B, A, T, V]`` for a whole sequence."""
+        return self.decode(agents, self.encode_map(map_inputs))
+
+    def empty_caches(self) -> list[KVCache]:
+        """Fresh temporal KV caches, one per block, for sequences of up to ``max_steps``."""
+        return [KVCache(self.max_steps) for _ in self.blocks]
