@@ -1,0 +1,197 @@
+"""``PoseAttention``: the one interface every attention variant of DRoPE-Traj implements.
+
+The base class owns what all variants share: the q/k/v/out projections, the masks, and the
+``torch.nn.functional.scaled_dot_product_attention`` call. A variant overrides at most three narrow
+hooks, each the identity by default:
+
+* ``embed_pose(x, pose)``: change tokens before projection (``scene_centric``);
+* ``rotate(q, k, pose_q, pose_kv)``: rotate ``[B, H, N, D]`` queries and keys (rotary family);
+* ``attend(q, k, v, pose_q, pose_kv, mask)``: replace the kernel (``rpe``).
+
+Mask conventions (all boolean, **True = may attend**, as in SDPA):
+
+* ``key_padding_mask [B, Nk]``: True marks a real key, False a padded one.
+* ``attn_mask [B|1, Nq, Nk]``: extra per-pair permission, True = allowed.
+* ``causal``: queries are the **last** ``Nq`` of the ``Nk`` key positions, so query ``i`` may see
+  keys ``j <= i + (Nk - Nq)`` (bottom-right alignment). With ``Nq == Nk`` this is the usual lower
+  triangle; with ``Nq < Nk`` it is what incremental decoding with a KV cache needs: the cache holds
+  the ``Nk - Nq`` earlier steps and the new queries come after them. (SDPA's own ``is_causal`` is
+  top-left aligned, hence the explicit mask.)
+
+A query that may attend to no key at all (every key padded, or masked away) gets an all-zero
+output and zero gradients instead of NaN.
+
+Reference: the interface is ZikangZhou/QCNet ``layers/attention_layer.py`` turned inside out; the
+kernel follows karpathy/nanoGPT ``CausalSelfAttention``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from torch import Tensor, nn
+
+__all__ = ["PoseAttention", "build_attention_mask", "causal_mask", "sdpa"]
+
+
+def causal_mask(num_queries: int, num_keys: int, device: torch.device | None = None) -> Tensor:
+    """Bottom-right aligned causal mask: queries are the last ``num_queries`` key positions.
+
+    Returns:
+        bool ``[Nq, Nk]``, True where query ``i`` may see key ``j`` (``j <= i + Nk - Nq``).
+    """
+    if num_queries > num_keys:
+        raise ValueError(
+            f"causal attention needs num_queries <= num_keys, but got {num_queries} > {num_keys}"
+        )
+    offset = num_keys - num_queries
+    rows = torch.arange(num_queries, device=device)[:, None]  # [Nq, 1]
+    cols = torch.arange(num_keys, device=device)[None, :]  # [1, Nk]
+    return cols <= rows + offset  # [Nq, Nk]
+
+
+def build_attention_mask(
+    key_padding_mask: Tensor | None,
+    causal: bool,
+    attn_mask: Tensor | None,
+    num_queries: int,
+    num_keys: int,
+    device: torch.device,
+) -> Tensor | None:
+    """Combine the three mask sources into one boolean mask broadcastable to ``[B, H, Nq, Nk]``.
+
+    Only key padding keeps the mask at ``[B, 1, 1, Nk]`` (O(N) memory); causal or pairwise masks
+    need ``[B|1, 1, Nq, Nk]`` booleans.
+
+    Returns:
+        bool mask (True = may attend), or None when nothing is masked.
+    """
+    mask: Tensor | None = None
+    if key_padding_mask is not None:
+        if key_padding_mask.dtype != torch.bool:
+            raise TypeError(f"key_padding_mask must be bool, got {key_padding_mask.dtype}")
+        mask = key_padding_mask[:, None, None, :]  # [B, 1, 1, Nk]
+    if attn_mask is not None:
+        if attn_mask.dtype != torch.bool:
+            raise TypeError(f"attn_mask must be bool (True = allowed), got {attn_mask.dtype}")
+        pair = attn_mask[:, None]  # [B|1, 1, Nq, Nk]
+        mask = pair if mask is None else mask & pair
+    if causal:
+        tri = causal_mask(num_queries, num_keys, device)[None, None]  # [1, 1, Nq, Nk]
+        mask = tri if mask is None else mask & tri
+    return mask
+
+
+class PoseAttention(nn.Module):
+    """Multi-head attention whose queries and keys carry a pose ``(x, y, heading)``.
+
+    Subclasses declare what they claim (checked by ``tests/nn/test_attention_contract.py``):
+    ``translation_invariant`` (output unchanged when all positions shift by one vector),
+    ``heading_periodic`` (unchanged when any heading moves by a multiple of 2*pi) and ``memory``
+    (how activation memory grows with the token count).
+
+    Args:
+        dim: token width ``C``; supplied by the network.
+        num_heads: number of heads ``H``; must divide ``dim``; supplied by the network.
+        dropout: attention-probability dropout during training.
+        bias: whether the projections have a bias.
+
+    Shapes:
+        forward: ``x_q [B, Nq, C]``, ``x_kv [B, Nk, C]``, ``pose_q [B, Nq, 3]``,
+        ``pose_kv [B, Nk, 3]``, ``key_padding_mask [B, Nk]`` (True = real key),
+        ``attn_mask [B|1, Nq, Nk]`` (True = allowed) -> ``[B, Nq, C]``.
+    """
+
+    translation_invariant: ClassVar[bool] = True
+    heading_periodic: ClassVar[bool] = True
+    memory: ClassVar[str] = "O(N)"
+
+    def __init__(self, dim: int, num_heads: int, dropout: float = 0.0, bias: bool = True) -> None:
+        super().__init__()
+        if num_heads < 1 or dim % num_heads != 0:
+            raise ValueError(f"Expected num_heads >= 1 dividing dim, but got dim={dim}, num_heads={num_heads}")
+        if (dim // num_heads) % 2 != 0:
+            raise ValueError(f"Expected an even head dim, but got dim // num_heads = {dim // num_heads}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"Expected 0 <= dropout < 1, but got {dropout}")
+        self.dim = dim
+        self.num_heads = num_heads
+        self.head_dim = dim // num_heads
+        self.dropout = dropout
+        self.q_proj = nn.Linear(dim, dim, bias=bias)
+        self.k_proj = nn.Linear(dim, dim, bias=bias)
+        self.v_proj = nn.Linear(dim, dim, bias=bias)
+        self.out_proj = nn.Linear(dim, dim, bias=bias)
+
+    def forward(
+        self,
+        x_q: Tensor,
+        x_kv: Tensor,
+        pose_q: Tensor,
+        pose_kv: Tensor,
+        key_padding_mask: Tensor | None = None,
+        causal: bool = False,
+        attn_mask: Tensor | None = None,
+    ) -> Tensor:
+        """Attend from ``x_q`` to ``x_kv``; see the class docstring for shapes and masks."""
+        nq, nk = x_q.shape[1], x_kv.shape[1]
+        x_q = self.embed_pose(x_q, pose_q)  # [B, Nq, C]
+        x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
+        q = rearrange(self.q_proj(x_q), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nq, D]
+        k = rearrange(self.k_proj(x_kv), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nk, D]
+        v = rearrange(self.v_proj(x_kv), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nk, D]
+        q, k = self.rotate(q, k, pose_q, pose_kv)  # [B, H, Nq, D], [B, H, Nk, D]
+        mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, x_q.device)
+        out = self.attend(q, k, v, pose_q, pose_kv, mask)  # [B, H, Nq, D]
+        return self.out_proj(rearrange(out, "b h n d -> b n (h d)"))  # [B, Nq, C]
+
+    def embed_pose(self, x: Tensor, pose: Tensor) -> Tensor:
+        """Hook: change tokens ``[B, N, C]`` before projection. Identity by default."""
+        return x
+
+    def rotate(self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor) -> tuple[Tensor, Tensor]:
+        """Hook: rotate queries ``[B, H, Nq, D]`` and keys ``[B, H, Nk, D]``. Identity by default."""
+        return q, k
+
+    def attend(
+        self,
+        q: Tensor,
+        k: Tensor,
+        v: Tensor,
+        pose_q: Tensor,
+        pose_kv: Tensor,
+        mask: Tensor | None,
+    ) -> Tensor:
+        """Hook: the attention kernel. Default: fused SDPA, NaN-safe for rows with no key.
+
+        Args:
+            q: ``[B, H, Nq, D]``; k, v: ``[B, H, Nk, D]``.
+            pose_q, pose_kv: poses (unused here; kernels like RPE need them).
+            mask: bool, broadcastable to ``[B, H, Nq, Nk]``, True = may attend; or None.
+
+        Returns:
+            ``[B, H, Nq, D]``.
+        """
+        return sdpa(q, k, v, mask, self.dropout if self.training else 0.0)
+
+
+def sdpa(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, dropout_p: float) -> Tensor:
+    """``F.scaled_dot_product_attention`` with rows that see no key returning zeros.
+
+    Some SDPA backends return NaN for a fully masked row; such rows are opened to every key (so
+    the kernel stays finite) and their outputs are zeroed afterwards, which also zeroes their
+    gradients.
+
+    Shapes:
+        q ``[B, H, Nq, D]``, k/v ``[B, H, Nk, D]``, mask broadcastable to ``[B, H, Nq, Nk]``
+        -> ``[B, H, Nq, D]``.
+    """
+    if mask is None:
+        return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p)
+    row_ok = mask.any(dim=-1, keepdim=True)  # [B|1, 1, Nq|1, 1]
+    safe = mask | ~row_ok  # same shape as mask
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=safe, dropout_p=dropout_p)  # [B, H, Nq, D]
+    return out.masked_fill(~row_ok, 0.0)  # [B, H, Nq, D]

@@ -1,0 +1,72 @@
+"""Head-by-head DRoPE-RoPE attention: even heads RoPE(position), odd heads DRoPE(heading).
+
+The paper's best variant (Zhao et al. 2025, Table 2). Position heads see translation-invariant
+relative positions; heading heads see ``(theta_j - theta_i) mod 2 pi`` exactly. Both are plain
+rotations of q and k, so the kernel is fused SDPA and memory stays O(N).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from drope_traj.nn.attention.rotary_attention import RotaryAttention
+from drope_traj.nn.rotary import heading_angles, position_angles
+
+__all__ = ["HeadByHeadAttention"]
+
+
+class HeadByHeadAttention(RotaryAttention):
+    """Even heads rotate by 2-D RoPE of ``(x, y)``, odd heads by DRoPE of the heading.
+
+    Args:
+        dim: token width ``C`` (from the network).
+        num_heads: heads ``H >= 2`` (from the network).
+        min_wavelength: shortest RoPE wavelength in metres.
+        max_wavelength: longest RoPE wavelength in metres.
+        harmonics: DRoPE integer harmonics ``K`` (1 = the paper; pair ``i`` of a heading head
+            turns by ``(i mod K + 1) * theta``).
+        value_transport: also rotate values / outputs (see ``RotaryAttention``).
+        dropout: attention-probability dropout.
+        bias: projection bias.
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        min_wavelength: float = 1.0,
+        max_wavelength: float = 1000.0,
+        harmonics: int = 1,
+        value_transport: bool = False,
+        dropout: float = 0.0,
+        bias: bool = True,
+    ) -> None:
+        super().__init__(
+            dim=dim,
+            num_heads=num_heads,
+            min_wavelength=min_wavelength,
+            max_wavelength=max_wavelength,
+            value_transport=value_transport,
+            dropout=dropout,
+            bias=bias,
+        )
+        if num_heads < 2:
+            raise ValueError(f"head_by_head needs num_heads >= 2 (one RoPE, one DRoPE), got {num_heads}")
+        if self.num_pairs % 2 != 0:
+            raise ValueError(
+                f"head_by_head needs head_dim divisible by 4 (pairs split between x and y), "
+                f"got head_dim={self.head_dim}"
+            )
+        if harmonics < 1:
+            raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
+        self.harmonics = harmonics
+        self.register_buffer("head_kind", torch.arange(num_heads) % 2, persistent=False)  # [H]
+
+    def angle_table(self, pose: Tensor) -> Tensor:
+        """``[B, N, 3] -> [B, H, N, P]``: position angles on even heads, heading on odd heads."""
+        freqs = self.frequencies(self.num_pairs // 2, pose.device)  # [P/2]
+        pos = position_angles(pose[..., :2], freqs)  # [B, N, P]
+        head = heading_angles(pose[..., 2], self.num_pairs, self.harmonics)  # [B, N, P]
+        both = torch.stack((pos, head), dim=1)  # [B, 2, N, P]
+        return both.index_select(1, self.head_kind)  # [B, H, N, P]

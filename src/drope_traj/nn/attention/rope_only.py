@@ -1,0 +1,71 @@
+"""RoPE-only attention: RoPE on position and multi-frequency RoPE on heading (the paper's foil).
+
+Laid out like head-by-head (even heads position, odd heads heading), but the heading heads use the
+standard RoPE frequency ladder ``base^(-i/P)``. Those frequencies are not integers, so the score is
+not 2*pi-periodic in the heading: ``theta = 3 pi / 2`` and ``theta = -pi / 2`` (the same direction)
+give different attention (Zhao et al. 2025, the pi/2, 0, 3pi/2 example). Kept as the ablation row.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import torch
+from torch import Tensor
+
+from drope_traj.nn.attention.rotary_attention import RotaryAttention
+from drope_traj.nn.rotary import multi_frequency_angles, position_angles
+
+__all__ = ["RoPEOnlyAttention"]
+
+
+class RoPEOnlyAttention(RotaryAttention):
+    """Even heads 2-D RoPE of ``(x, y)``; odd heads 1-D multi-frequency RoPE of the heading.
+
+    Args:
+        dim: token width ``C`` (from the network).
+        num_heads: heads ``H >= 2`` (from the network).
+        min_wavelength: shortest RoPE wavelength in metres.
+        max_wavelength: longest RoPE wavelength in metres.
+        heading_base: frequency base of the heading RoPE (RoFormer: 10000).
+        value_transport: also rotate values / outputs (see ``RotaryAttention``).
+        dropout: attention-probability dropout.
+        bias: projection bias.
+    """
+
+    heading_periodic: ClassVar[bool] = False
+
+    def __init__(
+        self,
+        dim: int,
+        num_heads: int,
+        min_wavelength: float = 1.0,
+        max_wavelength: float = 1000.0,
+        heading_base: float = 10000.0,
+        value_transport: bool = False,
+        dropout: float = 0.0,
+        bias: bool = True,
+    ) -> None:
+        super().__init__(
+            dim=dim,
+            num_heads=num_heads,
+            min_wavelength=min_wavelength,
+            max_wavelength=max_wavelength,
+            value_transport=value_transport,
+            dropout=dropout,
+            bias=bias,
+        )
+        if num_heads < 2:
+            raise ValueError(f"rope_only needs num_heads >= 2, got {num_heads}")
+        if self.num_pairs % 2 != 0:
+            raise ValueError(f"rope_only needs head_dim divisible by 4, got head_dim={self.head_dim}")
+        self.heading_base = heading_base
+        self.register_buffer("head_kind", torch.arange(num_heads) % 2, persistent=False)  # [H]
+
+    def angle_table(self, pose: Tensor) -> Tensor:
+        """``[B, N, 3] -> [B, H, N, P]``: position angles on even heads, heading RoPE on odd."""
+        freqs = self.frequencies(self.num_pairs // 2, pose.device)  # [P/2]
+        pos = position_angles(pose[..., :2], freqs)  # [B, N, P]
+        head = multi_frequency_angles(pose[..., 2], self.num_pairs, self.heading_base)  # [B, N, P]
+        both = torch.stack((pos, head), dim=1)  # [B, 2, N, P]
+        return both.index_select(1, self.head_kind)  # [B, H, N, P]
