@@ -1,0 +1,268 @@
+"""Top-down pictures of a :class:`~drope_traj.womd.arrays.ScenarioArrays` with matplotlib (Agg).
+
+One picture shows the static map (each kind its own style), traffic-signal states at the chosen
+step as coloured stop points, every object valid at that step as an oriented box with a heading
+tick, history (solid) and future (dashed) paths, the AV ("SDC") in red and the scored objects
+(``tracks_to_predict``) outlined in black.
+
+Polylines of one style go into a single ``LineCollection`` so that maps with tens of thousands
+of points draw in well under a second.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch, Polygon  # noqa: E402
+
+from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState  # noqa: E402
+
+__all__ = ["draw_scenario", "render_scenario", "box_corners"]
+
+# RoadLine.RoadLineType -> (colour, dashed)
+_ROAD_LINE_STYLE = {
+    0: ("#9e9e9e", False),
+    1: ("#8a8a8a", True),  # broken single white
+    2: ("#8a8a8a", False),  # solid single white
+    3: ("#8a8a8a", False),  # solid double white
+    4: ("#d9a400", True),  # broken single yellow
+    5: ("#d9a400", True),  # broken double yellow
+    6: ("#d9a400", False),  # solid single yellow
+    7: ("#d9a400", False),  # solid double yellow
+    8: ("#d9a400", True),  # passing double yellow
+}
+_OBJECT_STYLE = {  # ObjectType -> (face colour, legend label)
+    ObjectType.VEHICLE: ("#3b7dd8", "vehicle"),
+    ObjectType.PEDESTRIAN: ("#2ca02c", "pedestrian"),
+    ObjectType.CYCLIST: ("#ff8c00", "cyclist"),
+    ObjectType.OTHER: ("#8c564b", "other"),
+    ObjectType.UNSET: ("#7f7f7f", "unset"),
+}
+_SDC_COLOUR = "#d62728"
+_SIGNAL_STYLE = {  # SignalState -> (colour, marker)
+    SignalState.UNKNOWN: ("#9e9e9e", "o"),
+    SignalState.ARROW_STOP: ("#e31a1c", "^"),
+    SignalState.ARROW_CAUTION: ("#ffbf00", "^"),
+    SignalState.ARROW_GO: ("#1a9641", "^"),
+    SignalState.STOP: ("#e31a1c", "o"),
+    SignalState.CAUTION: ("#ffbf00", "o"),
+    SignalState.GO: ("#1a9641", "o"),
+    SignalState.FLASHING_STOP: ("#e31a1c", "s"),
+    SignalState.FLASHING_CAUTION: ("#ffbf00", "s"),
+}
+_SIGNAL_NAMES = {
+    SignalState.UNKNOWN: "unknown", SignalState.ARROW_STOP: "arrow stop",
+    SignalState.ARROW_CAUTION: "arrow caution", SignalState.ARROW_GO: "arrow go",
+    SignalState.STOP: "stop", SignalState.CAUTION: "caution", SignalState.GO: "go",
+    SignalState.FLASHING_STOP: "flashing stop", SignalState.FLASHING_CAUTION: "flashing caution",
+}
+
+
+def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray,
+                width: np.ndarray) -> np.ndarray:
+    """Corners of oriented boxes, counter-clockwise from front-left.
+
+    Shapes: inputs ``[N]``; output ``[N, 4, 2]``.
+    """
+    c, s = np.cos(heading), np.sin(heading)  # [N]
+    half = np.stack([length, width], axis=-1) / 2.0  # [N, 2]
+    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)  # [4, 2]
+    local = signs[None] * half[:, None, :]  # [N, 4, 2]
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=-2)  # [N, 2, 2]
+    world = np.einsum("nij,nkj->nki", rot, local)  # [N, 4, 2]
+    return world + np.stack([x, y], axis=-1)[:, None, :]
+
+
+def _segments(arrays: ScenarioArrays, mask: np.ndarray, closed: bool = False) -> list[np.ndarray]:
+    out = []
+    offsets = arrays.map_point_offsets
+    for m in np.flatnonzero(mask):
+        pts = arrays.map_points[offsets[m] : offsets[m + 1], :2]  # [n, 2]
+        if closed and len(pts) > 2:
+            pts = np.vstack([pts, pts[:1]])
+        if len(pts) >= 2:
+            out.append(pts)
+    return out
+
+
+def _draw_map(ax: Axes, arrays: ScenarioArrays) -> list:
+    kind = arrays.map_kind
+    handles = []
+    for k, face, edge, label, hatch in (
+        (MapKind.CROSSWALK, "#e6e6e6", "#8c8c8c", "crosswalk", "////"),
+        (MapKind.SPEED_BUMP, "#ffd8a8", "#e08a00", "speed bump", None),
+        (MapKind.DRIVEWAY, "#efe4d2", "#b59b73", "driveway", None),
+    ):
+        polys = [Polygon(p, closed=True) for p in _segments(arrays, kind == k) if len(p) >= 3]
+        if polys:
+            ax.add_collection(PatchCollection(polys, facecolor=face, edgecolor=edge,
+                                              hatch=hatch, linewidth=0.6, zorder=1))
+            handles.append(Patch(facecolor=face, edgecolor=edge, hatch=hatch, label=label))
+    lanes = _segments(arrays, kind == MapKind.LANE)
+    if lanes:
+        ax.add_collection(LineCollection(lanes, colors="#c3cbd6", linewidths=0.7,
+                                         linestyles=(0, (4, 3)), zorder=2))
+        handles.append(Line2D([], [], color="#c3cbd6", lw=1, ls=(0, (4, 3)),
+                              label="lane centre"))
+    for (colour, dashed), label in (
+        (("#8a8a8a", False), "white line"), (("#8a8a8a", True), "white line (broken)"),
+        (("#d9a400", False), "yellow line"), (("#d9a400", True), "yellow line (broken)"),
+        (("#9e9e9e", False), None),
+    ):
+        types = [t for t, style in _ROAD_LINE_STYLE.items() if style == (colour, dashed)]
+        mask = (kind == MapKind.ROAD_LINE) & np.isin(arrays.map_subtype, types)
+        lines = _segments(arrays, mask)
+        if lines:
+            style = (0, (3, 3)) if dashed else "solid"
+            ax.add_collection(LineCollection(lines, colors=colour, linewidths=1.0,
+                                             linestyles=style, zorder=3))
+            if label:
+                handles.append(Line2D([], [], color=colour, lw=1, ls=style, label=label))
+    edges = _segments(arrays, kind == MapKind.ROAD_EDGE)
+    if edges:
+        ax.add_collection(LineCollection(edges, colors="#262626", linewidths=1.5, zorder=3))
+        handles.append(Line2D([], [], color="#262626", lw=1.5, label="road edge"))
+    signs = np.flatnonzero((kind == MapKind.STOP_SIGN) & (np.diff(arrays.map_point_offsets) > 0))
+    if len(signs):
+        pos = arrays.map_points[arrays.map_point_offsets[signs]]  # [n, 3]
+        ax.scatter(pos[:, 0], pos[:, 1], marker="8", s=55, c="#7a0010", edgecolors="white",
+                   linewidths=1.2, zorder=6)
+        handles.append(Line2D([], [], marker="8", ls="", color="#7a0010", markeredgecolor="white",
+                              markersize=8, label="stop sign"))
+    return handles
+
+
+def _draw_signals(ax: Axes, arrays: ScenarioArrays, step: int) -> list:
+    present = arrays.signal_present[step]  # [S]
+    handles = []
+    for state in np.unique(arrays.signal_state[step][present]):
+        colour, marker = _SIGNAL_STYLE.get(int(state), ("#9e9e9e", "o"))
+        sel = present & (arrays.signal_state[step] == state)
+        pts = arrays.signal_stop_point[step][sel]  # [n, 3]
+        ax.scatter(pts[:, 0], pts[:, 1], marker=marker, s=60, c=colour, edgecolors="black",
+                   linewidths=0.6, zorder=7)
+        handles.append(Line2D([], [], marker=marker, ls="", color=colour, markeredgecolor="black",
+                              markersize=7, label=f"signal: {_SIGNAL_NAMES.get(int(state), state)}"))
+    return handles
+
+
+def _draw_paths(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]) -> list:
+    history, future = [], []
+    hist_colours, fut_colours = [], []
+    for a in range(arrays.num_objects):
+        for segs, cols, sl in ((history, hist_colours, slice(0, step + 1)),
+                               (future, fut_colours, slice(step, None))):
+            valid = arrays.valid[a, sl]
+            pts = np.stack([arrays.x[a, sl], arrays.y[a, sl]], -1)  # [t, 2]
+            # split at invalid steps so gaps are not bridged by straight lines
+            runs = np.split(np.arange(len(valid)), np.flatnonzero(np.diff(valid.astype(int))) + 1)
+            for run in runs:
+                if len(run) >= 2 and valid[run[0]]:
+                    segs.append(pts[run])
+                    cols.append(colours[a])
+    ax.add_collection(LineCollection(history, colors=hist_colours, linewidths=2.4, alpha=0.9,
+                                     zorder=8, capstyle="round"))
+    ax.add_collection(LineCollection(future, colors=fut_colours, linewidths=1.3, alpha=0.75,
+                                     linestyles=(0, (3, 2)), zorder=8))
+    return [Line2D([], [], color="#555555", lw=2.4, label="history"),
+            Line2D([], [], color="#555555", lw=1.3, ls=(0, (3, 2)), label="future")]
+
+
+def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]) -> list:
+    idx = np.flatnonzero(arrays.valid[:, step])  # [N]
+    corners = box_corners(arrays.x[idx, step], arrays.y[idx, step],
+                          arrays.heading[idx, step].astype(np.float64),
+                          arrays.length[idx, step].astype(np.float64),
+                          arrays.width[idx, step].astype(np.float64))  # [N, 4, 2]
+    scored = set(arrays.tracks_to_predict.tolist())
+    edge = ["black" if a in scored else "white" for a in idx]
+    width = [1.6 if a in scored else 0.6 for a in idx]
+    boxes = PatchCollection([Polygon(c, closed=True) for c in corners],
+                            facecolor=[colours[a] for a in idx], edgecolor=edge,
+                            linewidths=width, alpha=0.95, zorder=10)
+    ax.add_collection(boxes)
+    front = (corners[:, 0] + corners[:, 3]) / 2.0  # [N, 2] middle of the front edge
+    centre = corners.mean(axis=1)  # [N, 2]
+    ax.add_collection(LineCollection(np.stack([centre, front], 1), colors="black",
+                                     linewidths=0.9, zorder=11))
+    handles = []
+    types_present = set(arrays.object_type[idx].tolist())
+    for obj_type, (colour, label) in _OBJECT_STYLE.items():
+        if obj_type in types_present:
+            handles.append(Patch(facecolor=colour, edgecolor="white", label=label))
+    handles.append(Patch(facecolor=_SDC_COLOUR, edgecolor="white", label="AV (sdc)"))
+    if scored:
+        handles.append(Patch(facecolor="none", edgecolor="black", linewidth=1.6,
+                             label="to predict"))
+    return handles
+
+
+def _extent(arrays: ScenarioArrays, margin: float) -> tuple[float, float, float, float]:
+    valid = arrays.valid
+    if valid.any():
+        xs, ys = arrays.x[valid], arrays.y[valid]
+    elif len(arrays.map_points):
+        xs, ys = arrays.map_points[:, 0], arrays.map_points[:, 1]
+    else:
+        xs, ys = np.zeros(1), np.zeros(1)
+    cx, cy = (xs.min() + xs.max()) / 2, (ys.min() + ys.max()) / 2
+    half = max(xs.max() - xs.min(), ys.max() - ys.min()) / 2 + margin
+    return cx - half, cx + half, cy - half, cy + half
+
+
+def draw_scenario(ax: Axes, arrays: ScenarioArrays, step: int | None = None,
+                  margin: float = 15.0, legend: bool = True) -> None:
+    """Draw ``arrays`` at ``step`` (default: the current step) onto ``ax``.
+
+    The view covers every valid object position of the scenario plus ``margin`` metres.
+    """
+    step = arrays.current_index if step is None else step
+    if not 0 <= step < arrays.num_steps:
+        raise ValueError(f"step {step} outside 0..{arrays.num_steps - 1}")
+    colours = [_OBJECT_STYLE.get(int(t), _OBJECT_STYLE[ObjectType.UNSET])[0]
+               for t in arrays.object_type]
+    if 0 <= arrays.sdc_index < arrays.num_objects:
+        colours[arrays.sdc_index] = _SDC_COLOUR
+    handles = _draw_map(ax, arrays)
+    handles += _draw_signals(ax, arrays, step)
+    handles += _draw_paths(ax, arrays, step, colours)
+    handles += _draw_agents(ax, arrays, step, colours)
+    x0, x1, y0, y1 = _extent(arrays, margin)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_facecolor("#f7f7f5")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    t = arrays.timestamps[step] if arrays.num_steps else 0.0
+    ax.set_title(f"scenario {arrays.scenario_id}  step {step} (t = {t:.1f} s)  "
+                 f"{int(arrays.valid[:, step].sum())} objects", fontsize=10)
+    if legend:
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                  frameon=False)
+
+
+def render_scenario(arrays: ScenarioArrays, path: str | os.PathLike, step: int | None = None,
+                    size: float = 10.0, dpi: int = 150) -> Path:
+    """Write a top-down PNG of ``arrays`` to ``path`` atomically and return the path."""
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(size * 1.3, size), dpi=dpi)
+    try:
+        draw_scenario(ax, arrays, step)
+        fig.tight_layout()
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+    return path
