@@ -1,0 +1,469 @@
+"""WOSAC 2025 per-step features as pure tensor functions.
+
+Each function follows ../shared/docs/wosac-metrics.md §2 (the behaviour of
+``waymo-open-dataset`` 1.6.7 ``sim_agents_metrics``), quirks included: raw unwrapped headings in
+the time-to-collision test, central differences on the full 91-step scene, the road-edge sign
+rule with wrap-around only on the longest cyclic polyline, and the traffic-light lane search
+with its "+" score and zero padding. Tensors carry any leading scene dimensions ``[N, ...]``
+(N = log scene + R rollouts); nothing loops over agents.
+
+Glossary: N scenes, S simulated objects, E evaluated objects, T steps, Q queries, G segments,
+L lanes, K signal-controlled lanes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from drope_traj.metrics.geometry import (
+    SegmentClusters,
+    box_corners,
+    box_signed_distance,
+    central_diff,
+    nearest_segment,
+    wrap_angle,
+)
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState
+
+#: Constants of the official feature code (float32 where the official code is float32).
+CORNER_ROUNDING_FACTOR = 0.7
+NO_OBJECT_DISTANCE = 1e10
+INVALID_ROAD_EDGE_DISTANCE = -1e10
+TTC_MAX_SECONDS = 5.0
+TTC_MAX_HEADING_DIFF = float(np.float32(math.radians(75.0)))
+TTC_SMALL_HEADING_DIFF = float(np.float32(math.radians(10.0)))
+TTC_SMALL_OVERLAP = 0.5
+ROAD_EDGE_Z_STRETCH = 3.0
+CYCLIC_TOLERANCE_SQ = 1.0
+LANE_TYPE_SURFACE_STREET = 2
+RED_STATES = (SignalState.ARROW_STOP, SignalState.STOP)
+
+
+# --------------------------------------------------------------------------------------------
+# Kinematics (§2.1)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Kinematics:
+    """Per-step kinematic features; NaN where the central difference runs off the scene.
+
+    Shapes: each ``[..., T]``.
+    """
+
+    linear_speed: Tensor
+    linear_acceleration: Tensor
+    angular_speed: Tensor
+    angular_acceleration: Tensor
+
+
+def kinematic_features(x: Tensor, y: Tensor, z: Tensor, heading: Tensor, dt: float) -> Kinematics:
+    """Speed, signed acceleration of the speed, yaw rate and yaw acceleration.
+
+    The yaw terms wrap the *two-step* heading difference, exactly as the official code.
+
+    Shapes: inputs ``[..., T]``; outputs ``[..., T]``.
+    """
+    dpos = torch.stack([central_diff(x), central_diff(y), central_diff(z)], dim=0)  # [3, ..., T]
+    speed = torch.linalg.vector_norm(dpos, dim=0) / dt
+    accel = central_diff(speed) / dt
+    dh_step = wrap_angle(central_diff(heading) * 2) / 2
+    d2h_step = wrap_angle(central_diff(dh_step) * 2) / 2
+    return Kinematics(speed, accel, dh_step / dt, d2h_step / (dt * dt))
+
+
+def speed_2d(x: Tensor, y: Tensor, dt: float) -> Tensor:
+    """2D central-difference speed, used by the time-to-collision feature. ``[..., T]``."""
+    dx, dy = central_diff(x), central_diff(y)
+    return torch.sqrt(dx * dx + dy * dy) / dt
+
+
+# --------------------------------------------------------------------------------------------
+# Interaction (§2.2, §2.3)
+# --------------------------------------------------------------------------------------------
+
+
+def distance_to_nearest_object(
+    x: Tensor,
+    y: Tensor,
+    heading: Tensor,
+    length: Tensor,
+    width: Tensor,
+    valid: Tensor,
+    eval_index: Tensor,
+) -> Tensor:
+    """Signed distance from each evaluated object's rounded box to the nearest other box.
+
+    Boxes are rounded rectangles with corner radius ``0.35 min(L, W)``; the distance is the
+    signed distance of the shrunk cores minus both radii. Pairs count only where both objects
+    are valid; with no such pair the value is ``1e10``.
+
+    Shapes: x, y, heading, valid ``[N, S, T]``; length, width ``[S, T]`` or ``[N, S, T]``;
+    eval_index ``[E]``; returns ``[N, E, T]``.
+    """
+    n, s, t = x.shape
+    length = length.expand(n, s, t)
+    width = width.expand(n, s, t)
+    radius = CORNER_ROUNDING_FACTOR / 2 * torch.minimum(length, width)  # [N, S, T]
+    half_l = length / 2 - radius
+    half_w = width / 2 - radius
+
+    def ev(v: Tensor) -> Tensor:
+        return v[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
+
+    def ob(v: Tensor) -> Tensor:
+        return v.unsqueeze(1)  # [N, 1, S, T]
+
+    dist = box_signed_distance(
+        ob(x) - ev(x),
+        ob(y) - ev(y),
+        ev(heading),
+        ev(half_l),
+        ev(half_w),
+        ob(heading),
+        ob(half_l),
+        ob(half_w),
+    ) - (ev(radius) + ob(radius))  # [N, E, S, T]
+    not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
+    pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+    dist = torch.where(pair_ok, dist, torch.full_like(dist, NO_OBJECT_DISTANCE))
+    return dist.amin(dim=2)
+
+
+def time_to_collision(
+    x: Tensor,
+    y: Tensor,
+    heading: Tensor,
+    length: Tensor,
+    width: Tensor,
+    speed: Tensor,
+    valid: Tensor,
+    eval_index: Tensor,
+) -> Tensor:
+    """Time until each evaluated object reaches the object it follows, capped at 5 s.
+
+    Headings are compared raw (not wrapped), as the official code does; the followed object is
+    the nearest one ahead in the ego's lane corridor (§2.3).
+
+    Shapes: x, y, heading, speed, valid ``[N, S, T]``; length, width ``[S, T]`` or
+    ``[N, S, T]``; eval_index ``[E]``; returns ``[N, E, T]``.
+    """
+    n, s, t = x.shape
+    length = length.expand(n, s, t)
+    width = width.expand(n, s, t)
+
+    def ev(v: Tensor) -> Tensor:
+        return v[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
+
+    def ob(v: Tensor) -> Tensor:
+        return v.unsqueeze(1)  # [N, 1, S, T]
+
+    dpsi = (ob(heading) - ev(heading)).abs()  # [N, E, S, T]
+    cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
+    long_off = ob(length) / 2 * cos_d + ob(width) / 2 * sin_d
+    lat_off = ob(length) / 2 * sin_d + ob(width) / 2 * cos_d
+    ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))
+    dx, dy = ob(x) - ev(x), ob(y) - ev(y)
+    fwd = ce * dx + se * dy
+    side = -se * dx + ce * dy
+    long_gap = fwd - ev(length) / 2 - long_off
+    lat_gap = side.abs() - ev(width) / 2 - lat_off
+    followed = (
+        (long_gap > 0)
+        & (dpsi <= TTC_MAX_HEADING_DIFF)
+        & (lat_gap < 0)
+        & ((lat_gap < -TTC_SMALL_OVERLAP) | (dpsi <= TTC_SMALL_HEADING_DIFF))
+        & ob(valid)
+    )
+    gap = torch.where(followed, long_gap, torch.full_like(long_gap, float("inf")))
+    best_gap, best = gap.min(dim=2)  # [N, E, T]
+    any_followed = followed.any(dim=2)
+    other_speed = torch.gather(speed, 1, best)  # [N, E, T]
+    rel = speed[:, eval_index] - other_speed
+    hit = any_followed & (rel > 0)
+    ttc = torch.where(hit, best_gap / torch.where(hit, rel, torch.ones_like(rel)), TTC_MAX_SECONDS)
+    return ttc.clamp(max=TTC_MAX_SECONDS)
+
+
+# --------------------------------------------------------------------------------------------
+# Map: road edges (§2.4)
+# --------------------------------------------------------------------------------------------
+
+
+def _polyline_segments(offsets: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Segments of the kept CSR polylines.
+
+    Returns ``(group, local, start_point, num_segments)``: for each segment its polyline rank
+    among the kept ones, its index within the polyline and the index of its start point; and
+    per kept polyline its segment count.
+    """
+    counts = (offsets[1:] - offsets[:-1])[keep]
+    m = counts - 1
+    group = np.repeat(np.arange(counts.shape[0]), m)
+    seg_base = np.repeat(np.cumsum(m) - m, m)
+    local = np.arange(group.shape[0]) - seg_base
+    start_point = np.repeat(offsets[:-1][keep], m) + local
+    return group, local, start_point, m
+
+
+@dataclass
+class RoadEdgeMap:
+    """Road-edge segments of one scenario with the neighbours the sign rule needs.
+
+    Shapes: G segments.
+    """
+
+    clusters: SegmentClusters  # 3D segments
+    pred: Tensor  # [G] int64, previous segment or -1
+    succ: Tensor  # [G] int64, next segment or -1
+    convex_start: Tensor  # [G] bool, left turn at the segment's start vertex
+    convex_end: Tensor  # [G] bool, left turn at its end vertex
+
+    @staticmethod
+    def from_scenario(
+        scenario: ScenarioArrays, device: torch.device | str, cluster_size: int = 16
+    ) -> RoadEdgeMap:
+        """Every ``road_edge`` feature with at least 2 points, in map order, as float32."""
+        offsets = scenario.map_point_offsets
+        counts = offsets[1:] - offsets[:-1]
+        keep = (scenario.map_kind == MapKind.ROAD_EDGE) & (counts >= 2)
+        points = scenario.map_points.astype(np.float32)
+        group, local, sp, m = _polyline_segments(offsets, keep)
+        start, end = points[sp], points[sp + 1]
+        n_points = m + 1
+        first, last = points[offsets[:-1][keep]], points[offsets[1:][keep] - 1]
+        cyclic = ((first - last).astype(np.float32) ** 2).sum(axis=1) < CYCLIC_TOLERANCE_SQ
+        wrap = cyclic & (n_points == (n_points.max() if n_points.size else 0))
+        seg_m, seg_wrap = m[group], wrap[group]
+        g = np.arange(group.shape[0])
+        pred = np.where(local > 0, g - 1, np.where(seg_wrap, g + seg_m - 1, -1))
+        succ = np.where(local < seg_m - 1, g + 1, np.where(seg_wrap, g - (seg_m - 1), -1))
+        d = (end - start)[:, :2]
+        d_pred, d_succ = d[np.maximum(pred, 0)], d[np.maximum(succ, 0)]
+        convex_start = (d_pred[:, 0] * d[:, 1] - d_pred[:, 1] * d[:, 0]) > 0
+        convex_end = (d[:, 0] * d_succ[:, 1] - d[:, 1] * d_succ[:, 0]) > 0
+        cover = np.stack([start[:, :2], end[:, :2]], axis=1)
+        clusters = SegmentClusters.build(start, end, g, group, cover, cluster_size, device)
+        return RoadEdgeMap(
+            clusters=clusters,
+            pred=torch.as_tensor(pred, device=device),
+            succ=torch.as_tensor(succ, device=device),
+            convex_start=torch.as_tensor(convex_start, device=device),
+            convex_end=torch.as_tensor(convex_end, device=device),
+        )
+
+
+def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(tau, dist3, dist2, side)`` of queries against segments; shapes ``[n, 3] -> [n]``."""
+    d = e - s
+    r = q - s
+    dd = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+    num = r[:, 0] * d[:, 0] + r[:, 1] * d[:, 1]
+    tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
+    off = r - tau.clamp(0, 1).unsqueeze(-1) * d
+    ox, oy, oz = off.unbind(-1)
+    planar = ox * ox + oy * oy
+    dist3 = torch.sqrt(planar + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
+    side = torch.sign(r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0])
+    return tau, dist3, torch.sqrt(planar), side
+
+
+def _road_edge_score(q: Tensor, s: Tensor, e: Tensor) -> Tensor:
+    return _road_edge_terms(q, s, e)[1]
+
+
+def distance_to_road_edge(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap) -> Tensor:
+    """Signed distance of the box corner furthest off the road (negative = on the road).
+
+    Shapes: corners ``cx, cy, cz`` ``[..., 4]``; returns ``[...]``.
+    """
+    shape = cx.shape[:-1]
+    q = torch.stack([cx, cy, cz], dim=-1).reshape(-1, 3)  # [Q, 3]
+    if road.clusters.num_segments == 0:
+        return torch.full(shape, INVALID_ROAD_EDGE_DISTANCE, dtype=cx.dtype, device=cx.device)
+    seg = nearest_segment(q, road.clusters, _road_edge_score)  # [Q]
+    start, end = road.clusters.start, road.clusters.end
+    tau, _, dist2, side = _road_edge_terms(q, start[seg], end[seg])
+    pred, succ = road.pred[seg], road.succ[seg]
+    side_p = _road_edge_terms(q, start[pred.clamp(min=0)], end[pred.clamp(min=0)])[3]
+    side_s = _road_edge_terms(q, start[succ.clamp(min=0)], end[succ.clamp(min=0)])[3]
+    at_start = torch.where(
+        road.convex_start[seg], torch.maximum(side, side_p), torch.minimum(side, side_p)
+    )
+    at_end = torch.where(
+        road.convex_end[seg], torch.maximum(side, side_s), torch.minimum(side, side_s)
+    )
+    sign = torch.where(
+        (tau < 0) & (pred >= 0), at_start, torch.where((tau > 1) & (succ >= 0), at_end, side)
+    )
+    return (sign * dist2).view(*shape, 4).amax(dim=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# Map: traffic lights (§2.5)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class TrafficLightMap:
+    """Surface-street lanes (zero-padded as the official code pads them) and signal states.
+
+    Shapes: L lanes padded to Mx points, K signal lanes, T steps.
+    """
+
+    clusters: SegmentClusters  # regular segments (2D), order = lane * Mx + j
+    pseudo_start: Tensor  # [L', 2] last real point of each lane shorter than Mx
+    pseudo_order: Tensor  # [L'] int64
+    segment_lane: Tensor  # [G + L'] int64, lane index of every searchable segment
+    points: Tensor  # [L, Mx, 2], (0, 0) padding
+    num_points: Tensor  # [L] int64
+    signal_lane: Tensor  # [K] int64, lane index of each signal or -1
+    red: Tensor  # [T, K] bool
+    stop_point: Tensor  # [T, K, 2]
+
+    @property
+    def active(self) -> bool:
+        return self.points.shape[0] > 0 and self.signal_lane.shape[0] > 0
+
+    @staticmethod
+    def from_scenario(
+        scenario: ScenarioArrays, device: torch.device | str, cluster_size: int = 16
+    ) -> TrafficLightMap:
+        offsets = scenario.map_point_offsets
+        counts = offsets[1:] - offsets[:-1]
+        keep = (
+            (scenario.map_kind == MapKind.LANE)
+            & (scenario.map_subtype == LANE_TYPE_SURFACE_STREET)
+            & (counts >= 2)
+        )
+        points = scenario.map_points[:, :2].astype(np.float32)
+        n_points = counts[keep]
+        num_lanes = int(n_points.shape[0])
+        mx = int(n_points.max()) if num_lanes else 2
+        group, local, sp, _ = _polyline_segments(offsets, keep)
+        start, end = points[sp], points[sp + 1]
+        order = group * mx + local
+        cover = np.stack([start, 2 * start - end], axis=1)
+        clusters = SegmentClusters.build(start, end, order, group, cover, cluster_size, device)
+        short = np.nonzero(n_points < mx)[0]
+        pseudo_start = points[offsets[:-1][keep][short] + n_points[short] - 1]
+        pseudo_order = short * mx + n_points[short] - 1
+        padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
+        lane_of_point = np.repeat(np.arange(num_lanes), n_points)
+        slot = np.arange(lane_of_point.shape[0]) - np.repeat(np.cumsum(n_points) - n_points, n_points)
+        kept_point = np.concatenate(
+            [np.arange(o, o + c) for o, c in zip(offsets[:-1][keep], n_points)]
+        ) if num_lanes else np.zeros(0, dtype=np.int64)
+        padded[lane_of_point, slot] = points[kept_point]
+        lane_ids = scenario.map_id[keep]
+        # First kept lane with each signal's lane id, -1 when there is none.
+        sig_ids = scenario.signal_lane_id
+        match = sig_ids[:, None] == lane_ids[None, :]  # [K, L]
+        signal_lane = np.where(match.any(axis=1), match.argmax(axis=1), -1)
+        state = np.where(scenario.signal_present, scenario.signal_state, SignalState.UNKNOWN)
+        red = np.isin(state, RED_STATES)
+        stop = np.where(
+            scenario.signal_present[..., None], scenario.signal_stop_point[..., :2], 0.0
+        ).astype(np.float32)
+        return TrafficLightMap(
+            clusters=clusters,
+            pseudo_start=torch.as_tensor(pseudo_start, device=device),
+            pseudo_order=torch.as_tensor(pseudo_order.astype(np.int64), device=device),
+            segment_lane=torch.as_tensor(np.concatenate([group, short]).astype(np.int64), device=device),
+            points=torch.as_tensor(padded, device=device),
+            num_points=torch.as_tensor(n_points.astype(np.int64), device=device),
+            signal_lane=torch.as_tensor(signal_lane.astype(np.int64), device=device),
+            red=torch.as_tensor(red, device=device),
+            stop_point=torch.as_tensor(stop, device=device),
+        )
+
+
+def _lane_score(p: Tensor, s: Tensor, e: Tensor) -> Tensor:
+    """The official lane-search score ``|(p - s) + clamp(tau) d|`` (note the plus). ``[..., 2]``."""
+    d = e - s
+    r = p - s
+    dd = (d * d).sum(-1)
+    tau = torch.where(dd > 0, (r * d).sum(-1) / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
+    return torch.linalg.vector_norm(r + tau.clamp(0, 1).unsqueeze(-1) * d, dim=-1)
+
+
+def _projection(p: Tensor, a: Tensor, u: Tensor) -> Tensor:
+    """Unclamped ``((p - a) . u) / (u . u)``, 0 where ``u . u == 0``. ``[..., 2] -> [...]``."""
+    uu = (u * u).sum(-1)
+    return torch.where(uu > 0, ((p - a) * u).sum(-1) / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
+
+
+def traffic_light_violation(
+    x: Tensor, y: Tensor, valid: Tensor, tl: TrafficLightMap, first_step: int
+) -> Tensor:
+    """Red-light crossings at every column but the first, which only gives the previous position.
+
+    Args:
+        x, y, valid: ``[N, E, T]`` positions and scene validity of scene steps
+            ``first_step .. first_step + T - 1``.
+        tl: lanes and signals of the scenario.
+        first_step: scene step index of column 0 (the signal tables cover all scene steps).
+
+    Returns:
+        ``[N, E, T - 1]`` violations at scene steps ``first_step + 1 ..``.
+    """
+    n, e, t = x.shape
+    out_shape = (n, e, t - 1)
+    if not tl.active:
+        return torch.zeros(out_shape, dtype=torch.bool, device=x.device)
+    pos = torch.stack([x, y], dim=-1)  # [N, E, T, 2]
+    # Lane of every object at steps 1..T-1 (quirky nearest segment over all lanes).
+    q = pos[:, :, 1:].reshape(-1, 2)
+    seg = nearest_segment(
+        q,
+        tl.clusters,
+        _lane_score,
+        extra_start=tl.pseudo_start,
+        extra_end=torch.zeros_like(tl.pseudo_start),
+        extra_order=tl.pseudo_order,
+    )
+    obj_lane = tl.segment_lane[seg].view(out_shape)  # [N, E, T-1]
+    # Stop segment of every signal at every step: search within the signal's own lane.
+    lane = tl.signal_lane.clamp(min=0)  # [K]
+    pts = tl.points[lane]  # [K, Mx, 2]
+    mx = pts.shape[1]
+    j = torch.arange(mx - 1, device=x.device)
+    usable = j[None, :] < tl.num_points[lane][:, None]  # [K, Mx-1]
+    stop = tl.stop_point[first_step : first_step + t]  # [T, K, 2]
+    red = tl.red[first_step : first_step + t]  # [T, K]
+    scores = _lane_score(stop[:, :, None, :], pts[None, :, :-1], pts[None, :, 1:])  # [T, K, Mx-1]
+    scores = torch.where(usable[None], scores, torch.full_like(scores, float("inf")))
+    jstar = scores.argmin(dim=-1)  # [T, K]
+    k_idx = torch.arange(pts.shape[0], device=x.device)[None, :].expand_as(jstar)
+    a = pts[k_idx, jstar]  # [T, K, 2]
+    u = pts[k_idx, jstar + 1] - a
+    lam_stop = _projection(stop, a, u)  # [T, K]
+    lam_obj = _projection(pos[:, :, :, None, :], a[None, None], u[None, None])  # [N, E, T, K]
+    crossing = (lam_obj[:, :, :-1] < lam_stop[:-1]) & (lam_obj[:, :, 1:] > lam_stop[1:])
+    fires = (
+        crossing
+        & red[1:][None, None]
+        & (tl.signal_lane >= 0)
+        & (obj_lane.unsqueeze(-1) == tl.signal_lane)
+        & valid[:, :, 1:, None]
+    )  # [N, E, T-1, K]
+    return fires.any(dim=-1)
+
+
+__all__ = [
+    "Kinematics",
+    "RoadEdgeMap",
+    "TrafficLightMap",
+    "box_corners",
+    "distance_to_nearest_object",
+    "distance_to_road_edge",
+    "kinematic_features",
+    "speed_2d",
+    "time_to_collision",
+    "traffic_light_violation",
+]

@@ -1,0 +1,362 @@
+"""Sim Agents Challenge submissions: rollouts <-> protos, validation, shards and tar.gz packaging.
+
+Writing goes ``ScenarioRolloutArrays`` -> ``ScenarioRollouts`` -> ``SimAgentsChallengeSubmission``
+shards (``submission.binproto-00000-of-00003``, each sized by bytes and repeating the full
+metadata) -> one ``submission.tar.gz`` holding the shards at the archive root, which is what the
+Waymo server takes (../shared/docs/womd-format.md §4.3). Every rollout set is validated against
+its scenario first, with the official rules (32 rollouts, 80 steps, every sim agent present, no
+foreign object) plus the checks the official validator lacks (scenario id, duplicates, NaN/inf),
+so a bad submission fails here, naming scenario and object, rather than on the server.
+
+Reading accepts a single ``.binproto`` shard, a shard pattern or a ``.tar.gz``, and yields
+``ScenarioRolloutArrays`` for the metrics.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import re
+import tarfile
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from google.protobuf.message import DecodeError, Message
+
+from drope_traj.womd import protos
+from drope_traj.womd.arrays import ScenarioArrays
+from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
+
+log = logging.getLogger(__name__)
+
+SUBMISSION_TYPE_SIM_AGENTS = 1
+SHARD_NAME_RE = re.compile(r".*\.binproto(-\d{5}-of-\d{5})?$")
+#: Default shard size: well under protobuf's 2 GiB message limit.
+DEFAULT_SHARD_BYTES = 1 << 30
+_NUM_MODEL_PARAMETERS_RE = re.compile(r"^\d+(\.\d+)?[KMBT]?$")
+
+
+@dataclass(frozen=True)
+class SubmissionMetadata:
+    """Metadata every shard repeats. Fields 9-12 and 14 are required since 2024.
+
+    ``num_model_parameters`` is a count with an optional K/M/B/T suffix, e.g. ``"3M"``.
+    """
+
+    account_name: str
+    unique_method_name: str
+    authors: tuple[str, ...]
+    affiliation: str
+    uses_lidar_data: bool
+    uses_camera_data: bool
+    uses_public_model_pretraining: bool
+    num_model_parameters: str
+    acknowledge_complies_with_closed_loop_requirement: bool
+    description: str = ""
+    method_link: str = ""
+    public_model_names: tuple[str, ...] = field(default_factory=tuple)
+
+    def check(self) -> None:
+        """Raise ``ValueError`` naming the first field the server would reject."""
+        for name in ("account_name", "unique_method_name", "affiliation"):
+            if not getattr(self, name).strip():
+                raise ValueError(f"submission metadata: {name} must not be empty")
+        if not self.authors:
+            raise ValueError("submission metadata: authors must list at least one author")
+        if not _NUM_MODEL_PARAMETERS_RE.match(self.num_model_parameters):
+            raise ValueError(
+                "submission metadata: num_model_parameters must be a number with an optional "
+                f"K/M/B/T suffix (e.g. '3M'), got {self.num_model_parameters!r}"
+            )
+        if not self.acknowledge_complies_with_closed_loop_requirement:
+            raise ValueError(
+                "submission metadata: acknowledge_complies_with_closed_loop_requirement must be "
+                "True (the challenge requires closed-loop simulation at 10 Hz)"
+            )
+        if self.uses_public_model_pretraining and not self.public_model_names:
+            raise ValueError(
+                "submission metadata: public_model_names is required when "
+                "uses_public_model_pretraining is True"
+            )
+
+    def to_proto(self) -> Message:
+        """An empty ``SimAgentsChallengeSubmission`` carrying this metadata."""
+        msg = protos.SimAgentsChallengeSubmission(
+            submission_type=SUBMISSION_TYPE_SIM_AGENTS,
+            account_name=self.account_name,
+            unique_method_name=self.unique_method_name,
+            authors=list(self.authors),
+            affiliation=self.affiliation,
+            description=self.description,
+            method_link=self.method_link,
+            uses_lidar_data=self.uses_lidar_data,
+            uses_camera_data=self.uses_camera_data,
+            uses_public_model_pretraining=self.uses_public_model_pretraining,
+            num_model_parameters=self.num_model_parameters,
+            acknowledge_complies_with_closed_loop_requirement=(
+                self.acknowledge_complies_with_closed_loop_requirement
+            ),
+        )
+        if self.uses_public_model_pretraining:
+            msg.public_model_names.extend(self.public_model_names)
+        return msg
+
+
+# --------------------------------------------------------------------------------------------
+# Arrays <-> protos
+# --------------------------------------------------------------------------------------------
+
+
+def rollouts_to_proto(rollouts: ScenarioRolloutArrays) -> Message:
+    """``ScenarioRolloutArrays`` -> ``ScenarioRollouts`` (float32 values, ids as int32)."""
+    msg = protos.ScenarioRollouts(scenario_id=rollouts.scenario_id)
+    x, y = np.asarray(rollouts.x, np.float32), np.asarray(rollouts.y, np.float32)
+    z, h = np.asarray(rollouts.z, np.float32), np.asarray(rollouts.heading, np.float32)
+    ids = [int(i) for i in np.asarray(rollouts.object_id)]
+    for r in range(rollouts.num_rollouts):
+        scene = msg.joint_scenes.add()
+        for a, object_id in enumerate(ids):
+            scene.simulated_trajectories.add(
+                object_id=object_id, center_x=x[r, a], center_y=y[r, a], center_z=z[r, a],
+                heading=h[r, a],
+            )
+    return msg
+
+
+def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
+    """``ScenarioRollouts`` -> ``ScenarioRolloutArrays``, objects in the first scene's order.
+
+    Raises:
+        ValueError: no scenario id, no joint scene, scenes holding different object sets,
+            duplicate objects, or trajectories whose step count is not 80 (names the object).
+    """
+    sid = msg.scenario_id
+    if not msg.HasField("scenario_id") or not sid:
+        raise ValueError("ScenarioRollouts: missing `scenario_id` field")
+    if len(msg.joint_scenes) == 0:
+        raise ValueError(f"scenario {sid}: ScenarioRollouts holds no joint scene")
+    ids = [t.object_id for t in msg.joint_scenes[0].simulated_trajectories]
+    if len(set(ids)) != len(ids):
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        raise ValueError(f"scenario {sid}: duplicate object ids {dup} in rollout 0")
+    column = {object_id: a for a, object_id in enumerate(ids)}
+    r, a = len(msg.joint_scenes), len(ids)
+    out = np.zeros((4, r, a, NUM_SIM_STEPS), dtype=np.float32)
+    for ri, scene in enumerate(msg.joint_scenes):
+        trajs = scene.simulated_trajectories
+        scene_ids = [t.object_id for t in trajs]
+        if sorted(scene_ids) != sorted(ids):
+            raise ValueError(
+                f"scenario {sid}: rollout {ri} simulates objects "
+                f"{sorted(set(scene_ids) ^ set(ids))} differently from rollout 0"
+            )
+        for t in trajs:
+            for k, name in enumerate(("center_x", "center_y", "center_z", "heading")):
+                values = getattr(t, name)
+                if len(values) != NUM_SIM_STEPS:
+                    raise ValueError(
+                        f"scenario {sid}: object {t.object_id} in rollout {ri} has "
+                        f"{len(values)} {name} values, expected {NUM_SIM_STEPS}"
+                    )
+                out[k, ri, column[t.object_id]] = values
+    return ScenarioRolloutArrays(
+        scenario_id=sid,
+        object_id=np.asarray(ids, dtype=np.int64),
+        x=out[0], y=out[1], z=out[2], heading=out[3],
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------------
+
+
+def validate_rollouts(
+    scenario: ScenarioArrays, rollouts: ScenarioRolloutArrays, num_rollouts: int = 32
+) -> None:
+    """Official validator rules plus scenario id, duplicates and finite values.
+
+    Raises:
+        ValueError: naming the scenario, and the object / rollout / step where relevant.
+    """
+    from drope_traj.metrics.scene import check_rollouts
+
+    check_rollouts(scenario, rollouts, num_rollouts)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_submission(
+    pairs: Iterable[tuple[ScenarioArrays, ScenarioRolloutArrays]],
+    out_dir: str | Path,
+    metadata: SubmissionMetadata,
+    *,
+    shard_bytes: int = DEFAULT_SHARD_BYTES,
+    num_rollouts: int = 32,
+    basename: str = "submission.binproto",
+) -> list[Path]:
+    """Validate every scenario's rollouts, then write byte-sized shards atomically.
+
+    A scenario never spans shards; a new shard starts when the next ``ScenarioRollouts`` would
+    push the current one past ``shard_bytes``. Shards are named
+    ``{basename}-{i:05d}-of-{n:05d}``.
+
+    Returns:
+        The shard paths, in order.
+
+    Raises:
+        ValueError: bad metadata, a scenario given twice, or rollouts that fail validation
+            (nothing is written then).
+    """
+    metadata.check()
+    if not SHARD_NAME_RE.match(basename):
+        raise ValueError(f"basename {basename!r} must end in '.binproto'")
+    header = metadata.to_proto()
+    header_size = header.ByteSize()
+    shards: list[list[bytes]] = [[]]
+    sizes = [header_size]
+    seen: set[str] = set()
+    for scenario, rollouts in pairs:
+        if scenario.scenario_id in seen:
+            raise ValueError(f"scenario {scenario.scenario_id} is given twice")
+        seen.add(scenario.scenario_id)
+        validate_rollouts(scenario, rollouts, num_rollouts)
+        payload = rollouts_to_proto(rollouts).SerializeToString()
+        # Field 1, length-delimited: tag byte + varint length + payload.
+        cost = 1 + _varint_size(len(payload)) + len(payload)
+        if shards[-1] and sizes[-1] + cost > shard_bytes:
+            shards.append([])
+            sizes.append(header_size)
+        shards[-1].append(payload)
+        sizes[-1] += cost
+    if not seen:
+        raise ValueError("no scenario to write")
+    out_dir = Path(out_dir)
+    paths = []
+    header_bytes = header.SerializeToString()
+    for i, payloads in enumerate(shards):
+        path = out_dir / f"{basename}-{i:05d}-of-{len(shards):05d}"
+        body = b"".join(b"\x0a" + _varint(len(p)) + p for p in payloads)
+        _atomic_write(path, body + header_bytes)
+        paths.append(path)
+        log.info("wrote %s (%d scenarios, %d bytes)", path, len(payloads), sizes[i])
+    return paths
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte = value & 0x7F
+        value >>= 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
+
+
+def _varint_size(value: int) -> int:
+    return len(_varint(value))
+
+
+def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Path:
+    """Put the shards into one gzip tar with every file at the archive root (atomic).
+
+    Raises:
+        ValueError: a shard name the server would reject, or two shards with the same name.
+    """
+    names = [Path(s).name for s in shards]
+    for name in names:
+        if not SHARD_NAME_RE.match(name):
+            raise ValueError(f"shard name {name!r} does not match '.*\\.binproto(-NNNNN-of-NNNNN)?'")
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate shard names in {names}")
+    archive = Path(archive)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+        for shard in shards:
+            tar.add(str(shard), arcname=Path(shard).name, recursive=False)
+    _atomic_write(archive, buf.getvalue())
+    return archive
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def _parse_shard(data: bytes, name: str) -> Message:
+    try:
+        return protos.SimAgentsChallengeSubmission.FromString(data)
+    except DecodeError as err:
+        raise ValueError(f"{name}: not a SimAgentsChallengeSubmission: {err}") from err
+
+
+def read_submission_protos(path: str | Path) -> Iterator[tuple[str, Message]]:
+    """Yield ``(shard name, SimAgentsChallengeSubmission)`` from a shard, a glob or a tar.gz."""
+    path = Path(path)
+    if path.name.endswith((".tar.gz", ".tgz", ".tar")):
+        try:
+            with tarfile.open(path, mode="r:*") as tar:
+                members = [m for m in tar.getmembers() if m.isfile()]
+                if not members:
+                    raise ValueError(f"{path}: archive holds no file")
+                for member in members:
+                    if "/" in member.name or not SHARD_NAME_RE.match(member.name):
+                        raise ValueError(
+                            f"{path}: member {member.name!r} is not a shard at the archive root"
+                        )
+                    fh = tar.extractfile(member)
+                    assert fh is not None
+                    yield f"{path}:{member.name}", _parse_shard(fh.read(), f"{path}:{member.name}")
+        except tarfile.TarError as err:
+            raise ValueError(f"{path}: not a readable tar archive: {err}") from err
+        return
+    matches = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
+    if not matches:
+        raise ValueError(f"no submission shard matches {path}")
+    for shard in matches:
+        try:
+            data = shard.read_bytes()
+        except OSError as err:
+            raise ValueError(f"cannot read submission shard {shard}: {err}") from err
+        yield str(shard), _parse_shard(data, str(shard))
+
+
+def read_submission(path: str | Path) -> Iterator[ScenarioRolloutArrays]:
+    """Yield the rollouts of every scenario in a submission (shard, glob or tar.gz).
+
+    Raises:
+        ValueError: unreadable input, or a scenario present twice across shards.
+    """
+    seen: dict[str, str] = {}
+    for name, shard in read_submission_protos(path):
+        for msg in shard.scenario_rollouts:
+            if msg.scenario_id in seen:
+                raise ValueError(
+                    f"scenario {msg.scenario_id} appears twice ({seen[msg.scenario_id]} and {name})"
+                )
+            seen[msg.scenario_id] = name
+            try:
+                yield rollouts_from_proto(msg)
+            except ValueError as err:
+                raise ValueError(f"{name}: {err}") from err
