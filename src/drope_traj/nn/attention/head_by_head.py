@@ -51,8 +51,8 @@ class HeadByHeadAttention(RotaryAttention):
             dropout=dropout,
             bias=bias,
         )
-        if num_heads < 2:
-            raise ValueError(f"head_by_head needs num_heads >= 2 (one RoPE, one DRoPE), got {num_heads}")
+        if num_heads < 2 or num_heads % 2 != 0:
+            raise ValueError(f"head_by_head needs an even num_heads (one RoPE, one DRoPE), got {num_heads}")
         if self.num_pairs % 2 != 0:
             raise ValueError(
                 f"head_by_head needs head_dim divisible by 4 (pairs split between x and y), "
@@ -61,12 +61,10 @@ class HeadByHeadAttention(RotaryAttention):
         if harmonics < 1:
             raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.harmonics = harmonics
-        self.register_buffer("head_kind", torch.arange(num_heads) % 2, persistent=False)  # [H]
+        self.init_frequencies(self.num_pairs // 2)
 
     def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, H, N, P]``: position angles on even heads, heading on odd heads."""
-        freqs = self.frequencies(self.num_pairs // 2, pose.device)  # [P/2]
-        pos = position_angles(pose[..., :2], freqs)  # [B, N, P]
+        """``[B, N, 3] -> [B, 2, N, P]``: group 0 (even heads) position, group 1 (odd heads), heading on odd heads."""
+        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, P]
         head = heading_angles(pose[..., 2], self.num_pairs, self.harmonics)  # [B, N, P]
-        both = torch.stack((pos, head), dim=1)  # [B, 2, N, P]
-        return both.index_select(1, self.head_kind)  # [B, H, N, P]
+        return torch.stack((pos, head), dim=1)  # [B, 2, N, P]

@@ -64,10 +64,10 @@ class IntraHeadAttention(RotaryAttention):
         self.rope_fraction = rope_fraction
         self.rope_pairs = rope_pairs
         self.harmonics = harmonics
+        self.init_frequencies(rope_pairs // 2)
 
     def angle_table(self, pose: Tensor) -> Tensor:
         """``[B, N, 3] -> [B, 1, N, P]``: position pairs first, heading pairs after."""
-        freqs = self.frequencies(self.rope_pairs // 2, pose.device)  # [Pr/2]
-        pos = position_angles(pose[..., :2], freqs)  # [B, N, Pr]
+        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, Pr]
         head = heading_angles(pose[..., 2], self.num_pairs - self.rope_pairs, self.harmonics)  # [B, N, P-Pr]
         return torch.cat((pos, head), dim=-1)[:, None]  # [B, 1, N, P]

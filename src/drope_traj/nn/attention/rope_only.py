@@ -55,17 +55,15 @@ class RoPEOnlyAttention(RotaryAttention):
             dropout=dropout,
             bias=bias,
         )
-        if num_heads < 2:
-            raise ValueError(f"rope_only needs num_heads >= 2, got {num_heads}")
+        if num_heads < 2 or num_heads % 2 != 0:
+            raise ValueError(f"rope_only needs an even num_heads, got {num_heads}")
         if self.num_pairs % 2 != 0:
             raise ValueError(f"rope_only needs head_dim divisible by 4, got head_dim={self.head_dim}")
         self.heading_base = heading_base
-        self.register_buffer("head_kind", torch.arange(num_heads) % 2, persistent=False)  # [H]
+        self.init_frequencies(self.num_pairs // 2)
 
     def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, H, N, P]``: position angles on even heads, heading RoPE on odd."""
-        freqs = self.frequencies(self.num_pairs // 2, pose.device)  # [P/2]
-        pos = position_angles(pose[..., :2], freqs)  # [B, N, P]
+        """``[B, N, 3] -> [B, 2, N, P]``: group 0 (even heads) position, group 1 (odd heads), heading RoPE on odd."""
+        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, P]
         head = multi_frequency_angles(pose[..., 2], self.num_pairs, self.heading_base)  # [B, N, P]
-        both = torch.stack((pos, head), dim=1)  # [B, 2, N, P]
-        return both.index_select(1, self.head_kind)  # [B, H, N, P]
+        return torch.stack((pos, head), dim=1)  # [B, 2, N, P]
