@@ -1,0 +1,10 @@
+# @package _global_
+# A few batches of each loop for a couple of epochs.
+defaults:
+  - default
+
+trainer:
+  max_epochs: 2
+  limit_train_batches: 4
+  limit_val_batches: 2
+  limit_test_batches: 2

@@ -1,0 +1,15 @@
+# Run / sweep directories under paths.log_dir; one folder per run and per multirun job.
+run:
+  dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
+sweep:
+  dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d}_${now:%H-%M-%S}
+  subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+job:
+  chdir: false
+  config:
+    override_dirname:
+      exclude_keys: [ckpt_path, trainer, logger, seed, experiment]
+job_logging:
+  handlers:
+    file:
+      filename: ${hydra.runtime.output_dir}/${task_name}.log

@@ -1,0 +1,5 @@
+# Every logger at once.
+defaults:
+  - csv
+  - tensorboard
+  - wandb

@@ -1,0 +1,52 @@
+# DRoPE-Traj: LightningModule + network. The attention variant is the nested group net/attention;
+# the variant files next to this one (head_by_head.yaml, rpe.yaml, ...) only switch it.
+defaults:
+  - net/attention: head_by_head
+  - _self_
+
+_target_: drope_traj.model.module.DRoPETrajModule
+
+action_space: ${data.action_space}   # one home: the space the data's action labels were made with
+
+net:
+  _target_: drope_traj.nn.network.DRoPETraj
+  num_actions: ${drope.num_actions:${model.action_space}}
+  dim: 64                  # paper: 64-dim tokens
+  num_heads: 4
+  num_layers: 4
+  ff_mult: 4
+  dropout: 0.0
+  max_steps: 18            # tokens per agent: steps 0..17 (the last state needs no action)
+  temporal_rope_base: 100.0
+  num_agent_types: 5
+  num_map_kinds: 8
+  num_map_subtypes: 16
+  num_light_states: 9
+
+optimizer:
+  _target_: pytorch_optimizer.Adan
+  _partial_: true
+  lr: 1.0e-2               # paper default
+  weight_decay: 0.02
+  betas: [0.98, 0.92, 0.99]
+
+scheduler:                 # called as scheduler(optimizer, total_steps=...): warm-up + cosine
+  _target_: torch.optim.lr_scheduler.OneCycleLR
+  _partial_: true
+  max_lr: ${model.optimizer.lr}
+  pct_start: 0.05
+  anneal_strategy: cos
+  div_factor: 10.0
+  final_div_factor: 100.0
+
+sampler:
+  _target_: drope_traj.model.sampling.Sampler
+  temperature: 1.0
+  top_k: null
+  top_p: 0.95
+
+num_eval_rollouts: 8
+val_rollout_batches: 2
+rollout_seed: 0
+use_kv_cache: true
+realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism, config: "2025", num_rollouts: 32}

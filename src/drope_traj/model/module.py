@@ -1,0 +1,171 @@
+"""``DRoPETrajModule``: training and closed-loop evaluation of the DRoPE-Traj policy.
+
+Training is teacher forcing: the network sees the logged tokens of steps 0..17 and is scored with
+cross-entropy against the action each agent took from t to t + 1 (masked where the label is
+unknown). Validation adds closed-loop rollouts on the first ``val_rollout_batches`` batches:
+minADE of the policy's rollouts and of a constant-velocity rollout on the same agents (so a
+dashboard always shows whether the model has learnt anything), plus the WOSAC realism metrics
+when a ``realism`` metric is configured. Testing rolls out every batch.
+
+This module only orchestrates: the network is ``drope_traj.nn.network``, the rollout
+``drope_traj.model.rollout``, the metrics ``drope_traj.metrics``.
+
+Shapes: B scenes, A agents, T steps, R rollouts, V actions.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Callable
+
+import torch
+import torch.nn.functional as F
+from lightning import LightningModule
+from torch import nn
+
+from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.metrics import MinADE
+from drope_traj.model.baselines import constant_velocity
+from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.model.rollout import RolloutResult, rollout
+from drope_traj.model.sampling import Sampler
+from drope_traj.nn.encoders import AgentInputs, MapInputs
+from drope_traj.nn.network import DRoPETraj
+
+log = logging.getLogger(__name__)
+
+#: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
+OptimizerFactory = Callable[..., torch.optim.Optimizer]
+#: Builds the LR scheduler as ``scheduler(optimizer, total_steps=...)``.
+SchedulerFactory = Callable[..., torch.optim.lr_scheduler.LRScheduler]
+
+
+class DRoPETrajModule(LightningModule):
+    """Lightning wrapper of :class:`~drope_traj.nn.network.DRoPETraj`.
+
+    Args:
+        net: the policy network.
+        action_space: the kinematic vocabulary the labels index (must match preprocessing).
+        optimizer: partial taking ``params`` (two groups: decayed weights, undecayed rest).
+        scheduler: partial taking ``(optimizer, total_steps=...)``, stepped every batch; None = none.
+        sampler: how rollouts draw actions.
+        num_eval_rollouts: R rollouts per scene in validation and test.
+        val_rollout_batches: validation batches that are also rolled out (rollouts cost far more
+            than the teacher-forced loss).
+        rollout_seed: seed of the rollout generator (per batch: ``rollout_seed + batch_idx``).
+        use_kv_cache: rollouts with the temporal KV cache (same result, faster).
+        realism: optional WOSAC realism metric (``drope_traj.metrics.SimAgentsRealism``), updated
+            with scenarios re-read from the batch's source TFRecords; None = minADE only.
+    """
+
+    def __init__(
+        self,
+        net: DRoPETraj,
+        action_space: ActionSpace,
+        optimizer: OptimizerFactory,
+        scheduler: SchedulerFactory | None = None,
+        sampler: Sampler | None = None,
+        num_eval_rollouts: int = 8,
+        val_rollout_batches: int = 2,
+        rollout_seed: int = 0,
+        use_kv_cache: bool = True,
+        realism: nn.Module | None = None,
+    ) -> None:
+        super().__init__()
+        if net.num_actions != action_space.num_actions:
+            raise ValueError(
+                f"net.num_actions={net.num_actions} does not match action_space.num_actions="
+                f"{action_space.num_actions}"
+            )
+        if num_eval_rollouts < 1 or val_rollout_batches < 0:
+            raise ValueError(f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
+                             f"but got {num_eval_rollouts}, {val_rollout_batches}")
+        self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism"])
+        self.net, self.action_space = net, action_space
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.sampler = sampler if sampler is not None else Sampler()
+        self.realism = realism
+        self.min_ade = nn.ModuleDict({f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")})
+
+    # --- training ----------------------------------------------------------------------------
+    def forward(self, batch: SceneBatch) -> torch.Tensor:
+        """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
+        steps = slice(0, NUM_STEPS - 1)
+        return self.net(AgentInputs.from_batch(batch, steps), MapInputs.from_batch(batch))
+
+    def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Masked cross-entropy and top-1 accuracy of the next-action prediction."""
+        logits = self(batch)  # [B, A, T - 1, V]
+        labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
+        if not bool((labels >= 0).any()):
+            raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
+        loss = F.cross_entropy(logits.flatten(0, 2).float(), labels.flatten(), ignore_index=-1)
+        known = labels >= 0
+        acc = (logits.argmax(-1) == labels)[known].float().mean()
+        return loss, acc
+
+    def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
+        loss, acc = self.loss(batch)
+        self.log_dict({"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True)
+        return loss
+
+    # --- evaluation --------------------------------------------------------------------------
+    def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
+        """Closed-loop rollouts of ``batch`` with a generator seeded by ``seed``."""
+        generator = torch.Generator(device=self.device).manual_seed(seed)
+        return rollout(self.net, batch, self.action_space, self.sampler, num_rollouts, generator,
+                       use_cache=self.hparams.use_kv_cache)
+
+    def _evaluate(self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool) -> dict[str, Any]:
+        loss, acc = self.loss(batch)
+        self.log_dict({f"{stage}/loss": loss, f"{stage}/acc": acc}, batch_size=batch.batch_size, sync_dist=True)
+        if not with_rollout:
+            return {}
+        result = self.simulate(batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx)
+        cv = constant_velocity(batch, self.action_space)
+        future = slice(CURRENT_STEP + 1, NUM_STEPS)
+        target, valid = batch.agent_pos[:, :, future], batch.agent_valid[:, :, future]  # [B, A, S, 2], [B, A, S]
+        scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
+        for name, res in (("model", result), ("cv", cv)):
+            metric = self.min_ade[f"{stage}_{name}"]
+            metric.update(res.pos, target, valid, scored)
+            self.log(f"{stage}/minADE" if name == "model" else f"{stage}/cv_minADE", metric, batch_size=batch.batch_size)
+        if self.realism is not None:
+            self.realism.update(load_scenarios(batch), to_scenario_rollouts(batch, result, self.action_space))
+        return {"rollout": result}
+
+    def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
+        return self._evaluate(batch, batch_idx, "val", batch_idx < self.hparams.val_rollout_batches)
+
+    def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
+        return self._evaluate(batch, batch_idx, "test", True)
+
+    def _log_realism(self, stage: str) -> None:
+        if self.realism is None or not self.realism.update_count:
+            return
+        values = self.realism.compute()
+        self.log_dict({f"{stage}/{k}": float(v) for k, v in values.items()}, sync_dist=False)
+        self.realism.reset()
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_realism("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_realism("test")
+
+    # --- optimisation ------------------------------------------------------------------------
+    def configure_optimizers(self) -> dict[str, Any]:
+        """Weight decay on matrices and embeddings only (``p.dim() >= 2``), nanoGPT style."""
+        params = [p for p in self.net.parameters() if p.requires_grad]
+        decay = [p for p in params if p.dim() >= 2]
+        no_decay = [p for p in params if p.dim() < 2]
+        assert len(decay) + len(no_decay) == len(params), "every parameter must be in exactly one group"
+        optimizer = self.optimizer_factory(params=[{"params": decay}, {"params": no_decay, "weight_decay": 0.0}])
+        if self.scheduler_factory is None:
+            return {"optimizer": optimizer}
+        total = self.trainer.estimated_stepping_batches
+        if total == float("inf"):
+            raise ValueError("the LR schedule needs a finite length: set trainer.max_steps")
+        scheduler = self.scheduler_factory(optimizer, total_steps=int(total))
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

@@ -1,0 +1,199 @@
+"""Structured-config schemas and checks for the Hydra apps (train, eval).
+
+Two layers catch a bad config at start-up, before any data is read:
+
+* the top level of ``train.yaml`` / ``eval.yaml`` is a dataclass registered in Hydra's
+  ``ConfigStore`` (``train_schema`` / ``eval_schema``), so a misspelt top-level key or a wrong
+  type (``seed=abc``) fails at composition with the key's name;
+* :func:`validate_targets` walks every node with a ``_target_`` and checks its keys against the
+  target's signature (a misspelt ``trainer.max_epoch`` or ``model.net.dimm``) and primitive
+  values against the annotations (``trainer.max_epochs=abc``), naming the full key.
+
+The second layer is derived from the code itself, so the schemas never drift from the classes
+they describe, whichever group (data, model, trainer, logger, ...) the node comes from.
+
+This module also registers the OmegaConf resolvers the configs use (``drope.project_root``,
+``drope.num_actions``).
+"""
+
+from __future__ import annotations
+
+import inspect
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+from drope_traj.paths import PROJECT_ROOT
+
+_HYDRA_KEYS = {"_target_", "_partial_", "_recursive_", "_convert_", "_args_"}
+
+
+@dataclass
+class PathsConfig:
+    root_dir: str = "???"
+    data_dir: str = "???"
+    log_dir: str = "???"
+    output_dir: str = "???"
+    work_dir: str = "???"
+
+
+@dataclass
+class ExtrasConfig:
+    ignore_warnings: bool = False
+    print_config: bool = True
+
+
+@dataclass
+class TrainConfig:
+    """Top level of ``train.yaml``; the groups are checked by :func:`validate_targets`."""
+
+    task_name: str = "train"
+    tags: list[str] = field(default_factory=lambda: ["dev"])
+    train: bool = True
+    test: bool = False
+    ckpt_path: Optional[str] = None
+    seed: Optional[int] = None
+    optimized_metric: Optional[str] = None
+    data: Any = None
+    model: Any = None
+    trainer: Any = None
+    callbacks: Any = None
+    logger: Any = None
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    extras: ExtrasConfig = field(default_factory=ExtrasConfig)
+
+
+@dataclass
+class EvalConfig:
+    """Top level of ``eval.yaml``."""
+
+    task_name: str = "eval"
+    tags: list[str] = field(default_factory=lambda: ["dev"])
+    ckpt_path: str = "???"
+    split: str = "test"
+    seed: Optional[int] = None
+    num_rollouts: int = 8
+    max_batches: Optional[int] = None
+    num_pictures: int = 4
+    gif: bool = True
+    submission: Any = None
+    data: Any = None
+    model: Any = None
+    trainer: Any = None
+    logger: Any = None
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    extras: ExtrasConfig = field(default_factory=ExtrasConfig)
+
+
+def register() -> None:
+    """Store the schemas and resolvers (idempotent; called on import)."""
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConfig)
+    cs.store(name="eval_schema", node=EvalConfig)
+    if not OmegaConf.has_resolver("drope.project_root"):
+        OmegaConf.register_new_resolver("drope.project_root", lambda: str(PROJECT_ROOT))
+    if not OmegaConf.has_resolver("drope.num_actions"):
+        OmegaConf.register_new_resolver("drope.num_actions", _num_actions)
+
+
+def _num_actions(action_space: DictConfig) -> int:
+    """Vocabulary size of an action-space config node (instantiated to ask it)."""
+    return int(hydra.utils.instantiate(action_space).num_actions)
+
+
+_PRIMITIVES = (bool, int, float, str)
+
+
+def _allowed_types(annotation: Any) -> tuple[type, ...] | None:
+    """The primitive types an annotation admits, or None when it admits anything else too."""
+    if annotation in _PRIMITIVES:
+        return (float, int) if annotation is float else (annotation,)
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        out: list[type] = []
+        for arg in typing.get_args(annotation):
+            if arg is type(None):
+                out.append(type(None))
+                continue
+            sub = _allowed_types(arg)
+            if sub is None:
+                return None
+            out.extend(sub)
+        return tuple(out)
+    return None
+
+
+def _signature(target: str) -> inspect.Signature | None:
+    obj = hydra.utils.get_object(target)
+    try:
+        return inspect.signature(obj)
+    except (TypeError, ValueError):  # builtins without a Python signature
+        return None
+
+
+def _check_node(node: DictConfig, key: str, errors: list[str]) -> None:
+    sig = _signature(node["_target_"])
+    if sig is None:
+        return
+    params = sig.parameters
+    has_var_kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
+    try:
+        hints = typing.get_type_hints(hydra.utils.get_object(node["_target_"]).__init__)
+    except (TypeError, NameError, AttributeError):
+        hints = {}
+    if not hints:
+        try:
+            hints = typing.get_type_hints(hydra.utils.get_object(node["_target_"]))
+        except (TypeError, NameError, AttributeError):
+            hints = {}
+    for name in node:
+        if name in _HYDRA_KEYS:
+            continue
+        full = f"{key}.{name}" if key else str(name)
+        if name not in params:
+            if not has_var_kw:
+                errors.append(f"{full}: {node['_target_']} has no argument {name!r}")
+            continue
+        if OmegaConf.is_missing(node, name):
+            continue
+        value = node[name]
+        allowed = _allowed_types(hints.get(name, params[name].annotation))
+        if allowed and (isinstance(value, _PRIMITIVES) or value is None):
+            ok = isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
+            if not ok:
+                names = ", ".join(t.__name__ for t in allowed)
+                errors.append(f"{full}: expected {names}, got {type(value).__name__} {value!r}")
+
+
+def validate_targets(cfg: DictConfig, prefix: str = "") -> None:
+    """Check every ``_target_`` node of ``cfg`` against its class or function signature.
+
+    Raises:
+        ValueError: listing every unknown key and every primitive value of the wrong type, each
+            with its full key (e.g. ``model.net.dimm``).
+    """
+    errors: list[str] = []
+
+    def walk(node: Any, key: str) -> None:
+        if isinstance(node, DictConfig):
+            if "_target_" in node and isinstance(node["_target_"], str):
+                _check_node(node, key, errors)
+            for k in node:
+                if k == "hydra":
+                    continue
+                walk(node[k], f"{key}.{k}" if key else str(k))
+        elif isinstance(node, ListConfig):
+            for i, item in enumerate(node):
+                walk(item, f"{key}[{i}]")
+
+    walk(cfg, prefix)
+    if errors:
+        raise ValueError("invalid config:\n  " + "\n  ".join(errors))
+
+
+register()

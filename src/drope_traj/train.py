@@ -1,0 +1,74 @@
+"""``drope-train``: fit DRoPE-Traj from the Hydra config tree ``conf/train.yaml``.
+
+Thin app: compose, check, instantiate, call ``Trainer.fit``, return the metrics. Examples::
+
+    drope-train experiment=quickstart
+    drope-train -m model=rpe,intra_head,head_by_head      # one run dir + dashboard run per job
+    drope-train ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt
+
+See ``conf/train.yaml`` for the groups and ``drope_traj.schema`` for the start-up checks.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import lightning as L
+from omegaconf import DictConfig
+
+from drope_traj import schema
+from drope_traj.hydra_utils import (
+    apply_extras,
+    finish_loggers,
+    instantiate_group,
+    log_hyperparameters,
+    scalar_metrics,
+    write_metrics,
+)
+from drope_traj.paths import CONF_DIR
+
+log = logging.getLogger(__name__)
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit (and optionally test) the model ``cfg`` describes.
+
+    Returns:
+        the trainer's final logged metrics (also written to ``<output_dir>/metrics.json``).
+    """
+    schema.validate_targets(cfg)
+    apply_extras(cfg)
+    if cfg.seed is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    loggers = instantiate_group(cfg.get("logger"), "logger")
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=instantiate_group(cfg.get("callbacks"), "callbacks"),
+                                      logger=loggers or False)
+    log_hyperparameters(cfg, model, trainer)
+    try:
+        if cfg.train:
+            trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path, weights_only=True)
+        metrics = scalar_metrics(trainer.callback_metrics)
+        if cfg.test:
+            best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+            trainer.test(model, datamodule=datamodule, ckpt_path=best or None, weights_only=True)
+            metrics.update(scalar_metrics(trainer.callback_metrics))
+    finally:
+        finish_loggers(loggers)
+    write_metrics(metrics, Path(cfg.paths.output_dir) / "metrics.json")
+    log.info("final metrics: %s", metrics)
+    return metrics
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float | None:
+    """Console entry point; returns the optimised metric for the Optuna sweeper."""
+    metrics = train(cfg)
+    return metrics.get(cfg.optimized_metric) if cfg.optimized_metric else None
+
+
+if __name__ == "__main__":
+    main()
