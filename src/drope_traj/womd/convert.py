@@ -457,10 +457,7 @@ def iter_located_scenarios(
                 err = TFRecordError(name, index, offset, f"payload is not a valid Scenario: {exc}")
                 if not skip_corrupt:
                     raise err from exc
-                stats.records -= 1
-                stats.skipped += 1
-                stats.errors.append(str(err))
-                log.warning("skipping record: %s", err)
+                _count_skip(stats, err)
                 continue
             yield LocatedScenario(name, index, offset, scenario)
 
@@ -476,6 +473,30 @@ def read_scenario_protos(
 def load_scenarios(
     paths_or_glob: PathsLike, *, skip_corrupt: bool = False, stats: ReadStats | None = None
 ) -> Iterator[ScenarioArrays]:
-    """Stream :class:`ScenarioArrays` from WOMD (or our own) ``Scenario`` TFRecord files."""
-    for scenario in read_scenario_protos(paths_or_glob, skip_corrupt=skip_corrupt, stats=stats):
-        yield scenario_to_arrays(scenario)
+    """Stream :class:`ScenarioArrays` from WOMD (or our own) ``Scenario`` TFRecord files.
+
+    A record that parses but cannot be converted (e.g. a track whose state count differs from
+    the number of timestamps) raises :class:`TFRecordError` naming its location, or is skipped
+    and counted under ``skip_corrupt``.
+    """
+    stats = stats if stats is not None else ReadStats()
+    for path, index, offset, scenario in iter_located_scenarios(
+        paths_or_glob, skip_corrupt=skip_corrupt, stats=stats
+    ):
+        try:
+            arrays = scenario_to_arrays(scenario)
+        except ValueError as exc:
+            err = TFRecordError(path, index, offset, f"payload is not a usable Scenario: {exc}")
+            if not skip_corrupt:
+                raise err from exc
+            _count_skip(stats, err)
+            continue
+        yield arrays
+
+
+def _count_skip(stats: ReadStats, err: TFRecordError) -> None:
+    """Re-classify a record the framing layer counted as good into a skipped one."""
+    stats.records -= 1
+    stats.skipped += 1
+    stats.errors.append(str(err))
+    log.warning("skipping record: %s", err)

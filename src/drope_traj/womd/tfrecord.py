@@ -437,7 +437,6 @@ class _RecordReader:
                     else f"record length {length} exceeds the bound {self.max_bytes}"
                 )
                 self._skip(self._error(start, reason))
-                self.stats.stream_bytes += len(header)
                 if not self._resync(header):
                     return
                 continue
@@ -479,6 +478,7 @@ class _RecordReader:
         """
         src = self.src
         src.unread(bad_header[1:])
+        self.stats.stream_bytes += 1  # the bad header's first byte; the rest is scanned below
         while True:
             try:
                 buf = src.fill(_CHUNK)

@@ -1,0 +1,249 @@
+"""Scenario protos <-> ScenarioArrays: exact round trips, values, file loading, bad payloads."""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from drope_traj.womd import (
+    MapKind,
+    ReadStats,
+    TFRecordError,
+    TFRecordWriter,
+    arrays_to_scenario,
+    expand_paths,
+    load_scenarios,
+    protos,
+    read_scenario_protos,
+    scenario_to_arrays,
+    write_records,
+)
+
+from .conftest import assert_arrays_equal, make_arrays
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_arrays_proto_arrays_is_exact(seed: int) -> None:
+    arrays = make_arrays(seed, num_objects=seed, num_features=2 * seed, num_signal_lanes=seed % 4)
+    scenario = protos.Scenario.FromString(arrays_to_scenario(arrays).SerializeToString())
+    assert_arrays_equal(scenario_to_arrays(scenario), arrays)
+
+
+def test_arrays_through_tfrecord_file_are_exact(tmp_path: Path) -> None:
+    originals = [make_arrays(s, num_steps=91, scenario_id=f"s{s}") for s in range(4)]
+    for compression in (None, "gzip"):
+        path = tmp_path / f"scenes-{compression}.tfrecord"
+        with TFRecordWriter(path, compression=compression) as writer:
+            for arrays in originals:
+                writer.write(arrays_to_scenario(arrays).SerializeToString())
+        loaded = list(load_scenarios(path))
+        assert len(loaded) == 4
+        for got, want in zip(loaded, originals):
+            assert_arrays_equal(got, want)
+
+
+def test_real_scenario_arrays_round_trip(scenario_record: bytes) -> None:
+    arrays = scenario_to_arrays(protos.Scenario.FromString(scenario_record))
+    assert_arrays_equal(scenario_to_arrays(arrays_to_scenario(arrays)), arrays)
+    # lane neighbours/boundaries travel in extras and come back unchanged
+    assert arrays.extras["lane_topology_offsets"].shape == (302,)
+    assert arrays.extras["lane_topology_bytes"].size > 0
+
+
+def test_values_follow_the_proto(scenario_record: bytes) -> None:
+    scenario = protos.Scenario.FromString(scenario_record)
+    arrays = scenario_to_arrays(scenario)
+    a, t = 5, 37
+    state = scenario.tracks[a].states[t]
+    assert arrays.x[a, t] == state.center_x and arrays.vy[a, t] == np.float32(state.velocity_y)
+    assert arrays.valid[a, t] == state.valid
+    lane_m = int(np.flatnonzero(arrays.map_kind == MapKind.LANE)[3])
+    lane = scenario.map_features[lane_m].lane
+    np.testing.assert_array_equal(arrays.polyline(lane_m)[:, 0], [p.x for p in lane.polyline])
+    entry = arrays.lane_entry[arrays.lane_entry_offsets[lane_m]:arrays.lane_entry_offsets[lane_m + 1]]
+    assert entry.tolist() == list(lane.entry_lanes)
+    assert arrays.lane_speed_limit_mph[lane_m] == lane.speed_limit_mph
+    ls = scenario.dynamic_map_states[20].lane_states[4]
+    s = int(np.flatnonzero(arrays.signal_lane_id == ls.lane)[0])
+    assert arrays.signal_state[20, s] == ls.state
+    assert arrays.signal_stop_point[20, s].tolist() == [ls.stop_point.x, ls.stop_point.y,
+                                                        ls.stop_point.z]
+
+
+def test_empty_scenario() -> None:
+    arrays = scenario_to_arrays(protos.Scenario())
+    assert arrays.num_objects == 0 and arrays.num_steps == 0
+    assert arrays.x.shape == (0, 0) and arrays.map_points.shape == (0, 3)
+    assert arrays.signal_present.shape == (0, 0)
+    assert arrays_to_scenario(arrays).SerializeToString() == protos.Scenario(
+        scenario_id="", sdc_track_index=0, current_time_index=0).SerializeToString()
+
+
+def test_inconsistent_state_count_is_reported(tmp_path: Path) -> None:
+    scenario = protos.Scenario(scenario_id="bad", timestamps_seconds=[0.0, 0.1])
+    scenario.tracks.add(id=4).states.add(valid=True)
+    with pytest.raises(ValueError, match="track 0 .id 4. has 1 states, expected 2"):
+        scenario_to_arrays(scenario)
+    path = tmp_path / "bad.tfrecord"
+    good = arrays_to_scenario(make_arrays(0)).SerializeToString()
+    write_records(path, [good, scenario.SerializeToString(), good])
+    with pytest.raises(TFRecordError, match="record 1 at byte offset") as info:
+        list(load_scenarios(path))
+    assert info.value.record_index == 1 and info.value.offset == len(good) + 16
+    stats = ReadStats()
+    assert len(list(load_scenarios(path, skip_corrupt=True, stats=stats))) == 2
+    assert (stats.records, stats.skipped) == (2, 1)
+
+
+def test_undecodable_payload_is_a_tfrecord_error(tmp_path: Path) -> None:
+    path = tmp_path / "garbage.tfrecord"
+    write_records(path, [b"\xff\xff\xff"])
+    with pytest.raises(TFRecordError, match="not a valid Scenario"):
+        list(read_scenario_protos(path))
+    stats = ReadStats()
+    assert list(read_scenario_protos(path, skip_corrupt=True, stats=stats)) == []
+    assert stats.skipped == 1 and stats.records == 0
+
+
+def test_globs_and_lists(tmp_path: Path) -> None:
+    for i in range(3):
+        write_records(tmp_path / f"shard-{i}.tfrecord",
+                      [arrays_to_scenario(make_arrays(i, scenario_id=f"id{i}")).SerializeToString()])
+    ids = [a.scenario_id for a in load_scenarios(str(tmp_path / "shard-*.tfrecord"))]
+    assert ids == ["id0", "id1", "id2"]
+    assert len(expand_paths([tmp_path / "shard-0.tfrecord", str(tmp_path / "shard-[12]*")])) == 3
+    with pytest.raises(FileNotFoundError, match="no file matches"):
+        expand_paths(str(tmp_path / "nothing-*.tfrecord"))
+    with pytest.raises(FileNotFoundError, match="no such file"):
+        expand_paths(tmp_path / "missing.tfrecord")
+
+
+# --- property tests: random valid protos ---------------------------------------------------------
+
+_F64 = st.floats(allow_nan=False, width=64)
+_F32 = st.floats(allow_nan=False, width=32)
+_I32 = st.integers(-(2**31), 2**31 - 1)
+_I64 = st.integers(-(2**63), 2**63 - 1)
+
+
+def _maybe(draw, strategy, p_absent: float = 0.3):
+    return None if draw(st.floats(0, 1)) < p_absent else draw(strategy)
+
+
+def _kwargs(draw, fields: dict) -> dict:
+    out = {}
+    for name, strategy in fields.items():
+        value = _maybe(draw, strategy)
+        if value is not None:
+            out[name] = value
+    return out
+
+
+@st.composite
+def scenarios(draw):
+    """Random ``Scenario`` messages, including fields ScenarioArrays keeps only as extras."""
+    num_steps = draw(st.integers(0, 5))
+    scenario = protos.Scenario(timestamps_seconds=draw(st.lists(_F64, min_size=num_steps,
+                                                                max_size=num_steps)))
+    state_fields = {"center_x": _F64, "center_y": _F64, "center_z": _F64, "length": _F32,
+                    "width": _F32, "height": _F32, "heading": _F32, "velocity_x": _F32,
+                    "velocity_y": _F32, "valid": st.booleans()}
+    for _ in range(draw(st.integers(0, 4))):
+        track = scenario.tracks.add(**_kwargs(draw, {"id": _I32,
+                                                     "object_type": st.integers(0, 4)}))
+        for _ in range(num_steps):
+            track.states.add(**_kwargs(draw, state_fields))
+    scenario.objects_of_interest.extend(draw(st.lists(_I32, max_size=3)))
+    for name, strategy in (("scenario_id", st.text(max_size=20)), ("sdc_track_index", _I32),
+                           ("current_time_index", _I32)):
+        value = _maybe(draw, strategy)
+        if value is not None:
+            setattr(scenario, name, value)
+    point = st.builds(protos.MapPoint, x=_F64, y=_F64, z=_F64)
+    points = st.lists(point, max_size=4)
+    for _ in range(draw(st.integers(0, 6))):
+        feature = scenario.map_features.add(id=draw(_I64))
+        kind = draw(st.sampled_from(["lane", "road_line", "road_edge", "stop_sign", "crosswalk",
+                                     "speed_bump", "driveway", None]))
+        if kind == "lane":
+            lane = feature.lane
+            lane.speed_limit_mph = draw(_F64)
+            lane.type = draw(st.integers(0, 3))
+            lane.interpolating = draw(st.booleans())
+            lane.polyline.extend(draw(points))
+            lane.entry_lanes.extend(draw(st.lists(_I64, max_size=3)))
+            lane.exit_lanes.extend(draw(st.lists(_I64, max_size=3)))
+            for _ in range(draw(st.integers(0, 2))):
+                nb = lane.left_neighbors.add(feature_id=draw(_I64), self_start_index=draw(_I32))
+                nb.boundaries.add(boundary_feature_id=draw(_I64), boundary_type=3)
+            lane.right_boundaries.add(lane_start_index=0, lane_end_index=draw(_I32))
+        elif kind in ("road_line", "road_edge"):
+            data = getattr(feature, kind)
+            data.type = draw(st.integers(0, 8 if kind == "road_line" else 2))
+            data.polyline.extend(draw(points))
+        elif kind == "stop_sign":
+            feature.stop_sign.lane.extend(draw(st.lists(_I64, max_size=3)))
+            if draw(st.booleans()):
+                feature.stop_sign.position.CopyFrom(draw(point))
+            feature.stop_sign.SetInParent()
+        elif kind is not None:
+            getattr(feature, kind).SetInParent()
+            getattr(feature, kind).polygon.extend(draw(points))
+    lane_ids = draw(st.lists(_I64, max_size=3, unique=True))
+    for _ in range(draw(st.integers(0, num_steps))):
+        dms = scenario.dynamic_map_states.add()
+        for lane_id in lane_ids:
+            if draw(st.booleans()):
+                dms.lane_states.add(lane=lane_id, state=draw(st.integers(0, 8)),
+                                    stop_point=draw(point))
+    for _ in range(draw(st.integers(0, 2))):
+        scenario.tracks_to_predict.add(track_index=draw(_I32), difficulty=draw(st.integers(0, 2)))
+    if draw(st.booleans()):
+        scenario.compressed_frame_laser_data.append(draw(st.binary(max_size=20)))
+    return scenario
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenario=scenarios())
+def test_random_protos_round_trip(scenario) -> None:
+    data = scenario.SerializeToString()
+    parsed = protos.Scenario.FromString(data)
+    assert parsed.SerializeToString() == data
+    arrays = scenario_to_arrays(parsed)
+    rebuilt = arrays_to_scenario(arrays)
+    assert_arrays_equal(scenario_to_arrays(protos.Scenario.FromString(
+        rebuilt.SerializeToString())), arrays)
+    # everything but wire presence of default values survives
+    assert rebuilt.tracks_to_predict == parsed.tracks_to_predict
+    assert [f.lane.left_neighbors for f in rebuilt.map_features] == [
+        f.lane.left_neighbors for f in parsed.map_features]
+    assert list(rebuilt.compressed_frame_laser_data) == list(parsed.compressed_frame_laser_data)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), objects=st.integers(0, 8), steps=st.integers(1, 12),
+       features=st.integers(0, 12), lanes=st.integers(0, 4))
+def test_random_arrays_round_trip(seed: int, objects: int, steps: int, features: int,
+                                  lanes: int) -> None:
+    arrays = make_arrays(seed, num_objects=objects, num_steps=steps, num_features=features,
+                         num_signal_lanes=lanes)
+    data = arrays_to_scenario(arrays).SerializeToString()
+    assert_arrays_equal(scenario_to_arrays(protos.Scenario.FromString(data)), arrays)
+
+
+@settings(max_examples=150, deadline=None)
+@given(payload=st.binary(max_size=400))
+def test_random_payloads_only_raise_tfrecord_error(tmp_path_factory, payload: bytes) -> None:
+    path = tmp_path_factory.mktemp("payload") / "p.tfrecord"
+    length = struct.pack("<Q", len(payload))
+    write_records(path, [payload])
+    assert path.stat().st_size == len(length) + len(payload) + 8
+    try:
+        list(load_scenarios(path))
+    except TFRecordError as err:
+        assert err.record_index == 0 and err.offset == 0
