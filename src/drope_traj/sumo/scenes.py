@@ -1,0 +1,335 @@
+"""Cutting 9.1 s windows out of a simulation and converting them to ``ScenarioArrays``.
+
+Conventions (WOMD, womd-format.md §3; SUMO facts from sumo-scenes.md §4.2):
+
+* 91 steps at 10 Hz, current index 10, timestamps from 0.
+* SUMO reports the **front bumper** and an angle in degrees clockwise from north. The heading
+  is ``radians(90 - angle)`` and the box centre lies ``length / 2`` behind the front along it
+  (exact, because SUMO's angle is the back-to-front chord). Pedestrians are points: their
+  position is the centre.
+* Velocity is the backward difference of box centres, ``(c[t] - c[t-1]) / 0.1`` (what the real
+  WOMD sample matches), falling back to ``speed * (cos h, sin h)`` when the previous step is
+  missing. One step before the window is read so that step 0 has a difference too.
+* An object is valid exactly where SUMO had it: objects entering or leaving mid-window (and
+  teleport gaps) are invalid there. Pedestrian/bicycle jumps on walking areas are smoothed over
+  ±0.5 s, or made invalid where no smoothing anchor exists.
+* Parked cars are static objects on the parking strips, valid at every step.
+* SDC: a passenger car valid through the window that travels, with enough neighbours; several
+  SDCs per window, at least ``sdc_separation_m`` apart. Tracks are the objects that come within
+  ``radius_m`` of the SDC; tracks_to_predict are up to 8 moving objects valid through the
+  window within 50 m, vulnerable road users first, as in WOMD.
+* Windows in which traffic is jammed are dropped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from drope_traj.sumo.config import CURRENT_INDEX, NUM_STEPS, STEP_S, SceneConfig
+from drope_traj.sumo.demand import SDC_TYPES, VTYPES
+from drope_traj.sumo.roadmap import SIGNAL_CHARS, RoadMap, crop_map
+from drope_traj.sumo.simulate import Fcd, SignalSwitches
+from drope_traj.womd.arrays import ObjectType, ScenarioArrays
+
+PREDICT_RADIUS_M = 50.0
+PREDICT_MIN_TRAVEL_M = 2.0
+JUMP_SLACK_M = 0.3
+SMOOTH_STEPS = 5
+STOPPED_MPS = 0.5
+PARKED_SIZES = ("sedan", "suv", "van")
+PARK_SLOT_M = 6.5
+
+
+@dataclass
+class Objects:
+    """Per-object constants of one simulation: SUMO objects first, then parked cars.
+
+    Shapes: O objects.
+    """
+
+    object_type: np.ndarray  # [O] int8
+    length: np.ndarray  # [O] float32
+    width: np.ndarray  # [O] float32
+    height: np.ndarray  # [O] float32
+    sdc_ok: np.ndarray  # [O] bool, may be the SDC
+    names: list[str]  # [O]
+
+
+@dataclass
+class Parked:
+    """Static parked cars. Shapes: N cars."""
+
+    x: np.ndarray  # [N]
+    y: np.ndarray  # [N]
+    heading: np.ndarray  # [N]
+    kind: list[str]  # [N] vType id giving the box
+
+
+@dataclass
+class WindowStats:
+    """What happened to the windows of one simulation."""
+
+    windows: int = 0
+    jammed: int = 0
+    no_sdc: int = 0
+    mean_speed_sum: float = 0.0
+
+    @property
+    def mean_speed(self) -> float:
+        """Mean vehicle speed over the windows looked at (m/s)."""
+        return self.mean_speed_sum / max(self.windows, 1)
+
+
+def place_parked_cars(road: RoadMap, occupancy: float, rng: np.random.Generator) -> Parked:
+    """Fill a share of the parking-strip slots, keeping clear of the strip ends."""
+    xs, ys, hs, kinds = [], [], [], []
+    for shape, _width in road.parking:
+        p0, p1 = shape[0], shape[-1]
+        length = float(np.linalg.norm(p1 - p0))
+        d = (p1 - p0) / max(length, 1e-9)
+        n_slots = int((length - 10.0) // PARK_SLOT_M)
+        for k in range(max(n_slots, 0)):
+            if rng.random() >= occupancy:
+                continue
+            s = 5.0 + PARK_SLOT_M * (k + 0.5) + rng.uniform(-0.4, 0.4)
+            xs.append(p0[0] + d[0] * s)
+            ys.append(p0[1] + d[1] * s)
+            hs.append(np.arctan2(d[1], d[0]) + rng.normal(0, 0.02))
+            kinds.append(PARKED_SIZES[int(rng.choice(3, p=[0.55, 0.3, 0.15]))])
+    return Parked(np.asarray(xs), np.asarray(ys), np.asarray(hs), kinds)
+
+
+def object_table(fcd: Fcd, parked: Parked) -> Objects:
+    """Types and boxes of every object, looked up by FCD type (FCD has no sizes)."""
+    types = list(fcd.types) + parked.kind
+    vt = [VTYPES[t] for t in types]
+    n_sim = len(fcd.types)
+    return Objects(
+        object_type=np.asarray([v.object_type for v in vt], dtype=np.int8),
+        length=np.asarray([v.length for v in vt], dtype=np.float32),
+        width=np.asarray([v.width for v in vt], dtype=np.float32),
+        height=np.asarray([v.height for v in vt], dtype=np.float32),
+        sdc_ok=np.asarray([i < n_sim and t in SDC_TYPES for i, t in enumerate(types)]),
+        names=list(fcd.names) + [f"parked{j}" for j in range(len(parked.kind))],
+    )
+
+
+def centres_and_headings(fcd: Fcd, objects: Objects) -> tuple[np.ndarray, np.ndarray,
+                                                                np.ndarray]:
+    """Box centres and headings of every FCD record. Shapes: ``[R]`` each."""
+    heading = np.deg2rad(90.0 - fcd.angle)
+    heading = np.arctan2(np.sin(heading), np.cos(heading))  # [R]
+    half = np.where(objects.object_type[fcd.obj] == ObjectType.PEDESTRIAN, 0.0,
+                    objects.length[fcd.obj] / 2.0)  # [R]
+    return fcd.x - half * np.cos(heading), fcd.y - half * np.sin(heading), heading
+
+
+@dataclass
+class Window:
+    """Dense states of the objects present in one window (T = 92: one step of lead-in).
+
+    Shapes: W objects, T steps.
+    """
+
+    obj: np.ndarray  # [W] object index
+    x: np.ndarray  # [W, T]
+    y: np.ndarray  # [W, T]
+    heading: np.ndarray  # [W, T]
+    speed: np.ndarray  # [W, T]
+    valid: np.ndarray  # [W, T]
+
+
+def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray, first: int,
+                 parked: Parked, n_sim: int) -> Window:
+    """Scatter the records of steps ``first-1 .. first+90`` into dense arrays."""
+    t_len = NUM_STEPS + 1
+    sl = fcd.step_slice(first - 1, first + NUM_STEPS - 1)
+    obj = fcd.obj[sl]
+    uniq, local = np.unique(obj, return_inverse=True)
+    t = fcd.step[sl] - (first - 1)
+    n_park = len(parked.kind)
+    w = len(uniq) + n_park
+    x = np.zeros((w, t_len))
+    y = np.zeros((w, t_len))
+    h = np.zeros((w, t_len))
+    sp = np.zeros((w, t_len))
+    valid = np.zeros((w, t_len), dtype=bool)
+    x[local, t], y[local, t], h[local, t] = cx[sl], cy[sl], heading[sl]
+    sp[local, t] = fcd.speed[sl]
+    valid[local, t] = True
+    if n_park:
+        x[len(uniq):] = parked.x[:, None]
+        y[len(uniq):] = parked.y[:, None]
+        h[len(uniq):] = parked.heading[:, None]
+        valid[len(uniq):] = True
+    idx = np.concatenate([uniq.astype(np.int64), n_sim + np.arange(n_park)])
+    return Window(idx, x, y, h, sp, valid)
+
+
+def smooth_jumps(win: Window) -> int:
+    """Spread position jumps (walking-area artefacts) over ±0.5 s; returns how many."""
+    step = np.hypot(np.diff(win.x, axis=1), np.diff(win.y, axis=1))  # [W, T-1]
+    both = win.valid[:, 1:] & win.valid[:, :-1]
+    jumps = np.argwhere(both & (step > win.speed[:, 1:] * STEP_S + JUMP_SLACK_M))
+    t_len = win.x.shape[1]
+    for a, k in jumps:
+        t = k + 1
+        lo, hi = t - SMOOTH_STEPS - 1, t + SMOOTH_STEPS
+        if lo >= 0 and hi < t_len and win.valid[a, lo:hi + 1].all():
+            frac = np.linspace(0.0, 1.0, hi - lo + 1)
+            win.x[a, lo:hi + 1] = win.x[a, lo] + frac * (win.x[a, hi] - win.x[a, lo])
+            win.y[a, lo:hi + 1] = win.y[a, lo] + frac * (win.y[a, hi] - win.y[a, lo])
+        else:
+            win.valid[a, t] = False
+    return len(jumps)
+
+
+def velocities(win: Window) -> tuple[np.ndarray, np.ndarray]:
+    """Backward-difference velocities of the 91 window steps. Shapes: ``[W, 91]`` each."""
+    vx = np.diff(win.x, axis=1) / STEP_S
+    vy = np.diff(win.y, axis=1) / STEP_S
+    prev = win.valid[:, :-1] & win.valid[:, 1:]
+    h, sp = win.heading[:, 1:], win.speed[:, 1:]
+    return np.where(prev, vx, sp * np.cos(h)), np.where(prev, vy, sp * np.sin(h))
+
+
+def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: SceneConfig) -> tuple[bool, float]:
+    """Jam test on the moving traffic (parked cars excluded); also returns the mean speed."""
+    vehicle = (objects.object_type[win.obj] == ObjectType.VEHICLE) & (win.obj < n_sim)
+    sp = win.speed[vehicle][win.valid[vehicle]]
+    if sp.size == 0:
+        return True, 0.0
+    mean = float(sp.mean())
+    stopped = float((sp < STOPPED_MPS).mean())
+    return mean < cfg.jam_mean_speed_mps or stopped > cfg.jam_stopped_share, mean
+
+
+def choose_sdcs(win: Window, objects: Objects, cfg: SceneConfig,
+                rng: np.random.Generator) -> list[int]:
+    """Window rows of the SDCs: valid cars that travel, with neighbours, spread apart."""
+    x, y, v = win.x[:, 1:], win.y[:, 1:], win.valid[:, 1:]
+    c = CURRENT_INDEX
+    travel = np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)).sum(axis=1)  # [W]
+    cand = np.flatnonzero(objects.sdc_ok[win.obj] & v.all(axis=1) & (travel > cfg.min_sdc_travel_m))
+    if not len(cand):
+        return []
+    now = np.flatnonzero(v[:, c])
+    d = np.hypot(x[cand, c, None] - x[None, now, c], y[cand, c, None] - y[None, now, c])
+    cand = cand[(d <= cfg.radius_m).sum(axis=1) - 1 >= cfg.min_neighbours]
+    chosen: list[int] = []
+    for i in rng.permutation(cand):
+        if len(chosen) >= cfg.max_sdcs_per_window:
+            break
+        if all(np.hypot(x[i, c] - x[j, c], y[i, c] - y[j, c]) >= cfg.sdc_separation_m
+               for j in chosen):
+            chosen.append(int(i))
+    return chosen
+
+
+def scene_id(*parts: object) -> str:
+    """A stable 16-hex-character scenario id (Python's hash() is salted per process)."""
+    return hashlib.blake2b("/".join(map(str, parts)).encode(), digest_size=8).hexdigest()
+
+
+def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> int:
+    """LEVEL_2 when constant velocity from the current step misses the end by over 5 m."""
+    horizon = (NUM_STEPS - 1 - CURRENT_INDEX) * STEP_S
+    ex, ey = x[CURRENT_INDEX] + vx * horizon, y[CURRENT_INDEX] + vy * horizon
+    return 2 if np.hypot(ex - x[-1], ey - y[-1]) > 5.0 else 1
+
+
+def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
+                road: RoadMap, signals: SignalSwitches, first: int, cfg: SceneConfig,
+                scenario_id: str) -> ScenarioArrays:
+    """One scenario around window row ``sdc``."""
+    x, y, h, valid = win.x[:, 1:], win.y[:, 1:], win.heading[:, 1:], win.valid[:, 1:]
+    c = CURRENT_INDEX
+    dist = np.hypot(x - x[sdc], y - y[sdc])  # [W, T]
+    min_d = np.where(valid, dist, np.inf).min(axis=1)  # [W]
+    near = np.flatnonzero(min_d <= cfg.radius_m)
+    near = near[np.argsort(min_d[near], kind="stable")][: cfg.max_tracks]
+    rows = near[np.argsort(win.obj[near], kind="stable")]  # tracks in object-id order
+    oidx = win.obj[rows]
+    otype = objects.object_type[oidx]
+
+    moving = np.hypot(x[rows, -1] - x[rows, 0], y[rows, -1] - y[rows, 0]) > PREDICT_MIN_TRAVEL_M
+    cand = np.flatnonzero(valid[rows].all(axis=1) & moving & (rows != sdc)
+                          & (dist[rows, c] <= PREDICT_RADIUS_M))
+    vru = np.isin(otype[cand], (ObjectType.PEDESTRIAN, ObjectType.CYCLIST))
+    cand = cand[np.lexsort((dist[rows[cand], c], ~vru))][: cfg.max_tracks_to_predict]
+    difficulty = [predict_difficulty(x[rows[k]], y[rows[k]], vx[rows[k], c], vy[rows[k], c])
+                  for k in cand]
+
+    crop = crop_map(road, float(x[sdc, c]), float(y[sdc, c]), cfg.map_half_size_m)
+    s = len(crop.signals)
+    state = np.zeros((NUM_STEPS, s), dtype=np.int8)
+    stop = np.zeros((NUM_STEPS, s, 3))
+    for j, sig in enumerate(crop.signals):
+        p0 = road.points[road.offsets[sig.feature]]
+        stop[:, j, :2] = p0
+        for t in range(NUM_STEPS):
+            st = signals.state_at(sig.tls, first + t)
+            if st is not None and sig.link_index < len(st):
+                state[t, j] = SIGNAL_CHARS[st[sig.link_index]][int(sig.arrow)]
+
+    box = (objects.length[oidx], objects.width[oidx], objects.height[oidx])
+    return ScenarioArrays(
+        scenario_id=scenario_id,
+        timestamps=np.arange(NUM_STEPS, dtype=np.float64) * STEP_S,
+        current_index=c,
+        sdc_index=int(np.flatnonzero(rows == sdc)[0]),
+        object_id=(oidx + 1).astype(np.int64),
+        object_type=otype.astype(np.int8),
+        x=np.where(valid[rows], x[rows], 0.0), y=np.where(valid[rows], y[rows], 0.0),
+        z=np.where(valid[rows], np.repeat(box[2][:, None] / 2.0, NUM_STEPS, axis=1), 0.0),
+        length=np.where(valid[rows], np.repeat(box[0][:, None], NUM_STEPS, axis=1), 0)
+        .astype(np.float32),
+        width=np.where(valid[rows], np.repeat(box[1][:, None], NUM_STEPS, axis=1), 0)
+        .astype(np.float32),
+        height=np.where(valid[rows], np.repeat(box[2][:, None], NUM_STEPS, axis=1), 0)
+        .astype(np.float32),
+        heading=np.where(valid[rows], h[rows], 0.0).astype(np.float32),
+        vx=np.where(valid[rows], vx[rows], 0.0).astype(np.float32),
+        vy=np.where(valid[rows], vy[rows], 0.0).astype(np.float32),
+        valid=valid[rows].copy(),
+        tracks_to_predict=cand.astype(np.int64),
+        predict_difficulty=np.asarray(difficulty, dtype=np.int8),
+        objects_of_interest=np.zeros(0, dtype=np.int64),
+        signal_lane_id=np.asarray([sig.feature for sig in crop.signals], dtype=np.int64),
+        signal_present=np.ones((NUM_STEPS, s), dtype=bool),
+        signal_state=state,
+        signal_stop_point=stop,
+        **crop.fields,
+    )
+
+
+def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked,
+                cfg: SceneConfig, rng: np.random.Generator, sim_key: str,
+                stats: WindowStats) -> Iterator[ScenarioArrays]:
+    """Scenes of one simulation in time order (windows every ``window_stride_s``)."""
+    objects = object_table(fcd, parked)
+    n_sim = len(fcd.names)
+    cx, cy, heading = centres_and_headings(fcd, objects)
+    stride = int(round(cfg.window_stride_s / STEP_S))
+    first = max(int(round(cfg.warmup_s / STEP_S)), int(fcd.step[0]) + 1) if len(fcd.step) else 0
+    last = int(fcd.step[-1]) if len(fcd.step) else -1
+    while first + NUM_STEPS - 1 <= last:
+        win = dense_window(fcd, cx, cy, heading, first, parked, n_sim)
+        stats.windows += 1
+        jammed, mean_speed = is_jammed(win, objects, n_sim, cfg)
+        stats.mean_speed_sum += mean_speed
+        if jammed:
+            stats.jammed += 1
+        else:
+            smooth_jumps(win)
+            vx, vy = velocities(win)
+            sdcs = choose_sdcs(win, objects, cfg, rng)
+            stats.no_sdc += not sdcs
+            for sdc in sdcs:
+                sid = scene_id(sim_key, first, objects.names[win.obj[sdc]])
+                yield build_scene(win, vx, vy, sdc, objects, road, signals, first, cfg, sid)
+        first += stride
