@@ -20,8 +20,12 @@ tags: [dev]
 ckpt_path: ???         # the checkpoint to score
 split: test            # test | val
 seed: 42
-num_rollouts: 8        # rollouts per scene (WOSAC: 32)
-max_batches: null      # null = the whole split
 num_pictures: 4        # scenes drawn to <output_dir>/rollouts/*.png (+ one GIF)
 gif: true
-submission: null       # e.g. {account_name: me@example.com, method_name: drope-traj, ...}
+# Rollouts per scene: model.num_eval_rollouts (WOSAC submissions: 32); how many batches:
+# trainer.limit_test_batches.
+submission: null       # a drope_traj.womd.submission.SubmissionMetadata node to write one, e.g.
+#   submission: {_target_: drope_traj.womd.submission.SubmissionMetadata, account_name: me@x.org,
+#     unique_method_name: drope-traj, authors: [me], affiliation: lab, uses_lidar_data: false,
+#     uses_camera_data: false, uses_public_model_pretraining: false, num_model_parameters: 1M,
+#     acknowledge_complies_with_closed_loop_requirement: true}

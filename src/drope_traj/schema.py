@@ -77,8 +77,6 @@ class EvalConfig:
     ckpt_path: str = "???"
     split: str = "test"
     seed: Optional[int] = None
-    num_rollouts: int = 8
-    max_batches: Optional[int] = None
     num_pictures: int = 4
     gif: bool = True
     submission: Any = None

@@ -1,0 +1,90 @@
+"""``drope-eval``: score a checkpoint closed loop on a split (``conf/eval.yaml``).
+
+Thin app: compose, check, load the weights, run ``Trainer.test`` (every batch is rolled out),
+then print and save the metrics table (the model's minADE beside a constant-velocity rollout's on
+the same agents), rollout PNGs and a GIF, and optionally a WOSAC submission. Example::
+
+    drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
+
+Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+import lightning as L
+import torch
+from omegaconf import DictConfig
+
+from drope_traj import schema
+from drope_traj.hydra_utils import apply_extras, finish_loggers, instantiate_group, scalar_metrics, write_metrics
+from drope_traj.model.callbacks import RolloutPictures
+from drope_traj.model.submission import SubmissionWriter
+from drope_traj.paths import CONF_DIR
+
+log = logging.getLogger(__name__)
+
+
+def metrics_table(metrics: dict[str, float], split: str) -> str:
+    """Markdown table of the evaluation metrics, model against constant velocity first."""
+    lines = ["| metric | value |", "|---|---|"]
+    first = [f"{split}/minADE", f"{split}/cv_minADE"]
+    for key in first + sorted(k for k in metrics if k not in first):
+        if key in metrics:
+            lines.append(f"| {key} | {metrics[key]:.4f} |")
+    return "\n".join(lines)
+
+
+def evaluate(cfg: DictConfig) -> dict[str, float]:
+    """Closed-loop evaluation of ``cfg.ckpt_path`` on ``cfg.split``.
+
+    Returns:
+        the metrics (also written to ``<output_dir>/metrics.json`` and ``metrics.md``).
+    """
+    schema.validate_targets(cfg)
+    apply_extras(cfg)
+    if cfg.seed is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    out = Path(cfg.paths.output_dir)
+    datamodule = hydra.utils.instantiate(cfg.data)
+    model = hydra.utils.instantiate(cfg.model)
+    checkpoint = torch.load(cfg.ckpt_path, map_location="cpu", weights_only=True)
+    model.load_state_dict(checkpoint["state_dict"])
+    callbacks = [RolloutPictures(str(out / "rollouts"), num_scenes=cfg.num_pictures, gif=cfg.gif)]
+    if cfg.submission is not None:
+        metadata = hydra.utils.instantiate(cfg.submission)
+        callbacks.append(SubmissionWriter(out / "submission", metadata, model.hparams.num_eval_rollouts))
+    loggers = instantiate_group(cfg.get("logger"), "logger")
+    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    try:
+        if cfg.split == "test":
+            trainer.test(model, datamodule=datamodule)
+        elif cfg.split == "val":
+            datamodule.setup("validate")
+            trainer.test(model, dataloaders=datamodule.val_dataloader())
+        else:
+            raise ValueError(f"split must be 'test' or 'val', got {cfg.split!r}")
+    finally:
+        finish_loggers(loggers)
+    metrics = {k.replace("test/", f"{cfg.split}/"): v for k, v in scalar_metrics(trainer.callback_metrics).items()}
+    table = metrics_table(metrics, cfg.split)
+    if trainer.is_global_zero:
+        print(f"\nClosed-loop evaluation of {cfg.ckpt_path} on '{cfg.split}' "
+              f"({model.hparams.num_eval_rollouts} rollouts per scene)\n{table}\n")
+        (out / "metrics.md").write_text(table + "\n")
+        log.info("rollout pictures: %s", [str(p) for p in callbacks[0].paths])
+    write_metrics(metrics, out / "metrics.json")
+    return metrics
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="eval", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    """Console entry point."""
+    evaluate(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""``SubmissionWriter``: collect test rollouts into a WOSAC submission (shards + tar.gz).
+
+Every rolled-out test batch is converted to 10 Hz :class:`~drope_traj.womd.rollouts.
+ScenarioRolloutArrays`, paired with its logged scenario (re-read from the source TFRecord, which
+validation against the official rules needs) and written by
+:func:`drope_traj.womd.submission.write_submission` when the test epoch ends.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+from lightning import Callback, LightningModule, Trainer
+
+from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.womd.arrays import ScenarioArrays
+from drope_traj.womd.rollouts import ScenarioRolloutArrays
+from drope_traj.womd.submission import SubmissionMetadata, package_submission, write_submission
+
+log = logging.getLogger(__name__)
+
+
+class SubmissionWriter(Callback):
+    """Write the test rollouts as ``<output_dir>/submission.tar.gz``.
+
+    Args:
+        output_dir: where the shards and the archive go.
+        metadata: the submission's metadata (account, method name, authors, ...).
+        num_rollouts: rollouts per scenario the rules require (WOSAC: 32).
+    """
+
+    def __init__(self, output_dir: str | Path, metadata: SubmissionMetadata, num_rollouts: int = 32) -> None:
+        super().__init__()
+        metadata.check()
+        self.output_dir, self.metadata, self.num_rollouts = Path(output_dir), metadata, num_rollouts
+        self.pairs: list[tuple[ScenarioArrays, ScenarioRolloutArrays]] = []
+        self.archive: Path | None = None
+
+    def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
+                          batch_idx: int, dataloader_idx: int = 0) -> None:
+        if not isinstance(outputs, dict) or "rollout" not in outputs:
+            return
+        rollouts = to_scenario_rollouts(batch, outputs["rollout"], pl_module.action_space)
+        self.pairs.extend(zip(load_scenarios(batch), rollouts))
+
+    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        shards = write_submission(self.pairs, self.output_dir, self.metadata, num_rollouts=self.num_rollouts)
+        self.archive = package_submission(shards, self.output_dir / "submission.tar.gz")
+        log.info("submission of %d scenarios: %s", len(self.pairs), self.archive)
