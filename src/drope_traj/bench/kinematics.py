@@ -1,0 +1,179 @@
+"""``drope-bench kinematics``: how well quantised action labels reproduce logged futures.
+
+For every object valid at the current step and at all 16 future 2 Hz steps, the closed-loop
+labels (``infer_actions`` with a reset at the current step, exactly as preprocessing computes
+them) are replayed from the logged current state, and the result is compared with the log:
+
+* 2 Hz: ADE over the 16 future steps and FDE at 8 s;
+* 10 Hz: ADE over WOSAC's 80 future steps after ``upsample_10hz`` (constant action per 0.5 s),
+  against the logged 10 Hz positions that are valid.
+
+"Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
+The table is written as CSV plus a Markdown summary; ``--grid`` also sweeps bin layouts, which is
+how the default bins were chosen.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import platform
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drope_traj.kinematics import ActionSpace, infer_actions, replay, speed_along_heading, upsample_10hz
+from drope_traj.womd import load_scenarios
+from drope_traj.womd.arrays import ObjectType, ScenarioArrays
+
+log = logging.getLogger(__name__)
+
+STRIDE = 5
+CURRENT_10HZ = 10
+TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian", ObjectType.CYCLIST: "cyclist"}
+
+
+def scenario_errors(
+    sc: ScenarioArrays, space: ActionSpace, heading_weight: float, speed_weight: float
+) -> dict[str, np.ndarray]:
+    """Per-object reconstruction errors of one scenario (objects with a fully valid future).
+
+    Returns:
+        dict of ``[N]`` arrays: ``type``, ``moved`` (m), ``ade2``, ``fde2``, ``ade10``.
+    """
+    cur = CURRENT_10HZ
+    idx = np.arange(cur % STRIDE, sc.num_steps, STRIDE)  # 2 Hz indices 0, 5, ..., 90
+    c2 = int(np.searchsorted(idx, cur))
+    x = torch.from_numpy(sc.x - sc.x[sc.sdc_index, cur])  # [A, 91] float64
+    y = torch.from_numpy(sc.y - sc.y[sc.sdc_index, cur])
+    heading = torch.from_numpy(sc.heading.astype(np.float64))
+    speed = speed_along_heading(torch.from_numpy(sc.vx.astype(np.float64)),
+                                torch.from_numpy(sc.vy.astype(np.float64)), heading)
+    valid = torch.from_numpy(sc.valid)
+    types = torch.from_numpy(sc.object_type.astype(np.int64))
+    pos = torch.stack((x, y), dim=-1)  # [A, 91, 2]
+    keep = valid[:, idx[c2:]].all(-1)  # current + all 16 future 2 Hz steps
+    if not keep.any():
+        return {k: np.zeros(0) for k in ("type", "moved", "ade2", "fde2", "ade10")}
+    pos, heading, speed, valid, types = pos[keep], heading[keep], speed[keep], valid[keep], types[keep]
+    reset = torch.zeros(len(idx), dtype=torch.bool)
+    reset[c2] = True
+    res = infer_actions(pos[:, idx], heading[:, idx], speed[:, idx], valid[:, idx], types, space,
+                        reset=reset, heading_weight=heading_weight, speed_weight=speed_weight)
+    state0 = torch.cat((pos[:, cur], heading[:, cur, None], speed[:, cur, None]), dim=-1)  # [N, 4]
+    labels = res.action[:, c2:-1]  # [N, 16]
+    coarse = replay(state0, labels, types, space)  # [N, 16, 4]
+    err2 = (coarse[..., :2] - pos[:, idx[c2 + 1:]]).norm(dim=-1)  # [N, 16]
+    accel, yaw_rate = space.decode(labels, types[:, None], dtype=torch.float64)
+    fine = upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)  # [N, 80, 4]
+    future = slice(cur + 1, cur + 1 + fine.shape[1])
+    err10 = (fine[..., :2] - pos[:, future]).norm(dim=-1)  # [N, 80]
+    v10 = valid[:, future].double()
+    moved = (pos[:, idx[-1]] - pos[:, cur]).norm(dim=-1)
+    return {
+        "type": types.numpy(),
+        "moved": moved.numpy(),
+        "ade2": err2.mean(-1).numpy(),
+        "fde2": err2[:, -1].numpy(),
+        "ade10": ((err10 * v10).sum(-1) / v10.sum(-1).clamp(min=1)).numpy(),
+    }
+
+
+def collect(scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float,
+            speed_weight: float) -> dict[str, np.ndarray]:
+    parts = [scenario_errors(sc, space, heading_weight, speed_weight) for sc in scenarios]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def summarise(errors: dict[str, np.ndarray], moving_min_distance: float) -> list[dict]:
+    """Rows of the table: per type, all objects and the moving ones."""
+    rows = []
+    for code, name in TYPE_NAMES.items():
+        for subset in ("all", "moving"):
+            sel = errors["type"] == code
+            if subset == "moving":
+                sel &= errors["moved"] >= moving_min_distance
+            n = int(sel.sum())
+            row = {"type": name, "subset": subset, "objects": n}
+            for key in ("ade2", "fde2", "ade10"):
+                row[f"{key}_mean"] = float(errors[key][sel].mean()) if n else float("nan")
+                row[f"{key}_p95"] = float(np.quantile(errors[key][sel], 0.95)) if n else float("nan")
+            rows.append(row)
+    return rows
+
+
+def _grid_spaces(base: ActionSpace) -> list[tuple[str, ActionSpace]]:
+    """Bin layouts compared by ``--grid``: sizes x spacing, same ranges and per-type settings."""
+    out = []
+    for n in (13, 21, 33):
+        for power in (1.0, 1.5, 2.0, 3.0):
+            for max_yaw in (1.0, 1.5):
+                name = f"{n}x{n} power={power} accel=+-6 yaw=+-{max_yaw}"
+                out.append((name, ActionSpace.from_grid(
+                    num_accel=n, max_accel=6.0, accel_power=power, num_yaw_rate=n, max_yaw_rate=max_yaw,
+                    yaw_rate_power=power, vehicle=base.vehicle, pedestrian=base.pedestrian,
+                    cyclist=base.cyclist)))
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--input", nargs="+", default=["../shared/womd/motion_data_one_scenario.tfrecord"],
+                        help="TFRecord files or globs (real WOMD and/or generated)")
+    parser.add_argument("--label", default="womd", help="name of this data in the output files")
+    parser.add_argument("--max-scenarios", type=int, default=200)
+    parser.add_argument("--heading-weight", type=float, default=1.0)
+    parser.add_argument("--speed-weight", type=float, default=0.01)
+    parser.add_argument("--moving-min-distance", type=float, default=2.0,
+                        help="metres travelled over the 8 s future to count as moving")
+    parser.add_argument("--grid", action="store_true", help="also sweep bin layouts (vehicles)")
+    parser.add_argument("--out", default="results/kinematics", help="output path stem")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drope_traj.kinematics import ActionSpace as _AS  # noqa: F401  (documented default below)
+
+    space = ActionSpace.from_grid()
+    scenarios = []
+    for sc in load_scenarios(args.input):
+        scenarios.append(sc)
+        if len(scenarios) >= args.max_scenarios:
+            break
+    t0 = time.perf_counter()
+    rows = summarise(collect(scenarios, space, args.heading_weight, args.speed_weight),
+                     args.moving_min_distance)
+    elapsed = time.perf_counter() - t0
+    for row in rows:
+        row["data"] = args.label
+        row["scenarios"] = len(scenarios)
+        row["space"] = "default"
+    if args.grid:
+        for name, cand in _grid_spaces(space):
+            errs = collect(scenarios, cand, args.heading_weight, args.speed_weight)
+            for row in summarise(errs, args.moving_min_distance):
+                if row["type"] == "vehicle" and row["subset"] == "moving":
+                    row.update(data=args.label, scenarios=len(scenarios), space=name)
+                    rows.append(row)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    csv_path = out.with_name(f"{out.name}_{args.label}.csv")
+    with open(csv_path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    meta = {"action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
+            "scenarios": len(scenarios), "seconds_default_space": elapsed,
+            "machine": platform.platform(), "torch": torch.__version__}
+    with open(out.with_name(f"{out.name}_{args.label}.json"), "w") as fh:
+        json.dump(meta, fh, indent=1, default=str)
+    header = f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7}"
+    print(header)
+    for row in rows:
+        print(f"{row['space']:<40} {row['type']:<11} {row['subset']:<7} {row['objects']:>5} "
+              f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f}")
+    print(f"wrote {csv_path}")
+    return 0

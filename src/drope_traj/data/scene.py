@@ -1,0 +1,322 @@
+"""One ``ScenarioArrays`` (10 Hz) -> one model-ready scene (2 Hz numpy arrays, unpadded).
+
+What a scene holds, field by field, is ``SCENE_FIELDS``; ``collate.collate_scenes`` pads a list of
+scenes into a ``SceneBatch`` with the same names. The choices, in short:
+
+* Time: WOMD indices 0, 5, ..., 90 (T = 19), current = step 2 (WOMD index 10).
+* Frame: positions relative to ``origin`` = the sdc's position at the current step; no
+  rotation, headings wrapped to [-pi, pi). Tokens never see absolute pose: agent features are
+  type, size, speed, velocity in the agent's own frame and the previous action; map tokens carry
+  their points in the segment's own frame. Pose (``agent_pos``/``agent_heading``,
+  ``map_pos``/``map_heading``) is kept separately for the rotary encodings.
+* Agents (WOSAC rules, wosac-metrics.md §1.2): sim agents = valid at the current step, eval
+  agents = sdc + ``tracks_to_predict``. Both are always kept; the ``max_agents`` cap only drops
+  other objects (those seen at some 2 Hz step but not at the current one), nearest to the sdc
+  first. If the sim agents alone exceed the cap the scene keeps them all (the cap is exceeded,
+  counted in ``num_sim_over_cap`` and logged) because a submission must contain every one.
+* Map: every polyline is cut into pieces of at most ``segment_length`` metres (polygons are
+  closed first), resampled to ``points_per_token`` points; pose = midpoint and the direction of
+  the polyline edge at the midpoint (midpoint to next point); stop signs are one point with
+  heading 0. The ``max_map_tokens`` nearest to the kept agents' history/current positions are
+  kept (future positions are not used, so the selection leaks nothing), in map order.
+* Traffic lights: for lane tokens, the raw signal state at each 2 Hz step (0 = unknown/absent).
+* Labels: closed-loop ``infer_actions`` with a reset at the current step, so that a rollout
+  from the logged current state replays the future labels exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
+from drope_traj.kinematics import ActionSpace, infer_actions
+from drope_traj.womd.arrays import MapKind, ScenarioArrays
+
+log = logging.getLogger(__name__)
+
+#: WOMD 10 Hz steps per 2 Hz step, and the WOMD current index the 2 Hz grid is aligned to.
+STRIDE = 5
+WOMD_CURRENT = 10
+
+#: Per-scene fields written to shards: name -> (dtype stored, shape with A/M/T/P symbols).
+SCENE_FIELDS: dict[str, tuple[str, str]] = {
+    "agent_id": ("int64", "A"),
+    "agent_type": ("int8", "A"),
+    "agent_size": ("float32", "A,3"),
+    "agent_pos": ("float32", "A,T,2"),
+    "agent_heading": ("float32", "A,T"),
+    "agent_speed": ("float32", "A,T"),
+    "agent_vel_local": ("float32", "A,T,2"),
+    "agent_valid": ("bool", "A,T"),
+    "action": ("int16", "A,T"),
+    "prev_action": ("int16", "A,T"),
+    "agent_sim_mask": ("bool", "A"),
+    "agent_eval_mask": ("bool", "A"),
+    "agent_z": ("float32", "A"),
+    "sdc_index": ("int64", ""),
+    "map_points": ("float32", "M,P,2"),
+    "map_pos": ("float32", "M,2"),
+    "map_heading": ("float32", "M"),
+    "map_kind": ("int8", "M"),
+    "map_subtype": ("int8", "M"),
+    "map_light": ("int8", "M,T"),
+    "origin": ("float64", "2"),
+    "scenario_id": ("str", ""),
+    "source": ("str", ""),
+    "record_index": ("int64", ""),
+    "num_agents_dropped": ("int64", ""),
+    "num_sim_over_cap": ("int64", ""),
+    "num_map_dropped": ("int64", ""),
+}
+
+_POLYGONS = (MapKind.CROSSWALK, MapKind.SPEED_BUMP, MapKind.DRIVEWAY)
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Preprocessing settings (``conf/preprocess.yaml: scene``).
+
+    Attributes:
+        max_agents: cap on agents per scene (sim and eval agents are never dropped).
+        max_map_tokens: cap on map tokens per scene (paper: 1024).
+        segment_length: longest map segment, metres (paper: 25).
+        points_per_token: points each segment is resampled to.
+        heading_weight: ``infer_actions`` heading-error weight, m^2/rad^2.
+        speed_weight: ``infer_actions`` speed-error weight, m^2/(m/s)^2.
+    """
+
+    max_agents: int = 128
+    max_map_tokens: int = 1024
+    segment_length: float = 25.0
+    points_per_token: int = 11
+    heading_weight: float = 1.0
+    speed_weight: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.max_agents < 1 or self.max_map_tokens < 1 or self.points_per_token < 2:
+            raise ValueError(f"SceneConfig needs max_agents, max_map_tokens >= 1 and points_per_token >= 2: {self}")
+        if self.segment_length <= 0:
+            raise ValueError(f"SceneConfig.segment_length must be > 0, got {self.segment_length}")
+
+
+class SceneError(ValueError):
+    """A scenario that cannot become a scene (the reason is the message)."""
+
+
+def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
+    """WOMD indices of the 2 Hz grid; raises ``SceneError`` unless it matches ``SceneBatch``."""
+    if current_index != WOMD_CURRENT or num_steps < WOMD_CURRENT + STRIDE * (NUM_STEPS - CURRENT_STEP - 1) + 1:
+        raise SceneError(f"expected >= 91 steps with current index 10, got {num_steps} steps, current {current_index}")
+    return np.arange(0, STRIDE * NUM_STEPS, STRIDE)
+
+
+# --- agents -------------------------------------------------------------------------------------
+
+
+def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.ndarray, int, int]:
+    """Objects to keep, in order: sdc, other sim/eval agents, others; nearest to the sdc first.
+
+    Returns:
+        ``(kept object indices, number dropped, sim agents over the cap)``.
+    """
+    valid2 = sc.valid[:, idx]  # [A, T]
+    seen = valid2.any(-1)
+    sim = sc.valid[:, WOMD_CURRENT]
+    must = sim.copy()
+    must[sc.tracks_to_predict] = True
+    must[sc.sdc_index] = True
+    must &= seen
+    sdc_xy = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]])
+    dist = np.hypot(sc.x[:, idx] - sdc_xy[0], sc.y[:, idx] - sdc_xy[1])  # [A, T]
+    dist = np.where(valid2, dist, np.inf).min(-1)
+    group = np.where(np.arange(sc.num_objects) == sc.sdc_index, 0, np.where(must, 1, 2))
+    order = np.lexsort((dist, group))  # group first, then distance
+    order = order[seen[order]]
+    num_must = int(must.sum())
+    keep = order[: max(cap, num_must)]
+    return keep, int(len(order) - len(keep)), max(0, num_must - cap)
+
+
+def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: np.ndarray,
+                 space: ActionSpace, config: SceneConfig) -> dict[str, np.ndarray]:
+    """Pose, motion features, masks and action labels of the kept objects at 2 Hz."""
+    valid = sc.valid[keep][:, idx]  # [A, T]
+    x = sc.x[keep][:, idx] - origin[0]  # [A, T] float64
+    y = sc.y[keep][:, idx] - origin[1]
+    heading = np.arctan2(np.sin(sc.heading[keep][:, idx]), np.cos(sc.heading[keep][:, idx])).astype(np.float64)
+    vx = sc.vx[keep][:, idx].astype(np.float64)
+    vy = sc.vy[keep][:, idx].astype(np.float64)
+    cos, sin = np.cos(heading), np.sin(heading)
+    vel_local = np.stack((vx * cos + vy * sin, -vx * sin + vy * cos), axis=-1)  # [A, T, 2]
+    speed = vel_local[..., 0]
+    zero = ~valid
+    x, y, heading, speed = (np.where(zero, 0.0, a) for a in (x, y, heading, speed))
+    vel_local = np.where(zero[..., None], 0.0, vel_local)
+    # Size and z at the current step, else at the first valid 2 Hz step.
+    ref = np.where(valid[:, CURRENT_STEP], CURRENT_STEP, valid.argmax(-1))
+    ref10 = idx[ref]
+    size = np.stack((sc.length[keep, ref10], sc.width[keep, ref10], sc.height[keep, ref10]), axis=-1)
+    types = sc.object_type[keep].astype(np.int64)
+
+    t_valid = torch.from_numpy(valid)
+    reset = torch.zeros(NUM_STEPS, dtype=torch.bool)
+    reset[CURRENT_STEP] = True
+    labels = infer_actions(
+        torch.from_numpy(np.stack((x, y), axis=-1)), torch.from_numpy(heading),
+        torch.from_numpy(speed), t_valid, torch.from_numpy(types), space,
+        reset=reset, heading_weight=config.heading_weight, speed_weight=config.speed_weight,
+    ).action.numpy()  # [A, T]
+    prev = np.concatenate((np.full((len(keep), 1), -1), labels[:, :-1]), axis=1)
+
+    eval_mask = np.zeros(sc.num_objects, dtype=bool)
+    eval_mask[sc.tracks_to_predict] = True
+    eval_mask[sc.sdc_index] = True
+    return {
+        "agent_id": sc.object_id[keep].astype(np.int64),
+        "agent_type": types.astype(np.int8),
+        "agent_size": size.astype(np.float32),
+        "agent_pos": np.stack((x, y), axis=-1).astype(np.float32),
+        "agent_heading": heading.astype(np.float32),
+        "agent_speed": speed.astype(np.float32),
+        "agent_vel_local": vel_local.astype(np.float32),
+        "agent_valid": valid,
+        "action": labels.astype(np.int16),
+        "prev_action": prev.astype(np.int16),
+        "agent_sim_mask": sc.valid[keep, WOMD_CURRENT].copy(),
+        "agent_eval_mask": eval_mask[keep] & sc.valid[keep, WOMD_CURRENT],
+        "agent_z": sc.z[keep, ref10].astype(np.float32),
+    }
+
+
+# --- map ----------------------------------------------------------------------------------------
+
+
+def split_polyline(points: np.ndarray, segment_length: float, num_points: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cut a polyline into equal pieces of at most ``segment_length`` and resample each.
+
+    Args:
+        points: ``[n, 2]`` polyline (``n >= 1``).
+
+    Returns:
+        ``(mid [S, 2], heading [S], local points [S, P, 2])``: midpoint, direction of the
+        polyline edge at the midpoint, and the resampled points in the piece's own frame.
+    """
+    keep = np.ones(len(points), dtype=bool)
+    keep[1:] = np.any(np.diff(points, axis=0) != 0, axis=1)  # drop repeated points
+    points = points[keep]
+    if len(points) < 2:
+        return points[:1].copy(), np.zeros(1), np.zeros((1, num_points, 2))
+    edges = np.diff(points, axis=0)  # [n-1, 2]
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(edges[:, 0], edges[:, 1]))))  # [n]
+    pieces = max(1, math.ceil(s[-1] / segment_length - 1e-9))
+    bounds = np.linspace(0.0, s[-1], pieces + 1)
+    frac = np.linspace(0.0, 1.0, num_points)
+    at = bounds[:-1, None] + (bounds[1:] - bounds[:-1])[:, None] * frac  # [S, P] arc length
+    res = np.stack((np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])), axis=-1)  # [S, P, 2]
+    s_mid = 0.5 * (bounds[:-1] + bounds[1:])  # [S]
+    mid = np.stack((np.interp(s_mid, s, points[:, 0]), np.interp(s_mid, s, points[:, 1])), axis=-1)
+    edge = np.clip(np.searchsorted(s, s_mid, side="right") - 1, 0, len(edges) - 1)
+    heading = np.arctan2(edges[edge, 1], edges[edge, 0])  # [S]
+    cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    rel = res - mid[:, None, :]
+    local = np.stack((rel[..., 0] * cos + rel[..., 1] * sin, -rel[..., 0] * sin + rel[..., 1] * cos), axis=-1)
+    return mid, heading, local
+
+
+def map_tokens(sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: SceneConfig
+               ) -> dict[str, np.ndarray]:
+    """Every map feature cut into tokens (no cap yet), scene frame."""
+    light_of_lane = {int(lane): j for j, lane in enumerate(sc.signal_lane_id)}
+    lights = sc.signal_state[idx] if sc.signal_state.size else np.zeros((len(idx), 0), np.int8)  # [T, S]
+    mids, headings, points, kinds, subtypes, light_rows = [], [], [], [], [], []
+    no_light = np.zeros(len(idx), dtype=np.int8)
+    for m in range(len(sc.map_id)):
+        poly = sc.polyline(m)[:, :2] - origin  # [n, 2]
+        kind = int(sc.map_kind[m])
+        if len(poly) == 0:
+            continue
+        if kind == MapKind.STOP_SIGN:
+            mid, heading, local = poly[:1], np.zeros(1), np.zeros((1, config.points_per_token, 2))
+        else:
+            if kind in _POLYGONS and len(poly) > 2:
+                poly = np.concatenate((poly, poly[:1]))
+            mid, heading, local = split_polyline(poly, config.segment_length, config.points_per_token)
+        j = light_of_lane.get(int(sc.map_id[m])) if kind == MapKind.LANE else None
+        light = lights[:, j] if j is not None else no_light
+        n = len(mid)
+        mids.append(mid)
+        headings.append(heading)
+        points.append(local)
+        kinds.append(np.full(n, kind, np.int8))
+        subtypes.append(np.full(n, sc.map_subtype[m], np.int8))
+        light_rows.append(np.broadcast_to(light, (n, len(idx))))
+    if not mids:
+        P = config.points_per_token
+        return {"map_points": np.zeros((0, P, 2), np.float32), "map_pos": np.zeros((0, 2), np.float32),
+                "map_heading": np.zeros(0, np.float32), "map_kind": np.zeros(0, np.int8),
+                "map_subtype": np.zeros(0, np.int8), "map_light": np.zeros((0, len(idx)), np.int8)}
+    return {
+        "map_points": np.concatenate(points).astype(np.float32),
+        "map_pos": np.concatenate(mids).astype(np.float32),
+        "map_heading": np.concatenate(headings).astype(np.float32),
+        "map_kind": np.concatenate(kinds),
+        "map_subtype": np.concatenate(subtypes),
+        "map_light": np.concatenate(light_rows).astype(np.int8),
+    }
+
+
+def cap_map(tokens: dict[str, np.ndarray], anchors: np.ndarray, cap: int) -> tuple[dict[str, np.ndarray], int]:
+    """Keep the ``cap`` tokens nearest to any anchor point (``[Q, 2]``), in their original order."""
+    num = len(tokens["map_pos"])
+    if num <= cap:
+        return tokens, 0
+    if len(anchors) == 0:
+        anchors = np.zeros((1, 2))
+    d = np.full(num, np.inf)
+    for chunk in np.array_split(anchors, max(1, len(anchors) // 256)):  # bounded [M, 256] memory
+        diff = tokens["map_pos"][:, None, :].astype(np.float64) - chunk[None]
+        d = np.minimum(d, np.hypot(diff[..., 0], diff[..., 1]).min(-1))
+    keep = np.sort(np.argsort(d, kind="stable")[:cap])
+    return {k: v[keep] for k, v in tokens.items()}, num - cap
+
+
+# --- scene --------------------------------------------------------------------------------------
+
+
+def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, source: str,
+                record_index: int) -> dict[str, np.ndarray]:
+    """Preprocess one scenario into the arrays of ``SCENE_FIELDS``.
+
+    Raises:
+        SceneError: if the scenario cannot be used (wrong time axis, invalid sdc at current).
+    """
+    idx = two_hz_indices(sc.num_steps, sc.current_index)
+    if not (0 <= sc.sdc_index < sc.num_objects) or not sc.valid[sc.sdc_index, WOMD_CURRENT]:
+        raise SceneError(f"sdc (index {sc.sdc_index}) is missing or invalid at the current step")
+    origin = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]], dtype=np.float64)
+    keep, dropped, over = select_agents(sc, idx, config.max_agents)
+    if over:
+        log.warning("scenario %s: %d sim agents exceed max_agents=%d; all are kept",
+                    sc.scenario_id, int(sc.valid[:, WOMD_CURRENT].sum()), config.max_agents)
+    scene = agent_arrays(sc, keep, idx, origin, space, config)
+    past = scene["agent_valid"][:, : CURRENT_STEP + 1]
+    anchors = scene["agent_pos"][:, : CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
+    tokens, map_dropped = cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
+    scene.update(tokens)
+    scene.update(
+        sdc_index=np.array(0, dtype=np.int64),
+        origin=origin,
+        scenario_id=np.array(sc.scenario_id),
+        source=np.array(source),
+        record_index=np.array(record_index, dtype=np.int64),
+        num_agents_dropped=np.array(dropped, dtype=np.int64),
+        num_sim_over_cap=np.array(over, dtype=np.int64),
+        num_map_dropped=np.array(map_dropped, dtype=np.int64),
+    )
+    return scene
