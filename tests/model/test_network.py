@@ -1,0 +1,105 @@
+"""DRoPE-Traj network: shapes, masking, translation invariance, cached decoding."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+
+from drope_traj.data.batch import NUM_STEPS, SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
+from drope_traj.nn.encoders import AgentInputs, MapInputs
+from drope_traj.nn.network import DRoPETraj
+
+from .conftest import synthetic_batch
+
+
+def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
+    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=NUM_STEPS - 1)
+    kwargs.update(overrides)
+    torch.manual_seed(0)
+    return DRoPETraj(attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions, **kwargs).eval()
+
+
+def logits(net: DRoPETraj, batch: SceneBatch) -> torch.Tensor:
+    return net(AgentInputs.from_batch(batch, slice(0, NUM_STEPS - 1)), MapInputs.from_batch(batch))
+
+
+def test_logits_shape_and_finite(space: ActionSpace, batch: SceneBatch) -> None:
+    out = logits(tiny_net(space), batch)
+    assert out.shape == (2, 6, NUM_STEPS - 1, space.num_actions)
+    assert torch.isfinite(out).all()
+
+
+def test_gradients_are_finite_with_padding(space: ActionSpace, batch: SceneBatch) -> None:
+    net = tiny_net(space).train()
+    logits(net, batch).logsumexp(-1).sum().backward()
+    for name, p in net.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+
+
+def test_translation_of_whole_scene_leaves_head_by_head_logits_unchanged(space: ActionSpace) -> None:
+    batch = synthetic_batch(space, dtype=torch.float64)
+    net = tiny_net(space).double()
+    shift = torch.tensor([1234.5, -987.25], dtype=torch.float64)
+    moved = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift})
+    torch.testing.assert_close(logits(net, moved), logits(net, batch), rtol=1e-9, atol=1e-9)
+
+
+def test_translation_changes_scene_centric_logits(space: ActionSpace) -> None:
+    """Control for the test above: a variant that reads absolute pose does move."""
+    from drope_traj.nn.attention.scene_centric import SceneCentricAttention
+
+    batch = synthetic_batch(space, dtype=torch.float64)
+    torch.manual_seed(0)
+    net = DRoPETraj(attention=functools.partial(SceneCentricAttention), num_actions=space.num_actions, dim=32,
+                    num_heads=4, num_layers=2).double().eval()
+    shift = torch.tensor([50.0, -20.0], dtype=torch.float64)
+    moved = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift})
+    assert not torch.allclose(logits(net, moved), logits(net, batch), atol=1e-6)
+
+
+def test_padded_agents_do_not_influence_real_ones(space: ActionSpace, batch: SceneBatch) -> None:
+    net = tiny_net(space)
+    changed = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos.clone(),
+                            "agent_speed": batch.agent_speed.clone()})
+    changed.agent_pos[-1, -1] += 7.0  # the padded agent of scene 1
+    changed.agent_speed[-1, -1] += 3.0
+    torch.testing.assert_close(logits(net, changed)[-1, :-1], logits(net, batch)[-1, :-1])
+
+
+def test_future_tokens_do_not_influence_past_logits(space: ActionSpace, batch: SceneBatch) -> None:
+    net = tiny_net(space)
+    changed = SceneBatch(**{**batch.__dict__, "agent_speed": batch.agent_speed.clone()})
+    changed.agent_speed[:, :, 10:] += 5.0
+    torch.testing.assert_close(logits(net, changed)[:, :, :10], logits(net, batch)[:, :, :10])
+
+
+def test_incremental_decoding_with_kv_cache_matches_full_sequence(space: ActionSpace) -> None:
+    batch = synthetic_batch(space, dtype=torch.float64)
+    net = tiny_net(space).double()
+    agents = AgentInputs.from_batch(batch, slice(0, NUM_STEPS - 1))
+    map_ctx = net.encode_map(MapInputs.from_batch(batch))
+    full = net.decode(agents, map_ctx)  # [B, A, T, V]
+    caches = net.empty_caches()
+    pieces = [net.decode(AgentInputs.from_batch(batch, slice(0, 3)), map_ctx, caches)]
+    for t in range(3, NUM_STEPS - 1):
+        pieces.append(net.decode(AgentInputs.from_batch(batch, slice(t, t + 1)), map_ctx, caches))
+    torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)
+
+
+def test_cache_overflow_is_an_error(space: ActionSpace, batch: SceneBatch) -> None:
+    net = tiny_net(space, max_steps=4)
+    map_ctx = net.encode_map(MapInputs.from_batch(batch))
+    caches = net.empty_caches()
+    net.decode(AgentInputs.from_batch(batch, slice(0, 4)), map_ctx, caches)
+    with pytest.raises(ValueError, match="KV cache holds 4 steps"):
+        net.decode(AgentInputs.from_batch(batch, slice(4, 5)), map_ctx, caches)
+
+
+def test_parameter_count_at_paper_width(space: ActionSpace) -> None:
+    net = tiny_net(space, dim=64, num_layers=4)
+    assert net.num_parameters == sum(p.numel() for p in net.parameters())
+    assert 500_000 < net.num_parameters < 5_000_000
