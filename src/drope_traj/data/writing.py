@@ -176,6 +176,7 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
         "process_seconds": seconds,
         "shards": shards,
     }
+    manifest = json.loads(json.dumps(manifest))  # what readers get back (tuples -> lists)
     atomic_write_json(output_dir / MANIFEST, manifest)
     return manifest
 

@@ -1,0 +1,52 @@
+"""``drope-preprocess``: scenario TFRecords -> model-ready scene shards (Hydra app).
+
+Thin app: compose ``conf/preprocess.yaml``, instantiate the action space and scene settings,
+call :func:`drope_traj.data.writing.preprocess` (or only rebuild the manifest with
+``stage=manifest``). Examples::
+
+    drope-preprocess input='data/generated/train/*.tfrecord*' output_dir=data/processed/train
+    drope-preprocess -m hydra/launcher=submitit_slurm num_jobs=50 'job_index=range(0,50)' input=... output_dir=...
+
+See ``conf/preprocess.yaml`` for every option and ``drope_traj.data.writing`` for the format.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from drope_traj import schema  # noqa: F401  (registers the resolvers the config tree uses)
+from drope_traj.data.writing import build_manifest, preprocess
+from drope_traj.paths import CONF_DIR
+
+log = logging.getLogger(__name__)
+
+
+def run(cfg: DictConfig) -> dict:
+    """Preprocess (or re-index) what ``cfg`` names; returns the manifest."""
+    space = hydra.utils.instantiate(cfg.action_space)
+    scene = hydra.utils.instantiate(cfg.scene)
+    if cfg.stage == "manifest":
+        manifest = build_manifest(Path(cfg.output_dir), space, scene, cfg.scenes_per_shard)
+    elif cfg.stage == "all":
+        inputs = OmegaConf.to_container(cfg.input) if OmegaConf.is_list(cfg.input) else cfg.input
+        manifest = preprocess(inputs, cfg.output_dir, space, scene, scenes_per_shard=cfg.scenes_per_shard,
+                              num_workers=cfg.num_workers, num_jobs=cfg.num_jobs, job_index=cfg.job_index,
+                              overwrite=cfg.overwrite)
+    else:
+        raise ValueError(f"stage must be 'all' or 'manifest', got {cfg.stage!r}")
+    print(f"{cfg.output_dir}: {manifest['num_scenes']} scenes in {manifest['num_shards']} shards, "
+          f"{manifest['num_skipped']} skipped (config {manifest['config_hash']})")
+    return manifest
+
+
+@hydra.main(config_path=str(CONF_DIR), config_name="preprocess", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

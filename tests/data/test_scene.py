@@ -1,0 +1,143 @@
+"""Scene preprocessing: WOSAC agent sets, caps, map tokens, invariance, real WOMD."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
+from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
+from drope_traj.kinematics import ActionSpace
+from drope_traj.womd import load_scenarios
+from drope_traj.womd.arrays import MapKind
+
+from .conftest import make_scenario, small_config, small_space
+
+POSE_FIELDS = {"agent_pos", "map_pos", "origin"}
+
+
+def test_fields_shapes_and_dtypes() -> None:
+    sc = make_scenario(0)
+    scene = build_scene(sc, small_space(), small_config(), "file.tfrecord", 7)
+    assert set(scene) == set(SCENE_FIELDS)
+    for name, (dtype, shape) in SCENE_FIELDS.items():
+        value = scene[name]
+        assert str(value.dtype).startswith("<U") if dtype == "str" else value.dtype == np.dtype(dtype), name
+        assert value.ndim == (len(shape.split(",")) if shape else 0), name
+    a = len(scene["agent_id"])
+    assert scene["agent_pos"].shape == (a, NUM_STEPS, 2)
+    assert scene["map_points"].shape[1:] == (5, 2)
+    assert str(scene["source"]) == "file.tfrecord" and int(scene["record_index"]) == 7
+    assert str(scene["scenario_id"]) == sc.scenario_id
+
+
+def test_wosac_agent_sets_and_labels() -> None:
+    sc = make_scenario(1, num_objects=8)
+    scene = build_scene(sc, small_space(), small_config(), "f", 0)
+    ids = scene["agent_id"]
+    assert ids[0] == sc.object_id[sc.sdc_index] and int(scene["sdc_index"]) == 0
+    sim_ids = set(sc.object_id[sc.valid[:, 10]])
+    assert set(ids[scene["agent_sim_mask"]]) == sim_ids
+    assert set(ids[scene["agent_eval_mask"]]) == set(sc.object_id[[0, 1, 2]])
+    # The late object (valid from 10 Hz step 30) has labels only from its first 2 Hz step on.
+    late = int(np.flatnonzero(ids == sc.object_id[-1])[0])
+    assert not scene["agent_sim_mask"][late]
+    assert (scene["action"][late, :6] == -1).all() and (scene["action"][late, 6:-1] >= 0).all()
+    # Object a-3 misses 10 Hz step 55 = 2 Hz step 11: transitions 10->11 and 11->12 are masked.
+    gap = int(np.flatnonzero(ids == sc.object_id[-3])[0])
+    assert scene["action"][gap, 10] == -1 and scene["action"][gap, 11] == -1 and scene["action"][gap, 12] >= 0
+    assert (scene["action"][:, -1] == -1).all()
+    np.testing.assert_array_equal(scene["prev_action"][:, 1:], scene["action"][:, :-1])
+    # Invalid steps hold zeros, never made-up values.
+    assert (scene["agent_pos"][~scene["agent_valid"]] == 0).all()
+    assert (np.abs(scene["agent_heading"]) <= np.pi).all()
+    # Origin = sdc at the current step.
+    np.testing.assert_allclose(scene["agent_pos"][0, CURRENT_STEP], 0.0, atol=1e-6)
+
+
+def test_agent_cap_keeps_every_sim_agent() -> None:
+    sc = make_scenario(2, num_objects=10)
+    scene = build_scene(sc, small_space(), small_config(max_agents=3), "f", 0)
+    num_sim = int(sc.valid[:, 10].sum())
+    assert scene["agent_sim_mask"].sum() == num_sim  # all kept although the cap is 3
+    assert int(scene["num_sim_over_cap"]) == num_sim - 3
+    assert int(scene["num_agents_dropped"]) == 10 - num_sim  # non-sim objects went
+    roomy = build_scene(sc, small_space(), small_config(max_agents=64), "f", 0)
+    assert len(roomy["agent_id"]) == 10 and int(roomy["num_agents_dropped"]) == 0
+
+
+def test_map_tokens_segments_lights_and_cap() -> None:
+    sc = make_scenario(3)
+    scene = build_scene(sc, small_space(), small_config(), "f", 0)
+    kinds = scene["map_kind"]
+    assert (kinds == MapKind.LANE).sum() == 3 + 1 + 1 + 1  # the 60 m lane -> 3 pieces of 20 m
+    stop = kinds == MapKind.STOP_SIGN
+    assert stop.sum() == 1 and scene["map_heading"][stop] == 0 and (scene["map_points"][stop] == 0).all()
+    # Points in the segment frame: straight lanes along +x lie on the local x axis, centred.
+    lane = np.flatnonzero(kinds == MapKind.LANE)[0]
+    np.testing.assert_allclose(scene["map_points"][lane, :, 1], 0.0, atol=1e-4)
+    np.testing.assert_allclose(scene["map_points"][lane, :, 0], np.linspace(-10, 10, 5), atol=1e-4)
+    # The signalled lane (feature 100 = the 60 m lane) carries GO then STOP; others no light.
+    lights = scene["map_light"]
+    assert (lights[:3, :8] == 6).all() and (lights[:3, 8:] == 4).all() and (lights[3:] == 0).all()
+    capped = build_scene(sc, small_space(), small_config(max_map_tokens=4), "f", 0)
+    assert len(capped["map_pos"]) == 4 and int(capped["num_map_dropped"]) == len(kinds) - 4
+
+
+def test_split_polyline_respects_length() -> None:
+    t = np.linspace(0, np.pi, 200)
+    arc = np.stack((30 * np.cos(t), 30 * np.sin(t)), -1)  # 94 m half circle
+    mid, heading, local = split_polyline(arc, 25.0, 11)
+    assert len(mid) == 4
+    seg = np.linalg.norm(np.diff(local, axis=1), axis=-1).sum(-1)
+    assert (seg <= 25.0 + 1e-6).all()
+    np.testing.assert_allclose(local[:, 5], 0.0, atol=1e-9)  # midpoint at the origin of its frame
+    mid1, heading1, local1 = split_polyline(np.array([[1.0, 2.0], [1.0, 2.0]]), 25.0, 3)
+    assert len(mid1) == 1 and heading1[0] == 0 and (local1 == 0).all()
+
+
+def test_translation_leaves_pose_free_features_unchanged() -> None:
+    sc = make_scenario(4)
+    dx, dy = 12345.678, -9876.54321
+    moved = dataclasses.replace(sc, x=sc.x + dx, y=sc.y + dy,
+                                map_points=sc.map_points + np.array([dx, dy, 0.0]))
+    a = build_scene(sc, small_space(), small_config(), "f", 0)
+    b = build_scene(moved, small_space(), small_config(), "f", 0)
+    np.testing.assert_allclose(b["origin"] - a["origin"], [dx, dy], atol=1e-9)
+    for name in SCENE_FIELDS:
+        if name == "origin":
+            continue
+        if a[name].dtype.kind == "f":
+            np.testing.assert_allclose(a[name], b[name], atol=2e-4, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_bad_scenarios_raise_scene_error() -> None:
+    sc = make_scenario(5)
+    with pytest.raises(SceneError, match="current index"):
+        build_scene(dataclasses.replace(sc, current_index=11), small_space(), small_config(), "f", 0)
+    valid = sc.valid.copy()
+    valid[0, 10] = False
+    with pytest.raises(SceneError, match="sdc"):
+        build_scene(dataclasses.replace(sc, valid=valid), small_space(), small_config(), "f", 0)
+
+
+def test_real_womd_scenario_preprocesses(real_scenario_path) -> None:
+    sc = next(load_scenarios(real_scenario_path))
+    scene = build_scene(sc, ActionSpace.from_grid(), small_config(max_agents=128, max_map_tokens=1024,
+                                                                  points_per_token=11), str(real_scenario_path), 0)
+    assert str(scene["scenario_id"]) == "637f20cafde22ff8"
+    assert scene["agent_sim_mask"].sum() == 50  # the real submission holds 50 objects
+    assert scene["agent_eval_mask"].sum() == 1 + len(sc.tracks_to_predict)
+    assert scene["agent_id"][0] == sc.object_id[sc.sdc_index]
+    valid = scene["agent_valid"]
+    assert (scene["action"][:, :-1][valid[:, :-1] & valid[:, 1:]] >= 0).all()
+    assert (scene["action"][:, :-1][~(valid[:, :-1] & valid[:, 1:])] == -1).all()
+    assert (np.abs(scene["agent_heading"]) <= np.pi).all()
+    seg = np.linalg.norm(np.diff(scene["map_points"], axis=1), axis=-1).sum(-1)
+    assert (seg <= 25.0 + 1e-3).all()
+    assert set(np.unique(scene["map_kind"])) >= {MapKind.LANE, MapKind.ROAD_LINE, MapKind.ROAD_EDGE, MapKind.STOP_SIGN}
+    assert (scene["map_light"] > 0).any()
