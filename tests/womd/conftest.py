@@ -6,9 +6,13 @@ The real WOMD sample lives outside the repository (Waymo's licence forbids commi
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_WOMD = (REPO_ROOT / ".." / "shared" / "womd").resolve()
@@ -42,12 +46,6 @@ def submission_path() -> Path:
 # Synthetic scenarios (no Waymo data needed): used by round-trip, CLI and property tests.
 # ------------------------------------------------------------------------------------------------
 
-import dataclasses  # noqa: E402
-
-import numpy as np  # noqa: E402
-
-from drope_traj.womd.arrays import MapKind, ScenarioArrays  # noqa: E402
-
 _SUBTYPE_MAX = {MapKind.LANE: 3, MapKind.ROAD_LINE: 8, MapKind.ROAD_EDGE: 2}
 
 
@@ -64,9 +62,8 @@ def make_arrays(
     rng = np.random.default_rng(seed)
     a, t, m = num_objects, num_steps, num_features
     valid = rng.random((a, t)) < 0.7
-    f32 = lambda: rng.normal(0, 3, (a, t)).astype(np.float32)  # noqa: E731
     x, y, z = rng.normal(0, 50, (3, a, t))
-    length, width, height, heading, vx, vy = (f32() for _ in range(6))
+    length, width, height, heading, vx, vy = rng.normal(0, 3, (6, a, t)).astype(np.float32)
     empty = ~valid & (rng.random((a, t)) < 0.5)  # WOMD-like invalid states: only center_z
     for arr in (x, y, length, width, height, heading, vx, vy):
         arr[empty] = 0

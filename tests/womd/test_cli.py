@@ -83,7 +83,7 @@ def test_truncated_file_exit_code_via_subprocess(scenario_path: Path, tmp_path: 
     bad = tmp_path / "truncated.tfrecord"
     bad.write_bytes(scenario_path.read_bytes()[:500_000])
     proc = subprocess.run([sys.executable, "-m", "drope_traj.womd.cli", "inspect", str(bad)],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 1
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()

@@ -16,6 +16,7 @@ from drope_traj.womd import (
     TFRecordError,
     TFRecordWriter,
     arrays_to_scenario,
+    convert,
     expand_paths,
     load_scenarios,
     protos,
@@ -43,7 +44,7 @@ def test_arrays_through_tfrecord_file_are_exact(tmp_path: Path) -> None:
                 writer.write(arrays_to_scenario(arrays).SerializeToString())
         loaded = list(load_scenarios(path))
         assert len(loaded) == 4
-        for got, want in zip(loaded, originals):
+        for got, want in zip(loaded, originals, strict=True):
             assert_arrays_equal(got, want)
 
 
@@ -65,7 +66,8 @@ def test_values_follow_the_proto(scenario_record: bytes) -> None:
     lane_m = int(np.flatnonzero(arrays.map_kind == MapKind.LANE)[3])
     lane = scenario.map_features[lane_m].lane
     np.testing.assert_array_equal(arrays.polyline(lane_m)[:, 0], [p.x for p in lane.polyline])
-    entry = arrays.lane_entry[arrays.lane_entry_offsets[lane_m]:arrays.lane_entry_offsets[lane_m + 1]]
+    lo, hi = arrays.lane_entry_offsets[lane_m : lane_m + 2]
+    entry = arrays.lane_entry[lo:hi]
     assert entry.tolist() == list(lane.entry_lanes)
     assert arrays.lane_speed_limit_mph[lane_m] == lane.speed_limit_mph
     ls = scenario.dynamic_map_states[20].lane_states[4]
@@ -73,6 +75,75 @@ def test_values_follow_the_proto(scenario_record: bytes) -> None:
     assert arrays.signal_state[20, s] == ls.state
     assert arrays.signal_stop_point[20, s].tolist() == [ls.stop_point.x, ls.stop_point.y,
                                                         ls.stop_point.z]
+
+
+def _slow_states(scenario) -> np.ndarray:
+    return np.array([convert._STATE_GETTER(s) for t in scenario.tracks for s in t.states],
+                    dtype=np.float64).reshape(-1, 10)
+
+
+def _slow_points(scenario) -> np.ndarray:
+    out = []
+    for feature in scenario.map_features:
+        member = feature.WhichOneof("feature_data")
+        if member == "stop_sign":
+            if feature.stop_sign.HasField("position"):
+                out.append(convert._XYZ(feature.stop_sign.position))
+        elif member is not None:
+            kind = convert._KIND_OF_MEMBER[member]
+            data = getattr(feature, member)
+            out.extend(convert._XYZ(p) for p in getattr(data, convert._POINTS_FIELD[kind]))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def _assert_fast_paths_match(scenario) -> None:
+    np.testing.assert_array_equal(convert._state_table(scenario.tracks), _slow_states(scenario))
+    np.testing.assert_array_equal(scenario_to_arrays(scenario).map_points, _slow_points(scenario))
+
+
+def test_wire_fast_paths_run_and_match_attribute_access(scenario_record: bytes,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    scenario = protos.Scenario.FromString(scenario_record)
+    expected_states, expected_points = _slow_points_and_states(scenario)
+
+    def no_fallback(_):
+        raise AssertionError("attribute fallback used on real WOMD data")
+
+    monkeypatch.setattr(convert, "_STATE_GETTER", no_fallback)
+    np.testing.assert_array_equal(convert._state_table(scenario.tracks), expected_states)
+    arrays = scenario_to_arrays(scenario)  # the point fallback would call _XYZ per point:
+    np.testing.assert_array_equal(arrays.map_points, expected_points)
+    owners = [(m, convert._KIND_OF_MEMBER[f.WhichOneof("feature_data")],
+               getattr(f, f.WhichOneof("feature_data"))) for m, f in
+              enumerate(scenario.map_features) if f.WhichOneof("feature_data") != "stop_sign"]
+    counts = np.diff(arrays.map_point_offsets)[[m for m, _, _ in owners]]
+    within = np.concatenate([np.arange(n) for n in counts])
+    assert convert._points_wire(owners, counts, within) is not None
+
+
+def _slow_points_and_states(scenario) -> tuple[np.ndarray, np.ndarray]:
+    return _slow_states(scenario), _slow_points(scenario)
+
+
+def test_fast_paths_fall_back_on_other_layouts() -> None:
+    scenario = protos.Scenario(timestamps_seconds=[0.0, 0.1, 0.2])
+    track = scenario.tracks.add(id=-5, object_type=2)
+    track.states.add(center_x=1.0, center_y=2.0, center_z=3.0, length=4.0, width=5.0,
+                     height=6.0, heading=7.0, velocity_x=8.0, velocity_y=9.0, valid=True)
+    track.states.add(center_z=1e-4, valid=False)
+    track.states.add(center_x=0.5, valid=False)  # an odd layout -> attribute access
+    lane = scenario.map_features.add(id=1).lane
+    lane.speed_limit_mph, lane.type, lane.interpolating = 25.0, 2, True
+    lane.polyline.add(x=1.0, y=2.0, z=3.0)
+    lane.polyline.add(x=4.0, y=5.0, z=6.0)
+    scenario.map_features.add(id=2).stop_sign.position.x = 9.0
+    scenario.map_features.add(id=3).road_edge.polyline.add(x=7.0, y=8.0, z=9.0)
+    _assert_fast_paths_match(scenario)
+    scenario.map_features.add(id=4).crosswalk.polygon.add(x=1.0)  # y, z absent -> fallback
+    _assert_fast_paths_match(scenario)
+    arrays = scenario_to_arrays(scenario)
+    assert arrays.x[0].tolist() == [1.0, 0.0, 0.5] and arrays.valid[0].tolist() == [1, 0, 0]
+    assert arrays.map_points.tolist() == [[1, 2, 3], [4, 5, 6], [9, 0, 0], [7, 8, 9], [1, 0, 0]]
 
 
 def test_empty_scenario() -> None:
@@ -113,7 +184,8 @@ def test_undecodable_payload_is_a_tfrecord_error(tmp_path: Path) -> None:
 def test_globs_and_lists(tmp_path: Path) -> None:
     for i in range(3):
         write_records(tmp_path / f"shard-{i}.tfrecord",
-                      [arrays_to_scenario(make_arrays(i, scenario_id=f"id{i}")).SerializeToString()])
+                      [arrays_to_scenario(make_arrays(i, scenario_id=f"id{i}"))
+                       .SerializeToString()])
     ids = [a.scenario_id for a in load_scenarios(str(tmp_path / "shard-*.tfrecord"))]
     assert ids == ["id0", "id1", "id2"]
     assert len(expand_paths([tmp_path / "shard-0.tfrecord", str(tmp_path / "shard-[12]*")])) == 3
@@ -214,6 +286,7 @@ def test_random_protos_round_trip(scenario) -> None:
     data = scenario.SerializeToString()
     parsed = protos.Scenario.FromString(data)
     assert parsed.SerializeToString() == data
+    _assert_fast_paths_match(parsed)
     arrays = scenario_to_arrays(parsed)
     rebuilt = arrays_to_scenario(arrays)
     assert_arrays_equal(scenario_to_arrays(protos.Scenario.FromString(

@@ -227,10 +227,9 @@ def test_unknown_compression_is_a_value_error(tmp_path: Path) -> None:
 
 def test_writer_leaves_nothing_on_error(tmp_path: Path) -> None:
     path = tmp_path / "out.tfrecord"
-    with pytest.raises(RuntimeError):
-        with TFRecordWriter(path) as writer:
-            writer.write(b"abc")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError), TFRecordWriter(path) as writer:
+        writer.write(b"abc")
+        raise RuntimeError("boom")
     assert list(tmp_path.iterdir()) == []
 
 

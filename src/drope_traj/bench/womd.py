@@ -152,14 +152,14 @@ def _write_reports(report: dict, out_dir: Path) -> None:
         "",
         f"Command: `{report['command'].strip()}` ({report['date']})",
         "",
-        f"Machine: {m['processor']}, {m['cpu_count']} cores, {m['platform']}; Python "
-        f"{m['python']}, protobuf {m['protobuf']}, numpy {m['numpy']}, CRC32C {m['crc32c']}. "
-        f"1-minute load average at the end: {m['load_average_1min']} (the cores are shared; "
-        "a higher load means lower numbers).",
+        (f"Machine: {m['processor']}, {m['cpu_count']} cores, {m['platform']}; Python "
+         f"{m['python']}, protobuf {m['protobuf']}, numpy {m['numpy']}, CRC32C {m['crc32c']}. "
+         f"1-minute load average at the end: {m['load_average_1min']} (the cores are shared; "
+         "a higher load means lower numbers)."),
         "",
-        f"Input: the real WOMD record ({report['record_bytes']:,} bytes) repeated "
-        f"{report['records']} times = {report['file_mb']} MB, read from the page cache; "
-        f"fastest of {report['repeats']} passes.",
+        (f"Input: the real WOMD record ({report['record_bytes']:,} bytes) repeated "
+         f"{report['records']} times = {report['file_mb']} MB, read from the page cache; "
+         f"fastest of {report['repeats']} passes."),
         "",
         "| stage | seconds | records/s | MB/s |",
         "|---|---:|---:|---:|",

@@ -377,7 +377,7 @@ POOL.Add(_build_file())
 
 
 def message_class(name: str) -> type[Message]:
-    """The class of message ``name``, e.g. ``"Scenario"`` or ``"SimAgentMetricsConfig.FeatureConfig"``."""
+    """The class of message ``name``, e.g. ``"SimAgentMetricsConfig.FeatureConfig"``."""
     return _get_class(POOL, f"{PACKAGE}.{name}")
 
 

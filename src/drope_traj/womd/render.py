@@ -1,4 +1,4 @@
-"""Top-down pictures of a :class:`~drope_traj.womd.arrays.ScenarioArrays` with matplotlib (Agg).
+"""Top-down pictures of a :class:`~drope_traj.womd.arrays.ScenarioArrays` (matplotlib, Agg).
 
 One picture shows the static map (each kind its own style), traffic-signal states at the chosen
 step as coloured stop points, every object valid at that step as an oriented box with a heading
@@ -14,20 +14,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch, Polygon
 
-matplotlib.use("Agg")
+from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch, Polygon  # noqa: E402
-
-from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState  # noqa: E402
-
-__all__ = ["draw_scenario", "render_scenario", "box_corners"]
+__all__ = ["box_corners", "draw_scenario", "render_scenario"]
 
 # RoadLine.RoadLineType -> (colour, dashed)
 _ROAD_LINE_STYLE = {
@@ -151,8 +148,9 @@ def _draw_signals(ax: Axes, arrays: ScenarioArrays, step: int) -> list:
         pts = arrays.signal_stop_point[step][sel]  # [n, 3]
         ax.scatter(pts[:, 0], pts[:, 1], marker=marker, s=60, c=colour, edgecolors="black",
                    linewidths=0.6, zorder=7)
+        label = f"signal: {_SIGNAL_NAMES.get(int(state), state)}"
         handles.append(Line2D([], [], marker=marker, ls="", color=colour, markeredgecolor="black",
-                              markersize=7, label=f"signal: {_SIGNAL_NAMES.get(int(state), state)}"))
+                              markersize=7, label=label))
     return handles
 
 
@@ -256,13 +254,15 @@ def render_scenario(arrays: ScenarioArrays, path: str | os.PathLike, step: int |
                     size: float = 10.0, dpi: int = 150) -> Path:
     """Write a top-down PNG of ``arrays`` to ``path`` atomically and return the path."""
     path = Path(path)
-    fig, ax = plt.subplots(figsize=(size * 1.3, size), dpi=dpi)
+    fig = Figure(figsize=(size * 1.3, size), dpi=dpi)  # no pyplot: no global figure state
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    draw_scenario(ax, arrays, step)
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
     try:
-        draw_scenario(ax, arrays, step)
-        fig.tight_layout()
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
         fig.savefig(tmp, dpi=dpi)
         os.replace(tmp, path)
     finally:
-        plt.close(fig)
+        tmp.unlink(missing_ok=True)
     return path

@@ -2,7 +2,7 @@
 
 A TFRecord file is a bare sequence of records, each framed as (little-endian)::
 
-    uint64 length | uint32 masked_crc32c(length bytes) | payload[length] | uint32 masked_crc32c(payload)
+    uint64 length | uint32 masked_crc32c(length) | payload[length] | uint32 masked_crc32c(payload)
 
 There is no header, index or footer. GZIP/ZLIB files compress the *whole* framed stream, so a
 compressed file is decompressed on the fly and then read exactly like a plain one.
