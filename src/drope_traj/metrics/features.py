@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from drope_traj.metrics.geometry import (
-    SegmentClusters,
+    SegmentIndex,
     box_corners,
     box_signed_distance,
     central_diff,
@@ -218,16 +218,14 @@ class RoadEdgeMap:
     Shapes: G segments.
     """
 
-    clusters: SegmentClusters  # 3D segments
+    index: SegmentIndex  # 3D segments
     pred: Tensor  # [G] int64, previous segment or -1
     succ: Tensor  # [G] int64, next segment or -1
     convex_start: Tensor  # [G] bool, left turn at the segment's start vertex
     convex_end: Tensor  # [G] bool, left turn at its end vertex
 
     @staticmethod
-    def from_scenario(
-        scenario: ScenarioArrays, device: torch.device | str, cluster_size: int = 16
-    ) -> RoadEdgeMap:
+    def from_scenario(scenario: ScenarioArrays, device: torch.device | str) -> RoadEdgeMap:
         """Every ``road_edge`` feature with at least 2 points, in map order, as float32."""
         offsets = scenario.map_point_offsets
         counts = offsets[1:] - offsets[:-1]
@@ -248,9 +246,8 @@ class RoadEdgeMap:
         convex_start = (d_pred[:, 0] * d[:, 1] - d_pred[:, 1] * d[:, 0]) > 0
         convex_end = (d[:, 0] * d_succ[:, 1] - d[:, 1] * d_succ[:, 0]) > 0
         cover = np.stack([start[:, :2], end[:, :2]], axis=1)
-        clusters = SegmentClusters.build(start, end, g, group, cover, cluster_size, device)
         return RoadEdgeMap(
-            clusters=clusters,
+            index=SegmentIndex.build(start, end, g, group, cover, device),
             pred=torch.as_tensor(pred, device=device),
             succ=torch.as_tensor(succ, device=device),
             convex_start=torch.as_tensor(convex_start, device=device),
@@ -277,17 +274,28 @@ def _road_edge_score(q: Tensor, s: Tensor, e: Tensor) -> Tensor:
     return _road_edge_terms(q, s, e)[1]
 
 
-def distance_to_road_edge(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap) -> Tensor:
+def distance_to_road_edge(
+    cx: Tensor, cy: Tensor, cz: Tensor, valid: Tensor, road: RoadEdgeMap
+) -> Tensor:
     """Signed distance of the box corner furthest off the road (negative = on the road).
 
-    Shapes: corners ``cx, cy, cz`` ``[..., 4]``; returns ``[...]``.
+    Invalid boxes get ``-1e10`` (never off-road) and are not searched.
+
+    Shapes: corners ``cx, cy, cz`` ``[..., 4]``, valid ``[...]``; returns ``[...]``.
     """
+    out = torch.full(valid.shape, INVALID_ROAD_EDGE_DISTANCE, dtype=cx.dtype, device=cx.device)
+    if road.index.num_segments == 0:
+        return out
+    out[valid] = _road_edge_value(cx[valid], cy[valid], cz[valid], road)
+    return out
+
+
+def _road_edge_value(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap) -> Tensor:
+    """``distance_to_road_edge`` for boxes that are all valid. ``[B, 4] -> [B]``."""
     shape = cx.shape[:-1]
     q = torch.stack([cx, cy, cz], dim=-1).reshape(-1, 3)  # [Q, 3]
-    if road.clusters.num_segments == 0:
-        return torch.full(shape, INVALID_ROAD_EDGE_DISTANCE, dtype=cx.dtype, device=cx.device)
-    seg = nearest_segment(q, road.clusters, _road_edge_score)  # [Q]
-    start, end = road.clusters.start, road.clusters.end
+    seg = nearest_segment(q, road.index, _road_edge_score)  # [Q]
+    start, end = road.index.start, road.index.end
     tau, _, dist2, side = _road_edge_terms(q, start[seg], end[seg])
     pred, succ = road.pred[seg], road.succ[seg]
     side_p = _road_edge_terms(q, start[pred.clamp(min=0)], end[pred.clamp(min=0)])[3]
@@ -313,13 +321,17 @@ def distance_to_road_edge(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap)
 class TrafficLightMap:
     """Surface-street lanes (zero-padded as the official code pads them) and signal states.
 
-    Shapes: L lanes padded to Mx points, K signal lanes, T steps.
+    The searchable segments are every lane segment plus, for each lane shorter than the longest
+    one, the pseudo-segment from its last point to the padding point ``(0, 0)``.
+
+    Shapes: L lanes padded to Mx points, G searchable segments, K signal lanes, T steps.
     """
 
-    clusters: SegmentClusters  # regular segments (2D), order = lane * Mx + j
-    pseudo_start: Tensor  # [L', 2] last real point of each lane shorter than Mx
-    pseudo_order: Tensor  # [L'] int64
-    segment_lane: Tensor  # [G + L'] int64, lane index of every searchable segment
+    index: SegmentIndex  # 2D; pseudo-segments bounded by their start point only
+    exact_index: SegmentIndex  # same segments, bounds valid for queries anywhere
+    safe_centre: Tensor  # [2]: queries within safe_radius of it may use ``index``
+    safe_radius: float
+    segment_lane: Tensor  # [G] int64, lane index of every searchable segment
     points: Tensor  # [L, Mx, 2], (0, 0) padding
     num_points: Tensor  # [L] int64
     signal_lane: Tensor  # [K] int64, lane index of each signal or -1
@@ -331,9 +343,7 @@ class TrafficLightMap:
         return self.points.shape[0] > 0 and self.signal_lane.shape[0] > 0
 
     @staticmethod
-    def from_scenario(
-        scenario: ScenarioArrays, device: torch.device | str, cluster_size: int = 16
-    ) -> TrafficLightMap:
+    def from_scenario(scenario: ScenarioArrays, device: torch.device | str) -> TrafficLightMap:
         offsets = scenario.map_point_offsets
         counts = offsets[1:] - offsets[:-1]
         keep = (
@@ -347,40 +357,65 @@ class TrafficLightMap:
         mx = int(n_points.max()) if num_lanes else 2
         group, local, sp, _ = _polyline_segments(offsets, keep)
         start, end = points[sp], points[sp + 1]
-        order = group * mx + local
-        cover = np.stack([start, 2 * start - end], axis=1)
-        clusters = SegmentClusters.build(start, end, order, group, cover, cluster_size, device)
+        # Pseudo-segments: last real point -> (0, 0) for every lane shorter than Mx.
         short = np.nonzero(n_points < mx)[0]
-        pseudo_start = points[offsets[:-1][keep][short] + n_points[short] - 1]
-        pseudo_order = short * mx + n_points[short] - 1
+        p_start = points[offsets[:-1][keep][short] + n_points[short] - 1]
+        all_start = np.concatenate([start, p_start])
+        all_end = np.concatenate([end, np.zeros_like(p_start)])
+        order = np.concatenate([group * mx + local, short * mx + n_points[short] - 1])
+        groups = np.concatenate([group, num_lanes + np.arange(short.shape[0])])
+        lanes = np.concatenate([group, short]).astype(np.int64)
+        # The "+" score measures to the segment reflected about its start, [s, 2s - e]. For a
+        # pseudo-segment that is ~1e4 m long, but while tau <= 1 (guaranteed when the query is
+        # within |s| of s) its score is >= |q - s|, so its start alone bounds it.
+        reflected = np.stack([all_start, 2 * all_start - all_end], axis=1)
+        tight = reflected.copy()
+        tight[start.shape[0] :, 1] = p_start
+        if p_start.shape[0]:
+            centre = p_start.astype(np.float64).mean(axis=0)
+            norms = np.linalg.norm(p_start.astype(np.float64), axis=1)
+            spread = np.linalg.norm(p_start - centre, axis=1).max()
+            safe_radius = float(norms.min() - spread) - 1.0
+        else:
+            centre, safe_radius = np.zeros(2), float("inf")
         padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
         lane_of_point = np.repeat(np.arange(num_lanes), n_points)
         slot = np.arange(lane_of_point.shape[0]) - np.repeat(np.cumsum(n_points) - n_points, n_points)
-        kept_point = np.concatenate(
-            [np.arange(o, o + c) for o, c in zip(offsets[:-1][keep], n_points)]
-        ) if num_lanes else np.zeros(0, dtype=np.int64)
-        padded[lane_of_point, slot] = points[kept_point]
+        first_point = np.repeat(offsets[:-1][keep], n_points)
+        padded[lane_of_point, slot] = points[first_point + slot]
         lane_ids = scenario.map_id[keep]
         # First kept lane with each signal's lane id, -1 when there is none.
-        sig_ids = scenario.signal_lane_id
-        match = sig_ids[:, None] == lane_ids[None, :]  # [K, L]
+        match = scenario.signal_lane_id[:, None] == lane_ids[None, :]  # [K, L]
         signal_lane = np.where(match.any(axis=1), match.argmax(axis=1), -1)
         state = np.where(scenario.signal_present, scenario.signal_state, SignalState.UNKNOWN)
-        red = np.isin(state, RED_STATES)
         stop = np.where(
             scenario.signal_present[..., None], scenario.signal_stop_point[..., :2], 0.0
         ).astype(np.float32)
+        as_t = lambda a, dt=None: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
         return TrafficLightMap(
-            clusters=clusters,
-            pseudo_start=torch.as_tensor(pseudo_start, device=device),
-            pseudo_order=torch.as_tensor(pseudo_order.astype(np.int64), device=device),
-            segment_lane=torch.as_tensor(np.concatenate([group, short]).astype(np.int64), device=device),
-            points=torch.as_tensor(padded, device=device),
-            num_points=torch.as_tensor(n_points.astype(np.int64), device=device),
-            signal_lane=torch.as_tensor(signal_lane.astype(np.int64), device=device),
-            red=torch.as_tensor(red, device=device),
-            stop_point=torch.as_tensor(stop, device=device),
+            index=SegmentIndex.build(all_start, all_end, order, groups, tight, device),
+            exact_index=SegmentIndex.build(all_start, all_end, order, groups, reflected, device),
+            safe_centre=as_t(centre, torch.float32),
+            safe_radius=safe_radius,
+            segment_lane=as_t(lanes),
+            points=as_t(padded),
+            num_points=as_t(n_points.astype(np.int64)),
+            signal_lane=as_t(signal_lane.astype(np.int64)),
+            red=as_t(np.isin(state, RED_STATES)),
+            stop_point=as_t(stop),
         )
+
+    def nearest_lane(self, queries: Tensor) -> Tensor:
+        """Lane index of the official quirky nearest segment of each query. ``[Q, 2] -> [Q]``.
+
+        Queries where the pseudo-segment bound holds use the tight index, the rest (far from
+        the map, e.g. near the origin) the exact one, so the answer is exact everywhere.
+        """
+        safe = torch.linalg.vector_norm(queries - self.safe_centre, dim=-1) <= self.safe_radius
+        seg = torch.empty(queries.shape[0], dtype=torch.int64, device=queries.device)
+        seg[safe] = nearest_segment(queries[safe], self.index, _lane_score)
+        seg[~safe] = nearest_segment(queries[~safe], self.exact_index, _lane_score)
+        return self.segment_lane[seg]
 
 
 def _lane_score(p: Tensor, s: Tensor, e: Tensor) -> Tensor:
@@ -417,17 +452,10 @@ def traffic_light_violation(
     if not tl.active:
         return torch.zeros(out_shape, dtype=torch.bool, device=x.device)
     pos = torch.stack([x, y], dim=-1)  # [N, E, T, 2]
-    # Lane of every object at steps 1..T-1 (quirky nearest segment over all lanes).
-    q = pos[:, :, 1:].reshape(-1, 2)
-    seg = nearest_segment(
-        q,
-        tl.clusters,
-        _lane_score,
-        extra_start=tl.pseudo_start,
-        extra_end=torch.zeros_like(tl.pseudo_start),
-        extra_order=tl.pseudo_order,
-    )
-    obj_lane = tl.segment_lane[seg].view(out_shape)  # [N, E, T-1]
+    # Lane of every valid object at steps 1..T-1 (quirky nearest segment over all lanes).
+    scored = valid[:, :, 1:]  # [N, E, T-1]
+    obj_lane = torch.full(out_shape, -1, dtype=torch.int64, device=x.device)
+    obj_lane[scored] = tl.nearest_lane(pos[:, :, 1:][scored])
     # Stop segment of every signal at every step: search within the signal's own lane.
     lane = tl.signal_lane.clamp(min=0)  # [K]
     pts = tl.points[lane]  # [K, Mx, 2]

@@ -139,22 +139,53 @@ def box_signed_distance(
 SegmentScore = Callable[[Tensor, Tensor, Tensor], Tensor]
 
 
+def _bounding_circles(
+    points: np.ndarray, radii: np.ndarray, owner: np.ndarray, count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Circle per owner covering discs ``(points[i], radii[i])``; returns ``(centre, radius)``."""
+    lo = np.full((count, 2), np.inf)
+    hi = np.full((count, 2), -np.inf)
+    np.minimum.at(lo, owner, points - radii[:, None])
+    np.maximum.at(hi, owner, points + radii[:, None])
+    centre = (lo + hi) / 2
+    reach = np.linalg.norm(points - centre[owner], axis=-1) + radii
+    radius = np.zeros(count)
+    np.maximum.at(radius, owner, reach)
+    return centre, radius
+
+
+def _member_table(owner: np.ndarray, count: int) -> np.ndarray:
+    """``[count, max members]`` table of the indices owned by each owner, ``-1`` padded."""
+    order = np.argsort(owner, kind="stable")
+    sizes = np.bincount(owner, minlength=count)
+    width = max(int(sizes.max()) if sizes.size else 1, 1)
+    slot = np.arange(owner.shape[0]) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    table = np.full((count, width), -1, dtype=np.int64)
+    table[owner[order], slot] = order
+    return table
+
+
 @dataclass
-class SegmentClusters:
-    """Segments grouped into clusters of consecutive segments, each with an xy bounding circle.
+class SegmentIndex:
+    """A two-level bounding-circle hierarchy over map segments for exact arg-min searches.
 
-    The circle must satisfy ``score(q, segment) >= |q_xy - centre| - radius`` for every segment
-    of the cluster; the caller chooses which points the circle covers to make that hold.
+    Level 1 groups up to ``leaf_size`` consecutive segments of one polyline; level 2 groups the
+    level-1 clusters whose centres fall into the same square grid cell. Every circle bounds the
+    score from below: ``score(q, seg) >= |q_xy - centre| - radius`` for each member segment,
+    which holds when the caller's ``cover`` points contain every point the score can measure to.
 
-    Shapes: G segments, K clusters of at most C members.
+    Shapes: G segments, K1 leaves of at most C1 segments, K2 cells of at most C2 leaves.
     """
 
     start: Tensor  # [G, D]
     end: Tensor  # [G, D]
-    order: Tensor  # [G] int64, tie-break key (smaller wins)
-    members: Tensor  # [K, C] int64, segment indices, -1 padding
-    centre: Tensor  # [K, 2]
-    radius: Tensor  # [K]
+    order: Tensor  # [G] int64, unique tie-break keys (smaller wins)
+    leaf_members: Tensor  # [K1, C1] int64, -1 padded
+    leaf_centre: Tensor  # [K1, 2]
+    leaf_radius: Tensor  # [K1]
+    cell_members: Tensor  # [K2, C2] int64 leaf indices, -1 padded
+    cell_centre: Tensor  # [K2, 2]
+    cell_radius: Tensor  # [K2]
 
     @property
     def num_segments(self) -> int:
@@ -167,135 +198,129 @@ class SegmentClusters:
         order: np.ndarray,
         group: np.ndarray,
         cover: np.ndarray,
-        cluster_size: int,
         device: torch.device | str,
+        leaf_size: int = 8,
+        cell_size: float = 30.0,
         dtype: torch.dtype = torch.float32,
-    ) -> SegmentClusters:
-        """Cluster consecutive segments of each group (polyline).
+    ) -> SegmentIndex:
+        """Index segments given in search order.
 
         Args:
-            start, end: ``[G, D]`` segment end points, in search order within each group.
-            order: ``[G]`` tie-break key of each segment.
-            group: ``[G]`` polyline index of each segment, non-decreasing.
-            cover: ``[G, Pc, 2]`` xy points whose hull contains every point that can score a
-                segment (e.g. its two ends); the circle covers all of them.
-            cluster_size: at most this many segments per cluster.
-            device, dtype: where the tensors live.
+            start, end: ``[G, D]`` segment end points.
+            order: ``[G]`` unique tie-break key of each segment.
+            group: ``[G]`` polyline of each segment; leaves never mix polylines.
+            cover: ``[G, Pc, 2]`` xy points whose convex hull holds every point that the score
+                of a segment measures distance to (the segment's ends for a plain distance).
+            device: where the tensors live.
+            leaf_size: segments per level-1 cluster.
+            cell_size: grid cell side in metres for level 2.
+            dtype: float dtype of the geometry.
         """
         g = start.shape[0]
+        as_t = lambda a, dt=dtype: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
         if g == 0:
-            empty = np.zeros((0, 2))
-            return SegmentClusters(
-                start=torch.as_tensor(start, dtype=dtype, device=device),
-                end=torch.as_tensor(end, dtype=dtype, device=device),
-                order=torch.as_tensor(order, dtype=torch.int64, device=device),
-                members=torch.zeros((0, cluster_size), dtype=torch.int64, device=device),
-                centre=torch.as_tensor(empty, dtype=dtype, device=device),
-                radius=torch.zeros(0, dtype=dtype, device=device),
+            return SegmentIndex(
+                as_t(start), as_t(end), as_t(order, torch.int64),
+                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
+                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
             )
-        # Local index of each segment within its group, then its cluster.
         first = np.r_[True, group[1:] != group[:-1]]
         group_start = np.maximum.accumulate(np.where(first, np.arange(g), 0))
         local = np.arange(g) - group_start
-        new_cluster = first | (local % cluster_size == 0)
-        cluster = np.cumsum(new_cluster) - 1  # [G]
-        k = int(cluster[-1]) + 1
-        slot = local % cluster_size
-        members = np.full((k, cluster_size), -1, dtype=np.int64)
-        members[cluster, slot] = np.arange(g)
+        leaf = np.cumsum(first | (local % leaf_size == 0)) - 1  # [G]
+        k1 = int(leaf[-1]) + 1
         cover = cover.astype(np.float64)
-        lo = np.full((k, 2), np.inf)
-        hi = np.full((k, 2), -np.inf)
-        np.minimum.at(lo, cluster, cover.min(axis=1))
-        np.maximum.at(hi, cluster, cover.max(axis=1))
-        centre = (lo + hi) / 2
-        dist = np.linalg.norm(cover - centre[cluster][:, None, :], axis=-1).max(axis=1)
-        radius = np.zeros(k)
-        np.maximum.at(radius, cluster, dist)
-        # Float32 rounding of the bound must never prune a true candidate: pad the radius.
-        radius = radius * (1 + 1e-6) + 1e-3
-        return SegmentClusters(
-            start=torch.as_tensor(start, dtype=dtype, device=device),
-            end=torch.as_tensor(end, dtype=dtype, device=device),
-            order=torch.as_tensor(order, dtype=torch.int64, device=device),
-            members=torch.as_tensor(members, device=device),
-            centre=torch.as_tensor(centre, dtype=dtype, device=device),
-            radius=torch.as_tensor(radius, dtype=dtype, device=device),
+        c_pts = cover.reshape(-1, 2)
+        c_owner = np.repeat(leaf, cover.shape[1])
+        leaf_centre, leaf_radius = _bounding_circles(c_pts, np.zeros(len(c_pts)), c_owner, k1)
+        cell_xy = np.floor(leaf_centre / cell_size).astype(np.int64)
+        _, cell = np.unique(cell_xy, axis=0, return_inverse=True)
+        cell = cell.reshape(-1)
+        k2 = int(cell.max()) + 1
+        cell_centre, cell_radius = _bounding_circles(leaf_centre, leaf_radius, cell, k2)
+        # Float32 rounding must never prune a true candidate: pad every radius.
+        pad = lambda r: r * (1 + 1e-6) + 1e-3  # noqa: E731
+        return SegmentIndex(
+            start=as_t(start),
+            end=as_t(end),
+            order=as_t(order, torch.int64),
+            leaf_members=as_t(_member_table(leaf, k1), torch.int64),
+            leaf_centre=as_t(leaf_centre),
+            leaf_radius=as_t(pad(leaf_radius)),
+            cell_members=as_t(_member_table(cell, k2), torch.int64),
+            cell_centre=as_t(cell_centre),
+            cell_radius=as_t(pad(cell_radius)),
         )
+
+
+def _lower_bound(q: Tensor, centre: Tensor, radius: Tensor) -> Tensor:
+    """``max(0, |q - centre| - radius)`` for matching leading shapes. ``[..., 2] -> [...]``."""
+    dx = q[..., 0] - centre[..., 0]
+    dy = q[..., 1] - centre[..., 1]
+    return (torch.sqrt(dx * dx + dy * dy) - radius).clamp(min=0)
+
+
+def _expand(rows: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
+    """Pairs ``(row, member)`` of every non-padding entry of ``table[keys]``.
+
+    ``rows`` is ``[P, 2]`` of (query, key); returns flat ``(query [P'], member [P'])``.
+    """
+    members = table[rows[:, 1]]  # [P, C]
+    q = rows[:, :1].expand_as(members)
+    keep = members >= 0
+    return q[keep], members[keep]
 
 
 def nearest_segment(
-    queries: Tensor,
-    clusters: SegmentClusters,
-    score: SegmentScore,
-    extra_start: Tensor | None = None,
-    extra_end: Tensor | None = None,
-    extra_order: Tensor | None = None,
-    chunk: int = 4_000_000,
+    queries: Tensor, index: SegmentIndex, score: SegmentScore, chunk: int = 2_000_000
 ) -> Tensor:
-    """Exact arg-min of ``score`` over all segments, first in ``order`` on ties.
+    """Exact arg-min of ``score`` over every indexed segment, smallest ``order`` on ties.
 
-    ``extra_*`` are segments evaluated densely for every query (e.g. segments too long to
-    cluster usefully); their indices follow the clustered ones (``G + i``).
+    Search: an attained upper bound per query from its most promising leaf, then only the
+    cells and leaves whose lower bound does not exceed it are evaluated.
 
-    Shapes: queries ``[Q, D]``; returns ``[Q]`` int64 segment indices (``-1`` if there is no
-    segment at all).
+    Shapes: queries ``[Q, D]``; returns ``[Q]`` int64 segment indices (``-1`` with no segment).
     """
-    q_count = queries.shape[0]
+    qn, dim = queries.shape
     device = queries.device
-    g = clusters.num_segments
-    n_extra = 0 if extra_start is None else int(extra_start.shape[0])
-    if q_count == 0 or g + n_extra == 0:
-        return torch.full((q_count,), -1, dtype=torch.int64, device=device)
-    inf = torch.tensor(float("inf"), dtype=queries.dtype, device=device)
-    best_score = torch.full((q_count,), float("inf"), dtype=queries.dtype, device=device)
-    if n_extra:
-        qe = queries.unsqueeze(1).expand(-1, n_extra, -1).reshape(-1, queries.shape[-1])
-        se = extra_start.unsqueeze(0).expand(q_count, -1, -1).reshape(qe.shape)
-        ee = extra_end.unsqueeze(0).expand(q_count, -1, -1).reshape(qe.shape)
-        extra_scores = score(qe, se, ee).view(q_count, n_extra)  # [Q, X]
-        best_score = extra_scores.amin(dim=1)
-    if g:
-        # Lower bound per (query, cluster) and an attained upper bound from the best cluster.
-        diff = queries[:, None, :2] - clusters.centre[None]  # [Q, K, 2]
-        lower = (torch.linalg.vector_norm(diff, dim=-1) - clusters.radius).clamp(min=0)  # [Q, K]
-        best_cluster = lower.argmin(dim=1)  # [Q]
-        seg = clusters.members[best_cluster]  # [Q, C]
-        ok = seg >= 0
-        segc = seg.clamp(min=0)
-        qc = queries.unsqueeze(1).expand(-1, seg.shape[1], -1)
-        s_ub = score(
-            qc.reshape(-1, queries.shape[-1]),
-            clusters.start[segc].reshape(-1, queries.shape[-1]),
-            clusters.end[segc].reshape(-1, queries.shape[-1]),
-        ).view(seg.shape)
-        upper = torch.minimum(torch.where(ok, s_ub, inf).amin(dim=1), best_score)  # [Q]
-        q_idx, k_idx = torch.nonzero(lower <= upper[:, None], as_tuple=True)
-        pair_seg = clusters.members[k_idx]  # [P, C]
-        pair_q = q_idx.unsqueeze(1).expand_as(pair_seg)
-        keep = pair_seg >= 0
-        pair_seg, pair_q = pair_seg[keep], pair_q[keep]  # [P']
-        pair_score = torch.empty(pair_seg.shape, dtype=queries.dtype, device=device)
-        for lo in range(0, pair_seg.shape[0], chunk):
+    if qn == 0 or index.num_segments == 0:
+        return torch.full((qn,), -1, dtype=torch.int64, device=device)
+    inf = float("inf")
+    qxy = queries[:, :2]
+
+    def evaluate(q_idx: Tensor, seg: Tensor) -> Tensor:
+        out = torch.empty(seg.shape, dtype=queries.dtype, device=device)
+        for lo in range(0, seg.shape[0], chunk):
             sl = slice(lo, lo + chunk)
-            pair_score[sl] = score(
-                queries[pair_q[sl]], clusters.start[pair_seg[sl]], clusters.end[pair_seg[sl]]
-            )
-        best_score = best_score.scatter_reduce(0, pair_q, pair_score, reduce="amin")
-    # Tie-break by order among the segments that reach the minimum.
+            out[sl] = score(queries[q_idx[sl]], index.start[seg[sl]], index.end[seg[sl]])
+        return out
+
+    # Upper bound: best cell, then its best leaf, then that leaf's best segment.
+    cell_lb = _lower_bound(qxy[:, None], index.cell_centre[None], index.cell_radius)  # [Q, K2]
+    best_cell = cell_lb.argmin(dim=1)
+    leaves = index.cell_members[best_cell]  # [Q, C2]
+    leaf_lb = _lower_bound(
+        qxy[:, None], index.leaf_centre[leaves.clamp(min=0)], index.leaf_radius[leaves.clamp(min=0)]
+    )
+    leaf_lb = torch.where(leaves >= 0, leaf_lb, inf)
+    best_leaf = torch.gather(leaves, 1, leaf_lb.argmin(dim=1, keepdim=True)).squeeze(1)
+    segs = index.leaf_members[best_leaf]  # [Q, C1]
+    ub_q = torch.arange(qn, device=device)[:, None].expand_as(segs)
+    ub_scores = evaluate(ub_q[segs >= 0], segs[segs >= 0])
+    upper = torch.full((qn,), inf, dtype=queries.dtype, device=device)
+    upper = upper.scatter_reduce(0, ub_q[segs >= 0], ub_scores, reduce="amin")  # [Q]
+    # Candidate cells, then candidate leaves, then every segment of those leaves.
+    cells = torch.nonzero(cell_lb <= upper[:, None])  # [P, 2]
+    pq, pleaf = _expand(cells, index.cell_members)
+    ok = _lower_bound(qxy[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) <= upper[pq]
+    pq, pseg = _expand(torch.stack([pq[ok], pleaf[ok]], dim=1), index.leaf_members)
+    pscore = evaluate(pq, pseg)
+    best = torch.full((qn,), inf, dtype=queries.dtype, device=device)
+    best = best.scatter_reduce(0, pq, pscore, reduce="amin")
+    hit = pscore == best[pq]
     big = torch.iinfo(torch.int64).max
-    best_order = torch.full((q_count,), big, dtype=torch.int64, device=device)
-    if g:
-        hit = pair_score == best_score[pair_q]
-        best_order = best_order.scatter_reduce(
-            0, pair_q[hit], clusters.order[pair_seg[hit]], reduce="amin"
-        )
-    if n_extra:
-        hit = extra_scores == best_score[:, None]  # [Q, X]
-        cand = torch.where(hit, extra_order[None, :].expand(q_count, -1), big)
-        best_order = torch.minimum(best_order, cand.amin(dim=1))
-    # Map the winning order key back to a segment index.
-    all_order = clusters.order if not n_extra else torch.cat([clusters.order, extra_order])
-    sorted_order, perm = torch.sort(all_order)
+    best_order = torch.full((qn,), big, dtype=torch.int64, device=device)
+    best_order = best_order.scatter_reduce(0, pq[hit], index.order[pseg[hit]], reduce="amin")
+    sorted_order, perm = torch.sort(index.order)
     pos = torch.searchsorted(sorted_order, best_order).clamp(max=sorted_order.shape[0] - 1)
     return perm[pos]

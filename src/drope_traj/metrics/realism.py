@@ -92,8 +92,9 @@ def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     ttc = F.time_to_collision(x, y, h, length, width, speed, valid, ev)
     cx, cy = F.box_corners(x[:, ev], y[:, ev], h[:, ev], length[ev], width[ev])  # [N, E, 80, 4]
     bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2  # [N, E, 80]
-    road = F.distance_to_road_edge(cx, cy, bottom.unsqueeze(-1).expand_as(cx), maps.road_edges)
-    road = torch.where(valid[:, ev], road, torch.full_like(road, F.INVALID_ROAD_EDGE_DISTANCE))
+    road = F.distance_to_road_edge(
+        cx, cy, bottom.unsqueeze(-1).expand_as(cx), valid[:, ev], maps.road_edges
+    )
     c = CURRENT_INDEX
     red_light = F.traffic_light_violation(
         scenes.x[:, ev, c:], scenes.y[:, ev, c:], scenes.valid[:, ev, c:], maps.traffic_lights, c
@@ -210,8 +211,11 @@ def score_scenario(
     return dict(zip(METRIC_FIELDS, values.tolist()))
 
 
-def bucket_scores(values: dict[str, Tensor], config: MetricsConfig) -> dict[str, Tensor]:
-    """Weight-normalised averages of the likelihoods in each bucket (SimAgentsBucketedMetrics)."""
+def bucket_scores(values: dict, config: MetricsConfig) -> dict:
+    """Weight-normalised averages of the likelihoods in each bucket (SimAgentsBucketedMetrics).
+
+    ``values`` maps ``SimAgentMetrics`` field names to floats or tensors; returns the same kind.
+    """
     out = {}
     for bucket, names in BUCKETS.items():
         weights = [config.weight(n) for n in names]

@@ -1,0 +1,137 @@
+"""``drope-wosac``: score a Sim Agents submission against WOMD scenarios, without TensorFlow.
+
+Prints every field of Waymo's ``SimAgentMetrics`` for each scenario of the submission, then the
+dataset-level aggregate and the ``SimAgentsBucketedMetrics`` groups. ``--json`` prints one JSON
+document instead::
+
+    drope-wosac --scenario validation.tfrecord-00000-of-00150 \\
+        --rollouts submission.tar.gz --json
+
+Exit status: 0 on success, 2 when an input is bad (the message names the file, scenario or
+object).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from google.protobuf import text_format
+
+from drope_traj.metrics.config import load_config
+from drope_traj.metrics.realism import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
+from drope_traj.womd import protos
+from drope_traj.womd.convert import load_scenarios
+from drope_traj.womd.submission import read_submission
+from drope_traj.womd.tfrecord import TFRecordError
+
+log = logging.getLogger(__name__)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="drope-wosac", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--scenario", required=True, nargs="+", help="WOMD Scenario TFRecord file(s) or globs"
+    )
+    parser.add_argument(
+        "--rollouts", required=True, help="submission: .binproto shard, shard glob or .tar.gz"
+    )
+    parser.add_argument("--config", default="2025", help="2025 (default), 2024 or a JSON path")
+    parser.add_argument(
+        "--num-rollouts", type=int, default=32, help="rollouts required per scenario (32)"
+    )
+    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+    return parser
+
+
+def score_submission(
+    scenario_paths: list[str],
+    rollouts_path: str | Path,
+    config: str = "2025",
+    num_rollouts: int = 32,
+    device: str = "cpu",
+) -> tuple[list[dict], dict[str, float]]:
+    """Score every scenario of a submission; returns per-scenario rows and the dataset means.
+
+    Raises:
+        ValueError: unreadable inputs, a submitted scenario missing from the scenario files, or
+            rollouts that do not fit their scenario.
+    """
+    cfg = load_config(config)
+    wanted = {r.scenario_id: r for r in read_submission(rollouts_path)}
+    if not wanted:
+        raise ValueError(f"{rollouts_path}: the submission holds no scenario")
+    rows: dict[str, dict] = {}
+    for scenario in load_scenarios(scenario_paths):
+        ro = wanted.get(scenario.scenario_id)
+        if ro is None:
+            continue
+        values = score_scenario(scenario, ro, cfg, num_rollouts=num_rollouts, device=device)
+        rows[scenario.scenario_id] = {"scenario_id": scenario.scenario_id, **values}
+    missing = sorted(set(wanted) - set(rows))
+    if missing:
+        raise ValueError(
+            f"submitted scenarios {missing} are not in the scenario files {scenario_paths}"
+        )
+    ordered = [rows[sid] for sid in wanted]
+    means = {f: sum(r[f] for r in ordered) / len(ordered) for f in METRIC_FIELDS}
+    buckets = bucket_scores(means, cfg)
+    means.update({k: float(v) for k, v in buckets.items()})
+    return ordered, means
+
+
+def _metrics_proto(values: dict) -> object:
+    msg = protos.SimAgentMetrics()
+    if "scenario_id" in values:
+        msg.scenario_id = values["scenario_id"]
+    for field in METRIC_FIELDS:
+        setattr(msg, field, values[field])
+    return msg
+
+
+def _bucketed_proto(means: dict[str, float]) -> object:
+    return protos.SimAgentsBucketedMetrics(
+        realism_meta_metric=means["metametric"],
+        kinematic_metrics=means["kinematic_metrics"],
+        interactive_metrics=means["interactive_metrics"],
+        map_based_metrics=means["map_based_metrics"],
+        min_ade=means["min_average_displacement_error"],
+        simulated_collision_rate=means["simulated_collision_rate"],
+        simulated_offroad_rate=means["simulated_offroad_rate"],
+        simulated_traffic_light_violation_rate=means["simulated_traffic_light_violation_rate"],
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        rows, means = score_submission(
+            args.scenario, args.rollouts, args.config, args.num_rollouts, args.device
+        )
+    except (ValueError, TFRecordError, OSError) as err:
+        print(f"drope-wosac: error: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps({"scenarios": rows, "dataset": means}, indent=1))
+        return 0
+    for row in rows:
+        print("# SimAgentMetrics")
+        print(text_format.MessageToString(_metrics_proto(row)), end="")
+        print()
+    print(f"# SimAgentMetrics (dataset: mean over {len(rows)} scenarios)")
+    print(text_format.MessageToString(_metrics_proto(means)), end="")
+    print()
+    print("# SimAgentsBucketedMetrics")
+    print(text_format.MessageToString(_bucketed_proto(means)), end="")
+    for name in BUCKET_FIELDS:
+        log.debug("%s = %s", name, means[name])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
