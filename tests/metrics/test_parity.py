@@ -1,0 +1,77 @@
+"""Parity with the official Waymo implementation on the public pair (every field within 1e-3)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from drope_traj.metrics import METRIC_FIELDS, SimAgentsRealism, score_scenario
+from drope_traj.wosac import main
+
+TOL = 1e-3
+
+
+def test_cli_json_matches_official_2025(womd_pair, capsys):
+    scenario_file, submission_file, official = womd_pair
+    assert main(["--scenario", str(scenario_file), "--rollouts", str(submission_file), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (row,) = out["scenarios"]
+    assert row["scenario_id"] == "637f20cafde22ff8"
+    assert set(official) == set(METRIC_FIELDS)
+    errors = {f: abs(row[f] - official[f]) for f in official}
+    assert max(errors.values()) < TOL, errors
+
+
+def test_cli_text_prints_every_field(womd_pair, capsys):
+    scenario_file, submission_file, _ = womd_pair
+    assert main(["--scenario", str(scenario_file), "--rollouts", str(submission_file)]) == 0
+    text = capsys.readouterr().out
+    for field in METRIC_FIELDS:
+        assert f"{field}: " in text
+    assert "kinematic_metrics: " in text and "map_based_metrics: " in text
+
+
+def test_metric_class_equals_functional_and_buckets(womd_arrays, womd_pair):
+    scenario, rollouts = womd_arrays
+    official = womd_pair[2]
+    metric = SimAgentsRealism("2025")
+    metric.update([scenario], [rollouts])
+    out = metric.compute()
+    single = score_scenario(scenario, rollouts)
+    for field in METRIC_FIELDS:
+        assert out[field].item() == pytest.approx(single[field], abs=1e-12)
+        assert abs(out[field].item() - official[field]) < TOL
+    kin = sum(official[f"{n}_likelihood"] for n in
+              ("linear_speed", "linear_acceleration", "angular_speed", "angular_acceleration")) / 4
+    assert out["kinematic_metrics"].item() == pytest.approx(kin, abs=TOL)
+    inter = (0.1 * official["distance_to_nearest_object_likelihood"]
+             + 0.25 * official["collision_indication_likelihood"]
+             + 0.1 * official["time_to_collision_likelihood"]) / 0.45
+    assert out["interactive_metrics"].item() == pytest.approx(inter, abs=TOL)
+
+
+def test_2024_config_reweights_only(womd_arrays):
+    scenario, rollouts = womd_arrays
+    m25 = score_scenario(scenario, rollouts, "2025")
+    m24 = score_scenario(scenario, rollouts, "2024")
+    for field in METRIC_FIELDS[1:]:
+        assert m24[field] == pytest.approx(m25[field], abs=1e-12)
+    expected = m25["metametric"] + 0.05 * m25["distance_to_road_edge_likelihood"] - 0.05 * m25[
+        "traffic_light_violation_likelihood"]
+    assert m24["metametric"] == pytest.approx(expected, abs=1e-6)
+
+
+def test_float64_scenes_agree(womd_arrays, womd_pair):
+    """The same algorithm in float64 stays within the 1e-3 target (spec: ~3e-5)."""
+    from drope_traj.metrics.config import load_config
+    from drope_traj.metrics.realism import ScenarioMaps, score_scenes
+    from drope_traj.metrics.scene import build_scenes
+
+    scenario, rollouts = womd_arrays
+    scenes = build_scenes(scenario, rollouts, dtype=torch.float64)
+    values = score_scenes(scenes, ScenarioMaps.from_scenario(scenario, "cpu"), load_config("2025"))
+    official = womd_pair[2]
+    for i, field in enumerate(METRIC_FIELDS):
+        assert abs(values[i].item() - official[field]) < TOL, field
