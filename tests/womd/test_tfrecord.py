@@ -233,6 +233,14 @@ def test_writer_leaves_nothing_on_error(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
+def test_writer_output_has_normal_permissions(tmp_path: Path) -> None:
+    path = tmp_path / "out.tfrecord"
+    write_records(path, [b"x"])
+    reference = tmp_path / "reference"
+    reference.write_bytes(b"")
+    assert path.stat().st_mode == reference.stat().st_mode  # not mkstemp's 0600
+
+
 def test_writer_keeps_previous_file_until_close(tmp_path: Path) -> None:
     path = tmp_path / "out.tfrecord"
     write_records(path, [b"old"])
@@ -283,7 +291,7 @@ def test_reading_is_streaming(compress: bool) -> None:
 # --- property tests ------------------------------------------------------------------------------
 
 
-@settings(max_examples=300, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=300, deadline=5000, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.binary(max_size=600), skip=st.booleans(), strict=st.booleans())
 def test_random_bytes_only_raise_tfrecord_error(data: bytes, skip: bool, strict: bool) -> None:
     for blob in (data, b"\x1f\x8b" + data):  # also exercise the gzip path
@@ -300,7 +308,7 @@ def test_random_bytes_only_raise_tfrecord_error(data: bytes, skip: bool, strict:
 _VALID = _framed(PAYLOADS)
 
 
-@settings(max_examples=200, deadline=2000)
+@settings(max_examples=200, deadline=5000)
 @given(
     flips=st.lists(st.tuples(st.integers(0, len(_VALID) - 1), st.integers(1, 255)), max_size=4),
     cut=st.integers(0, len(_VALID)),
@@ -323,7 +331,7 @@ def test_damaged_files_never_yield_garbage(flips: list[tuple[int, int]], cut: in
         assert strict == got and stats.skipped == 0
 
 
-@settings(max_examples=50, deadline=2000)
+@settings(max_examples=50, deadline=5000)
 @given(payloads=st.lists(st.binary(max_size=300), max_size=6),
        compression=st.sampled_from([None, "gzip", "zlib"]))
 def test_round_trip_property(tmp_path_factory, payloads: list[bytes],

@@ -29,8 +29,8 @@ import gzip
 import io
 import logging
 import os
+import secrets
 import struct
-import tempfile
 import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -553,10 +553,9 @@ class TFRecordWriter:
         self.path = Path(path)
         self.compression = None if compression == "none" else compression
         self.records = 0
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp",
-                                   dir=self.path.parent if str(self.path.parent) else ".")
-        self._tmp = Path(tmp)
-        self._raw = os.fdopen(fd, "wb")
+        # open(..., "xb") rather than mkstemp: the file gets the usual umask permissions, not 0600
+        self._tmp = self.path.with_name(f".{self.path.name}.{secrets.token_hex(6)}.tmp")
+        self._raw = open(self._tmp, "xb")  # noqa: SIM115 - closed in close()/abort()
         self._zlib = zlib.compressobj() if self.compression == "zlib" else None
         self._gzip = (
             gzip.GzipFile(fileobj=self._raw, mode="wb", mtime=0, filename="")
