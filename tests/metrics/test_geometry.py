@@ -1,0 +1,121 @@
+"""Geometry primitives against slow references (shapely polygons, brute-force arg-min)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from shapely.geometry import Polygon
+
+from drope_traj.metrics.geometry import (
+    SegmentIndex,
+    box_corners,
+    box_signed_distance,
+    central_diff,
+    nearest_segment,
+    wrap_angle,
+)
+
+
+def test_wrap_angle_range_and_floor_mod():
+    a = torch.tensor([-7.0, -math.pi, 0.0, math.pi, 3.5, 7.83], dtype=torch.float32)
+    w = wrap_angle(a)
+    assert (w >= -math.pi - 1e-6).all() and (w < math.pi).all()
+    assert torch.allclose(torch.cos(w), torch.cos(a), atol=1e-5)
+    assert w[3].item() == pytest.approx(-math.pi, abs=1e-6)  # +pi maps to -pi
+
+
+def test_central_diff_nan_ends():
+    d = central_diff(torch.tensor([0.0, 1.0, 4.0, 9.0]))
+    assert torch.isnan(d[0]) and torch.isnan(d[-1])
+    assert d[1:3].tolist() == [2.0, 4.0]
+
+
+def _polygon(x, y, h, length, width):
+    cx, cy = box_corners(*(torch.tensor(v, dtype=torch.float64) for v in (x, y, h, length, width)))
+    return Polygon(list(zip(cx.tolist(), cy.tolist())))
+
+
+def _reference_signed_distance(pa: Polygon, pb: Polygon) -> float:
+    """Gap if disjoint; minus the minimum translation that separates them otherwise."""
+    if not pa.intersects(pb):
+        return pa.distance(pb)
+    best = math.inf
+    # Penetration depth of convex polygons: minimum over edge normals of both.
+    for poly in (pa, pb):
+        pts = np.asarray(poly.exterior.coords)[:-1]
+        for i in range(len(pts)):
+            e = pts[(i + 1) % len(pts)] - pts[i]
+            n = np.array([-e[1], e[0]]) / np.linalg.norm(e)
+            a = np.asarray(pa.exterior.coords) @ n
+            b = np.asarray(pb.exterior.coords) @ n
+            best = min(best, min(a.max() - b.min(), b.max() - a.min()))
+    return -best
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_box_signed_distance_matches_shapely(seed):
+    rng = np.random.default_rng(seed)
+    n = 200
+    ha, hb = rng.uniform(-7, 7, n), rng.uniform(-7, 7, n)
+    la, wa, lb, wb = rng.uniform(0.5, 6, (4, n))
+    dx, dy = rng.uniform(-8, 8, (2, n))
+    got = box_signed_distance(
+        *(torch.tensor(v) for v in (dx, dy, ha, la / 2, wa / 2, hb, lb / 2, wb / 2))
+    )
+    for i in range(n):
+        ref = _reference_signed_distance(
+            _polygon(0.0, 0.0, ha[i], la[i], wa[i]), _polygon(dx[i], dy[i], hb[i], lb[i], wb[i])
+        )
+        assert got[i].item() == pytest.approx(ref, abs=1e-9), i
+
+
+def test_box_signed_distance_touching_is_zero():
+    z = torch.tensor(0.0, dtype=torch.float64)
+    one = torch.tensor(1.0, dtype=torch.float64)
+    d = box_signed_distance(torch.tensor(2.0, dtype=torch.float64), z, z, one, one, z, one, one)
+    assert d.item() == 0.0
+
+
+def _brute_force(q, start, end, score):
+    s = score(q[:, None].expand(-1, len(start), -1).reshape(-1, q.shape[1]),
+              start[None].expand(len(q), -1, -1).reshape(-1, q.shape[1]),
+              end[None].expand(len(q), -1, -1).reshape(-1, q.shape[1])).view(len(q), -1)
+    return s.argmin(dim=1), s
+
+
+def _dist(q, s, e):
+    d = e - s
+    t = (((q - s) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
+    return torch.linalg.vector_norm(q - s - t[:, None] * d, dim=-1)
+
+
+@pytest.mark.parametrize("leaf, cell", [(1, 5.0), (4, 15.0), (8, 1000.0)])
+def test_nearest_segment_equals_brute_force(leaf, cell):
+    rng = np.random.default_rng(leaf)
+    # Three random-walk polylines, with one duplicated segment to exercise the tie rule.
+    pts = [np.cumsum(rng.normal(0, 3, (40, 2)), axis=0) + rng.uniform(-50, 50, 2) for _ in range(3)]
+    pts[2][:5] = pts[0][:5]
+    starts = np.concatenate([p[:-1] for p in pts]).astype(np.float32)
+    ends = np.concatenate([p[1:] for p in pts]).astype(np.float32)
+    group = np.repeat(np.arange(3), 39)
+    index = SegmentIndex.build(
+        starts, ends, np.arange(len(starts)), group, np.stack([starts, ends], 1), "cpu",
+        leaf_size=leaf, cell_size=cell,
+    )
+    q = torch.tensor(rng.uniform(-80, 80, (500, 2)), dtype=torch.float32)
+    q[:10] = torch.tensor(pts[0][1:11], dtype=torch.float32)  # on shared vertices: ties
+    got = nearest_segment(q, index, _dist)
+    ref, scores = _brute_force(q, torch.tensor(starts), torch.tensor(ends), _dist)
+    torch.testing.assert_close(scores[torch.arange(len(q)), got], scores.amin(1))
+    assert torch.equal(got, ref)
+
+
+def test_nearest_segment_order_breaks_ties():
+    starts = np.array([[0, 0], [0, 0]], np.float32)
+    ends = np.array([[1, 0], [1, 0]], np.float32)
+    index = SegmentIndex.build(starts, ends, np.array([5, 2]), np.array([0, 1]),
+                               np.stack([starts, ends], 1), "cpu")
+    assert nearest_segment(torch.tensor([[0.5, 1.0]]), index, _dist).item() == 1
