@@ -429,12 +429,12 @@ class _RecordReader:
                 self._trailing(start, len(header))
                 return
             length, length_crc = _HEADER.unpack(header)
-            if masked_crc32c(header[:8]) != length_crc or length > self.max_bytes:
+            crc_ok = masked_crc32c(header[:8]) == length_crc
+            if not crc_ok or length > self.max_bytes:
                 reason = (
-                    "length CRC mismatch (corrupt header, or not a TFRecord file; "
+                    f"record length {length} exceeds the bound {self.max_bytes}" if crc_ok
+                    else "length CRC mismatch (corrupt header, or not a TFRecord file; "
                     "a compressed file read with compression='none' fails here)"
-                    if masked_crc32c(header[:8]) != length_crc
-                    else f"record length {length} exceeds the bound {self.max_bytes}"
                 )
                 self._skip(self._error(start, reason))
                 if not self._resync(header):
