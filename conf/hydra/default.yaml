@@ -3,12 +3,9 @@ run:
   dir: ${paths.log_dir}/${task_name}/runs/${now:%Y-%m-%d}_${now:%H-%M-%S}
 sweep:
   dir: ${paths.log_dir}/${task_name}/multiruns/${now:%Y-%m-%d}_${now:%H-%M-%S}
-  subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  subdir: ${hydra.job.num}   # job number; the job's overrides are in <subdir>/.hydra/overrides.yaml
 job:
   chdir: false
-  config:
-    override_dirname:
-      exclude_keys: [ckpt_path, trainer, logger, seed, experiment]
 job_logging:
   handlers:
     file:

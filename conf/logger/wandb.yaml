@@ -5,7 +5,7 @@ wandb:
   save_dir: ${paths.output_dir}
   offline: true
   project: drope-traj
-  name: ${task_name}-${hydra:job.override_dirname}
+  name: ${task_name}-${hydra:runtime.choices.model}-${hydra:job.num}   # one run per (multirun) job
   group: ${task_name}
   tags: ${tags}
   log_model: false

@@ -26,6 +26,7 @@ net:
 optimizer:
   _target_: pytorch_optimizer.Adan
   _partial_: true
+  _convert_: all           # plain lists: checkpoints stay loadable with weights_only=True
   lr: 1.0e-2               # paper default
   weight_decay: 0.02
   betas: [0.98, 0.92, 0.99]

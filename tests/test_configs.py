@@ -1,0 +1,98 @@
+"""The real config tree composes, instantiates and rejects bad keys at start-up (A1 style)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import pytest
+from hydra.errors import ConfigCompositionException
+from omegaconf import OmegaConf
+from omegaconf.errors import ValidationError
+
+from drope_traj.model.module import DRoPETrajModule
+from drope_traj.paths import CONF_DIR
+from drope_traj.schema import validate_targets
+
+MODEL_VARIANTS = sorted(p.stem for p in (CONF_DIR / "model").glob("*.yaml") if p.stem != "default")
+EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+TINY_NET = ["model.net.dim=32", "model.net.num_layers=1"]
+
+
+def test_paper_variants_have_model_configs() -> None:
+    assert {"head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"} <= set(MODEL_VARIANTS)
+
+
+def test_default_train_config_composes_and_validates(compose_cfg) -> None:
+    cfg = compose_cfg("train")
+    validate_targets(cfg)
+    assert cfg.model.net.attention._target_.endswith("HeadByHeadAttention")
+    assert cfg.logger.wandb.offline is True
+    assert Path(cfg.paths.data_dir) == Path(cfg.paths.root_dir) / "data"
+    assert cfg.model.action_space == cfg.data.action_space
+
+
+@pytest.mark.parametrize("variant", MODEL_VARIANTS)
+def test_every_model_variant_instantiates(compose_cfg, variant: str) -> None:
+    cfg = compose_cfg("train", [f"model={variant}", *TINY_NET])
+    validate_targets(cfg)
+    model = hydra.utils.instantiate(cfg.model)
+    assert isinstance(model, DRoPETrajModule)
+    attn = model.net.blocks[0].a2a_attn
+    assert type(attn).__name__.lower().replace("attention", "") in variant.replace("_", "").replace("-", "") or (
+        cfg.model.net.attention._target_.rsplit(".", 1)[-1] == type(attn).__name__
+    )
+    assert model.net.num_actions == model.action_space.num_actions
+
+
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_composes(compose_cfg, experiment: str) -> None:
+    cfg = compose_cfg("train", [f"experiment={experiment}"])
+    validate_targets(cfg)
+    hydra.utils.instantiate(cfg.trainer, logger=False)
+
+
+@pytest.mark.parametrize("trainer", ["cpu", "gpu", "ddp", "ddp_sim"])
+def test_trainer_configs_compose(compose_cfg, trainer: str) -> None:
+    cfg = compose_cfg("train", [f"trainer={trainer}"])
+    validate_targets(cfg)
+    if trainer in ("cpu", "ddp_sim"):
+        hydra.utils.instantiate(cfg.trainer, logger=False)
+
+
+def test_eval_config_composes(compose_cfg) -> None:
+    cfg = compose_cfg("eval", ["ckpt_path=some.ckpt"])
+    validate_targets(cfg)
+    assert cfg.split == "test"
+
+
+def test_misspelt_cli_key_fails_with_its_name(compose_cfg) -> None:
+    with pytest.raises(ConfigCompositionException, match="max_epoch"):
+        compose_cfg("train", ["trainer.max_epoch=3"])
+
+
+def test_wrong_top_level_type_fails_at_composition(compose_cfg) -> None:
+    with pytest.raises(ConfigCompositionException) as info:
+        compose_cfg("train", ["seed=abc"])
+    assert "seed" in str(info.value) + str(info.value.__cause__)
+
+
+def test_misspelt_key_inside_a_component_is_reported_with_full_key(compose_cfg) -> None:
+    cfg = compose_cfg("train")
+    OmegaConf.set_struct(cfg, False)
+    cfg.model.net.dimm = 32
+    cfg.trainer.max_epochs = "abc"
+    with pytest.raises(ValueError) as info:
+        validate_targets(cfg)
+    assert "model.net.dimm" in str(info.value) and "trainer.max_epochs" in str(info.value)
+
+
+def test_schema_rejects_unknown_top_level_key_from_a_file(tmp_path: Path) -> None:
+    from drope_traj.schema import TrainConfig
+
+    schema = OmegaConf.structured(TrainConfig)
+    with pytest.raises(Exception) as info:
+        OmegaConf.merge(schema, {"tsk_name": "x"})
+    assert "tsk_name" in str(info.value)
+    with pytest.raises(ValidationError):
+        OmegaConf.merge(schema, {"train": "maybe"})

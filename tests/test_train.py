@@ -1,0 +1,106 @@
+"""The train / eval apps end to end on tiny shards: every variant runs, sweeps, resumes, scores."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import hydra
+import pytest
+from omegaconf import OmegaConf
+
+from drope_traj.eval import evaluate
+from drope_traj.paths import CONF_DIR, PROJECT_ROOT
+from drope_traj.train import train
+from model.scenarios import TINY_ACTION_SPACE, make_split, read_record
+
+VARIANTS = ["head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"]
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """12 train, 4 val and 4 test scenes labelled with the tiny action space."""
+    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+                           OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]))
+    space = hydra.utils.instantiate(node)
+    root = tmp_path_factory.mktemp("tiny_data")
+    for split, n in (("train", 12), ("val", 4), ("test", 4)):
+        make_split(root, split, n, space)
+    return root
+
+
+def tiny(root: Path) -> list[str]:
+    return [
+        f"data.train_dir={root / 'train'}", f"data.val_dir={root / 'val'}", f"data.test_dir={root / 'test'}",
+        "data.num_workers=0", "data.batch_size=2", "data.eval_batch_size=2", *TINY_ACTION_SPACE,
+        "model.net.dim=32", "model.net.num_layers=1", "model.num_eval_rollouts=2", "model.val_rollout_batches=1",
+        "logger=csv", "trainer=cpu", "extras.print_config=false", "trainer.log_every_n_steps=1",
+    ]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_fast_dev_run_every_variant(compose_cfg, data_root: Path, variant: str) -> None:
+    cfg = compose_cfg("train", [*tiny(data_root), f"model={variant}", "trainer.fast_dev_run=true", "callbacks=none"])
+    metrics = train(cfg)
+    assert math.isfinite(metrics["train/loss"]) and math.isfinite(metrics["val/minADE"])
+    assert "val/cv_minADE" in metrics
+
+
+def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg, data_root: Path) -> None:
+    cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_epochs=1"])
+    out = Path(cfg.paths.output_dir)
+    metrics = train(cfg)
+    assert {"val/minADE", "val/cv_minADE", "val/loss"} <= set(json.loads((out / "metrics.json").read_text()))
+    assert metrics["val/minADE"] > 0
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    assert list((out / "rollouts").glob("val_*.png"))
+    assert (out / "csv" / "version_0" / "metrics.csv").is_file()
+
+    ecfg = compose_cfg("eval", [*tiny(data_root), f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}", "num_pictures=1",
+                                "gif=false"])
+    scores = evaluate(ecfg)
+    assert scores["test/minADE"] > 0 and scores["test/cv_minADE"] > 0
+    eout = Path(ecfg.paths.output_dir)
+    assert "test/cv_minADE" in (eout / "metrics.md").read_text()
+    assert list((eout / "rollouts").glob("test_*.png"))
+
+
+def test_resume_continues_at_saved_step_with_same_data_order(compose_cfg, data_root: Path, tmp_path: Path) -> None:
+    """6 batches per epoch; stop after 3, resume from the mid-epoch checkpoint, compare with a straight run."""
+    common = [*tiny(data_root), "trainer.max_epochs=1", "trainer.limit_val_batches=0", "model.scheduler=null",
+              "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+              "+callbacks.ckpt.save_last=true", "+callbacks.ckpt.every_n_train_steps=3",
+              "+callbacks.ckpt.save_top_k=-1", "+callbacks.record._target_=model.scenarios.RecordScenarios"]
+    straight = tmp_path / "straight.jsonl"
+    train(compose_cfg("train", [*common, f"+callbacks.record.path={straight}",
+                                f"+callbacks.ckpt.dirpath={tmp_path / 'a'}"]))
+    first = tmp_path / "first.jsonl"
+    train(compose_cfg("train", [*common, f"+callbacks.record.path={first}", "trainer.max_steps=3",
+                                f"+callbacks.ckpt.dirpath={tmp_path / 'b'}"]))
+    resumed = tmp_path / "resumed.jsonl"
+    train(compose_cfg("train", [*common, f"+callbacks.record.path={resumed}", f"ckpt_path={tmp_path / 'b' / 'last.ckpt'}",
+                                f"+callbacks.ckpt.dirpath={tmp_path / 'c'}"]))
+    full, head, tail = read_record(straight), read_record(first), read_record(resumed)
+    assert sorted(full) == list(range(6)) and sorted(head) == [0, 1, 2]
+    assert min(tail) == 3, "the resumed run must start at the saved global step"
+    assert {**head, **tail} == full, "resumed run must see the remaining scenes in the same order"
+
+
+def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_path: Path) -> None:
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "drope_traj.train", "-m", "model=rpe,head_by_head", *tiny(data_root),
+           "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"]
+    env = {**os.environ, "PROJECT_ROOT": str(tmp_path)}
+    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = sorted(p.parent for p in sweep.glob("*/metrics.json"))
+    assert len(runs) == 2, list(sweep.iterdir())
+    chosen = {OmegaConf.load(r / ".hydra" / "hydra.yaml").hydra.runtime.choices.model for r in runs}
+    assert chosen == {"rpe", "head_by_head"}
+    for run in runs:
+        assert "val/minADE" in json.loads((run / "metrics.json").read_text())
+        assert (run / "csv" / "version_0" / "metrics.csv").is_file()
