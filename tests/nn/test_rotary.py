@@ -109,4 +109,12 @@ def test_tables_stay_float32_under_autocast():
     with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
         cos, sin = rotation_tables(angles)
     assert cos.dtype == torch.float32 and sin.dtype == torch.float32
-    torch.testing.assert_close(cos, torch.cos(angles.double()).float(), atol=1e-3, rtol=0)
+    expected = torch.cos(angles.double()).float()
+    torch.testing.assert_close(cos, torch.cat((expected, expected)), atol=1e-3, rtol=0)
+
+
+def test_tables_are_duplicated_cos_and_signed_sin():
+    angles = torch.tensor([0.25, -1.5, 2.0])
+    cos, sin = rotation_tables(angles)
+    torch.testing.assert_close(cos, torch.cat((angles.cos(), angles.cos())))
+    torch.testing.assert_close(sin, torch.cat((-angles.sin(), angles.sin())))

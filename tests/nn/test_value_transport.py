@@ -26,8 +26,8 @@ def test_transported_output_matches_explicit_sum(cls):
     pose_q = torch.randn(1, 4, 3, generator=g, dtype=torch.float64) * 10
     pose_k = torch.randn(1, 5, 3, generator=g, dtype=torch.float64) * 10
     out = module.attend(q, k, v, pose_q, pose_k, None)  # [1, H, Nq, D]
-    phi_q = module.angle_table(pose_q).expand(1, 2, 4, 8)[0]  # [H, Nq, P]
-    phi_k = module.angle_table(pose_k).expand(1, 2, 5, 8)[0]  # [H, Nk, P]
+    phi_q = module.angle_table(pose_q).expand(1, 4, 2, 8)[0].transpose(0, 1)  # [H, Nq, P]
+    phi_k = module.angle_table(pose_k).expand(1, 5, 2, 8)[0].transpose(0, 1)  # [H, Nk, P]
     attn = torch.softmax(q[0] @ k[0].transpose(-1, -2) / math.sqrt(16), dim=-1)  # [H, Nq, Nk]
     rot = rotation_matrix(phi_k[:, None] - phi_q[:, :, None])  # [H, Nq, Nk, P, 2, 2]
     vp = torch.stack((v[0, :, :, :8], v[0, :, :, 8:]), -1)  # [H, Nk, P, 2]
@@ -47,3 +47,15 @@ def test_transport_changes_output_only_through_relative_pose():
     # All tokens at one pose: every relative rotation is the identity, so the two agree.
     same = pose[:, :1].expand(1, 6, 3).clone()
     torch.testing.assert_close(plain(x, x, same, same), moved(x, x, same, same))
+
+
+@pytest.mark.parametrize("inverse", [False, True])
+def test_pose_rotation_gradient_matches_gradcheck(inverse):
+    from drope_traj.nn.attention.rotary_attention import PoseRotation
+
+    module = HeadByHeadAttention(dim=16, num_heads=2).double()
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
+    y = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
+    pose = torch.randn(1, 3, 3, generator=g, dtype=torch.float64) * 5
+    assert torch.autograd.gradcheck(lambda a, b: PoseRotation.apply(module, pose, inverse, a, b), (x, y))

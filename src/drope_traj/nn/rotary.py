@@ -10,12 +10,12 @@ References:
 Pair layout ("split halves"): a feature vector ``x`` of width ``D`` holds ``P = D // 2`` rotation
 pairs, pair ``i`` being ``(x[..., i], x[..., i + P])``. Rotating by angle ``a`` maps the pair
 ``(u, w)`` to ``(u cos a - w sin a, u sin a + w cos a)``. Split halves keeps both halves contiguous,
-so ``apply_rotation`` is two fused multiply-adds over contiguous memory (no strided gathers and no
-complex-number round trip); ``tests/nn/test_rotary.py`` pins the convention.
+so ``apply_rotation`` is one roll and two multiply-adds over contiguous memory (no strided gathers
+and no complex-number round trip); ``tests/nn/test_rotary.py`` pins the convention.
 
 Angle tables have shape ``[..., N, P]`` (one angle per token and pair); ``rotation_tables`` turns
-them into ``cos, sin`` once per call, in float32 even under autocast, and callers broadcast those
-over heads. Because a rotation by ``a_i`` on the query and ``a_j`` on the key gives the score
+them into full-width ``cos = [c, c]`` and ``sin = [-s, s]`` tables ``[..., N, D]`` once per call,
+in float32 even under autocast, and callers broadcast those over heads. Because a rotation by ``a_i`` on the query and ``a_j`` on the key gives the score
 ``<R(a_i) q, R(a_j) k> = q^T R(a_j - a_i) k``, a table that is linear in position gives
 translation-invariant scores (RoPE), and a table that is an integer multiple of the heading gives
 scores that are exactly 2*pi-periodic in each token's heading (DRoPE).
@@ -153,37 +153,41 @@ def multi_frequency_angles(value: Tensor, num_pairs: int, base: float = 10000.0)
 
 
 def rotation_tables(angles: Tensor) -> tuple[Tensor, Tensor]:
-    """``cos`` and ``sin`` of an angle table, computed in at least float32 with autocast disabled.
+    """Full-width ``cos`` / signed ``sin`` tables of an angle table, in at least float32.
 
-    Angles of tens of thousands of radians (1 m wavelength, km-scale scenes) lose their phase in
-    half precision, so the trigonometry always runs in float32.
+    The tables are laid out for split-halves pairs so that ``apply_rotation`` is one roll and two
+    multiply-adds: ``cos = [c, c]`` and ``sin = [-s, s]`` along the last dim. Angles of tens of
+    thousands of radians (1 m wavelength, km-scale scenes) lose their phase in half precision, so
+    the trigonometry always runs in float32 (float64 stays float64), with autocast disabled.
 
     Args:
         angles: ``[..., N, P]``.
 
     Returns:
-        ``(cos, sin)``, each ``[..., N, P]`` in float32 (float64 stays float64).
+        ``(cos, sin)``, each ``[..., N, 2P]``.
     """
     with torch.autocast(device_type=angles.device.type, enabled=False):
         angles = at_least_float32(angles)
-        return torch.cos(angles), torch.sin(angles)
+        c, s = torch.cos(angles), torch.sin(angles)  # [..., N, P]
+        return torch.cat((c, c), dim=-1), torch.cat((-s, s), dim=-1)  # [..., N, 2P]
 
 
 def apply_rotation(x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
-    """Rotate the split-halves pairs of ``x`` by the angles whose ``cos``/``sin`` are given.
+    """Rotate the split-halves pairs of ``x`` by the angles behind ``rotation_tables``.
+
+    ``roll(x, P)`` swaps the halves to ``[w, u]``, so ``x * cos + roll(x) * sin`` gives
+    ``[u c - w s, w c + u s]``: each pair ``(u, w)`` turned by its angle, in three kernels.
 
     Args:
         x: features ``[..., N, D]`` with even ``D``.
-        cos: ``[..., N, D // 2]``, broadcastable to ``x``'s leading dims (e.g. ``[B, 1, N, P]``
-            against ``[B, H, N, D]``).
+        cos: ``[..., N, D]`` from ``rotation_tables``, broadcastable to ``x`` (e.g.
+            ``[B, 1, N, D]`` against ``[B, H, N, D]``).
         sin: same shape as ``cos``. Pass ``-sin`` to rotate backwards.
 
     Returns:
         rotated features, same shape and dtype as ``x``.
     """
     half = x.shape[-1] // 2
-    assert 2 * half == x.shape[-1], f"feature width must be even, got {x.shape[-1]}"
-    cos = cos.to(x.dtype)
-    sin = sin.to(x.dtype)
-    u, w = x[..., :half], x[..., half:]  # [..., N, P] each
-    return torch.cat((u * cos - w * sin, u * sin + w * cos), dim=-1)  # [..., N, D]
+    assert 2 * half == x.shape[-1] == cos.shape[-1], f"width mismatch: {x.shape} vs {cos.shape}"
+    swapped = torch.roll(x, shifts=half, dims=-1)  # [..., N, D]: halves swapped
+    return torch.addcmul(x * cos.to(x.dtype), swapped, sin.to(x.dtype))  # [..., N, D]

@@ -64,7 +64,7 @@ class HeadByHeadAttention(RotaryAttention):
         self.init_frequencies(self.num_pairs // 2)
 
     def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, 2, N, P]``: group 0 (even heads) position, group 1 (odd heads), heading on odd heads."""
+        """``[B, N, 3] -> [B, N, 2, P]``: group 0 (even heads) position, group 1 (odd heads), heading on odd heads."""
         pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, P]
         head = heading_angles(pose[..., 2], self.num_pairs, self.harmonics)  # [B, N, P]
-        return torch.stack((pos, head), dim=1)  # [B, 2, N, P]
+        return torch.stack((pos, head), dim=2)  # [B, N, 2, P]

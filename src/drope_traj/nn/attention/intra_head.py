@@ -67,7 +67,7 @@ class IntraHeadAttention(RotaryAttention):
         self.init_frequencies(rope_pairs // 2)
 
     def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, 1, N, P]``: position pairs first, heading pairs after."""
+        """``[B, N, 3] -> [B, N, 1, P]``: position pairs first, heading pairs after."""
         pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, Pr]
         head = heading_angles(pose[..., 2], self.num_pairs - self.rope_pairs, self.harmonics)  # [B, N, P-Pr]
-        return torch.cat((pos, head), dim=-1)[:, None]  # [B, 1, N, P]
+        return torch.cat((pos, head), dim=-1)[:, :, None]  # [B, N, 1, P]

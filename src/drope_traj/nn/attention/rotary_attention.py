@@ -1,8 +1,15 @@
 """``RotaryAttention``: the shared body of the rotary variants (head-by-head, intra-head, RoPE-only).
 
-A rotary variant only says which angle each head group and pair gets (``angle_table``); this class turns
-the table into ``cos, sin`` once per call, rotates queries and keys with
+A rotary variant only says which angle each head group and pair gets (``angle_table``); this class
+turns the table into ``cos, sin`` once per call, rotates queries and keys with
 ``drope_traj.nn.rotary.apply_rotation`` and leaves the kernel to SDPA, so memory stays O(N).
+
+The rotation runs inside one autograd function (``PoseRotation``) that saves only the poses and
+rebuilds the tables in backward, where the gradient is the inverse rotation of the incoming
+gradient. Saving the ``cos``/``sin`` tables instead would cost as much as one more query tensor
+(``2 x N x G x D`` floats), i.e. about 10 % more activation memory than plain SDPA for
+head-by-head; recomputing them costs a few elementwise kernels. Poses are treated as data: no
+gradient flows back to them through the rotation.
 
 Beyond the paper, ``value_transport=True`` also rotates each value by its key's angles and rotates
 the attention output back by the query's angles. Output ``i`` is then
@@ -13,15 +20,42 @@ only the weights. It costs two more elementwise rotations and stays O(N).
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from drope_traj.nn.attention.base import PoseAttention, sdpa
 from drope_traj.nn.rotary import apply_rotation, position_frequencies, rotation_tables
 
-__all__ = ["RotaryAttention"]
+__all__ = ["PoseRotation", "RotaryAttention"]
+
+
+class PoseRotation(torch.autograd.Function):
+    """Rotate tensors ``[B, H, N, D]`` by one pose's tables, recomputing the tables in backward.
+
+    ``apply(module, pose, inverse, *xs)`` returns the rotated ``xs`` (all sharing ``pose``);
+    ``inverse=True`` rotates backwards. Only ``pose`` is saved; the gradient of a rotation is the
+    opposite rotation of the output gradient. Poses get no gradient.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, module: "RotaryAttention", pose: Tensor, inverse: bool, *xs: Tensor):
+        cos, sin = module.tables(pose)  # [B, N, G, D]
+        sin = -sin if inverse else sin
+        ctx.module, ctx.inverse = module, inverse
+        ctx.save_for_backward(pose)
+        return tuple(module.rotate_heads(x, cos, sin) for x in xs)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, *grads: Tensor):
+        (pose,) = ctx.saved_tensors
+        cos, sin = ctx.module.tables(pose)  # [B, N, G, D]
+        sin = sin if ctx.inverse else -sin
+        rotated = tuple(None if g is None else ctx.module.rotate_heads(g, cos, sin) for g in grads)
+        return (None, None, None, *rotated)
 
 
 class RotaryAttention(PoseAttention):
@@ -61,17 +95,24 @@ class RotaryAttention(PoseAttention):
         """Validate and remember how many RoPE frequencies per axis this module uses."""
         position_frequencies(num_frequencies, self.min_wavelength, self.max_wavelength)  # validates
         self.num_frequencies = num_frequencies
+        self._frequency_cache: dict[torch.device, Tensor] = {}
 
     def frequencies(self, device: torch.device) -> Tensor:
-        """RoPE angular frequencies ``[F]`` in float32.
+        """RoPE angular frequencies ``[F]`` in float32, cached per device.
 
-        Rebuilt per call (a few microseconds) rather than kept as a buffer: ``module.to(bf16)``
-        would cast a buffer and ruin the phase of km-scale positions.
+        Not a buffer on purpose: ``module.to(torch.bfloat16)`` would cast a buffer and ruin the
+        phase of km-scale positions; this cache is derived from constructor arguments only.
         """
-        return position_frequencies(self.num_frequencies, self.min_wavelength, self.max_wavelength, device)
+        freqs = self._frequency_cache.get(device)
+        if freqs is None:
+            freqs = position_frequencies(
+                self.num_frequencies, self.min_wavelength, self.max_wavelength, device
+            )  # [F]
+            self._frequency_cache[device] = freqs
+        return freqs
 
     def angle_table(self, pose: Tensor) -> Tensor:
-        """Angles per head group and pair, ``[B, N, 3] -> [B, G, N, P]`` (at least float32).
+        """Angles per head group and pair, ``[B, N, 3] -> [B, N, G, P]`` (at least float32).
 
         Head ``h`` uses group ``h mod G`` (``G = 1``: one table for all heads; ``G = 2``: even and
         odd heads), so tables stay ``G`` wide instead of ``H`` wide and are broadcast, not copied.
@@ -79,20 +120,28 @@ class RotaryAttention(PoseAttention):
         raise NotImplementedError
 
     def tables(self, pose: Tensor) -> tuple[Tensor, Tensor]:
-        """``cos, sin`` of ``angle_table(pose)``, each ``[B, G, N, P]``."""
+        """Rotation tables of ``angle_table(pose)``, each ``[B, N, G, D]``."""
         return rotation_tables(self.angle_table(pose))
 
     def rotate_heads(self, x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
-        """Rotate ``x [B, H, N, D]`` with group tables ``[B, G, N, P]`` (head h uses group h mod G)."""
-        groups = cos.shape[1]
-        x = x.unflatten(1, (self.num_heads // groups, groups))  # [B, H/G, G, N, D]
-        return apply_rotation(x, cos[:, None], sin[:, None]).flatten(1, 2)  # [B, H, N, D]
+        """Rotate ``x [B, H, N, D]`` with group tables ``[B, N, G, D]`` (head h uses group h mod G).
+
+        The projections produce ``[B, N, H, D]`` memory that ``x`` views as ``[B, H, N, D]``; the
+        rotation runs in the memory order (contiguous, tables broadcast over ``H / G``) and hands
+        back the same kind of view, which SDPA takes as it is.
+        """
+        groups = cos.shape[2]
+        x = x.transpose(1, 2).unflatten(2, (self.num_heads // groups, groups))  # [B, N, H/G, G, D]
+        out = apply_rotation(x, cos[:, :, None], sin[:, :, None])  # [B, N, H/G, G, D]
+        return out.flatten(2, 3).transpose(1, 2)  # [B, H, N, D]
 
     def rotate(self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor) -> tuple[Tensor, Tensor]:
-        """Rotate queries and keys by their own poses' tables (one table when poses are shared)."""
-        cos_q, sin_q = self.tables(pose_q)  # [B, G, Nq, P]
-        cos_k, sin_k = (cos_q, sin_q) if pose_kv is pose_q else self.tables(pose_kv)  # [B, G, Nk, P]
-        return self.rotate_heads(q, cos_q, sin_q), self.rotate_heads(k, cos_k, sin_k)
+        """Rotate queries and keys by their own poses (one table when the poses are shared)."""
+        if pose_kv is pose_q:
+            return PoseRotation.apply(self, pose_q, False, q, k)  # [B, H, N, D] x 2
+        (q,) = PoseRotation.apply(self, pose_q, False, q)  # [B, H, Nq, D]
+        (k,) = PoseRotation.apply(self, pose_kv, False, k)  # [B, H, Nk, D]
+        return q, k
 
     def attend(
         self,
@@ -107,8 +156,7 @@ class RotaryAttention(PoseAttention):
         dropout_p = self.dropout if self.training else 0.0
         if not self.value_transport:
             return sdpa(q, k, v, mask, dropout_p)  # [B, H, Nq, D]
-        cos_k, sin_k = self.tables(pose_kv)  # [B, G, Nk, P]
-        cos_q, sin_q = (cos_k, sin_k) if pose_q is pose_kv else self.tables(pose_q)  # [B, G, Nq, P]
-        v = self.rotate_heads(v, cos_k, sin_k)  # [B, H, Nk, D]
+        (v,) = PoseRotation.apply(self, pose_kv, False, v)  # [B, H, Nk, D]
         out = sdpa(q, k, v, mask, dropout_p)  # [B, H, Nq, D]
-        return self.rotate_heads(out, cos_q, -sin_q)  # [B, H, Nq, D]
+        (out,) = PoseRotation.apply(self, pose_q, True, out)  # [B, H, Nq, D]
+        return out
