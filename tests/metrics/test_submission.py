@@ -1,0 +1,128 @@
+"""Submission export: validation, byte-sized shards, tar.gz at the archive root, read-back."""
+
+from __future__ import annotations
+
+import json
+import tarfile
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drope_traj.womd import protos
+from drope_traj.womd.submission import (
+    SubmissionMetadata,
+    package_submission,
+    read_submission,
+    rollouts_from_proto,
+    rollouts_to_proto,
+    write_submission,
+)
+from drope_traj.wosac import main
+
+from .conftest import make_rollouts, make_scenario
+
+META = SubmissionMetadata(
+    account_name="me@example.com",
+    unique_method_name="drope-traj-test",
+    authors=("A. Author",),
+    affiliation="Lab",
+    uses_lidar_data=False,
+    uses_camera_data=False,
+    uses_public_model_pretraining=False,
+    num_model_parameters="3M",
+    acknowledge_complies_with_closed_loop_requirement=True,
+    description="test",
+)
+
+
+def test_proto_round_trip_is_exact(synthetic):
+    _, rollouts = synthetic
+    back = rollouts_from_proto(protos.ScenarioRollouts.FromString(rollouts_to_proto(rollouts).SerializeToString()))
+    assert back.scenario_id == rollouts.scenario_id
+    assert np.array_equal(back.object_id, rollouts.object_id)
+    for name in ("x", "y", "z", "heading"):
+        assert np.array_equal(getattr(back, name), getattr(rollouts, name))
+
+
+def test_shards_by_bytes_metadata_and_archive_root(tmp_path):
+    pairs = [(s, make_rollouts(s, num_rollouts=32)) for s in
+             (make_scenario(scenario_id=f"s{i}", seed=i) for i in range(3))]
+    one = len(rollouts_to_proto(pairs[0][1]).SerializeToString())
+    shards = write_submission(pairs, tmp_path / "out", META, shard_bytes=int(one * 1.5), num_rollouts=32)
+    assert [p.name for p in shards] == [f"submission.binproto-0000{i}-of-00003" for i in range(3)]
+    for path in shards:
+        msg = protos.SimAgentsChallengeSubmission.FromString(path.read_bytes())
+        assert len(msg.scenario_rollouts) == 1
+        assert msg.submission_type == 1 and msg.unique_method_name == "drope-traj-test"
+        assert msg.HasField("uses_lidar_data") and msg.acknowledge_complies_with_closed_loop_requirement
+        assert msg.num_model_parameters == "3M"
+    archive = package_submission(shards, tmp_path / "submission.tar.gz")
+    with tarfile.open(archive, "r:gz") as tar:
+        assert sorted(tar.getnames()) == sorted(p.name for p in shards)
+    back = {r.scenario_id: r for r in read_submission(archive)}
+    assert set(back) == {"s0", "s1", "s2"}
+    assert np.array_equal(back["s1"].x, pairs[1][1].x)
+    assert not list((tmp_path / "out").glob(".*tmp"))
+
+
+def test_write_validates_before_writing(tmp_path, synthetic):
+    scenario, rollouts = synthetic
+    bad = replace(rollouts, object_id=rollouts.object_id[::-1].copy())
+    bad.object_id[0] = 999
+    with pytest.raises(ValueError, match=r"objects \[999\] are not sim agents"):
+        write_submission([(scenario, bad)], tmp_path, META, num_rollouts=4)
+    with pytest.raises(ValueError, match="expected: 32"):
+        write_submission([(scenario, rollouts)], tmp_path, META)
+    with pytest.raises(ValueError, match="given twice"):
+        write_submission([(scenario, rollouts)] * 2, tmp_path, META, num_rollouts=4)
+    assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"num_model_parameters": "three"}, "num_model_parameters"),
+        ({"acknowledge_complies_with_closed_loop_requirement": False}, "closed-loop"),
+        ({"authors": ()}, "authors"),
+        ({"uses_public_model_pretraining": True}, "public_model_names"),
+    ],
+)
+def test_metadata_rules(tmp_path, synthetic, change, match):
+    scenario, rollouts = synthetic
+    with pytest.raises(ValueError, match=match):
+        write_submission([(scenario, rollouts)], tmp_path, replace(META, **change), num_rollouts=4)
+
+
+def test_reader_rejects_bad_files(tmp_path):
+    junk = tmp_path / "junk.binproto"
+    junk.write_bytes(b"\xff\xff\xff")
+    with pytest.raises(ValueError, match="junk.binproto"):
+        list(read_submission(junk))
+    nested = tmp_path / "nested.tar.gz"
+    with tarfile.open(nested, "w:gz") as tar:
+        tar.add(junk, arcname="dir/junk.binproto")
+    with pytest.raises(ValueError, match="not a shard at the archive root"):
+        list(read_submission(nested))
+
+
+def test_cli_reports_bad_submission(tmp_path, womd_pair, capsys):
+    scenario_file, _, _ = womd_pair
+    sub = protos.SimAgentsChallengeSubmission()
+    sub.scenario_rollouts.add(scenario_id="0000000000000000").joint_scenes.add()
+    path = tmp_path / "wrong.binproto"
+    path.write_bytes(sub.SerializeToString())
+    assert main(["--scenario", str(scenario_file), "--rollouts", str(path)]) == 2
+    assert "0000000000000000" in capsys.readouterr().err
+
+
+def test_export_of_real_pair_scores_like_the_original(tmp_path, womd_pair, womd_arrays, capsys):
+    """Closes the loop: our shards + tar.gz of the real rollouts score as the official pair."""
+    scenario_file, _, official = womd_pair
+    scenario, rollouts = womd_arrays
+    shards = write_submission([(scenario, rollouts)], tmp_path / "shards", META)
+    archive = package_submission(shards, tmp_path / "submission.tar.gz")
+    assert main(["--scenario", str(scenario_file), "--rollouts", str(archive), "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["scenarios"]
+    for field, value in official.items():
+        assert abs(row[field] - value) < 1e-3, field
