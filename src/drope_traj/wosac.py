@@ -22,7 +22,7 @@ from pathlib import Path
 from google.protobuf import text_format
 
 from drope_traj.metrics.config import load_config
-from drope_traj.metrics.realism import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
+from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
 from drope_traj.womd import protos
 from drope_traj.womd.convert import load_scenarios
 from drope_traj.womd.submission import read_submission
