@@ -84,6 +84,32 @@ def scenario_errors(
     }
 
 
+def control_quantiles(scenarios: list[ScenarioArrays]) -> list[dict]:
+    """Quantiles of the logged 2 Hz controls (finite differences of speed and heading)."""
+    qs = (0.005, 0.025, 0.5, 0.975, 0.995)
+    acc: dict[int, list] = {k: [] for k in TYPE_NAMES}
+    yaw: dict[int, list] = {k: [] for k in TYPE_NAMES}
+    for sc in scenarios:
+        idx = np.arange(0, sc.num_steps, STRIDE)
+        h = sc.heading[:, idx].astype(np.float64)
+        v = (sc.vx[:, idx] * np.cos(h) + sc.vy[:, idx] * np.sin(h)).astype(np.float64)
+        ok = sc.valid[:, idx][:, 1:] & sc.valid[:, idx][:, :-1]
+        dh = (np.diff(h, axis=1) + np.pi) % (2 * np.pi) - np.pi
+        for k in TYPE_NAMES:
+            sel = ok & (sc.object_type[:, None] == k)
+            acc[k].append(np.diff(v, axis=1)[sel] / 0.5)
+            yaw[k].append(dh[sel] / 0.5)
+    rows = []
+    for k, name in TYPE_NAMES.items():
+        for label, values in (("accel", acc[k]), ("yaw_rate", yaw[k])):
+            data = np.concatenate(values) if values else np.zeros(0)
+            if len(data):
+                rows.append({"type": name, "control": label, "n": int(len(data)),
+                             **{f"q{q}": float(np.quantile(data, q)) for q in qs},
+                             "frac_within_range": float(np.mean(np.abs(data) <= (6.0 if label == "accel" else 1.0)))})
+    return rows
+
+
 def collect(scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float,
             speed_weight: float) -> dict[str, np.ndarray]:
     parts = [scenario_errors(sc, space, heading_weight, speed_weight) for sc in scenarios]
@@ -135,8 +161,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drope_traj.kinematics import ActionSpace as _AS  # noqa: F401  (documented default below)
-
     space = ActionSpace.from_grid()
     scenarios = []
     for sc in load_scenarios(args.input):
@@ -165,7 +189,7 @@ def run(args: argparse.Namespace) -> int:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    meta = {"action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
+    meta = {"control_quantiles": control_quantiles(scenarios), "action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
             "scenarios": len(scenarios), "seconds_default_space": elapsed,
             "machine": platform.platform(), "torch": torch.__version__}
     with open(out.with_name(f"{out.name}_{args.label}.json"), "w") as fh:

@@ -62,6 +62,14 @@ class SceneBatch:
             out[f.name] = v.to(device) if isinstance(v, torch.Tensor) else v
         return SceneBatch(**out)
 
+    def pin_memory(self) -> "SceneBatch":
+        """Page-locked copy of every tensor field (the DataLoader calls this with ``pin_memory=True``)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.pin_memory() if isinstance(v, torch.Tensor) else v
+        return SceneBatch(**out)
+
     @property
     def batch_size(self) -> int:
         return int(self.agent_mask.shape[0])
