@@ -94,6 +94,8 @@ def test_pedestrian_turns_in_place_and_does_not_reverse(space: ActionSpace) -> N
     veh = forward_step(state, torch.tensor([-1.0], dtype=torch.float64), torch.zeros(1, dtype=torch.float64),
                        agent_type=torch.tensor([VEHICLE]), space=space)
     assert veh[0, 3].item() == pytest.approx(-0.5)  # vehicles may reverse
+    with pytest.raises(ValueError, match="space"):
+        forward_step(state, torch.zeros(1, dtype=torch.float64), torch.zeros(1, dtype=torch.float64), agent_type=ped)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])

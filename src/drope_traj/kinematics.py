@@ -238,6 +238,8 @@ def _substep(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h
 def _bounds(agent_type: torch.Tensor | None, state: torch.Tensor,
             space: ActionSpace | None) -> tuple[torch.Tensor, torch.Tensor]:
     if space is None:
+        if agent_type is not None:
+            raise ValueError("agent_type selects per-type speed bounds and needs the ActionSpace: pass space=")
         inf = torch.tensor(math.inf, dtype=state.dtype, device=state.device)
         return -inf, inf
     return space.speed_bounds(agent_type, state[..., 0])
