@@ -1,0 +1,206 @@
+"""``drope-bench wosac``: seconds per scenario of the WOSAC metrics, cold and warm, and batch rate.
+
+Measures on the public WOMD pair (32 rollouts, 2025 config):
+
+* ``cold``: the first ``score_scenario`` call in a fresh process (map indexing and first-call
+  allocations included; imports and file parsing are reported separately);
+* ``warm``: the median of further calls;
+* ``cli``: wall time of the whole ``drope-wosac`` command in a subprocess minus a subprocess
+  that only starts the interpreter and imports the same modules;
+* ``batch``: ``SimAgentsRealism.update`` on many perturbed copies of the pair at once, as
+  scenarios per second.
+
+The official TensorFlow implementation takes 110-143 s per scenario on this machine. The load
+average is recorded because the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from drope_traj.paths import PROJECT_ROOT
+
+log = logging.getLogger(__name__)
+
+SHARED_WOMD = (PROJECT_ROOT / ".." / "shared" / "womd").resolve()
+OFFICIAL_SECONDS = (110.0, 143.0)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", type=Path, default=SHARED_WOMD / "motion_data_one_scenario.tfrecord")
+    parser.add_argument("--rollouts", type=Path, default=SHARED_WOMD / "test_submission.binproto")
+    parser.add_argument("--repeats", type=int, default=5, help="warm repetitions")
+    parser.add_argument("--batch", type=int, default=16, help="scenarios in the batch run")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
+    parser.add_argument("--no-cli", action="store_true", help="skip the subprocess CLI timing")
+
+
+def _subprocess_seconds(cmd: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def _cli_timing(scenario: Path, rollouts: Path) -> dict[str, float]:
+    startup = (
+        "import drope_traj.metrics.scoring, drope_traj.womd.convert, drope_traj.womd.submission"
+    )
+    base = min(_subprocess_seconds([sys.executable, "-c", startup]) for _ in range(2))
+    cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(scenario),
+           "--rollouts", str(rollouts), "--json"]
+    full = min(_subprocess_seconds(cmd) for _ in range(2))
+    return {"cli_total_s": full, "interpreter_and_imports_s": base, "cli_beyond_startup_s": full - base}
+
+
+def _perturbed(scenario, rollouts, count: int, seed: int = 0) -> tuple[list, list]:
+    """``count`` copies of the pair with new ids and noisy rollouts (different feature values)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    scenarios, rollout_sets = [], []
+    for i in range(count):
+        sid = f"{scenario.scenario_id}-{i:04d}"
+        scenarios.append(replace(scenario, scenario_id=sid))
+        shape = rollouts.x.shape
+        rollout_sets.append(replace(
+            rollouts,
+            scenario_id=sid,
+            x=(rollouts.x + rng.normal(0, 0.3, shape)).astype(np.float32),
+            y=(rollouts.y + rng.normal(0, 0.3, shape)).astype(np.float32),
+            heading=(rollouts.heading + rng.normal(0, 0.02, shape)).astype(np.float32),
+        ))
+    return scenarios, rollout_sets
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.scenario.is_file() or not args.rollouts.is_file():
+        log.error("input not found: %s / %s", args.scenario, args.rollouts)
+        return 2
+    load_before = os.getloadavg()
+    t0 = time.perf_counter()
+    import torch
+
+    from drope_traj.metrics.scoring import score_scenario
+    from drope_traj.womd.convert import load_scenarios
+    from drope_traj.womd.submission import read_submission
+
+    t_import = time.perf_counter() - t0
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    t0 = time.perf_counter()
+    scenario = next(load_scenarios(args.scenario))
+    rollouts = next(read_submission(args.rollouts))
+    t_load = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    score_scenario(scenario, rollouts, device=args.device)
+    cold = time.perf_counter() - t0
+    warm = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        score_scenario(scenario, rollouts, device=args.device)
+        warm.append(time.perf_counter() - t0)
+
+    from drope_traj.metrics.realism import SimAgentsRealism
+
+    scenarios, rollout_sets = _perturbed(scenario, rollouts, args.batch)
+    metric = SimAgentsRealism(num_rollouts=rollouts.num_rollouts).to(args.device)
+    t0 = time.perf_counter()
+    metric.update(scenarios, rollout_sets)
+    metric.compute()
+    t_batch = time.perf_counter() - t0
+    cli = {} if args.no_cli else _cli_timing(args.scenario, args.rollouts)
+    warm_median = statistics.median(warm)
+    result = {
+        "command": "drope-bench wosac " + " ".join(sys.argv[2:]),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpu_count": os.cpu_count(),
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "device": args.device,
+            "loadavg_before": load_before,
+            "loadavg_after": os.getloadavg(),
+        },
+        "scenario": scenario.scenario_id,
+        "rollouts": rollouts.num_rollouts,
+        "sim_agents": int(len(rollouts.object_id)),
+        "import_s": t_import,
+        "load_pair_s": t_load,
+        "cold_s": cold,
+        "warm_s": warm,
+        "warm_median_s": warm_median,
+        "batch_scenarios": args.batch,
+        "batch_s": t_batch,
+        "batch_scenarios_per_s": args.batch / t_batch,
+        "batch_rollout_scenes_per_s": args.batch * rollouts.num_rollouts / t_batch,
+        **cli,
+        "official_s_per_scenario": OFFICIAL_SECONDS,
+        "speedup_vs_official_warm": [s / warm_median for s in OFFICIAL_SECONDS],
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    json_path = args.out / "wosac_speed.json"
+    tmp = json_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2) + "\n")
+    os.replace(tmp, json_path)
+    md_path = args.out / "wosac_speed.md"
+    tmp = md_path.with_suffix(".md.tmp")
+    tmp.write_text(_markdown(result))
+    os.replace(tmp, md_path)
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def _markdown(r: dict) -> str:
+    m = r["machine"]
+    lines = [
+        "# WOSAC metric speed",
+        "",
+        f"Command: `{r['command']}`",
+        "",
+        f"Machine: {m['platform']}, {m['cpu_count']} CPU cores, torch {m['torch']} "
+        f"({m['torch_threads']} threads, device {m['device']}); load average "
+        f"{m['loadavg_before'][0]:.1f} before / {m['loadavg_after'][0]:.1f} after (shared machine).",
+        "",
+        f"Input: public WOMD pair, scenario `{r['scenario']}`, {r['rollouts']} rollouts, "
+        f"{r['sim_agents']} sim agents, 2025 config.",
+        "",
+        "| measurement | seconds |",
+        "|---|---|",
+        f"| imports (torch + package) | {r['import_s']:.3f} |",
+        f"| parse scenario + submission | {r['load_pair_s']:.3f} |",
+        f"| cold: first scenario in the process | {r['cold_s']:.3f} |",
+        f"| warm: median of {len(r['warm_s'])} | {r['warm_median_s']:.3f} |",
+    ]
+    if "cli_total_s" in r:
+        lines += [
+            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} |",
+            f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} |",
+            f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} |",
+        ]
+    lines += [
+        "",
+        f"Batch: {r['batch_scenarios']} perturbed copies in one `SimAgentsRealism.update`: "
+        f"{r['batch_s']:.2f} s, **{r['batch_scenarios_per_s']:.2f} scenarios/s** "
+        f"({r['batch_rollout_scenes_per_s']:.0f} rollout scenes/s).",
+        "",
+        f"Official TensorFlow implementation: {r['official_s_per_scenario'][0]:.0f}-"
+        f"{r['official_s_per_scenario'][1]:.0f} s per scenario on this machine, i.e. the warm "
+        f"path is {r['speedup_vs_official_warm'][0]:.0f}-{r['speedup_vs_official_warm'][1]:.0f}x "
+        "faster.",
+        "",
+    ]
+    return "\n".join(lines)
