@@ -78,7 +78,7 @@ class Block(nn.Module):
         cache: KVCache | None,
     ) -> torch.Tensor:
         """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
-        ``map_ctx`` = this layer's map tokens ``[B, M, C]``, poses ``[B, M, 3]``, mask ``[B, M]``."""
+        ``map_ctx`` = this layer's normalised map tokens ``[B, M, C]``, poses ``[B, M, 3]``, mask ``[B, M]``."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
         p = rearrange(pose, "b a t s -> (b t) a s")
@@ -86,10 +86,10 @@ class Block(nn.Module):
         y = self.a2a_attn(x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False)
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
-        m, m_pose, m_mask = map_ctx
+        m, m_pose, m_mask = map_ctx  # m: this block's map tokens, already through a2m_kv_norm
         h = rearrange(self.a2m_norm(x), "b a t c -> b (a t) c")
         y = self.a2m_attn(
-            x_q=h, x_kv=self.a2m_kv_norm(m), pose_q=rearrange(pose, "b a t s -> b (a t) s"), pose_kv=m_pose,
+            x_q=h, x_kv=m, pose_q=rearrange(pose, "b a t s -> b (a t) s"), pose_kv=m_pose,
             key_padding_mask=nonempty_key_mask(m_mask), causal=False,
         )
         x = self.a2m_ff(x + rearrange(y, "b (a t) c -> b a t c", a=a))  # [B, A, T, C]
@@ -152,7 +152,9 @@ class DRoPETraj(nn.Module):
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
     def encode_map(self, map_inputs: MapInputs) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Map tokens after each block's map-map attention, with their poses and mask.
+        """Map tokens after each block's map-map attention, normalised as the agent->map keys.
+
+        Computed once per scene: a rollout reuses them at every step.
 
         Returns:
             one ``(tokens [B, M, C], pose [B, M, 3], mask [B, M])`` per block.
@@ -161,7 +163,7 @@ class DRoPETraj(nn.Module):
         out = []
         for block in self.blocks:
             m = block.forward_map(m, pose, mask)
-            out.append((m, pose, mask))
+            out.append((block.a2m_kv_norm(m), pose, mask))
         return out
 
     def decode(
