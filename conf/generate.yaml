@@ -12,7 +12,7 @@ output_dir: data/generated
 seed: 0
 # Total scenes over the splits whose num_scenes is null, shared by their fractions.
 num_scenes: 384
-scenes_per_shard: 64
+scenes_per_shard: 128
 workers: 2
 
 splits:
@@ -55,7 +55,7 @@ demand:
   bus_ratio: [0.01, 0.03]
   motorcycle_ratio: [0.03, 0.08]
   bicycle_ratio: [0.15, 0.35]
-  pedestrian_ratio: [0.6, 1.2]
+  pedestrian_ratio: [0.3, 0.7]
   parking_occupancy: [0.3, 0.7]      # share of parking-strip slots holding a parked car
   sigma: [0.3, 0.7]                  # Krauss driver imperfection
   lanechange_duration_s: [2.0, 4.0]
@@ -65,9 +65,10 @@ scenes:
   warmup_s: 300.0
   window_stride_s: 5.0               # >= 4.55: windows overlap by at most half
   sdc_separation_m: 150.0
-  max_sdcs_per_window: 6
+  max_sdcs_per_window: 8
   radius_m: 100.0
-  map_half_size_m: 150.0
+  map_half_size_m: 150.0             # map crop: +-150 m box around the SDC
+  signal_radius_m: 80.0              # signal lane states for stop lines this close to the SDC
   max_tracks: 128
   max_tracks_to_predict: 8
   min_sdc_travel_m: 5.0

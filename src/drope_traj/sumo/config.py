@@ -11,7 +11,7 @@ which is how the dataset varies density, geometry and driving style between simu
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 #: Network families understood by :mod:`drope_traj.sumo.network`.
 FAMILIES = ("grid", "spider", "random")
@@ -21,6 +21,9 @@ JUNCTION_TYPES = ("traffic_light", "priority", "priority_stop", "allway_stop", "
 NUM_STEPS = 91
 CURRENT_INDEX = 10
 STEP_S = 0.1
+#: Car departures / h / car-lane-km at which even all-signal nets gridlocked within minutes
+#: (sumo-scenes.md §2.2, §3.3); denser demand cannot give the steady traffic scenes need.
+MAX_CAR_DENSITY = 320.0
 
 
 class ConfigError(ValueError):
@@ -66,21 +69,21 @@ class RoadClass:
 class NetworkConfig:
     """How road networks are drawn (netgenerate + per-road / per-junction randomisation)."""
 
-    families: Sequence[str] = ("grid", "spider", "random")
-    family_weights: Sequence[float] = (0.5, 0.3, 0.2)
-    road_classes: Sequence[Mapping] = ()
-    junction_weights: Mapping[str, float] = field(default_factory=dict)
-    grid_junctions: Sequence[int] = (3, 6)
-    grid_block_m: Sequence[float] = (80.0, 140.0)
-    grid_attach_m: Sequence[float] = (0.0, 80.0)
-    spider_arms: Sequence[int] = (4, 7)
-    spider_circles: Sequence[int] = (2, 3)
-    spider_radius_m: Sequence[float] = (70.0, 120.0)
-    random_iterations: Sequence[int] = (25, 60)
-    random_min_distance_m: float = 70.0
-    random_max_distance_m: float = 180.0
-    max_car_lane_km: float = 28.0
-    signal_cycle_s: float = 90.0
+    families: Sequence[str]
+    family_weights: Sequence[float]
+    road_classes: Sequence[Mapping]
+    junction_weights: Mapping[str, float]
+    grid_junctions: Sequence[int]
+    grid_block_m: Sequence[float]
+    grid_attach_m: Sequence[float]
+    spider_arms: Sequence[int]
+    spider_circles: Sequence[int]
+    spider_radius_m: Sequence[float]
+    random_iterations: Sequence[int]
+    random_min_distance_m: float
+    random_max_distance_m: float
+    max_car_lane_km: float
+    signal_cycle_s: float
 
     def __post_init__(self) -> None:
         fams = tuple(self.families)
@@ -130,23 +133,20 @@ class DemandConfig:
     car departures. Parked cars are placed on the parking strips of a share of the roads.
     """
 
-    car_density: Sequence[float] = (130.0, 190.0)
-    random_family_density_scale: float = 0.6
-    truck_ratio: Sequence[float] = (0.03, 0.08)
-    bus_ratio: Sequence[float] = (0.01, 0.03)
-    motorcycle_ratio: Sequence[float] = (0.03, 0.08)
-    bicycle_ratio: Sequence[float] = (0.15, 0.35)
-    pedestrian_ratio: Sequence[float] = (0.6, 1.2)
-    parking_occupancy: Sequence[float] = (0.3, 0.7)
-    sigma: Sequence[float] = (0.3, 0.7)
-    lanechange_duration_s: Sequence[float] = (2.0, 4.0)
-
-    #: The densest steady traffic measured (sumo-scenes.md §2.2); above it the net gridlocks.
-    MAX_CAR_DENSITY = 400.0
+    car_density: Sequence[float]
+    random_family_density_scale: float
+    truck_ratio: Sequence[float]
+    bus_ratio: Sequence[float]
+    motorcycle_ratio: Sequence[float]
+    bicycle_ratio: Sequence[float]
+    pedestrian_ratio: Sequence[float]
+    parking_occupancy: Sequence[float]
+    sigma: Sequence[float]
+    lanechange_duration_s: Sequence[float]
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "car_density", _range("demand.car_density", self.car_density,
-                                                       1.0, self.MAX_CAR_DENSITY))
+                                                       1.0, MAX_CAR_DENSITY))
         for key in ("truck_ratio", "bus_ratio", "motorcycle_ratio", "bicycle_ratio"):
             object.__setattr__(self, key, _range(f"demand.{key}", getattr(self, key), 0.0, 1.0))
         object.__setattr__(self, "pedestrian_ratio",
@@ -165,18 +165,19 @@ class DemandConfig:
 class SceneConfig:
     """How windows are cut from a simulation and turned into WOMD scenarios."""
 
-    warmup_s: float = 300.0
-    window_stride_s: float = 5.0
-    sdc_separation_m: float = 150.0
-    max_sdcs_per_window: int = 6
-    radius_m: float = 100.0
-    map_half_size_m: float = 150.0
-    max_tracks: int = 128
-    max_tracks_to_predict: int = 8
-    min_sdc_travel_m: float = 5.0
-    min_neighbours: int = 15
-    jam_mean_speed_mps: float = 2.0
-    jam_stopped_share: float = 0.7
+    warmup_s: float
+    window_stride_s: float
+    sdc_separation_m: float
+    max_sdcs_per_window: int
+    radius_m: float
+    map_half_size_m: float
+    signal_radius_m: float
+    max_tracks: int
+    max_tracks_to_predict: int
+    min_sdc_travel_m: float
+    min_neighbours: int
+    jam_mean_speed_mps: float
+    jam_stopped_share: float
 
     def __post_init__(self) -> None:
         window_s = (NUM_STEPS - 1) * STEP_S

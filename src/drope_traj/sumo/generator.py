@@ -47,9 +47,9 @@ log = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
 MANIFEST_VERSION = 1
-#: Conservative scenes per simulated minute per car-lane-km (sumo-scenes.md §7.2 measured 5-7.5
-#: with a 120 m SDC separation); sets how long a shard's simulation runs.
-YIELD_PER_LANE_KM_MIN = 2.0
+#: Scenes per simulated minute per car-lane-km, kept below what was measured (sumo-scenes.md §7.2:
+#: 5-7.5 with 120 m SDC separation; ~4 here with 150 m); sets how long a shard's run lasts.
+YIELD_PER_LANE_KM_MIN = 3.0
 MAX_ATTEMPTS = 3
 TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian",
               ObjectType.CYCLIST: "cyclist", ObjectType.OTHER: "other"}

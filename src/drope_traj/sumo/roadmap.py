@@ -341,16 +341,20 @@ def _csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return offsets, values
 
 
-def crop_map(road: RoadMap, cx: float, cy: float, half: float) -> MapCrop:
-    """Features around ``(cx, cy)`` within a ``±half`` box.
+def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, cy: float,
+             signal_radius: float) -> MapCrop:
+    """Features inside ``box = (x0, y0, x1, y1)``.
 
     Lanes, crosswalks and stop signs with any point inside are kept whole; road lines and road
     edges are cut into the runs of consecutive points inside the box (keeping their direction),
     and every run after the first of a feature gets a fresh id above the net's ids. Lane links
-    to features outside the crop are dropped so every reference resolves.
+    to features outside the crop are dropped so every reference resolves. Signal states are
+    reported for the kept lanes whose stop line lies within ``signal_radius`` of the centre,
+    like the signals an AV observes (the real WOMD sample lists 12).
     """
     pts = road.points  # [P, 2]
-    inside = (np.abs(pts[:, 0] - cx) <= half) & (np.abs(pts[:, 1] - cy) <= half)  # [P]
+    inside = ((pts[:, 0] >= box[0]) & (pts[:, 0] <= box[2]) & (pts[:, 1] >= box[1])
+              & (pts[:, 1] <= box[3]))  # [P]
     feat = np.repeat(np.arange(road.num_features), np.diff(road.offsets))  # [P]
     whole_kind = np.isin(road.kind, (MapKind.LANE, MapKind.CROSSWALK, MapKind.STOP_SIGN))
     whole = np.unique(feat[inside & whole_kind[feat]])
@@ -417,5 +421,10 @@ def crop_map(road: RoadMap, cx: float, cy: float, half: float) -> MapCrop:
         lane_exit_offsets=exit_off, lane_exit=exit_val,
         stop_sign_lane_offsets=stop_off, stop_sign_lane=stop_val,
     )
-    signals = sorted((s for s in road.signals if keep[s.feature]), key=lambda s: s.feature)
+    def near(sig: SignalLane) -> bool:
+        p0 = pts[road.offsets[sig.feature]]
+        return bool(np.hypot(p0[0] - cx, p0[1] - cy) <= signal_radius)
+
+    signals = sorted((s for s in road.signals if keep[s.feature] and near(s)),
+                     key=lambda s: s.feature)
     return MapCrop(fields, signals)

@@ -12,7 +12,8 @@ Conventions (WOMD, womd-format.md §3; SUMO facts from sumo-scenes.md §4.2):
   missing. One step before the window is read so that step 0 has a difference too.
 * An object is valid exactly where SUMO had it: objects entering or leaving mid-window (and
   teleport gaps) are invalid there. Pedestrian/bicycle jumps on walking areas are smoothed over
-  ±0.5 s, or made invalid where no smoothing anchor exists.
+  ±0.5 s, or made invalid where no smoothing anchor exists; pedestrian states that SUMO puts
+  on the carriageway outside crossings are invalid too (see ``pedestrians_on_carriageway``).
 * Parked cars are static objects on the parking strips, valid at every step.
 * SDC: a passenger car valid through the window that travels, with enough neighbours; several
   SDCs per window, at least ``sdc_separation_m`` apart. Tracks are the objects that come within
@@ -28,12 +29,14 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
+from shapely.geometry import Polygon
 
 from drope_traj.sumo.config import CURRENT_INDEX, NUM_STEPS, STEP_S, SceneConfig
 from drope_traj.sumo.demand import SDC_TYPES, VTYPES
 from drope_traj.sumo.roadmap import SIGNAL_CHARS, RoadMap, crop_map
 from drope_traj.sumo.simulate import Fcd, SignalSwitches
-from drope_traj.womd.arrays import ObjectType, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays
 
 PREDICT_RADIUS_M = 50.0
 PREDICT_MIN_TRAVEL_M = 2.0
@@ -42,6 +45,9 @@ SMOOTH_STEPS = 5
 STOPPED_MPS = 0.5
 PARKED_SIZES = ("sedan", "suv", "van")
 PARK_SLOT_M = 6.5
+MAP_MARGIN_M = 30.0
+PED_CROSSING_GROW_M = 1.0
+PED_KERB_TOLERANCE_M = 0.3
 
 
 @dataclass
@@ -128,6 +134,29 @@ def centres_and_headings(fcd: Fcd, objects: Objects) -> tuple[np.ndarray, np.nda
     return fcd.x - half * np.cos(heading), fcd.y - half * np.sin(heading), heading
 
 
+def pedestrians_on_carriageway(fcd: Fcd, objects: Objects, cx: np.ndarray, cy: np.ndarray,
+                               road: RoadMap) -> np.ndarray:
+    """Pedestrian records on the drivable area away from any crossing. Shape: ``[R]`` bool.
+
+    SUMO's striping model walks pedestrians along straight lines across walking areas, which at
+    sharp corners cuts across the carriageway; those states are artefacts, not jaywalking, and
+    are made invalid (the WOMD way of saying "not observed").
+    """
+    ped = objects.object_type[fcd.obj] == ObjectType.PEDESTRIAN  # [R]
+    out = np.zeros(len(fcd.obj), dtype=bool)
+    if not ped.any():
+        return out
+    crossings = [Polygon(road.points[road.offsets[m]:road.offsets[m + 1]]).buffer(PED_CROSSING_GROW_M)
+                 for m in np.flatnonzero(road.kind == MapKind.CROSSWALK)]
+    forbidden = road.drivable.buffer(-PED_KERB_TOLERANCE_M)
+    if crossings:
+        forbidden = forbidden.difference(shapely.union_all(crossings))
+    shapely.prepare(forbidden)
+    idx = np.flatnonzero(ped)
+    out[idx] = shapely.contains_xy(forbidden, cx[idx], cy[idx])
+    return out
+
+
 @dataclass
 class Window:
     """Dense states of the objects present in one window (T = 92: one step of lead-in).
@@ -143,9 +172,10 @@ class Window:
     valid: np.ndarray  # [W, T]
 
 
-def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray, first: int,
-                 parked: Parked, n_sim: int) -> Window:
-    """Scatter the records of steps ``first-1 .. first+90`` into dense arrays."""
+def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray,
+                 usable: np.ndarray, first: int, parked: Parked, n_sim: int) -> Window:
+    """Scatter the records of steps ``first-1 .. first+90`` into dense arrays; records with
+    ``usable`` False (``[R]`` bool) stay invalid."""
     t_len = NUM_STEPS + 1
     sl = fcd.step_slice(first - 1, first + NUM_STEPS - 1)
     obj = fcd.obj[sl]
@@ -160,7 +190,7 @@ def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray, 
     valid = np.zeros((w, t_len), dtype=bool)
     x[local, t], y[local, t], h[local, t] = cx[sl], cy[sl], heading[sl]
     sp[local, t] = fcd.speed[sl]
-    valid[local, t] = True
+    valid[local, t] = usable[sl]
     if n_park:
         x[len(uniq):] = parked.x[:, None]
         y[len(uniq):] = parked.y[:, None]
@@ -242,6 +272,17 @@ def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> in
     return 2 if np.hypot(ex - x[-1], ey - y[-1]) > 5.0 else 1
 
 
+def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float,
+            cfg: SceneConfig) -> tuple[float, float, float, float]:
+    """The map crop: ``±map_half_size_m`` around the SDC, grown to hold every track with a
+    margin, so no object ever leaves the mapped area (the off-road sign comes from the nearest
+    road edge, which a too-tight crop can flip). Shapes: ``x, y, valid`` are ``[A, T]``."""
+    h, m = cfg.map_half_size_m, MAP_MARGIN_M
+    xs, ys = x[valid], y[valid]
+    return (min(cx - h, xs.min() - m), min(cy - h, ys.min() - m),
+            max(cx + h, xs.max() + m), max(cy + h, ys.max() + m))
+
+
 def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
                 road: RoadMap, signals: SignalSwitches, first: int, cfg: SceneConfig,
                 scenario_id: str) -> ScenarioArrays:
@@ -264,7 +305,8 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
     difficulty = [predict_difficulty(x[rows[k]], y[rows[k]], vx[rows[k], c], vy[rows[k], c])
                   for k in cand]
 
-    crop = crop_map(road, float(x[sdc, c]), float(y[sdc, c]), cfg.map_half_size_m)
+    crop = crop_map(road, map_box(x[rows], y[rows], valid[rows], x[sdc, c], y[sdc, c], cfg),
+                    float(x[sdc, c]), float(y[sdc, c]), cfg.signal_radius_m)
     s = len(crop.signals)
     state = np.zeros((NUM_STEPS, s), dtype=np.int8)
     stop = np.zeros((NUM_STEPS, s, 3))
@@ -314,11 +356,12 @@ def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked
     objects = object_table(fcd, parked)
     n_sim = len(fcd.names)
     cx, cy, heading = centres_and_headings(fcd, objects)
+    usable = ~pedestrians_on_carriageway(fcd, objects, cx, cy, road)
     stride = int(round(cfg.window_stride_s / STEP_S))
     first = max(int(round(cfg.warmup_s / STEP_S)), int(fcd.step[0]) + 1) if len(fcd.step) else 0
     last = int(fcd.step[-1]) if len(fcd.step) else -1
     while first + NUM_STEPS - 1 <= last:
-        win = dense_window(fcd, cx, cy, heading, first, parked, n_sim)
+        win = dense_window(fcd, cx, cy, heading, usable, first, parked, n_sim)
         stats.windows += 1
         jammed, mean_speed = is_jammed(win, objects, n_sim, cfg)
         stats.mean_speed_sum += mean_speed

@@ -11,6 +11,7 @@ import os
 import subprocess
 import sys
 from functools import lru_cache
+from importlib import metadata
 from pathlib import Path
 
 INSTALL_HINT = ("SUMO was not found. Install it into this environment with "
@@ -31,11 +32,13 @@ def sumo_home() -> Path:
     env = os.environ.get("SUMO_HOME")
     if env and (Path(env) / "bin").is_dir():
         return Path(env)
+    # Located through the installed distribution rather than ``import sumo``, which any folder
+    # named ``sumo`` on sys.path (e.g. a test package) would shadow.
     try:
-        import sumo  # eclipse-sumo sets sumo.SUMO_HOME to its package folder
-    except ImportError as err:
+        dist = metadata.distribution("eclipse-sumo")
+    except metadata.PackageNotFoundError as err:
         raise SumoNotFoundError(INSTALL_HINT) from err
-    home = Path(getattr(sumo, "SUMO_HOME", ""))
+    home = Path(str(dist.locate_file("sumo")))
     if not (home / "bin").is_dir():
         raise SumoNotFoundError(INSTALL_HINT)
     return home
