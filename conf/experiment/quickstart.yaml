@@ -1,0 +1,38 @@
+# @package _global_
+# The README's first command: head-by-head DRoPE-Traj on the embedded SUMO-generated data, a few
+# minutes on a laptop CPU, then closed-loop evaluation against constant velocity:
+#   drope-train experiment=quickstart
+#   drope-eval experiment=quickstart ckpt_path=<run dir>/checkpoints/last.ckpt
+defaults:
+  - override /data: generated
+  - override /model: head_by_head
+  - override /trainer: cpu
+  - override /logger: csv
+
+task_name: quickstart
+tags: [quickstart, head_by_head]
+seed: 0
+
+data:
+  batch_size: 4
+  eval_batch_size: 8
+  num_workers: 1
+  val_subset: 16           # closed-loop validation on 16 held-out scenes
+
+model:
+  net:
+    dim: 64                # paper width
+    num_layers: 2
+  num_eval_rollouts: 8
+  val_rollout_batches: 2
+
+trainer:
+  max_epochs: -1
+  max_steps: 400
+  val_check_interval: 100  # steps between closed-loop validations
+  check_val_every_n_epoch: null
+  log_every_n_steps: 10
+
+callbacks:
+  rollout_pictures:
+    num_scenes: 2
