@@ -8,9 +8,9 @@ about one token per 25 m^2, headings uniform), all keys valid, followed by backw
 
 Measured per case:
 
-* **time**: forward + backward wall time, best of ``--repeats`` rounds after one warm-up; the
-  variants of one shape are timed round-robin so that load from other processes hits them alike
-  (the median is kept too);
+* **time**: forward + backward wall time, the best of many runs after one warm-up; the variants
+  of one shape are timed round-robin so that load from other processes hits them alike (the
+  median and the run count are kept too);
 * **peak memory**: the peak of live tensor bytes during forward + backward, tracked per op by
   ``torch.distributed._tools.mem_tracker.MemTracker`` (activations, temporaries and gradients;
   parameters and the input tensors, which exist before the step, are excluded). CPU has no
@@ -51,7 +51,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from tqdm import tqdm
 
-from drope_traj.bench.flops import count_flops
+from drope_traj.bench.flops import flop_counter
 from drope_traj.nn.attention import PoseAttention
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 
@@ -97,19 +97,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--heads", type=int, default=4, help="attention heads H")
     parser.add_argument("--variants", nargs="+", default=None, help="YAML names (default: all)")
     parser.add_argument("--quick", action="store_true", help="small grid: N 64..1024, C 32 and 128")
-    parser.add_argument("--repeats", type=int, default=5, help="timed rounds per shape (min reported)")
-    parser.add_argument("--case-budget", type=float, default=4.0,
-                        help="seconds of timed runs after which a slow variant stops repeating")
+    parser.add_argument("--max-repeats", type=int, default=30, help="most timed runs per case")
+    parser.add_argument("--case-budget", type=float, default=3.0,
+                        help="seconds of timed runs after which a variant stops repeating")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch intra-op threads (1 = steadiest on a shared machine)")
     parser.add_argument("--pair-budget", type=int, default=2**25,
                         help="max pairs x width for non-O(N) variants")
-    parser.add_argument("--full-max-tokens", type=int, default=1024,
+    parser.add_argument("--full-max-tokens", type=int, default=512,
                         help="largest N for O(N^2) variants")
     parser.add_argument("--batch", type=int, default=1, help="scenes per call B")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--name", default="attention", help="output file stem")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--from-json", type=Path, default=None,
+                        help="re-render PNG/MD/CSV from an earlier JSON instead of measuring")
 
 
 def load_variants(names: list[str] | None) -> dict[str, Callable[..., PoseAttention]]:
@@ -161,8 +163,11 @@ def step(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> None:
     module(x, x, pose, pose).sum().backward()
 
 
-def measure_memory(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> tuple[int, int]:
-    """(peak live bytes, bytes saved for backward) of one step; pre-existing tensors excluded."""
+def measure_once(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> tuple[int, int, int, float]:
+    """One instrumented step: (peak live bytes, bytes saved for backward, FLOPs, seconds).
+
+    Parameters and the inputs exist before the step and are excluded from both byte counts.
+    """
     from torch.distributed._tools.mem_tracker import MemTracker
 
     existing = {p.untyped_storage().data_ptr() for p in module.parameters()}
@@ -175,27 +180,40 @@ def measure_memory(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -
             saved[storage.data_ptr()] = max(saved.get(storage.data_ptr(), 0), storage.nbytes())
         return t
 
-    tracker = MemTracker()
-    with tracker, torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+    tracker, counter = MemTracker(), flop_counter()
+    start = time.perf_counter()
+    with tracker, counter, torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
         step(module, x, pose)
+    seconds = time.perf_counter() - start
     peak = tracker.get_tracker_snapshot("peak")
-    return int(peak[x.device]["Total"]), sum(saved.values())
+    return int(peak[x.device]["Total"]), sum(saved.values()), int(counter.get_total_flops()), seconds
 
 
 def time_interleaved(
-    modules: dict[str, PoseAttention], x: torch.Tensor, pose: torch.Tensor, repeats: int, budget_s: float
+    modules: dict[str, PoseAttention],
+    x: torch.Tensor,
+    pose: torch.Tensor,
+    args: argparse.Namespace,
+    warm_seconds: dict[str, float],
 ) -> dict[str, list[float]]:
     """Forward + backward seconds per variant, timed round-robin so load spikes hit all alike.
 
-    Each module gets a warm-up step, then up to ``repeats`` rounds; a module whose timed steps
-    already took ``budget_s`` seconds in total drops out of later rounds (slow RPE cases).
+    Each module gets a warm-up step (unless its instrumented step already took over a second).
+    Rounds then continue up to ``--max-repeats``; a module leaves once its runs add up to
+    ``--case-budget`` seconds (a slow RPE case stops after one run), so fast cases get many runs
+    and their best time is a steady estimate.
     """
-    for module in modules.values():
-        step(module, x, pose)
+    for name, module in modules.items():
+        if warm_seconds[name] < 1.0:
+            step(module, x, pose)
     times: dict[str, list[float]] = {name: [] for name in modules}
-    for _ in range(repeats):
+
+    def done(name: str) -> bool:
+        return len(times[name]) >= args.max_repeats or sum(times[name]) >= args.case_budget
+
+    for _ in range(args.max_repeats):
         for name, module in modules.items():
-            if times[name] and sum(times[name]) >= budget_s:
+            if done(name):
                 continue
             start = time.perf_counter()
             step(module, x, pose)
@@ -208,7 +226,7 @@ def measure_shape(
 ) -> list[Row]:
     """Every variant at one ``(N, C)``: memory and FLOPs one by one, then interleaved timing."""
     x, pose = scene(tokens, width, args.seed, args.batch)
-    rows, modules = {}, {}
+    rows, modules, warm_seconds = {}, {}, {}
     for name, build in variants.items():
         torch.manual_seed(args.seed)
         module = build(dim=width, num_heads=args.heads).train()
@@ -217,10 +235,10 @@ def measure_shape(
         rows[name] = row
         if row.skipped:
             continue
-        row.peak_bytes, row.saved_bytes = measure_memory(module, x, pose)
-        row.flops = count_flops(lambda: step(module, x, pose))
+        row.peak_bytes, row.saved_bytes, row.flops, warm_seconds[name] = measure_once(module, x, pose)
         modules[name] = module
-    for name, seconds in time_interleaved(modules, x, pose, args.repeats, args.case_budget).items():
+    timings = time_interleaved(modules, x, pose, args, warm_seconds)
+    for name, seconds in timings.items():
         rows[name].time_ms = 1e3 * min(seconds)
         rows[name].time_median_ms = 1e3 * statistics.median(seconds)
         rows[name].timed_runs = len(seconds)
@@ -275,43 +293,50 @@ def write_csv(path: Path, rows: list[Row]) -> None:
 
 
 def plot(path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens: int, batch: int) -> None:
-    """Two rows of log-log panels: vs N at one width, vs width at one N."""
+    """Two rows of log-log panels (vs N at one width, vs width at one N): time, time ratio to
+    plain, peak memory, FLOPs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     variants = sorted({r.variant for r in rows}, key=lambda v: (v != BASELINE, v))
-    metrics = (("time_ms", "fwd+bwd time [ms]"), ("peak_bytes", "peak memory [MiB]"),
-               ("flops", "FLOPs (fwd+bwd) [GFLOP]"))
-    scale = {"time_ms": 1.0, "peak_bytes": 2.0**-20, "flops": 1e-9}
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8.5), constrained_layout=True)
+    metrics = (("time_ms", "fwd+bwd time [ms]", 1.0), ("time_ratio", "time / plain SDPA", 1.0),
+               ("peak_bytes", "peak memory [MiB]", 2.0**-20), ("flops", "FLOPs fwd+bwd [GFLOP]", 1e-9))
+    markers = "osD^v<>ph*"
+    fig, axes = plt.subplots(2, 4, figsize=(19, 9), constrained_layout=True)
     cmap = plt.get_cmap("tab10")
-    for col, (key, label) in enumerate(metrics):
+    for col, (key, label, scale) in enumerate(metrics):
         for row_idx, (axis_key, fixed_key, fixed) in enumerate(
             (("tokens", "width", tokens_axis_width), ("width", "tokens", width_axis_tokens))
         ):
             ax = axes[row_idx, col]
             for i, v in enumerate(variants):
-                pts = sorted((getattr(r, axis_key), getattr(r, key) * scale[key]) for r in rows
+                pts = sorted((getattr(r, axis_key), getattr(r, key) * scale) for r in rows
                              if r.variant == v and getattr(r, fixed_key) == fixed and not r.skipped)
                 if not pts:
                     continue
-                style = dict(color="black", linestyle="--", linewidth=2.2) if v == BASELINE else \
-                    dict(color=cmap(i % 10), linewidth=1.4)
-                ax.plot(*zip(*pts), marker="o", markersize=3.5, label=v, **style)
+                if v == BASELINE:
+                    style = dict(color="black", linestyle="--", linewidth=2.2, marker="o")
+                else:
+                    style = dict(color=cmap(i % 10), linewidth=1.4, marker=markers[i % len(markers)])
+                ax.plot(*zip(*pts), markersize=4.5, label=v, **style)
+            if key == "time_ratio":
+                ax.axhline(TIME_TARGET, color="grey", linewidth=1, linestyle=":")
+                ax.text(ax.get_xlim()[0], TIME_TARGET, f" {TIME_TARGET}x target", va="bottom",
+                        fontsize=8, color="grey")
             ax.set_xscale("log", base=2)
             ax.set_yscale("log")
             ax.set_xlabel("tokens N" if axis_key == "tokens" else "QKV width C")
             ax.set_ylabel(label)
-            ax.set_title(f"{label.split(' [')[0]} vs {'N' if axis_key == 'tokens' else 'C'} "
-                         f"({fixed_key} = {fixed})", fontsize=10)
+            ax.set_title(f"{label.split(' [')[0]}  ({fixed_key} = {fixed})", fontsize=10)
             ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 5), fontsize=10)
-    fig.suptitle(f"Attention variants, one self-attention layer, B = {batch} (CPU)", fontsize=12)
+    fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 10), fontsize=10)
+    fig.suptitle(f"Attention variants: one self-attention layer, forward + backward, B = {batch}, "
+                 f"{rows[0].heads} heads (CPU)", fontsize=12)
     tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
     os.replace(tmp, path)
 
@@ -332,6 +357,7 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
     lines = [
         "# Attention variants: time, memory, FLOPs", "",
         f"Command: `{meta['command']}`  ", f"Date: {meta['date']}  ",
+        f"Sweep wall time: {meta['wall_seconds']} s  ",
         "Machine: " + ", ".join(f"{k} {v}" for k, v in meta["machine"].items()), "",
         "## Method", "", meta["method"], "",
         "## Ratios to plain SDPA (same N and width)", "",
@@ -388,7 +414,7 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
 METHOD = (
     "One self-attention call per case (B = `--batch` scenes, all keys valid, poses at ~25 m^2 per token), then "
     "backward of `out.sum()` into parameters and input tokens; torch intra-op threads fixed by "
-    "`--threads`. *Time*: best of `--repeats` forward+backward rounds after a warm-up, the variants of a shape timed round-robin (ratios use the best; the CSV also has the median). *Peak "
+    "`--threads`. *Time*: best forward+backward run after a warm-up; the variants of a shape are timed round-robin, each until its runs add up to `--case-budget` seconds or `--max-repeats` runs; ratios use the best, the CSV also has the median and the run count. *Peak "
     "memory*: peak of live tensor bytes over forward+backward as tracked per op by "
     "`torch.distributed._tools.mem_tracker.MemTracker` (activations, temporaries, gradients; "
     "parameters and inputs, which exist before the step, excluded). *Saved for bwd*: distinct "
@@ -401,19 +427,42 @@ METHOD = (
 
 
 def run(args: argparse.Namespace) -> int:
-    """Measure every case, then write JSON, CSV, PNG and Markdown into ``args.out``."""
+    """Measure every case (or reload them), then write JSON, CSV, PNG and Markdown."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    if args.from_json is not None:
+        saved = json.loads(args.from_json.read_text())
+        meta, rows = saved["meta"], [Row(**r) for r in saved["rows"]]
+    else:
+        meta, rows = sweep(args)
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = args.out / meta["name"]
+    write_atomic(stem.with_suffix(".json"), json.dumps({"meta": meta, "rows": [asdict(r) for r in rows]}, indent=1))
+    write_csv(stem.with_suffix(".csv"), rows)
+    tokens = sorted({r.tokens for r in rows})
+    widths = sorted({r.width for r in rows})
+    plot(stem.with_suffix(".png"), rows, tokens_axis_width=max(w for w in widths if w <= 128 or w == widths[0]),
+         width_axis_tokens=max(n for n in tokens if n <= 1024 or n == tokens[0]), batch=meta["batch"])
+    write_atomic(stem.with_suffix(".md"), summary_markdown(rows, meta))
+    for r in rows:
+        if not r.skipped:
+            print(f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
+                  f"({r.time_ratio:6.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB ({r.peak_ratio:7.2f}x)  "
+                  f"{r.flops / 1e9:8.3f} GFLOP ({r.flops_ratio:6.2f}x)")
+    print(f"wrote {stem}.{{json,csv,png,md}}")
+    return 0
+
+
+def sweep(args: argparse.Namespace) -> tuple[dict, list[Row]]:
+    """Run every (N, C) shape for every variant; returns (meta, rows with ratios)."""
     torch.set_num_threads(args.threads)
     tokens = args.tokens or (QUICK_TOKENS if args.quick else DEFAULT_TOKENS)
     widths = args.widths or (QUICK_WIDTHS if args.quick else DEFAULT_WIDTHS)
     variants = load_variants(args.variants)
-    shapes = [(n, c) for n in tokens for c in widths]
-    rows = []
+    rows: list[Row] = []
     started = time.perf_counter()
-    for n, c in tqdm(shapes, desc="attention shapes", unit="shape"):
+    for n, c in tqdm([(n, c) for n in tokens for c in widths], desc="attention shapes", unit="shape"):
         rows.extend(measure_shape(variants, n, c, args))
     add_ratios(rows)
-    args.out.mkdir(parents=True, exist_ok=True)
     meta = {
         "command": "drope-bench attention " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
@@ -423,20 +472,9 @@ def run(args: argparse.Namespace) -> int:
         "heads": args.heads,
         "batch": args.batch,
         "name": args.name,
-        "repeats": args.repeats,
+        "max_repeats": args.max_repeats,
+        "case_budget_s": args.case_budget,
         "pair_budget": args.pair_budget,
         "full_max_tokens": args.full_max_tokens,
     }
-    stem = args.out / args.name
-    write_atomic(stem.with_suffix(".json"), json.dumps({"meta": meta, "rows": [asdict(r) for r in rows]}, indent=1))
-    write_csv(stem.with_suffix(".csv"), rows)
-    plot(stem.with_suffix(".png"), rows, tokens_axis_width=max(w for w in widths if w <= 128),
-         width_axis_tokens=max(n for n in tokens if n <= 1024), batch=args.batch)
-    write_atomic(stem.with_suffix(".md"), summary_markdown(rows, meta))
-    for r in rows:
-        if not r.skipped:
-            print(f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
-                  f"({r.time_ratio:5.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB ({r.peak_ratio:5.2f}x)  "
-                  f"{r.flops / 1e9:8.3f} GFLOP ({r.flops_ratio:5.2f}x)")
-    print(f"wrote {stem}.{{json,csv,png,md}} in {meta['wall_seconds']} s")
-    return 0
+    return meta, rows
