@@ -107,11 +107,10 @@ def distance_to_nearest_object(
     eval_index ``[E]``; returns ``[N, E, T]``.
     """
     n, s, t = x.shape
+    e = eval_index.shape[0]
     length = length.expand(n, s, t)
     width = width.expand(n, s, t)
     radius = CORNER_ROUNDING_FACTOR / 2 * torch.minimum(length, width)  # [N, S, T]
-    half_l = length / 2 - radius
-    half_w = width / 2 - radius
 
     def ev(v: Tensor) -> Tensor:
         return v[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
@@ -119,20 +118,35 @@ def distance_to_nearest_object(
     def ob(v: Tensor) -> Tensor:
         return v.unsqueeze(1)  # [N, 1, S, T]
 
-    dist = box_signed_distance(
-        ob(x) - ev(x),
-        ob(y) - ev(y),
-        ev(heading),
-        ev(half_l),
-        ev(half_w),
-        ob(heading),
-        ob(half_l),
-        ob(half_w),
-    ) - (ev(radius) + ob(radius))  # [N, E, S, T]
+    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
     not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
     pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
-    dist = torch.where(pair_ok, dist, torch.full_like(dist, NO_OBJECT_DISTANCE))
-    return dist.amin(dim=2)
+    # Prune with discs: each rounded box holds the disc of radius min(L, W)/2 and lies inside
+    # the disc of its half diagonal, so only pairs whose lower bound reaches the best upper
+    # bound can be the nearest; the exact distance is computed for those alone.
+    centre = torch.sqrt(dx * dx + dy * dy)
+    inner = torch.minimum(length, width) / 2
+    outer = torch.sqrt(length * length + width * width) / 2
+    inf = torch.full_like(centre, float("inf"))
+    upper = torch.where(pair_ok, centre - ev(inner) - ob(inner), inf).amin(dim=2, keepdim=True)
+    lower = torch.where(pair_ok, centre - ev(outer) - ob(outer), inf)
+    cand = pair_ok & (lower <= upper + 1e-3)  # [N, E, S, T]
+    ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
+    ai = eval_index[ei]
+    dist = box_signed_distance(
+        dx[ni, ei, si, ti],
+        dy[ni, ei, si, ti],
+        heading[ni, ai, ti],
+        length[ni, ai, ti] / 2 - radius[ni, ai, ti],
+        width[ni, ai, ti] / 2 - radius[ni, ai, ti],
+        heading[ni, si, ti],
+        length[ni, si, ti] / 2 - radius[ni, si, ti],
+        width[ni, si, ti] / 2 - radius[ni, si, ti],
+    ) - (radius[ni, ai, ti] + radius[ni, si, ti])  # [P]
+    out = torch.full((n * e * t,), NO_OBJECT_DISTANCE, dtype=x.dtype, device=x.device)
+    flat = (ni * e + ei) * t + ti
+    out = out.scatter_reduce(0, flat, dist, reduce="amin")
+    return out.view(n, e, t)
 
 
 def time_to_collision(
@@ -247,7 +261,9 @@ class RoadEdgeMap:
         convex_end = (d[:, 0] * d_succ[:, 1] - d[:, 1] * d_succ[:, 0]) > 0
         cover = np.stack([start[:, :2], end[:, :2]], axis=1)
         return RoadEdgeMap(
-            index=SegmentIndex.build(start, end, g, group, cover, device),
+            index=SegmentIndex.build(
+                start, end, g, group, cover, device, leaf_size=4, cell_size=15.0
+            ),
             pred=torch.as_tensor(pred, device=device),
             succ=torch.as_tensor(succ, device=device),
             convex_start=torch.as_tensor(convex_start, device=device),
@@ -256,17 +272,17 @@ class RoadEdgeMap:
 
 
 def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``(tau, dist3, dist2, side)`` of queries against segments; shapes ``[n, 3] -> [n]``."""
+    """``(tau, dist3, dist2, side)`` of queries against segments; ``[..., 3] -> [...]``."""
     d = e - s
     r = q - s
-    dd = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-    num = r[:, 0] * d[:, 0] + r[:, 1] * d[:, 1]
+    dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+    num = r[..., 0] * d[..., 0] + r[..., 1] * d[..., 1]
     tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
     off = r - tau.clamp(0, 1).unsqueeze(-1) * d
     ox, oy, oz = off.unbind(-1)
     planar = ox * ox + oy * oy
     dist3 = torch.sqrt(planar + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
-    side = torch.sign(r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0])
+    side = torch.sign(r[..., 0] * d[..., 1] - r[..., 1] * d[..., 0])
     return tau, dist3, torch.sqrt(planar), side
 
 
@@ -286,15 +302,13 @@ def distance_to_road_edge(
     out = torch.full(valid.shape, INVALID_ROAD_EDGE_DISTANCE, dtype=cx.dtype, device=cx.device)
     if road.index.num_segments == 0:
         return out
-    out[valid] = _road_edge_value(cx[valid], cy[valid], cz[valid], road)
+    out[valid] = _road_edge_value(torch.stack([cx[valid], cy[valid], cz[valid]], dim=-1), road)
     return out
 
 
-def _road_edge_value(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap) -> Tensor:
-    """``distance_to_road_edge`` for boxes that are all valid. ``[B, 4] -> [B]``."""
-    shape = cx.shape[:-1]
-    q = torch.stack([cx, cy, cz], dim=-1).reshape(-1, 3)  # [Q, 3]
-    seg = nearest_segment(q, road.index, _road_edge_score)  # [Q]
+def _road_edge_value(q: Tensor, road: RoadEdgeMap) -> Tensor:
+    """``distance_to_road_edge`` for valid boxes given as corner groups. ``[B, 4, 3] -> [B]``."""
+    seg = nearest_segment(q, road.index, _road_edge_score)  # [B, 4]
     start, end = road.index.start, road.index.end
     tau, _, dist2, side = _road_edge_terms(q, start[seg], end[seg])
     pred, succ = road.pred[seg], road.succ[seg]
@@ -309,7 +323,7 @@ def _road_edge_value(cx: Tensor, cy: Tensor, cz: Tensor, road: RoadEdgeMap) -> T
     sign = torch.where(
         (tau < 0) & (pred >= 0), at_start, torch.where((tau > 1) & (succ >= 0), at_end, side)
     )
-    return (sign * dist2).view(*shape, 4).amax(dim=-1)
+    return (sign * dist2).amax(dim=-1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -393,8 +407,12 @@ class TrafficLightMap:
         ).astype(np.float32)
         as_t = lambda a, dt=None: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
         return TrafficLightMap(
-            index=SegmentIndex.build(all_start, all_end, order, groups, tight, device),
-            exact_index=SegmentIndex.build(all_start, all_end, order, groups, reflected, device),
+            index=SegmentIndex.build(
+                all_start, all_end, order, groups, tight, device, leaf_size=8, cell_size=10.0
+            ),
+            exact_index=SegmentIndex.build(
+                all_start, all_end, order, groups, reflected, device, leaf_size=8, cell_size=10.0
+            ),
             safe_centre=as_t(centre, torch.float32),
             safe_radius=safe_radius,
             segment_lane=as_t(lanes),

@@ -254,10 +254,10 @@ class SegmentIndex:
 
 
 def _lower_bound(q: Tensor, centre: Tensor, radius: Tensor) -> Tensor:
-    """``max(0, |q - centre| - radius)`` for matching leading shapes. ``[..., 2] -> [...]``."""
+    """``|q - centre| - radius`` (may be negative) for broadcasting shapes. ``[..., 2] -> [...]``."""
     dx = q[..., 0] - centre[..., 0]
     dy = q[..., 1] - centre[..., 1]
-    return (torch.sqrt(dx * dx + dy * dy) - radius).clamp(min=0)
+    return torch.sqrt(dx * dx + dy * dy) - radius
 
 
 def _expand(rows: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
@@ -272,55 +272,71 @@ def _expand(rows: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def nearest_segment(
-    queries: Tensor, index: SegmentIndex, score: SegmentScore, chunk: int = 2_000_000
+    queries: Tensor, index: SegmentIndex, score: SegmentScore, chunk: int = 1_000_000
 ) -> Tensor:
     """Exact arg-min of ``score`` over every indexed segment, smallest ``order`` on ties.
 
-    Search: an attained upper bound per query from its most promising leaf, then only the
-    cells and leaves whose lower bound does not exceed it are evaluated.
+    Queries come in groups of M nearby points (e.g. the 4 corners of a box) that share the
+    pruning: the bounds are taken at the group's centre and widened by the group's reach.
+    Search: an attained upper bound per group from its most promising leaf, then only the cells
+    and leaves whose lower bound does not exceed it are evaluated.
 
-    Shapes: queries ``[Q, D]``; returns ``[Q]`` int64 segment indices (``-1`` with no segment).
+    ``score`` must broadcast: ``(q [..., D], start [..., D], end [..., D]) -> [...]``.
+
+    Shapes: queries ``[Q, D]`` or ``[Q, M, D]``; returns ``[Q]`` or ``[Q, M]`` int64 segment
+    indices (``-1`` when there is no segment).
     """
-    qn, dim = queries.shape
+    flat = queries.dim() == 2
+    if flat:
+        queries = queries.unsqueeze(1)
+    qn, m, _ = queries.shape
     device = queries.device
     if qn == 0 or index.num_segments == 0:
-        return torch.full((qn,), -1, dtype=torch.int64, device=device)
+        out = torch.full((qn, m), -1, dtype=torch.int64, device=device)
+        return out.squeeze(1) if flat else out
     inf = float("inf")
-    qxy = queries[:, :2]
+    centre = queries[..., :2].mean(dim=1)  # [Q, 2]
+    reach = torch.linalg.vector_norm(queries[..., :2] - centre[:, None], dim=-1).amax(dim=1)
 
-    def evaluate(q_idx: Tensor, seg: Tensor) -> Tensor:
-        out = torch.empty(seg.shape, dtype=queries.dtype, device=device)
+    def evaluate(q_idx: Tensor, seg: Tensor) -> Tensor:  # -> [P, M]
+        out = torch.empty((seg.shape[0], m), dtype=queries.dtype, device=device)
         for lo in range(0, seg.shape[0], chunk):
             sl = slice(lo, lo + chunk)
-            out[sl] = score(queries[q_idx[sl]], index.start[seg[sl]], index.end[seg[sl]])
+            s_ = seg[sl]
+            out[sl] = score(queries[q_idx[sl]], index.start[s_][:, None], index.end[s_][:, None])
         return out
 
-    # Upper bound: best cell, then its best leaf, then that leaf's best segment.
-    cell_lb = _lower_bound(qxy[:, None], index.cell_centre[None], index.cell_radius)  # [Q, K2]
+    # Upper bound: best cell, then its best leaf, then that leaf's best segment per point.
+    cell_lb = _lower_bound(centre[:, None], index.cell_centre[None], index.cell_radius) - reach[:, None]
     best_cell = cell_lb.argmin(dim=1)
     leaves = index.cell_members[best_cell]  # [Q, C2]
-    leaf_lb = _lower_bound(
-        qxy[:, None], index.leaf_centre[leaves.clamp(min=0)], index.leaf_radius[leaves.clamp(min=0)]
-    )
+    safe_leaves = leaves.clamp(min=0)
+    leaf_lb = _lower_bound(centre[:, None], index.leaf_centre[safe_leaves], index.leaf_radius[safe_leaves])
     leaf_lb = torch.where(leaves >= 0, leaf_lb, inf)
-    best_leaf = torch.gather(leaves, 1, leaf_lb.argmin(dim=1, keepdim=True)).squeeze(1)
-    segs = index.leaf_members[best_leaf]  # [Q, C1]
-    ub_q = torch.arange(qn, device=device)[:, None].expand_as(segs)
-    ub_scores = evaluate(ub_q[segs >= 0], segs[segs >= 0])
+    best_leaf = torch.gather(leaves, 1, leaf_lb.argmin(dim=1, keepdim=True))  # [Q, 1]
+    ub_q, ub_seg = _expand(
+        torch.cat([torch.arange(qn, device=device)[:, None], best_leaf], dim=1), index.leaf_members
+    )
+    ub_scores = evaluate(ub_q, ub_seg).amax(dim=1)  # [P] worst point of the group
     upper = torch.full((qn,), inf, dtype=queries.dtype, device=device)
-    upper = upper.scatter_reduce(0, ub_q[segs >= 0], ub_scores, reduce="amin")  # [Q]
+    upper = upper.scatter_reduce(0, ub_q, ub_scores, reduce="amin")  # [Q]
     # Candidate cells, then candidate leaves, then every segment of those leaves.
     cells = torch.nonzero(cell_lb <= upper[:, None])  # [P, 2]
     pq, pleaf = _expand(cells, index.cell_members)
-    ok = _lower_bound(qxy[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) <= upper[pq]
+    lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
+    ok = lb <= upper[pq]
     pq, pseg = _expand(torch.stack([pq[ok], pleaf[ok]], dim=1), index.leaf_members)
-    pscore = evaluate(pq, pseg)
-    best = torch.full((qn,), inf, dtype=queries.dtype, device=device)
-    best = best.scatter_reduce(0, pq, pscore, reduce="amin")
-    hit = pscore == best[pq]
+    pscore = evaluate(pq, pseg)  # [P, M]
+    target = (pq[:, None] * m + torch.arange(m, device=device)).reshape(-1)  # [P * M]
+    pscore = pscore.reshape(-1)
+    best = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
+    best = best.scatter_reduce(0, target, pscore, reduce="amin")
+    hit = pscore == best[target]
     big = torch.iinfo(torch.int64).max
-    best_order = torch.full((qn,), big, dtype=torch.int64, device=device)
-    best_order = best_order.scatter_reduce(0, pq[hit], index.order[pseg[hit]], reduce="amin")
+    best_order = torch.full((qn * m,), big, dtype=torch.int64, device=device)
+    seg_order = index.order[pseg][:, None].expand(-1, m).reshape(-1)
+    best_order = best_order.scatter_reduce(0, target[hit], seg_order[hit], reduce="amin")
     sorted_order, perm = torch.sort(index.order)
     pos = torch.searchsorted(sorted_order, best_order).clamp(max=sorted_order.shape[0] - 1)
-    return perm[pos]
+    out = perm[pos].view(qn, m)
+    return out.squeeze(1) if flat else out
