@@ -1,38 +1,71 @@
 # @package _global_
-# Paper Table 2 ablation: RPE vs intra-head vs head-by-head on real WOMD, same backbone and
-# schedule, one run per variant (one run dir and one W&B run per job):
-#   drope-train experiment=paper_ablation paths.data_dir=/datasets          # all three, in turn
-#   drope-train experiment=paper_ablation hydra/launcher=slurm               # in parallel on SLURM
-# Realism metrics on the validation subset need 32 rollouts (WOSAC rules).
+# Paper Table 2 on the SUMO-generated data: every attention variant x 3 seeds, same backbone,
+# data and schedule; one run dir + one CSV / TensorBoard / offline-W&B run per job. The best
+# checkpoint (val/minADE) of each job is scored closed loop on the test split (minADE, WOSAC
+# realism buckets and meta-metric), and `python -m drope_traj.bench.sweeps` turns the multirun
+# into results/ablation.md.
+#
+# Full setting (data from `python -m drope_traj.quickstart` or drope-generate + drope-preprocess
+# into data/processed/{train,val,test}); 21 jobs, sized for a few hours on a 2-core CPU:
+#   drope-train experiment=paper_ablation
+# Paper-only rows:
+#   drope-train experiment=paper_ablation \
+#     'hydra.sweeper.params.model/net/attention=rpe,intra_head,head_by_head,rope_only,scene_centric'
+# Reduced setting (the committed results/ablation.md; 15 jobs, ~25 min on a busy 2-core CPU):
+#   see results/ablation.md for the exact command (smaller width, 1 layer, fewer steps and scenes).
+# Real WOMD on a GPU (the paper's setting: batch 64, 32 rollouts):
+#   drope-train experiment=paper_ablation data=womd trainer=gpu data.batch_size=64 \
+#     model.net.num_layers=6 trainer.max_steps=-1 trainer.max_epochs=32 model.num_eval_rollouts=32 \
+#     model.realism.num_rollouts=32
 defaults:
-  - override /data: womd
-  - override /trainer: gpu
-  - override /logger: wandb
+  - override /data: generated
+  - override /model: head_by_head      # the backbone; the sweep swaps model/net/attention
+  - override /trainer: cpu
+  - override /logger: many             # csv + tensorboard + wandb (offline) with the same names
 
 task_name: paper_ablation
 tags: [paper, ablation]
+test: true                             # score the best checkpoint on the test split
 
 hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      model: rpe,intra_head,head_by_head
+      # paper rows, then the beyond-paper options of the attention family
+      model/net/attention: rpe,intra_head,head_by_head,rope_only,scene_centric,drope_harmonics,value_transport
+      seed: 0,1,2
 
 data:
-  batch_size: 64           # paper
+  batch_size: 4
+  eval_batch_size: 4
+  num_workers: 1
+  val_subset: 16                       # closed-loop validation on 16 held-out scenes
 
 model:
   net:
-    dim: 64                # paper
-    num_layers: 6
+    dim: 64                            # paper width
+    num_layers: 2
   optimizer:
-    lr: 1.0e-2             # paper (Adan)
-  num_eval_rollouts: 32
-  val_rollout_batches: 8
+    lr: 1.0e-2                         # paper (Adan)
+  num_eval_rollouts: 8                 # per scene; WOSAC submissions use 32
+  val_rollout_batches: 4
   realism:
     _target_: drope_traj.metrics.SimAgentsRealism
     config: "2025"
-    num_rollouts: 32
+    num_rollouts: ${model.num_eval_rollouts}
 
 trainer:
-  max_epochs: 32
+  max_epochs: -1
+  max_steps: 300
+  val_check_interval: 100
+  check_val_every_n_epoch: null
+  log_every_n_steps: 10
+  limit_test_batches: 8                # 32 test scenes at eval_batch_size 4
+
+callbacks:
+  rollout_pictures:
+    num_scenes: 1
+
+logger:
+  wandb:
+    name: ${task_name}-${hydra:runtime.choices.model/net/attention}-seed${seed}

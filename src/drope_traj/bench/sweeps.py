@@ -1,0 +1,259 @@
+"""Read a Hydra multirun of ``drope-train`` into a table, and write the paper's Table 2 from it.
+
+Every job of a sweep leaves a folder with ``.hydra/{config,hydra,overrides}.yaml`` and, from the
+train app, ``metrics.json`` (the final logged scalars). Loggers add ``csv/version_*/metrics.csv``
+(one row per logging step) and, for wandb in offline mode, ``wandb/offline-run-*/files/
+wandb-summary.json``. The metric names are the same everywhere (``val/minADE``,
+``test/metametric``, ...), so :func:`final_metrics` takes the first of these sources that exists.
+
+The module is used by ``notebooks/03_sweeps.ipynb`` and by::
+
+    python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation
+
+which writes ``ablation.md`` (mean ± std over seeds per variant, the commands and seeds) and
+``ablation.csv`` (one row per job). Only standard-library types are used, so a notebook can turn
+the rows into whatever frame library it likes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import os
+import statistics
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+log = logging.getLogger(__name__)
+
+#: The choice key that names the attention variant of a job.
+VARIANT_CHOICE = "model/net/attention"
+#: Table 2 columns (paper order) plus the realism meta-metric, as logged without the stage prefix.
+TABLE_METRICS = (
+    ("minADE", "minADE ↓"),
+    ("kinematic_metrics", "kinematic ↑"),
+    ("interactive_metrics", "interactive ↑"),
+    ("map_based_metrics", "map-based ↑"),
+    ("metametric", "realism meta ↑"),
+    ("cv_minADE", "const.-vel. minADE"),
+)
+#: The paper's Table 2 (validation split of real WOMD), for the side-by-side rows.
+PAPER_TABLE2 = {
+    "rpe": {"minADE": 1.3910, "kinematic_metrics": 0.4820, "interactive_metrics": 0.7878, "map_based_metrics": 0.8416},
+    "intra_head": {"minADE": 1.4289, "kinematic_metrics": 0.4804, "interactive_metrics": 0.7843,
+                   "map_based_metrics": 0.8345},
+    "head_by_head": {"minADE": 1.3745, "kinematic_metrics": 0.4827, "interactive_metrics": 0.7894,
+                     "map_based_metrics": 0.8449},
+}
+
+
+@dataclass
+class Run:
+    """One job of a sweep."""
+
+    path: Path
+    variant: str
+    seed: int | None
+    overrides: list[str]
+    metrics: dict[str, float]
+    source: str  # which file the metrics came from
+    choices: dict[str, str] = field(default_factory=dict)
+
+
+def find_runs(roots: Iterable[Path | str]) -> list[Path]:
+    """Job folders (those holding ``.hydra/overrides.yaml``) under each root, sorted."""
+    found: set[Path] = set()
+    for root in map(Path, roots):
+        if not root.exists():
+            raise FileNotFoundError(f"sweep folder {root} does not exist")
+        found.update(p.parent.parent for p in root.glob("**/.hydra/overrides.yaml"))
+    return sorted(found)
+
+
+def read_csv_log(path: Path) -> list[dict[str, float]]:
+    """Rows of a Lightning ``CSVLogger`` ``metrics.csv``: only the cells that hold a number."""
+    rows = []
+    with path.open(newline="") as f:
+        for record in csv.DictReader(f):
+            row = {}
+            for key, value in record.items():
+                if value not in ("", None):
+                    try:
+                        row[key] = float(value)
+                    except ValueError as err:
+                        raise ValueError(f"{path}: column {key!r} holds {value!r}, not a number") from err
+            rows.append(row)
+    return rows
+
+
+def last_values(rows: Sequence[dict[str, float]]) -> dict[str, float]:
+    """The last logged value of every metric in a CSV log (``epoch`` / ``step`` dropped)."""
+    out: dict[str, float] = {}
+    for row in rows:
+        out.update({k: v for k, v in row.items() if k not in ("epoch", "step")})
+    return out
+
+
+def csv_logs(run: Path) -> list[Path]:
+    """``metrics.csv`` files of a job, oldest version first."""
+    return sorted(run.glob("csv/version_*/metrics.csv"), key=lambda p: int(p.parent.name.split("_")[-1]))
+
+
+def wandb_summaries(run: Path) -> list[Path]:
+    """``wandb-summary.json`` of the job's wandb runs (offline or synced)."""
+    return sorted(run.glob("wandb/*run-*/files/wandb-summary.json"))
+
+
+def final_metrics(run: Path) -> tuple[dict[str, float], str]:
+    """Final scalar metrics of a job and the file they came from.
+
+    Order: ``metrics.json`` (the train app's own record), then the last CSV log, then the wandb
+    summary. Non-numeric entries (wandb's ``_runtime`` dicts, images) are dropped.
+    """
+    candidates = [run / "metrics.json", *reversed(csv_logs(run)), *reversed(wandb_summaries(run))]
+    for path in candidates:
+        if not path.is_file():
+            continue
+        if path.suffix == ".csv":
+            return last_values(read_csv_log(path)), str(path.relative_to(run))
+        data = json.loads(path.read_text())
+        numbers = {k: float(v) for k, v in data.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool) and not k.startswith("_")}
+        return numbers, str(path.relative_to(run))
+    return {}, ""
+
+
+def load_run(path: Path | str) -> Run:
+    """Choices, seed and final metrics of one job folder."""
+    path = Path(path)
+    hydra_cfg = OmegaConf.load(path / ".hydra" / "hydra.yaml").hydra
+    choices = {str(k): str(v) for k, v in hydra_cfg.runtime.choices.items()}
+    config = OmegaConf.load(path / ".hydra" / "config.yaml")
+    seed = config.get("seed")
+    metrics, source = final_metrics(path)
+    if not metrics:
+        log.warning("%s: no metrics.json, CSV log or wandb summary (job failed or still running?)", path)
+    return Run(path=path, variant=choices.get(VARIANT_CHOICE, choices.get("model", "?")),
+               seed=None if seed is None else int(seed), overrides=list(hydra_cfg.overrides.task),
+               metrics=metrics, source=source, choices=choices)
+
+
+def load_sweep(roots: Iterable[Path | str]) -> list[Run]:
+    """Every job under the given multirun folders."""
+    return [load_run(p) for p in find_runs(roots)]
+
+
+def stage_of(runs: Sequence[Run]) -> str:
+    """``test`` when every job has test metrics, else ``val``."""
+    return "test" if runs and all("test/minADE" in r.metrics for r in runs) else "val"
+
+
+@dataclass
+class Summary:
+    """Mean and sample standard deviation of one metric over the seeds of one variant."""
+
+    mean: float
+    std: float
+    n: int
+
+    def __str__(self) -> str:
+        if self.n == 0:
+            return "–"
+        if self.n == 1:
+            return f"{self.mean:.4f}"
+        return f"{self.mean:.4f} ± {self.std:.4f}"
+
+
+def summarise(runs: Sequence[Run], stage: str) -> dict[str, dict[str, Summary]]:
+    """``{variant: {metric: Summary}}`` over the jobs of each variant (NaN values left out)."""
+    table: dict[str, dict[str, Summary]] = {}
+    for variant in dict.fromkeys(r.variant for r in runs):
+        mine = [r for r in runs if r.variant == variant]
+        row = {}
+        for key, _ in TABLE_METRICS:
+            values = [r.metrics[f"{stage}/{key}"] for r in mine
+                      if f"{stage}/{key}" in r.metrics and math.isfinite(r.metrics[f"{stage}/{key}"])]
+            std = statistics.stdev(values) if len(values) > 1 else 0.0
+            row[key] = Summary(statistics.fmean(values) if values else math.nan, std, len(values))
+        table[variant] = row
+    return table
+
+
+def markdown_table(table: dict[str, dict[str, Summary]], seeds: dict[str, list[int | None]]) -> list[str]:
+    """Table 2 as markdown lines, one row per variant."""
+    head = "| variant | seeds | " + " | ".join(label for _, label in TABLE_METRICS) + " |"
+    lines = [head, "|" + "---|" * (len(TABLE_METRICS) + 2)]
+    for variant, row in table.items():
+        cells = [str(row[key]) for key, _ in TABLE_METRICS]
+        lines.append(f"| `{variant}` | {','.join(str(s) for s in seeds[variant])} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def paper_lines() -> list[str]:
+    """The paper's Table 2 rows, for comparison (real WOMD validation, not our data)."""
+    lines = ["| variant (paper, WOMD val) | minADE ↓ | kinematic ↑ | interactive ↑ | map-based ↑ |", "|---|---|---|---|---|"]
+    for variant, row in PAPER_TABLE2.items():
+        lines.append(f"| `{variant}` | " + " | ".join(f"{row[k]:.4f}" for k in
+                                                     ("minADE", "kinematic_metrics", "interactive_metrics",
+                                                      "map_based_metrics")) + " |")
+    return lines
+
+
+def write_rows_csv(path: Path, runs: Sequence[Run], stage: str) -> None:
+    """One row per job: folder, variant, seed and the table metrics (atomic)."""
+    keys = [f"{stage}/{k}" for k, _ in TABLE_METRICS]
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["run", "variant", "seed", *keys, "metrics_source"])
+        for r in runs:
+            writer.writerow([str(r.path), r.variant, r.seed, *(r.metrics.get(k, "") for k in keys), r.source])
+    os.replace(tmp, path)
+
+
+def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "") -> str:
+    """The whole ``ablation.md``: preamble, our table, the paper's, per-job overrides."""
+    table = summarise(runs, stage)
+    seeds = {v: sorted({r.seed for r in runs if r.variant == v}, key=lambda s: -1 if s is None else s)
+             for v in table}
+    lines = [preamble.rstrip(), "", f"## Our table ({stage} split, mean ± sample std over seeds)", "",
+             *markdown_table(table, seeds), "", "## The paper's Table 2", "", *paper_lines(), "",
+             "## Jobs", "", "| job | variant | seed | overrides | metrics from |", "|---|---|---|---|---|"]
+    for r in runs:
+        lines.append(f"| `{r.path.name}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | `{r.source}` |")
+    return "\n".join(lines).lstrip() + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI: collect multirun folders into ``<out>.md`` and ``<out>.csv``."""
+    parser = argparse.ArgumentParser(prog="python -m drope_traj.bench.sweeps", description=__doc__.splitlines()[0])
+    parser.add_argument("sweeps", nargs="+", type=Path, help="multirun folder(s) of drope-train -m")
+    parser.add_argument("--out", type=Path, required=True, help="output stem, e.g. results/ablation")
+    parser.add_argument("--stage", choices=("val", "test"), default=None, help="default: test if every job has it")
+    parser.add_argument("--preamble", type=Path, default=None, help="markdown file put above the table")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    runs = load_sweep(args.sweeps)
+    if not runs:
+        raise SystemExit(f"no multirun jobs (.hydra/overrides.yaml) under {[str(s) for s in args.sweeps]}")
+    stage = args.stage or stage_of(runs)
+    preamble = args.preamble.read_text() if args.preamble else ""
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    md = args.out.with_suffix(".md")
+    tmp = md.with_suffix(".md.tmp")
+    tmp.write_text(ablation_markdown(runs, stage, preamble))
+    os.replace(tmp, md)
+    write_rows_csv(args.out.with_suffix(".csv"), runs, stage)
+    print(f"{len(runs)} jobs -> {md} and {args.out.with_suffix('.csv')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
