@@ -19,6 +19,7 @@ import logging
 import sys
 from pathlib import Path
 
+import torch
 from google.protobuf import text_format
 
 from drope_traj.metrics.config import load_config
@@ -44,6 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--num-rollouts", type=int, default=32, help="rollouts required per scenario (32)"
     )
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: the work is many small tensor ops, and on a 2-core "
+        "machine a second thread cost ~80%% more CPU time for no wall-time gain)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     return parser
 
@@ -108,6 +116,10 @@ def _bucketed_proto(means: dict[str, float]) -> object:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.threads < 1:
+        print("drope-wosac: error: --threads must be >= 1", file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         rows, means = score_submission(

@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rollouts", type=Path, default=SHARED_WOMD / "test_submission.binproto")
     parser.add_argument("--repeats", type=int, default=5, help="warm repetitions")
     parser.add_argument("--batch", type=int, default=16, help="scenarios in the batch run")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch default)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--no-cli", action="store_true", help="skip the subprocess CLI timing")
@@ -53,13 +53,13 @@ def _subprocess_seconds(cmd: list[str]) -> float:
     return time.perf_counter() - start
 
 
-def _cli_timing(scenario: Path, rollouts: Path) -> dict[str, float]:
+def _cli_timing(scenario: Path, rollouts: Path, threads: int) -> dict[str, float]:
     startup = (
         "import drope_traj.metrics.scoring, drope_traj.womd.convert, drope_traj.womd.submission"
     )
     base = min(_subprocess_seconds([sys.executable, "-c", startup]) for _ in range(2))
     cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(scenario),
-           "--rollouts", str(rollouts), "--json"]
+           "--rollouts", str(rollouts), "--json", "--threads", str(threads)]
     full = min(_subprocess_seconds(cmd) for _ in range(2))
     return {"cli_total_s": full, "interpreter_and_imports_s": base, "cli_beyond_startup_s": full - base}
 
@@ -104,24 +104,25 @@ def run(args: argparse.Namespace) -> int:
     rollouts = next(read_submission(args.rollouts))
     t_load = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     score_scenario(scenario, rollouts, device=args.device)
-    cold = time.perf_counter() - t0
-    warm = []
+    cold, cold_cpu = time.perf_counter() - t0, time.process_time() - c0
+    warm, warm_cpu = [], []
     for _ in range(args.repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         score_scenario(scenario, rollouts, device=args.device)
         warm.append(time.perf_counter() - t0)
+        warm_cpu.append(time.process_time() - c0)
 
     from drope_traj.metrics.realism import SimAgentsRealism
 
     scenarios, rollout_sets = _perturbed(scenario, rollouts, args.batch)
     metric = SimAgentsRealism(num_rollouts=rollouts.num_rollouts).to(args.device)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     metric.update(scenarios, rollout_sets)
     metric.compute()
-    t_batch = time.perf_counter() - t0
-    cli = {} if args.no_cli else _cli_timing(args.scenario, args.rollouts)
+    t_batch, t_batch_cpu = time.perf_counter() - t0, time.process_time() - c0
+    cli = {} if args.no_cli else _cli_timing(args.scenario, args.rollouts, torch.get_num_threads())
     warm_median = statistics.median(warm)
     result = {
         "command": "drope-bench wosac " + " ".join(sys.argv[2:]),
@@ -141,10 +142,14 @@ def run(args: argparse.Namespace) -> int:
         "import_s": t_import,
         "load_pair_s": t_load,
         "cold_s": cold,
+        "cold_cpu_s": cold_cpu,
         "warm_s": warm,
         "warm_median_s": warm_median,
+        "warm_cpu_s": warm_cpu,
+        "warm_cpu_median_s": statistics.median(warm_cpu),
         "batch_scenarios": args.batch,
         "batch_s": t_batch,
+        "batch_cpu_s": t_batch_cpu,
         "batch_scenarios_per_s": args.batch / t_batch,
         "batch_rollout_scenes_per_s": args.batch * rollouts.num_rollouts / t_batch,
         **cli,
@@ -178,24 +183,27 @@ def _markdown(r: dict) -> str:
         f"Input: public WOMD pair, scenario `{r['scenario']}`, {r['rollouts']} rollouts, "
         f"{r['sim_agents']} sim agents, 2025 config.",
         "",
-        "| measurement | seconds |",
-        "|---|---|",
-        f"| imports (torch + package) | {r['import_s']:.3f} |",
-        f"| parse scenario + submission | {r['load_pair_s']:.3f} |",
-        f"| cold: first scenario in the process | {r['cold_s']:.3f} |",
-        f"| warm: median of {len(r['warm_s'])} | {r['warm_median_s']:.3f} |",
+        "| measurement | wall s | CPU s (process) |",
+        "|---|---|---|",
+        f"| imports (torch + package) | {r['import_s']:.3f} | |",
+        f"| parse scenario + submission | {r['load_pair_s']:.3f} | |",
+        f"| cold: first scenario in the process | {r['cold_s']:.3f} | {r['cold_cpu_s']:.3f} |",
+        f"| warm: median of {len(r['warm_s'])} | {r['warm_median_s']:.3f} | "
+        f"{r['warm_cpu_median_s']:.3f} |",
     ]
     if "cli_total_s" in r:
         lines += [
-            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} |",
-            f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} |",
-            f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} |",
+            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} | |",
+            f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} | |",
+            f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} | |",
         ]
     lines += [
         "",
         f"Batch: {r['batch_scenarios']} perturbed copies in one `SimAgentsRealism.update`: "
-        f"{r['batch_s']:.2f} s, **{r['batch_scenarios_per_s']:.2f} scenarios/s** "
-        f"({r['batch_rollout_scenes_per_s']:.0f} rollout scenes/s).",
+        f"{r['batch_s']:.2f} s wall ({r['batch_cpu_s']:.2f} s CPU), "
+        f"**{r['batch_scenarios_per_s']:.2f} scenarios/s** wall "
+        f"({r['batch_rollout_scenes_per_s']:.0f} rollout scenes/s; "
+        f"{r['batch_scenarios'] / r['batch_cpu_s']:.2f} scenarios per CPU-second).",
         "",
         f"Official TensorFlow implementation: {r['official_s_per_scenario'][0]:.0f}-"
         f"{r['official_s_per_scenario'][1]:.0f} s per scenario on this machine, i.e. the warm "
