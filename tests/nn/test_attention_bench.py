@@ -26,7 +26,8 @@ def test_tiny_sweep_writes_every_output(tmp_path):
     assert {v for v, _ in rows} == {"plain", "head_by_head", "rpe_full"}  # plain always added
     assert rows[("plain", 16)]["time_ratio"] == 1.0
     hbh = rows[("head_by_head", 32)]
-    assert hbh["flops"] == rows[("plain", 32)]["flops"] > 0  # rotations add no matmul FLOPs
+    # Rotations add only the small pose @ weights matmul of the tables (forward + recompute).
+    assert 1.0 < hbh["flops"] / rows[("plain", 32)]["flops"] < 1.1
     assert hbh["peak_bytes"] > 0 and hbh["saved_bytes"] > 0
     assert rows[("rpe_full", 16)]["peak_ratio"] > 1.0
     assert "full-max-tokens" in rows[("rpe_full", 32)]["skipped"]

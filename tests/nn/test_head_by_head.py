@@ -38,7 +38,7 @@ def test_scores_match_explicit_relative_rotations(harmonics):
     pose_k = torch.randn(1, 7, 3, generator=g, dtype=torch.float64) * 20
     q_rot, k_rot = module.rotate(q, k, pose_q, pose_k)
     scores = q_rot @ k_rot.transpose(-1, -2)  # [1, H, Nq, Nk]
-    freqs = position_frequencies(4, 1.0, 1000.0).double()  # [P/2]
+    freqs = position_frequencies(4, 1.0, 1000.0, dtype=torch.float64)  # [P/2]
     d_xy = pose_k[0, None, :, :2] - pose_q[0, :, None, :2]  # [Nq, Nk, 2]
     pos_delta = (d_xy[..., None] * freqs).flatten(-2)  # [Nq, Nk, P]: x pairs then y pairs
     d_theta = pose_k[0, None, :, 2] - pose_q[0, :, None, 2]  # [Nq, Nk]

@@ -27,7 +27,7 @@ def test_scores_split_into_position_and_heading_terms(rope_fraction):
     pose_k = torch.randn(1, 6, 3, generator=g, dtype=torch.float64) * 30
     q_rot, k_rot = module.rotate(q, k, pose_q, pose_k)
     scores = q_rot @ k_rot.transpose(-1, -2)  # [1, H, Nq, Nk]
-    freqs = position_frequencies(pr // 2, 1.0, 1000.0).double()
+    freqs = position_frequencies(pr // 2, 1.0, 1000.0, dtype=torch.float64)
     d_xy = pose_k[0, None, :, :2] - pose_q[0, :, None, :2]  # [Nq, Nk, 2]
     d_theta = pose_k[0, None, :, 2] - pose_q[0, :, None, 2]  # [Nq, Nk]
     delta = torch.cat(((d_xy[..., None] * freqs).flatten(-2), d_theta[..., None].expand(4, 6, 16 - pr)), -1)

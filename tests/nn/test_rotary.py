@@ -10,10 +10,15 @@ import torch
 from drope_traj.nn.rotary import (
     apply_rotation,
     heading_angles,
+    heading_weights,
     multi_frequency_angles,
+    multi_frequency_weights,
+    pose_rotation_tables,
     position_angles,
     position_frequencies,
+    position_weights,
     rotation_tables,
+    table_weights,
 )
 
 
@@ -118,3 +123,27 @@ def test_tables_are_duplicated_cos_and_signed_sin():
     cos, sin = rotation_tables(angles)
     torch.testing.assert_close(cos, torch.cat((angles.cos(), angles.cos())))
     torch.testing.assert_close(sin, torch.cat((-angles.sin(), angles.sin())))
+
+
+def test_weights_reproduce_the_angle_definitions():
+    g = torch.Generator().manual_seed(5)
+    pose = torch.randn(2, 7, 3, generator=g, dtype=torch.float64) * 30
+    freqs = position_frequencies(3, 1.0, 1000.0, dtype=torch.float64)
+    torch.testing.assert_close(pose @ position_weights(freqs).T, position_angles(pose[..., :2], freqs))
+    torch.testing.assert_close(pose @ heading_weights(5, 3).T, heading_angles(pose[..., 2], 5, 3))
+    torch.testing.assert_close(pose @ multi_frequency_weights(6).T, multi_frequency_angles(pose[..., 2], 6))
+
+
+def test_pose_tables_equal_tables_of_the_angles():
+    g = torch.Generator().manual_seed(6)
+    pose = torch.randn(2, 7, 3, generator=g, dtype=torch.float64) * 30
+    freqs = position_frequencies(2, 1.0, 1000.0, dtype=torch.float64)
+    weights = torch.stack((position_weights(freqs), heading_weights(4, 2)))  # [G=2, P=4, 3]
+    cos, sin = pose_rotation_tables(pose, table_weights(weights), groups=2)  # [2, 7, 2, 8]
+    angles = torch.einsum("bnk,gpk->bngp", pose, weights)  # [2, 7, 2, 4]
+    expected_cos, expected_sin = rotation_tables(angles)
+    torch.testing.assert_close(cos, expected_cos)
+    torch.testing.assert_close(sin, expected_sin)
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        cos32, _ = pose_rotation_tables(pose.float(), table_weights(weights).float(), groups=2)
+    assert cos32.dtype == torch.float32

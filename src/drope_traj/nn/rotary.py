@@ -15,7 +15,14 @@ and no complex-number round trip); ``tests/nn/test_rotary.py`` pins the conventi
 
 Angle tables have shape ``[..., N, P]`` (one angle per token and pair); ``rotation_tables`` turns
 them into full-width ``cos = [c, c]`` and ``sin = [-s, s]`` tables ``[..., N, D]`` once per call,
-in float32 even under autocast, and callers broadcast those over heads. Because a rotation by ``a_i`` on the query and ``a_j`` on the key gives the score
+in float32 even under autocast, and callers broadcast those over heads. Every table used here is *linear in the pose*: the angle of pair ``p`` is ``W[p] . (x, y, theta)``
+for a fixed weight row ``W[p]`` (``position_weights``, ``heading_weights``,
+``multi_frequency_weights``). ``pose_rotation_tables`` exploits that: one small matmul of the
+poses with ``table_weights(W)`` gives the angles of the full-width ``cos`` and signed ``sin``
+tables at once, so building them costs three kernels whatever the variant. The ``*_angles``
+functions are the readable definitions the tests hold the weights to.
+
+Because a rotation by ``a_i`` on the query and ``a_j`` on the key gives the score
 ``<R(a_i) q, R(a_j) k> = q^T R(a_j - a_i) k``, a table that is linear in position gives
 translation-invariant scores (RoPE), and a table that is an integer multiple of the heading gives
 scores that are exactly 2*pi-periodic in each token's heading (DRoPE).
@@ -32,10 +39,15 @@ __all__ = [
     "apply_rotation",
     "at_least_float32",
     "heading_angles",
+    "heading_weights",
     "multi_frequency_angles",
+    "multi_frequency_weights",
+    "pose_rotation_tables",
     "position_angles",
     "position_frequencies",
+    "position_weights",
     "rotation_tables",
+    "table_weights",
 ]
 
 
@@ -49,6 +61,7 @@ def position_frequencies(
     min_wavelength: float = 1.0,
     max_wavelength: float = 1000.0,
     device: torch.device | None = None,
+    dtype: torch.dtype = torch.float32,
 ) -> Tensor:
     """Angular frequencies ``2 pi / wavelength`` spaced geometrically between two wavelengths.
 
@@ -61,9 +74,10 @@ def position_frequencies(
         min_wavelength: shortest wavelength, in metres.
         max_wavelength: longest wavelength, in metres.
         device: where to build the tensor.
+        dtype: result dtype (the maths runs in float64).
 
     Returns:
-        float32 tensor ``[num_frequencies]``, highest frequency first.
+        tensor ``[num_frequencies]``, highest frequency first.
 
     Raises:
         ValueError: on a non-positive count or a wavelength range that is not ``0 < min <= max``.
@@ -82,7 +96,7 @@ def position_frequencies(
         dtype=torch.float64,
         device=device,
     )  # [F]
-    return (2.0 * math.pi / wavelengths).float()  # [F]
+    return (2.0 * math.pi / wavelengths).to(dtype)  # [F]
 
 
 def position_angles(xy: Tensor, frequencies: Tensor) -> Tensor:
@@ -191,3 +205,77 @@ def apply_rotation(x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
     assert 2 * half == x.shape[-1] == cos.shape[-1], f"width mismatch: {x.shape} vs {cos.shape}"
     swapped = torch.roll(x, shifts=half, dims=-1)  # [..., N, D]: halves swapped
     return torch.addcmul(x * cos.to(x.dtype), swapped, sin.to(x.dtype))  # [..., N, D]
+
+
+def position_weights(frequencies: Tensor) -> Tensor:
+    """Pose-to-angle weights of 2-D RoPE: pair ``l < F`` turns by ``x w_l``, pair ``F + l`` by ``y w_l``.
+
+    Args:
+        frequencies: ``[F]`` angular frequencies (rad / m).
+
+    Returns:
+        ``[2F, 3]`` weights over ``(x, y, heading)``; same layout as ``position_angles``.
+    """
+    f = frequencies.shape[0]
+    weights = frequencies.new_zeros(2 * f, 3)  # [2F, 3]
+    weights[:f, 0] = frequencies
+    weights[f:, 1] = frequencies
+    return weights
+
+
+def heading_weights(num_pairs: int, harmonics: int = 1, dtype: torch.dtype = torch.float64) -> Tensor:
+    """Pose-to-angle weights of DRoPE: pair ``i`` turns by ``(i mod K + 1) * theta``.
+
+    Returns:
+        ``[num_pairs, 3]``; same angles as ``heading_angles``.
+    """
+    if harmonics < 1:
+        raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
+    weights = torch.zeros(num_pairs, 3, dtype=dtype)  # [P, 3]
+    weights[:, 2] = (torch.arange(num_pairs) % harmonics + 1).to(dtype)
+    return weights
+
+
+def multi_frequency_weights(num_pairs: int, base: float = 10000.0, dtype: torch.dtype = torch.float64) -> Tensor:
+    """Pose-to-angle weights of 1-D RoPE on the heading (``rope_only``): ``theta * base^(-i/P)``.
+
+    Returns:
+        ``[num_pairs, 3]``; same angles as ``multi_frequency_angles`` of the heading.
+    """
+    weights = torch.zeros(num_pairs, 3, dtype=dtype)  # [P, 3]
+    weights[:, 2] = base ** (-torch.arange(num_pairs, dtype=torch.float64) / num_pairs)
+    return weights.to(dtype)
+
+
+def table_weights(weights: Tensor) -> Tensor:
+    """Stack angle weights ``[G, P, 3]`` into the ``[3, 2 * G * 2P]`` matrix of ``pose_rotation_tables``.
+
+    Columns ``[0, G*2P)`` give the angles of the ``cos = [c, c]`` table, columns ``[G*2P, 2*G*2P)``
+    those of ``sin = [-s, s]`` (negated weights on the first half, since ``sin(-a) = -sin(a)``).
+    """
+    full = torch.cat((weights, weights), dim=1)  # [G, 2P, 3]
+    p = weights.shape[1]
+    sign = torch.cat((-torch.ones(p), torch.ones(p))).to(weights.dtype)  # [2P]
+    stacked = torch.stack((full, full * sign[:, None]))  # [2, G, 2P, 3]
+    return stacked.reshape(-1, 3).T.contiguous()  # [3, 2*G*2P]
+
+
+def pose_rotation_tables(pose: Tensor, weights: Tensor, groups: int) -> tuple[Tensor, Tensor]:
+    """Rotation tables straight from poses: one matmul, one ``cos``, one ``sin``.
+
+    Args:
+        pose: ``[..., N, 3]`` as ``(x, y, heading)``.
+        weights: ``table_weights(W)`` for angle weights ``W [G, P, 3]``, ``[3, 4GP]``, in the
+            dtype the angles should be computed in (at least float32).
+        groups: ``G``.
+
+    Returns:
+        ``(cos, sin)``, each ``[..., N, G, 2P]``: the same as ``rotation_tables`` of the angles
+        ``pose @ W^T``.
+    """
+    if torch.is_autocast_enabled(pose.device.type):
+        with torch.autocast(device_type=pose.device.type, enabled=False):
+            return pose_rotation_tables(pose, weights, groups)
+    angles = at_least_float32(pose) @ weights  # [..., N, 2*G*2P]
+    angles = angles.unflatten(-1, (2, groups, -1))  # [..., N, 2, G, 2P]
+    return torch.cos(angles[..., 0, :, :]), torch.sin(angles[..., 1, :, :])  # [..., N, G, 2P]

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from drope_traj.nn.attention.rotary_attention import RotaryAttention
-from drope_traj.nn.rotary import heading_angles, position_angles
+from drope_traj.nn.rotary import heading_weights, position_weights
 
 __all__ = ["HeadByHeadAttention"]
 
@@ -61,10 +61,9 @@ class HeadByHeadAttention(RotaryAttention):
         if harmonics < 1:
             raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.harmonics = harmonics
-        self.init_frequencies(self.num_pairs // 2)
 
-    def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, N, 2, P]``: group 0 (even heads) position, group 1 (odd heads), heading on odd heads."""
-        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, P]
-        head = heading_angles(pose[..., 2], self.num_pairs, self.harmonics)  # [B, N, P]
-        return torch.stack((pos, head), dim=2)  # [B, N, 2, P]
+    def angle_weights(self) -> Tensor:
+        """``[2, P, 3]``: group 0 (even heads) 2-D RoPE, group 1 (odd heads) DRoPE."""
+        position = position_weights(self.frequencies(self.num_pairs // 2))  # [P, 3]
+        heading = heading_weights(self.num_pairs, self.harmonics)  # [P, 3]
+        return torch.stack((position, heading))  # [2, P, 3]

@@ -11,7 +11,7 @@ import torch
 from torch import Tensor
 
 from drope_traj.nn.attention.rotary_attention import RotaryAttention
-from drope_traj.nn.rotary import heading_angles, position_angles
+from drope_traj.nn.rotary import heading_weights, position_weights
 
 __all__ = ["IntraHeadAttention"]
 
@@ -64,10 +64,9 @@ class IntraHeadAttention(RotaryAttention):
         self.rope_fraction = rope_fraction
         self.rope_pairs = rope_pairs
         self.harmonics = harmonics
-        self.init_frequencies(rope_pairs // 2)
 
-    def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, N, 1, P]``: position pairs first, heading pairs after."""
-        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, Pr]
-        head = heading_angles(pose[..., 2], self.num_pairs - self.rope_pairs, self.harmonics)  # [B, N, P-Pr]
-        return torch.cat((pos, head), dim=-1)[:, :, None]  # [B, N, 1, P]
+    def angle_weights(self) -> Tensor:
+        """``[1, P, 3]``: position pairs first, heading pairs after, shared by every head."""
+        position = position_weights(self.frequencies(self.rope_pairs // 2))  # [Pr, 3]
+        heading = heading_weights(self.num_pairs - self.rope_pairs, self.harmonics)  # [P - Pr, 3]
+        return torch.cat((position, heading))[None]  # [1, P, 3]

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from drope_traj.nn.attention.rotary_attention import RotaryAttention
-from drope_traj.nn.rotary import multi_frequency_angles, position_angles
+from drope_traj.nn.rotary import multi_frequency_weights, position_weights
 
 __all__ = ["RoPEOnlyAttention"]
 
@@ -60,10 +60,9 @@ class RoPEOnlyAttention(RotaryAttention):
         if self.num_pairs % 2 != 0:
             raise ValueError(f"rope_only needs head_dim divisible by 4, got head_dim={self.head_dim}")
         self.heading_base = heading_base
-        self.init_frequencies(self.num_pairs // 2)
 
-    def angle_table(self, pose: Tensor) -> Tensor:
-        """``[B, N, 3] -> [B, N, 2, P]``: group 0 (even heads) position, group 1 (odd heads), heading RoPE on odd."""
-        pos = position_angles(pose[..., :2], self.frequencies(pose.device))  # [B, N, P]
-        head = multi_frequency_angles(pose[..., 2], self.num_pairs, self.heading_base)  # [B, N, P]
-        return torch.stack((pos, head), dim=2)  # [B, N, 2, P]
+    def angle_weights(self) -> Tensor:
+        """``[2, P, 3]``: group 0 (even heads) 2-D RoPE, group 1 (odd heads) heading RoPE."""
+        position = position_weights(self.frequencies(self.num_pairs // 2))  # [P, 3]
+        heading = multi_frequency_weights(self.num_pairs, self.heading_base)  # [P, 3]
+        return torch.stack((position, heading))  # [2, P, 3]

@@ -1,7 +1,9 @@
 """``RotaryAttention``: the shared body of the rotary variants (head-by-head, intra-head, RoPE-only).
 
-A rotary variant only says which angle each head group and pair gets (``angle_table``); this class
-turns the table into ``cos, sin`` once per call, rotates queries and keys with
+A rotary variant only says which angle each head group and pair gets, as weights over the pose
+(``angle_weights``; every variant is linear in ``(x, y, heading)``); this class turns poses into
+``cos, sin`` tables once per call (one matmul, ``drope_traj.nn.rotary.pose_rotation_tables``),
+rotates queries and keys with
 ``drope_traj.nn.rotary.apply_rotation`` and leaves the kernel to SDPA, so memory stays O(N).
 
 The rotation runs inside one autograd function (``PoseRotation``) that saves only the poses and
@@ -27,7 +29,13 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from drope_traj.nn.attention.base import PoseAttention, sdpa
-from drope_traj.nn.rotary import apply_rotation, position_frequencies, rotation_tables
+from drope_traj.nn.rotary import (
+    apply_rotation,
+    at_least_float32,
+    pose_rotation_tables,
+    position_frequencies,
+    table_weights,
+)
 
 __all__ = ["PoseRotation", "RotaryAttention"]
 
@@ -59,7 +67,7 @@ class PoseRotation(torch.autograd.Function):
 
 
 class RotaryAttention(PoseAttention):
-    """Base of the rotary variants: subclasses implement ``angle_table``.
+    """Base of the rotary variants: subclasses implement ``angle_weights``.
 
     Args:
         dim: token width ``C`` (from the network).
@@ -90,38 +98,45 @@ class RotaryAttention(PoseAttention):
         self.max_wavelength = max_wavelength
         self.value_transport = value_transport
         self.num_pairs = self.head_dim // 2
+        position_frequencies(1, min_wavelength, max_wavelength)  # validates the range
+        self._table_weight_cache: dict[tuple[torch.device, torch.dtype], Tensor] = {}
 
-    def init_frequencies(self, num_frequencies: int) -> None:
-        """Validate and remember how many RoPE frequencies per axis this module uses."""
-        position_frequencies(num_frequencies, self.min_wavelength, self.max_wavelength)  # validates
-        self.num_frequencies = num_frequencies
-        self._frequency_cache: dict[torch.device, Tensor] = {}
-
-    def frequencies(self, device: torch.device) -> Tensor:
-        """RoPE angular frequencies ``[F]`` in float32, cached per device.
-
-        Not a buffer on purpose: ``module.to(torch.bfloat16)`` would cast a buffer and ruin the
-        phase of km-scale positions; this cache is derived from constructor arguments only.
-        """
-        freqs = self._frequency_cache.get(device)
-        if freqs is None:
-            freqs = position_frequencies(
-                self.num_frequencies, self.min_wavelength, self.max_wavelength, device
-            )  # [F]
-            self._frequency_cache[device] = freqs
-        return freqs
-
-    def angle_table(self, pose: Tensor) -> Tensor:
-        """Angles per head group and pair, ``[B, N, 3] -> [B, N, G, P]`` (at least float32).
-
-        Head ``h`` uses group ``h mod G`` (``G = 1``: one table for all heads; ``G = 2``: even and
-        odd heads), so tables stay ``G`` wide instead of ``H`` wide and are broadcast, not copied.
-        """
+    def angle_weights(self) -> Tensor:
+        """Pose-to-angle weights ``[G, P, 3]`` (float64): pair ``p`` of head group ``g`` turns by
+        ``W[g, p] . (x, y, heading)``. Head ``h`` uses group ``h mod G``, so tables stay ``G``
+        wide instead of ``H`` wide and are broadcast over heads, not copied."""
         raise NotImplementedError
 
+    def frequencies(self, num_frequencies: int) -> Tensor:
+        """RoPE angular frequencies ``[F]`` (float64) for this module's wavelength range."""
+        return position_frequencies(
+            num_frequencies, self.min_wavelength, self.max_wavelength, dtype=torch.float64
+        )
+
+    def cached_table_weights(self, device: torch.device, dtype: torch.dtype) -> Tensor:
+        """``table_weights(angle_weights())`` on ``device`` in ``dtype``, built once per pair.
+
+        Not a buffer on purpose: ``module.to(torch.bfloat16)`` would cast a buffer and ruin the
+        phase of km-scale positions; this cache derives from constructor arguments only.
+        """
+        key = (device, dtype)
+        weights = self._table_weight_cache.get(key)
+        if weights is None:
+            weights = table_weights(self.angle_weights()).to(device=device, dtype=dtype)  # [3, 4GP]
+            self._table_weight_cache[key] = weights
+        return weights
+
+    def angle_table(self, pose: Tensor) -> Tensor:
+        """Angles per head group and pair, ``[B, N, 3] -> [B, N, G, P]`` (at least float32)."""
+        pose = at_least_float32(pose)
+        weights = self.angle_weights().to(device=pose.device, dtype=pose.dtype)  # [G, P, 3]
+        return torch.einsum("bnk,gpk->bngp", pose, weights)
+
     def tables(self, pose: Tensor) -> tuple[Tensor, Tensor]:
-        """Rotation tables of ``angle_table(pose)``, each ``[B, N, G, D]``."""
-        return rotation_tables(self.angle_table(pose))
+        """Rotation tables ``cos, sin`` of this module's angles, each ``[B, N, G, D]``."""
+        dtype = torch.float64 if pose.dtype == torch.float64 else torch.float32
+        weights = self.cached_table_weights(pose.device, dtype)  # [3, 4GP]
+        return pose_rotation_tables(pose, weights, groups=weights.shape[1] // (4 * self.num_pairs))
 
     def rotate_heads(self, x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
         """Rotate ``x [B, H, N, D]`` with group tables ``[B, N, G, D]`` (head h uses group h mod G).
