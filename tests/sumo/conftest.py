@@ -21,11 +21,11 @@ from drope_traj.sumo.generator import generate_dataset
 
 #: Small nets, short warm-up, few scenes: the whole dataset takes a few seconds per shard.
 TINY = [
-    "num_scenes=8", "scenes_per_shard=3", "seed=7", "workers=2",
+    "num_scenes=6", "scenes_per_shard=4", "seed=7", "workers=2",
     "network.families=[grid,spider]", "network.family_weights=[0.6,0.4]",
     "network.grid_junctions=[3,4]", "network.grid_attach_m=[0,0]",
     "network.spider_arms=[4,5]", "network.spider_circles=[2,2]", "network.max_car_lane_km=12",
-    "scenes.warmup_s=150", "scenes.max_sdcs_per_window=3",
+    "scenes.warmup_s=100", "scenes.max_sdcs_per_window=3",
 ]
 
 

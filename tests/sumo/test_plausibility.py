@@ -24,7 +24,7 @@ STEP = 0.1
 @pytest.fixture(scope="module")
 def scenes(tiny_dataset: Path) -> list[ScenarioArrays]:
     out = list(load_scenarios(sorted(tiny_dataset.glob("*/*.tfrecord"))))
-    assert len(out) == 8
+    assert len(out) == 6
     return out
 
 
