@@ -147,3 +147,25 @@ def test_min_ade_per_agent_minimum_and_masks():
         metric.update(pred, target[:, :1], valid, torch.ones(1, 2, dtype=torch.bool))
     with pytest.warns(UserWarning, match="before the ``update``"):
         assert math.isnan(MinADE().compute().item())
+
+
+def test_fewer_rollouts_on_the_real_pair(womd_arrays):
+    scenario, rollouts = womd_arrays
+    sub = replace(rollouts, x=rollouts.x[:8], y=rollouts.y[:8], z=rollouts.z[:8], heading=rollouts.heading[:8])
+    metric = SimAgentsRealism(num_rollouts=8)
+    metric.update([scenario], [sub])
+    out = metric.compute()
+    assert 0.0 < out["metametric"].item() < 1.0
+    assert out["simulated_collision_rate"].item() == pytest.approx(
+        score_scenario(scenario, sub, num_rollouts=8)["simulated_collision_rate"])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_matches_cpu(synthetic):
+    scenario, rollouts = synthetic
+    cpu = score_scenario(scenario, rollouts, num_rollouts=4)
+    gpu = score_scenario(scenario, rollouts, num_rollouts=4, device="cuda")
+    assert gpu == pytest.approx(cpu, abs=1e-5)
+    metric = SimAgentsRealism(num_rollouts=4).to("cuda")
+    metric.update([scenario], [rollouts])
+    assert metric.compute()["metametric"].item() == pytest.approx(cpu["metametric"], abs=1e-5)

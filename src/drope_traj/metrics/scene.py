@@ -198,8 +198,7 @@ def build_scenes(
     valid_sim[:, c + 1 :] = True
     r = rollouts.num_rollouts
     valid = np.concatenate([valid_log[None], np.broadcast_to(valid_sim, (r, *valid_sim.shape))])
-    position_of = {int(v): i for i, v in enumerate(sim_idx)}
-    eval_index = [position_of[int(i)] for i in eval_agent_indices(scenario)]
+    eval_index = np.searchsorted(sim_idx, eval_agent_indices(scenario))  # sim_idx is sorted
     return Scenes(
         scenario_id=scenario.scenario_id,
         object_id=torch.as_tensor(scenario.object_id[sim_idx].astype(np.int64), device=device),
