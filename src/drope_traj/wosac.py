@@ -21,6 +21,7 @@ from pathlib import Path
 
 import torch
 from google.protobuf import text_format
+from tqdm import tqdm
 
 from drope_traj.metrics.config import load_config
 from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
@@ -74,7 +75,10 @@ def score_submission(
     if not wanted:
         raise ValueError(f"{rollouts_path}: the submission holds no scenario")
     rows: dict[str, dict] = {}
-    for scenario in load_scenarios(scenario_paths):
+    scenarios = tqdm(
+        load_scenarios(scenario_paths), desc="scoring", unit="scenario", disable=None, leave=False
+    )
+    for scenario in scenarios:
         ro = wanted.get(scenario.scenario_id)
         if ro is None:
             continue

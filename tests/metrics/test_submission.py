@@ -126,3 +126,18 @@ def test_export_of_real_pair_scores_like_the_original(tmp_path, womd_pair, womd_
     (row,) = json.loads(capsys.readouterr().out)["scenarios"]
     for field, value in official.items():
         assert abs(row[field] - value) < 1e-3, field
+
+
+def test_failure_after_streamed_shards_leaves_nothing(tmp_path):
+    good = make_scenario(scenario_id="good")
+    bad_s = make_scenario(scenario_id="bad", seed=2)
+    bad_r = make_rollouts(bad_s)
+    bad_r.x[0, 0, 0] = np.inf
+
+    def pairs():
+        yield good, make_rollouts(good)
+        yield bad_s, bad_r
+
+    with pytest.raises(ValueError, match="non-finite rollouts.x"):
+        write_submission(pairs(), tmp_path, META, shard_bytes=1, num_rollouts=4)
+    assert list(tmp_path.iterdir()) == []

@@ -14,7 +14,6 @@ Reading accepts a single ``.binproto`` shard, a shard pattern or a ``.tar.gz``, 
 
 from __future__ import annotations
 
-import io
 import logging
 import os
 import re
@@ -193,18 +192,6 @@ def validate_rollouts(
 # --------------------------------------------------------------------------------------------
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_submission(
     pairs: Iterable[tuple[ScenarioArrays, ScenarioRolloutArrays]],
     out_dir: str | Path,
@@ -214,51 +201,69 @@ def write_submission(
     num_rollouts: int = 32,
     basename: str = "submission.binproto",
 ) -> list[Path]:
-    """Validate every scenario's rollouts, then write byte-sized shards atomically.
+    """Validate every scenario's rollouts, then write byte-sized shards.
 
-    A scenario never spans shards; a new shard starts when the next ``ScenarioRollouts`` would
-    push the current one past ``shard_bytes``. Shards are named
-    ``{basename}-{i:05d}-of-{n:05d}``.
+    Shards stream to hidden partial files while scenarios arrive (memory stays at one
+    scenario), and are renamed to ``{basename}-{i:05d}-of-{n:05d}`` only once every scenario
+    has passed validation: a failure leaves no shard behind. A scenario never spans shards; a
+    new shard starts when the next ``ScenarioRollouts`` would push the current one past
+    ``shard_bytes``.
 
     Returns:
         The shard paths, in order.
 
     Raises:
-        ValueError: bad metadata, a scenario given twice, or rollouts that fail validation
-            (nothing is written then).
+        ValueError: bad metadata, a scenario given twice, or rollouts that fail validation.
     """
     metadata.check()
     if not SHARD_NAME_RE.match(basename):
         raise ValueError(f"basename {basename!r} must end in '.binproto'")
-    header = metadata.to_proto()
-    header_size = header.ByteSize()
-    shards: list[list[bytes]] = [[]]
-    sizes = [header_size]
-    seen: set[str] = set()
-    for scenario, rollouts in pairs:
-        if scenario.scenario_id in seen:
-            raise ValueError(f"scenario {scenario.scenario_id} is given twice")
-        seen.add(scenario.scenario_id)
-        validate_rollouts(scenario, rollouts, num_rollouts)
-        payload = rollouts_to_proto(rollouts).SerializeToString()
-        # Field 1, length-delimited: tag byte + varint length + payload.
-        cost = 1 + _varint_size(len(payload)) + len(payload)
-        if shards[-1] and sizes[-1] + cost > shard_bytes:
-            shards.append([])
-            sizes.append(header_size)
-        shards[-1].append(payload)
-        sizes[-1] += cost
-    if not seen:
-        raise ValueError("no scenario to write")
     out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    header = metadata.to_proto().SerializeToString()
+    partial: list[Path] = []
+    sizes: list[int] = []
+    counts: list[int] = []
+    seen: set[str] = set()
+    handle = None
+    try:
+        for scenario, rollouts in pairs:
+            if scenario.scenario_id in seen:
+                raise ValueError(f"scenario {scenario.scenario_id} is given twice")
+            seen.add(scenario.scenario_id)
+            validate_rollouts(scenario, rollouts, num_rollouts)
+            payload = rollouts_to_proto(rollouts).SerializeToString()
+            # Field 1 (scenario_rollouts), length-delimited: tag, varint length, message.
+            record = b"\x0a" + _varint(len(payload)) + payload
+            if handle is None or (counts[-1] and sizes[-1] + len(record) > shard_bytes):
+                if handle is not None:
+                    handle.write(header)
+                    handle.close()
+                fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{basename}.", suffix=".partial")
+                handle = os.fdopen(fd, "wb")
+                partial.append(Path(tmp))
+                sizes.append(len(header))
+                counts.append(0)
+            handle.write(record)
+            sizes[-1] += len(record)
+            counts[-1] += 1
+        if not seen:
+            raise ValueError("no scenario to write")
+        handle.write(header)
+        handle.close()
+        handle = None
+    except BaseException:
+        if handle is not None:
+            handle.close()
+        for tmp in partial:
+            tmp.unlink(missing_ok=True)
+        raise
     paths = []
-    header_bytes = header.SerializeToString()
-    for i, payloads in enumerate(shards):
-        path = out_dir / f"{basename}-{i:05d}-of-{len(shards):05d}"
-        body = b"".join(b"\x0a" + _varint(len(p)) + p for p in payloads)
-        _atomic_write(path, body + header_bytes)
+    for i, tmp in enumerate(partial):
+        path = out_dir / f"{basename}-{i:05d}-of-{len(partial):05d}"
+        os.replace(tmp, path)
         paths.append(path)
-        log.info("wrote %s (%d scenarios, %d bytes)", path, len(payloads), sizes[i])
+        log.info("wrote %s (%d scenarios, %d bytes)", path, counts[i], sizes[i])
     return paths
 
 
@@ -274,10 +279,6 @@ def _varint(value: int) -> bytes:
             return bytes(out)
 
 
-def _varint_size(value: int) -> int:
-    return len(_varint(value))
-
-
 def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Path:
     """Put the shards into one gzip tar with every file at the archive root (atomic).
 
@@ -291,11 +292,16 @@ def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Pat
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate shard names in {names}")
     archive = Path(archive)
-    buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w:gz") as tar:
-        for shard in shards:
-            tar.add(str(shard), arcname=Path(shard).name, recursive=False)
-    _atomic_write(archive, buf.getvalue())
+    archive.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=archive.parent, prefix=f".{archive.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
+            for shard in shards:
+                tar.add(str(shard), arcname=Path(shard).name, recursive=False)
+        os.replace(tmp, archive)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return archive
 
 
