@@ -169,3 +169,20 @@ def test_cuda_matches_cpu(synthetic):
     metric = SimAgentsRealism(num_rollouts=4).to("cuda")
     metric.update([scenario], [rollouts])
     assert metric.compute()["metametric"].item() == pytest.approx(cpu["metametric"], abs=1e-5)
+
+
+def test_scenario_without_map_or_signals_scores(synthetic):
+    scenario, rollouts = synthetic
+    bare = replace(
+        scenario,
+        map_kind=np.zeros(0, np.int8), map_subtype=np.zeros(0, np.int8), map_id=np.zeros(0, np.int64),
+        map_point_offsets=np.zeros(1, np.int64), map_points=np.zeros((0, 3)),
+        signal_lane_id=np.zeros(0, np.int64), signal_present=np.zeros((91, 0), bool),
+        signal_state=np.zeros((91, 0), np.int8), signal_stop_point=np.zeros((91, 0, 3)),
+    )
+    m = score_scenario(bare, rollouts, num_rollouts=4)
+    assert m["simulated_offroad_rate"] == 0.0 and m["simulated_traffic_light_violation_rate"] == 0.0
+    # Signals whose lane is missing never fire.
+    no_lanes = replace(bare, signal_lane_id=np.array([4]), signal_present=np.ones((91, 1), bool),
+                       signal_state=np.full((91, 1), 4, np.int8), signal_stop_point=np.zeros((91, 1, 3)))
+    assert score_scenario(no_lanes, rollouts, num_rollouts=4)["simulated_traffic_light_violation_rate"] == 0.0

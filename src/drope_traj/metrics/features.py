@@ -400,12 +400,18 @@ class TrafficLightMap:
         lane_ids = scenario.map_id[keep]
         # First kept lane with each signal's lane id, -1 when there is none.
         match = scenario.signal_lane_id[:, None] == lane_ids[None, :]  # [K, L]
-        signal_lane = np.where(match.any(axis=1), match.argmax(axis=1), -1)
+        signal_lane = (
+            np.where(match.any(axis=1), match.argmax(axis=1), -1)
+            if num_lanes
+            else np.full(match.shape[0], -1)
+        )
         state = np.where(scenario.signal_present, scenario.signal_state, SignalState.UNKNOWN)
         stop = np.where(
             scenario.signal_present[..., None], scenario.signal_stop_point[..., :2], 0.0
         ).astype(np.float32)
-        as_t = lambda a, dt=None: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
+        def as_t(a: np.ndarray, dt: torch.dtype | None = None) -> Tensor:
+            return torch.as_tensor(np.asarray(a), dtype=dt, device=device)
+
         return TrafficLightMap(
             index=SegmentIndex.build(
                 all_start, all_end, order, groups, tight, device, leaf_size=8, cell_size=10.0

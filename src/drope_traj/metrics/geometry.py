@@ -217,7 +217,10 @@ class SegmentIndex:
             dtype: float dtype of the geometry.
         """
         g = start.shape[0]
-        as_t = lambda a, dt=dtype: torch.as_tensor(np.asarray(a), dtype=dt, device=device)  # noqa: E731
+
+        def as_t(a: np.ndarray, dt: torch.dtype = dtype) -> Tensor:
+            return torch.as_tensor(np.asarray(a), dtype=dt, device=device)
+
         if g == 0:
             return SegmentIndex(
                 as_t(start), as_t(end), as_t(order, torch.int64),
@@ -239,7 +242,9 @@ class SegmentIndex:
         k2 = int(cell.max()) + 1
         cell_centre, cell_radius = _bounding_circles(leaf_centre, leaf_radius, cell, k2)
         # Float32 rounding must never prune a true candidate: pad every radius.
-        pad = lambda r: r * (1 + 1e-6) + 1e-3  # noqa: E731
+        def pad(r: np.ndarray) -> np.ndarray:
+            return r * (1 + 1e-6) + 1e-3
+
         return SegmentIndex(
             start=as_t(start),
             end=as_t(end),
