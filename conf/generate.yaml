@@ -67,7 +67,7 @@ scenes:
   sdc_separation_m: 150.0
   max_sdcs_per_window: 8
   radius_m: 100.0
-  map_half_size_m: 150.0             # map crop: +-150 m box around the SDC
+  map_half_size_m: 120.0             # map crop: at least +-120 m around the SDC, grown to hold every track
   signal_radius_m: 80.0              # signal lane states for stop lines this close to the SDC
   max_tracks: 128
   max_tracks_to_predict: 8

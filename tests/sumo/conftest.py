@@ -6,6 +6,7 @@ temporary root makes the first worker build it and the others reuse it.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -55,8 +56,6 @@ def _generated(shared_root: Path, name: str) -> Path:
 
 
 def _complete(out: Path) -> bool:
-    import json
-
     return json.loads((out / "manifest.json").read_text()).get("complete", False)
 
 

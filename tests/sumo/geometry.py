@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from shapely import contains_xy, union_all
+from shapely.geometry import Polygon
 
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
@@ -38,15 +40,14 @@ def on_road(scene: ScenarioArrays, points: np.ndarray) -> np.ndarray:
     dist, _ = point_segment_distance(points, segs)
     k = dist.argmin(axis=1)
     a, b = segs[k, 0], segs[k, 1]
-    cross = (b[:, 0] - a[:, 0]) * (points[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (points[:, 0] - a[:, 0])
+    ab, ap = b - a, points - a
+    cross = ab[:, 0] * ap[:, 1] - ab[:, 1] * ap[:, 0]
     return cross > 0
 
 
-def inside_polygons(scene: ScenarioArrays, kind: int, points: np.ndarray, grow: float) -> np.ndarray:
+def inside_polygons(scene: ScenarioArrays, kind: int, points: np.ndarray,
+                    grow: float) -> np.ndarray:
     """Points inside any polygon feature of ``kind`` grown by ``grow`` metres. Shape: ``[N]``."""
-    from shapely import contains_xy, union_all
-    from shapely.geometry import Polygon
-
     polys = [Polygon(scene.polyline(m)[:, :2]).buffer(grow)
              for m in np.flatnonzero(scene.map_kind == kind)]
     if not polys:

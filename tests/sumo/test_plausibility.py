@@ -51,6 +51,26 @@ def test_womd_layout(scenes: list[ScenarioArrays]) -> None:
         assert (np.where(s.valid, d, np.inf).min(axis=1) <= 100.0 + 1e-6).all()
 
 
+def test_lanes_connect_end_to_start(scenes: list[ScenarioArrays]) -> None:
+    """The last point of a lane is the first point of each of its exit lanes (as in WOMD),
+    and junction lanes (interpolating) link an entry lane to an exit lane."""
+    links = 0
+    for s in scenes:
+        index = {int(i): m for m, i in enumerate(s.map_id)}
+        for m in np.flatnonzero(s.map_kind == MapKind.LANE):
+            end = s.polyline(m)[-1]
+            for e in s.lane_exit[s.lane_exit_offsets[m]:s.lane_exit_offsets[m + 1]]:
+                np.testing.assert_allclose(s.polyline(index[int(e)])[0], end, atol=1e-6)
+                links += 1
+            if s.lane_interpolating[m]:
+                assert s.lane_entry_offsets[m + 1] - s.lane_entry_offsets[m] <= 1
+                assert s.lane_exit_offsets[m + 1] - s.lane_exit_offsets[m] <= 1
+        spacing = [np.linalg.norm(np.diff(s.polyline(m)[:, :2], axis=0), axis=1)
+                   for m in np.flatnonzero(s.map_kind == MapKind.LANE)]
+        assert np.concatenate(spacing).max() <= 0.5 + 1e-6
+    assert links > 100
+
+
 def test_no_nan_anywhere(scenes: list[ScenarioArrays]) -> None:
     for s in scenes:
         for name in ("x", "y", "z", "length", "width", "height", "heading", "vx", "vy",
@@ -168,7 +188,8 @@ def test_parked_cars_and_map_kinds_present(scenes: list[ScenarioArrays]) -> None
     parked = 0
     for s in scenes:
         kinds |= set(np.unique(s.map_kind).tolist())
-        still = s.valid.all(axis=1) & (np.abs(s.vx).max(axis=1) == 0) & (np.abs(s.vy).max(axis=1) == 0)
+        speed = np.hypot(s.vx, s.vy).max(axis=1)
+        still = s.valid.all(axis=1) & (speed == 0)
         parked += int((still & (s.object_type == ObjectType.VEHICLE)).sum())
         lanes = s.map_kind == MapKind.LANE
         assert (s.lane_speed_limit_mph[lanes] > 5).all()  # mph, not m/s: >= 8.33 m/s roads

@@ -60,15 +60,16 @@ VTYPES: dict[str, VType] = {
 SDC_TYPES = ("sedan", "suv", "van")
 CAR_MIX = {"sedan": 0.55, "suv": 0.30, "van": 0.15}
 
-#: (trip prefix, FCD type or distribution, randomTrips class options)
+#: Motor vehicles share every vehicle lane in these nets, so one randomTrips call draws them
+#: all from the ``motor`` distribution (fewer tool runs per simulation).
+MOTOR_TYPES = ("sedan", "suv", "van", "truck", "bus", "moto")
+
+#: (trip prefix, type or distribution id, key into DemandDraw.ratios, randomTrips options)
 CLASSES = (
-    ("c", "car", ["--vclass", "passenger"]),
-    ("t", "truck", ["--vclass", "truck"]),
-    ("b", "bus", ["--vclass", "bus"]),
-    ("m", "moto", ["--vclass", "motorcycle"]),
-    ("y", "bike", ["--vclass", "bicycle"]),
-    ("p", "ped", ["--pedestrians", "--min-distance", "80", "--max-distance", "600",
-                  "--random-departpos", "--random-arrivalpos"]),
+    ("v", "motor", "motor", ["--vclass", "passenger"]),
+    ("y", "bike", "bike", ["--vclass", "bicycle"]),
+    ("p", "ped", "ped", ["--pedestrians", "--min-distance", "80", "--max-distance", "600",
+                         "--random-departpos", "--random-arrivalpos"]),
 )
 
 
@@ -98,17 +99,27 @@ def draw_demand(cfg: DemandConfig, family: str, rng: np.random.Generator) -> Dem
                       u(cfg.lanechange_duration_s))
 
 
-def write_vtypes(path: Path, sigma: float) -> None:
-    """The vType file: a car distribution plus one type per other class."""
+def motor_mix(draw: DemandDraw) -> dict[str, float]:
+    """Probabilities of the concrete motor-vehicle types in the ``motor`` distribution."""
+    weights = {k: p for k, p in CAR_MIX.items()}
+    weights.update(truck=draw.ratios["truck"], bus=draw.ratios["bus"], moto=draw.ratios["moto"])
+    total = sum(weights.values())
+    return {k: w / total for k, w in weights.items()}
+
+
+def write_vtypes(path: Path, draw: DemandDraw) -> None:
+    """The vType file: the motor-vehicle distribution, bicycles and pedestrians."""
+    sigma = draw.sigma
+
     def line(vid: str, vt: VType, extra: str = "") -> str:
         sig = "" if vt.vclass == "pedestrian" else f' sigma="{sigma:.3f}"'
         return (f'        <vType id="{vid}" vClass="{vt.vclass}" length="{vt.length}" '
                 f'width="{vt.width}" height="{vt.height}"{sig} {vt.params}{extra}/>\n')
 
-    cars = "".join(line(k, VTYPES[k], f' probability="{p}"') for k, p in CAR_MIX.items())
-    others = "".join(line(k, VTYPES[k]).replace("        ", "    ", 1)
-                     for k in ("truck", "bus", "moto", "bike", "ped"))
-    path.write_text(f'<additional>\n    <vTypeDistribution id="car">\n{cars}'
+    motors = "".join(line(k, VTYPES[k], f' probability="{p:.6f}"')
+                     for k, p in motor_mix(draw).items())
+    others = "".join(line(k, VTYPES[k]).replace("        ", "    ", 1) for k in ("bike", "ped"))
+    path.write_text(f'<additional>\n    <vTypeDistribution id="motor">\n{motors}'
                     f'    </vTypeDistribution>\n{others}</additional>\n')
 
 
@@ -116,9 +127,11 @@ def write_trips(workdir: Path, net: Path, vtypes: Path, draw: DemandDraw, car_la
                 end_s: float, seed: int) -> list[Path]:
     """Run the randomTrips calls in parallel; returns the trip files sumo should load."""
     car_period = 3600.0 / max(draw.car_density * car_lane_km, 1e-6)
+    motor = sum(draw.ratios[k] for k in ("car", "truck", "bus", "moto"))
+    ratios = {"motor": motor, "bike": draw.ratios["bike"], "ped": draw.ratios["ped"]}
     procs, outputs = [], []
-    for k, (prefix, vtype, opts) in enumerate(CLASSES):
-        ratio = draw.ratios[vtype]
+    for k, (prefix, vtype, key, opts) in enumerate(CLASSES):
+        ratio = ratios[key]
         if ratio <= 0:
             continue
         out = workdir / f"trips.{prefix}.xml"

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import multiprocessing
 import os
 import tempfile
 import time
@@ -145,7 +146,7 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     net = build_network(workdir, cfg.network, rng, sumo_seed)
     demand = draw_demand(cfg.demand, net.family, rng)
     vtypes = workdir / "vtypes.add.xml"
-    write_vtypes(vtypes, demand.sigma)
+    write_vtypes(vtypes, demand)
     end_s = cfg.scenes.warmup_s + record_seconds(spec.num_scenes, net.car_lane_km, attempt)
     trips = write_trips(workdir, net.path, vtypes, demand, net.car_lane_km, end_s, sumo_seed)
     fcd_path, tls_path = run_sumo(workdir, net.path, trips, vtypes, end_s,
@@ -178,7 +179,6 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
         log.warning("%s attempt %d gave %d of %d scenes (%d of %d windows jammed)",
                     spec.relpath, attempt, len(scenes), spec.num_scenes, stats.jammed,
                     stats.windows)
-    del sim.fcd
     objects: Counter = Counter()
     features: Counter = Counter()
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -233,6 +233,13 @@ def _manifest(config: dict, shards: list[ShardSpec], done: dict[str, dict]) -> d
             "config": config, "splits": splits}
 
 
+def _log_shard(res: ShardResult) -> None:
+    log.info("%s: %d scenes, %s net %.1f car-lane-km, mean speed %.2f m/s, %d/%d windows "
+             "jammed, %.1f s", res.spec.relpath, res.num_scenes, res.network["family"],
+             res.network["car_lane_km"], res.mean_speed_mps, res.jammed_windows, res.windows,
+             res.seconds)
+
+
 @dataclass
 class GenerateSummary:
     """End-of-run figures (``seconds_per_scene`` counts only the shards made in this run)."""
@@ -266,6 +273,8 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     skipped = len(shards) - len(todo)
     if skipped:
         log.info("resuming: %d of %d shards already done", skipped, len(shards))
+    for stale in out.glob("*/.*.tfrecord.*.tmp"):  # left by a killed writer
+        stale.unlink()
     _write_json_atomic(manifest_path, _manifest(config, shards, done))
 
     t0 = time.perf_counter()
@@ -273,21 +282,28 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     results: list[ShardResult] = []
     bar = tqdm(total=sum(s.num_scenes for s in todo), unit="scene", disable=not progress,
                desc="generate")
-    with ProcessPoolExecutor(max_workers=min(cfg.workers, max(len(todo), 1))) as pool:
+    # Fresh interpreters (spawn): workers inherit no threads or state from the caller.
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(cfg.workers, max(len(todo), 1)),
+                             mp_context=ctx) as pool:
         pending = {pool.submit(make_shard, s, cfg, out / s.relpath) for s in todo}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                res = fut.result()
-                results.append(res)
-                done[res.spec.relpath] = res.manifest_entry()
-                _write_json_atomic(manifest_path, _manifest(config, shards, done))
-                made += res.num_scenes
-                bar.update(res.spec.num_scenes)
-                log.info("%s: %d scenes, %s net %.1f car-lane-km, mean speed %.2f m/s, "
-                         "%d/%d windows jammed, %.1f s", res.spec.relpath, res.num_scenes,
-                         res.network["family"], res.network["car_lane_km"], res.mean_speed_mps,
-                         res.jammed_windows, res.windows, res.seconds)
+        try:
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    res = fut.result()
+                    results.append(res)
+                    done[res.spec.relpath] = res.manifest_entry()
+                    _write_json_atomic(manifest_path, _manifest(config, shards, done))
+                    made += res.num_scenes
+                    bar.update(res.spec.num_scenes)
+                    _log_shard(res)
+        except BaseException:
+            # A failed shard (or Ctrl-C) stops the run: queued shards are not started; the
+            # finished ones are in the manifest and are skipped by the next run.
+            for fut in pending:
+                fut.cancel()
+            raise
     bar.close()
     seconds = time.perf_counter() - t0
     objects: Counter = Counter()

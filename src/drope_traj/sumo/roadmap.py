@@ -46,7 +46,8 @@ SIGNAL_CHARS = {
     "G": (SignalState.GO, SignalState.ARROW_GO), "g": (SignalState.GO, SignalState.GO),
     "y": (SignalState.CAUTION, SignalState.ARROW_CAUTION),
     "Y": (SignalState.CAUTION, SignalState.ARROW_CAUTION),
-    "r": (SignalState.STOP, SignalState.ARROW_STOP), "u": (SignalState.STOP, SignalState.ARROW_STOP),
+    "r": (SignalState.STOP, SignalState.ARROW_STOP),
+    "u": (SignalState.STOP, SignalState.ARROW_STOP),
     "s": (SignalState.FLASHING_STOP, SignalState.FLASHING_STOP),
     "o": (SignalState.FLASHING_CAUTION, SignalState.FLASHING_CAUTION),
     "O": (SignalState.UNKNOWN, SignalState.UNKNOWN),
@@ -283,7 +284,8 @@ def build_road_map(net_path: Path) -> RoadMap:
             border = LineString(lo.getShape()).offset_curve(lo.getWidth() / 2)
             if not border.is_empty and border.geom_type == "LineString":
                 b.add(MapKind.ROAD_LINE, kind, resample(np.asarray(border.coords)))
-        opposite = [e for e in edge.getToNode().getOutgoing() if e.getToNode() == edge.getFromNode()]
+        opposite = [e for e in edge.getToNode().getOutgoing()
+                    if e.getToNode() == edge.getFromNode()]
         if opposite and edge.getID() < opposite[0].getID() and lanes and _is_vehicle(lanes[-1]):
             n_vehicle = sum(_is_vehicle(x) for x in lanes)
             kind = LINE_SOLID_DOUBLE_YELLOW if n_vehicle >= 2 else LINE_BROKEN_YELLOW
@@ -295,8 +297,8 @@ def build_road_map(net_path: Path) -> RoadMap:
     drivable = _drivable_area(net)
     _ring_features(b, drivable)
 
-    for edge in sorted((e for e in net.getEdges(withInternal=True) if e.getFunction() == "crossing"),
-                       key=lambda e: e.getID()):
+    crossings = [e for e in net.getEdges(withInternal=True) if e.getFunction() == "crossing"]
+    for edge in sorted(crossings, key=lambda e: e.getID()):
         for lane in edge.getLanes():
             shape = np.asarray(lane.getShape())
             p0, p1 = shape[0], shape[-1]

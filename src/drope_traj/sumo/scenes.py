@@ -146,8 +146,8 @@ def pedestrians_on_carriageway(fcd: Fcd, objects: Objects, cx: np.ndarray, cy: n
     out = np.zeros(len(fcd.obj), dtype=bool)
     if not ped.any():
         return out
-    crossings = [Polygon(road.points[road.offsets[m]:road.offsets[m + 1]]).buffer(PED_CROSSING_GROW_M)
-                 for m in np.flatnonzero(road.kind == MapKind.CROSSWALK)]
+    crossings = [Polygon(road.points[road.offsets[m]:road.offsets[m + 1]])
+                 .buffer(PED_CROSSING_GROW_M) for m in np.flatnonzero(road.kind == MapKind.CROSSWALK)]
     forbidden = road.drivable.buffer(-PED_KERB_TOLERANCE_M)
     if crossings:
         forbidden = forbidden.difference(shapely.union_all(crossings))

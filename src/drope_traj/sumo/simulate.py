@@ -12,6 +12,8 @@ slice (see :mod:`drope_traj.sumo.scenes`).
 from __future__ import annotations
 
 import csv
+import re
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,11 +64,9 @@ class SignalSwitches:
 
 def write_signal_additional(path: Path, net_path: Path, out: Path) -> None:
     """An additional file with one ``SaveTLSSwitchStates`` event per signal of the net."""
-    import re
-
     ids = sorted(set(re.findall(r'<tlLogic id="([^"]+)"', net_path.read_text())))
-    events = "".join(f'    <timedEvent type="SaveTLSSwitchStates" source="{i}" dest="{out.name}"/>\n'
-                     for i in ids)
+    events = "".join(f'    <timedEvent type="SaveTLSSwitchStates" source="{i}" '
+                     f'dest="{out.name}"/>\n' for i in ids)
     path.write_text(f"<additional>\n{events}</additional>\n")
 
 
@@ -126,8 +126,6 @@ def read_fcd(path: Path) -> Fcd:
 
 def read_signal_switches(path: Path) -> SignalSwitches:
     """Parse ``SaveTLSSwitchStates`` output into per-signal step functions."""
-    import xml.etree.ElementTree as ET
-
     steps: dict[str, list[int]] = {}
     states: dict[str, list[str]] = {}
     if path.exists():
