@@ -262,7 +262,7 @@ class RoadEdgeMap:
         cover = np.stack([start[:, :2], end[:, :2]], axis=1)
         return RoadEdgeMap(
             index=SegmentIndex.build(
-                start, end, g, group, cover, device, leaf_size=4, cell_size=15.0
+                start, end, g, group, cover, device, leaf_size=4, cell_size=10.0
             ),
             pred=torch.as_tensor(pred, device=device),
             succ=torch.as_tensor(succ, device=device),

@@ -322,25 +322,38 @@ def nearest_segment(
     ub_q, ub_seg = _expand(
         torch.cat([torch.arange(qn, device=device)[:, None], best_leaf], dim=1), index.leaf_members
     )
-    ub_scores = evaluate(ub_q, ub_seg).amax(dim=1)  # [P] worst point of the group
-    upper = torch.full((qn,), inf, dtype=queries.dtype, device=device)
-    upper = upper.scatter_reduce(0, ub_q, ub_scores, reduce="amin")  # [Q]
-    # Candidate cells, then candidate leaves, then every segment of those leaves.
+    flat_q = queries.reshape(qn * m, -1)  # [Q * M, D]
+    point = torch.arange(m, device=device)
+    ub_target = (ub_q[:, None] * m + point).reshape(-1)
+    upper_pt = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
+    upper_pt = upper_pt.scatter_reduce(
+        0, ub_target, evaluate(ub_q, ub_seg).reshape(-1), reduce="amin"
+    )  # [Q * M] attained bound of every point
+    upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
+    # Candidate cells per group, candidate leaves per group, then leaves per point.
     cells = torch.nonzero(cell_lb <= upper[:, None])  # [P, 2]
     pq, pleaf = _expand(cells, index.cell_members)
     lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
     ok = lb <= upper[pq]
-    pq, pseg = _expand(torch.stack([pq[ok], pleaf[ok]], dim=1), index.leaf_members)
-    pscore = evaluate(pq, pseg)  # [P, M]
-    target = (pq[:, None] * m + torch.arange(m, device=device)).reshape(-1)  # [P * M]
-    pscore = pscore.reshape(-1)
+    pq, pleaf = pq[ok], pleaf[ok]
+    if m > 1:
+        pt = (pq[:, None] * m + point).reshape(-1)  # [P * M]
+        pleaf = pleaf[:, None].expand(-1, m).reshape(-1)
+        ok = _lower_bound(flat_q[pt, :2], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) <= upper_pt[pt]
+        pt, pleaf = pt[ok], pleaf[ok]
+    else:
+        pt = pq
+    target, pseg = _expand(torch.stack([pt, pleaf], dim=1), index.leaf_members)
+    pscore = torch.empty(pseg.shape, dtype=queries.dtype, device=device)
+    for lo in range(0, pseg.shape[0], chunk):
+        sl = slice(lo, lo + chunk)
+        pscore[sl] = score(flat_q[target[sl]], index.start[pseg[sl]], index.end[pseg[sl]])
     best = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
     best = best.scatter_reduce(0, target, pscore, reduce="amin")
     hit = pscore == best[target]
     big = torch.iinfo(torch.int64).max
     best_order = torch.full((qn * m,), big, dtype=torch.int64, device=device)
-    seg_order = index.order[pseg][:, None].expand(-1, m).reshape(-1)
-    best_order = best_order.scatter_reduce(0, target[hit], seg_order[hit], reduce="amin")
+    best_order = best_order.scatter_reduce(0, target[hit], index.order[pseg[hit]], reduce="amin")
     sorted_order, perm = torch.sort(index.order)
     pos = torch.searchsorted(sorted_order, best_order).clamp(max=sorted_order.shape[0] - 1)
     out = perm[pos].view(qn, m)
