@@ -75,3 +75,26 @@ def test_float64_scenes_agree(womd_arrays, womd_pair):
     official = womd_pair[2]
     for i, field in enumerate(METRIC_FIELDS):
         assert abs(values[i].item() - official[field]) < TOL, field
+
+
+@pytest.mark.parametrize("kind", ["road_edges", "lanes"])
+def test_indexed_search_equals_brute_force_on_the_real_map(womd_arrays, kind):
+    from drope_traj.metrics import features as F
+    from drope_traj.metrics.geometry import nearest_segment
+
+    scenario, _ = womd_arrays
+    gen = torch.Generator().manual_seed(0)
+    centre = torch.tensor([scenario.x[scenario.sdc_index, 10], scenario.y[scenario.sdc_index, 10]])
+    q2 = (centre + (torch.rand(800, 2, generator=gen) - 0.5) * 200).float()
+    if kind == "road_edges":
+        index, score = F.RoadEdgeMap.from_scenario(scenario, "cpu").index, F._road_edge_score
+        z = torch.full((800, 1), float(scenario.z[scenario.sdc_index, 10]))
+        q = torch.cat([q2, z + torch.randn(800, 1, generator=gen)], dim=1)
+    else:
+        index, score = F.TrafficLightMap.from_scenario(scenario, "cpu").index, F._lane_score
+        q = q2
+    got = nearest_segment(q, index, score)
+    dense = score(q[:, None], index.start[None], index.end[None])  # [Q, G]
+    best = dense.amin(dim=1, keepdim=True)
+    ref = torch.where(dense == best, index.order[None], torch.iinfo(torch.int64).max).argmin(dim=1)
+    assert torch.equal(index.order[got], index.order[ref])
