@@ -141,3 +141,28 @@ def test_failure_after_streamed_shards_leaves_nothing(tmp_path):
     with pytest.raises(ValueError, match="non-finite rollouts.x"):
         write_submission(pairs(), tmp_path, META, shard_bytes=1, num_rollouts=4)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
+    """Runs without ../shared: scenario TFRecord + our tar.gz -> CLI == functional score."""
+    from drope_traj.metrics import score_scenario
+    from drope_traj.womd.convert import arrays_to_scenario
+    from drope_traj.womd.tfrecord import TFRecordWriter
+
+    scenarios = [make_scenario(scenario_id=f"syn{i}", seed=i) for i in range(2)]
+    rollouts = [make_rollouts(s, num_rollouts=32, seed=10 + i) for i, s in enumerate(scenarios)]
+    record = tmp_path / "scenarios.tfrecord"
+    with TFRecordWriter(record) as writer:
+        for s in scenarios:
+            writer.write(arrays_to_scenario(s).SerializeToString())
+    shards = write_submission(zip(scenarios, rollouts), tmp_path / "sub", META, shard_bytes=1)
+    archive = package_submission(shards, tmp_path / "submission.tar.gz")
+    assert main(["--scenario", str(record), "--rollouts", str(archive), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [r["scenario_id"] for r in out["scenarios"]] == ["syn0", "syn1"]
+    for row, s, r in zip(out["scenarios"], scenarios, rollouts):
+        expected = score_scenario(s, r)
+        for field, value in expected.items():
+            assert row[field] == pytest.approx(value, abs=1e-6), field
+    assert main(["--scenario", str(record), "--rollouts", str(tmp_path / "missing.binproto")]) == 2
+    assert "missing.binproto" in capsys.readouterr().err
