@@ -8,6 +8,16 @@ import torchmetrics, so the ``drope-wosac`` CLI starts faster.
 
 Matches ``waymo-open-dataset`` 1.6.7 with ``challenge_2025_sim_agents_config`` on the public
 test pair to within float32 rounding; the spec is ../shared/docs/wosac-metrics.md.
+
+Known, deliberate differences from the official code:
+
+* Box-to-box signed distances are computed exactly from relative centre offsets instead of
+  from a float32 octagon at absolute coordinates; per-step distances then differ by about
+  1e-3 m. On the public pair ``distance_to_nearest_object_likelihood`` differs by -2.7e-5 and
+  the meta-metric by -2.7e-6; every other field agrees to better than 2e-7.
+* A scenario without road edges gets -1e10 (never off-road) as its road-edge distance.
+* Only histogram and Bernoulli estimators with ``aggregate_objects: false`` are implemented
+  (all that the 2024/2025 configs use).
 """
 
 from __future__ import annotations
