@@ -1,4 +1,4 @@
-"""Head-by-head's own claim: RoPE scores on even heads, DRoPE scores ``q^T R(theta_j - theta_i) k`` on odd heads."""
+"""Head-by-head's claims: RoPE scores on even heads, ``q^T R(theta_j - theta_i) k`` on odd heads."""
 
 from __future__ import annotations
 
@@ -65,7 +65,10 @@ def test_heading_heads_ignore_position_and_position_heads_ignore_heading():
     torch.testing.assert_close(base[:, 0], after_turn[:, 0])  # RoPE head: position only
 
 
-@pytest.mark.parametrize("kwargs", [dict(dim=32, num_heads=1), dict(dim=24, num_heads=4), dict(dim=32, num_heads=2, harmonics=0)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(dim=32, num_heads=1), dict(dim=24, num_heads=4), dict(dim=32, num_heads=2, harmonics=0)],
+)
 def test_rejects_bad_structure(kwargs):
     with pytest.raises(ValueError):
         HeadByHeadAttention(**kwargs)
@@ -75,7 +78,10 @@ def test_periodic_heading_example_from_paper():
     # The paper's pi/2, 0, 3pi/2: a heading of 3pi/2 is the same direction as -pi/2.
     module = HeadByHeadAttention(dim=32, num_heads=4).double()
     x = torch.randn(1, 3, 32, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
-    a = torch.tensor([[[0.0, 0.0, math.pi / 2], [5.0, 0.0, 0.0], [0.0, 5.0, 3 * math.pi / 2]]], dtype=torch.float64)
+    a = torch.tensor(
+        [[[0.0, 0.0, math.pi / 2], [5.0, 0.0, 0.0], [0.0, 5.0, 3 * math.pi / 2]]],
+        dtype=torch.float64,
+    )
     b = a.clone()
     b[0, 2, 2] = -math.pi / 2
     torch.testing.assert_close(module(x, x, a, a), module(x, x, b, b))

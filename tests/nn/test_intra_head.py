@@ -1,4 +1,4 @@
-"""Intra-head's own claim: each head's score is a RoPE term over its first pairs plus a DRoPE term."""
+"""Intra-head's own claim: each head's score is a RoPE term on its first pairs plus a DRoPE term."""
 
 from __future__ import annotations
 
@@ -30,7 +30,8 @@ def test_scores_split_into_position_and_heading_terms(rope_fraction):
     freqs = position_frequencies(pr // 2, 1.0, 1000.0, dtype=torch.float64)
     d_xy = pose_k[0, None, :, :2] - pose_q[0, :, None, :2]  # [Nq, Nk, 2]
     d_theta = pose_k[0, None, :, 2] - pose_q[0, :, None, 2]  # [Nq, Nk]
-    delta = torch.cat(((d_xy[..., None] * freqs).flatten(-2), d_theta[..., None].expand(4, 6, 16 - pr)), -1)
+    pos_delta = (d_xy[..., None] * freqs).flatten(-2)  # [Nq, Nk, Pr]
+    delta = torch.cat((pos_delta, d_theta[..., None].expand(4, 6, 16 - pr)), -1)  # [Nq, Nk, P]
     qp = torch.stack((q[0, :, :, :16], q[0, :, :, 16:]), -1)  # [H, Nq, P, 2]
     kp = torch.stack((k[0, :, :, :16], k[0, :, :, 16:]), -1)  # [H, Nk, P, 2]
     expected = torch.einsum("hipa,ijpab,hjpb->hij", qp, rotation_matrix(delta), kp)

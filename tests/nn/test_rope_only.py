@@ -1,4 +1,4 @@
-"""RoPE-only's own claim: it is NOT 2*pi-periodic in the heading (the paper's pi/2, 0, 3pi/2 example)."""
+"""RoPE-only's own claim: it is NOT 2*pi-periodic in the heading (the paper's pi/2, 0, 3pi/2)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ from drope_traj.nn.attention import HeadByHeadAttention, RoPEOnlyAttention
 
 def paper_example() -> tuple[torch.Tensor, torch.Tensor]:
     """Three tokens heading pi/2, 0 and 3pi/2, then the same with 3pi/2 written as -pi/2."""
-    a = torch.tensor([[[0.0, 0.0, math.pi / 2], [4.0, 0.0, 0.0], [0.0, 4.0, 3 * math.pi / 2]]], dtype=torch.float64)
+    a = torch.tensor(
+        [[[0.0, 0.0, math.pi / 2], [4.0, 0.0, 0.0], [0.0, 4.0, 3 * math.pi / 2]]],
+        dtype=torch.float64,
+    )
     b = a.clone()
     b[0, 2, 2] = -math.pi / 2
     return a, b

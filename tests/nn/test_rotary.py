@@ -70,12 +70,21 @@ def test_scores_depend_on_angle_difference_only():
 def test_position_frequencies_span_wavelengths():
     freqs = position_frequencies(8, 1.0, 1000.0)
     wavelengths = 2 * math.pi / freqs.double()
-    torch.testing.assert_close(wavelengths[[0, -1]], torch.tensor([1.0, 1000.0], dtype=torch.float64), rtol=1e-6, atol=0)
+    ends = torch.tensor([1.0, 1000.0], dtype=torch.float64)
+    torch.testing.assert_close(wavelengths[[0, -1]], ends, rtol=1e-6, atol=0)
     ratios = wavelengths[1:] / wavelengths[:-1]
-    torch.testing.assert_close(ratios, torch.full_like(ratios, 1000.0 ** (1 / 7)), rtol=1e-5, atol=0)
+    step = torch.full_like(ratios, 1000.0 ** (1 / 7))
+    torch.testing.assert_close(ratios, step, rtol=1e-5, atol=0)
 
 
-@pytest.mark.parametrize("kwargs", [dict(num_frequencies=0), dict(num_frequencies=4, min_wavelength=0.0), dict(num_frequencies=4, min_wavelength=5.0, max_wavelength=1.0)])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(num_frequencies=0),
+        dict(num_frequencies=4, min_wavelength=0.0),
+        dict(num_frequencies=4, min_wavelength=5.0, max_wavelength=1.0),
+    ],
+)
 def test_position_frequencies_reject_bad_arguments(kwargs):
     with pytest.raises(ValueError, match="Expected"):
         position_frequencies(**kwargs)
@@ -129,9 +138,11 @@ def test_weights_reproduce_the_angle_definitions():
     g = torch.Generator().manual_seed(5)
     pose = torch.randn(2, 7, 3, generator=g, dtype=torch.float64) * 30
     freqs = position_frequencies(3, 1.0, 1000.0, dtype=torch.float64)
-    torch.testing.assert_close(pose @ position_weights(freqs).T, position_angles(pose[..., :2], freqs))
+    position = position_angles(pose[..., :2], freqs)
+    torch.testing.assert_close(pose @ position_weights(freqs).T, position)
     torch.testing.assert_close(pose @ heading_weights(5, 3).T, heading_angles(pose[..., 2], 5, 3))
-    torch.testing.assert_close(pose @ multi_frequency_weights(6).T, multi_frequency_angles(pose[..., 2], 6))
+    multi = multi_frequency_angles(pose[..., 2], 6)
+    torch.testing.assert_close(pose @ multi_frequency_weights(6).T, multi)
 
 
 def test_pose_tables_equal_tables_of_the_angles():

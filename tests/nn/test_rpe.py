@@ -24,7 +24,10 @@ def scene(b: int, n: int, seed: int = 1):
     g = torch.Generator().manual_seed(seed)
     x = torch.randn(b, n, 32, generator=g, dtype=torch.float64)
     pose = torch.cat(
-        (torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 50, torch.rand(b, n, 1, generator=g, dtype=torch.float64) * 6),
+        (
+            torch.rand(b, n, 2, generator=g, dtype=torch.float64) * 50,
+            torch.rand(b, n, 1, generator=g, dtype=torch.float64) * 6,
+        ),
         -1,
     )
     return x, pose
@@ -48,7 +51,8 @@ def test_knn_equals_full_restricted_to_the_nearest_keys():
     x, pose = scene(2, 10)
     kpm = torch.ones(2, 10, dtype=torch.bool)
     kpm[0, :4] = False
-    dist = torch.cdist(pose[..., :2], pose[..., :2]).masked_fill(~kpm[:, None], math.inf)  # [B, N, N]
+    dist = torch.cdist(pose[..., :2], pose[..., :2])  # [B, N, N]
+    dist = dist.masked_fill(~kpm[:, None], math.inf)  # [B, N, N]
     order = dist.argsort(-1)[..., :3]  # [B, N, 3]
     neighbours = torch.zeros(2, 10, 10, dtype=torch.bool).scatter_(-1, order, True) & kpm[:, None]
     torch.testing.assert_close(
@@ -74,7 +78,8 @@ def test_relative_pose_in_query_frame():
     pose_q = torch.tensor([1.0, 1.0, math.pi / 2], dtype=torch.float64)
     pose_k = torch.tensor([1.0, 3.0, math.pi], dtype=torch.float64)
     # The key lies 2 m straight ahead of a query facing +y; its heading is +90 degrees relative.
-    torch.testing.assert_close(relative_pose(pose_q, pose_k), torch.tensor([2.0, 0.0, math.pi / 2], dtype=torch.float64))
+    expected = torch.tensor([2.0, 0.0, math.pi / 2], dtype=torch.float64)
+    torch.testing.assert_close(relative_pose(pose_q, pose_k), expected)
     same = relative_pose(pose_q, pose_q.clone())
     torch.testing.assert_close(same, torch.zeros(3, dtype=torch.float64))
 

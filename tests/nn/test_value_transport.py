@@ -1,4 +1,7 @@
-"""Rotary value transport: output ``i`` equals ``sum_j a_ij R(phi_j - phi_i) v_j`` (an option of every rotary variant)."""
+"""Rotary value transport (an option of every rotary variant).
+
+Output ``i`` must equal ``sum_j a_ij R(phi_j - phi_i) v_j``.
+"""
 
 from __future__ import annotations
 
@@ -58,4 +61,5 @@ def test_pose_rotation_gradient_matches_gradcheck(inverse):
     x = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
     y = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
     pose = torch.randn(1, 3, 3, generator=g, dtype=torch.float64) * 5
-    assert torch.autograd.gradcheck(lambda a, b: PoseRotation.apply(module, pose, inverse, a, b), (x, y))
+    rotate = lambda a, b: PoseRotation.apply(module, pose, inverse, a, b)  # noqa: E731
+    assert torch.autograd.gradcheck(rotate, (x, y))

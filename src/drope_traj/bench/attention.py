@@ -2,15 +2,16 @@
 
 Every YAML in ``conf/model/net/attention`` is composed through Hydra and built with
 ``dim = width`` and ``num_heads = --heads``, so a new variant gets its row for free. Each case is
-one self-attention call on ``B = --batch`` scenes (default 1) of ``N`` tokens (poses spread at constant density,
-about one token per 25 m^2, headings uniform), all keys valid, followed by backward of
-``out.sum()`` into the parameters and the input tokens.
+one self-attention call on ``B = --batch`` scenes (default 1) of ``N`` tokens (poses spread at
+constant density, about one token per 25 m^2, headings uniform), all keys valid, followed by
+backward of ``out.sum()`` into the parameters and the input tokens.
 
 Measured per case:
 
-* **time**: forward + backward wall time, the best of many runs after one warm-up; the variants
-  of one shape are timed round-robin so that load from other processes hits them alike (the
-  median and the run count are kept too);
+* **time**: forward + backward time, the best of many runs after one warm-up, as CPU time of the
+  calling thread with ``--threads 1`` (the default: immune to other processes' load on a shared
+  machine) or wall time otherwise; the variants of one shape are timed round-robin (the median,
+  the best wall time and the run count are kept too);
 * **peak memory**: the peak of live tensor bytes during forward + backward, tracked per op by
   ``torch.distributed._tools.mem_tracker.MemTracker`` (activations, temporaries and gradients;
   parameters and the input tensors, which exist before the step, are excluded). CPU has no
@@ -79,6 +80,7 @@ class Row:
     heads: int
     time_ms: float | None = None
     time_median_ms: float | None = None
+    wall_ms: float | None = None
     timed_runs: int = 0
     peak_bytes: int | None = None
     saved_bytes: int | None = None
@@ -163,7 +165,9 @@ def step(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> None:
     module(x, x, pose, pose).sum().backward()
 
 
-def measure_once(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> tuple[int, int, int, float]:
+def measure_once(
+    module: PoseAttention, x: torch.Tensor, pose: torch.Tensor
+) -> tuple[int, int, int, float]:
     """One instrumented step: (peak live bytes, bytes saved for backward, FLOPs, seconds).
 
     Parameters and the inputs exist before the step and are excluded from both byte counts.
@@ -186,7 +190,8 @@ def measure_once(module: PoseAttention, x: torch.Tensor, pose: torch.Tensor) -> 
         step(module, x, pose)
     seconds = time.perf_counter() - start
     peak = tracker.get_tracker_snapshot("peak")
-    return int(peak[x.device]["Total"]), sum(saved.values()), int(counter.get_total_flops()), seconds
+    flops = int(counter.get_total_flops())
+    return int(peak[x.device]["Total"]), sum(saved.values()), flops, seconds
 
 
 def time_interleaved(
@@ -195,8 +200,11 @@ def time_interleaved(
     pose: torch.Tensor,
     args: argparse.Namespace,
     warm_seconds: dict[str, float],
-) -> dict[str, list[float]]:
-    """Forward + backward seconds per variant, timed round-robin so load spikes hit all alike.
+) -> dict[str, list[tuple[float, float]]]:
+    """Forward + backward (cpu, wall) seconds per variant, timed round-robin.
+
+    ``cpu`` is the calling thread's CPU time (``time.thread_time``): with one intra-op thread all
+    kernels run on it, so time spent descheduled by other processes does not count.
 
     Each module gets a warm-up step (unless its instrumented step already took over a second).
     Rounds then continue up to ``--max-repeats``; a module leaves once its runs add up to
@@ -206,23 +214,27 @@ def time_interleaved(
     for name, module in modules.items():
         if warm_seconds[name] < 1.0:
             step(module, x, pose)
-    times: dict[str, list[float]] = {name: [] for name in modules}
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in modules}
 
     def done(name: str) -> bool:
-        return len(times[name]) >= args.max_repeats or sum(times[name]) >= args.case_budget
+        spent = sum(wall for _, wall in times[name])
+        return len(times[name]) >= args.max_repeats or spent >= args.case_budget
 
     for _ in range(args.max_repeats):
         for name, module in modules.items():
             if done(name):
                 continue
-            start = time.perf_counter()
+            cpu, wall = time.thread_time(), time.perf_counter()
             step(module, x, pose)
-            times[name].append(time.perf_counter() - start)
+            times[name].append((time.thread_time() - cpu, time.perf_counter() - wall))
     return times
 
 
 def measure_shape(
-    variants: dict[str, Callable[..., PoseAttention]], tokens: int, width: int, args: argparse.Namespace
+    variants: dict[str, Callable[..., PoseAttention]],
+    tokens: int,
+    width: int,
+    args: argparse.Namespace,
 ) -> list[Row]:
     """Every variant at one ``(N, C)``: memory and FLOPs one by one, then interleaved timing."""
     x, pose = scene(tokens, width, args.seed, args.batch)
@@ -230,18 +242,23 @@ def measure_shape(
     for name, build in variants.items():
         torch.manual_seed(args.seed)
         module = build(dim=width, num_heads=args.heads).train()
-        row = Row(variant=name, memory_class=module.memory, tokens=tokens, width=width, heads=args.heads)
+        row = Row(name, module.memory, tokens=tokens, width=width, heads=args.heads)
         row.skipped = skip_reason(module, tokens, width, args)
         rows[name] = row
         if row.skipped:
             continue
-        row.peak_bytes, row.saved_bytes, row.flops, warm_seconds[name] = measure_once(module, x, pose)
+        peak, saved, flops, warm_seconds[name] = measure_once(module, x, pose)
+        row.peak_bytes, row.saved_bytes, row.flops = peak, saved, flops
         modules[name] = module
     timings = time_interleaved(modules, x, pose, args, warm_seconds)
-    for name, seconds in timings.items():
-        rows[name].time_ms = 1e3 * min(seconds)
-        rows[name].time_median_ms = 1e3 * statistics.median(seconds)
-        rows[name].timed_runs = len(seconds)
+    use_cpu = args.threads == 1  # thread CPU time covers all the work only with one thread
+    for name, runs in timings.items():
+        cpu, wall = zip(*runs)
+        chosen = cpu if use_cpu else wall
+        rows[name].time_ms = 1e3 * min(chosen)
+        rows[name].time_median_ms = 1e3 * statistics.median(chosen)
+        rows[name].wall_ms = 1e3 * min(wall)
+        rows[name].timed_runs = len(runs)
     return list(rows.values())
 
 
@@ -292,7 +309,9 @@ def write_csv(path: Path, rows: list[Row]) -> None:
     os.replace(tmp, path)
 
 
-def plot(path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens: int, batch: int) -> None:
+def plot(
+    path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens: int, batch: int
+) -> None:
     """Two rows of log-log panels (vs N at one width, vs width at one N): time, time ratio to
     plain, peak memory, FLOPs."""
     import matplotlib
@@ -301,8 +320,12 @@ def plot(path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens:
     import matplotlib.pyplot as plt
 
     variants = sorted({r.variant for r in rows}, key=lambda v: (v != BASELINE, v))
-    metrics = (("time_ms", "fwd+bwd time [ms]", 1.0), ("time_ratio", "time / plain SDPA", 1.0),
-               ("peak_bytes", "peak memory [MiB]", 2.0**-20), ("flops", "FLOPs fwd+bwd [GFLOP]", 1e-9))
+    metrics = (
+        ("time_ms", "fwd+bwd time [ms]", 1.0),
+        ("time_ratio", "time / plain SDPA", 1.0),
+        ("peak_bytes", "peak memory [MiB]", 2.0**-20),
+        ("flops", "FLOPs fwd+bwd [GFLOP]", 1e-9),
+    )
     markers = "osD^v<>ph*"
     fig, axes = plt.subplots(2, 4, figsize=(19, 9), constrained_layout=True)
     cmap = plt.get_cmap("tab10")
@@ -319,7 +342,8 @@ def plot(path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens:
                 if v == BASELINE:
                     style = dict(color="black", linestyle="--", linewidth=2.2, marker="o")
                 else:
-                    style = dict(color=cmap(i % 10), linewidth=1.4, marker=markers[i % len(markers)])
+                    marker = markers[i % len(markers)]
+                    style = dict(color=cmap(i % 10), linewidth=1.4, marker=marker)
                 ax.plot(*zip(*pts), markersize=4.5, label=v, **style)
             if key == "time_ratio":
                 ax.axhline(TIME_TARGET, color="grey", linewidth=1, linestyle=":")
@@ -412,9 +436,15 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
 
 
 METHOD = (
-    "One self-attention call per case (B = `--batch` scenes, all keys valid, poses at ~25 m^2 per token), then "
+    "One self-attention call per case (B = `--batch` scenes, all keys valid, poses at ~25 m^2 per "
+    "token), then "
     "backward of `out.sum()` into parameters and input tokens; torch intra-op threads fixed by "
-    "`--threads`. *Time*: best forward+backward run after a warm-up; the variants of a shape are timed round-robin, each until its runs add up to `--case-budget` seconds or `--max-repeats` runs; ratios use the best, the CSV also has the median and the run count. *Peak "
+    "`--threads`. *Time*: best forward+backward run after a warm-up, measured as CPU time of the "
+    "calling thread (`time.thread_time`) when `--threads 1` (all kernels then run on that thread, "
+    "and time lost to other processes on a shared machine is not counted), else wall time; the "
+    "variants of a shape are timed round-robin, each until its runs add up to `--case-budget` "
+    "seconds or `--max-repeats` runs; ratios use the best, the CSV also has the median, the best "
+    "wall time (`wall_ms`) and the run count. *Peak "
     "memory*: peak of live tensor bytes over forward+backward as tracked per op by "
     "`torch.distributed._tools.mem_tracker.MemTracker` (activations, temporaries, gradients; "
     "parameters and inputs, which exist before the step, excluded). *Saved for bwd*: distinct "
@@ -436,17 +466,24 @@ def run(args: argparse.Namespace) -> int:
         meta, rows = sweep(args)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / meta["name"]
-    write_atomic(stem.with_suffix(".json"), json.dumps({"meta": meta, "rows": [asdict(r) for r in rows]}, indent=1))
+    payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
+    write_atomic(stem.with_suffix(".json"), json.dumps(payload, indent=1))
     write_csv(stem.with_suffix(".csv"), rows)
     tokens = sorted({r.tokens for r in rows})
     widths = sorted({r.width for r in rows})
-    plot(stem.with_suffix(".png"), rows, tokens_axis_width=max(w for w in widths if w <= 128 or w == widths[0]),
-         width_axis_tokens=max(n for n in tokens if n <= 1024 or n == tokens[0]), batch=meta["batch"])
+    plot(
+        stem.with_suffix(".png"),
+        rows,
+        tokens_axis_width=max(w for w in widths if w <= 128 or w == widths[0]),
+        width_axis_tokens=max(n for n in tokens if n <= 1024 or n == tokens[0]),
+        batch=meta["batch"],
+    )
     write_atomic(stem.with_suffix(".md"), summary_markdown(rows, meta))
     for r in rows:
         if not r.skipped:
             print(f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
-                  f"({r.time_ratio:6.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB ({r.peak_ratio:7.2f}x)  "
+                  f"({r.time_ratio:6.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB "
+                  f"({r.peak_ratio:7.2f}x)  "
                   f"{r.flops / 1e9:8.3f} GFLOP ({r.flops_ratio:6.2f}x)")
     print(f"wrote {stem}.{{json,csv,png,md}}")
     return 0
@@ -460,7 +497,8 @@ def sweep(args: argparse.Namespace) -> tuple[dict, list[Row]]:
     variants = load_variants(args.variants)
     rows: list[Row] = []
     started = time.perf_counter()
-    for n, c in tqdm([(n, c) for n in tokens for c in widths], desc="attention shapes", unit="shape"):
+    shapes = [(n, c) for n in tokens for c in widths]
+    for n, c in tqdm(shapes, desc="attention shapes", unit="shape"):
         rows.extend(measure_shape(variants, n, c, args))
     add_ratios(rows)
     meta = {

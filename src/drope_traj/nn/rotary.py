@@ -15,7 +15,9 @@ and no complex-number round trip); ``tests/nn/test_rotary.py`` pins the conventi
 
 Angle tables have shape ``[..., N, P]`` (one angle per token and pair); ``rotation_tables`` turns
 them into full-width ``cos = [c, c]`` and ``sin = [-s, s]`` tables ``[..., N, D]`` once per call,
-in float32 even under autocast, and callers broadcast those over heads. Every table used here is *linear in the pose*: the angle of pair ``p`` is ``W[p] . (x, y, theta)``
+in float32 even under autocast, and callers broadcast those over heads.
+
+Every table used here is *linear in the pose*: the angle of pair ``p`` is ``W[p] . (x, y, theta)``
 for a fixed weight row ``W[p]`` (``position_weights``, ``heading_weights``,
 ``multi_frequency_weights``). ``pose_rotation_tables`` exploits that: one small matmul of the
 poses with ``table_weights(W)`` gives the angles of the full-width ``cos`` and signed ``sin``
@@ -100,7 +102,7 @@ def position_frequencies(
 
 
 def position_angles(xy: Tensor, frequencies: Tensor) -> Tensor:
-    """RoPE angle table for 2-D positions: the first half of the pairs turns with x, the rest with y.
+    """RoPE angle table for 2-D positions: the first half of the pairs turns with x, the rest y.
 
     Args:
         xy: positions in metres, ``[..., N, 2]``.
@@ -208,7 +210,7 @@ def apply_rotation(x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
 
 
 def position_weights(frequencies: Tensor) -> Tensor:
-    """Pose-to-angle weights of 2-D RoPE: pair ``l < F`` turns by ``x w_l``, pair ``F + l`` by ``y w_l``.
+    """Pose-to-angle weights of 2-D RoPE: pair ``l < F`` turns by ``x w_l``, ``F + l`` by ``y w_l``.
 
     Args:
         frequencies: ``[F]`` angular frequencies (rad / m).
@@ -223,7 +225,9 @@ def position_weights(frequencies: Tensor) -> Tensor:
     return weights
 
 
-def heading_weights(num_pairs: int, harmonics: int = 1, dtype: torch.dtype = torch.float64) -> Tensor:
+def heading_weights(
+    num_pairs: int, harmonics: int = 1, dtype: torch.dtype = torch.float64
+) -> Tensor:
     """Pose-to-angle weights of DRoPE: pair ``i`` turns by ``(i mod K + 1) * theta``.
 
     Returns:
@@ -236,7 +240,9 @@ def heading_weights(num_pairs: int, harmonics: int = 1, dtype: torch.dtype = tor
     return weights
 
 
-def multi_frequency_weights(num_pairs: int, base: float = 10000.0, dtype: torch.dtype = torch.float64) -> Tensor:
+def multi_frequency_weights(
+    num_pairs: int, base: float = 10000.0, dtype: torch.dtype = torch.float64
+) -> Tensor:
     """Pose-to-angle weights of 1-D RoPE on the heading (``rope_only``): ``theta * base^(-i/P)``.
 
     Returns:
@@ -248,7 +254,7 @@ def multi_frequency_weights(num_pairs: int, base: float = 10000.0, dtype: torch.
 
 
 def table_weights(weights: Tensor) -> Tensor:
-    """Stack angle weights ``[G, P, 3]`` into the ``[3, 2 * G * 2P]`` matrix of ``pose_rotation_tables``.
+    """Stack angle weights ``[G, P, 3]`` into the ``[3, 2*G*2P]`` matrix ``pose_rotation_tables`` uses.
 
     Columns ``[0, G*2P)`` give the angles of the ``cos = [c, c]`` table, columns ``[G*2P, 2*G*2P)``
     those of ``sin = [-s, s]`` (negated weights on the first half, since ``sin(-a) = -sin(a)``).

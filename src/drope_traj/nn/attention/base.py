@@ -21,6 +21,11 @@ Mask conventions (all boolean, **True = may attend**, as in SDPA):
 A query that may attend to no key at all (every key padded, or masked away) gets an all-zero
 output and zero gradients instead of NaN.
 
+Poses of padded tokens must still be finite (zeros are fine): a NaN pose would make that key's
+rotated features NaN, and SDPA multiplies even masked values by their zero weight. The rotary
+variants treat poses as data (no gradient flows back to them); the others are differentiable in
+the pose.
+
 Reference: the interface is ZikangZhou/QCNet ``layers/attention_layer.py`` turned inside out; the
 kernel follows karpathy/nanoGPT ``CausalSelfAttention``.
 """
@@ -112,9 +117,13 @@ class PoseAttention(nn.Module):
     def __init__(self, dim: int, num_heads: int, dropout: float = 0.0, bias: bool = True) -> None:
         super().__init__()
         if num_heads < 1 or dim % num_heads != 0:
-            raise ValueError(f"Expected num_heads >= 1 dividing dim, but got dim={dim}, num_heads={num_heads}")
+            raise ValueError(
+                f"Expected num_heads >= 1 dividing dim, but got dim={dim}, num_heads={num_heads}"
+            )
         if (dim // num_heads) % 2 != 0:
-            raise ValueError(f"Expected an even head dim, but got dim // num_heads = {dim // num_heads}")
+            raise ValueError(
+                f"Expected an even head dim, but got dim // num_heads = {dim // num_heads}"
+            )
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"Expected 0 <= dropout < 1, but got {dropout}")
         self.dim = dim
@@ -152,7 +161,9 @@ class PoseAttention(nn.Module):
         """Hook: change tokens ``[B, N, C]`` before projection. Identity by default."""
         return x
 
-    def rotate(self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor) -> tuple[Tensor, Tensor]:
+    def rotate(
+        self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor
+    ) -> tuple[Tensor, Tensor]:
         """Hook: rotate queries ``[B, H, Nq, D]`` and keys ``[B, H, Nk, D]``. Identity by default."""
         return q, k
 
@@ -193,5 +204,6 @@ def sdpa(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, dropout_p: float)
         return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout_p)
     row_ok = mask.any(dim=-1, keepdim=True)  # [B|1, 1, Nq|1, 1]
     safe = mask | ~row_ok  # same shape as mask
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=safe, dropout_p=dropout_p)  # [B, H, Nq, D]
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=safe, dropout_p=dropout_p)
+    # out: [B, H, Nq, D]
     return out.masked_fill(~row_ok, 0.0)  # [B, H, Nq, D]

@@ -52,7 +52,9 @@ class HeadByHeadAttention(RotaryAttention):
             bias=bias,
         )
         if num_heads < 2 or num_heads % 2 != 0:
-            raise ValueError(f"head_by_head needs an even num_heads (one RoPE, one DRoPE), got {num_heads}")
+            raise ValueError(
+                f"head_by_head needs an even num_heads (RoPE and DRoPE halves), got {num_heads}"
+            )
         if self.num_pairs % 2 != 0:
             raise ValueError(
                 f"head_by_head needs head_dim divisible by 4 (pairs split between x and y), "

@@ -56,7 +56,8 @@ class IntraHeadAttention(RotaryAttention):
         rope_pairs = round(rope_fraction * self.num_pairs)
         if not 0 < rope_pairs < self.num_pairs or rope_pairs % 2 != 0:
             raise ValueError(
-                f"rope_fraction={rope_fraction} gives {rope_pairs} of {self.num_pairs} pairs per head "
+                f"rope_fraction={rope_fraction} gives {rope_pairs} of {self.num_pairs} pairs per "
+                "head "
                 "for position; need an even count strictly between 0 and the pair count"
             )
         if harmonics < 1:

@@ -1,4 +1,4 @@
-"""``RotaryAttention``: the shared body of the rotary variants (head-by-head, intra-head, RoPE-only).
+"""``RotaryAttention``: the shared body of the rotary variants (head-by-head, intra-head, ...)
 
 A rotary variant only says which angle each head group and pair gets, as weights over the pose
 (``angle_weights``; every variant is linear in ``(x, y, heading)``); this class turns poses into
@@ -150,7 +150,9 @@ class RotaryAttention(PoseAttention):
         out = apply_rotation(x, cos[:, :, None], sin[:, :, None])  # [B, N, H/G, G, D]
         return out.flatten(2, 3).transpose(1, 2)  # [B, H, N, D]
 
-    def rotate(self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor) -> tuple[Tensor, Tensor]:
+    def rotate(
+        self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor
+    ) -> tuple[Tensor, Tensor]:
         """Rotate queries and keys by their own poses (one table when the poses are shared)."""
         if pose_kv is pose_q:
             return PoseRotation.apply(self, pose_q, False, q, k)  # [B, H, N, D] x 2

@@ -73,7 +73,8 @@ class FourierEmbedding(nn.Module):
         super().__init__()
         width = 2 * num_frequencies + 1
         self.frequencies = nn.Parameter(torch.randn(num_inputs, num_frequencies))  # [I, F]
-        self.w1 = nn.Parameter(torch.randn(num_inputs, width, dim) / math.sqrt(width))  # [I, 2F+1, C]
+        # [I, 2F+1, C]
+        self.w1 = nn.Parameter(torch.randn(num_inputs, width, dim) / math.sqrt(width))
         self.b1 = nn.Parameter(torch.zeros(num_inputs, dim))  # [I, C]
         self.norm1 = nn.LayerNorm(dim)
         self.w2 = nn.Parameter(torch.randn(num_inputs, dim, dim) / math.sqrt(dim))  # [I, C, C]
@@ -180,14 +181,18 @@ class RPEAttention(PoseAttention):
         """
         b, h, nq, d = q.shape
         nk = k.shape[2]
-        allowed = torch.ones(1, 1, 1, dtype=torch.bool, device=q.device) if mask is None else mask[:, 0]
+        if mask is None:
+            allowed = torch.ones(1, 1, 1, dtype=torch.bool, device=q.device)  # [1, 1, 1]
+        else:
+            allowed = mask[:, 0]  # [B|1, Nq|1, Nk]
         k = rearrange(k, "b h n d -> b n h d")  # [B, Nk, H, D]
         v = rearrange(v, "b h n d -> b n h d")  # [B, Nk, H, D]
         if self.k_neighbours is None:
             valid = allowed.expand(b, nq, nk)  # [B, Nq, Nk]
             k_sel, v_sel, pose_sel = k[:, None], v[:, None], pose_kv[:, None]  # [B, 1, Nk, ...]
         else:
-            index, valid = nearest_keys(pose_q[..., :2], pose_kv[..., :2], allowed, min(self.k_neighbours, nk))
+            k_eff = min(self.k_neighbours, nk)
+            index, valid = nearest_keys(pose_q[..., :2], pose_kv[..., :2], allowed, k_eff)
             k_sel, v_sel = gather_keys(k, index), gather_keys(v, index)  # [B, Nq, K, H, D]
             pose_sel = gather_keys(pose_kv, index)  # [B, Nq, K, 3]
         rel = relative_pose(pose_q[:, :, None], pose_sel).to(q.dtype)  # [B, Nq, K, 3]

@@ -26,13 +26,14 @@ def absolute_pose_features(pose: Tensor, frequencies: Tensor) -> Tensor:
         frequencies: angular frequencies ``[F]`` for the coordinates.
 
     Returns:
-        ``[..., 4F + 2]`` (float32, or float64 for float64 poses): ``cos``/``sin`` of ``x w`` and ``y w``, then ``cos``/``sin`` of
-        the heading.
+        ``[..., 4F + 2]`` (float32, or float64 for float64 poses): ``cos``/``sin`` of ``x w``
+        and ``y w``, then ``cos``/``sin`` of the heading.
     """
     pose = at_least_float32(pose)
     angles = (pose[..., :2, None] * frequencies.to(pose.dtype)).flatten(-2)  # [..., 2F]
     heading = pose[..., 2:3]  # [..., 1]
-    return torch.cat((angles.cos(), angles.sin(), heading.cos(), heading.sin()), dim=-1)  # [..., 4F+2]
+    features = (angles.cos(), angles.sin(), heading.cos(), heading.sin())
+    return torch.cat(features, dim=-1)  # [..., 4F+2]
 
 
 class SceneCentricAttention(PoseAttention):
