@@ -104,3 +104,16 @@ def test_masked_likelihood_selects_and_empty_is_nan():
     ll = torch.tensor([[math.log(0.5), float("nan")]])
     assert masked_likelihood(ll, torch.tensor([[True, False]])).item() == pytest.approx(0.5)
     assert math.isnan(masked_likelihood(ll, torch.zeros(1, 2, dtype=torch.bool)).item())
+
+
+def test_zero_weight_bucket_is_refused_at_construction(tmp_path):
+    from drope_traj.metrics import SimAgentsRealism
+
+    raw = json.loads((load_config.__globals__["CONFIG_DIR"] / "challenge_2025.json").read_text())
+    for name in ("distance_to_road_edge", "offroad_indication", "traffic_light_violation"):
+        raw["features"][name]["metametric_weight"] = 0.0
+    raw["features"]["collision_indication"]["metametric_weight"] = 0.6
+    path = tmp_path / "zero_map.json"
+    path.write_text(json.dumps(raw))
+    with pytest.raises(ValueError, match="bucket map_based_metrics"):
+        SimAgentsRealism(config=path)

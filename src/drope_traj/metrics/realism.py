@@ -24,6 +24,7 @@ from drope_traj.metrics.scoring import (
     METRIC_FIELDS,
     ScenarioMaps,
     bucket_scores,
+    bucket_weights,
     score_scenario,
     score_scenes,
 )
@@ -65,6 +66,7 @@ class SimAgentsRealism(Metric):
         if not isinstance(num_rollouts, int) or num_rollouts < 1:
             raise ValueError(f"Expected `num_rollouts` to be an int >= 1, got {num_rollouts!r}")
         self.config = load_config(config)
+        bucket_weights(self.config)  # fail at construction, not in compute()
         self.num_rollouts = num_rollouts
         self.add_state(
             "metric_sum",

@@ -220,16 +220,34 @@ def score_scenario(
     return dict(zip(METRIC_FIELDS, values.tolist()))
 
 
+def bucket_weights(config: MetricsConfig) -> dict[str, dict[str, float]]:
+    """Per bucket, the metametric weight of each member feature.
+
+    Raises:
+        ValueError: a bucket whose weights sum to zero (the official aggregation refuses it too).
+    """
+    out = {}
+    for bucket, names in BUCKETS.items():
+        weights = {n: config.weight(n) for n in names}
+        if sum(weights.values()) == 0:
+            raise ValueError(
+                f"config {config.name!r}: the weights of bucket {bucket} ({', '.join(names)}) "
+                "sum to zero"
+            )
+        out[bucket] = weights
+    return out
+
+
 def bucket_scores(values: dict, config: MetricsConfig) -> dict:
     """Weight-normalised averages of the likelihoods in each bucket (SimAgentsBucketedMetrics).
 
     ``values`` maps ``SimAgentMetrics`` field names to floats or tensors; returns the same kind.
+
+    Raises:
+        ValueError: a bucket whose weights sum to zero (the official aggregation refuses it too).
     """
     out = {}
-    for bucket, names in BUCKETS.items():
-        weights = [config.weight(n) for n in names]
-        total = sum(weights)
-        if total == 0:
-            weights, total = [1.0] * len(names), float(len(names))
-        out[bucket] = sum(w * values[f"{n}_likelihood"] for w, n in zip(weights, names)) / total
+    for bucket, weights in bucket_weights(config).items():
+        total = sum(weights.values())
+        out[bucket] = sum(w * values[f"{n}_likelihood"] for n, w in weights.items()) / total
     return out
