@@ -73,6 +73,7 @@ def test_resume_skips_finished_shards(tiny_dataset: Path, tiny_config_factory,
         assert p.stat().st_mtime_ns == mtime, p
     assert victim.read_bytes() == (tiny_dataset / "val" / "val-00000.tfrecord").read_bytes()
     assert json.loads((out / "manifest.json").read_text())["complete"]
+    assert not list(out.rglob("*.tmp"))
 
 
 def test_resume_refuses_other_config(tiny_dataset: Path, tiny_config_factory,
