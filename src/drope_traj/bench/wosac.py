@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -47,21 +48,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-cli", action="store_true", help="skip the subprocess CLI timing")
 
 
-def _subprocess_seconds(cmd: list[str]) -> float:
+def _subprocess_seconds(cmd: list[str]) -> tuple[float, float]:
+    """``(wall, CPU)`` seconds of a child process (CPU = user + system, from rusage)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
 def _cli_timing(scenario: Path, rollouts: Path, threads: int) -> dict[str, float]:
     startup = (
         "import drope_traj.metrics.scoring, drope_traj.womd.convert, drope_traj.womd.submission"
     )
-    base = min(_subprocess_seconds([sys.executable, "-c", startup]) for _ in range(2))
+    startup = f"import torch; torch.set_num_threads({threads}); {startup}"
+    base = [_subprocess_seconds([sys.executable, "-c", startup]) for _ in range(2)]
     cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(scenario),
            "--rollouts", str(rollouts), "--json", "--threads", str(threads)]
-    full = min(_subprocess_seconds(cmd) for _ in range(2))
-    return {"cli_total_s": full, "interpreter_and_imports_s": base, "cli_beyond_startup_s": full - base}
+    full = [_subprocess_seconds(cmd) for _ in range(2)]
+    (bw, bc), (fw, fc) = min(base), min(full)
+    return {
+        "cli_total_s": fw,
+        "cli_total_cpu_s": fc,
+        "interpreter_and_imports_s": bw,
+        "interpreter_and_imports_cpu_s": bc,
+        "cli_beyond_startup_s": fw - bw,
+        "cli_beyond_startup_cpu_s": fc - bc,
+    }
 
 
 def _perturbed(scenario, rollouts, count: int, seed: int = 0) -> tuple[list, list]:
@@ -193,9 +208,11 @@ def _markdown(r: dict) -> str:
     ]
     if "cli_total_s" in r:
         lines += [
-            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} | |",
-            f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} | |",
-            f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} | |",
+            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} | {r['cli_total_cpu_s']:.3f} |",
+            f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} | "
+            f"{r['interpreter_and_imports_cpu_s']:.3f} |",
+            f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} | "
+            f"{r['cli_beyond_startup_cpu_s']:.3f} |",
         ]
     lines += [
         "",
