@@ -119,3 +119,19 @@ def test_nearest_segment_order_breaks_ties():
     index = SegmentIndex.build(starts, ends, np.array([5, 2]), np.array([0, 1]),
                                np.stack([starts, ends], 1), "cpu")
     assert nearest_segment(torch.tensor([[0.5, 1.0]]), index, _dist).item() == 1
+
+
+def test_box_signed_distance_symmetric_and_rigid_invariant():
+    rng = np.random.default_rng(7)
+    n = 1000
+    v = {k: torch.tensor(rng.uniform(lo, hi, n)) for k, lo, hi in
+         [("dx", -10, 10), ("dy", -10, 10), ("ha", -7, 7), ("hb", -7, 7),
+          ("la", 0.2, 4), ("wa", 0.2, 2), ("lb", 0.2, 4), ("wb", 0.2, 2)]}
+    ab = box_signed_distance(v["dx"], v["dy"], v["ha"], v["la"], v["wa"], v["hb"], v["lb"], v["wb"])
+    ba = box_signed_distance(-v["dx"], -v["dy"], v["hb"], v["lb"], v["wb"], v["ha"], v["la"], v["wa"])
+    torch.testing.assert_close(ab, ba)
+    phi = torch.tensor(rng.uniform(-4, 4, n))
+    rx = torch.cos(phi) * v["dx"] - torch.sin(phi) * v["dy"]
+    ry = torch.sin(phi) * v["dx"] + torch.cos(phi) * v["dy"]
+    rot = box_signed_distance(rx, ry, v["ha"] + phi, v["la"], v["wa"], v["hb"] + phi, v["lb"], v["wb"])
+    torch.testing.assert_close(ab, rot)
