@@ -91,8 +91,8 @@ def test_box_sizes_by_type(scenes: list[ScenarioArrays]) -> None:
 
 def test_moving_vehicles_are_on_lane_centrelines(scenes: list[ScenarioArrays]) -> None:
     """Within 1 m of a lane centreline, except mid lane change, where the box centre lies
-    between two neighbouring lanes (at most 2 m from each, the two distances adding up to about
-    one lane width). SUMO moves lane changes sideways over 2-4 s."""
+    between two neighbouring lanes: at most half a lane width (2 m) from the nearer one, the two
+    distances adding up to about one lane width. SUMO moves lane changes sideways over 2-4 s."""
     within, total = 0, 0
     for s in scenes:
         lanes = segments(s, MapKind.LANE)
@@ -111,7 +111,7 @@ def test_moving_vehicles_are_on_lane_centrelines(scenes: list[ScenarioArrays]) -
             if first <= 1.0:
                 within += 1
             else:
-                assert second <= 2.0 and first + second <= 4.2, (s.scenario_id, first, second)
+                assert first <= 2.0 and first + second <= 4.2, (s.scenario_id, first, second)
     assert total >= 20
     assert within / total >= 0.95
 
