@@ -20,16 +20,17 @@ data:
   val_subset: 16           # closed-loop validation on 16 held-out scenes
 
 model:
-  net:
-    dim: 64                # paper width
+  net:                     # smaller than the paper's 64-dim backbone so that a CPU trains it
+    dim: 32
     num_layers: 2
+    ff_mult: 2
   num_eval_rollouts: 8
   val_rollout_batches: 2
 
 trainer:
   max_epochs: -1
-  max_steps: 400
-  val_check_interval: 100  # steps between closed-loop validations
+  max_steps: 300
+  val_check_interval: 150  # steps between closed-loop validations
   check_val_every_n_epoch: null
   log_every_n_steps: 10
 

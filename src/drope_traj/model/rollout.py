@@ -115,9 +115,7 @@ def rollout(
     r = num_rollouts
     sim = (batch.agent_sim_mask & batch.agent_mask).repeat_interleave(r, dim=0)  # [B * R, A]
     hist = AgentInputs.from_batch(batch, slice(0, CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
-    map_ctx = [
-        tuple(t.repeat_interleave(r, dim=0) for t in layer) for layer in net.encode_map(MapInputs.from_batch(batch))
-    ]
+    map_ctx = net.encode_map(MapInputs.from_batch(batch))  # per scene; the network shares it over rollouts
     state0 = current_state(batch)  # [B, A, 4]
     state, types = state0.repeat_interleave(r, dim=0), hist.agent_type  # [B * R, A, 4], [B * R, A]
     caches = net.empty_caches() if use_cache else None

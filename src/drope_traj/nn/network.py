@@ -78,7 +78,8 @@ class Block(nn.Module):
         cache: KVCache | None,
     ) -> torch.Tensor:
         """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
-        ``map_ctx`` = this layer's normalised map tokens ``[B, M, C]``, poses ``[B, M, 3]``, mask ``[B, M]``."""
+        ``map_ctx`` = this layer's normalised map tokens ``[B', M, C]``, poses ``[B', M, 3]``, mask
+        ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
         p = rearrange(pose, "b a t s -> (b t) a s")
@@ -87,12 +88,17 @@ class Block(nn.Module):
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
         m, m_pose, m_mask = map_ctx  # m: this block's map tokens, already through a2m_kv_norm
-        h = rearrange(self.a2m_norm(x), "b a t c -> b (a t) c")
+        # Rollouts share their scene's map: fold the R copies of a scene into its query axis
+        # (queries are independent in cross-attention) instead of repeating the map R times.
+        fold = "(b r) a t c -> b (r a t) c"
+        r = b // m.shape[0]
+        assert r * m.shape[0] == b, "agent batch must hold a whole number of rollouts per scene"
+        h = rearrange(self.a2m_norm(x), fold, r=r)
         y = self.a2m_attn(
-            x_q=h, x_kv=m, pose_q=rearrange(pose, "b a t s -> b (a t) s"), pose_kv=m_pose,
+            x_q=h, x_kv=m, pose_q=rearrange(pose, fold, r=r), pose_kv=m_pose,
             key_padding_mask=nonempty_key_mask(m_mask), causal=False,
         )
-        x = self.a2m_ff(x + rearrange(y, "b (a t) c -> b a t c", a=a))  # [B, A, T, C]
+        x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
 
         h = rearrange(self.time_norm(x), "b a t c -> (b a) t c")
         y = self.time_attn(h, rearrange(valid, "b a t -> (b a) t"), cache)  # [B * A, T, C]
@@ -176,7 +182,8 @@ class DRoPETraj(nn.Module):
 
         Args:
             agents: inputs over T steps; with ``caches`` they continue the cached steps.
-            map_ctx: output of :meth:`encode_map`.
+            map_ctx: output of :meth:`encode_map`, for the B scenes or for B / R of them when the
+                batch holds R rollouts of each scene in a row (the map is then shared).
             caches: one :class:`KVCache` per block (rollout), extended in place; None = the
                 sequence starts at step 0 and nothing is kept.
 
