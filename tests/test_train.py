@@ -90,13 +90,7 @@ def test_resume_continues_at_saved_step_with_same_data_order(compose_cfg, data_r
     assert {**head, **tail} == full, "resumed run must see the remaining scenes in the same order"
 
 
-def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_path: Path) -> None:
-    sweep = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "drope_traj.train", "-m", "model=rpe,head_by_head", *tiny(data_root),
-           "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"]
-    env = {**os.environ, "PROJECT_ROOT": str(tmp_path)}
-    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def _check_sweep(sweep: Path) -> None:
     runs = sorted(p.parent for p in sweep.glob("*/metrics.json"))
     assert len(runs) == 2, list(sweep.iterdir())
     chosen = {OmegaConf.load(r / ".hydra" / "hydra.yaml").hydra.runtime.choices.model for r in runs}
@@ -104,3 +98,40 @@ def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_p
     for run in runs:
         assert "val/minADE" in json.loads((run / "metrics.json").read_text())
         assert (run / "csv" / "version_0" / "metrics.csv").is_file()
+
+
+def test_two_job_multirun_in_process(data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``-m model=rpe,head_by_head`` through the real ``@hydra.main`` entry point (basic launcher)."""
+    from hydra.core.global_hydra import GlobalHydra
+
+    from drope_traj.train import main
+
+    sweep = tmp_path / "sweep"
+    monkeypatch.setenv("PROJECT_ROOT", str(tmp_path))
+    monkeypatch.setattr(sys, "argv", ["drope-train", "-m", "model=rpe,head_by_head", *tiny(data_root),
+                                      "trainer.max_epochs=1", "trainer.limit_train_batches=2",
+                                      "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"])
+    GlobalHydra.instance().clear()
+    main()
+    GlobalHydra.instance().clear()
+    _check_sweep(sweep)
+
+
+@pytest.mark.slow
+def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_path: Path) -> None:
+    """The same sweep as a user types it, in a fresh interpreter."""
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "drope_traj.train", "-m", "model=rpe,head_by_head", *tiny(data_root),
+           "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"]
+    env = {**os.environ, "PROJECT_ROOT": str(tmp_path)}
+    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    _check_sweep(sweep)
+
+
+def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
+    """trainer=ddp_sim: 2 gloo processes split the shards, metrics are reduced across them."""
+    cfg = compose_cfg("train", [*tiny(data_root), "trainer=ddp_sim", "trainer.max_epochs=1",
+                                "trainer.limit_train_batches=2", "callbacks=none"])
+    metrics = train(cfg)
+    assert math.isfinite(metrics["val/minADE"]) and math.isfinite(metrics["val/cv_minADE"])
