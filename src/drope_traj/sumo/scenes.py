@@ -91,19 +91,22 @@ class WindowStats:
 
 
 def place_parked_cars(road: RoadMap, occupancy: float, rng: np.random.Generator) -> Parked:
-    """Fill a share of the parking-strip slots, keeping clear of the strip ends."""
+    """Fill a share of the parking-strip slots along each strip's centre line, keeping clear
+    of the strip ends (crossings and junction corners)."""
     xs, ys, hs, kinds = [], [], [], []
     for shape, _width in road.parking:
-        p0, p1 = shape[0], shape[-1]
-        length = float(np.linalg.norm(p1 - p0))
-        d = (p1 - p0) / max(length, 1e-9)
-        n_slots = int((length - 10.0) // PARK_SLOT_M)
+        seg = np.hypot(*np.diff(shape, axis=0).T)  # [n-1]
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        n_slots = int((cum[-1] - 10.0) // PARK_SLOT_M)
         for k in range(max(n_slots, 0)):
             if rng.random() >= occupancy:
                 continue
             s = 5.0 + PARK_SLOT_M * (k + 0.5) + rng.uniform(-0.4, 0.4)
-            xs.append(p0[0] + d[0] * s)
-            ys.append(p0[1] + d[1] * s)
+            i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 1)
+            d = (shape[i + 1] - shape[i]) / max(seg[i], 1e-9)
+            p = shape[i] + d * (s - cum[i])
+            xs.append(p[0])
+            ys.append(p[1])
             hs.append(np.arctan2(d[1], d[0]) + rng.normal(0, 0.02))
             kinds.append(PARKED_SIZES[int(rng.choice(3, p=[0.55, 0.3, 0.15]))])
     return Parked(np.asarray(xs), np.asarray(ys), np.asarray(hs), kinds)
