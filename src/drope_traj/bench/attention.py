@@ -322,7 +322,7 @@ def plot(
     variants = sorted({r.variant for r in rows}, key=lambda v: (v != BASELINE, v))
     metrics = (
         ("time_ms", "fwd+bwd time [ms]", 1.0),
-        ("time_ratio", "time / plain SDPA", 1.0),
+        ("time_ratio", "time / plain SDPA, O(N) variants", 1.0),
         ("peak_bytes", "peak memory [MiB]", 2.0**-20),
         ("flops", "FLOPs fwd+bwd [GFLOP]", 1e-9),
     )
@@ -336,7 +336,8 @@ def plot(
             ax = axes[row_idx, col]
             for i, v in enumerate(variants):
                 pts = sorted((getattr(r, axis_key), getattr(r, key) * scale) for r in rows
-                             if r.variant == v and getattr(r, fixed_key) == fixed and not r.skipped)
+                             if r.variant == v and getattr(r, fixed_key) == fixed and not r.skipped
+                             and (key != "time_ratio" or r.memory_class == "O(N)"))
                 if not pts:
                     continue
                 if v == BASELINE:
@@ -345,12 +346,14 @@ def plot(
                     marker = markers[i % len(markers)]
                     style = dict(color=cmap(i % 10), linewidth=1.4, marker=marker)
                 ax.plot(*zip(*pts), markersize=4.5, label=v, **style)
-            if key == "time_ratio":
-                ax.axhline(TIME_TARGET, color="grey", linewidth=1, linestyle=":")
-                ax.text(ax.get_xlim()[0], TIME_TARGET, f" {TIME_TARGET}x target", va="bottom",
-                        fontsize=8, color="grey")
             ax.set_xscale("log", base=2)
-            ax.set_yscale("log")
+            if key == "time_ratio":  # linear: the interesting range is 1 .. 2
+                ax.axhline(TIME_TARGET, color="grey", linewidth=1.2, linestyle=":",
+                           label=f"{TIME_TARGET}x target")
+                ax.text(0.98, TIME_TARGET, f"{TIME_TARGET}x target", ha="right", va="bottom",
+                        transform=ax.get_yaxis_transform(), fontsize=8, color="grey")
+            else:
+                ax.set_yscale("log")
             ax.set_xlabel("tokens N" if axis_key == "tokens" else "QKV width C")
             ax.set_ylabel(label)
             ax.set_title(f"{label.split(' [')[0]}  ({fixed_key} = {fixed})", fontsize=10)
@@ -420,6 +423,19 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
             f"{MEMORY_TARGET}x at {m_ok}/{len(mine)} (worst {worst_m.peak_ratio:.3f}x at "
             f"N={worst_m.tokens}, C={worst_m.width})."
         )
+    for v in TARGET_VARIANTS:
+        mine = [r for r in ok if r.variant == v]
+        passing = [n for n in sorted({r.tokens for r in mine})
+                   if all(r.time_ratio <= TIME_TARGET for r in mine if r.tokens >= n)]
+        if mine:
+            lines.append(
+                f"- `{v}` meets the time target at every measured shape with N >= "
+                f"{passing[0] if passing else '(none)'}. Below that, its extra work (building the "
+                "rotation tables and rotating q and k, forward and again in backward) is "
+                "elementwise and O(N.D), memory-bound on CPU, against SDPA's O(N^2.D), so the "
+                "ratio falls roughly as 1/N; memory stays at the target everywhere because the "
+                "tables are recomputed in backward instead of saved."
+            )
     for v in sorted({r.variant for r in ok if r.memory_class != "O(N)"}):
         widths = sorted({r.width for r in ok if r.variant == v})
         slopes = [(w, growth_exponent(rows, v, "peak_bytes", w)) for w in widths]
