@@ -109,10 +109,11 @@ class Row:
 class LiveBytes(TorchDispatchMode):
     """Peak bytes of live tensor storages created inside the context.
 
-    Each storage an op returns is counted once, when first seen, and subtracted when Python's
-    last reference to it dies (``weakref.finalize`` on the storage object, which torch keeps
-    unique per storage). Storages that existed before the context (parameters, inputs) are
-    never counted, which is what "memory of the pass" means here.
+    Each new storage an op returns is counted once, when first seen, and subtracted when its
+    last reference dies (``weakref.finalize`` on the storage object, which torch keeps unique per
+    storage). An output that shares the storage of one of the op's inputs (a view, an in-place
+    result) is not new; if that storage was never counted it existed before the context
+    (parameters, inputs) and stays out, which is what "memory of the pass" means here.
     """
 
     def __init__(self) -> None:
@@ -125,11 +126,11 @@ class LiveBytes(TorchDispatchMode):
         self._seen.discard(key)
         self.current -= nbytes
 
-    def _track(self, t: torch.Tensor) -> None:
+    def _track(self, t: torch.Tensor, input_keys: set[int]) -> None:
         storage = t.untyped_storage()
         key = id(storage)
-        if key in self._seen:
-            return
+        if key in self._seen or key in input_keys:
+            return  # already counted, or a view / in-place result of a storage from before the pass
         nbytes = storage.nbytes()
         self._seen.add(key)
         self.current += nbytes
@@ -137,10 +138,12 @@ class LiveBytes(TorchDispatchMode):
         weakref.finalize(storage, self._release, key, nbytes)
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001 (torch protocol)
-        out = func(*args, **(kwargs or {}))
+        kwargs = kwargs or {}
+        input_keys = {id(x.untyped_storage()) for x in tree_leaves((args, kwargs)) if isinstance(x, torch.Tensor)}
+        out = func(*args, **kwargs)
         for leaf in tree_leaves(out):
             if isinstance(leaf, torch.Tensor):
-                self._track(leaf)
+                self._track(leaf, input_keys)
         return out
 
 

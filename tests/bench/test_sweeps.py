@@ -1,0 +1,57 @@
+"""The multirun reader: metric sources, mean ± std over seeds, the ablation table CLI."""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+
+import pytest
+
+from bench.fake_sweep import final_values, write_fake_sweep
+from drope_traj.bench import sweeps
+
+
+@pytest.fixture
+def sweep(tmp_path: Path) -> Path:
+    return write_fake_sweep(tmp_path / "multirun", ["rpe", "head_by_head"], [0, 1, 2], wandb_only=(1,))
+
+
+def test_every_job_is_found_with_its_variant_seed_and_source(sweep: Path) -> None:
+    runs = sweeps.load_sweep([sweep])
+    assert [(r.variant, r.seed) for r in runs] == [("rpe", 0), ("rpe", 1), ("rpe", 2),
+                                                    ("head_by_head", 0), ("head_by_head", 1), ("head_by_head", 2)]
+    assert runs[1].source.endswith("wandb-summary.json") and "_runtime" not in runs[1].metrics
+    assert runs[0].source == "metrics.json"
+    assert runs[0].overrides == ["model/net/attention=rpe", "seed=0"]
+    assert sweeps.stage_of(runs) == "test"
+
+
+def test_csv_log_gives_the_last_value_of_each_metric(sweep: Path) -> None:
+    rows = sweeps.read_csv_log(sweeps.csv_logs(sweep / "0")[-1])
+    assert [r["step"] for r in rows if "train/loss" in r] == [0, 10, 20]
+    assert sweeps.last_values(rows)["test/minADE"] == pytest.approx(final_values(0, 0)["test/minADE"])
+
+
+def test_summary_is_mean_and_sample_std_over_seeds(sweep: Path) -> None:
+    table = sweeps.summarise(sweeps.load_sweep([sweep]), "test")
+    expected = [final_values(1, s)["test/minADE"] for s in (0, 1, 2)]
+    cell = table["head_by_head"]["minADE"]
+    assert cell.n == 3
+    assert cell.mean == pytest.approx(statistics.fmean(expected))
+    assert cell.std == pytest.approx(statistics.stdev(expected))
+    assert str(cell) == f"{cell.mean:.4f} ± {cell.std:.4f}"
+
+
+def test_cli_writes_markdown_and_csv(sweep: Path, tmp_path: Path) -> None:
+    preamble = tmp_path / "pre.md"
+    preamble.write_text("# Ablation\n\nCommand: `drope-train -m experiment=paper_ablation`\n")
+    assert sweeps.main([str(sweep), "--out", str(tmp_path / "out" / "ablation"), "--preamble", str(preamble)]) == 0
+    md = (tmp_path / "out" / "ablation.md").read_text()
+    assert md.startswith("# Ablation") and "| `rpe` | 0,1,2 |" in md and "1.3745" in md  # ours, then the paper's
+    lines = (tmp_path / "out" / "ablation.csv").read_text().splitlines()
+    assert len(lines) == 7 and lines[0].startswith("run,variant,seed,test/minADE")
+
+
+def test_missing_folder_is_named(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="nowhere"):
+        sweeps.find_runs([tmp_path / "nowhere"])
