@@ -20,7 +20,7 @@ def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:
     vehicles = next(r for r in rows if r["type"] == "vehicle" and r["subset"] == "moving")
     assert vehicles["objects"] > 0
     assert vehicles["ade2_mean"] < 0.05 and vehicles["fde2_mean"] < 0.1 and vehicles["ade10_mean"] < 0.1
-    quantiles = bench_kinematics.control_quantiles(scenarios)
+    quantiles = bench_kinematics.control_quantiles(scenarios, ActionSpace.from_grid())
     assert {r["control"] for r in quantiles} == {"accel", "yaw_rate"}
 
 

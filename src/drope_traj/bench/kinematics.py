@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
+import math
 import json
 import logging
 import platform
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.kinematics import ActionSpace, infer_actions, replay, speed_along_heading, upsample_10hz
+from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, replay, speed_along_heading, upsample_10hz
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
@@ -84,8 +86,9 @@ def scenario_errors(
     }
 
 
-def control_quantiles(scenarios: list[ScenarioArrays]) -> list[dict]:
-    """Quantiles of the logged 2 Hz controls (finite differences of speed and heading)."""
+def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> list[dict]:
+    """Quantiles of the logged 2 Hz controls (finite differences of speed and heading), and the
+    share inside the type's bin range."""
     qs = (0.005, 0.025, 0.5, 0.975, 0.995)
     acc: dict[int, list] = {k: [] for k in TYPE_NAMES}
     yaw: dict[int, list] = {k: [] for k in TYPE_NAMES}
@@ -100,13 +103,16 @@ def control_quantiles(scenarios: list[ScenarioArrays]) -> list[dict]:
             acc[k].append(np.diff(v, axis=1)[sel] / 0.5)
             yaw[k].append(dh[sel] / 0.5)
     rows = []
+    dynamics = space.type_dynamics()
     for k, name in TYPE_NAMES.items():
+        limits = {"accel": space.accel_bins[-1] * dynamics[k].accel_scale,
+                  "yaw_rate": space.yaw_rate_bins[-1] * dynamics[k].yaw_rate_scale}
         for label, values in (("accel", acc[k]), ("yaw_rate", yaw[k])):
             data = np.concatenate(values) if values else np.zeros(0)
             if len(data):
                 rows.append({"type": name, "control": label, "n": int(len(data)),
                              **{f"q{q}": float(np.quantile(data, q)) for q in qs},
-                             "frac_within_range": float(np.mean(np.abs(data) <= (6.0 if label == "accel" else 1.0)))})
+                             "range": limits[label], "frac_within_range": float(np.mean(np.abs(data) <= limits[label]))})
     return rows
 
 
@@ -133,17 +139,29 @@ def summarise(errors: dict[str, np.ndarray], moving_min_distance: float) -> list
     return rows
 
 
-def _grid_spaces(base: ActionSpace) -> list[tuple[str, ActionSpace]]:
-    """Bin layouts compared by ``--grid``: sizes x spacing, same ranges and per-type settings."""
+def _grid_spaces(base: ActionSpace, sizes: list[int], powers: list[float], max_yaws: list[float]
+                 ) -> list[tuple[str, ActionSpace]]:
+    """Bin layouts compared by ``--grid``: sizes x spacing x yaw range, same per-type settings."""
     out = []
-    for n in (13, 21, 33):
-        for power in (1.0, 1.5, 2.0, 3.0):
-            for max_yaw in (1.0, 1.5):
+    for n in sizes:
+        for power in powers:
+            for max_yaw in max_yaws:
                 name = f"{n}x{n} power={power} accel=+-6 yaw=+-{max_yaw}"
                 out.append((name, ActionSpace.from_grid(
                     num_accel=n, max_accel=6.0, accel_power=power, num_yaw_rate=n, max_yaw_rate=max_yaw,
                     yaw_rate_power=power, vehicle=base.vehicle, pedestrian=base.pedestrian,
                     cyclist=base.cyclist)))
+    return out
+
+
+def _pedestrian_spaces(base: ActionSpace) -> list[tuple[str, ActionSpace]]:
+    """Pedestrian scalings compared by ``--pedestrian-grid`` (vehicle bins unchanged)."""
+    out = []
+    for accel_scale, yaw_scale, min_speed in ((1.0, 1.0, -math.inf), (0.5, 1.0, 0.0), (0.5, 3.0, 0.0),
+                                              (1.0, 3.0, 0.0), (0.5, 3.0, -math.inf)):
+        ped = TypeDynamics(accel_scale=accel_scale, yaw_rate_scale=yaw_scale, min_speed=min_speed)
+        out.append((f"ped accel x{accel_scale} yaw x{yaw_scale} vmin={min_speed}",
+                    dataclasses.replace(base, pedestrian=ped)))
     return out
 
 
@@ -157,6 +175,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--moving-min-distance", type=float, default=2.0,
                         help="metres travelled over the 8 s future to count as moving")
     parser.add_argument("--grid", action="store_true", help="also sweep bin layouts (vehicles)")
+    parser.add_argument("--grid-sizes", type=int, nargs="+", default=[13, 21, 33])
+    parser.add_argument("--grid-powers", type=float, nargs="+", default=[1.0, 1.5, 2.0, 3.0])
+    parser.add_argument("--grid-max-yaw", type=float, nargs="+", default=[1.0, 1.5])
+    parser.add_argument("--pedestrian-grid", action="store_true", help="also sweep pedestrian scalings")
     parser.add_argument("--out", default="results/kinematics", help="output path stem")
 
 
@@ -176,23 +198,31 @@ def run(args: argparse.Namespace) -> int:
         row["scenarios"] = len(scenarios)
         row["space"] = "default"
     if args.grid:
-        for name, cand in _grid_spaces(space):
+        for name, cand in _grid_spaces(space, args.grid_sizes, args.grid_powers, args.grid_max_yaw):
             errs = collect(scenarios, cand, args.heading_weight, args.speed_weight)
             for row in summarise(errs, args.moving_min_distance):
                 if row["type"] == "vehicle" and row["subset"] == "moving":
                     row.update(data=args.label, scenarios=len(scenarios), space=name)
                     rows.append(row)
+    if args.pedestrian_grid:
+        for name, cand in _pedestrian_spaces(space):
+            errs = collect(scenarios, cand, args.heading_weight, args.speed_weight)
+            for row in summarise(errs, args.moving_min_distance):
+                if row["type"] == "pedestrian":
+                    row.update(data=args.label, scenarios=len(scenarios), space=name)
+                    rows.append(row)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    csv_path = out.with_name(f"{out.name}_{args.label}.csv")
+    suffix = "_pedestrians" if args.pedestrian_grid and not args.grid else ""
+    csv_path = out.with_name(f"{out.name}_{args.label}{suffix}.csv")
     with open(csv_path, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    meta = {"control_quantiles": control_quantiles(scenarios), "action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
+    meta = {"control_quantiles": control_quantiles(scenarios, space), "action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
             "scenarios": len(scenarios), "seconds_default_space": elapsed,
             "machine": platform.platform(), "torch": torch.__version__}
-    with open(out.with_name(f"{out.name}_{args.label}.json"), "w") as fh:
+    with open(out.with_name(f"{out.name}_{args.label}{suffix}.json"), "w") as fh:
         json.dump(meta, fh, indent=1, default=str)
     header = f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7}"
     print(header)
