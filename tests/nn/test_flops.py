@@ -60,6 +60,6 @@ def test_module_flops_add_projections_and_attention():
     attention = 2 * 2 * 64 * 64 * 32
     assert flops == projections + attention
     rotary = HeadByHeadAttention(dim=32, num_heads=4)
-    # Rotations are elementwise; only the table matmul pose [64, 3] @ [3, 2 * G * D] counts.
-    tables = 2 * 64 * 3 * (2 * 2 * 8)
+    # Rotations are elementwise; only the angle matmul pose [64, 3] @ [3, G * P] counts.
+    tables = 2 * 64 * 3 * (2 * 4)
     assert count_flops(lambda: rotary(x, x, pose, pose)) == flops + tables

@@ -20,9 +20,9 @@ in float32 even under autocast, and callers broadcast those over heads.
 Every table used here is *linear in the pose*: the angle of pair ``p`` is ``W[p] . (x, y, theta)``
 for a fixed weight row ``W[p]`` (``position_weights``, ``heading_weights``,
 ``multi_frequency_weights``). ``pose_rotation_tables`` exploits that: one small matmul of the
-poses with ``table_weights(W)`` gives the angles of the full-width ``cos`` and signed ``sin``
-tables at once, so building them costs three kernels whatever the variant. The ``*_angles``
-functions are the readable definitions the tests hold the weights to.
+poses with ``table_weights(W)`` gives every variant's angles, whatever mix of position and
+heading pairs it uses. The ``*_angles`` functions are the readable definitions the tests hold
+the weights to.
 
 Because a rotation by ``a_i`` on the query and ``a_j`` on the key gives the score
 ``<R(a_i) q, R(a_j) k> = q^T R(a_j - a_i) k``, a table that is linear in position gives
@@ -254,25 +254,24 @@ def multi_frequency_weights(
 
 
 def table_weights(weights: Tensor) -> Tensor:
-    """Stack angle weights ``[G, P, 3]`` into the ``[3, 2*G*2P]`` matrix ``pose_rotation_tables`` uses.
+    """Flatten angle weights ``[G, P, 3]`` into the ``[3, G*P]`` matrix for ``pose_rotation_tables``.
 
-    Columns ``[0, G*2P)`` give the angles of the ``cos = [c, c]`` table, columns ``[G*2P, 2*G*2P)``
-    those of ``sin = [-s, s]`` (negated weights on the first half, since ``sin(-a) = -sin(a)``).
+    Column ``g * P + p`` holds the weights of pair ``p`` of group ``g``.
     """
-    full = torch.cat((weights, weights), dim=1)  # [G, 2P, 3]
-    p = weights.shape[1]
-    sign = torch.cat((-torch.ones(p), torch.ones(p))).to(weights.dtype)  # [2P]
-    stacked = torch.stack((full, full * sign[:, None]))  # [2, G, 2P, 3]
-    return stacked.reshape(-1, 3).T.contiguous()  # [3, 2*G*2P]
+    return weights.reshape(-1, 3).T.contiguous()  # [3, G*P]
 
 
 def pose_rotation_tables(pose: Tensor, weights: Tensor, groups: int) -> tuple[Tensor, Tensor]:
-    """Rotation tables straight from poses: one matmul, one ``cos``, one ``sin``.
+    """Rotation tables straight from poses: one small matmul for the angles, then trig.
+
+    The trigonometry runs on the ``P`` distinct angles per group only (contiguous); the
+    full-width layout of ``rotation_tables`` is then assembled by concatenation, which is cheaper
+    than evaluating ``cos`` / ``sin`` on the duplicated halves.
 
     Args:
         pose: ``[..., N, 3]`` as ``(x, y, heading)``.
-        weights: ``table_weights(W)`` for angle weights ``W [G, P, 3]``, ``[3, 4GP]``, in the
-            dtype the angles should be computed in (at least float32).
+        weights: ``table_weights(W)`` for angle weights ``W [G, P, 3]``, i.e. ``[3, G*P]``, in
+            the dtype the angles should be computed in (at least float32).
         groups: ``G``.
 
     Returns:
@@ -282,6 +281,6 @@ def pose_rotation_tables(pose: Tensor, weights: Tensor, groups: int) -> tuple[Te
     if torch.is_autocast_enabled(pose.device.type):
         with torch.autocast(device_type=pose.device.type, enabled=False):
             return pose_rotation_tables(pose, weights, groups)
-    angles = at_least_float32(pose) @ weights  # [..., N, 2*G*2P]
-    angles = angles.unflatten(-1, (2, groups, -1))  # [..., N, 2, G, 2P]
-    return torch.cos(angles[..., 0, :, :]), torch.sin(angles[..., 1, :, :])  # [..., N, G, 2P]
+    angles = (at_least_float32(pose) @ weights).unflatten(-1, (groups, -1))  # [..., N, G, P]
+    c, s = torch.cos(angles), torch.sin(angles)  # [..., N, G, P]
+    return torch.cat((c, c), dim=-1), torch.cat((-s, s), dim=-1)  # [..., N, G, 2P]

@@ -114,7 +114,7 @@ class RotaryAttention(PoseAttention):
         )
 
     def cached_table_weights(self, device: torch.device, dtype: torch.dtype) -> Tensor:
-        """``table_weights(angle_weights())`` on ``device`` in ``dtype``, built once per pair.
+        """``table_weights(angle_weights())`` on ``device`` in ``dtype``, built once per key.
 
         Not a buffer on purpose: ``module.to(torch.bfloat16)`` would cast a buffer and ruin the
         phase of km-scale positions; this cache derives from constructor arguments only.
@@ -122,7 +122,7 @@ class RotaryAttention(PoseAttention):
         key = (device, dtype)
         weights = self._table_weight_cache.get(key)
         if weights is None:
-            weights = table_weights(self.angle_weights()).to(device=device, dtype=dtype)  # [3, 4GP]
+            weights = table_weights(self.angle_weights()).to(device=device, dtype=dtype)  # [3, G*P]
             self._table_weight_cache[key] = weights
         return weights
 
@@ -135,8 +135,8 @@ class RotaryAttention(PoseAttention):
     def tables(self, pose: Tensor) -> tuple[Tensor, Tensor]:
         """Rotation tables ``cos, sin`` of this module's angles, each ``[B, N, G, D]``."""
         dtype = torch.float64 if pose.dtype == torch.float64 else torch.float32
-        weights = self.cached_table_weights(pose.device, dtype)  # [3, 4GP]
-        return pose_rotation_tables(pose, weights, groups=weights.shape[1] // (4 * self.num_pairs))
+        weights = self.cached_table_weights(pose.device, dtype)  # [3, G*P]
+        return pose_rotation_tables(pose, weights, groups=weights.shape[1] // self.num_pairs)
 
     def rotate_heads(self, x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
         """Rotate ``x [B, H, N, D]`` with group tables ``[B, N, G, D]`` (head h uses group h mod G).
