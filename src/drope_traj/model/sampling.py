@@ -48,9 +48,8 @@ class Sampler:
             kth = logits.topk(self.top_k, dim=-1).values[:, -1:]  # [N, 1]
             logits = logits.masked_fill(logits < kth, float("-inf"))
         if self.top_p is not None and self.top_p < 1.0:
-            sorted_logits, order = logits.sort(dim=-1, descending=True)  # [N, V]
-            cum = sorted_logits.softmax(dim=-1).cumsum(dim=-1)  # [N, V]
-            drop_sorted = cum - sorted_logits.softmax(dim=-1) >= self.top_p  # mass before this one
+            probs, order = logits.softmax(dim=-1).sort(dim=-1, descending=True)  # [N, V]
+            drop_sorted = probs.cumsum(dim=-1) - probs >= self.top_p  # mass before this action
             drop = drop_sorted.scatter(-1, order, drop_sorted)  # [N, V], back to action order
             logits = logits.masked_fill(drop, float("-inf"))
         return logits
