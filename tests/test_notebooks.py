@@ -19,7 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from nbclient import NotebookClient
-from omegaconf import OmegaConf
+from omegaconf import OmegaConf, open_dict
 
 from bench.fake_sweep import write_fake_sweep
 from drope_traj import schema  # noqa: F401  (config resolvers)
@@ -85,7 +85,8 @@ def fake_checkpoint(root: Path, variant: str) -> Path:
     run = root / "runs" / "r0"
     (run / ".hydra").mkdir(parents=True)
     (run / "checkpoints").mkdir()
-    hydra_node = cfg.pop("hydra")
+    with open_dict(cfg):
+        hydra_node = cfg.pop("hydra")
     OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
     OmegaConf.save(OmegaConf.create({"hydra": {"runtime": {"choices": dict(hydra_node.runtime.choices)}}}),
                    run / ".hydra" / "hydra.yaml")

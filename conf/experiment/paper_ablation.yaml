@@ -8,9 +8,8 @@
 # Full setting (data from `python -m drope_traj.quickstart` or drope-generate + drope-preprocess
 # into data/processed/{train,val,test}); 21 jobs, sized for a few hours on a 2-core CPU:
 #   drope-train experiment=paper_ablation
-# Paper-only rows:
-#   drope-train experiment=paper_ablation \
-#     'hydra.sweeper.params.model/net/attention=rpe,intra_head,head_by_head,rope_only,scene_centric'
+# Paper-only rows (a command-line sweep replaces the one below):
+#   drope-train experiment=paper_ablation model/net/attention=rpe,intra_head,head_by_head,rope_only,scene_centric
 # Reduced setting (the committed results/ablation.md; 15 jobs, ~25 min on a busy 2-core CPU):
 #   see results/ablation.md for the exact command (smaller width, 1 layer, fewer steps and scenes).
 # Real WOMD on a GPU (the paper's setting: batch 64, 32 rollouts):
@@ -61,11 +60,3 @@ trainer:
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   limit_test_batches: 8                # 32 test scenes at eval_batch_size 4
-
-callbacks:
-  rollout_pictures:
-    num_scenes: 1
-
-logger:
-  wandb:
-    name: ${task_name}-${hydra:runtime.choices.model/net/attention}-seed${seed}
