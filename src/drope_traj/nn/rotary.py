@@ -254,7 +254,7 @@ def multi_frequency_weights(
 
 
 def table_weights(weights: Tensor) -> Tensor:
-    """Flatten angle weights ``[G, P, 3]`` into the ``[3, G*P]`` matrix for ``pose_rotation_tables``.
+    """Flatten angle weights ``[G, P, 3]`` into the ``[3, G*P]`` matrix of the table matmul.
 
     Column ``g * P + p`` holds the weights of pair ``p`` of group ``g``.
     """
