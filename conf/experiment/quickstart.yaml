@@ -29,11 +29,8 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 300
-  val_check_interval: 150  # steps between closed-loop validations
+  max_steps: 200
+  val_check_interval: 200  # closed-loop validation once, at the end (it costs minutes on a CPU)
   check_val_every_n_epoch: null
   log_every_n_steps: 10
-
-callbacks:
-  rollout_pictures:
-    num_scenes: 2
+  limit_test_batches: 4    # drope-eval scores 4 x 8 = 32 held-out test scenes
