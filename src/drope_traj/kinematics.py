@@ -343,6 +343,45 @@ class InferredActions(NamedTuple):
     state: torch.Tensor
 
 
+def _candidate_costs(
+    state: torch.Tensor,
+    target: torch.Tensor,
+    accel: torch.Tensor,
+    yaw_rate: torch.Tensor,
+    v_min: torch.Tensor,
+    v_max: torch.Tensor,
+    space: ActionSpace,
+    heading_weight: float,
+    speed_weight: float,
+) -> torch.Tensor:
+    """Cost of every (accel, yaw-rate) pair from ``state`` against ``target``: ``[..., Na, Nw]``.
+
+    The same sub-step arithmetic as ``forward_step``, factorised: within a step the speed
+    depends only on the acceleration and the heading only on the yaw rate, so each sub-step's
+    displacement is ``mid_speed[a] * chord_dir[w]`` and the end position of all ``Na x Nw``
+    candidates is one batched matrix product over the sub-steps instead of ``Na x Nw`` separate
+    integrations with trigonometry.
+    """
+    h = space.dt / space.substeps
+    x0, y0, heading0, speed0 = state.unbind(-1)  # [...]
+    speeds = [speed0[..., None].expand(accel.shape)]
+    for _ in range(space.substeps):
+        nxt = speeds[-1] + accel * h
+        speeds.append(torch.minimum(torch.maximum(nxt, v_min[..., None]), v_max[..., None]))
+    speed = torch.stack(speeds, dim=-1)  # [..., Na, S + 1]
+    mid_speed = 0.5 * (speed[..., 1:] + speed[..., :-1])  # [..., Na, S]
+    j = torch.arange(space.substeps, dtype=state.dtype, device=state.device) + 0.5  # [S]
+    mid_heading = heading0[..., None, None] + yaw_rate[..., None] * (j * h)  # [..., Nw, S]
+    chord = h * torch.sinc(yaw_rate * h / (2.0 * math.pi))[..., None]  # [..., Nw, 1]
+    dx = mid_speed @ (chord * torch.cos(mid_heading)).transpose(-1, -2)  # [..., Na, Nw]
+    dy = mid_speed @ (chord * torch.sin(mid_heading)).transpose(-1, -2)
+    tx, ty, th, tv = target.unbind(-1)
+    cost = (x0[..., None, None] + dx - tx[..., None, None]) ** 2 + (y0[..., None, None] + dy - ty[..., None, None]) ** 2
+    d_heading = wrap_angle(heading0[..., None] + yaw_rate * space.dt - th[..., None])  # [..., Nw]
+    d_speed = speed[..., -1] - tv[..., None]  # [..., Na]
+    return cost + heading_weight * d_heading[..., None, :] ** 2 + speed_weight * d_speed[..., :, None] ** 2
+
+
 def infer_actions(
     pos: torch.Tensor,
     heading: torch.Tensor,
@@ -386,8 +425,12 @@ def infer_actions(
     if reset is None:
         reset = torch.zeros_like(valid)
     reset = reset.bool().expand_as(valid)
-    accel_k, yaw_k = space.all_actions(agent_type, dtype=dtype)  # [..., K]
-    type_k = agent_type[..., None].expand(accel_k.shape)  # [..., K]
+    ref = torch.empty((), dtype=dtype, device=pos.device)
+    accel_a = torch.tensor(space.accel_bins, dtype=dtype, device=pos.device) * \
+        space._type_table("accel_scale", agent_type, ref)[..., None]  # [..., Na]
+    yaw_w = torch.tensor(space.yaw_rate_bins, dtype=dtype, device=pos.device) * \
+        space._type_table("yaw_rate_scale", agent_type, ref)[..., None]  # [..., Nw]
+    v_min, v_max = space.speed_bounds(agent_type, ref)
 
     actions = torch.full(valid.shape, -1, dtype=torch.long, device=pos.device)  # [..., T]
     states = torch.zeros_like(log)  # [..., T, 4]
@@ -399,16 +442,13 @@ def infer_actions(
         states[..., t, :] = state
         if t == num_steps - 1:
             break
-        cand = forward_step(state[..., None, :].expand(*accel_k.shape, 4), accel_k, yaw_k,
-                            space.dt, type_k, space, space.substeps)  # [..., K, 4]
-        target = log[..., t + 1, None, :]  # [..., 1, 4]
-        cost = ((cand[..., :2] - target[..., :2]) ** 2).sum(-1)
-        cost = cost + heading_weight * wrap_angle(cand[..., 2] - target[..., 2]) ** 2
-        cost = cost + speed_weight * (cand[..., 3] - target[..., 3]) ** 2  # [..., K]
-        best = cost.argmin(-1)  # [...]
+        target = log[..., t + 1, :]  # [..., 4]
+        cost = _candidate_costs(state, target, accel_a, yaw_w, v_min, v_max, space, heading_weight, speed_weight)
+        best = cost.flatten(-2).argmin(-1)  # [...], index a * Nw + w
         labelled = valid[..., t] & valid[..., t + 1]
         actions[..., t] = torch.where(labelled, best, torch.full_like(best, -1))
-        state = torch.gather(cand, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
+        accel, yaw_rate = space.decode(best, agent_type, dtype=dtype)
+        state = forward_step(state, accel, yaw_rate, space.dt, agent_type, space, space.substeps)
     return InferredActions(action=actions, state=states)
 
 

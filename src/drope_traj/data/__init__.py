@@ -1,1 +1,12 @@
-"""drope_traj.data."""
+"""drope_traj.data: scenes (2 Hz), shards, the streaming dataset and the DataModule.
+
+Modules (import what you need; this package imports nothing heavy itself):
+
+* ``batch``: ``SceneBatch`` (padded, model-ready), ``NUM_STEPS``, ``CURRENT_STEP``.
+* ``scene``: ``build_scene(ScenarioArrays, ActionSpace, SceneConfig, source, record_index)``.
+* ``shards``: tar/``.npy`` shard I/O, ``read_manifest``, ``ShardError``.
+* ``writing``: ``preprocess(...)`` (what ``drope-preprocess`` runs), ``build_manifest``.
+* ``collate``: ``collate_scenes(list of scenes) -> SceneBatch``.
+* ``dataset``: ``SceneStream`` (rank/worker split, deterministic shuffle, exact resume).
+* ``datamodule``: ``SceneDataModule`` (LightningDataModule), ``EpochLoader``.
+"""

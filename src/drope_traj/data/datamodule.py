@@ -122,8 +122,9 @@ class SceneDataModule(L.LightningDataModule):
         return self._manifests[split]
 
     def setup(self, stage: str | None = None) -> None:
-        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-        for split in splits.get(stage, ("train", "val", "test")) if stage else ("train", "val", "test"):
+        """Read and check the manifests the stage needs (fails early, naming the folder)."""
+        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for split in needed.get(stage or "", ("train", "val", "test")):
             if self.dirs[split] is not None:
                 self.manifest(split)
 
