@@ -167,5 +167,11 @@ class DRoPETrajModule(LightningModule):
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ValueError("the LR schedule needs a finite length: set trainer.max_steps")
+        pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
+        if pct_start is not None and pct_start * total <= 1.0:
+            raise ValueError(
+                f"model.scheduler.pct_start={pct_start} x {int(total)} training steps leaves no "
+                "warm-up step: raise trainer.max_steps or pct_start, or set model.scheduler=null"
+            )
         scheduler = self.scheduler_factory(optimizer, total_steps=int(total))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

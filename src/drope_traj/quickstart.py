@@ -1,0 +1,86 @@
+"""The main job on the embedded data: generate -> preprocess -> train -> closed-loop eval.
+
+``python -m drope_traj.quickstart`` (what ``make quickstart`` runs) chains the project's own Hydra
+apps exactly as a user would type them, so every step can also be re-run by hand: the commands are
+printed before they run. Generation and preprocessing resume, so a second run only trains and
+evaluates again. Outputs land under ``logs/quickstart/`` (checkpoints, metrics table, pictures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from drope_traj.paths import PROJECT_ROOT
+
+SPLITS = ("train", "val", "test")
+
+
+def _run(step: str, module: str, overrides: list[str]) -> None:
+    cmd = [sys.executable, "-m", module, *overrides]
+    print(f"\n=== {step}: {shlex.join(['python', '-m', module, *overrides])}", flush=True)
+    start = time.perf_counter()
+    result = subprocess.run(cmd, cwd=PROJECT_ROOT)
+    if result.returncode != 0:
+        raise SystemExit(f"quickstart: step '{step}' failed with exit code {result.returncode}")
+    print(f"=== {step}: done in {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m drope_traj.quickstart", description=__doc__)
+    p.add_argument("--data-dir", default="data", help="root of generated/ and processed/")
+    p.add_argument("--train-scenes", type=int, default=1536)
+    p.add_argument("--val-scenes", type=int, default=64)
+    p.add_argument("--test-scenes", type=int, default=64)
+    p.add_argument("--seed", type=int, default=0, help="generation seed")
+    p.add_argument("--out", default="logs/quickstart", help="run directory for train and eval")
+    p.add_argument("--skip-train", action="store_true", help="evaluate the existing checkpoint")
+    p.add_argument(
+        "overrides", nargs="*", help="extra Hydra overrides for train and eval (e.g. model=rpe)"
+    )
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    data = Path(args.data_dir)
+    out = Path(args.out)
+    _run(
+        "generate",
+        "drope_traj.generate",
+        [
+            f"output_dir={data / 'generated'}",
+            f"seed={args.seed}",
+            f"splits.train.num_scenes={args.train_scenes}",
+            f"splits.val.num_scenes={args.val_scenes}",
+            f"splits.test.num_scenes={args.test_scenes}",
+        ],
+    )
+    for split in SPLITS:
+        _run(
+            f"preprocess {split}",
+            "drope_traj.preprocess",
+            [
+                f"input={data / 'generated' / split}/*.tfrecord*",
+                f"output_dir={data / 'processed' / split}",
+            ],
+        )
+    common = ["experiment=quickstart", f"paths.data_dir={data.resolve()}", *args.overrides]
+    if not args.skip_train:
+        _run("train", "drope_traj.train", [*common, f"hydra.run.dir={out / 'train'}"])
+    ckpt = out / "train" / "checkpoints" / "last.ckpt"
+    _run(
+        "closed-loop eval",
+        "drope_traj.eval",
+        [*common, f"ckpt_path={ckpt.resolve()}", f"hydra.run.dir={out / 'eval'}"],
+    )
+    print(f"\nquickstart: metrics table and pictures in {out / 'eval'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
