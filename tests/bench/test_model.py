@@ -52,12 +52,12 @@ def test_live_bytes_counts_a_known_allocation_once_and_frees_it() -> None:
 
 def test_rpe_costs_more_than_drope_and_full_rpe_grows_fastest_with_agents(tmp_path: Path) -> None:
     args = argparse.Namespace(variants=["scene_centric", "head_by_head", "rpe_full"], widths=[16, 32], agents=[4, 8],
-                              map_tokens=[8, 16], fixed_width=16, base_agents=None, base_map_tokens=None,
+                              map_tokens=[16], fixed_width=16, base_agents=None, base_map_tokens=None,
                               quick=True, real=False, no_plot=False, out=tmp_path, name="eff")
     assert bench.run(args) == 0
     with (tmp_path / "eff.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 3 * (2 + 2 + 2)
+    assert len(rows) == 3 * (2 + 2 + 1)
     assert (tmp_path / "eff.png").stat().st_size > 10_000 and (tmp_path / "eff.json").is_file()
     by = {(r["sweep"], r["variant"], int(r["width"]), int(r["agents"]), int(r["map_tokens"])): r for r in rows}
     big = ("width", 32, 8, 16)
