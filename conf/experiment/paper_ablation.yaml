@@ -30,9 +30,12 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
+      # seed first: the basic sweeper nests in the order listed here (seen: also when the command
+      # line re-sets the values),
+      # so every variant gets seed 0 before any gets seed 1 and a cut-short sweep still compares
+      seed: 0,1,2
       # paper rows, then the beyond-paper options of the attention family
       model/net/attention: rpe,intra_head,head_by_head,rope_only,scene_centric,drope_harmonics,value_transport
-      seed: 0,1,2
 
 data:
   batch_size: 4
