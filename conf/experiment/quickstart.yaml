@@ -25,6 +25,10 @@ model:
     num_layers: 2
     ff_mult: 2
   num_eval_rollouts: 8
+  realism:                 # WOSAC 2025 realism metrics in validation and eval (~0.4 s per scene)
+    _target_: drope_traj.metrics.SimAgentsRealism
+    config: "2025"
+    num_rollouts: ${model.num_eval_rollouts}
   val_rollout_batches: 2
 
 trainer:

@@ -33,7 +33,7 @@ def _run(step: str, module: str, overrides: list[str]) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m drope_traj.quickstart", description=__doc__)
     p.add_argument("--data-dir", default="data", help="root of generated/ and processed/")
-    p.add_argument("--train-scenes", type=int, default=1536)
+    p.add_argument("--train-scenes", type=int, default=512)
     p.add_argument("--val-scenes", type=int, default=64)
     p.add_argument("--test-scenes", type=int, default=64)
     p.add_argument("--seed", type=int, default=0, help="generation seed")

@@ -167,11 +167,10 @@ class DRoPETrajModule(LightningModule):
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ValueError("the LR schedule needs a finite length: set trainer.max_steps")
+        extra = {}
         pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
-        if pct_start is not None and pct_start * total <= 1.0:
-            raise ValueError(
-                f"model.scheduler.pct_start={pct_start} x {int(total)} training steps leaves no "
-                "warm-up step: raise trainer.max_steps or pct_start, or set model.scheduler=null"
-            )
-        scheduler = self.scheduler_factory(optimizer, total_steps=int(total))
+        if pct_start is not None and float(pct_start * int(total)) == 1.0:
+            # OneCycleLR divides by (pct_start * total - 1): a one-step warm-up is a 0/0 in torch.
+            extra["pct_start"] = 2.0 / int(total)
+        scheduler = self.scheduler_factory(optimizer, total_steps=int(total), **extra)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
