@@ -7,13 +7,17 @@ sidewalks and crosswalks, signals cycle, and the WOMD conventions hold.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from drope_traj.metrics import score_scenario
+from drope_traj.metrics.scene import eval_agent_indices
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 from drope_traj.womd.convert import load_scenarios
+from drope_traj.womd.rollouts import ScenarioRolloutArrays
 
 from .geometry import inside_polygons, on_road, point_segment_distance, segments
 
@@ -195,3 +199,45 @@ def test_parked_cars_and_map_kinds_present(scenes: list[ScenarioArrays]) -> None
         assert (s.lane_speed_limit_mph[lanes] > 5).all()  # mph, not m/s: >= 8.33 m/s roads
     assert {MapKind.LANE, MapKind.ROAD_LINE, MapKind.ROAD_EDGE, MapKind.CROSSWALK} <= kinds
     assert parked > 0
+
+
+def _logged_rollouts(s: ScenarioArrays, num_rollouts: int) -> ScenarioRolloutArrays:
+    """The logged future of every simulated agent, repeated as ``num_rollouts`` identical
+    rollouts. Invalid logged steps hold the last valid state (a rollout has no gaps)."""
+    c = s.current_index
+    sim = s.valid[:, c]
+    steps = np.arange(s.num_steps)[None]  # [1, T]
+    last = np.maximum.accumulate(np.where(s.valid[sim], steps, 0), axis=1)  # [S, T]
+
+    def future(a: np.ndarray) -> np.ndarray:
+        held = np.take_along_axis(a[sim], last, axis=1)[:, c + 1:].astype(np.float32)  # [S, 80]
+        return np.repeat(held[None], num_rollouts, axis=0)  # [R, S, 80]
+
+    return ScenarioRolloutArrays(s.scenario_id, s.object_id[sim], future(s.x), future(s.y),
+                                 future(s.z), future(s.heading))
+
+
+def test_logged_vehicles_and_cyclists_score_on_road(scenes: list[ScenarioArrays]) -> None:
+    """The WOSAC off-road metric (box corners against the road edges) must not fire on the
+    logged futures of vehicles and cyclists: the road edges enclose everything they drive on.
+
+    Pedestrians are left out of the evaluated set on purpose: they walk on sidewalks, which lie
+    outside the road edges as in WOMD, so WOSAC scores them off-road (89 % of the evaluated
+    pedestrians on 96 fresh scenes, and ``tracks_to_predict`` puts them first). The test
+    above on sidewalks and crosswalks covers where they walk. The 2 % allowance is for rigid
+    boxes on curved paths: SUMO moves the front bumper along the lane, so a long vehicle in a
+    tight turn can swing a corner over the kerb (1 of 364 logged vehicles and cyclists on 96
+    fresh scenes).
+    """
+    num_rollouts = 8
+    offroad, total = 0.0, 0
+    for s in scenes:
+        keep = s.object_type[s.tracks_to_predict] != ObjectType.PEDESTRIAN
+        road_users = dataclasses.replace(s, tracks_to_predict=s.tracks_to_predict[keep])
+        metrics = score_scenario(road_users, _logged_rollouts(s, num_rollouts),
+                                 num_rollouts=num_rollouts)
+        n = len(eval_agent_indices(road_users))
+        offroad += metrics["simulated_offroad_rate"] * n
+        total += n
+    assert total >= 10
+    assert offroad / total <= 0.02, (offroad, total)
