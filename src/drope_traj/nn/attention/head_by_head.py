@@ -51,15 +51,7 @@ class HeadByHeadAttention(RotaryAttention):
             dropout=dropout,
             bias=bias,
         )
-        if num_heads < 2 or num_heads % 2 != 0:
-            raise ValueError(
-                f"head_by_head needs an even num_heads (RoPE and DRoPE halves), got {num_heads}"
-            )
-        if self.num_pairs % 2 != 0:
-            raise ValueError(
-                f"head_by_head needs head_dim divisible by 4 (pairs split between x and y), "
-                f"got head_dim={self.head_dim}"
-            )
+        self.require_head_halves("head_by_head")
         if harmonics < 1:
             raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.harmonics = harmonics

@@ -55,12 +55,7 @@ class RoPEOnlyAttention(RotaryAttention):
             dropout=dropout,
             bias=bias,
         )
-        if num_heads < 2 or num_heads % 2 != 0:
-            raise ValueError(f"rope_only needs an even num_heads, got {num_heads}")
-        if self.num_pairs % 2 != 0:
-            raise ValueError(
-                f"rope_only needs head_dim divisible by 4, got head_dim={self.head_dim}"
-            )
+        self.require_head_halves("rope_only")
         self.heading_base = heading_base
 
     def angle_weights(self) -> Tensor:

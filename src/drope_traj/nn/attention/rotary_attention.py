@@ -107,6 +107,25 @@ class RotaryAttention(PoseAttention):
         wide instead of ``H`` wide and are broadcast over heads, not copied."""
         raise NotImplementedError
 
+    def require_head_halves(self, variant: str) -> None:
+        """Check the layout of the head-by-head family: position heads and heading heads
+        alternate, so ``num_heads`` must be even, and 2-D RoPE splits each position head's pairs
+        between x and y, so ``head_dim`` must be divisible by 4.
+
+        Raises:
+            ValueError: naming ``variant`` and the offending value.
+        """
+        if self.num_heads < 2 or self.num_heads % 2 != 0:
+            raise ValueError(
+                f"{variant} needs an even num_heads (position and heading halves), "
+                f"got {self.num_heads}"
+            )
+        if self.num_pairs % 2 != 0:
+            raise ValueError(
+                f"{variant} needs head_dim divisible by 4 (pairs split between x and y), "
+                f"got head_dim={self.head_dim}"
+            )
+
     def frequencies(self, num_frequencies: int) -> Tensor:
         """RoPE angular frequencies ``[F]`` (float64) for this module's wavelength range."""
         return position_frequencies(
