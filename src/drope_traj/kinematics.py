@@ -283,13 +283,12 @@ def rollout(
     agent_type: torch.Tensor | None = None,
     space: ActionSpace | None = None,
 ) -> torch.Tensor:
-    """States after each of S action steps: ``state0 [..., 4]``, actions ``[..., S]`` -> ``[..., S, 4]``."""
-    states = []
-    state = state0
-    for s in range(accel.shape[-1]):
-        state = forward_step(state, accel[..., s], yaw_rate[..., s], dt, agent_type, space)
-        states.append(state)
-    return torch.stack(states, dim=-2)
+    """States after each of S action steps: ``state0 [..., 4]``, actions ``[..., S]`` -> ``[..., S, 4]``.
+
+    The end of every step of ``upsample_10hz`` (the same sub-step integration as ``forward_step``).
+    """
+    fine = upsample_10hz(state0, accel, yaw_rate, dt, agent_type, space, SUBSTEPS)  # [..., 5S, 4]
+    return fine[..., SUBSTEPS - 1 :: SUBSTEPS, :]
 
 
 def upsample_10hz(
