@@ -13,7 +13,7 @@ from drope_traj.kinematics import ActionSpace, replay
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
 from drope_traj.model.rollout import current_state, rollout
-from drope_traj.model.sampling import Sampler
+from drope_traj.model.sampling import Sampler, sample_categorical
 from drope_traj.womd.rollouts import NUM_SIM_STEPS
 
 from .conftest import synthetic_batch
@@ -63,6 +63,24 @@ def test_sampler_top_k_top_p_and_greedy() -> None:
     torch.testing.assert_close(freq, torch.tensor([0.5, 0.3, 0.15, 0.05]), atol=0.04, rtol=0)
     cold = torch.bincount(Sampler(temperature=0.25)(logits, g), minlength=4).float() / 2000
     assert cold[0] > 0.85
+
+
+def test_inverse_cdf_draws_follow_the_distribution_and_skip_zero_mass() -> None:
+    g = torch.Generator().manual_seed(1)
+    probs = torch.softmax(torch.randn(1, 1089, generator=g) * 3, -1)
+    probs[0, ::2] = 0.0  # every even action impossible
+    probs = (probs / probs.sum()).expand(200_000, -1)
+    draws = sample_categorical(probs, g)
+    assert draws.dtype == torch.int64 and draws.shape == (200_000,)
+    assert (draws % 2 == 1).all()
+    freq = torch.bincount(draws, minlength=1089).double() / draws.numel()
+    expected = probs[0].double()
+    # each frequency within 5 binomial standard deviations of its probability
+    sigma = (expected * (1 - expected) / draws.numel()).sqrt()
+    assert ((freq - expected).abs() <= 5 * sigma + 5 / draws.numel()).all()
+    one_hot = torch.zeros(3, 5)
+    one_hot[torch.arange(3), torch.tensor([4, 0, 2])] = 1.0
+    assert sample_categorical(one_hot, g).tolist() == [4, 0, 2]
 
 
 @pytest.mark.parametrize("kwargs", [{"temperature": -1.0}, {"top_k": 0}, {"top_p": 0.0}, {"top_p": 1.5}])

@@ -76,6 +76,22 @@ def test_shapes_self_and_cross(name):
 
 
 @pytest.mark.parametrize("name", VARIANTS)
+def test_projected_key_values_reproduce_the_tokens(name):
+    """``project_kv`` once + reuse (the rollout's map cache) == passing the key tokens."""
+    module = build(name)
+    x_q, x_kv, p_q, p_kv = inputs(2, 5, 9)
+    kpm = torch.ones(2, 9, dtype=torch.bool)
+    kpm[1, 6:] = False
+    direct = module(x_q, x_kv, p_q, p_kv, key_padding_mask=kpm)
+    kv = module.project_kv(x_kv, p_kv)
+    assert kv.k.shape == kv.v.shape == (2, HEADS, 9, DIM // HEADS)
+    cached = module(x_q, kv, p_q, key_padding_mask=kpm)
+    torch.testing.assert_close(cached, direct, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="pose_kv"):
+        module(x_q, x_kv, p_q)
+
+
+@pytest.mark.parametrize("name", VARIANTS)
 def test_padded_keys_have_no_influence(name):
     module = build(name)
     x_q, x_kv, p_q, p_kv = inputs(2, 6, 10)

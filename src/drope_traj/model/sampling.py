@@ -59,4 +59,18 @@ class Sampler:
         if self.temperature == 0:
             return logits.argmax(dim=-1)
         probs = self.filter_logits(logits).softmax(dim=-1)  # [N, V]
-        return torch.multinomial(probs, 1, generator=generator).squeeze(-1)  # [N]
+        return sample_categorical(probs, generator)
+
+
+def sample_categorical(probs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One draw per row of ``probs [N, V]`` by inverting its CDF -> ``[N]`` int64.
+
+    One uniform number per row instead of the V exponentials ``torch.multinomial`` draws: with
+    1089 actions the draws were an eighth of a cached rollout step on a CPU. An action of
+    probability 0 is never returned (its CDF step is empty); the CDF is accumulated in float64 so
+    that rounding cannot shift mass between neighbouring actions.
+    """
+    cdf = probs.double().cumsum(dim=-1)  # [N, V]
+    u = torch.rand(probs.shape[0], 1, generator=generator, device=probs.device, dtype=torch.float64)
+    index = torch.searchsorted(cdf, u * cdf[:, -1:], right=True)  # [N, 1]: first action with cdf > u
+    return index.squeeze(-1).clamp_(max=probs.shape[-1] - 1)  # [N]

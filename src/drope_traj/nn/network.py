@@ -13,8 +13,9 @@ built from one ``attention`` partial (the config choice ``model/net/attention``)
 temporal attention encodes the step index with a 1-D rotary embedding and keeps a KV cache for
 rollout (:mod:`drope_traj.nn.temporal`). An MLP head gives logits over the action vocabulary.
 
-The map does not change over a rollout (lights are the last observed ones), so its tokens are
-computed once per scene (:meth:`DRoPETraj.encode_map`) and reused at every rollout step.
+The map does not change over a rollout (lights are the last observed ones), so its tokens, and
+the agent->map keys and values projected from them, are computed once per scene
+(:meth:`DRoPETraj.encode_map`) and reused at every rollout step.
 
 References:
     Zhao et al., "DRoPE: Directional Rotary Position Embedding for Efficient Agent Interaction
@@ -33,6 +34,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
+from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
 from drope_traj.nn.temporal import KVCache, TemporalAttention
@@ -41,6 +43,8 @@ log = logging.getLogger(__name__)
 
 #: ``attention(dim=..., num_heads=...)`` -> a pose attention module (see ``drope_traj.nn.attention``).
 AttentionFactory = Callable[..., nn.Module]
+#: One block's agent->map context: the map's projected keys/values and its mask ``[B, M]``.
+MapContext = tuple[KeyValues, torch.Tensor]
 
 
 class Block(nn.Module):
@@ -69,17 +73,21 @@ class Block(nn.Module):
         )
         return self.map_ff(m)  # [B, M, C]
 
+    def project_map(self, m: torch.Tensor, pose: torch.Tensor) -> KeyValues:
+        """Agent->map keys/values of this block's map tokens ``m [B, M, C]``, ``pose [B, M, 3]``."""
+        return self.a2m_attn.project_kv(self.a2m_kv_norm(m), pose)  # k, v: [B, H, M, D]
+
     def forward_agents(
         self,
         x: torch.Tensor,
         pose: torch.Tensor,
         valid: torch.Tensor,
-        map_ctx: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+        map_ctx: MapContext,
         cache: KVCache | None,
     ) -> torch.Tensor:
         """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
-        ``map_ctx`` = this layer's normalised map tokens ``[B', M, C]``, poses ``[B', M, 3]``, mask
-        ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row."""
+        ``map_ctx`` = this block's map keys/values ``[B', H, M, D]`` (from :meth:`project_map`)
+        and mask ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
         p = rearrange(pose, "b a t s -> (b t) a s")
@@ -87,15 +95,15 @@ class Block(nn.Module):
         y = self.a2a_attn(x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False)
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
-        m, m_pose, m_mask = map_ctx  # m: this block's map tokens, already through a2m_kv_norm
+        map_kv, m_mask = map_ctx
         # Rollouts share their scene's map: fold the R copies of a scene into its query axis
         # (queries are independent in cross-attention) instead of repeating the map R times.
         fold = "(b r) a t c -> b (r a t) c"
-        r = b // m.shape[0]
-        assert r * m.shape[0] == b, "agent batch must hold a whole number of rollouts per scene"
+        r = b // m_mask.shape[0]
+        assert r * m_mask.shape[0] == b, "agent batch must hold a whole number of rollouts per scene"
         h = rearrange(self.a2m_norm(x), fold, r=r)
         y = self.a2m_attn(
-            x_q=h, x_kv=m, pose_q=rearrange(pose, fold, r=r), pose_kv=m_pose,
+            x_q=h, x_kv=map_kv, pose_q=rearrange(pose, fold, r=r),
             key_padding_mask=nonempty_key_mask(m_mask), causal=False,
         )
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
@@ -157,25 +165,26 @@ class DRoPETraj(nn.Module):
         """Trainable parameter count."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
-    def encode_map(self, map_inputs: MapInputs) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
-        """Map tokens after each block's map-map attention, normalised as the agent->map keys.
+    def encode_map(self, map_inputs: MapInputs) -> list[MapContext]:
+        """Each block's agent->map keys and values, from its map tokens after map-map attention.
 
-        Computed once per scene: a rollout reuses them at every step.
+        Computed once per scene: a rollout reuses them at every step, so a rollout step projects
+        and rotates no map key.
 
         Returns:
-            one ``(tokens [B, M, C], pose [B, M, 3], mask [B, M])`` per block.
+            one ``(KeyValues with k, v [B, H, M, D] and pose [B, M, 3], mask [B, M])`` per block.
         """
         m, pose, mask = self.map_encoder(map_inputs), map_inputs.pose, map_inputs.mask  # [B, M, C]
         out = []
         for block in self.blocks:
             m = block.forward_map(m, pose, mask)
-            out.append((block.a2m_kv_norm(m), pose, mask))
+            out.append((block.project_map(m, pose), mask))
         return out
 
     def decode(
         self,
         agents: AgentInputs,
-        map_ctx: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]],
+        map_ctx: list[MapContext],
         caches: list[KVCache] | None = None,
     ) -> torch.Tensor:
         """Action logits for agent tokens, given the encoded map.

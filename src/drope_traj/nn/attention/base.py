@@ -5,8 +5,14 @@ The base class owns what all variants share: the q/k/v/out projections, the mask
 hooks, each the identity by default:
 
 * ``embed_pose(x, pose)``: change tokens before projection (``scene_centric``);
-* ``rotate(q, k, pose_q, pose_kv)``: rotate ``[B, H, N, D]`` queries and keys (rotary family);
+* ``rotate_queries(q, pose_q)`` / ``rotate_keys(k, pose_kv)``: rotate ``[B, H, N, D]`` queries
+  and keys by their own poses (rotary family; ``rotate`` does both and may share one table);
 * ``attend(q, k, v, pose_q, pose_kv, mask)``: replace the kernel (``rpe``).
+
+Keys and values depend on the key tokens and poses only, so cross-attention to tokens that do not
+change (the map during a closed-loop rollout) projects them once with ``project_kv`` and passes the
+resulting :class:`KeyValues` as ``x_kv`` at every step; the output is the same as passing the
+tokens themselves.
 
 Mask conventions (all boolean, **True = may attend**, as in SDPA):
 
@@ -32,6 +38,7 @@ kernel follows karpathy/nanoGPT ``CausalSelfAttention``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -39,7 +46,19 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
 
-__all__ = ["PoseAttention", "build_attention_mask", "causal_mask", "sdpa"]
+__all__ = ["KeyValues", "PoseAttention", "build_attention_mask", "causal_mask", "sdpa"]
+
+
+@dataclass
+class KeyValues:
+    """Keys (already rotated where the variant rotates) and values of one key set, with poses.
+
+    Made by :meth:`PoseAttention.project_kv`; valid only for the module that made it.
+    """
+
+    k: Tensor  # [B, H, Nk, D]
+    v: Tensor  # [B, H, Nk, D]
+    pose: Tensor  # [B, Nk, 3]
 
 
 def causal_mask(num_queries: int, num_keys: int, device: torch.device | None = None) -> Tensor:
@@ -105,9 +124,10 @@ class PoseAttention(nn.Module):
         bias: whether the projections have a bias.
 
     Shapes:
-        forward: ``x_q [B, Nq, C]``, ``x_kv [B, Nk, C]``, ``pose_q [B, Nq, 3]``,
-        ``pose_kv [B, Nk, 3]``, ``key_padding_mask [B, Nk]`` (True = real key),
-        ``attn_mask [B|1, Nq, Nk]`` (True = allowed) -> ``[B, Nq, C]``.
+        forward: ``x_q [B, Nq, C]``, ``x_kv [B, Nk, C]`` (or a :class:`KeyValues`, whose poses
+        replace ``pose_kv``), ``pose_q [B, Nq, 3]``, ``pose_kv [B, Nk, 3]``,
+        ``key_padding_mask [B, Nk]`` (True = real key), ``attn_mask [B|1, Nq, Nk]``
+        (True = allowed) -> ``[B, Nq, C]``.
     """
 
     translation_invariant: ClassVar[bool] = True
@@ -138,34 +158,56 @@ class PoseAttention(nn.Module):
     def forward(
         self,
         x_q: Tensor,
-        x_kv: Tensor,
+        x_kv: Tensor | KeyValues,
         pose_q: Tensor,
-        pose_kv: Tensor,
+        pose_kv: Tensor | None = None,
         key_padding_mask: Tensor | None = None,
         causal: bool = False,
         attn_mask: Tensor | None = None,
     ) -> Tensor:
         """Attend from ``x_q`` to ``x_kv``; see the class docstring for shapes and masks."""
-        nq, nk = x_q.shape[1], x_kv.shape[1]
-        x_q = self.embed_pose(x_q, pose_q)  # [B, Nq, C]
-        x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
-        q = rearrange(self.q_proj(x_q), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nq, D]
-        k = rearrange(self.k_proj(x_kv), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nk, D]
-        v = rearrange(self.v_proj(x_kv), "b n (h d) -> b h n d", h=self.num_heads)  # [B, H, Nk, D]
-        q, k = self.rotate(q, k, pose_q, pose_kv)  # [B, H, Nq, D], [B, H, Nk, D]
+        q = self.split_heads(self.q_proj(self.embed_pose(x_q, pose_q)))  # [B, H, Nq, D]
+        if isinstance(x_kv, KeyValues):
+            kv, q = x_kv, self.rotate_queries(q, pose_q)  # keys were rotated by project_kv
+        else:
+            if pose_kv is None:
+                raise ValueError("pose_kv is required when x_kv holds tokens rather than KeyValues")
+            x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
+            k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
+            q, k = self.rotate(q, k, pose_q, pose_kv)  # [B, H, Nq, D], [B, H, Nk, D]
+            kv = KeyValues(k, v, pose_kv)
+        nq, nk = q.shape[2], kv.k.shape[2]
         mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, x_q.device)
-        out = self.attend(q, k, v, pose_q, pose_kv, mask)  # [B, H, Nq, D]
+        out = self.attend(q, kv.k, kv.v, pose_q, kv.pose, mask)  # [B, H, Nq, D]
         return self.out_proj(rearrange(out, "b h n d -> b n (h d)"))  # [B, Nq, C]
+
+    def project_kv(self, x_kv: Tensor, pose_kv: Tensor) -> KeyValues:
+        """Keys and values of ``x_kv [B, Nk, C]`` at ``pose_kv [B, Nk, 3]``, for reuse as ``x_kv``."""
+        x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
+        k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
+        return KeyValues(self.rotate_keys(k, pose_kv), v, pose_kv)
+
+    def split_heads(self, x: Tensor) -> Tensor:
+        """``[B, N, H * D] -> [B, H, N, D]`` (a view)."""
+        return rearrange(x, "b n (h d) -> b h n d", h=self.num_heads)
 
     def embed_pose(self, x: Tensor, pose: Tensor) -> Tensor:
         """Hook: change tokens ``[B, N, C]`` before projection. Identity by default."""
         return x
 
+    def rotate_queries(self, q: Tensor, pose_q: Tensor) -> Tensor:
+        """Hook: rotate queries ``[B, H, Nq, D]`` by their poses. Identity by default."""
+        return q
+
+    def rotate_keys(self, k: Tensor, pose_kv: Tensor) -> Tensor:
+        """Hook: rotate keys ``[B, H, Nk, D]`` by their poses. Identity by default."""
+        return k
+
     def rotate(
         self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Hook: rotate queries ``[B, H, Nq, D]`` and keys ``[B, H, Nk, D]``. Identity by default."""
-        return q, k
+        """Rotate queries and keys (``rotate_queries`` then ``rotate_keys``)."""
+        return self.rotate_queries(q, pose_q), self.rotate_keys(k, pose_kv)
 
     def attend(
         self,

@@ -169,15 +169,22 @@ class RotaryAttention(PoseAttention):
         out = apply_rotation(x, cos[:, :, None], sin[:, :, None])  # [B, N, H/G, G, D]
         return out.flatten(2, 3).transpose(1, 2)  # [B, H, N, D]
 
+    def rotate_queries(self, q: Tensor, pose_q: Tensor) -> Tensor:
+        """Rotate ``q [B, H, Nq, D]`` by its poses."""
+        (q,) = PoseRotation.apply(self, pose_q, False, q)
+        return q
+
+    def rotate_keys(self, k: Tensor, pose_kv: Tensor) -> Tensor:
+        """Rotate ``k [B, H, Nk, D]`` by its poses (the same rotation as the queries)."""
+        return self.rotate_queries(k, pose_kv)
+
     def rotate(
         self, q: Tensor, k: Tensor, pose_q: Tensor, pose_kv: Tensor
     ) -> tuple[Tensor, Tensor]:
         """Rotate queries and keys by their own poses (one table when the poses are shared)."""
         if pose_kv is pose_q:
             return PoseRotation.apply(self, pose_q, False, q, k)  # [B, H, N, D] x 2
-        (q,) = PoseRotation.apply(self, pose_q, False, q)  # [B, H, Nq, D]
-        (k,) = PoseRotation.apply(self, pose_kv, False, k)  # [B, H, Nk, D]
-        return q, k
+        return self.rotate_queries(q, pose_q), self.rotate_keys(k, pose_kv)
 
     def attend(
         self,
