@@ -21,7 +21,7 @@ from hydra.core.global_hydra import GlobalHydra
 from nbclient import NotebookClient
 from omegaconf import OmegaConf, open_dict
 
-from bench.fake_sweep import write_fake_sweep
+from tests.bench.fake_sweep import write_fake_sweep
 from drope_traj import schema  # noqa: F401  (config resolvers)
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 

@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from drope_traj.eval import evaluate
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 from drope_traj.train import train
-from model.scenarios import TINY_ACTION_SPACE, make_split, read_record
+from tests.model.scenarios import TINY_ACTION_SPACE, make_split, read_record
 
 VARIANTS = ["head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"]
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.fake_sweep import final_values, write_fake_sweep
+from tests.bench.fake_sweep import final_values, write_fake_sweep
 from drope_traj.bench import sweeps
 
 
