@@ -74,7 +74,7 @@ def test_resume_continues_at_saved_step_with_same_data_order(compose_cfg, data_r
     common = [*tiny(data_root), "trainer.max_epochs=1", "trainer.limit_val_batches=0", "model.scheduler=null",
               "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
               "+callbacks.ckpt.save_last=true", "+callbacks.ckpt.every_n_train_steps=3",
-              "+callbacks.ckpt.save_top_k=-1", "+callbacks.record._target_=model.scenarios.RecordScenarios"]
+              "+callbacks.ckpt.save_top_k=-1", "+callbacks.record._target_=tests.model.scenarios.RecordScenarios"]
     straight = tmp_path / "straight.jsonl"
     train(compose_cfg("train", [*common, f"+callbacks.record.path={straight}",
                                 f"+callbacks.ckpt.dirpath={tmp_path / 'a'}"]))
