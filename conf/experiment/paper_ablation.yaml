@@ -58,8 +58,8 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 300
-  val_check_interval: 150              # closed-loop validation at steps 150 and 300 (~35 s each)
+  max_steps: 200
+  val_check_interval: 100              # closed-loop validation at steps 100 and 200 (~35 s each)
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   limit_test_batches: 8                # 32 test scenes at eval_batch_size 4
