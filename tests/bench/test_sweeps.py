@@ -42,12 +42,29 @@ def test_summary_is_mean_and_sample_std_over_seeds(sweep: Path) -> None:
     assert str(cell) == f"{cell.mean:.4f} ± {cell.std:.4f}"
 
 
+def test_paired_deltas_subtract_the_reference_seed_by_seed(sweep: Path) -> None:
+    runs = sweeps.load_sweep([sweep])
+    deltas = sweeps.paired_deltas(runs, "test", "minADE", reference="head_by_head")
+    assert list(deltas) == ["rpe"]
+    # fake minADE = 1 + 0.5 * variant_index + 0.01 * seed: rpe is index 0, head_by_head index 1
+    assert deltas["rpe"].n == 3 and deltas["rpe"].mean == pytest.approx(-0.5) and deltas["rpe"].std == pytest.approx(0.0)
+    assert sweeps.paired_deltas(runs, "test", "minADE", reference="absent") == {}
+
+
+def test_paper_variants_come_first(tmp_path: Path) -> None:
+    runs = sweeps.load_sweep([write_fake_sweep(tmp_path / "m", ["value_transport", "head_by_head", "rpe"], [0])])
+    assert sweeps.variants_in_order(runs) == ["rpe", "head_by_head", "value_transport"]
+
+
 def test_cli_writes_markdown_and_csv(sweep: Path, tmp_path: Path) -> None:
     preamble = tmp_path / "pre.md"
     preamble.write_text("# Ablation\n\nCommand: `drope-train -m experiment=paper_ablation`\n")
     assert sweeps.main([str(sweep), "--out", str(tmp_path / "out" / "ablation"), "--preamble", str(preamble)]) == 0
     md = (tmp_path / "out" / "ablation.md").read_text()
     assert md.startswith("# Ablation") and "| `rpe` | 0,1,2 |" in md and "1.3745" in md  # ours, then the paper's
+    assert "| `rpe` | 3 | -0.5000 ± 0.0000 |" in md  # paired with head_by_head
+    assert "| `multirun/0` | `rpe` | 0 |" in md and "(ablation.png)" in md
+    assert (tmp_path / "out" / "ablation.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     lines = (tmp_path / "out" / "ablation.csv").read_text().splitlines()
     assert len(lines) == 7 and lines[0].startswith("run,variant,seed,test/minADE")
 

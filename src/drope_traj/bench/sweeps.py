@@ -10,8 +10,9 @@ The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
     python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation
 
-which writes ``ablation.md`` (mean ± std over seeds per variant, the commands and seeds) and
-``ablation.csv`` (one row per job). Only standard-library types are used, so a notebook can turn
+which writes ``ablation.md`` (mean ± std over seeds per variant, differences to a reference
+variant paired by seed, the commands and seeds), ``ablation.csv`` (one row per job) and
+``ablation.png`` (every seed's minADE and realism meta-metric per variant). Only standard-library types are used, so a notebook can turn
 the rows into whatever frame library it likes.
 """
 
@@ -44,6 +45,10 @@ TABLE_METRICS = (
     ("metametric", "realism meta ↑"),
     ("cv_minADE", "const.-vel. minADE"),
 )
+#: Row order of the table: the paper's variants first, then whatever else the sweep ran.
+VARIANT_ORDER = ("rpe", "intra_head", "head_by_head", "rope_only", "scene_centric")
+#: The paper's best variant: the others are compared with it seed by seed.
+REFERENCE_VARIANT = "head_by_head"
 #: The paper's Table 2 (validation split of real WOMD), for the side-by-side rows.
 PAPER_TABLE2 = {
     "rpe": {"minADE": 1.3910, "kinematic_metrics": 0.4820, "interactive_metrics": 0.7878, "map_based_metrics": 0.8416},
@@ -171,18 +176,49 @@ class Summary:
         return f"{self.mean:.4f} ± {self.std:.4f}"
 
 
+def variants_in_order(runs: Sequence[Run]) -> list[str]:
+    """The sweep's variants, paper rows (:data:`VARIANT_ORDER`) first, others as they appear."""
+    seen = list(dict.fromkeys(r.variant for r in runs))
+    return [v for v in VARIANT_ORDER if v in seen] + [v for v in seen if v not in VARIANT_ORDER]
+
+
+def summary_of(values: Sequence[float]) -> Summary:
+    """Mean and sample std of the finite ``values``."""
+    values = [v for v in values if math.isfinite(v)]
+    std = statistics.stdev(values) if len(values) > 1 else 0.0
+    return Summary(statistics.fmean(values) if values else math.nan, std, len(values))
+
+
+def paired_deltas(
+    runs: Sequence[Run], stage: str, key: str, reference: str = REFERENCE_VARIANT
+) -> dict[str, Summary]:
+    """``variant - reference`` of metric ``key``, seed by seed, over the seeds both ran.
+
+    Jobs of one seed share the data order and the initial random state, so the paired
+    difference removes the part of the seed-to-seed spread that all variants have in common.
+    Empty when the sweep has no ``reference`` jobs.
+    """
+    name = f"{stage}/{key}"
+    ref = {r.seed: r.metrics[name] for r in runs if r.variant == reference and name in r.metrics}
+    if not ref:
+        return {}
+    out = {}
+    for variant in variants_in_order(runs):
+        if variant == reference:
+            continue
+        diffs = [r.metrics[name] - ref[r.seed] for r in runs
+                 if r.variant == variant and name in r.metrics and r.seed in ref]
+        out[variant] = summary_of(diffs)
+    return out
+
+
 def summarise(runs: Sequence[Run], stage: str) -> dict[str, dict[str, Summary]]:
     """``{variant: {metric: Summary}}`` over the jobs of each variant (NaN values left out)."""
     table: dict[str, dict[str, Summary]] = {}
-    for variant in dict.fromkeys(r.variant for r in runs):
+    for variant in variants_in_order(runs):
         mine = [r for r in runs if r.variant == variant]
-        row = {}
-        for key, _ in TABLE_METRICS:
-            values = [r.metrics[f"{stage}/{key}"] for r in mine
-                      if f"{stage}/{key}" in r.metrics and math.isfinite(r.metrics[f"{stage}/{key}"])]
-            std = statistics.stdev(values) if len(values) > 1 else 0.0
-            row[key] = Summary(statistics.fmean(values) if values else math.nan, std, len(values))
-        table[variant] = row
+        table[variant] = {key: summary_of([r.metrics[f"{stage}/{key}"] for r in mine if f"{stage}/{key}" in r.metrics])
+                          for key, _ in TABLE_METRICS}
     return table
 
 
@@ -218,17 +254,73 @@ def write_rows_csv(path: Path, runs: Sequence[Run], stage: str) -> None:
     os.replace(tmp, path)
 
 
-def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "") -> str:
-    """The whole ``ablation.md``: preamble, our table, the paper's, per-job overrides."""
+def paired_lines(runs: Sequence[Run], stage: str, reference: str = REFERENCE_VARIANT) -> list[str]:
+    """Markdown table of :func:`paired_deltas` for minADE and the meta-metric (empty without
+    ``reference`` jobs)."""
+    ade, meta = paired_deltas(runs, stage, "minADE", reference), paired_deltas(runs, stage, "metametric", reference)
+    if not ade:
+        return []
+    lines = [f"## Paired by seed: variant − `{reference}`", "",
+             "Negative Δ minADE / positive Δ meta = better than the reference on the same seeds.", "",
+             "| variant | seeds | Δ minADE | Δ realism meta |", "|---|---|---|---|"]
+    lines += [f"| `{v}` | {ade[v].n} | {ade[v]} | {meta.get(v, Summary(math.nan, 0.0, 0))} |" for v in ade]
+    return [*lines, ""]
+
+
+def job_name(run: Run) -> str:
+    """``<multirun folder>/<job number>``: unique across several sweeps."""
+    return f"{run.path.parent.name}/{run.path.name}"
+
+
+def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "", figure: str | None = None) -> str:
+    """The whole ``ablation.md``: preamble, our table, paired differences, the figure, the
+    paper's table, per-job overrides."""
     table = summarise(runs, stage)
     seeds = {v: sorted({r.seed for r in runs if r.variant == v}, key=lambda s: -1 if s is None else s)
              for v in table}
     lines = [preamble.rstrip(), "", f"## Our table ({stage} split, mean ± sample std over seeds)", "",
-             *markdown_table(table, seeds), "", "## The paper's Table 2", "", *paper_lines(), "",
-             "## Jobs", "", "| job | variant | seed | overrides | metrics from |", "|---|---|---|---|---|"]
-    for r in runs:
-        lines.append(f"| `{r.path.name}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | `{r.source}` |")
+             *markdown_table(table, seeds), "", *paired_lines(runs, stage)]
+    if figure:
+        lines += [f"![every seed's minADE and realism meta-metric per variant]({figure})", ""]
+    lines += ["## The paper's Table 2", "", *paper_lines(), "",
+              "## Jobs", "", "| job | variant | seed | overrides | metrics from |", "|---|---|---|---|---|"]
+    order = {v: i for i, v in enumerate(table)}
+    for r in sorted(runs, key=lambda r: (order[r.variant], -1 if r.seed is None else r.seed)):
+        lines.append(f"| `{job_name(r)}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | `{r.source}` |")
     return "\n".join(lines).lstrip() + "\n"
+
+
+def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
+    """Every seed (dots) and mean ± std (bar) of minADE and the meta-metric per variant (atomic)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = summarise(runs, stage)
+    variants = list(table)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 0.45 * len(variants) + 1.6), sharey=True)
+    for ax, (key, label) in zip(axes, (("minADE", "minADE (m) ↓"), ("metametric", "realism meta-metric ↑"))):
+        for i, variant in enumerate(variants):
+            cell = table[variant][key]
+            ax.errorbar(cell.mean, i, xerr=cell.std, fmt="s", color="C0", capsize=4, zorder=2)
+            values = [r.metrics[f"{stage}/{key}"] for r in runs if r.variant == variant and f"{stage}/{key}" in r.metrics]
+            ax.scatter(values, [i] * len(values), s=14, color="C1", alpha=0.8, zorder=3)
+        if key == "minADE" and all("cv_minADE" in table[v] and math.isfinite(table[v]["cv_minADE"].mean)
+                                   for v in variants):
+            ax.axvline(statistics.fmean(table[v]["cv_minADE"].mean for v in variants), color="0.5", ls="--",
+                       label="constant velocity")
+            ax.legend(loc="lower right", fontsize=8)
+        ax.set_xlabel(label)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(range(len(variants)), variants)
+    axes[0].invert_yaxis()
+    fig.suptitle(f"{stage} split: seeds (dots), mean ± std (squares)", fontsize=10)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,11 +339,13 @@ def main(argv: list[str] | None = None) -> int:
     preamble = args.preamble.read_text() if args.preamble else ""
     args.out.parent.mkdir(parents=True, exist_ok=True)
     md = args.out.with_suffix(".md")
+    png = args.out.with_suffix(".png")
+    plot_ablation(runs, stage, png)
     tmp = md.with_suffix(".md.tmp")
-    tmp.write_text(ablation_markdown(runs, stage, preamble))
+    tmp.write_text(ablation_markdown(runs, stage, preamble, figure=png.name))
     os.replace(tmp, md)
     write_rows_csv(args.out.with_suffix(".csv"), runs, stage)
-    print(f"{len(runs)} jobs -> {md} and {args.out.with_suffix('.csv')}")
+    print(f"{len(runs)} jobs -> {md}, {png} and {args.out.with_suffix('.csv')}")
     return 0
 
 
