@@ -5,13 +5,17 @@
 # realism buckets and meta-metric), and `python -m drope_traj.bench.sweeps` turns the multirun
 # into results/ablation.md.
 #
-# Full setting (data from `python -m drope_traj.quickstart` or drope-generate + drope-preprocess
-# into data/processed/{train,val,test}); 21 jobs, sized for a few hours on a 2-core CPU:
+# Setting of results/ablation.md (21 jobs, ~1.5 h on two CPU cores, two sweeps side by side):
+# the quickstart's generated scenes (data/generated, 512 train / 64 val / 64 test) preprocessed
+# with at most 256 map tokens, because RPE (kNN-50) costs ~40x a rotary variant per training
+# step on a CPU (13 s vs 0.3 s for a batch of 2 scenes; 33 s vs 1.1 s for 4 scenes at 1024 tokens):
+#   for s in train val test; do drope-preprocess "input=data/generated/$s/*.tfrecord*" \
+#     output_dir=data/ablation/paper/$s scene.max_map_tokens=256; done
 #   drope-train experiment=paper_ablation
 # Paper-only rows (a command-line sweep replaces the one below):
 #   drope-train experiment=paper_ablation model/net/attention=rpe,intra_head,head_by_head,rope_only,scene_centric
-# Reduced setting (the committed results/ablation.md; 15 jobs, ~25 min on a busy 2-core CPU):
-#   see results/ablation.md for the exact command (smaller width, 1 layer, fewer steps and scenes).
+# Reduced setting (results/ablation_reduced.md; 21 jobs, ~25 min on a busy 2-core CPU):
+#   see that file for the exact command (smaller width, 1 layer, fewer steps and scenes).
 # Real WOMD on a GPU (the paper's setting: batch 64, 32 rollouts):
 #   drope-train experiment=paper_ablation data=womd trainer=gpu data.batch_size=64 \
 #     model.net.num_layers=6 trainer.max_steps=-1 trainer.max_epochs=32 model.num_eval_rollouts=32 \
@@ -38,7 +42,10 @@ hydra:
       model/net/attention: rpe,intra_head,head_by_head,rope_only,scene_centric,drope_harmonics,value_transport
 
 data:
-  batch_size: 4
+  train_dir: ${paths.data_dir}/ablation/paper/train
+  val_dir: ${paths.data_dir}/ablation/paper/val
+  test_dir: ${paths.data_dir}/ablation/paper/test
+  batch_size: 2
   eval_batch_size: 4
   num_workers: 1
   val_subset: 16                       # closed-loop validation on 16 held-out scenes
