@@ -135,3 +135,16 @@ def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
                                 "trainer.limit_train_batches=2", "callbacks=none"])
     metrics = train(cfg)
     assert math.isfinite(metrics["val/minADE"]) and math.isfinite(metrics["val/cv_minADE"])
+
+
+def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_path: Path) -> None:
+    from drope_traj.bench.cli import main as bench_main
+
+    out = tmp_path / "bench"
+    argv = ["train-step", "--variants", "head_by_head", "rpe", "--repeats", "1", "--out", str(out),
+            "--overrides", *[o for o in tiny(data_root) if not o.startswith(("logger", "trainer", "extras"))]]
+    assert bench_main(argv) == 0
+    report = json.loads((out / "train_step.json").read_text())
+    assert [r["variant"] for r in report["rows"]] == ["head_by_head", "rpe"]
+    assert all(r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"])
+    assert "| `rpe` |" in (out / "train_step.md").read_text()

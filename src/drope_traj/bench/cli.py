@@ -1,6 +1,6 @@
 """``drope-bench SUITE [options]``: benchmarks that write figures into ``results/``.
 
-Each suite is a module ``drope_traj.bench.<suite>`` exposing ``add_arguments(parser)`` and
+Each suite is a module ``drope_traj.bench.<suite>`` (hyphens become underscores) exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their suite is chosen.
 """
 
@@ -19,7 +19,13 @@ SUITES = {
     "kinematics": "action-label reconstruction error table",
     "rollout": "closed-loop rollout time and KV-cache speed-up",
     "wosac": "WOSAC metric speed per scenario",
+    "train-step": "training step wall time per attention variant on real shards",
 }
+
+
+def module_name(suite: str) -> str:
+    """``train-step`` -> ``drope_traj.bench.train_step``."""
+    return f"drope_traj.bench.{suite.replace('-', '_')}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,9 +36,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, help_text in SUITES.items():
         p = sub.add_parser(name, help=help_text)
         if name == chosen:
-            importlib.import_module(f"drope_traj.bench.{name}").add_arguments(p)
+            importlib.import_module(module_name(name)).add_arguments(p)
     args = parser.parse_args(argv)
-    module = importlib.import_module(f"drope_traj.bench.{args.suite}")
+    module = importlib.import_module(module_name(args.suite))
     return int(module.run(args) or 0)
 
 
