@@ -69,6 +69,15 @@ def test_cli_writes_markdown_and_csv(sweep: Path, tmp_path: Path) -> None:
     assert len(lines) == 7 and lines[0].startswith("run,variant,seed,test/minADE")
 
 
+def test_jobs_without_metrics_are_listed_but_not_counted(sweep: Path, tmp_path: Path) -> None:
+    (sweep / "2" / "metrics.json").unlink()  # rpe seed 2: as if the job had been killed
+    for log in sweeps.csv_logs(sweep / "2"):
+        log.unlink()
+    md = sweeps.ablation_markdown(sweeps.load_sweep([sweep]), "test")
+    assert "| `rpe` | 0,1 |" in md and "| `multirun/2` | `rpe` | 2 |" in md
+    assert "none (job failed or still running)" in md
+
+
 def test_missing_folder_is_named(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="nowhere"):
         sweeps.find_runs([tmp_path / "nowhere"])

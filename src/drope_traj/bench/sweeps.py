@@ -276,7 +276,8 @@ def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "", figur
     """The whole ``ablation.md``: preamble, our table, paired differences, the figure, the
     paper's table, per-job overrides."""
     table = summarise(runs, stage)
-    seeds = {v: sorted({r.seed for r in runs if r.variant == v}, key=lambda s: -1 if s is None else s)
+    scored = [r for r in runs if f"{stage}/minADE" in r.metrics]  # jobs still running or failed have none
+    seeds = {v: sorted({r.seed for r in scored if r.variant == v}, key=lambda s: -1 if s is None else s)
              for v in table}
     lines = [preamble.rstrip(), "", f"## Our table ({stage} split, mean ± sample std over seeds)", "",
              *markdown_table(table, seeds), "", *paired_lines(runs, stage)]
@@ -286,7 +287,8 @@ def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "", figur
               "## Jobs", "", "| job | variant | seed | overrides | metrics from |", "|---|---|---|---|---|"]
     order = {v: i for i, v in enumerate(table)}
     for r in sorted(runs, key=lambda r: (order[r.variant], -1 if r.seed is None else r.seed)):
-        lines.append(f"| `{job_name(r)}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | `{r.source}` |")
+        source = f"`{r.source}`" if r.source else "none (job failed or still running)"
+        lines.append(f"| `{job_name(r)}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | {source} |")
     return "\n".join(lines).lstrip() + "\n"
 
 
