@@ -5,7 +5,9 @@
 # realism buckets and meta-metric), and `python -m drope_traj.bench.sweeps` turns the multirun
 # into results/ablation.md.
 #
-# Setting of results/ablation.md (21 jobs, ~1.5 h on two CPU cores, two sweeps side by side):
+# Setting of results/ablation.md (there: the 5 paper rows x 3 seeds, 2 h on two CPU cores; an RPE
+# job takes ~65 CPU-minutes and 5-8 GB, a rotary one ~4 minutes and ~1 GB, so on a 24 GB machine
+# run at most two RPE jobs side by side):
 # the quickstart's generated scenes (data/generated, 512 train / 64 val / 64 test) preprocessed
 # with at most 256 map tokens, because RPE (kNN-50) costs ~40x a rotary variant per training
 # step on a CPU (13 s vs 0.3 s for a batch of 2 scenes; 33 s vs 1.1 s for 4 scenes at 1024 tokens):
