@@ -72,5 +72,7 @@ def sample_categorical(probs: torch.Tensor, generator: torch.Generator | None = 
     """
     cdf = probs.double().cumsum(dim=-1)  # [N, V]
     u = torch.rand(probs.shape[0], 1, generator=generator, device=probs.device, dtype=torch.float64)
-    index = torch.searchsorted(cdf, u * cdf[:, -1:], right=True)  # [N, 1]: first action with cdf > u
-    return index.squeeze(-1).clamp_(max=probs.shape[-1] - 1)  # [N]
+    index = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(-1)  # [N]: first action with cdf > u
+    # u * total can round up to total itself; the last action with mass takes that draw
+    last = probs.shape[-1] - 1 - (probs.flip(-1) > 0).int().argmax(dim=-1)  # [N]
+    return torch.minimum(index, last)  # [N]
