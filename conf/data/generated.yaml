@@ -17,3 +17,4 @@ drop_last: true
 val_subset: null           # e.g. 64: closed-loop validation on the first 64 val scenes only
 pin_memory: false
 prefetch_factor: 2
+multiprocessing_context: forkserver   # workers start small, not forked from the trainer (null: platform default)

@@ -19,3 +19,4 @@ drop_last: true
 val_subset: 512            # fast closed-loop validation; null = the whole validation split
 pin_memory: true
 prefetch_factor: 2
+multiprocessing_context: forkserver   # workers start small, not forked from the trainer (null: platform default)

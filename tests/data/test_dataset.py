@@ -164,6 +164,20 @@ def test_lightning_checkpoint_resumes_mid_epoch(shard_dir: Path, tmp_path: Path)
         _trainer(tmp_path, max_epochs=1).fit(_Recorder(), datamodule=other, ckpt_path=ckpt, weights_only=True)
 
 
+def test_workers_start_from_a_forkserver_and_see_the_same_scenes(shard_dir: Path) -> None:
+    def ids(**kw) -> list[str]:
+        dm = SceneDataModule(str(shard_dir), None, None, small_space(), batch_size=2, seed=5, **kw)
+        loader = dm.train_dataloader()
+        if kw.get("num_workers"):
+            assert loader.multiprocessing_context.get_start_method() == "forkserver"
+        return _ids(loader)
+
+    in_process = ids(num_workers=0)
+    assert Counter(ids(num_workers=2)) == Counter(in_process)  # same scenes, split over workers
+    with pytest.raises(ValueError, match="multiprocessing_context='vfork'"):
+        SceneDataModule(str(shard_dir), None, None, small_space(), multiprocessing_context="vfork")
+
+
 def test_action_space_mismatch_is_refused(shard_dir: Path) -> None:
     other = ActionSpace.from_grid(num_accel=5, num_yaw_rate=5)
     with pytest.raises(ValueError, match="action space"):

@@ -15,11 +15,17 @@
   first scenes for fast closed-loop validation.
 * ``action_space`` is the one the labels were made with: ``setup`` checks it against every
   manifest, so a model can never train on labels from another vocabulary.
+* Workers start from a ``forkserver`` by default, not by ``fork``: a worker forked while the
+  trainer holds its activations keeps those pages after the trainer frees them, and Lightning
+  keeps a val loader that stopped at ``limit_val_batches`` (and so its worker) alive until the
+  next validation. Measured: a forked worker held 3.1 GB a parent had freed, a forkserver one
+  0.14 GB; an RPE job's idle val worker held 4.1 GB.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -43,10 +49,12 @@ class EpochLoader(StatefulDataLoader):
     """
 
     def __init__(self, dataset: SceneStream, num_workers: int, epoch_fn: Callable[[], int] | None = None,
-                 pin_memory: bool = False, prefetch_factor: int | None = None) -> None:
+                 pin_memory: bool = False, prefetch_factor: int | None = None,
+                 multiprocessing_context: str | None = None) -> None:
         super().__init__(dataset, batch_size=None, num_workers=num_workers, collate_fn=as_is,
                          pin_memory=pin_memory, prefetch_factor=prefetch_factor if num_workers > 0 else None,
-                         persistent_workers=False)
+                         persistent_workers=False,
+                         multiprocessing_context=multiprocessing_context if num_workers > 0 else None)
         self._epoch_fn = epoch_fn
         self._passes = 0
 
@@ -74,6 +82,9 @@ class SceneDataModule(L.LightningDataModule):
         val_subset: use only the first ``val_subset`` validation scenes (None = all).
         pin_memory: pin batches for faster host-to-GPU copies.
         prefetch_factor: batches prefetched per worker.
+        multiprocessing_context: how workers start: ``forkserver`` (default: a small clean
+            process, see the module docstring), ``spawn``, ``fork``, or None for the platform's
+            default.
     """
 
     def __init__(
@@ -91,11 +102,17 @@ class SceneDataModule(L.LightningDataModule):
         val_subset: int | None = None,
         pin_memory: bool = False,
         prefetch_factor: int = 2,
+        multiprocessing_context: str | None = "forkserver",
     ) -> None:
         super().__init__()
         if batch_size < 1 or num_workers < 0 or (val_subset is not None and val_subset < 1):
             raise ValueError(f"need batch_size >= 1, num_workers >= 0, val_subset None or >= 1; got "
                              f"{batch_size}, {num_workers}, {val_subset}")
+        methods = multiprocessing.get_all_start_methods()
+        if multiprocessing_context is not None and multiprocessing_context not in methods:
+            raise ValueError(f"data.multiprocessing_context={multiprocessing_context!r} is not a start method "
+                             f"of this platform; choose one of {methods} or null")
+        self.multiprocessing_context = multiprocessing_context
         self.dirs = {"train": train_dir, "val": val_dir, "test": test_dir}
         self.action_space = action_space
         self.batch_size = batch_size
@@ -146,7 +163,7 @@ class SceneDataModule(L.LightningDataModule):
         dataset.set_distributed(rank, world, self.num_workers)
         epoch_fn = self._epoch if (shuffle and self.trainer is not None) else None
         return EpochLoader(dataset, self.num_workers, epoch_fn=epoch_fn, pin_memory=self.pin_memory,
-                           prefetch_factor=self.prefetch_factor)
+                           prefetch_factor=self.prefetch_factor, multiprocessing_context=self.multiprocessing_context)
 
     def train_dataloader(self) -> EpochLoader:
         return self._loader("train", True, self.batch_size, None)
