@@ -5,8 +5,8 @@
 # realism buckets and meta-metric), and `python -m drope_traj.bench.sweeps` turns the multirun
 # into results/ablation.md.
 #
-# Setting of results/ablation.md (there: the 5 paper rows x 3 seeds, 2 h on two CPU cores; an RPE
-# job takes ~65 CPU-minutes and 5-8 GB, a rotary one ~4 minutes and ~1 GB, so on a 24 GB machine
+# Setting of results/ablation.md (there: all 7 rows x 3 seeds, ~3.5 h on two CPU cores with reruns; RPE:
+# ~65 CPU-minutes and 5-8 GB per job, a rotary one ~4 minutes and ~1 GB, so on a 24 GB machine
 # run at most two RPE jobs side by side):
 # the quickstart's generated scenes (data/generated, 512 train / 64 val / 64 test) preprocessed
 # with at most 256 map tokens, because RPE (kNN-50) costs ~40x a rotary variant per training
