@@ -292,6 +292,15 @@ def machine() -> dict[str, str]:
     }
 
 
+def machine_line(device: str = "cpu") -> str:
+    """What ran the benchmark, in one line: the GPU's name, or the CPU model, cores and torch threads."""
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(0)
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), platform.processor())
+    return f"{model}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
+
+
 def write_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file and ``os.replace``."""
     tmp = path.with_suffix(path.suffix + ".tmp")

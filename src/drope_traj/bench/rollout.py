@@ -17,8 +17,6 @@ import argparse
 import functools
 import json
 import math
-import os
-import platform
 import statistics
 import sys
 import time
@@ -26,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from drope_traj.bench.attention import machine_line
 from drope_traj.data.batch import NUM_STEPS, SceneBatch
 from drope_traj.kinematics import ActionSpace, replay
 from drope_traj.model.rollout import rollout
@@ -86,14 +85,6 @@ def _time(fn, repeats: int, device: str) -> float:
     return statistics.median(once() for _ in range(repeats))
 
 
-def _machine(device: str) -> str:
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(0)
-    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("model name")), platform.processor())
-    return f"{model}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
-
-
 def run(args: argparse.Namespace) -> int:
     space = ActionSpace.from_grid()
     torch.manual_seed(0)
@@ -117,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"agents={agents}: cached {cached:.3f}s, uncached {uncached:.3f}s, speed-up {uncached / cached:.1f}x; "
               f"{args.rollouts} rollouts per scene {per_scene:.3f}s")
     report = {"command": "drope-bench " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else "drope-bench rollout",
-              "machine": _machine(args.device), "device": args.device, "params": net.num_parameters,
+              "machine": machine_line(args.device), "device": args.device, "params": net.num_parameters,
               "torch": torch.__version__, "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     suffix = "" if args.device == "cpu" else f"_{args.device.split(':')[0]}"

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import sys
 import time
@@ -25,7 +23,10 @@ from pathlib import Path
 
 import torch
 
-DEFAULT_VARIANTS = ["rpe", "intra_head", "head_by_head", "rope_only", "scene_centric"]
+from drope_traj.bench.attention import machine_line, write_atomic
+from drope_traj.bench.sweeps import VARIANT_ORDER
+
+DEFAULT_VARIANTS = list(VARIANT_ORDER)  # the paper's five
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,12 +77,6 @@ def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
             "map_slots": int(batch.map_mask.shape[1]), "parameters": int(model.net.num_parameters)}
 
 
-def _machine() -> str:
-    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("model name")), platform.processor())
-    return f"{model}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
-
-
 def run(args: argparse.Namespace) -> int:
     rows = []
     for variant in args.variants:
@@ -91,13 +86,11 @@ def run(args: argparse.Namespace) -> int:
               f"{row['map_tokens']} map tokens)", flush=True)
     fastest = min(r["step_s"] for r in rows)
     command = "drope-bench " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "drope-bench train-step"
-    report = {"command": command, "machine": _machine(), "torch": torch.__version__,
+    report = {"command": command, "machine": machine_line(), "torch": torch.__version__,
               "overrides": args.overrides, "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
-    tmp = stem.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    os.replace(tmp, stem.with_suffix(".json"))
+    write_atomic(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     first = rows[0]
     lines = ["# Training step wall time per attention variant", "", f"Command: `{command}`  ",
              f"Machine: {report['machine']}  ",
@@ -108,7 +101,5 @@ def run(args: argparse.Namespace) -> int:
              "| variant | parameters | step (s) | vs fastest |", "|---|---|---|---|"]
     lines += [f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} | {r['step_s'] / fastest:.1f}x |"
               for r in rows]
-    tmp = stem.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, stem.with_suffix(".md"))
+    write_atomic(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     return 0
