@@ -25,4 +25,4 @@ train: true
 test: false            # also score the best checkpoint on the test split after fitting
 ckpt_path: null        # resume from this checkpoint (model, optimizer, loops, data order)
 seed: 42
-optimized_metric: val/minADE   # what hparams_search minimises
+optimized_metric: val/agent_minADE   # what hparams_search minimises

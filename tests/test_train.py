@@ -46,16 +46,16 @@ def tiny(root: Path) -> list[str]:
 def test_fast_dev_run_every_variant(compose_cfg, data_root: Path, variant: str) -> None:
     cfg = compose_cfg("train", [*tiny(data_root), f"model={variant}", "trainer.fast_dev_run=true", "callbacks=none"])
     metrics = train(cfg)
-    assert math.isfinite(metrics["train/loss"]) and math.isfinite(metrics["val/minADE"])
-    assert "val/cv_minADE" in metrics
+    assert math.isfinite(metrics["train/loss"]) and math.isfinite(metrics["val/agent_minADE"])
+    assert "val/cv_agent_minADE" in metrics
 
 
 def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg, data_root: Path) -> None:
     cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_epochs=1"])
     out = Path(cfg.paths.output_dir)
     metrics = train(cfg)
-    assert {"val/minADE", "val/cv_minADE", "val/loss"} <= set(json.loads((out / "metrics.json").read_text()))
-    assert metrics["val/minADE"] > 0
+    assert {"val/agent_minADE", "val/cv_agent_minADE", "val/loss"} <= set(json.loads((out / "metrics.json").read_text()))
+    assert metrics["val/agent_minADE"] > 0
     assert (out / "checkpoints" / "last.ckpt").is_file()
     assert list((out / "rollouts").glob("val_*.png"))
     assert (out / "csv" / "version_0" / "metrics.csv").is_file()
@@ -63,9 +63,9 @@ def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg
     ecfg = compose_cfg("eval", [*tiny(data_root), f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}", "num_pictures=1",
                                 "gif=false"])
     scores = evaluate(ecfg)
-    assert scores["test/minADE"] > 0 and scores["test/cv_minADE"] > 0
+    assert scores["test/agent_minADE"] > 0 and scores["test/cv_agent_minADE"] > 0
     eout = Path(ecfg.paths.output_dir)
-    assert "test/cv_minADE" in (eout / "metrics.md").read_text()
+    assert "test/cv_agent_minADE" in (eout / "metrics.md").read_text()
     assert list((eout / "rollouts").glob("test_*.png"))
 
 
@@ -96,7 +96,7 @@ def _check_sweep(sweep: Path) -> None:
     chosen = {OmegaConf.load(r / ".hydra" / "hydra.yaml").hydra.runtime.choices.model for r in runs}
     assert chosen == {"rpe", "head_by_head"}
     for run in runs:
-        assert "val/minADE" in json.loads((run / "metrics.json").read_text())
+        assert "val/agent_minADE" in json.loads((run / "metrics.json").read_text())
         assert (run / "csv" / "version_0" / "metrics.csv").is_file()
 
 
@@ -134,7 +134,7 @@ def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
     cfg = compose_cfg("train", [*tiny(data_root), "trainer=ddp_sim", "trainer.max_epochs=1",
                                 "trainer.limit_train_batches=2", "callbacks=none"])
     metrics = train(cfg)
-    assert math.isfinite(metrics["val/minADE"]) and math.isfinite(metrics["val/cv_minADE"])
+    assert math.isfinite(metrics["val/agent_minADE"]) and math.isfinite(metrics["val/cv_agent_minADE"])
 
 
 def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_path: Path) -> None:
@@ -148,3 +148,38 @@ def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_
     assert [r["variant"] for r in report["rows"]] == ["head_by_head", "rpe"]
     assert all(r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"])
     assert "| `rpe` |" in (out / "train_step.md").read_text()
+
+
+def test_eval_places_realism_between_constant_velocity_and_the_log(compose_cfg, data_root: Path, tmp_path: Path) -> None:
+    """drope-eval with a realism metric reports the references on the same scenes, the gap closed
+    between them, both minADEs, and caches the references' per-scenario scores."""
+    cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_steps=2", "trainer.limit_val_batches=0",
+                                "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+                                f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}", "+callbacks.ckpt.save_last=true"])
+    train(cfg)
+    cache = tmp_path / "reference.json"
+    realism = ["model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
+               f"model.reference_cache={cache}"]
+    ecfg = compose_cfg("eval", [*tiny(data_root), *realism, f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
+                                "num_pictures=0", "gif=false"])
+    m = evaluate(ecfg)
+    for key in ("metametric", "simulated_collision_rate", "simulated_offroad_rate", "kinematic_metrics"):
+        model, cv, logged = m[f"test/{key}"], m[f"test/cv/{key}"], m[f"test/log/{key}"]
+        if abs(logged - cv) > 1e-9:
+            assert m[f"test/gap_closed/{key}"] == pytest.approx((model - cv) / (logged - cv))
+    assert m["test/log/min_average_displacement_error"] == pytest.approx(0.0, abs=1e-4)
+    assert m["test/wosac_minADE"] == m["test/min_average_displacement_error"] > 0
+    assert m["test/agent_minADE"] > 0 and m["test/cv_agent_minADE"] > 0
+    assert m["test/log/metametric"] > m["test/cv/metametric"]
+    table = (Path(ecfg.paths.output_dir) / "metrics.md").read_text()
+    assert "const. velocity" in table and "gap closed" in table
+    stored = json.loads(cache.read_text())["scores"]
+    assert len(stored) == 2 * 4 and {k.split("|")[0][:3] for k in stored} == {"cv-", "log"}  # 4 test scenes
+
+    # A second evaluation reads the references from the cache (poisoned here to prove it).
+    poisoned = {k: [0.5] * len(v) for k, v in stored.items()}
+    cache.write_text(json.dumps({"scores": poisoned}))
+    again = evaluate(compose_cfg("eval", [*tiny(data_root), *realism, f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
+                                          "num_pictures=0", "gif=false", f"hydra.run.dir={tmp_path / 'again'}"]))
+    assert again["test/cv/metametric"] == pytest.approx(0.5) and again["test/log/metametric"] == pytest.approx(0.5)
+    assert again["test/metametric"] == pytest.approx(m["test/metametric"])

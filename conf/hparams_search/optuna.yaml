@@ -4,7 +4,7 @@
 defaults:
   - override /hydra/sweeper: optuna
 
-optimized_metric: val/minADE
+optimized_metric: val/agent_minADE
 
 hydra:
   mode: MULTIRUN

@@ -51,3 +51,6 @@ val_rollout_batches: 2
 rollout_seed: 0
 use_kv_cache: true
 realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism, config: "2025", num_rollouts: 32}
+# Per-scenario realism of the two references (constant velocity, the logged future) is
+# deterministic: cache it here so that it costs nothing after the first evaluation.
+reference_cache: ${paths.data_dir}/cache/realism_reference.json

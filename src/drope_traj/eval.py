@@ -1,8 +1,8 @@
 """``drope-eval``: score a checkpoint closed loop on a split (``conf/eval.yaml``).
 
 Thin app: compose, check, load the weights, run ``Trainer.test`` (every batch is rolled out),
-then print and save the metrics table (the model's minADE beside a constant-velocity rollout's on
-the same agents), rollout PNGs and a GIF, and optionally a WOSAC submission. Example::
+then print and save the metrics table (the model's realism and minADE between a constant-velocity
+rollout's and the logged future's on the same scenes, with the gap closed), rollout PNGs and a GIF, and optionally a WOSAC submission. Example::
 
     drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
 
@@ -28,13 +28,42 @@ from drope_traj.paths import CONF_DIR
 log = logging.getLogger(__name__)
 
 
+#: Rows of the headline table: (metric suffix, label). Realism rows get the references' columns.
+HEADLINE = (
+    ("metametric", "realism meta-metric ↑"),
+    ("kinematic_metrics", "kinematic ↑"),
+    ("interactive_metrics", "interactive ↑"),
+    ("map_based_metrics", "map-based ↑"),
+    ("simulated_collision_rate", "collision rate ↓"),
+    ("simulated_offroad_rate", "off-road rate ↓"),
+    ("simulated_traffic_light_violation_rate", "red-light rate ↓"),
+    ("min_average_displacement_error", "minADE, WOSAC (10 Hz, best rollout) ↓"),
+)
+
+
+def _cell(value: float | None) -> str:
+    return "—" if value is None else f"{value:.4f}"
+
+
 def metrics_table(metrics: dict[str, float], split: str) -> str:
-    """Markdown table of the evaluation metrics, model against constant velocity first."""
-    lines = ["| metric | value |", "|---|---|"]
-    first = [f"{split}/minADE", f"{split}/cv_minADE"]
-    for key in first + sorted(k for k in metrics if k not in first):
-        if key in metrics:
-            lines.append(f"| {key} | {metrics[key]:.4f} |")
+    """Markdown tables: the model between constant velocity and the log, then every metric.
+
+    The first table places each realism number between its floor (constant-velocity rollouts)
+    and its ceiling (the logged future as every rollout) on the same scenes, with the gap
+    closed; the per-agent 2 Hz minADE follows with its constant-velocity value. The second
+    table lists every scalar.
+    """
+    p = f"{split}/"
+    lines = ["| metric | model | const. velocity | log | gap closed |", "|---|---|---|---|---|"]
+    for key, label in HEADLINE:
+        if p + key in metrics:
+            lines.append(f"| {label} | {_cell(metrics[p + key])} | {_cell(metrics.get(p + 'cv/' + key))} "
+                         f"| {_cell(metrics.get(p + 'log/' + key))} | {_cell(metrics.get(p + 'gap_closed/' + key))} |")
+    if p + "agent_minADE" in metrics:
+        lines.append(f"| minADE, per agent (2 Hz, best rollout per agent) ↓ | {_cell(metrics[p + 'agent_minADE'])} "
+                     f"| {_cell(metrics.get(p + 'cv_agent_minADE'))} | 0.0000 | — |")
+    lines += ["", "| metric | value |", "|---|---|"]
+    lines += [f"| {k} | {metrics[k]:.4f} |" for k in sorted(metrics)]
     return "\n".join(lines)
 
 

@@ -26,11 +26,16 @@ log = logging.getLogger(__name__)
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
     """Instantiate every ``_target_`` entry of a dict-of-components group (callbacks, loggers).
 
+    An entry set to ``null`` (e.g. ``callbacks.rollout_pictures: null`` in an experiment) is
+    switched off.
+
     Raises:
         TypeError: if an entry is not a config node with ``_target_``, naming the key.
     """
     out: list[Any] = []
     for name, node in (cfg or {}).items():
+        if node is None:
+            continue
         if not isinstance(node, DictConfig) or "_target_" not in node:
             raise TypeError(f"{group}.{name} must be a config node with a _target_, got {node!r}")
         log.info("instantiating %s.%s <%s>", group, name, node._target_)

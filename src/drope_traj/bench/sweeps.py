@@ -143,6 +143,10 @@ def load_run(path: Path | str) -> Run:
     config = OmegaConf.load(path / ".hydra" / "config.yaml")
     seed = config.get("seed")
     metrics, source = final_metrics(path)
+    for stage in ("val", "test"):  # the per-agent minADE was logged as "minADE" before it was named apart
+        for old, new in (("minADE", "agent_minADE"), ("cv_minADE", "cv_agent_minADE")):
+            if f"{stage}/{new}" in metrics:
+                metrics.setdefault(f"{stage}/{old}", metrics[f"{stage}/{new}"])
     if not metrics:
         log.warning("%s: no metrics.json, CSV log or wandb summary (job failed or still running?)", path)
     return Run(path=path, variant=choices.get(VARIANT_CHOICE, choices.get("model", "?")),

@@ -18,6 +18,7 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from drope_traj.metrics.config import load_config
+from drope_traj.metrics.reference import ScoreCache
 from drope_traj.metrics.scene import build_scenes
 from drope_traj.metrics.scoring import (
     BUCKET_FIELDS,
@@ -83,10 +84,22 @@ class SimAgentsRealism(Metric):
         maps = ScenarioMaps.from_scenario(scenario, self.device)
         return score_scenes(scenes, maps, self.config)
 
+    def cache_key(self, tag: str, scenario_id: str) -> str:
+        """Key of one scenario's scores in a :class:`~drope_traj.metrics.reference.ScoreCache`."""
+        return f"{tag}|{self.config.name}|R{self.num_rollouts}|{scenario_id}"
+
     def update(
-        self, scenarios: Sequence[ScenarioArrays], rollouts: Sequence[ScenarioRolloutArrays]
+        self,
+        scenarios: Sequence[ScenarioArrays],
+        rollouts: Sequence[ScenarioRolloutArrays],
+        cache: ScoreCache | None = None,
+        cache_tag: str = "",
     ) -> None:
         """Add scenarios, pairing each with the rollouts of the same ``scenario_id``.
+
+        With a ``cache``, a scenario whose scores are stored under ``cache_tag`` is not scored
+        again: only for deterministic rollouts (the constant-velocity and log references), where
+        the tag names what made them.
 
         Raises:
             ValueError: duplicate ids, scenarios without rollouts, rollouts without a scenario,
@@ -109,7 +122,15 @@ class SimAgentsRealism(Metric):
                 f"rollouts do not match the scenarios: no rollouts for scenarios {missing}; "
                 f"rollouts for unknown scenarios {extra}"
             )
-        scores = [self.score(sc, by_id[sc.scenario_id]) for sc in scenarios]
+        scores = []
+        for sc in scenarios:
+            key = self.cache_key(cache_tag, sc.scenario_id)
+            value = cache.get(key) if cache is not None else None
+            if value is None:
+                value = self.score(sc, by_id[sc.scenario_id])
+                if cache is not None:
+                    cache.put(key, value)
+            scores.append(value.to(self.metric_sum))
         if scores:
             self.metric_sum += torch.stack(scores).sum(dim=0)
             self.num_scenarios += len(scores)

@@ -9,6 +9,8 @@ such batch to PNGs under ``output_dir`` and hands them to every logger that take
 from __future__ import annotations
 
 import logging
+import resource
+import time
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,7 @@ from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
 from drope_traj.data.batch import SceneBatch
+from drope_traj.data.shards import atomic_write_json
 from drope_traj.model.plotting import draw_scene, rollout_gif
 
 log = logging.getLogger(__name__)
@@ -79,3 +82,70 @@ class RolloutPictures(Callback):
     def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
                           batch_idx: int, dataloader_idx: int = 0) -> None:
         self._on_batch_end(trainer, "test", outputs, batch)
+
+
+class StepCheckpoints(Callback):
+    """Save a checkpoint at given optimiser steps (e.g. log-spaced), for learning curves.
+
+    Lightning's ``ModelCheckpoint`` saves every n steps; a learning curve wants few checkpoints
+    spread over orders of magnitude (100, 200, 400, ...) that are then scored closed loop one by
+    one (``python -m drope_traj.bench.learning_curve``), so the expensive evaluation happens
+    after training and can be repeated with other metrics. Beside each ``step_<N>.ckpt`` a
+    ``step_<N>.json`` records the scenes seen, the training wall time and the trainer process's
+    CPU time up to that step (carried across a resume).
+
+    Args:
+        dirpath: folder for ``step_<NNNNNN>.ckpt`` and ``.json``.
+        steps: global steps at which to save; the last training step is always saved too.
+    """
+
+    def __init__(self, dirpath: str, steps: list[int]) -> None:
+        super().__init__()
+        if any(int(s) < 1 for s in steps):
+            raise ValueError(f"Expected steps >= 1, got {list(steps)}")
+        self.dirpath = Path(dirpath)
+        self.steps = sorted({int(s) for s in steps})
+        self.scenes_seen = 0
+        self._wall = self._cpu = 0.0  # totals of earlier (resumed-from) runs
+        self._start_wall = self._start_cpu = 0.0
+
+    @staticmethod
+    def _cpu_now() -> float:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        return usage.ru_utime + usage.ru_stime
+
+    def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._start_wall, self._start_cpu = time.perf_counter(), self._cpu_now()
+
+    def _totals(self) -> tuple[float, float]:
+        return (self._wall + time.perf_counter() - self._start_wall,
+                self._cpu + self._cpu_now() - self._start_cpu)
+
+    def state_dict(self) -> dict[str, Any]:
+        wall, cpu = self._totals()
+        return {"scenes_seen": self.scenes_seen, "wall_s": wall, "cpu_s": cpu}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.scenes_seen = int(state_dict["scenes_seen"])
+        self._wall, self._cpu = float(state_dict["wall_s"]), float(state_dict["cpu_s"])
+
+    def _save(self, trainer: Trainer) -> None:
+        path = self.dirpath / f"step_{trainer.global_step:06d}.ckpt"
+        if path.exists():
+            return
+        trainer.save_checkpoint(path)
+        if trainer.is_global_zero:
+            wall, cpu = self._totals()
+            record = {"step": trainer.global_step, "scenes_seen": self.scenes_seen,
+                      "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1)}
+            atomic_write_json(path.with_suffix(".json"), record)
+        log.info("step checkpoint: %s", path)
+
+    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        self.scenes_seen += int(getattr(batch, "batch_size", 0)) * trainer.world_size
+        if trainer.global_step in self.steps:
+            self._save(trainer)
+
+    def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._save(trainer)

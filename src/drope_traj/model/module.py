@@ -3,9 +3,12 @@
 Training is teacher forcing: the network sees the logged tokens of steps 0..17 and is scored with
 cross-entropy against the action each agent took from t to t + 1 (masked where the label is
 unknown). Validation adds closed-loop rollouts on the first ``val_rollout_batches`` batches:
-minADE of the policy's rollouts and of a constant-velocity rollout on the same agents (so a
-dashboard always shows whether the model has learnt anything), plus the WOSAC realism metrics
-when a ``realism`` metric is configured. Testing rolls out every batch.
+per-agent minADE (2 Hz, best rollout per agent: ``agent_minADE``) of the policy's rollouts and of
+a constant-velocity rollout on the same agents (so a dashboard always shows whether the model has
+learnt anything), plus, when a ``realism`` metric is configured, the WOSAC realism metrics with
+WOSAC's own minADE (10 Hz, best whole rollout: ``wosac_minADE``) and the same metrics of the
+constant-velocity and logged-future references with the gap the model closes between them.
+Testing rolls out every batch.
 
 This module only orchestrates: the network is ``drope_traj.nn.network``, the rollout
 ``drope_traj.model.rollout``, the metrics ``drope_traj.metrics``.
@@ -15,6 +18,8 @@ Shapes: B scenes, A agents, T steps, R rollouts, V actions.
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import logging
 from typing import Any, Callable
 
@@ -26,12 +31,14 @@ from torch import nn
 from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
 from drope_traj.kinematics import ActionSpace
 from drope_traj.metrics import MinADE
+from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.nn.network import DRoPETraj
+from drope_traj.womd.rollouts import logged_rollouts
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +63,12 @@ class DRoPETrajModule(LightningModule):
         rollout_seed: seed of the rollout generator (per batch: ``rollout_seed + batch_idx``).
         use_kv_cache: rollouts with the temporal KV cache (same result, faster).
         realism: optional WOSAC realism metric (``drope_traj.metrics.SimAgentsRealism``), updated
-            with scenarios re-read from the batch's source TFRecords; None = minADE only.
+            with scenarios re-read from the batch's source TFRecords; None = minADE only. Two
+            copies score the references on the same scenes — constant velocity (``<stage>/cv/...``)
+            and the logged future (``<stage>/log/...``) — and ``<stage>/gap_closed/...`` places the
+            model between them (``drope_traj.metrics.reference``).
+        reference_cache: JSON file caching the references' per-scenario scores (they are
+            deterministic), e.g. beside the data; None keeps them in memory for this run.
     """
 
     def __init__(
@@ -71,6 +83,7 @@ class DRoPETrajModule(LightningModule):
         rollout_seed: int = 0,
         use_kv_cache: bool = True,
         realism: nn.Module | None = None,
+        reference_cache: str | None = None,
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -86,6 +99,12 @@ class DRoPETrajModule(LightningModule):
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
         self.realism = realism
+        # Floor and ceiling on the same scenes; their scores depend on no weight.
+        self.realism_cv = copy.deepcopy(realism) if realism is not None else None
+        self.realism_log = copy.deepcopy(realism) if realism is not None else None
+        self.reference_cache = ScoreCache(reference_cache)
+        space_id = hashlib.sha1(repr(action_space).encode()).hexdigest()[:12]
+        self._cv_tag = f"cv-{space_id}"
         self.min_ade = nn.ModuleDict({f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")})
 
     # --- training ----------------------------------------------------------------------------
@@ -130,9 +149,16 @@ class DRoPETrajModule(LightningModule):
         for name, res in (("model", result), ("cv", cv)):
             metric = self.min_ade[f"{stage}_{name}"]
             metric.update(res.pos, target, valid, scored)
-            self.log(f"{stage}/minADE" if name == "model" else f"{stage}/cv_minADE", metric, batch_size=batch.batch_size)
+            key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
+            self.log(key, metric, batch_size=batch.batch_size)
         if self.realism is not None:
-            self.realism.update(load_scenarios(batch), to_scenario_rollouts(batch, result, self.action_space))
+            scenarios = load_scenarios(batch)
+            r = self.hparams.num_eval_rollouts
+            self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
+            cv_rollouts = [ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)]
+            self.realism_cv.update(scenarios, cv_rollouts, self.reference_cache, self._cv_tag)
+            logged = [logged_rollouts(sc, r) for sc in scenarios]
+            self.realism_log.update(scenarios, logged, self.reference_cache, "log")
         return {"rollout": result}
 
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
@@ -144,9 +170,19 @@ class DRoPETrajModule(LightningModule):
     def _log_realism(self, stage: str) -> None:
         if self.realism is None or not self.realism.update_count:
             return
-        values = self.realism.compute()
-        self.log_dict({f"{stage}/{k}": float(v) for k, v in values.items()}, sync_dist=False)
-        self.realism.reset()
+        model = {k: float(v) for k, v in self.realism.compute().items()}
+        cv = {k: float(v) for k, v in self.realism_cv.compute().items()}
+        logged = {k: float(v) for k, v in self.realism_log.compute().items()}
+        values = {f"{stage}/{k}": v for k, v in model.items()}
+        values[f"{stage}/wosac_minADE"] = model["min_average_displacement_error"]
+        values.update({f"{stage}/cv/{k}": v for k, v in cv.items()})
+        values.update({f"{stage}/log/{k}": v for k, v in logged.items()})
+        values.update({f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()})
+        self.log_dict(values, sync_dist=False)
+        for metric in (self.realism, self.realism_cv, self.realism_log):
+            metric.reset()
+        if self.trainer.is_global_zero:
+            self.reference_cache.flush()
 
     def on_validation_epoch_end(self) -> None:
         self._log_realism("val")
