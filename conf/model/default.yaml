@@ -31,7 +31,10 @@ optimizer:
   weight_decay: 0.02
   betas: [0.98, 0.92, 0.99]
 
-scheduler:                 # called as scheduler(optimizer, total_steps=...): warm-up + cosine
+# called as scheduler(optimizer, total_steps=...): warm-up + cosine. Resuming with a larger
+# trainer.max_steps (training a finished run longer) rebuilds it for the new total and continues it
+# at the checkpoint's step: the LR jumps to where a run planned that long would be (module docstring).
+scheduler:
   _target_: torch.optim.lr_scheduler.OneCycleLR
   _partial_: true
   max_lr: ${model.optimizer.lr}
@@ -50,4 +53,5 @@ num_eval_rollouts: 8
 val_rollout_batches: 2
 rollout_seed: 0
 use_kv_cache: true
+on_nonfinite: fail         # a NaN/inf loss or gradient: fail (naming the scenarios) or skip (counted in train/skipped_steps)
 realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism, config: "2025", num_rollouts: 32}

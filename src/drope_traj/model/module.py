@@ -37,6 +37,18 @@ log = logging.getLogger(__name__)
 
 #: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
+#: What a non-finite training step does (``on_nonfinite``).
+NONFINITE_POLICIES = ("fail", "skip")
+
+
+class NonFiniteError(RuntimeError):
+    """A training step's loss or gradient, or a parameter about to be saved, is not finite."""
+
+
+class _SkipStep(Exception):
+    """Raised inside the optimizer's closure to skip the update (caught in ``optimizer_step``)."""
+
+
 #: Builds the LR scheduler as ``scheduler(optimizer, total_steps=...)``.
 SchedulerFactory = Callable[..., torch.optim.lr_scheduler.LRScheduler]
 
@@ -57,6 +69,17 @@ class DRoPETrajModule(LightningModule):
         use_kv_cache: rollouts with the temporal KV cache (same result, faster).
         realism: optional WOSAC realism metric (``drope_traj.metrics.SimAgentsRealism``), updated
             with scenarios re-read from the batch's source TFRecords; None = minADE only.
+        on_nonfinite: what a training step whose loss or gradient is not finite does: ``"fail"``
+            (default) stops with a :class:`NonFiniteError` naming the step and the batch's
+            scenarios before the optimizer touches the weights; ``"skip"`` leaves the weights and
+            the optimizer state as they were, logs a warning and counts it in
+            ``train/skipped_steps`` (the step still counts towards ``max_steps`` and the schedule).
+            Either way a checkpoint with a non-finite parameter is never written.
+
+    Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
+    step-based schedule for the new total and continues it at the restored step, i.e. the run
+    follows the schedule it would have had with the new ``max_steps`` from the start (the learning
+    rate jumps from the end of the old schedule to that point); see :meth:`on_train_start`.
     """
 
     def __init__(
@@ -71,6 +94,7 @@ class DRoPETrajModule(LightningModule):
         rollout_seed: int = 0,
         use_kv_cache: bool = True,
         realism: nn.Module | None = None,
+        on_nonfinite: str = "fail",
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -81,12 +105,17 @@ class DRoPETrajModule(LightningModule):
         if num_eval_rollouts < 1 or val_rollout_batches < 0:
             raise ValueError(f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
                              f"but got {num_eval_rollouts}, {val_rollout_batches}")
+        if on_nonfinite not in NONFINITE_POLICIES:
+            raise ValueError(f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
         self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism"])
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
         self.realism = realism
         self.min_ade = nn.ModuleDict({f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")})
+        self.skipped_steps = 0          # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
+        self._step_ids: list[str] = []  # scenario ids of the current training batch
+        self._loss_finite = True
 
     # --- training ----------------------------------------------------------------------------
     def forward(self, batch: SceneBatch) -> torch.Tensor:
@@ -107,8 +136,62 @@ class DRoPETrajModule(LightningModule):
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         loss, acc = self.loss(batch)
-        self.log_dict({"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True)
+        self._step_ids = list(batch.scenario_id)
+        self._loss_finite = bool(torch.isfinite(loss))
+        if not self._loss_finite and self.hparams.on_nonfinite == "fail":
+            raise NonFiniteError(self._describe(f"loss is {float(loss)}"))
+        if self._loss_finite:
+            self.log_dict({"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True)
+        # a non-finite loss is still back-propagated in "skip" mode: its gradients are non-finite on
+        # every rank after the DDP all-reduce, so all ranks skip the same step (no hang).
         return loss
+
+    # --- non-finite guard --------------------------------------------------------------------
+    def _describe(self, what: str) -> str:
+        ids = ", ".join(self._step_ids) if self._step_ids else "?"
+        return (f"non-finite training step {self.global_step}: {what} on the batch of scenarios [{ids}] "
+                f"(model.on_nonfinite=skip skips such steps instead)")
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """After backward (and the DDP all-reduce), before clipping and the update: check finiteness."""
+        grads = [(n, p.grad) for n, p in self.named_parameters() if p.grad is not None]
+        finite = self._loss_finite
+        if finite and grads:
+            norms = torch._foreach_norm([g for _, g in grads])
+            finite = bool(torch.isfinite(torch.stack(norms)).all())
+        if finite:
+            return
+        if self._loss_finite:
+            bad = [n for n, g in grads if not bool(torch.isfinite(g).all())]
+            what = f"gradient of {bad[0]}" + (f" (and {len(bad) - 1} more parameters)" if len(bad) > 1 else "")
+            what += " is not finite"
+        else:
+            what = "loss is not finite"
+        if self.hparams.on_nonfinite == "fail":
+            raise NonFiniteError(self._describe(what))
+        self.skipped_steps += 1
+        log.warning("skipped %s", self._describe(what).removesuffix(" (model.on_nonfinite=skip skips such steps instead)"))
+        raise _SkipStep
+
+    def optimizer_step(self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None) -> None:
+        """The default step, except that a step the non-finite guard rejects leaves weights and state alone."""
+        try:
+            optimizer.step(closure=optimizer_closure)
+        except _SkipStep:
+            optimizer.zero_grad(set_to_none=True)
+        if self.hparams.on_nonfinite == "skip":
+            self.log("train/skipped_steps", float(self.skipped_steps), batch_size=1)
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        bad = [k for k, v in checkpoint["state_dict"].items()
+               if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if bad:
+            raise NonFiniteError(f"refusing to write a checkpoint at step {checkpoint.get('global_step', '?')}: parameter {bad[0]}"
+                                 + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "") + " is not finite")
+        checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.skipped_steps = int(checkpoint.get("nonfinite_skipped_steps", 0))
 
     # --- evaluation --------------------------------------------------------------------------
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
@@ -167,10 +250,44 @@ class DRoPETrajModule(LightningModule):
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ValueError("the LR schedule needs a finite length: set trainer.max_steps")
-        extra = {}
-        pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
-        if pct_start is not None and float(pct_start * int(total)) == 1.0:
-            # OneCycleLR divides by (pct_start * total - 1): a one-step warm-up is a 0/0 in torch.
-            extra["pct_start"] = 2.0 / int(total)
-        scheduler = self.scheduler_factory(optimizer, total_steps=int(total), **extra)
+        scheduler = self.scheduler_factory(optimizer, **self._schedule_kwargs(int(total)))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    def _schedule_kwargs(self, total: int) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {"total_steps": total}
+        pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
+        if pct_start is not None and float(pct_start * total) == 1.0:
+            # OneCycleLR divides by (pct_start * total - 1): a one-step warm-up is a 0/0 in torch.
+            kwargs["pct_start"] = 2.0 / total
+        return kwargs
+
+    def on_train_start(self) -> None:
+        """Extend a restored step schedule to this run's length (resume with a larger ``max_steps``).
+
+        Lightning restores the scheduler's state, ``total_steps`` included, after
+        :meth:`configure_optimizers`; a one-cycle schedule of the old run would then fail at its old
+        end ("Tried to step N times"). When the restored ``total_steps`` differs from this run's
+        total, the scheduler is rebuilt for the new total and moved to the restored step: from there
+        on the learning rate is the one a run planned with the new ``max_steps`` would have had.
+        A run resumed with the same ``max_steps`` keeps its restored scheduler untouched (bitwise
+        resume). To restart the schedule instead (new warm-up), load only the weights.
+        """
+        if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
+            return
+        total = int(self.trainer.estimated_stepping_batches)
+        config = self.trainer.lr_scheduler_configs[0]
+        old = config.scheduler
+        old_total = getattr(old, "total_steps", None)
+        if old_total is None or old_total == total:
+            return
+        done = int(old.last_epoch)
+        if done > total:
+            raise ValueError(f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
+                             f"set trainer.max_steps to at least {done}")
+        new = self.scheduler_factory(old.optimizer, **self._schedule_kwargs(total))
+        new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
+        new.step()  # sets every group's lr to the new schedule's value at step ``done``
+        config.scheduler = new
+        log.info("resumed at step %d with a schedule of %d steps (the checkpoint's had %d): rebuilt it for %d steps "
+                 "and continued at step %d, lr %s", done, total, old_total, total, done,
+                 [f"{g['lr']:.3g}" for g in new.optimizer.param_groups])
