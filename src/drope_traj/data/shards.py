@@ -19,8 +19,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import secrets
 import tarfile
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -38,12 +38,22 @@ class ShardError(RuntimeError):
     """A shard or manifest is unreadable or incomplete; the message names the file."""
 
 
+def temp_name(path: Path) -> Path:
+    """A fresh hidden name next to ``path`` (``.<name>.<random>.tmp``) for an atomic write."""
+    return path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
+
+    The temporary file is created with ``open(..., "xb")`` rather than ``mkstemp`` so that the
+    result gets ordinary permissions (0666 minus the umask, e.g. 0644), not mkstemp's 0600.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = temp_name(path)
+    fh = open(tmp, "xb")  # noqa: SIM115 - outside the try: a name clash must not unlink the other file
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())

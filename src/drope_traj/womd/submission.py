@@ -17,8 +17,8 @@ from __future__ import annotations
 import logging
 import os
 import re
+import secrets
 import tarfile
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -239,8 +239,8 @@ def write_submission(
                 if handle is not None:
                     handle.write(header)
                     handle.close()
-                fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{basename}.", suffix=".partial")
-                handle = os.fdopen(fd, "wb")
+                tmp = out_dir / f".{basename}.{secrets.token_hex(6)}.partial"  # not mkstemp: umask modes
+                handle = open(tmp, "xb")  # noqa: SIM115 - closed below
                 partial.append(Path(tmp))
                 sizes.append(len(header))
                 counts.append(0)
@@ -293,9 +293,10 @@ def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Pat
         raise ValueError(f"duplicate shard names in {names}")
     archive = Path(archive)
     archive.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=archive.parent, prefix=f".{archive.name}.", suffix=".tmp")
+    tmp = archive.parent / f".{archive.name}.{secrets.token_hex(6)}.tmp"  # not mkstemp: umask modes
+    fh = open(tmp, "xb")  # noqa: SIM115 - closed by the with below
     try:
-        with os.fdopen(fd, "wb") as fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
+        with fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
             for shard in shards:
                 tar.add(str(shard), arcname=Path(shard).name, recursive=False)
         os.replace(tmp, archive)
