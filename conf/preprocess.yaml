@@ -2,6 +2,7 @@
 #   drope-preprocess input='data/generated/train/*.tfrecord*' output_dir=data/processed/train num_workers=2
 #   drope-preprocess input=../shared/womd/motion_data_one_scenario.tfrecord output_dir=data/processed/womd_one
 # Re-running resumes: finished shards (marker with the same config hash) are skipped.
+# An input that holds records but yields no scene at all exits with code 65 and one line of reasons.
 #
 # Cluster fan-out (WOMD: 1000 training files): one Hydra multirun job per slice of the sorted
 # input files (job i takes files i, i + num_jobs, ...), e.g. through the submitit SLURM launcher:
@@ -24,7 +25,8 @@ scenes_per_shard: 64
 num_workers: 1             # processes, each takes whole input files
 num_jobs: 1                # cluster fan-out: this job handles files job_index::num_jobs
 job_index: 0
-overwrite: false           # delete shards made with another config instead of refusing
+overwrite: false           # redo chunks made with another config instead of refusing (each old shard is
+                           # replaced by its finished new version; outputs of this config are kept)
 
 scene:
   _target_: drope_traj.data.scene.SceneConfig

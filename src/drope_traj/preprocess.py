@@ -8,18 +8,22 @@ call :func:`drope_traj.data.writing.preprocess` (or only rebuild the manifest wi
     drope-preprocess -m hydra/launcher=submitit_slurm num_jobs=50 'job_index=range(0,50)' input=... output_dir=...
 
 See ``conf/preprocess.yaml`` for every option and ``drope_traj.data.writing`` for the format.
+
+Exit codes: 0 done; 65 (``EX_DATAERR``) the input holds records but not one became a scene (one
+line on stderr counts the reasons; the manifest lists every skipped record).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from drope_traj import schema  # noqa: F401  (registers the resolvers the config tree uses)
-from drope_traj.data.writing import build_manifest, preprocess
+from drope_traj.data.writing import NoScenesError, build_manifest, preprocess
 from drope_traj.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -45,7 +49,15 @@ def run(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path=str(CONF_DIR), config_name="preprocess", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    run(cfg)
+    try:
+        run(cfg)
+    except NoScenesError as exc:
+        print(f"drope-preprocess: {cfg.output_dir}: {exc}", file=sys.stderr)
+        sys.exit(EXIT_NO_SCENES)
+
+
+#: Exit code when a non-empty input yields no scene (sysexits' EX_DATAERR).
+EXIT_NO_SCENES = 65
 
 
 if __name__ == "__main__":

@@ -9,6 +9,16 @@ it stopped and a finished one is a no-op. Scenarios that cannot be used (damaged
 protos that do not parse, scenes ``build_scene`` rejects) are skipped, with the reason, in the
 marker and the manifest.
 
+A marker counts only together with its shard: a marker whose shard is missing is redone. Writing
+a chunk removes its old marker first, then replaces (``os.replace``) or removes its shard, then
+writes the new marker, so at every moment a marker on disk describes the shard next to it.
+``overwrite=true`` redoes only chunks made with another config (outputs of this config are kept):
+each stale shard is replaced by its finished new version, never deleted up front; stale markers
+and shards that the new config no longer produces are removed at the end, and the manifest is
+removed while the folder is being converted (a reader then fails with "run drope-preprocess"
+instead of reading a mixture). Any stop, re-run with the same arguments, converges to the folder an
+uninterrupted run gives.
+
 Cluster fan-out: ``num_jobs``/``job_index`` select every ``num_jobs``-th input file, so a Hydra
 multirun over ``job_index`` (e.g. through the submitit SLURM launcher) splits the input files
 between jobs with no overlap; every job then rebuilds ``manifest.json`` from all markers present,
@@ -52,6 +62,10 @@ def space_hash(space: ActionSpace) -> str:
     return hashlib.sha256(json.dumps(asdict(space), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+class NoScenesError(RuntimeError):
+    """A non-empty input yielded no scene at all (every record was skipped)."""
+
+
 @dataclass(frozen=True)
 class _Task:
     path: str
@@ -60,6 +74,7 @@ class _Task:
     scene: SceneConfig
     scenes_per_shard: int
     digest: str
+    overwrite: bool = False
 
 
 def shard_name(path: str, chunk: int) -> str:
@@ -71,13 +86,20 @@ def _marker(output_dir: Path, path: str, chunk: int) -> Path:
 
 
 def _finished(task: _Task, chunk: int) -> bool:
+    """Whether chunk ``chunk`` is done: its marker has this config and its shard (if any) exists."""
     marker = _marker(Path(task.output_dir), task.path, chunk)
     if not marker.exists():
         return False
-    digest = json.loads(marker.read_text()).get("config_hash")
+    content = json.loads(marker.read_text())
+    digest = content.get("config_hash")
     if digest != task.digest:
+        if task.overwrite:
+            return False  # redone; _flush replaces shard and marker
         raise RuntimeError(f"{marker} was written with config hash {digest}, this run has {task.digest}: "
                            "use a new output_dir or overwrite=true")
+    if content.get("shard") and not (marker.parent / content["shard"]).is_file():
+        log.warning("%s names shard %s, which is missing: redoing the chunk", marker, content["shard"])
+        return False
     return True
 
 
@@ -90,8 +112,12 @@ def _records(task: _Task, stats: ReadStats) -> Iterator[tuple[int, bytes]]:
 def _flush(task: _Task, chunk: int, scenes: list[dict], skipped: list[dict], seconds: float) -> dict:
     out = Path(task.output_dir)
     name = shard_name(task.path, chunk)
+    # old marker first: from here until the new marker exists the chunk reads as unfinished
+    _marker(out, task.path, chunk).unlink(missing_ok=True)
     if scenes:
-        write_shard(out / f"{name}.tar", scenes)
+        write_shard(out / f"{name}.tar", scenes)  # atomic: the old shard stays until the new one is complete
+    else:
+        (out / f"{name}.tar").unlink(missing_ok=True)
     marker = {
         "config_hash": task.digest,
         "source": task.path,
@@ -114,9 +140,10 @@ def process_file(task: _Task) -> dict:
     torch.set_num_threads(1)  # one process per file: no thread oversubscription
     stats = ReadStats()
     per = task.scenes_per_shard
-    done, written, scenes, skipped = set(), 0, [], []
+    done, written, scenes, skipped, records = set(), 0, [], [], 0
     chunk, start = -1, time.perf_counter()
     for index, payload in _records(task, stats):
+        records += 1
         k = index // per
         if k != chunk:
             if chunk >= 0 and chunk not in done:
@@ -136,23 +163,58 @@ def process_file(task: _Task) -> dict:
     if chunk >= 0 and chunk not in done:
         _flush(task, chunk, scenes, skipped, time.perf_counter() - start)
         written += len(scenes)
+    errors = Path(task.output_dir) / f"{Path(task.path).name}-read-errors.json"
     if stats.skipped:
         # Damaged framing: recorded in a marker of its own so the manifest reports it.
-        atomic_write_json(Path(task.output_dir) / f"{Path(task.path).name}-read-errors.json",
-                          {"config_hash": task.digest, "source": task.path, "errors": list(stats.errors)})
-    return {"path": task.path, "written": written, "reused_chunks": len(done), "read_errors": stats.skipped}
+        atomic_write_json(errors, {"config_hash": task.digest, "source": task.path, "errors": list(stats.errors)})
+    elif errors.exists() and json.loads(errors.read_text()).get("config_hash") != task.digest and task.overwrite:
+        errors.unlink()
+    _remove_leftovers(task, chunk + 1)
+    return {"path": task.path, "written": written, "reused_chunks": len(done), "read_errors": stats.skipped,
+            "records": records + stats.skipped}
 
 
-def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, scenes_per_shard: int) -> dict:
-    """Collect every marker in ``output_dir`` into ``manifest.json`` (atomic) and return it."""
+def _remove_leftovers(task: _Task, num_chunks: int) -> None:
+    """Remove what this input file left that this config does not make: stale chunks, orphans, temps.
+
+    Only this file's names are touched (in a cluster fan-out another job owns the other files).
+    A stale marker is removed before its shard, so no marker ever names a missing shard.
+    """
+    out, name = Path(task.output_dir), Path(task.path).name
+    for marker in sorted(out.glob(f"{name}-[0-9][0-9][0-9][0-9][0-9].json")):
+        chunk = int(marker.stem.rsplit("-", 1)[1])
+        if chunk >= num_chunks and json.loads(marker.read_text()).get("config_hash") != task.digest:
+            if not task.overwrite:
+                continue  # _finished refuses such a folder unless overwrite=true
+            marker.unlink()
+    for shard in sorted(out.glob(f"{name}-[0-9][0-9][0-9][0-9][0-9].tar")):
+        marker = shard.with_suffix(".json")
+        if not marker.exists() or json.loads(marker.read_text()).get("shard") != shard.name:
+            shard.unlink()  # an orphan: its marker was removed (stale), never written (a stop) or names none
+    for tmp in out.glob(f".{name}-*.tmp"):
+        tmp.unlink(missing_ok=True)  # a stop during a write
+
+
+def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, scenes_per_shard: int,
+                   ignore_stale: bool = False) -> dict:
+    """Collect every marker in ``output_dir`` into ``manifest.json`` (atomic) and return it.
+
+    Args:
+        ignore_stale: leave out markers of another config (an ``overwrite`` fan-out whose other
+            jobs have not converted their files yet) instead of refusing.
+    """
     digest = config_hash(space, scene, scenes_per_shard)
     shards, skipped, seconds = [], [], 0.0
     drops = {"num_agents_dropped": 0, "num_sim_over_cap": 0, "num_map_dropped": 0}
+    stale = 0
     for marker_path in sorted(output_dir.glob("*.json")):
         if marker_path.name == MANIFEST:
             continue
         marker = json.loads(marker_path.read_text())
         if marker.get("config_hash") != digest:
+            if ignore_stale:
+                stale += 1
+                continue
             raise RuntimeError(f"{marker_path} has config hash {marker.get('config_hash')}, expected {digest}")
         if "errors" in marker:
             skipped += [{"source": marker["source"], "record_index": None, "reason": e} for e in marker["errors"]]
@@ -162,6 +224,9 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
         for key in drops:
             drops[key] += marker[key]
         if marker["shard"]:
+            if not (output_dir / marker["shard"]).is_file():
+                raise RuntimeError(f"{marker_path} names shard {marker['shard']}, which is missing: "
+                                   "re-run drope-preprocess to redo it")
             shards.append({"name": marker["shard"], "scenes": marker["scenes"], "source": marker["source"]})
     manifest = {
         "format_version": FORMAT_VERSION,
@@ -177,6 +242,8 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
         "shards": shards,
     }
     manifest = json.loads(json.dumps(manifest))  # what readers get back (tuples -> lists)
+    if stale:
+        log.warning("manifest leaves out %d markers of another config (not converted yet)", stale)
     atomic_write_json(output_dir / MANIFEST, manifest)
     return manifest
 
@@ -203,10 +270,15 @@ def preprocess(
         num_workers: processes (each takes whole input files).
         num_jobs: number of cluster jobs splitting the input files.
         job_index: this job (files ``job_index::num_jobs`` of the sorted list).
-        overwrite: delete shards and markers written with another config first.
+        overwrite: redo the chunks made with another config (instead of refusing); each old shard
+            is replaced by its finished new version, what the new config does not make is
+            removed at the end. Outputs of this config are kept either way.
 
     Returns:
         The manifest.
+
+    Raises:
+        NoScenesError: the input holds records but not one became a scene (reasons counted).
     """
     if scenes_per_shard < 1 or num_workers < 1 or not 0 <= job_index < num_jobs:
         raise ValueError(f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
@@ -219,12 +291,11 @@ def preprocess(
     out = Path(output_dir)
     out.mkdir(parents=True, exist_ok=True)
     digest = config_hash(space, scene, scenes_per_shard)
-    if overwrite:
-        for old in list(out.glob("*.json")) + list(out.glob("*.tar")):
-            if old.suffix == ".tar" or old.name == MANIFEST or json.loads(old.read_text()).get("config_hash") != digest:
-                old.unlink()
+    if overwrite and any(json.loads(m.read_text()).get("config_hash") != digest
+                         for m in out.glob("*.json") if m.name != MANIFEST):
+        (out / MANIFEST).unlink(missing_ok=True)  # the folder is being converted: no manifest meanwhile
     mine = files[job_index::num_jobs]
-    tasks = [_Task(f, str(out), space, scene, scenes_per_shard, digest) for f in mine]
+    tasks = [_Task(f, str(out), space, scene, scenes_per_shard, digest, overwrite) for f in mine]
     log.info("preprocessing %d of %d input files into %s with %d processes", len(tasks), len(files), out, num_workers)
     bar = tqdm(total=len(tasks), desc="files", unit="file")
     if num_workers == 1 or len(tasks) <= 1:
@@ -240,11 +311,41 @@ def preprocess(
                 bar.update()
     bar.close()
     written = sum(r["written"] for r in results)
-    manifest = build_manifest(out, space, scene, scenes_per_shard)
+    if overwrite:
+        _remove_stale_of_missing_inputs(out, digest, {Path(f).name for f in files})
+    manifest = build_manifest(out, space, scene, scenes_per_shard, ignore_stale=overwrite)
+    if manifest["num_scenes"] == 0 and sum(r["records"] for r in results) > 0:
+        raise NoScenesError(_no_scene_message(sum(r["records"] for r in results), len(tasks), manifest["skipped"]))
     log.info("wrote %d scenes this run; manifest: %d scenes in %d shards, %d skipped", written,
              manifest["num_scenes"], manifest["num_shards"], manifest["num_skipped"])
     return manifest
 
 
-__all__ = ["build_manifest", "config_hash", "preprocess", "process_file", "space_hash"]
+def _remove_stale_of_missing_inputs(out: Path, digest: str, names: set[str]) -> None:
+    """``overwrite``: remove stale markers (then shards) of input files no longer given at all."""
+    for marker in sorted(out.glob("*.json")):
+        if marker.name == MANIFEST:
+            continue
+        content = json.loads(marker.read_text())
+        if content.get("config_hash") == digest or Path(str(content.get("source", ""))).name in names:
+            continue
+        marker.unlink()
+        if content.get("shard") and Path(content["shard"]).name == content["shard"]:
+            (out / content["shard"]).unlink(missing_ok=True)
+
+
+def _no_scene_message(records: int, files: int, skipped: list[dict]) -> str:
+    """One line: how many records, and the skip reasons counted by kind."""
+    counts: dict[str, int] = {}
+    for entry in skipped:
+        reason = str(entry.get("reason", "?"))
+        kind = reason.split(":", 1)[0] if entry.get("record_index") is not None else "damaged framing"
+        counts[kind] = counts.get(kind, 0) + 1
+    first = next((str(e.get("reason")) for e in skipped), "")
+    reasons = ", ".join(f"{n} {k}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none recorded"
+    return (f"no scene from {records} records in {files} input files: all skipped ({reasons}); "
+            f"first: {first[:200]}")
+
+
+__all__ = ["NoScenesError", "build_manifest", "config_hash", "preprocess", "process_file", "space_hash"]
 
