@@ -2,7 +2,9 @@
 
 Prints every field of Waymo's ``SimAgentMetrics`` for each scenario of the submission, then the
 dataset-level aggregate and the ``SimAgentsBucketedMetrics`` groups. ``--json`` prints one JSON
-document instead::
+document instead (strict JSON: a non-finite number is written as ``null`` and its place is listed
+in the top-level ``non_finite`` field, e.g. ``"scenarios[0].min_average_displacement_error"``;
+``non_finite`` is always present, ``[]`` when every number is finite)::
 
     drope-wosac --scenario validation.tfrecord-00000-of-00150 \\
         --rollouts submission.tar.gz --json
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -118,6 +121,19 @@ def _bucketed_proto(means: dict[str, float]) -> object:
     )
 
 
+def finite_json(obj: object, where: str = "", found: list[str] | None = None) -> tuple[object, list[str]]:
+    """``obj`` with every non-finite float replaced by None, and the JSON paths of those floats."""
+    found = [] if found is None else found
+    if isinstance(obj, dict):
+        return {k: finite_json(v, f"{where}.{k}" if where else str(k), found)[0] for k, v in obj.items()}, found
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v, f"{where}[{i}]", found)[0] for i, v in enumerate(obj)], found
+    if isinstance(obj, float) and not math.isfinite(obj):
+        found.append(where)
+        return None, found
+    return obj, found
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.threads < 1:
@@ -133,7 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"drope-wosac: error: {err}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps({"scenarios": rows, "dataset": means}, indent=1))
+        document, non_finite = finite_json({"scenarios": rows, "dataset": means})
+        if non_finite:
+            print(f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as null, "
+                  f"first {non_finite[0]} (listed in the JSON field non_finite)", file=sys.stderr)
+        print(json.dumps({**document, "non_finite": non_finite}, indent=1, allow_nan=False))
         return 0
     for row in rows:
         print("# SimAgentMetrics")

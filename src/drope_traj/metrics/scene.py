@@ -107,7 +107,11 @@ def check_rollouts(
         raise ValueError(f"scenario {sid}: rollouts hold no rollout")
     uniq, counts = np.unique(ids, return_counts=True)
     if (counts > 1).any():
-        raise ValueError(f"scenario {sid}: duplicate object ids {uniq[counts > 1].tolist()}")
+        dup = uniq[counts > 1]
+        raise ValueError(
+            f"scenario {sid}: duplicate object ids {dup.tolist()}: object {int(dup[0])} is simulated "
+            f"{int(counts[counts > 1][0])} times in every rollout (all {r} share the object axis)"
+        )
     sim_idx = sim_agent_indices(scenario)
     sim_ids = scenario.object_id[sim_idx].astype(np.int64)
     extra = np.setdiff1d(ids, sim_ids)

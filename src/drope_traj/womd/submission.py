@@ -139,20 +139,13 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
     if len(msg.joint_scenes) == 0:
         raise ValueError(f"scenario {sid}: ScenarioRollouts holds no joint scene")
     ids = [t.object_id for t in msg.joint_scenes[0].simulated_trajectories]
-    if len(set(ids)) != len(ids):
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        raise ValueError(f"scenario {sid}: duplicate object ids {dup} in rollout 0")
     column = {object_id: a for a, object_id in enumerate(ids)}
     r, a = len(msg.joint_scenes), len(ids)
     out = np.zeros((4, r, a, NUM_SIM_STEPS), dtype=np.float32)
     for ri, scene in enumerate(msg.joint_scenes):
         trajs = scene.simulated_trajectories
         scene_ids = [t.object_id for t in trajs]
-        if sorted(scene_ids) != sorted(ids):
-            raise ValueError(
-                f"scenario {sid}: rollout {ri} simulates objects "
-                f"{sorted(set(scene_ids) ^ set(ids))} differently from rollout 0"
-            )
+        _check_scene_objects(sid, ri, scene_ids, ids)
         for t in trajs:
             for k, name in enumerate(("center_x", "center_y", "center_z", "heading")):
                 values = getattr(t, name)
@@ -167,6 +160,32 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
         object_id=np.asarray(ids, dtype=np.int64),
         x=out[0], y=out[1], z=out[2], heading=out[3],
     )
+
+
+def _check_scene_objects(sid: str, ri: int, scene_ids: list[int], ids: list[int]) -> None:
+    """Rollout ``ri`` must simulate each object of rollout 0 exactly once (names the object)."""
+    counts: dict[int, int] = {}
+    for object_id in scene_ids:
+        counts[object_id] = counts.get(object_id, 0) + 1
+    dup = sorted(i for i, n in counts.items() if n > 1)
+    if dup:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} simulates object {dup[0]} {counts[dup[0]]} times"
+            + (f" (also duplicated: objects {dup[1:]})" if len(dup) > 1 else "")
+        )
+    if ri == 0:
+        return
+    extra, missing = sorted(set(scene_ids) - set(ids)), sorted(set(ids) - set(scene_ids))
+    if extra:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} simulates object {extra[0]}, which rollout 0 does not"
+            + (f" (also: objects {extra[1:]})" if len(extra) > 1 else "")
+        )
+    if missing:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} lacks object {missing[0]}, which rollout 0 simulates"
+            + (f" (also: objects {missing[1:]})" if len(missing) > 1 else "")
+        )
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,83 @@
+"""Issue 15 item 6 (part): ``drope-wosac --json`` is strict JSON; a duplicated agent is named."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from drope_traj.womd import protos
+from drope_traj.womd.convert import arrays_to_scenario
+from drope_traj.womd.submission import rollouts_from_proto, rollouts_to_proto, write_submission
+from drope_traj.womd.tfrecord import TFRecordWriter
+from drope_traj.wosac import finite_json, main
+from tests.metrics.conftest import make_rollouts, make_scenario
+from tests.metrics.test_submission import META
+
+
+def _strict(text: str) -> dict:
+    def refuse(name: str):
+        raise ValueError(f"not JSON: {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_finite_json_nulls_and_lists_non_finite_numbers() -> None:
+    doc, where = finite_json({"a": [1.0, float("inf")], "b": {"c": float("nan"), "d": 2}, "e": "x"})
+    assert doc == {"a": [1.0, None], "b": {"c": None, "d": 2}, "e": "x"}
+    assert where == ["a[1]", "b.c"]
+
+
+def test_json_is_valid_when_a_rollout_is_1e30_away(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    scenario = make_scenario(scenario_id="far", seed=0)
+    rollouts = make_rollouts(scenario, num_rollouts=4, seed=1)
+    rollouts.x[:] += 1e30  # every rollout: minADE is inf
+    record = tmp_path / "scenarios.tfrecord"
+    with TFRecordWriter(record) as writer:
+        writer.write(arrays_to_scenario(scenario).SerializeToString())
+    [shard] = write_submission([(scenario, rollouts)], tmp_path / "sub", META, num_rollouts=4)
+    assert main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"]) == 0
+    captured = capsys.readouterr()
+    doc = _strict(captured.out)
+    assert {"scenarios[0].min_average_displacement_error", "dataset.min_average_displacement_error",
+            "scenarios[0].average_displacement_error"} <= set(doc["non_finite"]), doc["non_finite"]
+    for where in doc["non_finite"]:
+        assert where.startswith(("scenarios[0].", "dataset.")), where
+        head, _, field = where.rpartition(".")
+        node = doc["scenarios"][0] if head == "scenarios[0]" else doc["dataset"]
+        assert node[field] is None
+    assert doc["dataset"]["metametric"] == pytest.approx(doc["scenarios"][0]["metametric"])
+    assert "non-finite" in captured.err
+
+
+def test_a_duplicated_agent_in_one_rollout_names_scenario_rollout_and_object() -> None:
+    scenario = make_scenario(scenario_id="dup", seed=0)
+    msg = rollouts_to_proto(make_rollouts(scenario, num_rollouts=3, seed=1))
+    trajs = msg.joint_scenes[2].simulated_trajectories
+    first = trajs[0].object_id
+    trajs[1].object_id = first  # same object count, one object twice, one missing
+    with pytest.raises(ValueError) as err:
+        rollouts_from_proto(protos.ScenarioRollouts.FromString(msg.SerializeToString()))
+    assert str(err.value) == f"scenario dup: rollout 2 simulates object {first} 2 times"
+
+
+def test_a_missing_agent_in_one_rollout_is_named() -> None:
+    scenario = make_scenario(scenario_id="gap", seed=0)
+    msg = rollouts_to_proto(make_rollouts(scenario, num_rollouts=2, seed=1))
+    gone = msg.joint_scenes[1].simulated_trajectories[-1].object_id
+    del msg.joint_scenes[1].simulated_trajectories[-1]
+    with pytest.raises(ValueError, match=f"scenario gap: rollout 1 lacks object {gone}, which rollout 0 simulates"):
+        rollouts_from_proto(msg)
+
+
+def test_check_rollouts_names_the_duplicated_object() -> None:
+    import numpy as np
+
+    from drope_traj.metrics.scene import check_rollouts
+
+    scenario = make_scenario(scenario_id="dup", seed=0)
+    rollouts = make_rollouts(scenario, num_rollouts=2, seed=1)
+    rollouts.object_id = np.r_[rollouts.object_id[:-1], rollouts.object_id[0]]
+    with pytest.raises(ValueError, match=f"scenario dup: .*object {int(rollouts.object_id[0])} is simulated 2 times"):
+        check_rollouts(scenario, rollouts, num_rollouts=2)
