@@ -156,7 +156,9 @@ class DRoPETrajModule(LightningModule):
         """After backward (and the DDP all-reduce), before clipping and the update: check finiteness."""
         grads = [(n, p.grad) for n, p in self.named_parameters() if p.grad is not None]
         finite = self._loss_finite
-        if finite and grads:
+        # fp16 AMP: the grad scaler itself skips steps with inf gradients and lowers its scale
+        scaler = getattr(self.trainer.precision_plugin, "scaler", None)
+        if finite and grads and scaler is None:
             norms = torch._foreach_norm([g for _, g in grads])
             finite = bool(torch.isfinite(torch.stack(norms)).all())
         if finite:
