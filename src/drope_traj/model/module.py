@@ -272,7 +272,8 @@ class DRoPETrajModule(LightningModule):
         total, the scheduler is rebuilt for the new total and moved to the restored step: from there
         on the learning rate is the one a run planned with the new ``max_steps`` would have had.
         A run resumed with the same ``max_steps`` keeps its restored scheduler untouched (bitwise
-        resume). To restart the schedule instead (new warm-up), load only the weights.
+        resume). Restarting the schedule instead (a new warm-up) would need a weights-only load,
+        which the train app does not offer yet.
         """
         if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
             return
