@@ -17,8 +17,8 @@ from __future__ import annotations
 import logging
 import os
 import re
+import secrets
 import tarfile
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -139,20 +139,13 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
     if len(msg.joint_scenes) == 0:
         raise ValueError(f"scenario {sid}: ScenarioRollouts holds no joint scene")
     ids = [t.object_id for t in msg.joint_scenes[0].simulated_trajectories]
-    if len(set(ids)) != len(ids):
-        dup = sorted({i for i in ids if ids.count(i) > 1})
-        raise ValueError(f"scenario {sid}: duplicate object ids {dup} in rollout 0")
     column = {object_id: a for a, object_id in enumerate(ids)}
     r, a = len(msg.joint_scenes), len(ids)
     out = np.zeros((4, r, a, NUM_SIM_STEPS), dtype=np.float32)
     for ri, scene in enumerate(msg.joint_scenes):
         trajs = scene.simulated_trajectories
         scene_ids = [t.object_id for t in trajs]
-        if sorted(scene_ids) != sorted(ids):
-            raise ValueError(
-                f"scenario {sid}: rollout {ri} simulates objects "
-                f"{sorted(set(scene_ids) ^ set(ids))} differently from rollout 0"
-            )
+        _check_scene_objects(sid, ri, scene_ids, ids)
         for t in trajs:
             for k, name in enumerate(("center_x", "center_y", "center_z", "heading")):
                 values = getattr(t, name)
@@ -167,6 +160,32 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
         object_id=np.asarray(ids, dtype=np.int64),
         x=out[0], y=out[1], z=out[2], heading=out[3],
     )
+
+
+def _check_scene_objects(sid: str, ri: int, scene_ids: list[int], ids: list[int]) -> None:
+    """Rollout ``ri`` must simulate each object of rollout 0 exactly once (names the object)."""
+    counts: dict[int, int] = {}
+    for object_id in scene_ids:
+        counts[object_id] = counts.get(object_id, 0) + 1
+    dup = sorted(i for i, n in counts.items() if n > 1)
+    if dup:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} simulates object {dup[0]} {counts[dup[0]]} times"
+            + (f" (also duplicated: objects {dup[1:]})" if len(dup) > 1 else "")
+        )
+    if ri == 0:
+        return
+    extra, missing = sorted(set(scene_ids) - set(ids)), sorted(set(ids) - set(scene_ids))
+    if extra:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} simulates object {extra[0]}, which rollout 0 does not"
+            + (f" (also: objects {extra[1:]})" if len(extra) > 1 else "")
+        )
+    if missing:
+        raise ValueError(
+            f"scenario {sid}: rollout {ri} lacks object {missing[0]}, which rollout 0 simulates"
+            + (f" (also: objects {missing[1:]})" if len(missing) > 1 else "")
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -239,8 +258,8 @@ def write_submission(
                 if handle is not None:
                     handle.write(header)
                     handle.close()
-                fd, tmp = tempfile.mkstemp(dir=out_dir, prefix=f".{basename}.", suffix=".partial")
-                handle = os.fdopen(fd, "wb")
+                tmp = out_dir / f".{basename}.{secrets.token_hex(6)}.partial"  # not mkstemp: umask modes
+                handle = open(tmp, "xb")  # noqa: SIM115 - closed below
                 partial.append(Path(tmp))
                 sizes.append(len(header))
                 counts.append(0)
@@ -293,9 +312,10 @@ def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Pat
         raise ValueError(f"duplicate shard names in {names}")
     archive = Path(archive)
     archive.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=archive.parent, prefix=f".{archive.name}.", suffix=".tmp")
+    tmp = archive.parent / f".{archive.name}.{secrets.token_hex(6)}.tmp"  # not mkstemp: umask modes
+    fh = open(tmp, "xb")  # noqa: SIM115 - closed by the with below
     try:
-        with os.fdopen(fd, "wb") as fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
+        with fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
             for shard in shards:
                 tar.add(str(shard), arcname=Path(shard).name, recursive=False)
         os.replace(tmp, archive)
