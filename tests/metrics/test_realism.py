@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 
@@ -186,3 +187,40 @@ def test_scenario_without_map_or_signals_scores(synthetic):
     no_lanes = replace(bare, signal_lane_id=np.array([4]), signal_present=np.ones((91, 1), bool),
                        signal_state=np.full((91, 1), 4, np.int8), signal_stop_point=np.zeros((91, 1, 3)))
     assert score_scenario(no_lanes, rollouts, num_rollouts=4)["simulated_traffic_light_violation_rate"] == 0.0
+
+
+def test_logged_rollouts_hold_gaps_and_score_zero_ade(synthetic):
+    """The log as every rollout: the realism ceiling. Gaps hold the last valid state."""
+    from drope_traj.womd.rollouts import logged_rollouts
+
+    scenario, _ = synthetic
+    ro = logged_rollouts(scenario, 4)
+    sim = np.nonzero(scenario.valid[:, scenario.current_index])[0]
+    assert ro.x.shape == (4, len(sim), 80) and (ro.object_id == scenario.object_id[sim]).all()
+    assert (ro.x[0] == ro.x[3]).all()
+    for k, i in enumerate(sim):
+        for t in range(80):
+            step = scenario.current_index + 1 + t
+            valid_before = np.nonzero(scenario.valid[i, : step + 1])[0]
+            assert ro.x[0, k, t] == np.float32(scenario.x[i, valid_before[-1]])
+    m = score_scenario(scenario, ro, num_rollouts=4)
+    assert m["min_average_displacement_error"] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_gap_closed_and_score_cache_round_trip(tmp_path):
+    from drope_traj.metrics.reference import ScoreCache, gap_closed, gap_closed_table
+
+    assert gap_closed(0.6, 0.5, 0.9) == pytest.approx(0.25)
+    assert gap_closed(0.2, 0.3, 0.1) == pytest.approx(0.5)  # rates: lower is better, same formula
+    assert math.isnan(gap_closed(0.5, 0.5, 0.5))
+    table = gap_closed_table({"metametric": 0.7, "x": 1.0}, {"metametric": 0.5}, {"metametric": 0.9})
+    assert table == {"metametric": pytest.approx(0.5)}
+    path = tmp_path / "cache.json"
+    cache = ScoreCache(path)
+    cache.put("log|2025|R4|a", torch.tensor([0.5, float("nan"), 2.0]))
+    cache.flush()
+    json.loads(path.read_text())  # strict JSON: NaN stored as null
+    again = ScoreCache(path).get("log|2025|R4|a")
+    assert again[0] == 0.5 and math.isnan(again[1]) and again[2] == 2.0
+    path.write_text("{torn")
+    assert len(ScoreCache(path)) == 0  # unreadable: starts empty with a warning, never crashes

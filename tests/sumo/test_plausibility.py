@@ -17,7 +17,7 @@ from drope_traj.metrics import score_scenario
 from drope_traj.metrics.scene import eval_agent_indices
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 from drope_traj.womd.convert import load_scenarios
-from drope_traj.womd.rollouts import ScenarioRolloutArrays
+from drope_traj.womd.rollouts import logged_rollouts
 
 from .geometry import inside_polygons, on_road, point_segment_distance, segments
 
@@ -201,22 +201,6 @@ def test_parked_cars_and_map_kinds_present(scenes: list[ScenarioArrays]) -> None
     assert parked > 0
 
 
-def _logged_rollouts(s: ScenarioArrays, num_rollouts: int) -> ScenarioRolloutArrays:
-    """The logged future of every simulated agent, repeated as ``num_rollouts`` identical
-    rollouts. Invalid logged steps hold the last valid state (a rollout has no gaps)."""
-    c = s.current_index
-    sim = s.valid[:, c]
-    steps = np.arange(s.num_steps)[None]  # [1, T]
-    last = np.maximum.accumulate(np.where(s.valid[sim], steps, 0), axis=1)  # [S, T]
-
-    def future(a: np.ndarray) -> np.ndarray:
-        held = np.take_along_axis(a[sim], last, axis=1)[:, c + 1:].astype(np.float32)  # [S, 80]
-        return np.repeat(held[None], num_rollouts, axis=0)  # [R, S, 80]
-
-    return ScenarioRolloutArrays(s.scenario_id, s.object_id[sim], future(s.x), future(s.y),
-                                 future(s.z), future(s.heading))
-
-
 def test_logged_vehicles_and_cyclists_score_on_road(scenes: list[ScenarioArrays]) -> None:
     """The WOSAC off-road metric (box corners against the road edges) must not fire on the
     logged futures of vehicles and cyclists: the road edges enclose everything they drive on.
@@ -234,7 +218,7 @@ def test_logged_vehicles_and_cyclists_score_on_road(scenes: list[ScenarioArrays]
     for s in scenes:
         keep = s.object_type[s.tracks_to_predict] != ObjectType.PEDESTRIAN
         road_users = dataclasses.replace(s, tracks_to_predict=s.tracks_to_predict[keep])
-        metrics = score_scenario(road_users, _logged_rollouts(s, num_rollouts),
+        metrics = score_scenario(road_users, logged_rollouts(s, num_rollouts),
                                  num_rollouts=num_rollouts)
         n = len(eval_agent_indices(road_users))
         offroad += metrics["simulated_offroad_rate"] * n
