@@ -163,6 +163,7 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
             for k, c in (("gap_kinematic", "C1"), ("gap_interactive", "C4"), ("gap_map_based", "C5")):
                 ax.plot(x, [r[k] for r in rows], ".-", color=c, lw=0.8, label=k.replace("gap_", ""))
         ax.set_xscale("log")
+        ax.set_xlim(min(x) / 1.5, max(x) * 1.5)
         ax.set_title(title)
         ax.set_xlabel("training scenes seen")
         ax.legend(fontsize=7)
