@@ -1,5 +1,6 @@
-"""Fixtures for the WOSAC metric tests: the public WOMD pair (skipped when absent) and a tiny
-synthetic scenario built in code (a straight two-lane road with edges and one signal)."""
+"""Fixtures for the WOSAC metric tests: the public WOMD pair (skipped when absent), a tiny
+synthetic scenario built in code (a straight two-lane road with edges and one signal), and the
+tiny SUMO dataset of ``tests/sumo`` (generated once per session, shared with those tests)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
+from tests.sumo.conftest import shared_root, tiny_dataset  # noqa: F401  (re-exported fixtures)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_WOMD = (REPO_ROOT / ".." / "shared" / "womd").resolve()

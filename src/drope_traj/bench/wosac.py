@@ -99,6 +99,54 @@ def _perturbed(scenario, rollouts, count: int, seed: int = 0) -> tuple[list, lis
     return scenarios, rollout_sets
 
 
+def generated_rollouts(scenario, num_rollouts: int = 32, seed: int = 0):
+    """Deterministic non-trivial rollouts of a scenario: constant-velocity and noisy log copies.
+
+    Even rollouts drive every sim agent straight on at its step-10 velocity scaled by a random
+    factor (they run red lights, leave curved roads and hit queues); odd ones follow the logged
+    future (constant velocity where it is invalid) plus a Gaussian random walk of 0.1-0.5 m
+    per step and heading noise. Same inputs and seed give the same arrays.
+    """
+    import numpy as np
+
+    from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
+
+    rng = np.random.default_rng(seed)
+    c = scenario.current_index
+    sim = np.nonzero(scenario.valid[:, c])[0]
+    steps = np.arange(1, NUM_SIM_STEPS + 1) * 0.1
+    fut = slice(c + 1, c + 1 + NUM_SIM_STEPS)
+    x0, y0 = scenario.x[sim, c : c + 1], scenario.y[sim, c : c + 1]
+    vx = np.asarray(scenario.vx, np.float64)[sim, c : c + 1]
+    vy = np.asarray(scenario.vy, np.float64)[sim, c : c + 1]
+    h0 = np.repeat(np.asarray(scenario.heading, np.float64)[sim, c : c + 1], NUM_SIM_STEPS, 1)
+    fut_valid = scenario.valid[sim, fut]
+    log_x = np.where(fut_valid, scenario.x[sim, fut], x0 + vx * steps)
+    log_y = np.where(fut_valid, scenario.y[sim, fut], y0 + vy * steps)
+    log_h = np.where(fut_valid, scenario.heading[sim, fut], h0)
+    xs, ys, hs = [], [], []
+    for r in range(num_rollouts):
+        if r % 2 == 0:
+            scale = 1 + rng.normal(0, 0.2, (len(sim), 1))
+            xs.append(x0 + vx * scale * steps)
+            ys.append(y0 + vy * scale * steps)
+            hs.append(h0 + rng.normal(0, 0.02, h0.shape))
+        else:
+            walk = np.cumsum(rng.normal(0, 0.1 * (1 + r % 5), (2, len(sim), NUM_SIM_STEPS)), -1)
+            xs.append(log_x + walk[0])
+            ys.append(log_y + walk[1])
+            hs.append(log_h + rng.normal(0, 0.05, log_h.shape))
+    z = np.repeat(scenario.z[sim, c : c + 1], NUM_SIM_STEPS, 1)
+    return ScenarioRolloutArrays(
+        scenario_id=scenario.scenario_id,
+        object_id=scenario.object_id[sim].copy(),
+        x=np.asarray(xs, np.float32),
+        y=np.asarray(ys, np.float32),
+        z=np.broadcast_to(z, (num_rollouts, *z.shape)).astype(np.float32),
+        heading=np.asarray(hs, np.float32),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.scenario.is_file() or not args.rollouts.is_file():
         log.error("input not found: %s / %s", args.scenario, args.rollouts)
