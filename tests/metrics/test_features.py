@@ -129,12 +129,12 @@ def test_traffic_light_violation_crossing_on_red(red_from, expected):
 
 
 def test_traffic_light_lane_search_exact_far_from_map():
-    """Queries near the origin take the exact index and agree with brute force."""
+    """Queries near the origin and far off the map agree with brute force."""
     sc = make_scenario()
     tl = F.TrafficLightMap.from_scenario(sc, "cpu")
     q = torch.tensor([[0.0, 0.0], [61.0, -2.0], [-150.0, -2.5], [500.0, 3.0]])
     lanes = tl.nearest_lane(q)
-    idx = tl.exact_index
+    idx = tl.index
     s, e = idx.start, idx.end
     scores = F._lane_score(q[:, None], s[None], e[None])  # [Q, G]
     best = scores.amin(1, keepdim=True)

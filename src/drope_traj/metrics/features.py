@@ -342,9 +342,6 @@ class TrafficLightMap:
     """
 
     index: SegmentIndex  # 2D; pseudo-segments bounded by their start point only
-    exact_index: SegmentIndex  # same segments, bounds valid for queries anywhere
-    safe_centre: Tensor  # [2]: queries within safe_radius of it may use ``index``
-    safe_radius: float
     segment_lane: Tensor  # [G] int64, lane index of every searchable segment
     points: Tensor  # [L, Mx, 2], (0, 0) padding
     num_points: Tensor  # [L] int64
@@ -380,18 +377,13 @@ class TrafficLightMap:
         groups = np.concatenate([group, num_lanes + np.arange(short.shape[0])])
         lanes = np.concatenate([group, short]).astype(np.int64)
         # The "+" score measures to the segment reflected about its start, [s, 2s - e]. For a
-        # pseudo-segment that is ~1e4 m long, but while tau <= 1 (guaranteed when the query is
-        # within |s| of s) its score is >= |q - s|, so its start alone bounds it.
-        reflected = np.stack([all_start, 2 * all_start - all_end], axis=1)
-        tight = reflected.copy()
+        # pseudo-segment that is as long as |s| (hundreds of metres to ~1e4 m), but the score
+        # is never below |q - s| for any segment and query: with r = q - s,
+        # score^2 = |r|^2 + tau_c (2 r.d + tau_c |d|^2), and tau_c > 0 implies r.d > 0. So the
+        # start alone bounds a pseudo-segment, wherever the query is (also near the origin,
+        # inside generated maps centred there).
+        tight = np.stack([all_start, 2 * all_start - all_end], axis=1)
         tight[start.shape[0] :, 1] = p_start
-        if p_start.shape[0]:
-            centre = p_start.astype(np.float64).mean(axis=0)
-            norms = np.linalg.norm(p_start.astype(np.float64), axis=1)
-            spread = np.linalg.norm(p_start - centre, axis=1).max()
-            safe_radius = float(norms.min() - spread) - 1.0
-        else:
-            centre, safe_radius = np.zeros(2), float("inf")
         padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
         lane_of_point = np.repeat(np.arange(num_lanes), n_points)
         slot = np.arange(lane_of_point.shape[0]) - np.repeat(np.cumsum(n_points) - n_points, n_points)
@@ -416,11 +408,6 @@ class TrafficLightMap:
             index=SegmentIndex.build(
                 all_start, all_end, order, groups, tight, device, leaf_size=8, cell_size=10.0
             ),
-            exact_index=SegmentIndex.build(
-                all_start, all_end, order, groups, reflected, device, leaf_size=8, cell_size=10.0
-            ),
-            safe_centre=as_t(centre, torch.float32),
-            safe_radius=safe_radius,
             segment_lane=as_t(lanes),
             points=as_t(padded),
             num_points=as_t(n_points.astype(np.int64)),
@@ -432,14 +419,9 @@ class TrafficLightMap:
     def nearest_lane(self, queries: Tensor) -> Tensor:
         """Lane index of the official quirky nearest segment of each query. ``[Q, 2] -> [Q]``.
 
-        Queries where the pseudo-segment bound holds use the tight index, the rest (far from
-        the map, e.g. near the origin) the exact one, so the answer is exact everywhere.
+        Exact everywhere (the index bounds hold for any query, see ``from_scenario``).
         """
-        safe = torch.linalg.vector_norm(queries - self.safe_centre, dim=-1) <= self.safe_radius
-        seg = torch.empty(queries.shape[0], dtype=torch.int64, device=queries.device)
-        seg[safe] = nearest_segment(queries[safe], self.index, _lane_score)
-        seg[~safe] = nearest_segment(queries[~safe], self.exact_index, _lane_score)
-        return self.segment_lane[seg]
+        return self.segment_lane[nearest_segment(queries, self.index, _lane_score)]
 
 
 def _lane_score(p: Tensor, s: Tensor, e: Tensor) -> Tensor:
@@ -476,10 +458,6 @@ def traffic_light_violation(
     if not tl.active:
         return torch.zeros(out_shape, dtype=torch.bool, device=x.device)
     pos = torch.stack([x, y], dim=-1)  # [N, E, T, 2]
-    # Lane of every valid object at steps 1..T-1 (quirky nearest segment over all lanes).
-    scored = valid[:, :, 1:]  # [N, E, T-1]
-    obj_lane = torch.full(out_shape, -1, dtype=torch.int64, device=x.device)
-    obj_lane[scored] = tl.nearest_lane(pos[:, :, 1:][scored])
     # Stop segment of every signal at every step: search within the signal's own lane.
     lane = tl.signal_lane.clamp(min=0)  # [K]
     pts = tl.points[lane]  # [K, Mx, 2]
@@ -497,14 +475,19 @@ def traffic_light_violation(
     lam_stop = _projection(stop, a, u)  # [T, K]
     lam_obj = _projection(pos[:, :, :, None, :], a[None, None], u[None, None])  # [N, E, T, K]
     crossing = (lam_obj[:, :, :-1] < lam_stop[:-1]) & (lam_obj[:, :, 1:] > lam_stop[1:])
-    fires = (
-        crossing
-        & red[1:][None, None]
-        & (tl.signal_lane >= 0)
-        & (obj_lane.unsqueeze(-1) == tl.signal_lane)
-        & valid[:, :, 1:, None]
+    candidate = (
+        crossing & red[1:][None, None] & (tl.signal_lane >= 0) & valid[:, :, 1:, None]
     )  # [N, E, T-1, K]
-    return fires.any(dim=-1)
+    # The object's lane (quirky nearest segment over all lanes) matters only where a red
+    # crossing fires: search for those (scene, object, step) positions alone.
+    ni, ei, ti, ki = torch.nonzero(candidate, as_tuple=True)
+    flat = (ni * e + ei) * (t - 1) + ti  # [P]
+    where, inverse = torch.unique(flat, return_inverse=True)  # [U], [P]
+    obj_lane = tl.nearest_lane(pos[:, :, 1:].reshape(-1, 2)[where])  # [U]
+    fires = obj_lane[inverse] == tl.signal_lane[ki]  # [P]
+    out = torch.zeros(n * e * (t - 1), dtype=torch.bool, device=x.device)
+    out[flat[fires]] = True
+    return out.view(out_shape)
 
 
 __all__ = [
