@@ -168,6 +168,7 @@ def time_to_collision(
     ``[N, S, T]``; eval_index ``[E]``; returns ``[N, E, T]``.
     """
     n, s, t = x.shape
+    e = eval_index.shape[0]
     length = length.expand(n, s, t)
     width = width.expand(n, s, t)
 
@@ -177,26 +178,54 @@ def time_to_collision(
     def ob(v: Tensor) -> Tensor:
         return v.unsqueeze(1)  # [N, 1, S, T]
 
-    dpsi = (ob(heading) - ev(heading)).abs()  # [N, E, S, T]
-    cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
-    long_off = ob(length) / 2 * cos_d + ob(width) / 2 * sin_d
-    lat_off = ob(length) / 2 * sin_d + ob(width) / 2 * cos_d
-    ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)
+    # Prune the [N, E, S, T] pairs before any trigonometry. A followed object whose gap is at
+    # least 5 s at the ego's own speed cannot matter: the speed difference never exceeds the
+    # ego's speed, so either a nearer followed object decides, or the value is capped at 5 s
+    # anyway (NaN speeds keep nothing, as they give 5 s). With long_off and lat_off at most the
+    # object's half diagonal, a pair can only count if the ego-frame offsets satisfy
+    # L_e/2 < fwd < reach + L_e/2 + diag_o and |side| < W_e/2 + diag_o, and dpsi <= 75 deg.
+    ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))  # [N, E, 1, T]
+    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
     fwd = ce * dx + se * dy
     side = -se * dx + ce * dy
-    long_gap = fwd - ev(length) / 2 - long_off
-    lat_gap = side.abs() - ev(width) / 2 - lat_off
+    diag = torch.sqrt(length * length + width * width) / 2 * (1 + 1e-5) + 1e-3  # [N, S, T]
+    ego_speed = speed[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
+    reach = TTC_MAX_SECONDS * ego_speed * (1 + 1e-5) + 1e-3 + ev(length) / 2
+    dpsi = (ob(heading) - ev(heading)).abs()
+    cand = (
+        (fwd > ev(length) / 2 - 1e-3)
+        & (fwd < reach + ob(diag))
+        & (side.abs() < ev(width) / 2 + ob(diag))
+        & (dpsi <= TTC_MAX_HEADING_DIFF)
+        & ob(valid)
+    )
+    ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
+    ai = eval_index[ei]
+    # The official arithmetic on the surviving pairs, operation for operation.
+    dpsi = dpsi[ni, ei, si, ti]
+    cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
+    lo, wo = length[ni, si, ti], width[ni, si, ti]
+    long_off = lo / 2 * cos_d + wo / 2 * sin_d
+    lat_off = lo / 2 * sin_d + wo / 2 * cos_d
+    long_gap = fwd[ni, ei, si, ti] - length[ni, ai, ti] / 2 - long_off
+    lat_gap = side[ni, ei, si, ti].abs() - width[ni, ai, ti] / 2 - lat_off
     followed = (
         (long_gap > 0)
         & (dpsi <= TTC_MAX_HEADING_DIFF)
         & (lat_gap < 0)
         & ((lat_gap < -TTC_SMALL_OVERLAP) | (dpsi <= TTC_SMALL_HEADING_DIFF))
-        & ob(valid)
     )
-    gap = torch.where(followed, long_gap, torch.full_like(long_gap, float("inf")))
-    best_gap, best = gap.min(dim=2)  # [N, E, T]
-    any_followed = followed.any(dim=2)
+    ni, ei, si, ti, long_gap = ni[followed], ei[followed], si[followed], ti[followed], long_gap[followed]
+    # Nearest followed object per (scene, ego, step), the first object index on ties.
+    flat = (ni * e + ei) * t + ti
+    best_gap = torch.full((n * e * t,), float("inf"), dtype=x.dtype, device=x.device)
+    best_gap = best_gap.scatter_reduce(0, flat, long_gap, reduce="amin")
+    tie = long_gap == best_gap[flat]
+    best = torch.full((n * e * t,), s, dtype=torch.int64, device=x.device)
+    best = best.scatter_reduce(0, flat[tie], si[tie], reduce="amin")
+    any_followed = best < s
+    best_gap, best = best_gap.view(n, e, t), best.clamp(max=s - 1).view(n, e, t)
+    any_followed = any_followed.view(n, e, t)
     other_speed = torch.gather(speed, 1, best)  # [N, E, T]
     rel = speed[:, eval_index] - other_speed
     hit = any_followed & (rel > 0)
