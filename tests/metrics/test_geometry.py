@@ -89,7 +89,7 @@ def _brute_force(q, start, end, score):
 def _dist(q, s, e):
     d = e - s
     t = (((q - s) * d).sum(-1) / (d * d).sum(-1)).clamp(0, 1)
-    return torch.linalg.vector_norm(q - s - t[:, None] * d, dim=-1)
+    return torch.linalg.vector_norm(q - s - t[..., None] * d, dim=-1)
 
 
 @pytest.mark.parametrize("leaf, cell", [(1, 5.0), (4, 15.0), (8, 1000.0)])

@@ -167,14 +167,17 @@ def _member_table(owner: np.ndarray, count: int) -> np.ndarray:
 
 @dataclass
 class SegmentIndex:
-    """A two-level bounding-circle hierarchy over map segments for exact arg-min searches.
+    """A three-level bounding-circle hierarchy over map segments for exact arg-min searches.
 
     Level 1 groups up to ``leaf_size`` consecutive segments of one polyline; level 2 groups the
-    level-1 clusters whose centres fall into the same square grid cell. Every circle bounds the
-    score from below: ``score(q, seg) >= |q_xy - centre| - radius`` for each member segment,
-    which holds when the caller's ``cover`` points contain every point the score can measure to.
+    level-1 clusters whose centres fall into the same square grid cell; level 3 groups cells on
+    a coarser grid (side doubled until about ``2 sqrt(K2)`` groups remain), so that a query
+    compares against few circles before descending. Every circle bounds the score from below:
+    ``score(q, seg) >= |q_xy - centre| - radius`` for each member segment, which holds when the
+    caller's ``cover`` points contain every point the score can measure to.
 
-    Shapes: G segments, K1 leaves of at most C1 segments, K2 cells of at most C2 leaves.
+    Shapes: G segments, K1 leaves of at most C1 segments, K2 cells of at most C2 leaves, K3
+    blocks of at most C3 cells.
     """
 
     start: Tensor  # [G, D]
@@ -186,6 +189,9 @@ class SegmentIndex:
     cell_members: Tensor  # [K2, C2] int64 leaf indices, -1 padded
     cell_centre: Tensor  # [K2, 2]
     cell_radius: Tensor  # [K2]
+    block_members: Tensor  # [K3, C3] int64 cell indices, -1 padded
+    block_centre: Tensor  # [K3, 2]
+    block_radius: Tensor  # [K3]
 
     @property
     def num_segments(self) -> int:
@@ -226,6 +232,7 @@ class SegmentIndex:
                 as_t(start), as_t(end), as_t(order, torch.int64),
                 as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
                 as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
+                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
             )
         first = np.r_[True, group[1:] != group[:-1]]
         group_start = np.maximum.accumulate(np.where(first, np.arange(g), 0))
@@ -241,6 +248,17 @@ class SegmentIndex:
         cell = cell.reshape(-1)
         k2 = int(cell.max()) + 1
         cell_centre, cell_radius = _bounding_circles(leaf_centre, leaf_radius, cell, k2)
+        block_size, max_blocks = cell_size, max(1, int(4 * math.sqrt(k2)))
+        while True:
+            block_size *= 2
+            _, block = np.unique(
+                np.floor(cell_centre / block_size).astype(np.int64), axis=0, return_inverse=True
+            )
+            block = block.reshape(-1)
+            if int(block.max()) + 1 <= max_blocks:
+                break
+        k3 = int(block.max()) + 1
+        block_centre, block_radius = _bounding_circles(cell_centre, cell_radius, block, k3)
         # Float32 rounding must never prune a true candidate: pad every radius.
         def pad(r: np.ndarray) -> np.ndarray:
             return r * (1 + 1e-6) + 1e-3
@@ -255,6 +273,9 @@ class SegmentIndex:
             cell_members=as_t(_member_table(cell, k2), torch.int64),
             cell_centre=as_t(cell_centre),
             cell_radius=as_t(pad(cell_radius)),
+            block_members=as_t(_member_table(block, k3), torch.int64),
+            block_centre=as_t(block_centre),
+            block_radius=as_t(pad(block_radius)),
         )
 
 
@@ -303,36 +324,52 @@ def nearest_segment(
     centre = queries[..., :2].mean(dim=1)  # [Q, 2]
     reach = torch.linalg.vector_norm(queries[..., :2] - centre[:, None], dim=-1).amax(dim=1)
 
-    def evaluate(q_idx: Tensor, seg: Tensor) -> Tensor:  # -> [P, M]
-        out = torch.empty((seg.shape[0], m), dtype=queries.dtype, device=device)
-        for lo in range(0, seg.shape[0], chunk):
-            sl = slice(lo, lo + chunk)
-            s_ = seg[sl]
-            out[sl] = score(queries[q_idx[sl]], index.start[s_][:, None], index.end[s_][:, None])
-        return out
+    # Segments of every leaf as padded rows, scored a whole leaf at a time.
+    members = index.leaf_members  # [K1, C1]
+    big = torch.iinfo(torch.int64).max
+    leaf_start = index.start[members.clamp(min=0)]  # [K1, C1, D]
+    leaf_end = index.end[members.clamp(min=0)]
+    leaf_order = torch.where(members >= 0, index.order[members.clamp(min=0)], big)  # [K1, C1]
+    rows_per_chunk = max(1, chunk // members.shape[1])
 
-    # Upper bound: best cell, then its best leaf, then that leaf's best segment per point.
-    cell_lb = _lower_bound(centre[:, None], index.cell_centre[None], index.cell_radius) - reach[:, None]
-    best_cell = cell_lb.argmin(dim=1)
-    leaves = index.cell_members[best_cell]  # [Q, C2]
-    safe_leaves = leaves.clamp(min=0)
-    leaf_lb = _lower_bound(centre[:, None], index.leaf_centre[safe_leaves], index.leaf_radius[safe_leaves])
-    leaf_lb = torch.where(leaves >= 0, leaf_lb, inf)
-    best_leaf = torch.gather(leaves, 1, leaf_lb.argmin(dim=1, keepdim=True))  # [Q, 1]
-    ub_q, ub_seg = _expand(
-        torch.cat([torch.arange(qn, device=device)[:, None], best_leaf], dim=1), index.leaf_members
+    def leaf_rows(q: Tensor, leaf: Tensor) -> tuple[Tensor, Tensor]:
+        """Best score and its smallest order of points ``q [P, D]`` in leaves ``leaf [P]``."""
+        best = torch.empty(leaf.shape, dtype=queries.dtype, device=device)
+        key = torch.empty(leaf.shape, dtype=torch.int64, device=device)
+        for lo in range(0, leaf.shape[0], rows_per_chunk):
+            sl = slice(lo, lo + rows_per_chunk)
+            lf = leaf[sl]
+            sc = score(q[sl][:, None], leaf_start[lf], leaf_end[lf])  # [P, C1]
+            order = leaf_order[lf]
+            sc = torch.where(order < big, sc, inf)
+            best[sl] = sc.amin(dim=1)
+            key[sl] = torch.where(sc == best[sl][:, None], order, big).amin(dim=1)
+        return best, key
+
+    def best_member(table: Tensor, key: Tensor, m_centre: Tensor, m_radius: Tensor) -> Tensor:
+        members = table[key]  # [Q, C]
+        safe = members.clamp(min=0)
+        lb = _lower_bound(centre[:, None], m_centre[safe], m_radius[safe])
+        lb = torch.where(members >= 0, lb, inf)
+        return torch.gather(members, 1, lb.argmin(dim=1, keepdim=True)).squeeze(1)  # [Q]
+
+    # Upper bound: best block, its best cell, its best leaf, that leaf's best segment per point.
+    block_lb = (
+        _lower_bound(centre[:, None], index.block_centre[None], index.block_radius) - reach[:, None]
+    )  # [Q, K3]
+    best_cell = best_member(
+        index.block_members, block_lb.argmin(dim=1), index.cell_centre, index.cell_radius
     )
+    best_leaf = best_member(index.cell_members, best_cell, index.leaf_centre, index.leaf_radius)
     flat_q = queries.reshape(qn * m, -1)  # [Q * M, D]
     point = torch.arange(m, device=device)
-    ub_target = (ub_q[:, None] * m + point).reshape(-1)
-    upper_pt = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
-    upper_pt = upper_pt.scatter_reduce(
-        0, ub_target, evaluate(ub_q, ub_seg).reshape(-1), reduce="amin"
-    )  # [Q * M] attained bound of every point
+    upper_pt, _ = leaf_rows(flat_q, best_leaf.repeat_interleave(m))  # [Q * M] attained bounds
     upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
-    # Candidate cells per group, candidate leaves per group, then leaves per point.
-    cells = torch.nonzero(cell_lb <= upper[:, None])  # [P, 2]
-    pq, pleaf = _expand(cells, index.cell_members)
+    # Candidate blocks, cells and leaves per group, then leaves per point.
+    pq, pcell = _expand(torch.nonzero(block_lb <= upper[:, None]), index.block_members)
+    lb = _lower_bound(centre[pq], index.cell_centre[pcell], index.cell_radius[pcell]) - reach[pq]
+    ok = lb <= upper[pq]
+    pq, pleaf = _expand(torch.stack([pq[ok], pcell[ok]], dim=1), index.cell_members)
     lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
     ok = lb <= upper[pq]
     pq, pleaf = pq[ok], pleaf[ok]
@@ -343,17 +380,12 @@ def nearest_segment(
         pt, pleaf = pt[ok], pleaf[ok]
     else:
         pt = pq
-    target, pseg = _expand(torch.stack([pt, pleaf], dim=1), index.leaf_members)
-    pscore = torch.empty(pseg.shape, dtype=queries.dtype, device=device)
-    for lo in range(0, pseg.shape[0], chunk):
-        sl = slice(lo, lo + chunk)
-        pscore[sl] = score(flat_q[target[sl]], index.start[pseg[sl]], index.end[pseg[sl]])
+    row_best, row_order = leaf_rows(flat_q[pt], pleaf)  # [P]
     best = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
-    best = best.scatter_reduce(0, target, pscore, reduce="amin")
-    hit = pscore == best[target]
-    big = torch.iinfo(torch.int64).max
+    best = best.scatter_reduce(0, pt, row_best, reduce="amin")
+    hit = row_best == best[pt]
     best_order = torch.full((qn * m,), big, dtype=torch.int64, device=device)
-    best_order = best_order.scatter_reduce(0, target[hit], index.order[pseg[hit]], reduce="amin")
+    best_order = best_order.scatter_reduce(0, pt[hit], row_order[hit], reduce="amin")
     sorted_order, perm = torch.sort(index.order)
     pos = torch.searchsorted(sorted_order, best_order).clamp(max=sorted_order.shape[0] - 1)
     out = perm[pos].view(qn, m)
