@@ -495,10 +495,14 @@ def traffic_light_violation(
     usable = j[None, :] < tl.num_points[lane][:, None]  # [K, Mx-1]
     stop = tl.stop_point[first_step : first_step + t]  # [T, K, 2]
     red = tl.red[first_step : first_step + t]  # [T, K]
-    scores = _lane_score(stop[:, :, None, :], pts[None, :, :-1], pts[None, :, 1:])  # [T, K, Mx-1]
-    scores = torch.where(usable[None], scores, torch.full_like(scores, float("inf")))
-    jstar = scores.argmin(dim=-1)  # [T, K]
-    k_idx = torch.arange(pts.shape[0], device=x.device)[None, :].expand_as(jstar)
+    # Stop points rarely move: search once per distinct (signal, stop point).
+    k_idx = torch.arange(pts.shape[0], device=x.device)[None, :].expand(t, -1)  # [T, K]
+    rows = torch.cat([k_idx.reshape(-1, 1).to(stop.dtype), stop.reshape(-1, 2)], dim=1)
+    distinct, inverse = torch.unique(rows, dim=0, return_inverse=True)  # [U, 3], [T * K]
+    uk = distinct[:, 0].long()
+    scores = _lane_score(distinct[:, None, 1:], pts[uk, :-1], pts[uk, 1:])  # [U, Mx-1]
+    scores = torch.where(usable[uk], scores, torch.full_like(scores, float("inf")))
+    jstar = scores.argmin(dim=-1)[inverse].view(t, -1)  # [T, K]
     a = pts[k_idx, jstar]  # [T, K, 2]
     u = pts[k_idx, jstar + 1] - a
     lam_stop = _projection(stop, a, u)  # [T, K]
