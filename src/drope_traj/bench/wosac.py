@@ -8,7 +8,12 @@ Measures on the public WOMD pair (32 rollouts, 2025 config):
 * ``cli``: wall time of the whole ``drope-wosac`` command in a subprocess minus a subprocess
   that only starts the interpreter and imports the same modules;
 * ``batch``: ``SimAgentsRealism.update`` on many perturbed copies of the pair at once, as
-  scenarios per second.
+  scenarios per second;
+* ``generated``: ``score_scenario`` on SUMO-generated scenes (``drope-generate num_scenes=16
+  seed=11`` unless ``--generated`` names an existing output folder), 32 ``generated_rollouts``
+  each, one warm call per scene after a first untimed one: median, p90 and max seconds.
+  Generated maps signal every junction and hold ~200 lanes and up to ~128 tracks, which once
+  took ~24 s per scene against 0.35 s on the real one.
 
 The official TensorFlow implementation takes 110-143 s per scenario on this machine. The load
 average is recorded because the machine may be shared.
@@ -46,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--no-cli", action="store_true", help="skip the subprocess CLI timing")
+    parser.add_argument("--generated", type=Path, default=None,
+                        help="drope-generate output folder to time (default: generate one)")
+    parser.add_argument("--generated-scenes", type=int, default=16,
+                        help="scenes to generate and time (0 = skip the generated scenes)")
+    parser.add_argument("--generated-seed", type=int, default=11, help="drope-generate seed")
 
 
 def _subprocess_seconds(cmd: list[str]) -> tuple[float, float]:
@@ -147,6 +157,61 @@ def generated_rollouts(scenario, num_rollouts: int = 32, seed: int = 0):
     )
 
 
+def _generated_timing(args: argparse.Namespace, num_rollouts: int) -> dict:
+    """Seconds per generated scene (wall and CPU) of ``score_scenario``, plus the scene sizes."""
+    import tempfile
+
+    import numpy as np
+
+    from drope_traj.metrics.scene import eval_agent_indices, sim_agent_indices
+    from drope_traj.metrics.scoring import score_scenario
+    from drope_traj.womd.arrays import MapKind
+    from drope_traj.womd.convert import load_scenarios
+
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.generated
+        if folder is None:
+            folder = Path(tmp) / "generated"
+            subprocess.run(
+                [sys.executable, "-m", "drope_traj.generate", f"num_scenes={args.generated_scenes}",
+                 f"seed={args.generated_seed}", f"output_dir={folder}"],
+                check=True, stdout=subprocess.DEVNULL,
+            )
+        files = sorted(folder.glob("*/*.tfrecord"))
+        scenes = []
+        for scenario in load_scenarios(files):
+            if len(scenes) == args.generated_scenes:
+                break
+            rollouts = generated_rollouts(scenario, num_rollouts, seed=0)
+            score_scenario(scenario, rollouts, device=args.device)  # untimed first call
+            t0, c0 = time.perf_counter(), time.process_time()
+            score_scenario(scenario, rollouts, device=args.device)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            scenes.append({
+                "scenario": scenario.scenario_id,
+                "sim_agents": int(len(sim_agent_indices(scenario))),
+                "scored": int(len(eval_agent_indices(scenario))),
+                "lanes": int((scenario.map_kind == MapKind.LANE).sum()),
+                "signals": int(scenario.signal_lane_id.shape[0]),
+                "wall_s": wall,
+                "cpu_s": cpu,
+            })
+            log.info("generated %s: %.3f s", scenario.scenario_id, wall)
+    wall = np.array([s["wall_s"] for s in scenes])
+    cpu = np.array([s["cpu_s"] for s in scenes])
+    return {
+        "generated_source": str(args.generated) if args.generated else
+        f"drope-generate num_scenes={args.generated_scenes} seed={args.generated_seed}",
+        "generated_scenes": scenes,
+        "generated_median_s": float(np.median(wall)),
+        "generated_p90_s": float(np.percentile(wall, 90)),
+        "generated_max_s": float(wall.max()),
+        "generated_cpu_median_s": float(np.median(cpu)),
+        "generated_cpu_p90_s": float(np.percentile(cpu, 90)),
+        "generated_cpu_max_s": float(cpu.max()),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.scenario.is_file() or not args.rollouts.is_file():
         log.error("input not found: %s / %s", args.scenario, args.rollouts)
@@ -186,6 +251,7 @@ def run(args: argparse.Namespace) -> int:
     metric.compute()
     t_batch, t_batch_cpu = time.perf_counter() - t0, time.process_time() - c0
     cli = {} if args.no_cli else _cli_timing(args.scenario, args.rollouts, torch.get_num_threads())
+    generated = _generated_timing(args, rollouts.num_rollouts) if args.generated_scenes else {}
     warm_median = statistics.median(warm)
     result = {
         "command": "drope-bench wosac " + " ".join(sys.argv[2:]),
@@ -216,6 +282,7 @@ def run(args: argparse.Namespace) -> int:
         "batch_scenarios_per_s": args.batch / t_batch,
         "batch_rollout_scenes_per_s": args.batch * rollouts.num_rollouts / t_batch,
         **cli,
+        **generated,
         "official_s_per_scenario": OFFICIAL_SECONDS,
         "speedup_vs_official_warm": [s / warm_median for s in OFFICIAL_SECONDS],
     }
@@ -262,6 +329,15 @@ def _markdown(r: dict) -> str:
             f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} | "
             f"{r['cli_beyond_startup_cpu_s']:.3f} |",
         ]
+    if "generated_scenes" in r:
+        lines += [
+            f"| generated scenes ({len(r['generated_scenes'])}): median | "
+            f"{r['generated_median_s']:.3f} | {r['generated_cpu_median_s']:.3f} |",
+            f"| generated scenes: p90 | {r['generated_p90_s']:.3f} | "
+            f"{r['generated_cpu_p90_s']:.3f} |",
+            f"| generated scenes: max | {r['generated_max_s']:.3f} | "
+            f"{r['generated_cpu_max_s']:.3f} |",
+        ]
     lines += [
         "",
         f"Batch: {r['batch_scenarios']} perturbed copies in one `SimAgentsRealism.update`: "
@@ -276,4 +352,16 @@ def _markdown(r: dict) -> str:
         "faster.",
         "",
     ]
+    if "generated_scenes" in r:
+        lines += [
+            f"Generated scenes: `{r['generated_source']}`, 32 `generated_rollouts` each "
+            "(constant-velocity and noisy log copies), warm `score_scenario` per scene:",
+            "",
+            "| scenario | sim agents | scored | lanes | signals | wall s | CPU s |",
+            "|---|---|---|---|---|---|---|",
+            *(f"| `{s['scenario']}` | {s['sim_agents']} | {s['scored']} | {s['lanes']} | "
+              f"{s['signals']} | {s['wall_s']:.3f} | {s['cpu_s']:.3f} |"
+              for s in r["generated_scenes"]),
+            "",
+        ]
     return "\n".join(lines)
