@@ -168,6 +168,7 @@ def time_to_collision(
     ``[N, S, T]``; eval_index ``[E]``; returns ``[N, E, T]``.
     """
     n, s, t = x.shape
+    e = eval_index.shape[0]
     length = length.expand(n, s, t)
     width = width.expand(n, s, t)
 
@@ -177,26 +178,54 @@ def time_to_collision(
     def ob(v: Tensor) -> Tensor:
         return v.unsqueeze(1)  # [N, 1, S, T]
 
-    dpsi = (ob(heading) - ev(heading)).abs()  # [N, E, S, T]
-    cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
-    long_off = ob(length) / 2 * cos_d + ob(width) / 2 * sin_d
-    lat_off = ob(length) / 2 * sin_d + ob(width) / 2 * cos_d
-    ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)
+    # Prune the [N, E, S, T] pairs before any trigonometry. A followed object whose gap is at
+    # least 5 s at the ego's own speed cannot matter: the speed difference never exceeds the
+    # ego's speed, so either a nearer followed object decides, or the value is capped at 5 s
+    # anyway (NaN speeds keep nothing, as they give 5 s). With long_off and lat_off at most the
+    # object's half diagonal, a pair can only count if the ego-frame offsets satisfy
+    # L_e/2 < fwd < reach + L_e/2 + diag_o and |side| < W_e/2 + diag_o, and dpsi <= 75 deg.
+    ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))  # [N, E, 1, T]
+    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
     fwd = ce * dx + se * dy
     side = -se * dx + ce * dy
-    long_gap = fwd - ev(length) / 2 - long_off
-    lat_gap = side.abs() - ev(width) / 2 - lat_off
+    diag = torch.sqrt(length * length + width * width) / 2 * (1 + 1e-5) + 1e-3  # [N, S, T]
+    ego_speed = speed[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
+    reach = TTC_MAX_SECONDS * ego_speed * (1 + 1e-5) + 1e-3 + ev(length) / 2
+    dpsi = (ob(heading) - ev(heading)).abs()
+    cand = (
+        (fwd > ev(length) / 2 - 1e-3)
+        & (fwd < reach + ob(diag))
+        & (side.abs() < ev(width) / 2 + ob(diag))
+        & (dpsi <= TTC_MAX_HEADING_DIFF)
+        & ob(valid)
+    )
+    ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
+    ai = eval_index[ei]
+    # The official arithmetic on the surviving pairs, operation for operation.
+    dpsi = dpsi[ni, ei, si, ti]
+    cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
+    lo, wo = length[ni, si, ti], width[ni, si, ti]
+    long_off = lo / 2 * cos_d + wo / 2 * sin_d
+    lat_off = lo / 2 * sin_d + wo / 2 * cos_d
+    long_gap = fwd[ni, ei, si, ti] - length[ni, ai, ti] / 2 - long_off
+    lat_gap = side[ni, ei, si, ti].abs() - width[ni, ai, ti] / 2 - lat_off
     followed = (
         (long_gap > 0)
         & (dpsi <= TTC_MAX_HEADING_DIFF)
         & (lat_gap < 0)
         & ((lat_gap < -TTC_SMALL_OVERLAP) | (dpsi <= TTC_SMALL_HEADING_DIFF))
-        & ob(valid)
     )
-    gap = torch.where(followed, long_gap, torch.full_like(long_gap, float("inf")))
-    best_gap, best = gap.min(dim=2)  # [N, E, T]
-    any_followed = followed.any(dim=2)
+    ni, ei, si, ti, long_gap = ni[followed], ei[followed], si[followed], ti[followed], long_gap[followed]
+    # Nearest followed object per (scene, ego, step), the first object index on ties.
+    flat = (ni * e + ei) * t + ti
+    best_gap = torch.full((n * e * t,), float("inf"), dtype=x.dtype, device=x.device)
+    best_gap = best_gap.scatter_reduce(0, flat, long_gap, reduce="amin")
+    tie = long_gap == best_gap[flat]
+    best = torch.full((n * e * t,), s, dtype=torch.int64, device=x.device)
+    best = best.scatter_reduce(0, flat[tie], si[tie], reduce="amin")
+    any_followed = best < s
+    best_gap, best = best_gap.view(n, e, t), best.clamp(max=s - 1).view(n, e, t)
+    any_followed = any_followed.view(n, e, t)
     other_speed = torch.gather(speed, 1, best)  # [N, E, T]
     rel = speed[:, eval_index] - other_speed
     hit = any_followed & (rel > 0)
@@ -342,9 +371,6 @@ class TrafficLightMap:
     """
 
     index: SegmentIndex  # 2D; pseudo-segments bounded by their start point only
-    exact_index: SegmentIndex  # same segments, bounds valid for queries anywhere
-    safe_centre: Tensor  # [2]: queries within safe_radius of it may use ``index``
-    safe_radius: float
     segment_lane: Tensor  # [G] int64, lane index of every searchable segment
     points: Tensor  # [L, Mx, 2], (0, 0) padding
     num_points: Tensor  # [L] int64
@@ -380,18 +406,13 @@ class TrafficLightMap:
         groups = np.concatenate([group, num_lanes + np.arange(short.shape[0])])
         lanes = np.concatenate([group, short]).astype(np.int64)
         # The "+" score measures to the segment reflected about its start, [s, 2s - e]. For a
-        # pseudo-segment that is ~1e4 m long, but while tau <= 1 (guaranteed when the query is
-        # within |s| of s) its score is >= |q - s|, so its start alone bounds it.
-        reflected = np.stack([all_start, 2 * all_start - all_end], axis=1)
-        tight = reflected.copy()
+        # pseudo-segment that is as long as |s| (hundreds of metres to ~1e4 m), but the score
+        # is never below |q - s| for any segment and query: with r = q - s,
+        # score^2 = |r|^2 + tau_c (2 r.d + tau_c |d|^2), and tau_c > 0 implies r.d > 0. So the
+        # start alone bounds a pseudo-segment, wherever the query is (also near the origin,
+        # inside generated maps centred there).
+        tight = np.stack([all_start, 2 * all_start - all_end], axis=1)
         tight[start.shape[0] :, 1] = p_start
-        if p_start.shape[0]:
-            centre = p_start.astype(np.float64).mean(axis=0)
-            norms = np.linalg.norm(p_start.astype(np.float64), axis=1)
-            spread = np.linalg.norm(p_start - centre, axis=1).max()
-            safe_radius = float(norms.min() - spread) - 1.0
-        else:
-            centre, safe_radius = np.zeros(2), float("inf")
         padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
         lane_of_point = np.repeat(np.arange(num_lanes), n_points)
         slot = np.arange(lane_of_point.shape[0]) - np.repeat(np.cumsum(n_points) - n_points, n_points)
@@ -416,11 +437,6 @@ class TrafficLightMap:
             index=SegmentIndex.build(
                 all_start, all_end, order, groups, tight, device, leaf_size=8, cell_size=10.0
             ),
-            exact_index=SegmentIndex.build(
-                all_start, all_end, order, groups, reflected, device, leaf_size=8, cell_size=10.0
-            ),
-            safe_centre=as_t(centre, torch.float32),
-            safe_radius=safe_radius,
             segment_lane=as_t(lanes),
             points=as_t(padded),
             num_points=as_t(n_points.astype(np.int64)),
@@ -432,14 +448,9 @@ class TrafficLightMap:
     def nearest_lane(self, queries: Tensor) -> Tensor:
         """Lane index of the official quirky nearest segment of each query. ``[Q, 2] -> [Q]``.
 
-        Queries where the pseudo-segment bound holds use the tight index, the rest (far from
-        the map, e.g. near the origin) the exact one, so the answer is exact everywhere.
+        Exact everywhere (the index bounds hold for any query, see ``from_scenario``).
         """
-        safe = torch.linalg.vector_norm(queries - self.safe_centre, dim=-1) <= self.safe_radius
-        seg = torch.empty(queries.shape[0], dtype=torch.int64, device=queries.device)
-        seg[safe] = nearest_segment(queries[safe], self.index, _lane_score)
-        seg[~safe] = nearest_segment(queries[~safe], self.exact_index, _lane_score)
-        return self.segment_lane[seg]
+        return self.segment_lane[nearest_segment(queries, self.index, _lane_score)]
 
 
 def _lane_score(p: Tensor, s: Tensor, e: Tensor) -> Tensor:
@@ -476,10 +487,6 @@ def traffic_light_violation(
     if not tl.active:
         return torch.zeros(out_shape, dtype=torch.bool, device=x.device)
     pos = torch.stack([x, y], dim=-1)  # [N, E, T, 2]
-    # Lane of every valid object at steps 1..T-1 (quirky nearest segment over all lanes).
-    scored = valid[:, :, 1:]  # [N, E, T-1]
-    obj_lane = torch.full(out_shape, -1, dtype=torch.int64, device=x.device)
-    obj_lane[scored] = tl.nearest_lane(pos[:, :, 1:][scored])
     # Stop segment of every signal at every step: search within the signal's own lane.
     lane = tl.signal_lane.clamp(min=0)  # [K]
     pts = tl.points[lane]  # [K, Mx, 2]
@@ -488,23 +495,32 @@ def traffic_light_violation(
     usable = j[None, :] < tl.num_points[lane][:, None]  # [K, Mx-1]
     stop = tl.stop_point[first_step : first_step + t]  # [T, K, 2]
     red = tl.red[first_step : first_step + t]  # [T, K]
-    scores = _lane_score(stop[:, :, None, :], pts[None, :, :-1], pts[None, :, 1:])  # [T, K, Mx-1]
-    scores = torch.where(usable[None], scores, torch.full_like(scores, float("inf")))
-    jstar = scores.argmin(dim=-1)  # [T, K]
-    k_idx = torch.arange(pts.shape[0], device=x.device)[None, :].expand_as(jstar)
+    # Stop points rarely move: search once per distinct (signal, stop point).
+    k_idx = torch.arange(pts.shape[0], device=x.device)[None, :].expand(t, -1)  # [T, K]
+    rows = torch.cat([k_idx.reshape(-1, 1).to(stop.dtype), stop.reshape(-1, 2)], dim=1)
+    distinct, inverse = torch.unique(rows, dim=0, return_inverse=True)  # [U, 3], [T * K]
+    uk = distinct[:, 0].long()
+    scores = _lane_score(distinct[:, None, 1:], pts[uk, :-1], pts[uk, 1:])  # [U, Mx-1]
+    scores = torch.where(usable[uk], scores, torch.full_like(scores, float("inf")))
+    jstar = scores.argmin(dim=-1)[inverse].view(t, -1)  # [T, K]
     a = pts[k_idx, jstar]  # [T, K, 2]
     u = pts[k_idx, jstar + 1] - a
     lam_stop = _projection(stop, a, u)  # [T, K]
     lam_obj = _projection(pos[:, :, :, None, :], a[None, None], u[None, None])  # [N, E, T, K]
     crossing = (lam_obj[:, :, :-1] < lam_stop[:-1]) & (lam_obj[:, :, 1:] > lam_stop[1:])
-    fires = (
-        crossing
-        & red[1:][None, None]
-        & (tl.signal_lane >= 0)
-        & (obj_lane.unsqueeze(-1) == tl.signal_lane)
-        & valid[:, :, 1:, None]
+    candidate = (
+        crossing & red[1:][None, None] & (tl.signal_lane >= 0) & valid[:, :, 1:, None]
     )  # [N, E, T-1, K]
-    return fires.any(dim=-1)
+    # The object's lane (quirky nearest segment over all lanes) matters only where a red
+    # crossing fires: search for those (scene, object, step) positions alone.
+    ni, ei, ti, ki = torch.nonzero(candidate, as_tuple=True)
+    flat = (ni * e + ei) * (t - 1) + ti  # [P]
+    where, inverse = torch.unique(flat, return_inverse=True)  # [U], [P]
+    obj_lane = tl.nearest_lane(pos[:, :, 1:].reshape(-1, 2)[where])  # [U]
+    fires = obj_lane[inverse] == tl.signal_lane[ki]  # [P]
+    out = torch.zeros(n * e * (t - 1), dtype=torch.bool, device=x.device)
+    out[flat[fires]] = True
+    return out.view(out_shape)
 
 
 __all__ = [
