@@ -47,11 +47,11 @@ callbacks:
   step_checkpoints:
     _target_: drope_traj.model.callbacks.StepCheckpoints
     dirpath: ${paths.output_dir}/checkpoints/curve
-    steps: [100, 200, 400, 800, 1600, 3200]
+    steps: [100, 200, 400, 800, 1200, 1600]
 
 trainer:
   max_epochs: -1
-  max_steps: 2400
+  max_steps: 1600         # 12 800 scenes, ~3 epochs; ~1 h on one CPU thread
   val_check_interval: 200  # teacher-forced loss on 4 val batches (32 scenes)
   check_val_every_n_epoch: null
   limit_val_batches: 4

@@ -84,6 +84,9 @@ class EvalConfig:
     model: Any = None
     trainer: Any = None
     logger: Any = None
+    # Training callbacks an experiment file sets (e.g. step checkpoints); drope-eval ignores them,
+    # so that one experiment composes for both apps.
+    callbacks: Any = None
     paths: PathsConfig = field(default_factory=PathsConfig)
     extras: ExtrasConfig = field(default_factory=ExtrasConfig)
 
