@@ -194,6 +194,29 @@ class _ZlibReader(io.RawIOBase):
         self._raw = raw
         self._dec = zlib.decompressobj()
         self._pending = b""
+        self._failed: zlib.error | None = None
+
+    def _inflate(self, data: bytes) -> bytes:
+        """Decompress; on damage, salvage the output before it (in steps of 16 bytes: a lost
+        remainder is too short to hold a whole record) and raise the error on the next read."""
+        snapshot = self._dec.copy()
+        try:
+            return self._dec.decompress(data, _CHUNK)
+        except zlib.error as exc:
+            self._dec, out = snapshot, bytearray()
+            try:
+                while len(out) < _CHUNK:
+                    piece = self._dec.decompress(data, 16)
+                    if not piece:
+                        break
+                    out += piece
+                    data = self._dec.unconsumed_tail
+            except zlib.error:
+                pass
+            self._failed = exc
+            if not out:
+                raise
+            return bytes(out)
 
     def readable(self) -> bool:
         return True
@@ -203,10 +226,12 @@ class _ZlibReader(io.RawIOBase):
         while not self._pending:
             if self._dec.eof:
                 return 0
+            if self._failed is not None:
+                raise self._failed
             data = self._dec.unconsumed_tail or self._raw.read(_CHUNK)
             if not data:
                 raise EOFError("zlib stream ended before its end-of-stream marker")
-            self._pending = self._dec.decompress(data, _CHUNK)
+            self._pending = self._inflate(data)
         n = min(len(view), len(self._pending))
         view[:n] = self._pending[:n]
         self._pending = self._pending[n:]
@@ -214,6 +239,14 @@ class _ZlibReader(io.RawIOBase):
 
 
 _DECOMPRESSION_ERRORS = (EOFError, zlib.error, gzip.BadGzipFile)
+
+
+class _StreamLost(Exception):
+    """Internal: a compressed stream cannot be decompressed past this point (carries the error)."""
+
+    def __init__(self, error: TFRecordError) -> None:
+        super().__init__(str(error))
+        self.error = error
 
 
 # ------------------------------------------------------------------------------------------------
@@ -400,6 +433,7 @@ class _RecordReader:
         self.stats = stats
         self.max_bytes = max_record_bytes
         self.index = 0
+        self.good_here = 0  # good records of this file (``stats`` may span several)
 
     def _error(self, offset: int, reason: str) -> TFRecordError:
         return TFRecordError(self.name, self.index, offset, reason, self.compressed)
@@ -413,13 +447,27 @@ class _RecordReader:
         log.warning("skipping damaged record: %s", err)
         self.index += 1
 
+    def _lost(self, offset: int, exc: BaseException) -> _StreamLost:
+        return _StreamLost(self._error(
+            offset, f"decompression failed: {exc} (the rest of the file cannot be read; "
+            f"{self.good_here} records before this point were read)"))
+
     def _read(self, n: int, offset: int) -> bytes:
         try:
             return self.src.read(n)
         except _DECOMPRESSION_ERRORS as exc:
-            raise self._error(offset, f"decompression failed: {exc}") from exc
+            raise self._lost(offset, exc) from exc
 
     def __iter__(self) -> Iterator[tuple[int, int, bytes]]:
+        """Records in order. Damage to a compressed stream (a truncated or corrupt gzip/zlib file)
+        ends the file: the records before it are yielded, then the damage raises, or under
+        ``skip_corrupt`` counts as one skipped record and the reading stops there."""
+        try:
+            yield from self._records()
+        except _StreamLost as lost:
+            self._skip(lost.error)
+
+    def _records(self) -> Iterator[tuple[int, int, bytes]]:
         while True:
             start = self.src.offset
             header = self._read(_HEADER.size, start)
@@ -454,6 +502,7 @@ class _RecordReader:
                 self._skip(self._error(start, "payload CRC mismatch (corrupt payload)"))
                 continue
             self.stats.records += 1
+            self.good_here += 1
             self.stats.payload_bytes += length
             yield self.index, start, payload
             self.index += 1
@@ -483,7 +532,7 @@ class _RecordReader:
             try:
                 buf = src.fill(_CHUNK)
             except _DECOMPRESSION_ERRORS as exc:
-                raise self._error(src.offset, f"decompression failed: {exc}") from exc
+                raise self._lost(src.offset, exc) from exc
             if len(buf) < _HEADER.size:
                 self.stats.stream_bytes += len(buf)
                 src.consume(len(buf))
