@@ -16,6 +16,10 @@ Design choices (see ``docs/womd-format.md`` §1 of the shared notes):
 * Every kind of damage raises :class:`TFRecordError`, the one documented error type, naming the
   file, record index and byte offset. ``skip_corrupt=True`` instead skips the bad record, counts
   it in :class:`ReadStats`, and re-synchronises on the next valid record header.
+* A damaged gzip/zlib stream (cut short, or corrupt deflate data) cannot be re-synchronised:
+  the records before the damage are yielded, then the damage raises, or under ``skip_corrupt``
+  counts as one skipped record (named by file, record index and uncompressed offset) and the
+  file ends there.
 * Unlike ``tf.data.TFRecordDataset``, 1-11 stray bytes at the end of a file are an error by
   default (``strict_trailing=True``), not silently ignored.
 
