@@ -111,14 +111,20 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from drope_traj.womd.render import render_scenario  # matplotlib only when rendering
+    from drope_traj.womd.render import RenderError, check_drawable, render_scenario  # matplotlib only here
 
     stats = ReadStats()
     for k, located in enumerate(iter_located_scenarios(args.file, skip_corrupt=args.skip_corrupt,
                                                        stats=stats)):
         if k == args.index:
             arrays = scenario_to_arrays(located.scenario)
-            out = render_scenario(arrays, args.output, step=args.step, dpi=args.dpi)
+            where = f"{located.path} record {located.record_index}"
+            try:
+                for warning in check_drawable(arrays):
+                    print(f"drope-womd: warning: {where}: {warning}", file=sys.stderr)
+                out = render_scenario(arrays, args.output, step=args.step, dpi=args.dpi)
+            except RenderError as exc:
+                raise RenderError(f"{where}: {exc}") from None
             print(f"wrote {out} (scenario {arrays.scenario_id}, {located.path} record "
                   f"{located.record_index})")
             _report_skipped(stats)

@@ -24,7 +24,55 @@ from matplotlib.patches import Patch, Polygon
 
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 
-__all__ = ["box_corners", "draw_scenario", "render_scenario"]
+__all__ = ["RenderError", "box_corners", "check_drawable", "draw_scenario", "render_scenario"]
+
+
+class RenderError(ValueError):
+    """A scenario cannot be drawn (non-finite coordinates); the message names track and step."""
+
+
+def _first_bad(arrays: ScenarioArrays, name: str, values: np.ndarray, mask: np.ndarray) -> str | None:
+    """``"x is NaN at 3 valid states, first track 2 (id 5) step 10"`` or None when all finite."""
+    bad = mask & ~np.isfinite(values)
+    if not bad.any():
+        return None
+    a, t = (int(i) for i in np.argwhere(bad)[0])
+    return (f"{name} is {values[a, t]} at {int(bad.sum())} valid state(s), first track {a} "
+            f"(id {int(arrays.object_id[a])}) step {t}")
+
+
+def check_drawable(arrays: ScenarioArrays) -> list[str]:
+    """Check the fields a picture uses; returns warnings, raises :class:`RenderError` on errors.
+
+    Errors (nothing sensible can be drawn): a non-finite x, y, heading, length or width of a
+    valid state, a non-finite map point or stop point of a present signal. Warnings (drawn
+    without that highlight): an ``sdc_index`` or ``tracks_to_predict`` index outside the tracks.
+    Every message starts with ``scenario <id>:``.
+    """
+    where = f"scenario {arrays.scenario_id}"
+    errors = [m for m in (_first_bad(arrays, name, getattr(arrays, name), arrays.valid)
+                          for name in ("x", "y", "heading", "length", "width")) if m]
+    bad_points = ~np.isfinite(arrays.map_points).all(axis=-1)
+    if bad_points.any():
+        point = int(np.flatnonzero(bad_points)[0])
+        feature = int(np.searchsorted(arrays.map_point_offsets, point, side="right") - 1)
+        errors.append(f"{int(bad_points.sum())} non-finite map point(s), first point {point} of map feature "
+                      f"{feature} (id {int(arrays.map_id[feature])})")
+    stops = arrays.signal_present[..., None] & ~np.isfinite(arrays.signal_stop_point)
+    if stops.any():
+        t, s, _ = (int(i) for i in np.argwhere(stops)[0])
+        errors.append(f"non-finite stop point of signal {s} (lane id {int(arrays.signal_lane_id[s])}) at step {t}")
+    if errors:
+        raise RenderError(f"{where}: cannot draw: " + "; ".join(errors))
+    warnings = []
+    n = arrays.num_objects
+    if not 0 <= arrays.sdc_index < n:
+        warnings.append(f"{where}: sdc_track_index {arrays.sdc_index} is outside the {n} tracks "
+                        "(0..{}): no object is drawn as the AV".format(n - 1))
+    outside = [int(i) for i in arrays.tracks_to_predict if not 0 <= i < n]
+    if outside:
+        warnings.append(f"{where}: tracks_to_predict {outside} outside the {n} tracks: not outlined")
+    return warnings
 
 # RoadLine.RoadLineType -> (colour, dashed)
 _ROAD_LINE_STYLE = {
@@ -182,7 +230,7 @@ def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]
                           arrays.heading[idx, step].astype(np.float64),
                           arrays.length[idx, step].astype(np.float64),
                           arrays.width[idx, step].astype(np.float64))  # [N, 4, 2]
-    scored = set(arrays.tracks_to_predict.tolist())
+    scored = {int(i) for i in arrays.tracks_to_predict if 0 <= i < arrays.num_objects}
     edge = ["black" if a in scored else "white" for a in idx]
     width = [1.6 if a in scored else 0.6 for a in idx]
     boxes = PatchCollection([Polygon(c, closed=True) for c in corners],
@@ -223,10 +271,14 @@ def draw_scenario(ax: Axes, arrays: ScenarioArrays, step: int | None = None,
     """Draw ``arrays`` at ``step`` (default: the current step) onto ``ax``.
 
     The view covers every valid object position of the scenario plus ``margin`` metres.
+
+    Raises:
+        RenderError: ``step`` outside the scenario or a field :func:`check_drawable` rejects.
     """
     step = arrays.current_index if step is None else step
     if not 0 <= step < arrays.num_steps:
-        raise ValueError(f"step {step} outside 0..{arrays.num_steps - 1}")
+        raise RenderError(f"scenario {arrays.scenario_id}: step {step} outside 0..{arrays.num_steps - 1}")
+    check_drawable(arrays)
     colours = [_OBJECT_STYLE.get(int(t), _OBJECT_STYLE[ObjectType.UNSET])[0]
                for t in arrays.object_type]
     if 0 <= arrays.sdc_index < arrays.num_objects:
