@@ -6,7 +6,8 @@ rollout's and the logged future's on the same scenes, with the gap closed), roll
 
     drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
 
-Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with.
+Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with. A
+user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
 """
 
 from __future__ import annotations
@@ -16,14 +17,22 @@ from pathlib import Path
 
 import hydra
 import lightning as L
-import torch
 from omegaconf import DictConfig
 
 from drope_traj import schema
-from drope_traj.hydra_utils import apply_extras, finish_loggers, instantiate_group, scalar_metrics, write_metrics
+from drope_traj.errors import UsageError
+from drope_traj.hydra_utils import (
+    apply_extras,
+    finish_loggers,
+    hydra_app,
+    instantiate_group,
+    load_checkpoint,
+    one_line,
+    scalar_metrics,
+    write_metrics,
+)
 from drope_traj.model.callbacks import RolloutPictures
 from drope_traj.model.submission import SubmissionWriter
-from drope_traj.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
 
@@ -74,14 +83,22 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         the metrics (also written to ``<output_dir>/metrics.json`` and ``metrics.md``).
     """
     schema.validate_targets(cfg)
+    if cfg.split not in ("test", "val"):
+        raise UsageError(f"split must be 'test' or 'val', got {cfg.split!r}")
+    if cfg.ckpt_path is None:
+        raise UsageError("ckpt_path is not set: pass ckpt_path=<run>/checkpoints/last.ckpt")
+    checkpoint = load_checkpoint(cfg.ckpt_path)
     apply_extras(cfg)
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)
     out = Path(cfg.paths.output_dir)
     datamodule = hydra.utils.instantiate(cfg.data)
     model = hydra.utils.instantiate(cfg.model)
-    checkpoint = torch.load(cfg.ckpt_path, map_location="cpu", weights_only=True)
-    model.load_state_dict(checkpoint["state_dict"])
+    try:
+        model.load_state_dict(checkpoint["state_dict"])
+    except RuntimeError as exc:
+        raise UsageError(f"ckpt_path={cfg.ckpt_path} does not fit the model config (pass the experiment/model "
+                         f"overrides it was trained with): {one_line(exc)}") from None
     callbacks = [RolloutPictures(str(out / "rollouts"), num_scenes=cfg.num_pictures, gif=cfg.gif)]
     if cfg.submission is not None:
         metadata = hydra.utils.instantiate(cfg.submission)
@@ -109,7 +126,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     return metrics
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="eval", version_base="1.3")
+@hydra_app("eval", "drope-eval")
 def main(cfg: DictConfig) -> None:
     """Console entry point."""
     evaluate(cfg)

@@ -8,21 +8,33 @@ Example::
     drope-generate num_scenes=8 seed=11 output_dir=/tmp/tiny
     drope-generate output_dir=data/generated splits.train.num_scenes=1500 \\
         splits.val.num_scenes=64 splits.test.num_scenes=64
+
+A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
 """
 
 from __future__ import annotations
 
 import logging
 
-import hydra
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from drope_traj.paths import CONF_DIR
+from drope_traj.hydra_utils import hydra_app
 from drope_traj.sumo.config import ConfigError, GenerateConfig, SplitConfig
 from drope_traj.sumo.generator import GenerateSummary, generate_dataset
 
 log = logging.getLogger(__name__)
+
+
+def _number(cfg: DictConfig, key: str, kind: type = int):
+    """``cfg[key]`` as ``kind``; a ``ConfigError`` naming the key when it is not one."""
+    value = OmegaConf.select(cfg, key)
+    try:
+        if kind is int and (isinstance(value, bool) or float(value) != int(float(value))):
+            raise ValueError
+        return kind(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: expected {'an integer' if kind is int else 'a number'}, got {value!r}") from None
 
 
 def build_config(cfg: DictConfig) -> GenerateConfig:
@@ -33,10 +45,11 @@ def build_config(cfg: DictConfig) -> GenerateConfig:
         if unknown:
             raise ConfigError(f"splits.{name}: unknown keys {sorted(unknown)}; allowed are "
                               "['fraction', 'num_scenes']")
-        splits.append(SplitConfig(str(name), split.num_scenes, float(split.fraction)))
+        count = None if split.num_scenes is None else _number(cfg, f"splits.{name}.num_scenes")
+        splits.append(SplitConfig(str(name), count, _number(cfg, f"splits.{name}.fraction", float)))
     return GenerateConfig(
-        output_dir=str(cfg.output_dir), seed=int(cfg.seed), num_scenes=int(cfg.num_scenes),
-        scenes_per_shard=int(cfg.scenes_per_shard), workers=int(cfg.workers), splits=splits,
+        output_dir=str(cfg.output_dir), seed=_number(cfg, "seed"), num_scenes=_number(cfg, "num_scenes"),
+        scenes_per_shard=_number(cfg, "scenes_per_shard"), workers=_number(cfg, "workers"), splits=splits,
         network=instantiate(cfg.network, _convert_="all"),
         demand=instantiate(cfg.demand, _convert_="all"),
         scenes=instantiate(cfg.scenes, _convert_="all"),
@@ -66,7 +79,7 @@ def generate(cfg: DictConfig) -> GenerateSummary:
     return generate_dataset(settings)
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="generate", version_base="1.3")
+@hydra_app("generate", "drope-generate")
 def main(cfg: DictConfig) -> None:
     """Console entry point ``drope-generate``."""
     log.debug("config:\n%s", OmegaConf.to_yaml(cfg))

@@ -1,16 +1,23 @@
-"""Helpers the thin Hydra apps share: instantiate lists, log hyperparameters, print the config.
+"""Helpers the thin Hydra apps share: the entry-point wrapper that reports a user error in one
+line (:func:`hydra_app`), checkpoint checks, instantiate lists, log hyperparameters, print the
+config.
 
 After the lightning-hydra-template's ``src/utils`` (ashleve/lightning-hydra-template), cut to
-what drope-traj's apps use.
+what drope-traj's apps use. Exit codes: :mod:`drope_traj.errors`.
 """
 
 from __future__ import annotations
 
+import errno
+import functools
 import json
 import logging
 import os
+import pickle
 import sys
 import warnings
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +27,219 @@ from lightning.pytorch.loggers import Logger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, DataError, UsageError
+from drope_traj.paths import CONF_DIR
+
 log = logging.getLogger(__name__)
+
+#: Where the running app writes (named in a "disk full" line whose OSError names no file).
+_OUTPUTS: list[str] = []
+#: Longest error line printed (a state-dict mismatch can list hundreds of keys).
+MAX_LINE = 800
+_IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG}
+
+
+def one_line(message: str) -> str:
+    """``message`` as one line: stripped lines joined by "; ", a DataLoader worker's wrapped
+    traceback reduced to its last line, cut at :data:`MAX_LINE` characters."""
+    lines = [ln.strip() for ln in str(message).splitlines() if ln.strip()]
+    if len(lines) > 1 and "Original Traceback" in lines[1]:  # "Caught X in DataLoader worker ..."
+        last = lines[-1]
+        head, sep, rest = last.partition(": ")
+        lines = [rest if sep and " " not in head else last]
+    text = ""
+    for ln in lines:
+        text += (" " if text.endswith((".", ":", ";")) else "; " if text else "") + ln
+    text = text or "(no message)"
+    return text if len(text) <= MAX_LINE else text[: MAX_LINE - 1] + "…"
+
+
+def _os_line(exc: OSError) -> str:
+    where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f is not None)
+    what = exc.strerror or str(exc)
+    if isinstance(exc, FileExistsError):
+        what += " (expected a folder, or a path that does not exist yet)"
+    elif isinstance(exc, NotADirectoryError):
+        what += " (a part of the path is a file, expected a folder)"
+    if where:
+        return f"{where}: {what}"
+    if exc.errno in _IO_ERRNOS:  # e.g. ENOSPC from a write(): the OSError names no file
+        outputs = ", ".join(_OUTPUTS)
+        return f"{what} (errno {exc.errno}) while writing" + (f" under {outputs}" if outputs else "")
+    return one_line(str(exc))
+
+
+def classify(exc: BaseException) -> tuple[int, str] | None:
+    """``(exit code, one line)`` for a user or data error, None for anything else (a bug)."""
+    from google.protobuf.message import DecodeError
+    from hydra.errors import HydraException, InstantiationException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from drope_traj.data.scene import SceneError
+    from drope_traj.data.shards import ShardError
+    from drope_traj.data.writing import NoScenesError
+    from drope_traj.model.module import NonFiniteError
+    from drope_traj.sumo.config import ConfigError
+    from drope_traj.sumo.tools import SumoNotFoundError
+    from drope_traj.womd.tfrecord import TFRecordError
+
+    if isinstance(exc, InstantiationException) and exc.__cause__ is not None:
+        inner = classify(exc.__cause__)
+        if inner is not None and inner[0] != EXIT_USAGE:
+            return inner  # e.g. a DataModule that found a broken manifest while being built
+    if isinstance(exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)):
+        return EXIT_USAGE, one_line(exc)
+    if isinstance(exc, ShardError) and isinstance(exc.__cause__, (FileNotFoundError, NotADirectoryError)):
+        return EXIT_USAGE, one_line(exc)  # a shard folder that does not exist (or was never preprocessed)
+    if isinstance(exc, (DataError, ShardError, TFRecordError, SceneError, NoScenesError, NonFiniteError,
+                        DecodeError)):
+        return EXIT_DATA, one_line(exc)
+    if isinstance(exc, OSError):
+        return (EXIT_IO if exc.errno in _IO_ERRNOS else EXIT_USAGE), _os_line(exc)
+    text = str(exc)
+    if isinstance(exc, RuntimeError) and "file write failed" in text:  # torch.save on a full disk
+        outputs = ", ".join(_OUTPUTS)
+        return EXIT_IO, f"writing a checkpoint failed (disk full?) under {outputs or 'the output folder'}: " + one_line(text)
+    if isinstance(exc, RuntimeError) and text.startswith("Error(s) in loading state_dict"):
+        return EXIT_USAGE, ("the checkpoint does not fit the model config (pass the experiment/model overrides "
+                            "it was trained with): " + one_line(text))
+    if "Original Traceback" in text:  # a DataLoader worker's error of a kind classified above
+        last = [ln.strip() for ln in text.splitlines() if ln.strip()][-1]
+        if last.split(":", 1)[0].endswith(("ShardError", "TFRecordError", "SceneError")):
+            return EXIT_DATA, one_line(text)
+    return None
+
+
+_REPORTING = "DROPE_ONE_LINE_ERRORS"  # set while an entry point reports errors itself
+
+
+def _multirun() -> bool:
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    return HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+def _report_and_exit(prog: str, exc: BaseException) -> None:
+    """Print ``exc`` in one line and exit with its code when :func:`classify` knows it."""
+    found = classify(exc)
+    if found is None:
+        return
+    code, line = found
+    sys.stdout.flush()
+    print(f"{prog}: error: {line}", file=sys.stderr)
+    sys.exit(code)
+
+
+def hydra_app(config_name: str, prog: str) -> Callable[[Callable[[DictConfig], Any]], Callable[..., Any]]:
+    """``@hydra.main`` for drope-traj's apps, reporting a user error in one line.
+
+    ``@hydra_app("train", "drope-train")`` composes ``conf/train.yaml``. A usage, data or I/O
+    error (:func:`classify`), raised while Hydra composes the config or while the app runs,
+    prints ``<prog>: error: <one line>`` on stderr and exits with the code of
+    :mod:`drope_traj.errors`; any other exception is a bug and keeps its full traceback. With
+    ``HYDRA_FULL_ERROR=1`` every error raises with its full traceback. Called with a config
+    (``main(cfg)``) the task runs directly, as with ``hydra.main``.
+    """
+
+    def decorate(task: Callable[[DictConfig], Any]) -> Callable[..., Any]:
+        @functools.wraps(task)
+        def task_with_outputs(cfg: DictConfig) -> Any:
+            _OUTPUTS.clear()
+            for key in ("output_dir", "paths.output_dir"):
+                value = OmegaConf.select(cfg, key, throw_on_missing=False, default=None)
+                if isinstance(value, str) and value not in _OUTPUTS:
+                    _OUTPUTS.append(value)
+            if os.environ.get(_REPORTING) != "1" or _multirun():
+                return task(cfg)  # a multirun's failed job: Hydra names its overrides, then entry reports
+            try:
+                return task(cfg)
+            except Exception as exc:  # noqa: BLE001 - classified, anything else re-raised
+                _report_and_exit(prog, exc)
+                raise
+
+        hydra_main = hydra.main(config_path=str(CONF_DIR), config_name=config_name,
+                                version_base="1.3")(task_with_outputs)
+
+        @functools.wraps(task)
+        def entry(cfg: DictConfig | None = None) -> Any:
+            if cfg is not None:
+                return hydra_main(cfg)
+            if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                return hydra_main()
+            os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra re-raises; this wrapper reports
+            os.environ[_REPORTING] = "1"
+            try:
+                return hydra_main()
+            except Exception as exc:  # noqa: BLE001 - classified below, anything else re-raised
+                _report_and_exit(prog, exc)
+                raise
+            finally:
+                os.environ.pop("HYDRA_FULL_ERROR", None)
+                os.environ.pop(_REPORTING, None)
+
+        return entry
+
+    return decorate
+
+
+_LIGHTNING_SPECIAL = {"last", "best", "hpc", "registry"}
+
+
+def check_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> Path:
+    """Check that ``path`` is a complete PyTorch checkpoint before anything loads it.
+
+    Raises:
+        UsageError: ``path`` does not exist or is a folder.
+        DataError: empty, truncated, damaged, or not a checkpoint (not a zip archive); the
+            message names ``key=path``.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise UsageError(f"{key}={path}: no such file (expected a .ckpt written by drope-train)")
+    if p.is_dir():
+        raise UsageError(f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)")
+    size = p.stat().st_size
+    if size == 0:
+        raise DataError(f"{key}={path}: empty file (0 bytes), expected a PyTorch checkpoint")
+    if not zipfile.is_zipfile(p):
+        raise DataError(f"{key}={path}: not a PyTorch checkpoint ({size} bytes, no zip archive: truncated, "
+                        "damaged or another kind of file)")
+    try:
+        with zipfile.ZipFile(p) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise DataError(f"{key}={path}: damaged checkpoint ({exc})") from None
+    if bad is not None:
+        raise DataError(f"{key}={path}: damaged checkpoint (member {bad} fails its CRC)")
+    return p
+
+
+def check_ckpt_path(cfg: DictConfig, key: str = "ckpt_path") -> None:
+    """:func:`check_checkpoint` on ``cfg[key]`` unless it is null or one of Lightning's names."""
+    value = cfg.get(key)
+    if value is not None and str(value) not in _LIGHTNING_SPECIAL:
+        check_checkpoint(str(value), key)
+
+
+def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
+    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (never anything less safe).
+
+    Raises:
+        UsageError, DataError: as :func:`check_checkpoint`; DataError also when the archive
+            does not unpickle as plain weights or holds no ``state_dict``.
+    """
+    import torch
+
+    check_checkpoint(path, key)
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, KeyError) as exc:
+        lines = [ln for ln in str(exc).splitlines() if "WeightsUnpickler error" in ln] or [str(exc)]
+        raise DataError(f"{key}={path}: cannot be loaded as plain weights: {one_line(lines[0])}") from None
+    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
+        raise DataError(f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)")
+    return checkpoint
 
 
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
@@ -109,6 +328,12 @@ def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
 
 __all__ = [
     "apply_extras",
+    "check_checkpoint",
+    "check_ckpt_path",
+    "classify",
+    "hydra_app",
+    "load_checkpoint",
+    "one_line",
     "finish_loggers",
     "instantiate_group",
     "log_hyperparameters",

@@ -9,14 +9,14 @@ call :func:`drope_traj.data.writing.preprocess` (or only rebuild the manifest wi
 
 See ``conf/preprocess.yaml`` for every option and ``drope_traj.data.writing`` for the format.
 
-Exit codes: 0 done; 65 (``EX_DATAERR``) the input holds records but not one became a scene (one
-line on stderr counts the reasons; the manifest lists every skipped record).
+Exit codes: 0 done; 64 usage error (a bad key, override or path); 65 (``EX_DATAERR``) a data error,
+e.g. the input holds records but not one became a scene (one line on stderr counts the reasons;
+the manifest lists every skipped record); 74 I/O error (disk full). See ``drope_traj.errors``.
 """
 
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
 import hydra
@@ -24,7 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from drope_traj import schema  # noqa: F401  (registers the resolvers the config tree uses)
 from drope_traj.data.writing import NoScenesError, build_manifest, preprocess
-from drope_traj.paths import CONF_DIR
+from drope_traj.errors import EXIT_DATA, UsageError
+from drope_traj.hydra_utils import hydra_app
 
 log = logging.getLogger(__name__)
 
@@ -41,23 +42,22 @@ def run(cfg: DictConfig) -> dict:
                               num_workers=cfg.num_workers, num_jobs=cfg.num_jobs, job_index=cfg.job_index,
                               overwrite=cfg.overwrite)
     else:
-        raise ValueError(f"stage must be 'all' or 'manifest', got {cfg.stage!r}")
+        raise UsageError(f"stage must be 'all' or 'manifest', got {cfg.stage!r}")
     print(f"{cfg.output_dir}: {manifest['num_scenes']} scenes in {manifest['num_shards']} shards, "
           f"{manifest['num_skipped']} skipped (config {manifest['config_hash']})")
     return manifest
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="preprocess", version_base="1.3")
+@hydra_app("preprocess", "drope-preprocess")
 def main(cfg: DictConfig) -> None:
     try:
         run(cfg)
     except NoScenesError as exc:
-        print(f"drope-preprocess: {cfg.output_dir}: {exc}", file=sys.stderr)
-        sys.exit(EXIT_NO_SCENES)
+        raise NoScenesError(f"{cfg.output_dir}: {exc}") from None
 
 
 #: Exit code when a non-empty input yields no scene (sysexits' EX_DATAERR).
-EXIT_NO_SCENES = 65
+EXIT_NO_SCENES = EXIT_DATA
 
 
 if __name__ == "__main__":

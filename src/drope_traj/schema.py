@@ -28,6 +28,7 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from drope_traj.errors import ConfigValueError
 from drope_traj.paths import PROJECT_ROOT
 
 _HYDRA_KEYS = {"_target_", "_partial_", "_recursive_", "_convert_", "_args_"}
@@ -172,7 +173,7 @@ def validate_targets(cfg: DictConfig, prefix: str = "") -> None:
     """Check every ``_target_`` node of ``cfg`` against its class or function signature.
 
     Raises:
-        ValueError: listing every unknown key and every primitive value of the wrong type, each
+        ConfigValueError: (a ``ValueError``) listing every unknown key and every primitive value of the wrong type, each
             with its full key (e.g. ``model.net.dimm``).
     """
     errors: list[str] = []
@@ -191,7 +192,7 @@ def validate_targets(cfg: DictConfig, prefix: str = "") -> None:
 
     walk(cfg, prefix)
     if errors:
-        raise ValueError("invalid config:\n  " + "\n  ".join(errors))
+        raise ConfigValueError("invalid config:\n  " + "\n  ".join(errors))
 
 
 register()

@@ -6,7 +6,8 @@ Thin app: compose, check, instantiate, call ``Trainer.fit``, return the metrics.
     drope-train -m model=rpe,intra_head,head_by_head      # one run dir + dashboard run per job
     drope-train ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt
 
-See ``conf/train.yaml`` for the groups and ``drope_traj.schema`` for the start-up checks.
+See ``conf/train.yaml`` for the groups and ``drope_traj.schema`` for the start-up checks. A user
+error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
 """
 
 from __future__ import annotations
@@ -21,13 +22,14 @@ from omegaconf import DictConfig
 from drope_traj import schema
 from drope_traj.hydra_utils import (
     apply_extras,
+    check_ckpt_path,
     finish_loggers,
+    hydra_app,
     instantiate_group,
     log_hyperparameters,
     scalar_metrics,
     write_metrics,
 )
-from drope_traj.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +41,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         the trainer's final logged metrics (also written to ``<output_dir>/metrics.json``).
     """
     schema.validate_targets(cfg)
+    check_ckpt_path(cfg)
     apply_extras(cfg)
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -63,7 +66,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     return metrics
 
 
-@hydra.main(config_path=str(CONF_DIR), config_name="train", version_base="1.3")
+@hydra_app("train", "drope-train")
 def main(cfg: DictConfig) -> float | None:
     """Console entry point; returns the optimised metric for the Optuna sweeper."""
     metrics = train(cfg)

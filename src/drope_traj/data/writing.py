@@ -42,6 +42,7 @@ from tqdm import tqdm
 
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
 from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, atomic_write_json, write_shard
+from drope_traj.errors import ConfigValueError, OutputConflictError
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays
@@ -95,7 +96,7 @@ def _finished(task: _Task, chunk: int) -> bool:
     if digest != task.digest:
         if task.overwrite:
             return False  # redone; _flush replaces shard and marker
-        raise RuntimeError(f"{marker} was written with config hash {digest}, this run has {task.digest}: "
+        raise OutputConflictError(f"{marker} was written with config hash {digest}, this run has {task.digest}: "
                            "use a new output_dir or overwrite=true")
     if content.get("shard") and not (marker.parent / content["shard"]).is_file():
         log.warning("%s names shard %s, which is missing: redoing the chunk", marker, content["shard"])
@@ -215,7 +216,8 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
             if ignore_stale:
                 stale += 1
                 continue
-            raise RuntimeError(f"{marker_path} has config hash {marker.get('config_hash')}, expected {digest}")
+            raise OutputConflictError(f"{marker_path} has config hash {marker.get('config_hash')}, expected {digest}: "
+                                      "use a new output_dir or overwrite=true")
         if "errors" in marker:
             skipped += [{"source": marker["source"], "record_index": None, "reason": e} for e in marker["errors"]]
             continue
@@ -281,13 +283,13 @@ def preprocess(
         NoScenesError: the input holds records but not one became a scene (reasons counted).
     """
     if scenes_per_shard < 1 or num_workers < 1 or not 0 <= job_index < num_jobs:
-        raise ValueError(f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
+        raise ConfigValueError(f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
                          f"{scenes_per_shard}, {num_workers}, {job_index}, {num_jobs}")
     files = [str(p.resolve()) for p in expand_paths(inputs)]
     names = [Path(f).name for f in files]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
-        raise ValueError(f"input files must have distinct names (shards are named after them): {dup}")
+        raise ConfigValueError(f"input files must have distinct names (shards are named after them): {dup}")
     out = Path(output_dir)
     out.mkdir(parents=True, exist_ok=True)
     digest = config_hash(space, scene, scenes_per_shard)
@@ -298,18 +300,20 @@ def preprocess(
     tasks = [_Task(f, str(out), space, scene, scenes_per_shard, digest, overwrite) for f in mine]
     log.info("preprocessing %d of %d input files into %s with %d processes", len(tasks), len(files), out, num_workers)
     bar = tqdm(total=len(tasks), desc="files", unit="file")
-    if num_workers == 1 or len(tasks) <= 1:
-        results = []
-        for task in tasks:
-            results.append(process_file(task))
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(min(num_workers, len(tasks))) as pool:
+    try:  # closed on an error too, so that an error line starts a line of its own
+        if num_workers == 1 or len(tasks) <= 1:
             results = []
-            for res in pool.imap_unordered(process_file, tasks):
-                results.append(res)
+            for task in tasks:
+                results.append(process_file(task))
                 bar.update()
-    bar.close()
+        else:
+            with mp.get_context("spawn").Pool(min(num_workers, len(tasks))) as pool:
+                results = []
+                for res in pool.imap_unordered(process_file, tasks):
+                    results.append(res)
+                    bar.update()
+    finally:
+        bar.close()
     written = sum(r["written"] for r in results)
     if overwrite:
         _remove_stale_of_missing_inputs(out, digest, {Path(f).name for f in files})
