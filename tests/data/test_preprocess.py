@@ -118,9 +118,12 @@ def test_npy_members_load_without_pickle(shard_dir: Path) -> None:
     name = read_manifest(str(shard_dir))["shards"][0]["name"]
     with tarfile.open(shard_dir / name) as tar:
         members = tar.getmembers()
-        assert all(m.name.endswith(".npy") for m in members)
+        assert all(m.name.endswith(".npy") or m.name.endswith(".log.npz") for m in members)
         arr = np.load(io.BytesIO(tar.extractfile(members[0]).read()), allow_pickle=False)
         assert arr.dtype != object
+        npz = next(m for m in members if m.name.endswith(".log.npz"))
+        with np.load(io.BytesIO(tar.extractfile(npz).read()), allow_pickle=False) as log:
+            assert all(log[k].dtype != object for k in log.files)
 
 
 def test_hydra_app(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
+from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import load_scenarios
@@ -106,7 +107,7 @@ def test_translation_leaves_pose_free_features_unchanged() -> None:
     a = build_scene(sc, small_space(), small_config(), "f", 0)
     b = build_scene(moved, small_space(), small_config(), "f", 0)
     np.testing.assert_allclose(b["origin"] - a["origin"], [dx, dy], atol=1e-9)
-    for name in SCENE_FIELDS:
+    for name in MODEL_MEMBERS:  # the log payload is in the scenario frame by design
         if name == "origin":
             continue
         if a[name].dtype.kind == "f":

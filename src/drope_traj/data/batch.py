@@ -17,6 +17,8 @@ from dataclasses import dataclass, fields
 
 import torch
 
+from drope_traj.womd.arrays import ScenarioArrays
+
 NUM_STEPS = 19
 CURRENT_STEP = 2
 NUM_FUTURE = NUM_STEPS - CURRENT_STEP - 1  # 16
@@ -53,6 +55,10 @@ class SceneBatch:
     scenario_id: list[str]
     source: list[str]  # TFRecord path the scenario came from
     record_index: torch.Tensor  # [B] int64, record number in that file
+    # --- evaluation payload ---------------------------------------------------------------------
+    #: The logged 10 Hz scenario of each scene (scenario frame) that closed-loop scoring reads,
+    #: rebuilt from the shard's ``log_*`` members; ``None`` when the loader skipped them (training).
+    scenarios: list[ScenarioArrays] | None = None
 
     def to(self, device: torch.device | str) -> "SceneBatch":
         """Move every tensor field to ``device`` (Lightning calls this via ``transfer_batch``)."""

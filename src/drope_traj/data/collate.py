@@ -3,7 +3,8 @@
 Shapes after collation (B scenes, A = most agents in the batch, M = most map tokens, T = 19,
 P = points per token): see ``SceneBatch``. Padding: masks/validity ``False``, ``action`` and
 ``prev_action`` ``-1``, everything else ``0``. Integer fields widen to int64, floats stay
-float32 except ``origin`` (float64).
+float32 except ``origin`` (float64). The variable-sized ``log_*`` members (evaluation payload),
+when decoded, become one ``ScenarioArrays`` per scene in ``SceneBatch.scenarios`` (not padded).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 import torch
 
 from drope_traj.data.batch import SceneBatch
+from drope_traj.data.scene import scenario_from_log
 
 _AGENT_FIELDS = ("agent_id", "agent_type", "agent_size", "agent_pos", "agent_heading", "agent_speed",
                  "agent_vel_local", "agent_valid", "action", "prev_action", "agent_sim_mask",
@@ -50,4 +52,6 @@ def collate_scenes(scenes: list[dict[str, np.ndarray]]) -> SceneBatch:
     out["record_index"] = torch.tensor([int(s["record_index"]) for s in scenes], dtype=torch.long)
     out["scenario_id"] = [str(s["scenario_id"]) for s in scenes]
     out["source"] = [str(s["source"]) for s in scenes]
+    if all("log_x" in s for s in scenes):  # the evaluation payload was decoded: one scenario per scene
+        out["scenarios"] = [scenario_from_log(s) for s in scenes]
     return SceneBatch(**out)

@@ -34,6 +34,7 @@ from torchdata.stateful_dataloader import StatefulDataLoader
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.dataset import SceneStream, as_is
+from drope_traj.data.schema import GROUPS
 from drope_traj.data.shards import read_manifest
 from drope_traj.data.writing import space_hash
 from drope_traj.kinematics import ActionSpace
@@ -156,9 +157,11 @@ class SceneDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool, batch_size: int, max_scenes: int | None) -> EpochLoader:
         self.manifest(split)
+        # Training decodes the model members only; evaluation also the log payload (closed-loop scoring).
+        groups = ("model",) if split == "train" else GROUPS
         dataset = SceneStream(self.dirs[split], batch_size=batch_size, shuffle=shuffle, seed=self.seed,
                               shuffle_window=self.shuffle_window, equalize=shuffle and self._placement()[1] > 1,
-                              drop_last=shuffle and self.drop_last, max_scenes=max_scenes)
+                              drop_last=shuffle and self.drop_last, max_scenes=max_scenes, groups=groups)
         rank, world = self._placement()
         dataset.set_distributed(rank, world, self.num_workers)
         epoch_fn = self._epoch if (shuffle and self.trainer is not None) else None

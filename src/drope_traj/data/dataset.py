@@ -28,7 +28,8 @@ from torch.utils.data import IterableDataset, get_worker_info
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.collate import collate_scenes
-from drope_traj.data.shards import ShardError, read_manifest, read_shard
+from drope_traj.data.schema import GROUPS, members_of
+from drope_traj.data.shards import ShardError, decode_sample, iter_samples, manifest_sizes, read_manifest
 
 log = logging.getLogger(__name__)
 
@@ -88,18 +89,23 @@ class SceneStream(IterableDataset):
         equalize: equal scenes per slot (DDP training; drops fewer than ``S`` scenes per epoch).
         drop_last: drop each slot's last partial batch.
         max_scenes: only the first ``max_scenes`` scenes in manifest order (``val_subset``).
+        groups: shard member groups to decode (``schema.GROUPS``); training takes ``("model",)``
+            and skips the evaluation payload, evaluation also ``"log"`` (``SceneBatch.scenarios``).
     """
 
     def __init__(self, root: str, batch_size: int, shuffle: bool = False, seed: int = 0,
                  shuffle_window: int = 4, equalize: bool = False, drop_last: bool = False,
-                 max_scenes: int | None = None) -> None:
+                 max_scenes: int | None = None, groups: tuple[str, ...] = GROUPS) -> None:
         super().__init__()
+        self.groups = tuple(groups)
+        members_of(self.groups)  # unknown group -> ValueError
         if batch_size < 1 or shuffle_window < 1:
             raise ValueError(f"batch_size and shuffle_window must be >= 1, got {batch_size}, {shuffle_window}")
         self.root = str(root).rstrip("/")
         self.manifest = read_manifest(self.root)
         self.urls = [f"{self.root}/{s['name']}" for s in self.manifest["shards"]]
         self.counts = [int(s["scenes"]) for s in self.manifest["shards"]]
+        self.sizes = manifest_sizes(self.manifest)
         self.batch_size, self.shuffle, self.seed = batch_size, shuffle, seed
         self.shuffle_window, self.equalize, self.drop_last = shuffle_window, equalize, drop_last
         self.max_scenes = max_scenes
@@ -166,13 +172,12 @@ class SceneIterator:
         scenes = []
         for piece in self.windows[self.window]:
             url, seen = self.ds.urls[piece.shard], 0
-            for i, scene in enumerate(read_shard(url)):
+            # Every sample is walked (the rest undecoded) so the count must match the manifest exactly.
+            for i, sample in enumerate(iter_samples(url)):
                 seen = i + 1
-                if i >= piece.stop:
-                    break
-                if i >= piece.start:
-                    scenes.append(scene)
-            if seen < piece.stop:
+                if piece.start <= i < piece.stop:
+                    scenes.append(decode_sample(sample, url, self.ds.groups, self.ds.sizes))
+            if seen != self.ds.counts[piece.shard]:
                 raise ShardError(f"corrupt shard {url}: manifest lists {self.ds.counts[piece.shard]} scenes, "
                                  f"the file holds {seen}")
         if self.ds.shuffle:

@@ -22,6 +22,9 @@ scenes into a ``SceneBatch`` with the same names. The choices, in short:
 * Traffic lights: for lane tokens, the raw signal state at each 2 Hz step (0 = unknown/absent).
 * Labels: closed-loop ``infer_actions`` with a reset at the current step, so that a rollout
   from the logged current state replays the future labels exactly.
+* Log payload (``log_*`` members, ``log_payload``): the 10 Hz logged scenario that closed-loop
+  scoring reads, in the scenario frame; ``scenario_from_log`` rebuilds a ``ScenarioArrays`` from
+  it, so evaluation needs no raw TFRecord (see ``schema``).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import numpy as np
 import torch
 
 from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
+from drope_traj.data.schema import SCHEMA
 from drope_traj.kinematics import ActionSpace, infer_actions
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
@@ -43,36 +47,9 @@ log = logging.getLogger(__name__)
 STRIDE = 5
 WOMD_CURRENT = 10
 
-#: Per-scene fields written to shards: name -> (dtype stored, shape with A/M/T/P symbols).
-SCENE_FIELDS: dict[str, tuple[str, str]] = {
-    "agent_id": ("int64", "A"),
-    "agent_type": ("int8", "A"),
-    "agent_size": ("float32", "A,3"),
-    "agent_pos": ("float32", "A,T,2"),
-    "agent_heading": ("float32", "A,T"),
-    "agent_speed": ("float32", "A,T"),
-    "agent_vel_local": ("float32", "A,T,2"),
-    "agent_valid": ("bool", "A,T"),
-    "action": ("int16", "A,T"),
-    "prev_action": ("int16", "A,T"),
-    "agent_sim_mask": ("bool", "A"),
-    "agent_eval_mask": ("bool", "A"),
-    "agent_z": ("float32", "A"),
-    "sdc_index": ("int64", ""),
-    "map_points": ("float32", "M,P,2"),
-    "map_pos": ("float32", "M,2"),
-    "map_heading": ("float32", "M"),
-    "map_kind": ("int8", "M"),
-    "map_subtype": ("int8", "M"),
-    "map_light": ("int8", "M,T"),
-    "origin": ("float64", "2"),
-    "scenario_id": ("str", ""),
-    "source": ("str", ""),
-    "record_index": ("int64", ""),
-    "num_agents_dropped": ("int64", ""),
-    "num_sim_over_cap": ("int64", ""),
-    "num_map_dropped": ("int64", ""),
-}
+#: Per-scene members written to shards: name -> (dtype stored, shape with symbols); derived from
+#: ``schema.SCHEMA``, which declares them (with groups and finiteness rules) once.
+SCENE_FIELDS: dict[str, tuple[str, str]] = {name: (m.dtype, m.shape) for name, m in SCHEMA.items()}
 
 _POLYGONS = (MapKind.CROSSWALK, MapKind.SPEED_BUMP, MapKind.DRIVEWAY)
 
@@ -309,6 +286,7 @@ def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, sou
     anchors = scene["agent_pos"][:, : CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
     tokens, map_dropped = cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
     scene.update(tokens)
+    scene.update(log_payload(sc))
     scene.update(
         sdc_index=np.array(0, dtype=np.int64),
         origin=origin,
@@ -320,3 +298,71 @@ def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, sou
         num_map_dropped=np.array(map_dropped, dtype=np.int64),
     )
     return scene
+
+
+# --- log payload (evaluation) -------------------------------------------------------------------
+
+
+def log_payload(sc: ScenarioArrays) -> dict[str, np.ndarray]:
+    """The ``log_*`` members: what closed-loop scoring reads of ``sc`` (``schema``, group ``log``).
+
+    Objects: those valid at the current step (simulated) or scored (sdc + ``tracks_to_predict``),
+    in track order; ``log_sdc_index`` / ``log_tracks_to_predict`` index this subset.
+    """
+    c = sc.current_index
+    keep = sc.valid[:, c].copy()
+    keep[sc.tracks_to_predict] = True
+    keep[sc.sdc_index] = True
+    rows = np.nonzero(keep)[0]
+    new = np.full(sc.num_objects, -1, dtype=np.int64)
+    new[rows] = np.arange(len(rows))
+    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+    return {
+        "log_timestamps": np.asarray(sc.timestamps, dtype=np.float64),
+        "log_current_index": np.array(c, dtype=np.int64),
+        "log_sdc_index": np.array(new[sc.sdc_index], dtype=np.int64),
+        "log_object_id": sc.object_id[rows].astype(np.int64),
+        "log_object_type": sc.object_type[rows].astype(np.int8),
+        **{f"log_{k}": f32(getattr(sc, k)[rows]) for k in ("x", "y", "z", "heading", "length", "width", "height")},
+        "log_valid": sc.valid[rows].astype(bool),
+        "log_tracks_to_predict": new[np.asarray(sc.tracks_to_predict, dtype=np.int64)],
+        "log_map_id": sc.map_id.astype(np.int64),
+        "log_map_kind": sc.map_kind.astype(np.int8),
+        "log_map_subtype": sc.map_subtype.astype(np.int8),
+        "log_map_point_offsets": sc.map_point_offsets.astype(np.int64),
+        "log_map_points": f32(sc.map_points).reshape(-1, 3),
+        "log_signal_lane_id": sc.signal_lane_id.astype(np.int64),
+        "log_signal_present": sc.signal_present.astype(bool),
+        "log_signal_state": sc.signal_state.astype(np.int8),
+        "log_signal_stop_point": f32(sc.signal_stop_point).reshape(sc.num_steps, -1, 3),
+    }
+
+
+def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
+    """A ``ScenarioArrays`` from a scene's ``log_*`` members (what the metrics and submissions read).
+
+    Fields the payload does not carry are empty: velocities are zeros, no lane connectivity,
+    speed limits or stop-sign lanes, ``predict_difficulty`` ones, ``objects_of_interest`` empty.
+    """
+    n, t = scene["log_x"].shape
+    f = len(scene["log_map_id"])
+    empty = np.zeros(0, np.int64)
+    no_offsets = np.zeros(f + 1, np.int64)
+    k = len(scene["log_tracks_to_predict"])
+    return ScenarioArrays(
+        scenario_id=str(scene["scenario_id"]), timestamps=scene["log_timestamps"],
+        current_index=int(scene["log_current_index"]), sdc_index=int(scene["log_sdc_index"]),
+        object_id=scene["log_object_id"], object_type=scene["log_object_type"],
+        x=scene["log_x"], y=scene["log_y"], z=scene["log_z"], length=scene["log_length"],
+        width=scene["log_width"], height=scene["log_height"], heading=scene["log_heading"],
+        vx=np.zeros((n, t), np.float32), vy=np.zeros((n, t), np.float32), valid=scene["log_valid"],
+        tracks_to_predict=scene["log_tracks_to_predict"], predict_difficulty=np.ones(k, np.int8),
+        objects_of_interest=empty,
+        map_id=scene["log_map_id"], map_kind=scene["log_map_kind"], map_subtype=scene["log_map_subtype"],
+        map_point_offsets=scene["log_map_point_offsets"], map_points=scene["log_map_points"],
+        lane_speed_limit_mph=np.zeros(f), lane_interpolating=np.zeros(f, bool),
+        lane_entry_offsets=no_offsets, lane_entry=empty, lane_exit_offsets=no_offsets.copy(), lane_exit=empty,
+        stop_sign_lane_offsets=no_offsets.copy(), stop_sign_lane=empty,
+        signal_lane_id=scene["log_signal_lane_id"], signal_present=scene["log_signal_present"],
+        signal_state=scene["log_signal_state"], signal_stop_point=scene["log_signal_stop_point"],
+    )

@@ -2,7 +2,7 @@
 
 Layout of an output directory::
 
-    <dir>/<input-stem>-<chunk:05d>.tar    one shard: scenes ``{key}.{field}.npy`` (key = 6 digits)
+    <dir>/<input-stem>-<chunk:05d>.tar    one shard: scenes ``{key}.{member}.npy`` (key = 000000, 000001, ...)
     <dir>/<input-stem>-<chunk:05d>.json   its done-marker: scene count, skips, config hash
     <dir>/manifest.json                   all shards, counts, config, skipped scenes and why
 
@@ -12,6 +12,13 @@ Why this format: a tar of ``.npy`` members streams sequentially from local disk 
 per-shard scene counts let the loader split an epoch exactly across ranks and workers without
 opening a shard. Shards and markers are written to a temporary name and ``os.replace``d, and the
 marker is written last, so a shard counts as finished only once it is complete.
+
+What a scene holds is ``schema.SCHEMA`` (model members plus the ``log_*`` evaluation payload).
+``write_shard`` refuses a scene that breaks it; ``read_shard`` checks every member it decodes
+(dtype, rank, the shared sizes, finite values, index ranges) and raises ``ShardError`` naming
+shard, scene and member. A reader decodes only the member groups it asks for (training: ``model``)
+but always checks that every member is present and no other. ``read_manifest`` checks the format
+version, that every shard name is a plain file name inside the folder, and the counts.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import json
 import os
 import secrets
 import tarfile
+import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,10 +36,10 @@ import numpy as np
 from webdataset.gopen import gopen
 from webdataset.tariterators import tar_file_iterator
 
-from drope_traj.data.scene import SCENE_FIELDS
+from drope_traj.data.schema import FORMAT_VERSION, GROUPS, PACKED, SCHEMA, SchemaError, check_scene, members_of
 
 MANIFEST = "manifest.json"
-FORMAT_VERSION = 1
+_REWRITE = "re-run drope-preprocess on the raw input with the same output_dir and overwrite=true to rewrite it"
 
 
 class ShardError(RuntimeError):
@@ -73,42 +81,59 @@ def _npy_bytes(value: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An ``.npz`` (zip of ``{name}.npy``, deflate level 1: most of level 6's gain at a fraction of the time)."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+        for name, value in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asarray(value), allow_pickle=False)
+    return buf.getvalue()
+
+
+def _tar_members(scene: dict[str, np.ndarray]) -> Iterator[tuple[str, bytes]]:
+    """``(suffix, bytes)`` of one scene's tar members, in schema order (packed groups last)."""
+    for name, member in SCHEMA.items():
+        if member.group not in PACKED:
+            yield f"{name}.npy", _npy_bytes(scene[name])
+    for group, suffix in PACKED.items():
+        yield suffix, _npz_bytes({name: scene[name] for name in members_of((group,))})
+
+
+def _tar_suffixes() -> set[str]:
+    return {f"{n}.npy" for n, m in SCHEMA.items() if m.group not in PACKED} | set(PACKED.values())
+
+
 def write_shard(path: Path, scenes: list[dict[str, np.ndarray]]) -> None:
-    """Write ``scenes`` as one tar shard, atomically."""
+    """Write ``scenes`` as one tar shard, atomically.
+
+    Raises:
+        ValueError: if a scene breaks ``SCHEMA`` (naming shard, scene and member).
+    """
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
         for i, scene in enumerate(scenes):
-            missing = set(SCENE_FIELDS) - set(scene)
-            if missing:
-                raise ValueError(f"scene {i} for {path} lacks fields {sorted(missing)}")
-            for name in SCENE_FIELDS:
-                data = _npy_bytes(scene[name])
-                info = tarfile.TarInfo(f"{i:06d}.{name}.npy")
+            extra = set(scene) - set(SCHEMA)
+            if extra:
+                raise ValueError(f"scene {i} for {path} has members {sorted(extra)} that the schema lacks")
+            try:
+                check_scene(scene)
+            except SchemaError as exc:
+                raise ValueError(f"scene {i} ({scene.get('scenario_id', '?')}) for {path}: {exc}") from exc
+            for suffix, data in _tar_members(scene):
+                info = tarfile.TarInfo(f"{i:06d}.{suffix}")
                 info.size = len(data)
                 info.mode = 0o644
                 tar.addfile(info, io.BytesIO(data))
     atomic_write_bytes(path, buf.getvalue())
 
 
-def _decode_sample(sample: dict, url: str) -> dict[str, np.ndarray]:
-    key = sample.get("__key__")
-    scene = {}
-    for name in SCENE_FIELDS:
-        raw = sample.get(f"{name}.npy")
-        if raw is None:
-            raise ShardError(f"corrupt shard {url}: scene {key!r} lacks field {name!r}")
-        try:
-            scene[name] = np.load(io.BytesIO(raw), allow_pickle=False)
-        except ValueError as exc:
-            raise ShardError(f"corrupt shard {url}: scene {key!r} field {name!r}: {exc}") from exc
-    return scene
-
-
-def read_shard(url: str) -> Iterator[dict[str, np.ndarray]]:
-    """Stream the scenes of one shard (local path or any URL ``webdataset.gopen`` opens).
+def iter_samples(url: str) -> Iterator[dict]:
+    """The raw samples of one shard: ``{"__key__": key, "<member>.npy": bytes, ...}``, undecoded.
 
     Raises:
-        ShardError: naming ``url`` when the tar is damaged, truncated or a scene is incomplete.
+        ShardError: naming ``url`` when it cannot be opened, the tar is damaged or truncated, or
+            the keys are not ``000000, 000001, ...`` (a scene split or repeated).
     """
     try:
         stream = gopen(url, "rb")
@@ -116,19 +141,108 @@ def read_shard(url: str) -> Iterator[dict[str, np.ndarray]]:
         raise ShardError(f"cannot open shard {url}: {exc}") from exc
     try:
         sample: dict = {}
+        count = 0
         for member in tar_file_iterator(stream):
             key, _, suffix = member["fname"].partition(".")
             if sample and key != sample["__key__"]:
-                yield _decode_sample(sample, url)
-                sample = {}
+                yield sample
+                sample, count = {}, count + 1
+            if not sample and key != f"{count:06d}":
+                raise ShardError(f"corrupt shard {url}: scene {count} has key {key!r}, expected {count:06d}")
             sample["__key__"] = key
+            if suffix in sample:
+                raise ShardError(f"corrupt shard {url}: scene {key!r} holds {suffix!r} twice")
             sample[suffix] = member["data"]
         if sample:
-            yield _decode_sample(sample, url)
+            yield sample
     except (tarfile.TarError, OSError, EOFError) as exc:
         raise ShardError(f"corrupt shard {url}: {exc}") from exc
     finally:
         stream.close()
+
+
+def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
+                  sizes: dict[str, int] | None = None) -> dict[str, np.ndarray]:
+    """Decode and check the members of ``groups`` of one raw sample (``np.load``, no pickle).
+
+    Every schema member must be present and no other (also those not decoded).
+
+    Args:
+        sizes: symbol sizes the scene must have (e.g. ``{"P": points_per_token}``).
+
+    Raises:
+        ShardError: naming shard, scene and member, expected vs found.
+    """
+    key = sample.get("__key__")
+    present = set(sample) - {"__key__"}
+    expected = _tar_suffixes()
+    missing = sorted(expected - present, key=lambda x: (x in PACKED.values(), x))
+    if missing:
+        old = set(missing) <= set(PACKED.values())
+        hint = f" (written by an older drope-preprocess? {_REWRITE})" if old else ""
+        raise ShardError(f"corrupt shard {url}: scene {key!r} lacks member {missing[0]!r}"
+                         + (f" and {len(missing) - 1} more" if len(missing) > 1 else "") + hint)
+    extra = sorted(present - expected)
+    if extra:
+        raise ShardError(f"corrupt shard {url}: scene {key!r} has unknown member {extra[0]!r}")
+    wanted = members_of(groups)
+    scene: dict[str, np.ndarray] = {}
+    for name in wanted:
+        if SCHEMA[name].group in PACKED:
+            continue
+        try:
+            scene[name] = np.load(io.BytesIO(sample[f"{name}.npy"]), allow_pickle=False)
+        except ValueError as exc:
+            raise ShardError(f"corrupt shard {url}: scene {key!r} member {name!r}: {exc}") from exc
+    for group, suffix in PACKED.items():
+        if group in groups:
+            scene.update(_load_packed(sample[suffix], members_of((group,)), url, key, suffix))
+    try:
+        check_scene(scene, wanted, sizes)
+    except SchemaError as exc:
+        sid = scene.get("scenario_id")
+        label = f"scene {key!r}" + (f" ({sid})" if sid is not None and sid.dtype.kind == "U" and sid.ndim == 0 else "")
+        raise ShardError(f"bad shard {url}: {label}: {exc}") from exc
+    return scene
+
+
+def _load_packed(data: bytes, names: tuple[str, ...], url: str, key: str, suffix: str) -> dict[str, np.ndarray]:
+    """The arrays of one packed ``.npz`` member; exactly ``names`` must be inside."""
+    try:
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError("not an .npz archive")
+        with npz:
+            files = set(npz.files)
+            if files != set(names):
+                gone, extra = sorted(set(names) - files), sorted(files - set(names))
+                what = f"lacks member {gone[0]!r}" if gone else f"has unknown member {extra[0]!r}"
+                raise ShardError(f"corrupt shard {url}: scene {key!r} {suffix} {what}")
+            return {name: npz[name] for name in names}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+        raise ShardError(f"corrupt shard {url}: scene {key!r} member {suffix!r}: {exc}") from exc
+
+
+def read_shard(url: str, groups: tuple[str, ...] = GROUPS,
+               sizes: dict[str, int] | None = None) -> Iterator[dict[str, np.ndarray]]:
+    """Stream the checked scenes of one shard (local path or any URL ``webdataset.gopen`` opens).
+
+    Args:
+        groups: member groups to decode (``("model",)`` skips the evaluation payload).
+        sizes: symbol sizes every scene must have (see ``decode_sample``).
+
+    Raises:
+        ShardError: naming ``url`` when the tar is damaged, truncated or a scene breaks the schema.
+    """
+    members_of(groups)  # unknown group -> ValueError before any I/O
+    for sample in iter_samples(url):
+        yield decode_sample(sample, url, groups, sizes)
+
+
+def _plain_name(name: object) -> bool:
+    """A file name without any directory part ('x.tar', not '../x.tar', '/x.tar', 'a/x.tar')."""
+    return (isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+            and "\x00" not in name and name.endswith(".tar"))
 
 
 def read_manifest(root: str) -> dict:
@@ -143,7 +257,34 @@ def read_manifest(root: str) -> dict:
             manifest = json.loads(fh.read().decode())
     except (OSError, ValueError) as exc:
         raise ShardError(f"cannot read manifest {url}: {exc} (run drope-preprocess first)") from exc
-    if manifest.get("format_version") != FORMAT_VERSION:
-        raise ShardError(f"manifest {url} has format_version {manifest.get('format_version')}, "
-                         f"expected {FORMAT_VERSION}")
+    if not isinstance(manifest, dict):
+        raise ShardError(f"manifest {url} is not a JSON object")
+    version = manifest.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ShardError(f"manifest {url} has shard format_version {version}, this drope-traj reads "
+                         f"{FORMAT_VERSION}: {_REWRITE}")
+    shards = manifest.get("shards")
+    if not isinstance(shards, list):
+        raise ShardError(f"manifest {url} has no list of shards")
+    for i, shard in enumerate(shards):
+        name = shard.get("name") if isinstance(shard, dict) else None
+        if not _plain_name(name):
+            raise ShardError(f"manifest {url}: shard {i} has name {name!r}, expected a plain file name "
+                             "inside the folder ('<name>.tar', no directory part)")
+        scenes = shard.get("scenes")
+        if not isinstance(scenes, int) or isinstance(scenes, bool) or scenes < 1:
+            raise ShardError(f"manifest {url}: shard {name} has scene count {scenes!r}, expected an integer >= 1")
+    names = [s["name"] for s in shards]
+    if len(set(names)) != len(names):
+        raise ShardError(f"manifest {url} lists shard {next(n for n in names if names.count(n) > 1)} twice")
+    total = sum(s["scenes"] for s in shards)
+    if manifest.get("num_scenes") != total or manifest.get("num_shards") != len(shards):
+        raise ShardError(f"manifest {url} says {manifest.get('num_scenes')} scenes in {manifest.get('num_shards')} "
+                         f"shards, its shard list holds {total} in {len(shards)}")
     return manifest
+
+
+def manifest_sizes(manifest: dict) -> dict[str, int]:
+    """Symbol sizes a manifest fixes for every scene (``P`` = the scene config's points per token)."""
+    p = manifest.get("config", {}).get("scene", {}).get("points_per_token")
+    return {"P": int(p)} if isinstance(p, int) else {}
