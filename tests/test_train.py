@@ -183,3 +183,59 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(compose_cfg, 
                                           "num_pictures=0", "gif=false", f"hydra.run.dir={tmp_path / 'again'}"]))
     assert again["test/cv/metametric"] == pytest.approx(0.5) and again["test/log/metametric"] == pytest.approx(0.5)
     assert again["test/metametric"] == pytest.approx(m["test/metametric"])
+
+
+def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data_root: Path, tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """Preprocess, move the shard folder, delete the raw TFRecord: drope-eval still scores, and every
+    realism number (model, constant velocity, log) equals the metric computed on the raw scenarios."""
+    import shutil
+
+    import drope_traj.model.module as module
+    from drope_traj.metrics import SimAgentsRealism
+    from drope_traj.womd import iter_records_with_offsets, protos, scenario_to_arrays
+    from drope_traj.womd.rollouts import logged_rollouts
+
+    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+                           OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]))
+    split = make_split(tmp_path / "made", "test", 4, hydra.utils.instantiate(node))
+    raw = tmp_path / "made" / "test_raw" / "test.tfrecord"
+    scenarios = [scenario_to_arrays(protos.Scenario.FromString(p)) for _, _, p in iter_records_with_offsets(raw)]
+    moved = tmp_path / "elsewhere" / "test"
+    shutil.move(str(split), moved)
+    shutil.rmtree(raw.parent)
+    assert not raw.exists() and not split.exists()
+
+    cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_steps=2", "trainer.limit_val_batches=0",
+                                "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+                                f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}", "+callbacks.ckpt.save_last=true"])
+    train(cfg)
+    calls: list = []  # to_scenario_rollouts per batch: model, then constant velocity
+
+    def recording(*args, **kwargs):
+        calls.append(out := convert(*args, **kwargs))
+        return out
+
+    convert = module.to_scenario_rollouts
+    monkeypatch.setattr(module, "to_scenario_rollouts", recording)
+    realism = ["model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
+               f"model.reference_cache={tmp_path / 'reference.json'}"]
+    m = evaluate(compose_cfg("eval", [*tiny(data_root), f"data.test_dir={moved}", *realism,
+                                      f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}", "num_pictures=0", "gif=false"]))
+    assert len(calls) == 2 * 2  # 2 test batches of 2 scenes
+
+    by_id = {sc.scenario_id: sc for sc in scenarios}
+    refs = {name: SimAgentsRealism(num_rollouts=2) for name in ("", "cv/", "log/")}
+    for i, rollouts in enumerate(calls):
+        logged = [by_id[r.scenario_id] for r in rollouts]
+        if i % 2 == 0:
+            refs[""].update(logged, rollouts)
+            refs["log/"].update(logged, [logged_rollouts(sc, 2) for sc in logged])
+        else:
+            refs["cv/"].update(logged, [r.repeat(2) for r in rollouts])
+    for prefix, ref in refs.items():
+        expected = {k: float(v) for k, v in ref.compute().items()}
+        assert int(ref.num_scenarios) == 4
+        for key, value in expected.items():
+            assert m[f"test/{prefix}{key}"] == pytest.approx(value, rel=1e-6, abs=1e-7), f"{prefix}{key}"
+    assert m["test/metametric"] > 0

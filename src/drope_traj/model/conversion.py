@@ -2,26 +2,22 @@
 
 ``to_scenario_rollouts`` turns a :class:`~drope_traj.model.rollout.RolloutResult` (2 Hz, scene
 frame, padded) into one :class:`~drope_traj.womd.rollouts.ScenarioRolloutArrays` per scene (the
-80 WOSAC steps at 10 Hz, scenario frame, simulated agents only). ``load_scenarios`` re-reads the
-logged scenarios of a batch from their source TFRecords (through ``source`` / ``record_index``),
-because the realism metrics need the full 10 Hz log and map that the 2 Hz batch drops.
+80 WOSAC steps at 10 Hz, scenario frame, simulated agents only). ``load_scenarios`` returns the
+logged scenarios of a batch (the full 10 Hz log and map the realism metrics need, which the 2 Hz
+batch drops), rebuilt from the shards' log payload: no raw TFRecord is read.
 
 Shapes: B scenes, R rollouts, A agents, S 2 Hz steps.
 """
 
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
-
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
 from drope_traj.model.rollout import RolloutResult
-from drope_traj.womd import ScenarioArrays, protos, scenario_to_arrays
+from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
-from drope_traj.womd.tfrecord import iter_records_with_offsets
 
 
 def to_scenario_rollouts(batch: SceneBatch, result: RolloutResult, space: ActionSpace) -> list[ScenarioRolloutArrays]:
@@ -49,31 +45,23 @@ def to_scenario_rollouts(batch: SceneBatch, result: RolloutResult, space: Action
 
 
 def load_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
-    """The logged scenarios of ``batch``, re-read from ``batch.source`` at ``batch.record_index``.
+    """The logged scenarios of ``batch``: ``batch.scenarios``, rebuilt from the shards' log payload.
+
+    No raw input file is read (the shards carry what closed-loop scoring needs).
 
     Raises:
-        ValueError: if a record is missing from its file or holds another scenario id.
+        ValueError: if the batch was loaded without the log payload (``SceneStream(groups=("model",))``)
+            or a scenario does not belong to its scene.
     """
-    wanted: dict[str, dict[int, int]] = defaultdict(dict)  # source -> record index -> batch row
-    for b, (src, rec) in enumerate(zip(batch.source, batch.record_index.tolist())):
-        wanted[src][int(rec)] = b
-    found: dict[int, ScenarioArrays] = {}
-    for src, rows in wanted.items():
-        last = max(rows)
-        for index, _, payload in iter_records_with_offsets(src):
-            if index in rows:
-                found[rows[index]] = scenario_to_arrays(protos.Scenario.FromString(payload))
-            if index >= last:
-                break
-    out = []
-    for b in range(batch.batch_size):
-        if b not in found:
-            raise ValueError(f"record {int(batch.record_index[b])} not found in {batch.source[b]}")
-        if found[b].scenario_id != batch.scenario_id[b]:
-            raise ValueError(f"record {int(batch.record_index[b])} of {batch.source[b]} holds scenario "
-                             f"{found[b].scenario_id}, expected {batch.scenario_id[b]}")
-        out.append(found[b])
-    return out
+    if batch.scenarios is None:
+        raise ValueError("this batch carries no logged scenarios: load it with the shard member group 'log' "
+                         "(SceneStream(..., groups=('model', 'log')), as the val / test loaders do)")
+    if len(batch.scenarios) != batch.batch_size:
+        raise ValueError(f"batch of {batch.batch_size} scenes carries {len(batch.scenarios)} logged scenarios")
+    for b, sc in enumerate(batch.scenarios):
+        if sc.scenario_id != batch.scenario_id[b]:
+            raise ValueError(f"scene {b} ({batch.scenario_id[b]}) carries the log of scenario {sc.scenario_id}")
+    return list(batch.scenarios)
 
 
 __all__ = ["load_scenarios", "to_scenario_rollouts"]

@@ -1,7 +1,7 @@
 """``SubmissionWriter``: collect test rollouts into a WOSAC submission (shards + tar.gz).
 
 Every rolled-out test batch is converted to 10 Hz :class:`~drope_traj.womd.rollouts.
-ScenarioRolloutArrays`, paired with its logged scenario (re-read from the source TFRecord, which
+ScenarioRolloutArrays`, paired with its logged scenario (from the shards' log payload, which
 validation against the official rules needs) and written by
 :func:`drope_traj.womd.submission.write_submission` when the test epoch ends.
 """
