@@ -168,3 +168,17 @@ def test_log_payload_round_trips_what_the_metrics_read() -> None:
     np.testing.assert_array_equal(sc.map_point_offsets, back.map_point_offsets)
     np.testing.assert_array_equal(sc.signal_state, back.signal_state)
     np.testing.assert_array_equal(sc.signal_stop_point.astype(np.float32), back.signal_stop_point)
+
+
+def test_preprocess_skips_a_scenario_with_a_non_finite_valid_position(tmp_path: Path) -> None:
+    from drope_traj.data.writing import preprocess
+
+    from .conftest import write_tfrecord
+
+    bad = make_scenario(1, scenario_id="nan")
+    bad.x[2, 10] = np.nan  # object 2 is valid at the current step
+    (tmp_path / "raw").mkdir()
+    path = write_tfrecord(tmp_path / "raw" / "in.tfrecord", [make_scenario(0, scenario_id="good"), bad])
+    manifest = preprocess(str(path), tmp_path / "out", small_space(), small_config())
+    assert manifest["num_scenes"] == 1 and manifest["num_skipped"] == 1
+    assert "SchemaError" in manifest["skipped"][0]["reason"] and "agent_pos" in manifest["skipped"][0]["reason"]

@@ -6,7 +6,8 @@ shard ``<file name>-<k:05d>.tar`` with its done-marker ``.json``. Because chunk 
 depends only on the record index, a re-run skips every chunk whose marker exists with the same
 config hash (without parsing its records) and redoes the rest: an interrupted job resumes where
 it stopped and a finished one is a no-op. Scenarios that cannot be used (damaged records,
-protos that do not parse, scenes ``build_scene`` rejects) are skipped, with the reason, in the
+protos that do not parse, scenes ``build_scene`` rejects or that break ``schema.SCHEMA``, e.g. a
+non-finite position at a valid step) are skipped, with the reason, in the
 marker and the manifest.
 
 A marker counts only together with its shard: a marker whose shard is missing is redone. Writing
@@ -41,6 +42,7 @@ from google.protobuf.message import DecodeError
 from tqdm import tqdm
 
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
+from drope_traj.data.schema import check_scene
 from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, atomic_write_json, write_shard
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
@@ -156,7 +158,9 @@ def process_file(task: _Task) -> dict:
             continue
         try:
             arrays = scenario_to_arrays(protos.Scenario.FromString(payload))
-            scenes.append(build_scene(arrays, task.space, task.scene, task.path, index))
+            scene = build_scene(arrays, task.space, task.scene, task.path, index)
+            check_scene(scene)  # e.g. NaN at a valid step of the raw log: skipped here, not a failed shard write
+            scenes.append(scene)
         except (DecodeError, SceneError, ValueError, IndexError) as exc:
             skipped.append({"source": task.path, "record_index": index, "reason": f"{type(exc).__name__}: {exc}"})
             log.warning("%s record %d skipped: %s", task.path, index, exc)
