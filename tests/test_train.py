@@ -220,9 +220,15 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
     monkeypatch.setattr(module, "to_scenario_rollouts", recording)
     realism = ["model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
                f"model.reference_cache={tmp_path / 'reference.json'}"]
-    m = evaluate(compose_cfg("eval", [*tiny(data_root), f"data.test_dir={moved}", *realism,
-                                      f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}", "num_pictures=0", "gif=false"]))
+    submission = ("submission={_target_:drope_traj.womd.submission.SubmissionMetadata,account_name:a@b.c,"
+                  "unique_method_name:t,authors:[a],affiliation:x,uses_lidar_data:false,uses_camera_data:false,"
+                  "uses_public_model_pretraining:false,num_model_parameters:1K,"
+                  "acknowledge_complies_with_closed_loop_requirement:true}")
+    ecfg = compose_cfg("eval", [*tiny(data_root), f"data.test_dir={moved}", *realism, submission,
+                                f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}", "num_pictures=0", "gif=false"])
+    m = evaluate(ecfg)
     assert len(calls) == 2 * 2  # 2 test batches of 2 scenes
+    assert (Path(ecfg.paths.output_dir) / "submission" / "submission.tar.gz").is_file()  # validated against the logs
 
     by_id = {sc.scenario_id: sc for sc in scenarios}
     refs = {name: SimAgentsRealism(num_rollouts=2) for name in ("", "cv/", "log/")}
