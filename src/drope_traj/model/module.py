@@ -75,7 +75,7 @@ class DRoPETrajModule(LightningModule):
         rollout_seed: seed of the rollout generator (per batch: ``rollout_seed + batch_idx``).
         use_kv_cache: rollouts with the temporal KV cache (same result, faster).
         realism: optional WOSAC realism metric (``drope_traj.metrics.SimAgentsRealism``), updated
-            with scenarios re-read from the batch's source TFRecords; None = minADE only. Two
+            with the logged scenarios the shards carry (``SceneBatch.scenarios``); None = minADE only. Two
             copies score the references on the same scenes — constant velocity (``<stage>/cv/...``)
             and the logged future (``<stage>/log/...``) — and ``<stage>/gap_closed/...`` places the
             model between them (``drope_traj.metrics.reference``).
