@@ -5,7 +5,8 @@
    real WOMD scenario (repeated) and for generated scenes; scenes/s and ms per stage.
 2. Writing: ``preprocess()`` into a temporary folder (shards + manifest), scenes/s.
 3. Loading: ``SceneStream`` + ``EpochLoader`` with ``--loader-workers`` workers streaming those
-   shards for ``--loader-seconds``, scenes/s and batches/s at ``--batch-size``. Compare with the
+   shards for ``--loader-seconds``, scenes/s and batches/s at ``--batch-size``, decoding the model
+   members only as the training loader does (the ``log`` payload is skipped). Compare with the
    training step rate: the loader keeps up when batches/s exceeds steps/s.
 """
 
@@ -72,7 +73,7 @@ def _payloads(pattern: str, limit: int) -> list[bytes]:
 
 
 def _loader_rate(root: Path, workers: int, batch_size: int, seconds: float) -> dict[str, float]:
-    ds = SceneStream(str(root), batch_size=batch_size, shuffle=True, seed=0)
+    ds = SceneStream(str(root), batch_size=batch_size, shuffle=True, seed=0, groups=("model",))  # as training reads
     ds.set_distributed(0, 1, workers)
     loader = EpochLoader(ds, workers)
     scenes = batches = epochs = 0
