@@ -199,6 +199,37 @@ def test_lane_search_equals_brute_force_near_origin_and_map(scene_inputs) -> Non
         assert torch.equal(tl.nearest_lane(q), _nearest_lane_brute(tl, q)), scenario.scenario_id
 
 
+def _road_edge_brute(road: F.RoadEdgeMap, q: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+    """Arg-min of the road-edge score over every segment, smallest order on ties. ``[Q, 3]``."""
+    s, e, order = road.index.start, road.index.end, road.index.order
+    out = []
+    for lo in range(0, q.shape[0], chunk):
+        scores = F._road_edge_score(q[lo : lo + chunk, None], s[None], e[None])  # [C, G]
+        best = scores.amin(dim=1, keepdim=True)
+        key = torch.where(scores == best, order[None], torch.iinfo(torch.int64).max)
+        out.append(key.argmin(dim=1))
+    return torch.cat(out)
+
+
+def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> None:
+    """Corner groups of simulated boxes (most deep inside the road, some far off it)."""
+    fut = slice(CURRENT_INDEX + 1, None)
+    gen = torch.Generator().manual_seed(1)
+    for scenario, scenes, maps in scene_inputs:
+        ev = scenes.eval_index
+        cx, cy = F.box_corners(scenes.x[:, ev, fut], scenes.y[:, ev, fut],
+                               scenes.heading[:, ev, fut], scenes.length[ev, fut],
+                               scenes.width[ev, fut])
+        bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2
+        valid = scenes.valid[:, ev, fut]
+        q = torch.stack([cx[valid], cy[valid], bottom.unsqueeze(-1).expand_as(cx)[valid]], -1)
+        q = q[torch.randperm(q.shape[0], generator=gen)[:600]]  # [B, 4, 3]
+        q = torch.cat([q, q[:50] + 25 * torch.randn(50, 1, 3, generator=gen)])  # off the map
+        got = F.nearest_segment(q, maps.road_edges.index, F._road_edge_score)
+        want = _road_edge_brute(maps.road_edges, q.reshape(-1, 3)).view(-1, 4)
+        assert torch.equal(got, want), scenario.scenario_id
+
+
 def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
     fut = slice(CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:

@@ -113,6 +113,37 @@ def test_nearest_segment_equals_brute_force(leaf, cell):
     assert torch.equal(got, ref)
 
 
+@pytest.mark.parametrize("leaf, cell", [(1, 5.0), (4, 10.0), (8, 30.0)])
+def test_grouped_nearest_segment_equals_brute_force_with_shuffled_order(leaf, cell):
+    """Box-corner groups [Q, 4, 2] (shared pruning, per-point seeds) and a tie-break order
+    that is not the segment index, with duplicated segments so that ties cross leaves."""
+    rng = np.random.default_rng(10 + leaf)
+    pts = [np.cumsum(rng.normal(0, 0.7, (60, 2)), axis=0) + rng.uniform(-15, 15, 2) for _ in range(4)]
+    pts[3][:8] = pts[1][:8]
+    pts[2][20:30] = pts[0][20:30]
+    starts = np.concatenate([p[:-1] for p in pts]).astype(np.float32)
+    ends = np.concatenate([p[1:] for p in pts]).astype(np.float32)
+    group = np.repeat(np.arange(4), 59)
+    order = rng.permutation(len(starts)) * 3 + 7
+    index = SegmentIndex.build(
+        starts, ends, order, group, np.stack([starts, ends], 1), "cpu",
+        leaf_size=leaf, cell_size=cell,
+    )
+    centre = torch.tensor(rng.uniform(-30, 30, (400, 2)), dtype=torch.float32)
+    centre[:20] = torch.tensor(pts[1][1:21], dtype=torch.float32)
+    heading = torch.tensor(rng.uniform(-3, 3, 400), dtype=torch.float32)
+    cx, cy = box_corners(centre[:, 0], centre[:, 1], heading, torch.full((400,), 4.5),
+                         torch.full((400,), 2.0))
+    q = torch.stack([cx, cy], dim=-1)  # [400, 4, 2]
+    q[20:40, 0] = torch.tensor(pts[3][:20], dtype=torch.float32)  # shared vertices: ties
+    got = nearest_segment(q, index, _dist)
+    _, scores = _brute_force(q.reshape(-1, 2), torch.tensor(starts), torch.tensor(ends), _dist)
+    best = scores.amin(dim=1, keepdim=True)
+    key = torch.where(scores == best, torch.as_tensor(order)[None], torch.iinfo(torch.int64).max)
+    assert torch.equal(got.reshape(-1), key.argmin(dim=1))
+    assert int((scores == best).sum(dim=1).gt(1).sum()) >= 20  # the ties were exercised
+
+
 def test_nearest_segment_order_breaks_ties():
     starts = np.array([[0, 0], [0, 0]], np.float32)
     ends = np.array([[1, 0], [1, 0]], np.float32)

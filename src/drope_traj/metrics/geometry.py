@@ -165,6 +165,12 @@ def _member_table(owner: np.ndarray, count: int) -> np.ndarray:
     return table
 
 
+def _sort_rows(table: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """``table`` with each row's members in increasing ``order``, ``-1`` padding last."""
+    key = np.where(table >= 0, order[np.maximum(table, 0)], np.iinfo(np.int64).max)
+    return np.take_along_axis(table, np.argsort(key, axis=1, kind="stable"), axis=1)
+
+
 @dataclass
 class SegmentIndex:
     """A three-level bounding-circle hierarchy over map segments for exact arg-min searches.
@@ -183,7 +189,7 @@ class SegmentIndex:
     start: Tensor  # [G, D]
     end: Tensor  # [G, D]
     order: Tensor  # [G] int64, unique tie-break keys (smaller wins)
-    leaf_members: Tensor  # [K1, C1] int64, -1 padded
+    leaf_members: Tensor  # [K1, C1] int64, increasing order along each row, -1 padded last
     leaf_centre: Tensor  # [K1, 2]
     leaf_radius: Tensor  # [K1]
     cell_members: Tensor  # [K2, C2] int64 leaf indices, -1 padded
@@ -267,7 +273,7 @@ class SegmentIndex:
             start=as_t(start),
             end=as_t(end),
             order=as_t(order, torch.int64),
-            leaf_members=as_t(_member_table(leaf, k1), torch.int64),
+            leaf_members=as_t(_sort_rows(_member_table(leaf, k1), order), torch.int64),
             leaf_centre=as_t(leaf_centre),
             leaf_radius=as_t(pad(leaf_radius)),
             cell_members=as_t(_member_table(cell, k2), torch.int64),
@@ -342,8 +348,9 @@ def nearest_segment(
             sc = score(q[sl][:, None], leaf_start[lf], leaf_end[lf])  # [P, C1]
             order = leaf_order[lf]
             sc = torch.where(order < big, sc, inf)
-            best[sl] = sc.amin(dim=1)
-            key[sl] = torch.where(sc == best[sl][:, None], order, big).amin(dim=1)
+            # Members are sorted by order, so the first minimum has the smallest order.
+            best[sl], arg = sc.min(dim=1)
+            key[sl] = torch.gather(order, 1, arg[:, None]).squeeze(1)
         return best, key
 
     def best_member(table: Tensor, key: Tensor, m_centre: Tensor, m_radius: Tensor) -> Tensor:
@@ -372,15 +379,37 @@ def nearest_segment(
     pq, pleaf = _expand(torch.stack([pq[ok], pcell[ok]], dim=1), index.cell_members)
     lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
     ok = lb <= upper[pq]
-    pq, pleaf = pq[ok], pleaf[ok]
+    pq, pleaf, lb = pq[ok], pleaf[ok], lb[ok]
     if m > 1:
         pt = (pq[:, None] * m + point).reshape(-1)  # [P * M]
         pleaf = pleaf[:, None].expand(-1, m).reshape(-1)
-        ok = _lower_bound(flat_q[pt, :2], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) <= upper_pt[pt]
-        pt, pleaf = pt[ok], pleaf[ok]
+        lb = _lower_bound(flat_q[pt, :2], index.leaf_centre[pleaf], index.leaf_radius[pleaf])
+        ok = lb <= upper_pt[pt]
+        pt, pleaf, lb = pt[ok], pleaf[ok], lb[ok]
     else:
-        pt = pq
-    row_best, row_order = leaf_rows(flat_q[pt], pleaf)  # [P]
+        pt = pq  # reach is 0: lb is already the point's own bound
+    # Seed: per point, the candidate leaf with the smallest lower bound. Its attained score is
+    # a much tighter bound than the group's (the true minimum never exceeds it), so only the
+    # rows whose lower bound reaches it are evaluated next; ties stay in (<=).
+    rows = pt.shape[0]
+    min_lb = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
+    min_lb = min_lb.scatter_reduce(0, pt, lb, reduce="amin")
+    is_min = lb == min_lb[pt]
+    row_id = torch.arange(rows, device=device)
+    seed = torch.full((qn * m,), rows, dtype=torch.int64, device=device)
+    seed = seed.scatter_reduce(0, pt[is_min], row_id[is_min], reduce="amin")
+    seed = seed[seed < rows]  # [Q'] one row per point with candidates
+    seed_pt = pt[seed]
+    seed_best, seed_order = leaf_rows(flat_q[seed_pt], pleaf[seed])
+    upper_pt = upper_pt.clone()
+    upper_pt[seed_pt] = torch.minimum(upper_pt[seed_pt], seed_best)
+    rest = lb <= upper_pt[pt]
+    rest[seed] = False
+    rest_pt, rest_leaf = pt[rest], pleaf[rest]
+    rest_best, rest_order = leaf_rows(flat_q[rest_pt], rest_leaf)
+    pt = torch.cat([seed_pt, rest_pt])
+    row_best = torch.cat([seed_best, rest_best])
+    row_order = torch.cat([seed_order, rest_order])  # [P]
     best = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
     best = best.scatter_reduce(0, pt, row_best, reduce="amin")
     hit = row_best == best[pt]
