@@ -230,6 +230,41 @@ def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> Non
         assert torch.equal(got, want), scenario.scenario_id
 
 
+def _distance_to_nearest_object_dense(x, y, heading, length, width, valid, eval_index):
+    """Signed distance of every (ego, object) pair, then the minimum (no pruning)."""
+    n, s, t = x.shape
+    length, width = length.expand(n, s, t), width.expand(n, s, t)
+    radius = F.CORNER_ROUNDING_FACTOR / 2 * torch.minimum(length, width)
+
+    def ev(v):
+        return v[:, eval_index].unsqueeze(2)
+
+    def ob(v):
+        return v.unsqueeze(1)
+
+    dist = F.box_signed_distance(
+        ob(x) - ev(x), ob(y) - ev(y),
+        ev(heading), ev(length) / 2 - ev(radius), ev(width) / 2 - ev(radius),
+        ob(heading), ob(length) / 2 - ob(radius), ob(width) / 2 - ob(radius),
+    ) - (ev(radius) + ob(radius))  # [N, E, S, T]
+    not_self = eval_index[:, None] != torch.arange(s)[None, :]
+    ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+    dist = torch.where(ok, dist, torch.full_like(dist, F.NO_OBJECT_DISTANCE))
+    return dist.amin(dim=2)
+
+
+def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None:
+    fut = slice(CURRENT_INDEX + 1, None)
+    for scenario, scenes, _ in scene_inputs:
+        x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
+        args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut], scenes.valid[..., fut],
+                scenes.eval_index)
+        want = _distance_to_nearest_object_dense(*args)
+        assert torch.equal(F.distance_to_nearest_object(*args), want), scenario.scenario_id
+        shared = F.pair_offsets(x, y, scenes.eval_index)
+        assert torch.equal(F.distance_to_nearest_object(*args, shared), want)
+
+
 def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
     fut = slice(CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
@@ -239,6 +274,8 @@ def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
                 scenes.eval_index)
         got, want = F.time_to_collision(*args), _time_to_collision_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id
+        shared = F.pair_offsets(x, y, scenes.eval_index)
+        assert torch.equal(F.time_to_collision(*args, shared), want)
 
 
 def _record(dataset: Path) -> None:

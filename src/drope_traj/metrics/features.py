@@ -88,6 +88,16 @@ def speed_2d(x: Tensor, y: Tensor, dt: float) -> Tensor:
 # --------------------------------------------------------------------------------------------
 
 
+def pair_offsets(x: Tensor, y: Tensor, eval_index: Tensor) -> tuple[Tensor, Tensor]:
+    """Centre offsets ``(dx, dy)`` of every object from every evaluated object.
+
+    Shared by ``distance_to_nearest_object`` and ``time_to_collision``, which would each build
+    the same dense tensors. Shapes: x, y ``[N, S, T]``; returns two ``[N, E, S, T]``.
+    """
+    ex, ey = x[:, eval_index].unsqueeze(2), y[:, eval_index].unsqueeze(2)
+    return x.unsqueeze(1) - ex, y.unsqueeze(1) - ey
+
+
 def distance_to_nearest_object(
     x: Tensor,
     y: Tensor,
@@ -96,6 +106,7 @@ def distance_to_nearest_object(
     width: Tensor,
     valid: Tensor,
     eval_index: Tensor,
+    offsets: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """Signed distance from each evaluated object's rounded box to the nearest other box.
 
@@ -104,7 +115,8 @@ def distance_to_nearest_object(
     are valid; with no such pair the value is ``1e10``.
 
     Shapes: x, y, heading, valid ``[N, S, T]``; length, width ``[S, T]`` or ``[N, S, T]``;
-    eval_index ``[E]``; returns ``[N, E, T]``.
+    eval_index ``[E]``; ``offsets`` optionally ``pair_offsets(x, y, eval_index)``; returns
+    ``[N, E, T]``.
     """
     n, s, t = x.shape
     e = eval_index.shape[0]
@@ -118,19 +130,21 @@ def distance_to_nearest_object(
     def ob(v: Tensor) -> Tensor:
         return v.unsqueeze(1)  # [N, 1, S, T]
 
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
+    dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
     not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
     pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
     # Prune with discs: each rounded box holds the disc of radius min(L, W)/2 and lies inside
     # the disc of its half diagonal, so only pairs whose lower bound reaches the best upper
     # bound can be the nearest; the exact distance is computed for those alone.
+    # The ego's own radii are constant along S, so they move to the [N, E, 1, T] side; the
+    # re-association changes the bounds by a few ulps, far inside the 2e-3 m slack, and only
+    # decides which pairs are evaluated exactly.
     centre = torch.sqrt(dx * dx + dy * dy)
     inner = torch.minimum(length, width) / 2
     outer = torch.sqrt(length * length + width * width) / 2
     inf = torch.full_like(centre, float("inf"))
-    upper = torch.where(pair_ok, centre - ev(inner) - ob(inner), inf).amin(dim=2, keepdim=True)
-    lower = torch.where(pair_ok, centre - ev(outer) - ob(outer), inf)
-    cand = pair_ok & (lower <= upper + 1e-3)  # [N, E, S, T]
+    upper = torch.where(pair_ok, centre - ob(inner), inf).amin(dim=2, keepdim=True) - ev(inner)
+    cand = pair_ok & (centre - ob(outer) <= upper + ev(outer) + 2e-3)  # [N, E, S, T]
     ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
     ai = eval_index[ei]
     dist = box_signed_distance(
@@ -158,6 +172,7 @@ def time_to_collision(
     speed: Tensor,
     valid: Tensor,
     eval_index: Tensor,
+    offsets: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """Time until each evaluated object reaches the object it follows, capped at 5 s.
 
@@ -165,7 +180,8 @@ def time_to_collision(
     the nearest one ahead in the ego's lane corridor (§2.3).
 
     Shapes: x, y, heading, speed, valid ``[N, S, T]``; length, width ``[S, T]`` or
-    ``[N, S, T]``; eval_index ``[E]``; returns ``[N, E, T]``.
+    ``[N, S, T]``; eval_index ``[E]``; ``offsets`` optionally ``pair_offsets(x, y,
+    eval_index)``; returns ``[N, E, T]``.
     """
     n, s, t = x.shape
     e = eval_index.shape[0]
@@ -185,7 +201,7 @@ def time_to_collision(
     # object's half diagonal, a pair can only count if the ego-frame offsets satisfy
     # L_e/2 < fwd < reach + L_e/2 + diag_o and |side| < W_e/2 + diag_o, and dpsi <= 75 deg.
     ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))  # [N, E, 1, T]
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
+    dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
     fwd = ce * dx + se * dy
     side = -se * dx + ce * dy
     diag = torch.sqrt(length * length + width * width) / 2 * (1 + 1e-5) + 1e-3  # [N, S, T]
@@ -531,6 +547,7 @@ __all__ = [
     "distance_to_nearest_object",
     "distance_to_road_edge",
     "kinematic_features",
+    "pair_offsets",
     "speed_2d",
     "time_to_collision",
     "traffic_light_violation",

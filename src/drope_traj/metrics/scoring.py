@@ -96,9 +96,11 @@ def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     )  # [N, E, T]
     x, y, h, valid = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut], scenes.valid[..., fut]
     length, width = scenes.length[:, fut], scenes.width[:, fut]  # [S, 80]
-    dist = F.distance_to_nearest_object(x, y, h, length, width, valid, ev)
+    offsets = F.pair_offsets(x, y, ev)  # [N, E, S, 80] each, shared by the two features
+    dist = F.distance_to_nearest_object(x, y, h, length, width, valid, ev, offsets)
     speed = F.speed_2d(scenes.x, scenes.y, DT)[..., fut]  # [N, S, 80]
-    ttc = F.time_to_collision(x, y, h, length, width, speed, valid, ev)
+    ttc = F.time_to_collision(x, y, h, length, width, speed, valid, ev, offsets)
+    del offsets
     cx, cy = F.box_corners(x[:, ev], y[:, ev], h[:, ev], length[ev], width[ev])  # [N, E, 80, 4]
     bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2  # [N, E, 80]
     road = F.distance_to_road_edge(
