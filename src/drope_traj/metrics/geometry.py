@@ -292,17 +292,6 @@ def _lower_bound(q: Tensor, centre: Tensor, radius: Tensor) -> Tensor:
     return torch.sqrt(dx * dx + dy * dy) - radius
 
 
-def _expand(rows: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
-    """Pairs ``(row, member)`` of every non-padding entry of ``table[keys]``.
-
-    ``rows`` is ``[P, 2]`` of (query, key); returns flat ``(query [P'], member [P'])``.
-    """
-    members = table[rows[:, 1]]  # [P, C]
-    q = rows[:, :1].expand_as(members)
-    keep = members >= 0
-    return q[keep], members[keep]
-
-
 def nearest_segment(
     queries: Tensor, index: SegmentIndex, score: SegmentScore, chunk: int = 1_000_000
 ) -> Tensor:
@@ -369,23 +358,27 @@ def nearest_segment(
     )
     best_leaf = best_member(index.cell_members, best_cell, index.leaf_centre, index.leaf_radius)
     flat_q = queries.reshape(qn * m, -1)  # [Q * M, D]
-    point = torch.arange(m, device=device)
     upper_pt, _ = leaf_rows(flat_q, best_leaf.repeat_interleave(m))  # [Q * M] attained bounds
     upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
     # Candidate blocks, cells and leaves per group, then leaves per point.
-    pq, pcell = _expand(torch.nonzero(block_lb <= upper[:, None]), index.block_members)
-    lb = _lower_bound(centre[pq], index.cell_centre[pcell], index.cell_radius[pcell]) - reach[pq]
-    ok = lb <= upper[pq]
-    pq, pleaf = _expand(torch.stack([pq[ok], pcell[ok]], dim=1), index.cell_members)
-    lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
-    ok = lb <= upper[pq]
-    pq, pleaf, lb = pq[ok], pleaf[ok], lb[ok]
+    def descend(pq: Tensor, key: Tensor, table: Tensor, m_centre: Tensor, m_radius: Tensor):
+        """Members of ``table[key]`` whose group bound reaches ``upper``, as padded rows."""
+        members = table[key]  # [P, C]
+        safe = members.clamp(min=0)
+        lb = _lower_bound(centre[pq][:, None], m_centre[safe], m_radius[safe]) - reach[pq][:, None]
+        row, col = torch.nonzero((members >= 0) & (lb <= upper[pq][:, None]), as_tuple=True)
+        return pq[row], members[row, col], lb[row, col]
+
+    pq, pblock = torch.nonzero(block_lb <= upper[:, None], as_tuple=True)
+    pq, pcell, _ = descend(pq, pblock, index.block_members, index.cell_centre, index.cell_radius)
+    pq, pleaf, lb = descend(pq, pcell, index.cell_members, index.leaf_centre, index.leaf_radius)
     if m > 1:
-        pt = (pq[:, None] * m + point).reshape(-1)  # [P * M]
-        pleaf = pleaf[:, None].expand(-1, m).reshape(-1)
-        lb = _lower_bound(flat_q[pt, :2], index.leaf_centre[pleaf], index.leaf_radius[pleaf])
-        ok = lb <= upper_pt[pt]
-        pt, pleaf, lb = pt[ok], pleaf[ok], lb[ok]
+        # Per-point bounds as [P, M] rows (no [P * M] index expansion before the filter).
+        lb = _lower_bound(
+            queries[pq, :, :2], index.leaf_centre[pleaf][:, None], index.leaf_radius[pleaf][:, None]
+        )  # [P, M]
+        row, col = torch.nonzero(lb <= upper_pt.view(qn, m)[pq], as_tuple=True)
+        pt, pleaf, lb = pq[row] * m + col, pleaf[row], lb[row, col]
     else:
         pt = pq  # reach is 0: lb is already the point's own bound
     # Seed: per point, the candidate leaf with the smallest lower bound. Its attained score is
