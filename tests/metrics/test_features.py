@@ -140,3 +140,17 @@ def test_traffic_light_lane_search_exact_far_from_map():
     best = scores.amin(1, keepdim=True)
     order = torch.where(scores == best, idx.order[None], torch.iinfo(torch.int64).max).argmin(1)
     assert torch.equal(lanes, tl.segment_lane[order])
+
+
+def test_projection_xy_is_bit_identical_to_projection():
+    gen = torch.Generator().manual_seed(3)
+    a = 300 * torch.randn(20, 7, 2, generator=gen)
+    u = torch.randn(20, 7, 2, generator=gen) * torch.rand(20, 7, 1, generator=gen) * 5
+    u[3, 2] = 0.0  # degenerate segment: 0 by definition
+    p = a[None] + 40 * torch.randn(9, 20, 7, 2, generator=gen)
+    p[0, 0, 0] = a[0, 0]  # on the start point: zero numerator
+    want = F._projection(p, a, u)
+    assert torch.equal(F._projection_xy(p[..., 0], p[..., 1], a, u), want)
+    u[3, 2] = 1e-3
+    want = F._projection(p, a, u)
+    assert torch.equal(F._projection_xy(p[..., 0], p[..., 1], a, u), want)

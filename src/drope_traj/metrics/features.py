@@ -484,6 +484,19 @@ def _projection(p: Tensor, a: Tensor, u: Tensor) -> Tensor:
     return torch.where(uu > 0, ((p - a) * u).sum(-1) / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
 
 
+def _projection_xy(px: Tensor, py: Tensor, a: Tensor, u: Tensor) -> Tensor:
+    """``_projection`` with the point given as separate coordinates ``px, py [...]``.
+
+    Bit-identical to ``_projection(stack([px, py], -1), a, u)``: the same float32 products,
+    two-term sum and division, without the ``[..., 2]`` temporaries of the broadcast shape.
+    """
+    uu = (u * u).sum(-1)
+    num = (px - a[..., 0]) * u[..., 0] + (py - a[..., 1]) * u[..., 1]
+    if bool((uu > 0).all()):
+        return num / uu
+    return torch.where(uu > 0, num / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
+
+
 def traffic_light_violation(
     x: Tensor, y: Tensor, valid: Tensor, tl: TrafficLightMap, first_step: int
 ) -> Tensor:
@@ -522,7 +535,7 @@ def traffic_light_violation(
     a = pts[k_idx, jstar]  # [T, K, 2]
     u = pts[k_idx, jstar + 1] - a
     lam_stop = _projection(stop, a, u)  # [T, K]
-    lam_obj = _projection(pos[:, :, :, None, :], a[None, None], u[None, None])  # [N, E, T, K]
+    lam_obj = _projection_xy(x[..., None], y[..., None], a, u)  # [N, E, T, K]
     crossing = (lam_obj[:, :, :-1] < lam_stop[:-1]) & (lam_obj[:, :, 1:] > lam_stop[1:])
     candidate = (
         crossing & red[1:][None, None] & (tl.signal_lane >= 0) & valid[:, :, 1:, None]
