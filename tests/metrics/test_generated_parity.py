@@ -263,6 +263,12 @@ def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None
         assert torch.equal(F.distance_to_nearest_object(*args), want), scenario.scenario_id
         shared = F.pair_offsets(x, y, scenes.eval_index)
         assert torch.equal(F.distance_to_nearest_object(*args, shared), want)
+        # Non-finite numbers at invalid states take the masked path; same values.
+        valid = args[5]
+        x_nan = torch.where(valid, x, torch.full_like(x, float("nan")))
+        y_inf = torch.where(valid, y, torch.full_like(y, float("inf")))
+        args_nan = (x_nan, y_inf, *args[2:])
+        assert torch.equal(F.distance_to_nearest_object(*args_nan), want)
 
 
 def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:

@@ -131,8 +131,6 @@ def distance_to_nearest_object(
         return v.unsqueeze(1)  # [N, 1, S, T]
 
     dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
-    not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
-    pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
     # Prune with discs: each rounded box holds the disc of radius min(L, W)/2 and lies inside
     # the disc of its half diagonal, so only pairs whose lower bound reaches the best upper
     # bound can be the nearest; the exact distance is computed for those alone.
@@ -142,9 +140,24 @@ def distance_to_nearest_object(
     centre = torch.sqrt(dx * dx + dy * dy)
     inner = torch.minimum(length, width) / 2
     outer = torch.sqrt(length * length + width * width) / 2
-    inf = torch.full_like(centre, float("inf"))
-    upper = torch.where(pair_ok, centre - ob(inner), inf).amin(dim=2, keepdim=True) - ev(inner)
-    cand = pair_ok & (centre - ob(outer) <= upper + ev(outer) + 2e-3)  # [N, E, S, T]
+    inf = float("inf")
+    evals = torch.arange(e, device=x.device)
+    if bool(torch.isfinite(x).all() and torch.isfinite(y).all()):
+        # Finite centres: invalid objects drop out through -inf radii ([N, S, T] wheres instead
+        # of dense [N, E, S, T] masks), self pairs and invalid egos by small indexed writes.
+        # The bounds of the valid pairs are the same numbers, so are the candidates.
+        near = centre - ob(torch.where(valid, inner, -inf))  # [N, E, S, T], +inf if invalid
+        near[:, evals, eval_index] = inf
+        upper = near.amin(dim=2, keepdim=True) - ev(inner)  # [N, E, 1, T]
+        upper = torch.where(ev(valid) & (upper < inf), upper, -inf)  # -inf: no candidates
+        cand = centre - ob(torch.where(valid, outer, -inf)) <= upper + ev(outer) + 2e-3
+        cand[:, evals, eval_index] = False
+    else:
+        not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
+        pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+        near = torch.where(pair_ok, centre - ob(inner), torch.full_like(centre, inf))
+        upper = near.amin(dim=2, keepdim=True) - ev(inner)
+        cand = pair_ok & (centre - ob(outer) <= upper + ev(outer) + 2e-3)  # [N, E, S, T]
     ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
     ai = eval_index[ei]
     dist = box_signed_distance(
