@@ -215,29 +215,33 @@ def time_to_collision(
     # L_e/2 < fwd < reach + L_e/2 + diag_o and |side| < W_e/2 + diag_o, and dpsi <= 75 deg.
     ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))  # [N, E, 1, T]
     dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
-    fwd = ce * dx + se * dy
-    side = -se * dx + ce * dy
+    # The offset window is tested densely, the heading test on its survivors (same numbers,
+    # gathered). Invalid objects get a -inf diagonal, which fails the window tests whatever
+    # fwd and side are (NaN included), so no dense validity mask is needed.
+    fwd = ce * dx + se * dy  # [N, E, S, T]
     diag = torch.sqrt(length * length + width * width) / 2 * (1 + 1e-5) + 1e-3  # [N, S, T]
+    diag = torch.where(valid, diag, float("-inf"))
     ego_speed = speed[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
     reach = TTC_MAX_SECONDS * ego_speed * (1 + 1e-5) + 1e-3 + ev(length) / 2
-    dpsi = (ob(heading) - ev(heading)).abs()
-    cand = (
+    side = -se * dx + ce * dy
+    window = (
         (fwd > ev(length) / 2 - 1e-3)
         & (fwd < reach + ob(diag))
         & (side.abs() < ev(width) / 2 + ob(diag))
-        & (dpsi <= TTC_MAX_HEADING_DIFF)
-        & ob(valid)
     )
-    ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
+    ni, ei, si, ti = torch.nonzero(window, as_tuple=True)
     ai = eval_index[ei]
+    dpsi = (heading[ni, si, ti] - heading[ni, ai, ti]).abs()
+    cand = dpsi <= TTC_MAX_HEADING_DIFF
+    ni, ei, si, ti, ai, dpsi = ni[cand], ei[cand], si[cand], ti[cand], ai[cand], dpsi[cand]
+    fwd, side = fwd[ni, ei, si, ti], side[ni, ei, si, ti]
     # The official arithmetic on the surviving pairs, operation for operation.
-    dpsi = dpsi[ni, ei, si, ti]
     cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
     lo, wo = length[ni, si, ti], width[ni, si, ti]
     long_off = lo / 2 * cos_d + wo / 2 * sin_d
     lat_off = lo / 2 * sin_d + wo / 2 * cos_d
-    long_gap = fwd[ni, ei, si, ti] - length[ni, ai, ti] / 2 - long_off
-    lat_gap = side[ni, ei, si, ti].abs() - width[ni, ai, ti] / 2 - lat_off
+    long_gap = fwd - length[ni, ai, ti] / 2 - long_off
+    lat_gap = side.abs() - width[ni, ai, ti] / 2 - lat_off
     followed = (
         (long_gap > 0)
         & (dpsi <= TTC_MAX_HEADING_DIFF)
