@@ -154,3 +154,13 @@ def test_projection_xy_is_bit_identical_to_projection():
     u[3, 2] = 1e-3
     want = F._projection(p, a, u)
     assert torch.equal(F._projection_xy(p[..., 0], p[..., 1], a, u), want)
+
+
+def test_road_edge_score_is_bit_identical_to_terms():
+    gen = torch.Generator().manual_seed(4)
+    start = 200 * torch.randn(500, 3, generator=gen)
+    end = start + torch.randn(500, 3, generator=gen) * torch.rand(500, 1, generator=gen) * 3
+    end[:20] = start[:20]  # zero-length segments
+    q = start[:, None] + 10 * torch.randn(500, 4, 3, generator=gen)
+    want = F._road_edge_terms(q, start[:, None], end[:, None])[1]
+    assert torch.equal(F._road_edge_score(q, start[:, None], end[:, None]), want)

@@ -349,7 +349,15 @@ def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, T
 
 
 def _road_edge_score(q: Tensor, s: Tensor, e: Tensor) -> Tensor:
-    return _road_edge_terms(q, s, e)[1]
+    """``dist3`` of ``_road_edge_terms`` alone (the same operations, no side or planar root)."""
+    d = e - s
+    r = q - s
+    dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+    num = r[..., 0] * d[..., 0] + r[..., 1] * d[..., 1]
+    tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
+    off = r - tau.clamp(0, 1).unsqueeze(-1) * d
+    ox, oy, oz = off.unbind(-1)
+    return torch.sqrt(ox * ox + oy * oy + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
 
 
 def distance_to_road_edge(
