@@ -358,7 +358,8 @@ def nearest_segment(
     )
     best_leaf = best_member(index.cell_members, best_cell, index.leaf_centre, index.leaf_radius)
     flat_q = queries.reshape(qn * m, -1)  # [Q * M, D]
-    upper_pt, _ = leaf_rows(flat_q, best_leaf.repeat_interleave(m))  # [Q * M] attained bounds
+    first_leaf = best_leaf.repeat_interleave(m)  # [Q * M]
+    upper_pt, upper_key = leaf_rows(flat_q, first_leaf)  # [Q * M] attained bounds
     upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
     # Candidate blocks, cells and leaves per group, then leaves per point.
     def descend(pq: Tensor, key: Tensor, table: Tensor, m_centre: Tensor, m_radius: Tensor):
@@ -393,7 +394,11 @@ def nearest_segment(
     seed = seed.scatter_reduce(0, pt[is_min], row_id[is_min], reduce="amin")
     seed = seed[seed < rows]  # [Q'] one row per point with candidates
     seed_pt = pt[seed]
-    seed_best, seed_order = leaf_rows(flat_q[seed_pt], pleaf[seed])
+    # A seed in the leaf of the first bound was evaluated already: reuse that row.
+    seed_best, seed_order = upper_pt[seed_pt], upper_key[seed_pt]
+    fresh = torch.nonzero(pleaf[seed] != first_leaf[seed_pt]).squeeze(1)
+    fresh_best, fresh_order = leaf_rows(flat_q[seed_pt[fresh]], pleaf[seed[fresh]])
+    seed_best[fresh], seed_order[fresh] = fresh_best, fresh_order
     upper_pt = upper_pt.clone()
     upper_pt[seed_pt] = torch.minimum(upper_pt[seed_pt], seed_best)
     rest = lb <= upper_pt[pt]
