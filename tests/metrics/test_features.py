@@ -140,3 +140,27 @@ def test_traffic_light_lane_search_exact_far_from_map():
     best = scores.amin(1, keepdim=True)
     order = torch.where(scores == best, idx.order[None], torch.iinfo(torch.int64).max).argmin(1)
     assert torch.equal(lanes, tl.segment_lane[order])
+
+
+def test_projection_xy_is_bit_identical_to_projection():
+    gen = torch.Generator().manual_seed(3)
+    a = 300 * torch.randn(20, 7, 2, generator=gen)
+    u = torch.randn(20, 7, 2, generator=gen) * torch.rand(20, 7, 1, generator=gen) * 5
+    u[3, 2] = 0.0  # degenerate segment: 0 by definition
+    p = a[None] + 40 * torch.randn(9, 20, 7, 2, generator=gen)
+    p[0, 0, 0] = a[0, 0]  # on the start point: zero numerator
+    want = F._projection(p, a, u)
+    assert torch.equal(F._projection_xy(p[..., 0], p[..., 1], a, u), want)
+    u[3, 2] = 1e-3
+    want = F._projection(p, a, u)
+    assert torch.equal(F._projection_xy(p[..., 0], p[..., 1], a, u), want)
+
+
+def test_road_edge_score_is_bit_identical_to_terms():
+    gen = torch.Generator().manual_seed(4)
+    start = 200 * torch.randn(500, 3, generator=gen)
+    end = start + torch.randn(500, 3, generator=gen) * torch.rand(500, 1, generator=gen) * 3
+    end[:20] = start[:20]  # zero-length segments
+    q = start[:, None] + 10 * torch.randn(500, 4, 3, generator=gen)
+    want = F._road_edge_terms(q, start[:, None], end[:, None])[1]
+    assert torch.equal(F._road_edge_score(q, start[:, None], end[:, None]), want)

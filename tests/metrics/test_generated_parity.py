@@ -199,6 +199,78 @@ def test_lane_search_equals_brute_force_near_origin_and_map(scene_inputs) -> Non
         assert torch.equal(tl.nearest_lane(q), _nearest_lane_brute(tl, q)), scenario.scenario_id
 
 
+def _road_edge_brute(road: F.RoadEdgeMap, q: torch.Tensor, chunk: int = 256) -> torch.Tensor:
+    """Arg-min of the road-edge score over every segment, smallest order on ties. ``[Q, 3]``."""
+    s, e, order = road.index.start, road.index.end, road.index.order
+    out = []
+    for lo in range(0, q.shape[0], chunk):
+        scores = F._road_edge_score(q[lo : lo + chunk, None], s[None], e[None])  # [C, G]
+        best = scores.amin(dim=1, keepdim=True)
+        key = torch.where(scores == best, order[None], torch.iinfo(torch.int64).max)
+        out.append(key.argmin(dim=1))
+    return torch.cat(out)
+
+
+def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> None:
+    """Corner groups of simulated boxes (most deep inside the road, some far off it)."""
+    fut = slice(CURRENT_INDEX + 1, None)
+    gen = torch.Generator().manual_seed(1)
+    for scenario, scenes, maps in scene_inputs:
+        ev = scenes.eval_index
+        cx, cy = F.box_corners(scenes.x[:, ev, fut], scenes.y[:, ev, fut],
+                               scenes.heading[:, ev, fut], scenes.length[ev, fut],
+                               scenes.width[ev, fut])
+        bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2
+        valid = scenes.valid[:, ev, fut]
+        q = torch.stack([cx[valid], cy[valid], bottom.unsqueeze(-1).expand_as(cx)[valid]], -1)
+        q = q[torch.randperm(q.shape[0], generator=gen)[:600]]  # [B, 4, 3]
+        q = torch.cat([q, q[:50] + 25 * torch.randn(50, 1, 3, generator=gen)])  # off the map
+        got = F.nearest_segment(q, maps.road_edges.index, F._road_edge_score)
+        want = _road_edge_brute(maps.road_edges, q.reshape(-1, 3)).view(-1, 4)
+        assert torch.equal(got, want), scenario.scenario_id
+
+
+def _distance_to_nearest_object_dense(x, y, heading, length, width, valid, eval_index):
+    """Signed distance of every (ego, object) pair, then the minimum (no pruning)."""
+    n, s, t = x.shape
+    length, width = length.expand(n, s, t), width.expand(n, s, t)
+    radius = F.CORNER_ROUNDING_FACTOR / 2 * torch.minimum(length, width)
+
+    def ev(v):
+        return v[:, eval_index].unsqueeze(2)
+
+    def ob(v):
+        return v.unsqueeze(1)
+
+    dist = F.box_signed_distance(
+        ob(x) - ev(x), ob(y) - ev(y),
+        ev(heading), ev(length) / 2 - ev(radius), ev(width) / 2 - ev(radius),
+        ob(heading), ob(length) / 2 - ob(radius), ob(width) / 2 - ob(radius),
+    ) - (ev(radius) + ob(radius))  # [N, E, S, T]
+    not_self = eval_index[:, None] != torch.arange(s)[None, :]
+    ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+    dist = torch.where(ok, dist, torch.full_like(dist, F.NO_OBJECT_DISTANCE))
+    return dist.amin(dim=2)
+
+
+def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None:
+    fut = slice(CURRENT_INDEX + 1, None)
+    for scenario, scenes, _ in scene_inputs:
+        x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
+        args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut], scenes.valid[..., fut],
+                scenes.eval_index)
+        want = _distance_to_nearest_object_dense(*args)
+        assert torch.equal(F.distance_to_nearest_object(*args), want), scenario.scenario_id
+        shared = F.pair_offsets(x, y, scenes.eval_index)
+        assert torch.equal(F.distance_to_nearest_object(*args, shared), want)
+        # Non-finite numbers at invalid states take the masked path; same values.
+        valid = args[5]
+        x_nan = torch.where(valid, x, torch.full_like(x, float("nan")))
+        y_inf = torch.where(valid, y, torch.full_like(y, float("inf")))
+        args_nan = (x_nan, y_inf, *args[2:])
+        assert torch.equal(F.distance_to_nearest_object(*args_nan), want)
+
+
 def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
     fut = slice(CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
@@ -208,6 +280,8 @@ def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
                 scenes.eval_index)
         got, want = F.time_to_collision(*args), _time_to_collision_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id
+        shared = F.pair_offsets(x, y, scenes.eval_index)
+        assert torch.equal(F.time_to_collision(*args, shared), want)
 
 
 def _record(dataset: Path) -> None:

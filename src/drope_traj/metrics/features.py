@@ -88,6 +88,16 @@ def speed_2d(x: Tensor, y: Tensor, dt: float) -> Tensor:
 # --------------------------------------------------------------------------------------------
 
 
+def pair_offsets(x: Tensor, y: Tensor, eval_index: Tensor) -> tuple[Tensor, Tensor]:
+    """Centre offsets ``(dx, dy)`` of every object from every evaluated object.
+
+    Shared by ``distance_to_nearest_object`` and ``time_to_collision``, which would each build
+    the same dense tensors. Shapes: x, y ``[N, S, T]``; returns two ``[N, E, S, T]``.
+    """
+    ex, ey = x[:, eval_index].unsqueeze(2), y[:, eval_index].unsqueeze(2)
+    return x.unsqueeze(1) - ex, y.unsqueeze(1) - ey
+
+
 def distance_to_nearest_object(
     x: Tensor,
     y: Tensor,
@@ -96,6 +106,7 @@ def distance_to_nearest_object(
     width: Tensor,
     valid: Tensor,
     eval_index: Tensor,
+    offsets: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """Signed distance from each evaluated object's rounded box to the nearest other box.
 
@@ -104,7 +115,8 @@ def distance_to_nearest_object(
     are valid; with no such pair the value is ``1e10``.
 
     Shapes: x, y, heading, valid ``[N, S, T]``; length, width ``[S, T]`` or ``[N, S, T]``;
-    eval_index ``[E]``; returns ``[N, E, T]``.
+    eval_index ``[E]``; ``offsets`` optionally ``pair_offsets(x, y, eval_index)``; returns
+    ``[N, E, T]``.
     """
     n, s, t = x.shape
     e = eval_index.shape[0]
@@ -118,19 +130,34 @@ def distance_to_nearest_object(
     def ob(v: Tensor) -> Tensor:
         return v.unsqueeze(1)  # [N, 1, S, T]
 
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
-    not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
-    pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+    dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
     # Prune with discs: each rounded box holds the disc of radius min(L, W)/2 and lies inside
     # the disc of its half diagonal, so only pairs whose lower bound reaches the best upper
     # bound can be the nearest; the exact distance is computed for those alone.
+    # The ego's own radii are constant along S, so they move to the [N, E, 1, T] side; the
+    # re-association changes the bounds by a few ulps, far inside the 2e-3 m slack, and only
+    # decides which pairs are evaluated exactly.
     centre = torch.sqrt(dx * dx + dy * dy)
     inner = torch.minimum(length, width) / 2
     outer = torch.sqrt(length * length + width * width) / 2
-    inf = torch.full_like(centre, float("inf"))
-    upper = torch.where(pair_ok, centre - ev(inner) - ob(inner), inf).amin(dim=2, keepdim=True)
-    lower = torch.where(pair_ok, centre - ev(outer) - ob(outer), inf)
-    cand = pair_ok & (lower <= upper + 1e-3)  # [N, E, S, T]
+    inf = float("inf")
+    evals = torch.arange(e, device=x.device)
+    if bool(torch.isfinite(x).all() and torch.isfinite(y).all()):
+        # Finite centres: invalid objects drop out through -inf radii ([N, S, T] wheres instead
+        # of dense [N, E, S, T] masks), self pairs and invalid egos by small indexed writes.
+        # The bounds of the valid pairs are the same numbers, so are the candidates.
+        near = centre - ob(torch.where(valid, inner, -inf))  # [N, E, S, T], +inf if invalid
+        near[:, evals, eval_index] = inf
+        upper = near.amin(dim=2, keepdim=True) - ev(inner)  # [N, E, 1, T]
+        upper = torch.where(ev(valid) & (upper < inf), upper, -inf)  # -inf: no candidates
+        cand = centre - ob(torch.where(valid, outer, -inf)) <= upper + ev(outer) + 2e-3
+        cand[:, evals, eval_index] = False
+    else:
+        not_self = eval_index[:, None] != torch.arange(s, device=x.device)[None, :]  # [E, S]
+        pair_ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
+        near = torch.where(pair_ok, centre - ob(inner), torch.full_like(centre, inf))
+        upper = near.amin(dim=2, keepdim=True) - ev(inner)
+        cand = pair_ok & (centre - ob(outer) <= upper + ev(outer) + 2e-3)  # [N, E, S, T]
     ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
     ai = eval_index[ei]
     dist = box_signed_distance(
@@ -158,6 +185,7 @@ def time_to_collision(
     speed: Tensor,
     valid: Tensor,
     eval_index: Tensor,
+    offsets: tuple[Tensor, Tensor] | None = None,
 ) -> Tensor:
     """Time until each evaluated object reaches the object it follows, capped at 5 s.
 
@@ -165,7 +193,8 @@ def time_to_collision(
     the nearest one ahead in the ego's lane corridor (§2.3).
 
     Shapes: x, y, heading, speed, valid ``[N, S, T]``; length, width ``[S, T]`` or
-    ``[N, S, T]``; eval_index ``[E]``; returns ``[N, E, T]``.
+    ``[N, S, T]``; eval_index ``[E]``; ``offsets`` optionally ``pair_offsets(x, y,
+    eval_index)``; returns ``[N, E, T]``.
     """
     n, s, t = x.shape
     e = eval_index.shape[0]
@@ -185,30 +214,34 @@ def time_to_collision(
     # object's half diagonal, a pair can only count if the ego-frame offsets satisfy
     # L_e/2 < fwd < reach + L_e/2 + diag_o and |side| < W_e/2 + diag_o, and dpsi <= 75 deg.
     ce, se = torch.cos(ev(heading)), torch.sin(ev(heading))  # [N, E, 1, T]
-    dx, dy = ob(x) - ev(x), ob(y) - ev(y)  # [N, E, S, T]
-    fwd = ce * dx + se * dy
-    side = -se * dx + ce * dy
+    dx, dy = pair_offsets(x, y, eval_index) if offsets is None else offsets  # [N, E, S, T]
+    # The offset window is tested densely, the heading test on its survivors (same numbers,
+    # gathered). Invalid objects get a -inf diagonal, which fails the window tests whatever
+    # fwd and side are (NaN included), so no dense validity mask is needed.
+    fwd = ce * dx + se * dy  # [N, E, S, T]
     diag = torch.sqrt(length * length + width * width) / 2 * (1 + 1e-5) + 1e-3  # [N, S, T]
+    diag = torch.where(valid, diag, float("-inf"))
     ego_speed = speed[:, eval_index].unsqueeze(2)  # [N, E, 1, T]
     reach = TTC_MAX_SECONDS * ego_speed * (1 + 1e-5) + 1e-3 + ev(length) / 2
-    dpsi = (ob(heading) - ev(heading)).abs()
-    cand = (
+    side = -se * dx + ce * dy
+    window = (
         (fwd > ev(length) / 2 - 1e-3)
         & (fwd < reach + ob(diag))
         & (side.abs() < ev(width) / 2 + ob(diag))
-        & (dpsi <= TTC_MAX_HEADING_DIFF)
-        & ob(valid)
     )
-    ni, ei, si, ti = torch.nonzero(cand, as_tuple=True)
+    ni, ei, si, ti = torch.nonzero(window, as_tuple=True)
     ai = eval_index[ei]
+    dpsi = (heading[ni, si, ti] - heading[ni, ai, ti]).abs()
+    cand = dpsi <= TTC_MAX_HEADING_DIFF
+    ni, ei, si, ti, ai, dpsi = ni[cand], ei[cand], si[cand], ti[cand], ai[cand], dpsi[cand]
+    fwd, side = fwd[ni, ei, si, ti], side[ni, ei, si, ti]
     # The official arithmetic on the surviving pairs, operation for operation.
-    dpsi = dpsi[ni, ei, si, ti]
     cos_d, sin_d = torch.cos(dpsi).abs(), torch.sin(dpsi).abs()
     lo, wo = length[ni, si, ti], width[ni, si, ti]
     long_off = lo / 2 * cos_d + wo / 2 * sin_d
     lat_off = lo / 2 * sin_d + wo / 2 * cos_d
-    long_gap = fwd[ni, ei, si, ti] - length[ni, ai, ti] / 2 - long_off
-    lat_gap = side[ni, ei, si, ti].abs() - width[ni, ai, ti] / 2 - lat_off
+    long_gap = fwd - length[ni, ai, ti] / 2 - long_off
+    lat_gap = side.abs() - width[ni, ai, ti] / 2 - lat_off
     followed = (
         (long_gap > 0)
         & (dpsi <= TTC_MAX_HEADING_DIFF)
@@ -316,7 +349,15 @@ def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, T
 
 
 def _road_edge_score(q: Tensor, s: Tensor, e: Tensor) -> Tensor:
-    return _road_edge_terms(q, s, e)[1]
+    """``dist3`` of ``_road_edge_terms`` alone (the same operations, no side or planar root)."""
+    d = e - s
+    r = q - s
+    dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
+    num = r[..., 0] * d[..., 0] + r[..., 1] * d[..., 1]
+    tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
+    off = r - tau.clamp(0, 1).unsqueeze(-1) * d
+    ox, oy, oz = off.unbind(-1)
+    return torch.sqrt(ox * ox + oy * oy + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
 
 
 def distance_to_road_edge(
@@ -468,6 +509,19 @@ def _projection(p: Tensor, a: Tensor, u: Tensor) -> Tensor:
     return torch.where(uu > 0, ((p - a) * u).sum(-1) / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
 
 
+def _projection_xy(px: Tensor, py: Tensor, a: Tensor, u: Tensor) -> Tensor:
+    """``_projection`` with the point given as separate coordinates ``px, py [...]``.
+
+    Bit-identical to ``_projection(stack([px, py], -1), a, u)``: the same float32 products,
+    two-term sum and division, without the ``[..., 2]`` temporaries of the broadcast shape.
+    """
+    uu = (u * u).sum(-1)
+    num = (px - a[..., 0]) * u[..., 0] + (py - a[..., 1]) * u[..., 1]
+    if bool((uu > 0).all()):
+        return num / uu
+    return torch.where(uu > 0, num / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
+
+
 def traffic_light_violation(
     x: Tensor, y: Tensor, valid: Tensor, tl: TrafficLightMap, first_step: int
 ) -> Tensor:
@@ -506,7 +560,7 @@ def traffic_light_violation(
     a = pts[k_idx, jstar]  # [T, K, 2]
     u = pts[k_idx, jstar + 1] - a
     lam_stop = _projection(stop, a, u)  # [T, K]
-    lam_obj = _projection(pos[:, :, :, None, :], a[None, None], u[None, None])  # [N, E, T, K]
+    lam_obj = _projection_xy(x[..., None], y[..., None], a, u)  # [N, E, T, K]
     crossing = (lam_obj[:, :, :-1] < lam_stop[:-1]) & (lam_obj[:, :, 1:] > lam_stop[1:])
     candidate = (
         crossing & red[1:][None, None] & (tl.signal_lane >= 0) & valid[:, :, 1:, None]
@@ -531,6 +585,7 @@ __all__ = [
     "distance_to_nearest_object",
     "distance_to_road_edge",
     "kinematic_features",
+    "pair_offsets",
     "speed_2d",
     "time_to_collision",
     "traffic_light_violation",

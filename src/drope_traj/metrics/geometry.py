@@ -165,6 +165,12 @@ def _member_table(owner: np.ndarray, count: int) -> np.ndarray:
     return table
 
 
+def _sort_rows(table: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """``table`` with each row's members in increasing ``order``, ``-1`` padding last."""
+    key = np.where(table >= 0, order[np.maximum(table, 0)], np.iinfo(np.int64).max)
+    return np.take_along_axis(table, np.argsort(key, axis=1, kind="stable"), axis=1)
+
+
 @dataclass
 class SegmentIndex:
     """A three-level bounding-circle hierarchy over map segments for exact arg-min searches.
@@ -183,7 +189,7 @@ class SegmentIndex:
     start: Tensor  # [G, D]
     end: Tensor  # [G, D]
     order: Tensor  # [G] int64, unique tie-break keys (smaller wins)
-    leaf_members: Tensor  # [K1, C1] int64, -1 padded
+    leaf_members: Tensor  # [K1, C1] int64, increasing order along each row, -1 padded last
     leaf_centre: Tensor  # [K1, 2]
     leaf_radius: Tensor  # [K1]
     cell_members: Tensor  # [K2, C2] int64 leaf indices, -1 padded
@@ -267,7 +273,7 @@ class SegmentIndex:
             start=as_t(start),
             end=as_t(end),
             order=as_t(order, torch.int64),
-            leaf_members=as_t(_member_table(leaf, k1), torch.int64),
+            leaf_members=as_t(_sort_rows(_member_table(leaf, k1), order), torch.int64),
             leaf_centre=as_t(leaf_centre),
             leaf_radius=as_t(pad(leaf_radius)),
             cell_members=as_t(_member_table(cell, k2), torch.int64),
@@ -284,17 +290,6 @@ def _lower_bound(q: Tensor, centre: Tensor, radius: Tensor) -> Tensor:
     dx = q[..., 0] - centre[..., 0]
     dy = q[..., 1] - centre[..., 1]
     return torch.sqrt(dx * dx + dy * dy) - radius
-
-
-def _expand(rows: Tensor, table: Tensor) -> tuple[Tensor, Tensor]:
-    """Pairs ``(row, member)`` of every non-padding entry of ``table[keys]``.
-
-    ``rows`` is ``[P, 2]`` of (query, key); returns flat ``(query [P'], member [P'])``.
-    """
-    members = table[rows[:, 1]]  # [P, C]
-    q = rows[:, :1].expand_as(members)
-    keep = members >= 0
-    return q[keep], members[keep]
 
 
 def nearest_segment(
@@ -342,8 +337,9 @@ def nearest_segment(
             sc = score(q[sl][:, None], leaf_start[lf], leaf_end[lf])  # [P, C1]
             order = leaf_order[lf]
             sc = torch.where(order < big, sc, inf)
-            best[sl] = sc.amin(dim=1)
-            key[sl] = torch.where(sc == best[sl][:, None], order, big).amin(dim=1)
+            # Members are sorted by order, so the first minimum has the smallest order.
+            best[sl], arg = sc.min(dim=1)
+            key[sl] = torch.gather(order, 1, arg[:, None]).squeeze(1)
         return best, key
 
     def best_member(table: Tensor, key: Tensor, m_centre: Tensor, m_radius: Tensor) -> Tensor:
@@ -362,25 +358,56 @@ def nearest_segment(
     )
     best_leaf = best_member(index.cell_members, best_cell, index.leaf_centre, index.leaf_radius)
     flat_q = queries.reshape(qn * m, -1)  # [Q * M, D]
-    point = torch.arange(m, device=device)
-    upper_pt, _ = leaf_rows(flat_q, best_leaf.repeat_interleave(m))  # [Q * M] attained bounds
+    first_leaf = best_leaf.repeat_interleave(m)  # [Q * M]
+    upper_pt, upper_key = leaf_rows(flat_q, first_leaf)  # [Q * M] attained bounds
     upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
     # Candidate blocks, cells and leaves per group, then leaves per point.
-    pq, pcell = _expand(torch.nonzero(block_lb <= upper[:, None]), index.block_members)
-    lb = _lower_bound(centre[pq], index.cell_centre[pcell], index.cell_radius[pcell]) - reach[pq]
-    ok = lb <= upper[pq]
-    pq, pleaf = _expand(torch.stack([pq[ok], pcell[ok]], dim=1), index.cell_members)
-    lb = _lower_bound(centre[pq], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) - reach[pq]
-    ok = lb <= upper[pq]
-    pq, pleaf = pq[ok], pleaf[ok]
+    def descend(pq: Tensor, key: Tensor, table: Tensor, m_centre: Tensor, m_radius: Tensor):
+        """Members of ``table[key]`` whose group bound reaches ``upper``, as padded rows."""
+        members = table[key]  # [P, C]
+        safe = members.clamp(min=0)
+        lb = _lower_bound(centre[pq][:, None], m_centre[safe], m_radius[safe]) - reach[pq][:, None]
+        row, col = torch.nonzero((members >= 0) & (lb <= upper[pq][:, None]), as_tuple=True)
+        return pq[row], members[row, col], lb[row, col]
+
+    pq, pblock = torch.nonzero(block_lb <= upper[:, None], as_tuple=True)
+    pq, pcell, _ = descend(pq, pblock, index.block_members, index.cell_centre, index.cell_radius)
+    pq, pleaf, lb = descend(pq, pcell, index.cell_members, index.leaf_centre, index.leaf_radius)
     if m > 1:
-        pt = (pq[:, None] * m + point).reshape(-1)  # [P * M]
-        pleaf = pleaf[:, None].expand(-1, m).reshape(-1)
-        ok = _lower_bound(flat_q[pt, :2], index.leaf_centre[pleaf], index.leaf_radius[pleaf]) <= upper_pt[pt]
-        pt, pleaf = pt[ok], pleaf[ok]
+        # Per-point bounds as [P, M] rows (no [P * M] index expansion before the filter).
+        lb = _lower_bound(
+            queries[pq, :, :2], index.leaf_centre[pleaf][:, None], index.leaf_radius[pleaf][:, None]
+        )  # [P, M]
+        row, col = torch.nonzero(lb <= upper_pt.view(qn, m)[pq], as_tuple=True)
+        pt, pleaf, lb = pq[row] * m + col, pleaf[row], lb[row, col]
     else:
-        pt = pq
-    row_best, row_order = leaf_rows(flat_q[pt], pleaf)  # [P]
+        pt = pq  # reach is 0: lb is already the point's own bound
+    # Seed: per point, the candidate leaf with the smallest lower bound. Its attained score is
+    # a much tighter bound than the group's (the true minimum never exceeds it), so only the
+    # rows whose lower bound reaches it are evaluated next; ties stay in (<=).
+    rows = pt.shape[0]
+    min_lb = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
+    min_lb = min_lb.scatter_reduce(0, pt, lb, reduce="amin")
+    is_min = lb == min_lb[pt]
+    row_id = torch.arange(rows, device=device)
+    seed = torch.full((qn * m,), rows, dtype=torch.int64, device=device)
+    seed = seed.scatter_reduce(0, pt[is_min], row_id[is_min], reduce="amin")
+    seed = seed[seed < rows]  # [Q'] one row per point with candidates
+    seed_pt = pt[seed]
+    # A seed in the leaf of the first bound was evaluated already: reuse that row.
+    seed_best, seed_order = upper_pt[seed_pt], upper_key[seed_pt]
+    fresh = torch.nonzero(pleaf[seed] != first_leaf[seed_pt]).squeeze(1)
+    fresh_best, fresh_order = leaf_rows(flat_q[seed_pt[fresh]], pleaf[seed[fresh]])
+    seed_best[fresh], seed_order[fresh] = fresh_best, fresh_order
+    upper_pt = upper_pt.clone()
+    upper_pt[seed_pt] = torch.minimum(upper_pt[seed_pt], seed_best)
+    rest = lb <= upper_pt[pt]
+    rest[seed] = False
+    rest_pt, rest_leaf = pt[rest], pleaf[rest]
+    rest_best, rest_order = leaf_rows(flat_q[rest_pt], rest_leaf)
+    pt = torch.cat([seed_pt, rest_pt])
+    row_best = torch.cat([seed_best, rest_best])
+    row_order = torch.cat([seed_order, rest_order])  # [P]
     best = torch.full((qn * m,), inf, dtype=queries.dtype, device=device)
     best = best.scatter_reduce(0, pt, row_best, reduce="amin")
     hit = row_best == best[pt]
