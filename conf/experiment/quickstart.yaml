@@ -14,16 +14,15 @@ tags: [quickstart, head_by_head]
 seed: 0
 
 data:
-  batch_size: 4
+  batch_size: 8
   eval_batch_size: 8
   num_workers: 1
   val_subset: 16           # closed-loop validation on 16 held-out scenes
 
 model:
-  net:                     # smaller than the paper's 64-dim backbone so that a CPU trains it
-    dim: 32
+  net:                     # the network of experiment=converge (results/learning_curve.md), 2 blocks
+    dim: 64                # paper width
     num_layers: 2
-    ff_mult: 2
   num_eval_rollouts: 8
   realism:                 # WOSAC 2025 realism metrics in validation and eval (~0.4 s per scene)
     _target_: drope_traj.metrics.SimAgentsRealism
@@ -33,8 +32,8 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 200
-  val_check_interval: 200  # closed-loop validation once, at the end (it costs minutes on a CPU)
+  max_steps: 250          # 2 000 scenes seen, ~6.5 min on 2 CPU cores (the curve: ~30 % of the gap there)
+  val_check_interval: 250  # closed-loop validation once, at the end
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   limit_test_batches: 4    # drope-eval scores 4 x 8 = 32 held-out test scenes

@@ -9,6 +9,7 @@ evaluates again. Outputs land under ``logs/quickstart/`` (checkpoints, metrics t
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import subprocess
 import sys
@@ -78,8 +79,31 @@ def main(argv: list[str] | None = None) -> int:
         "drope_traj.eval",
         [*common, f"ckpt_path={ckpt.resolve()}", f"hydra.run.dir={out / 'eval'}"],
     )
+    print(summary(out / "eval" / "metrics.json"))
     print(f"\nquickstart: metrics table and pictures in {out / 'eval'}")
     return 0
+
+
+def summary(metrics_json: Path, split: str = "test") -> str:
+    """The headline of an evaluation: realism between its floor and ceiling, and the rates."""
+    m = json.loads(metrics_json.read_text())
+
+    def get(key: str) -> float:
+        return float(m.get(f"{split}/{key}", float("nan")))
+
+    return (
+        f"\nquickstart: realism {get('metametric'):.3f} between constant velocity "
+        f"{get('cv/metametric'):.3f} and the log {get('log/metametric'):.3f} = "
+        f"{100 * get('gap_closed/metametric'):.0f} % of the gap closed\n"
+        f"quickstart: collision rate {100 * get('simulated_collision_rate'):.1f} % "
+        f"(log {100 * get('log/simulated_collision_rate'):.1f} %, constant velocity "
+        f"{100 * get('cv/simulated_collision_rate'):.1f} %), off-road rate "
+        f"{100 * get('simulated_offroad_rate'):.1f} % (log {100 * get('log/simulated_offroad_rate'):.1f} %, "
+        f"constant velocity {100 * get('cv/simulated_offroad_rate'):.1f} %)\n"
+        f"quickstart: WOSAC minADE {get('wosac_minADE'):.2f} m (constant velocity "
+        f"{get('cv/min_average_displacement_error'):.2f} m); per-agent 2 Hz minADE "
+        f"{get('agent_minADE'):.2f} m (constant velocity {get('cv_agent_minADE'):.2f} m)"
+    )
 
 
 if __name__ == "__main__":

@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="output path without suffix (.md, .csv, .png)")
     parser.add_argument("--split", default="val", choices=("val", "test"))
     parser.add_argument("overrides", nargs="*", help="extra drope-eval overrides (e.g. model.num_eval_rollouts=32)")
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not (args.run / "checkpoints" / "curve").is_dir():
         parser.error(f"{args.run}: no checkpoints/curve/ folder (train with callbacks.step_checkpoints)")
