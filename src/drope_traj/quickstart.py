@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -68,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             [
                 f"input={data / 'generated' / split}/*.tfrecord*",
                 f"output_dir={data / 'processed' / split}",
+                f"num_workers={min(2, os.cpu_count() or 1)}",
             ],
         )
     common = ["experiment=quickstart", f"paths.data_dir={data.resolve()}", *args.overrides]

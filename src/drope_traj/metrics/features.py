@@ -333,14 +333,20 @@ class RoadEdgeMap:
         )
 
 
-def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``(tau, dist3, dist2, side)`` of queries against segments; ``[..., 3] -> [...]``."""
+def _road_edge_offset(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(tau, d, r, off)``: projection parameter, segment, query offset and offset to the
+    clamped projection, of queries against segments. ``[..., 3]``."""
     d = e - s
     r = q - s
     dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
     num = r[..., 0] * d[..., 0] + r[..., 1] * d[..., 1]
     tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
-    off = r - tau.clamp(0, 1).unsqueeze(-1) * d
+    return tau, d, r, r - tau.clamp(0, 1).unsqueeze(-1) * d
+
+
+def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """``(tau, dist3, dist2, side)`` of queries against segments; ``[..., 3] -> [...]``."""
+    tau, d, r, off = _road_edge_offset(q, s, e)
     ox, oy, oz = off.unbind(-1)
     planar = ox * ox + oy * oy
     dist3 = torch.sqrt(planar + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
@@ -350,13 +356,7 @@ def _road_edge_terms(q: Tensor, s: Tensor, e: Tensor) -> tuple[Tensor, Tensor, T
 
 def _road_edge_score(q: Tensor, s: Tensor, e: Tensor) -> Tensor:
     """``dist3`` of ``_road_edge_terms`` alone (the same operations, no side or planar root)."""
-    d = e - s
-    r = q - s
-    dd = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
-    num = r[..., 0] * d[..., 0] + r[..., 1] * d[..., 1]
-    tau = torch.where(dd > 0, num / torch.where(dd > 0, dd, torch.ones_like(dd)), 0.0)
-    off = r - tau.clamp(0, 1).unsqueeze(-1) * d
-    ox, oy, oz = off.unbind(-1)
+    ox, oy, oz = _road_edge_offset(q, s, e)[3].unbind(-1)
     return torch.sqrt(ox * ox + oy * oy + (ROAD_EDGE_Z_STRETCH * oz) ** 2)
 
 
