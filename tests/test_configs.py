@@ -39,9 +39,10 @@ def test_every_model_variant_instantiates(compose_cfg, variant: str) -> None:
     model = hydra.utils.instantiate(cfg.model)
     assert isinstance(model, DRoPETrajModule)
     attn = model.net.blocks[0].a2a_attn
-    assert type(attn).__name__.lower().replace("attention", "") in variant.replace("_", "").replace("-", "") or (
-        cfg.model.net.attention._target_.rsplit(".", 1)[-1] == type(attn).__name__
-    )
+    # Stated independently of the YAML, so a model file that switches the wrong variant fails.
+    expected = {"head_by_head": "HeadByHeadAttention", "intra_head": "IntraHeadAttention", "plain": "PlainAttention",
+                "rope_only": "RoPEOnlyAttention", "rpe": "RPEAttention", "scene_centric": "SceneCentricAttention"}
+    assert type(attn).__name__ == expected[variant], f"model={variant} built {type(attn).__name__}"
     assert model.net.num_actions == model.action_space.num_actions
 
 

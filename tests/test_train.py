@@ -245,3 +245,12 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
         for key, value in expected.items():
             assert m[f"test/{prefix}{key}"] == pytest.approx(value, rel=1e-6, abs=1e-7), f"{prefix}{key}"
     assert m["test/metametric"] > 0
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
+def test_every_experiment_runs_with_fast_dev_run(compose_cfg, data_root: Path, experiment: str) -> None:
+    """Each experiment file trains and validates one batch (on the tiny data), not only composes."""
+    cfg = compose_cfg("train", [f"experiment={experiment}", *tiny(data_root), "trainer.fast_dev_run=true",
+                                "logger=csv", "test=false"])
+    metrics = train(cfg)
+    assert math.isfinite(metrics["train/loss"])

@@ -121,5 +121,6 @@ def test_conversion_to_scenario_rollouts(space: ActionSpace) -> None:
 def test_history_is_ground_truth(space: ActionSpace, batch: SceneBatch) -> None:
     """The rollout starts from the logged current state for every rollout."""
     res = run(tiny_net(space), batch, space, 0, True)
-    torch.testing.assert_close(res.state0, current_state(batch))
-    assert res.state0[..., :2].equal(batch.agent_pos[:, :, CURRENT_STEP])
+    c = CURRENT_STEP  # the logged state, read straight from the batch (not through current_state)
+    assert res.state0[..., :2].equal(batch.agent_pos[:, :, c])
+    assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(batch.agent_speed[:, :, c])
