@@ -10,7 +10,7 @@ import torch
 from drope_traj.data.batch import NUM_STEPS, SceneBatch
 from drope_traj.kinematics import ActionSpace
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
-from drope_traj.nn.encoders import AgentInputs, MapInputs
+from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.network import DRoPETraj
 
 from .conftest import synthetic_batch
@@ -24,7 +24,7 @@ def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
 
 
 def logits(net: DRoPETraj, batch: SceneBatch) -> torch.Tensor:
-    return net(AgentInputs.from_batch(batch, slice(0, NUM_STEPS - 1)), MapInputs.from_batch(batch))
+    return net(agent_inputs(batch, slice(0, NUM_STEPS - 1)), map_inputs(batch))
 
 
 def test_logits_shape_and_finite(space: ActionSpace, batch: SceneBatch) -> None:
@@ -80,23 +80,23 @@ def test_future_tokens_do_not_influence_past_logits(space: ActionSpace, batch: S
 def test_incremental_decoding_with_kv_cache_matches_full_sequence(space: ActionSpace) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
     net = tiny_net(space).double()
-    agents = AgentInputs.from_batch(batch, slice(0, NUM_STEPS - 1))
-    map_ctx = net.encode_map(MapInputs.from_batch(batch))
+    agents = agent_inputs(batch, slice(0, NUM_STEPS - 1))
+    map_ctx = net.encode_map(map_inputs(batch))
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
     caches = net.empty_caches()
-    pieces = [net.decode(AgentInputs.from_batch(batch, slice(0, 3)), map_ctx, caches)]
+    pieces = [net.decode(agent_inputs(batch, slice(0, 3)), map_ctx, caches)]
     for t in range(3, NUM_STEPS - 1):
-        pieces.append(net.decode(AgentInputs.from_batch(batch, slice(t, t + 1)), map_ctx, caches))
+        pieces.append(net.decode(agent_inputs(batch, slice(t, t + 1)), map_ctx, caches))
     torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)
 
 
 def test_cache_overflow_is_an_error(space: ActionSpace, batch: SceneBatch) -> None:
     net = tiny_net(space, max_steps=4)
-    map_ctx = net.encode_map(MapInputs.from_batch(batch))
+    map_ctx = net.encode_map(map_inputs(batch))
     caches = net.empty_caches()
-    net.decode(AgentInputs.from_batch(batch, slice(0, 4)), map_ctx, caches)
+    net.decode(agent_inputs(batch, slice(0, 4)), map_ctx, caches)
     with pytest.raises(ValueError, match="KV cache holds 4 steps"):
-        net.decode(AgentInputs.from_batch(batch, slice(4, 5)), map_ctx, caches)
+        net.decode(agent_inputs(batch, slice(4, 5)), map_ctx, caches)
 
 
 def test_parameter_count_at_paper_width(space: ActionSpace) -> None:

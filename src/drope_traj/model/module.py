@@ -36,7 +36,7 @@ from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
-from drope_traj.nn.encoders import AgentInputs, MapInputs
+from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.rollouts import logged_rollouts
 
@@ -140,7 +140,7 @@ class DRoPETrajModule(LightningModule):
     def forward(self, batch: SceneBatch) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
         steps = slice(0, NUM_STEPS - 1)
-        return self.net(AgentInputs.from_batch(batch, steps), MapInputs.from_batch(batch))
+        return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of the next-action prediction."""

@@ -23,7 +23,8 @@ import torch
 from drope_traj.data.batch import CURRENT_STEP, NUM_FUTURE, SceneBatch
 from drope_traj.kinematics import ActionSpace, forward_step, upsample_10hz
 from drope_traj.model.sampling import Sampler
-from drope_traj.nn.encoders import AgentInputs, MapInputs
+from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.nn.encoders import AgentInputs
 from drope_traj.nn.network import DRoPETraj
 
 
@@ -114,8 +115,8 @@ def rollout(
     b, a = batch.agent_mask.shape
     r = num_rollouts
     sim = (batch.agent_sim_mask & batch.agent_mask).repeat_interleave(r, dim=0)  # [B * R, A]
-    hist = AgentInputs.from_batch(batch, slice(0, CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
-    map_ctx = net.encode_map(MapInputs.from_batch(batch))  # per scene; the network shares it over rollouts
+    hist = agent_inputs(batch, slice(0, CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
+    map_ctx = net.encode_map(map_inputs(batch))  # per scene; the network shares it over rollouts
     state0 = current_state(batch)  # [B, A, 4]
     state, types = state0.repeat_interleave(r, dim=0), hist.agent_type  # [B * R, A, 4], [B * R, A]
     caches = net.empty_caches() if use_cache else None

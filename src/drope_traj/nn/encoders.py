@@ -16,7 +16,6 @@ from dataclasses import dataclass, fields, replace
 import torch
 from torch import nn
 
-from drope_traj.data.batch import CURRENT_STEP, SceneBatch
 from drope_traj.nn.layers import MLP
 
 
@@ -33,16 +32,6 @@ class AgentInputs:
     heading: torch.Tensor  # [B, A, T] float
     valid: torch.Tensor  # [B, A, T] bool
 
-    @classmethod
-    def from_batch(cls, batch: SceneBatch, steps: slice) -> "AgentInputs":
-        """Ground-truth inputs of ``batch`` at ``steps``; padded agents are invalid everywhere."""
-        valid = batch.agent_valid[:, :, steps] & batch.agent_mask[:, :, None]
-        return cls(
-            agent_type=batch.agent_type, size=batch.agent_size, speed=batch.agent_speed[:, :, steps],
-            vel_local=batch.agent_vel_local[:, :, steps], prev_action=batch.prev_action[:, :, steps],
-            pos=batch.agent_pos[:, :, steps], heading=batch.agent_heading[:, :, steps], valid=valid,
-        )
-
     @property
     def pose(self) -> torch.Tensor:
         """``[B, A, T, 3]`` (x, y, heading), what the attention variants rotate by."""
@@ -55,7 +44,8 @@ class AgentInputs:
 
 @dataclass
 class MapInputs:
-    """Map segments: static geometry plus the traffic-light state last observed."""
+    """Map segments: static geometry plus the traffic-light state last observed (built from a batch
+    by ``drope_traj.model.inputs.map_inputs``)."""
 
     points: torch.Tensor  # [B, M, P, 2] float, segment's own frame
     kind: torch.Tensor  # [B, M] int64, MapKind
@@ -64,16 +54,6 @@ class MapInputs:
     pos: torch.Tensor  # [B, M, 2] float
     heading: torch.Tensor  # [B, M] float
     mask: torch.Tensor  # [B, M] bool
-
-    @classmethod
-    def from_batch(cls, batch: SceneBatch) -> "MapInputs":
-        """Map of ``batch``. Lights are taken at the current step: a simulator does not know the
-        future signal phases (WOSAC gives none), so training must not see them either."""
-        return cls(
-            points=batch.map_points, kind=batch.map_kind, subtype=batch.map_subtype,
-            light=batch.map_light[:, :, CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
-            mask=batch.map_mask,
-        )
 
     @property
     def pose(self) -> torch.Tensor:
