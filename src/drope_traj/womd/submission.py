@@ -29,6 +29,7 @@ from google.protobuf.message import DecodeError, Message
 from drope_traj.womd import protos
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
+from drope_traj.womd.validation import check_rollouts
 
 log = logging.getLogger(__name__)
 
@@ -201,8 +202,6 @@ def validate_rollouts(
     Raises:
         ValueError: naming the scenario, and the object / rollout / step where relevant.
     """
-    from drope_traj.metrics.scene import check_rollouts
-
     check_rollouts(scenario, rollouts, num_rollouts)
 
 
