@@ -8,9 +8,10 @@ constant-velocity and logged-future levels drawn on the same scenes, and the tra
 of each point. Each checkpoint's evaluation lands in ``RUN/curve/step_<N>/`` and is skipped when
 its ``metrics.json`` exists, so an interrupted curve resumes.
 
-Example (``results/learning_curve.md``)::
+Example (``results/learning_curve.md``; under ``drope-bench`` give the options before RUN)::
 
     python -m drope_traj.bench.learning_curve logs/converge/train --out results/learning_curve
+    drope-bench learning-curve --out results/learning_curve logs/converge/train
 """
 
 from __future__ import annotations
@@ -185,27 +186,39 @@ def write_csv(rows: list[dict[str, float]], path: Path) -> None:
     write_atomic(path, buf.getvalue())
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drope_traj.bench.learning_curve", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="training run folder (holds checkpoints/curve/)")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "learning_curve",
                         help="output path without suffix (.md, .csv, .png)")
     parser.add_argument("--split", default="val", choices=("val", "test"))
     parser.add_argument("overrides", nargs="*", help="extra drope-eval overrides (e.g. model.num_eval_rollouts=32)")
-    args = parser.parse_intermixed_args(argv)
+
+
+def run(args: argparse.Namespace, command: str | None = None) -> int:
+    """Score the run's step checkpoints and write ``args.out`` .md / .csv / .png."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if not (args.run / "checkpoints" / "curve").is_dir():
-        parser.error(f"{args.run}: no checkpoints/curve/ folder (train with callbacks.step_checkpoints)")
+    curve = args.run / "checkpoints" / "curve"
+    if not curve.is_dir():
+        raise SystemExit(f"learning_curve: {args.run}: no checkpoints/curve/ folder "
+                         "(train with callbacks.step_checkpoints)")
     rows = evaluate_curve(args.run, args.split, args.overrides)
     if not rows:
-        parser.error(f"{args.run / 'checkpoints' / 'curve'}: no step_*.ckpt")
-    command = shlex.join(["python", "-m", "drope_traj.bench.learning_curve", *(argv if argv is not None else sys.argv[1:])])
+        raise SystemExit(f"learning_curve: {curve}: no step_*.ckpt")
+    command = command or shlex.join(["drope-bench", "learning-curve", *sys.argv[2:]])
     write_csv(rows, args.out.with_suffix(".csv"))
     plot(rows, args.out.with_suffix(".png"))
     write_atomic(args.out.with_suffix(".md"), markdown(rows, command, args.run, args.split, args.out.with_suffix(".png").name))
     print(args.out.with_suffix(".md").read_text())
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m drope_traj.bench.learning_curve", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_intermixed_args(argv)
+    return run(args, shlex.join(["python", "-m", "drope_traj.bench.learning_curve", *argv]))
 
 
 if __name__ == "__main__":
