@@ -11,6 +11,21 @@ in the top-level ``non_finite`` field, e.g. ``"scenarios[0].min_average_displace
 
 Exit status: 0 on success, 2 when an input is bad (the message names the file, scenario or
 object).
+
+Plausibility warnings. The realism meta-metric, Waymo's official one included, rewards some
+rollouts no road user could drive: the public submission with every y shifted by 10 km scores
+0.469 against 0.258 for the real one, with an off-road rate of 0 (off-road and the map features
+only look at agents near a road edge). So each scenario's rollouts are also checked
+(:func:`drope_traj.womd.submission.implausible_rollouts`), and ``drope-wosac`` warns on stderr,
+and in the JSON field ``warnings`` (always present, ``[]`` when none), when
+
+- an agent is more than ``MAX_MAP_DISTANCE_M`` = 50 m from every map point at some simulated
+  step (WOMD map polylines are sampled every ~0.5 m across the whole scene; an agent whose
+  logged current position is already that far is exempt), or
+- an agent moves faster than ``MAX_SPEED_MPS`` = 70 m/s (252 km/h) between two consecutive 10 Hz
+  positions, the jump from the logged current state to the first simulated step included.
+
+A warning does not change a score or the exit status.
 """
 
 from __future__ import annotations
@@ -30,10 +45,13 @@ from drope_traj.metrics.config import load_config
 from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
 from drope_traj.womd import protos
 from drope_traj.womd.convert import load_scenarios
-from drope_traj.womd.submission import read_submission
+from drope_traj.womd.submission import implausible_rollouts, read_submission
 from drope_traj.womd.tfrecord import TFRecordError
 
 log = logging.getLogger(__name__)
+
+#: Plausibility warnings printed on stderr (the rest are counted; ``--json`` lists all).
+MAX_WARNING_LINES = 10
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,8 +84,13 @@ def score_submission(
     config: str = "2025",
     num_rollouts: int = 32,
     device: str = "cpu",
+    warnings: list[str] | None = None,
 ) -> tuple[list[dict], dict[str, float]]:
     """Score every scenario of a submission; returns per-scenario rows and the dataset means.
+
+    Args:
+        warnings: when given, the plausibility warnings of every scenario are appended to it
+            (see ``implausible_rollouts``; the scores do not change).
 
     Raises:
         ValueError: unreadable inputs, a submitted scenario missing from the scenario files, or
@@ -87,6 +110,8 @@ def score_submission(
             continue
         values = score_scenario(scenario, ro, cfg, num_rollouts=num_rollouts, device=device)
         rows[scenario.scenario_id] = {"scenario_id": scenario.scenario_id, **values}
+        if warnings is not None:
+            warnings.extend(implausible_rollouts(scenario, ro))
     missing = sorted(set(wanted) - set(rows))
     if missing:
         raise ValueError(
@@ -141,19 +166,26 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    warnings: list[str] = []
     try:
         rows, means = score_submission(
-            args.scenario, args.rollouts, args.config, args.num_rollouts, args.device
+            args.scenario, args.rollouts, args.config, args.num_rollouts, args.device, warnings
         )
     except (ValueError, TFRecordError, OSError) as err:
         print(f"drope-wosac: error: {err}", file=sys.stderr)
         return 2
+    for line in warnings[:MAX_WARNING_LINES]:
+        print(f"drope-wosac: warning: implausible rollouts: {line}", file=sys.stderr)
+    if len(warnings) > MAX_WARNING_LINES:
+        print(f"drope-wosac: warning: {len(warnings) - MAX_WARNING_LINES} more plausibility warnings"
+              + (" (all in the JSON field warnings)" if args.json else " (--json lists all)"), file=sys.stderr)
     if args.json:
         document, non_finite = finite_json({"scenarios": rows, "dataset": means})
         if non_finite:
             print(f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as null, "
                   f"first {non_finite[0]} (listed in the JSON field non_finite)", file=sys.stderr)
-        print(json.dumps({**document, "non_finite": non_finite}, indent=1, allow_nan=False))
+        print(json.dumps({**document, "non_finite": non_finite, "warnings": warnings}, indent=1,
+                         allow_nan=False))
         return 0
     for row in rows:
         print("# SimAgentMetrics")

@@ -386,3 +386,97 @@ def read_submission(path: str | Path) -> Iterator[ScenarioRolloutArrays]:
                 yield rollouts_from_proto(msg)
             except ValueError as err:
                 raise ValueError(f"{name}: {err}") from err
+
+
+# --------------------------------------------------------------------------------------------
+# Plausibility (what the official metric does not punish)
+# --------------------------------------------------------------------------------------------
+
+#: A sim agent farther than this from every map point at some step is "far from the map" (m).
+#: WOMD map polylines are sampled every ~0.5 m and cover the whole scene, so no logged road user
+#: is anywhere near this far from one.
+MAX_MAP_DISTANCE_M = 50.0
+#: A speed between two consecutive 10 Hz positions above this is one no road user reaches (m/s,
+#: 252 km/h); the jump from the logged current state to the first simulated step counts too.
+MAX_SPEED_MPS = 70.0
+_OFFICIAL = ("the official WOSAC metric (and this one, which reproduces it) does not penalise "
+             "this: such rollouts can score a higher meta-metric than plausible ones")
+
+
+def implausible_rollouts(
+    scenario: ScenarioArrays,
+    rollouts: ScenarioRolloutArrays,
+    max_map_distance_m: float = MAX_MAP_DISTANCE_M,
+    max_speed_mps: float = MAX_SPEED_MPS,
+) -> list[str]:
+    """Warnings (one line each, at most one per kind) for rollouts that are implausible in ways
+    the realism meta-metric rewards or ignores: an agent farther than ``max_map_distance_m``
+    from every map point at some step, or faster than ``max_speed_mps`` between two steps.
+
+    Pure: reads both inputs, changes neither. An agent whose logged current position is itself
+    farther than ``max_map_distance_m`` from the map is exempt from the map-distance check.
+    Objects of ``rollouts`` missing from ``scenario`` are left to the validation; non-finite
+    positions are left to it too (ignored here). A scenario without map points gets no
+    map-distance check.
+    """
+    from scipy.spatial import cKDTree
+
+    sid = rollouts.scenario_id
+    x = np.asarray(rollouts.x, np.float64)
+    y = np.asarray(rollouts.y, np.float64)
+    num_r, num_a, num_t = x.shape
+    out: list[str] = []
+    index = {int(o): i for i, o in enumerate(np.asarray(scenario.object_id))}
+    rows = np.array([index.get(int(o), -1) for o in np.asarray(rollouts.object_id)], np.int64)
+    object_id = np.asarray(rollouts.object_id)
+
+    def where(flat: int) -> tuple[int, int, int]:
+        r, a, t = np.unravel_index(flat, (num_r, num_a, num_t))
+        return int(r), int(a), int(t)
+
+    points = np.asarray(scenario.map_points, np.float64).reshape(-1, 3)[:, :2]
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) and x.size:
+        xy = np.stack([x.ravel(), y.ravel()], axis=1)
+        finite = np.isfinite(xy).all(axis=1)
+        dist = np.full(len(xy), np.nan)
+        if finite.any():
+            dist[finite] = cKDTree(points).query(xy[finite], k=1)[0]
+        far = np.nan_to_num(dist, nan=-1.0) > max_map_distance_m
+        # an agent whose logged current position is already that far is off the map in the log
+        # itself (e.g. a parking lot the map does not cover): not the rollout's doing
+        cur = int(scenario.current_index)
+        start = np.stack([np.asarray(scenario.x, np.float64)[rows, cur],
+                          np.asarray(scenario.y, np.float64)[rows, cur]], axis=1)
+        start_ok = (rows >= 0) & np.isfinite(start).all(axis=1)
+        start_dist = np.full(num_a, np.inf)
+        if start_ok.any():
+            start_dist[start_ok] = cKDTree(points).query(start[start_ok], k=1)[0]
+        exempt = np.broadcast_to((start_dist > max_map_distance_m)[None, :, None], (num_r, num_a, num_t))
+        far &= ~exempt.ravel()
+        if far.any():
+            worst = int(np.nanargmax(np.where(far, dist, np.nan)))
+            r, a, t = where(worst)
+            out.append(
+                f"scenario {sid}: {int(far.sum())} of {far.size} agent-steps are more than "
+                f"{max_map_distance_m:g} m from every map point (worst: rollout {r}, object "
+                f"{int(object_id[a])}, simulated step {t}, {dist[worst]:.5g} m); {_OFFICIAL}"
+            )
+    if x.size:
+        cur = int(scenario.current_index)
+        start_x = np.where(rows >= 0, np.asarray(scenario.x, np.float64)[rows, cur], np.nan)
+        start_y = np.where(rows >= 0, np.asarray(scenario.y, np.float64)[rows, cur], np.nan)
+        px = np.concatenate([np.broadcast_to(start_x[None, :, None], (num_r, num_a, 1)), x], axis=2)
+        py = np.concatenate([np.broadcast_to(start_y[None, :, None], (num_r, num_a, 1)), y], axis=2)
+        with np.errstate(invalid="ignore", over="ignore"):
+            speed = np.hypot(np.diff(px, axis=2), np.diff(py, axis=2)) / 0.1  # [R, A, 80], step t ends at t
+        fast = np.nan_to_num(speed, nan=-1.0, posinf=-1.0) > max_speed_mps
+        if fast.any():
+            worst = int(np.argmax(np.where(fast, speed, -1.0)))
+            r, a, t = where(worst)
+            out.append(
+                f"scenario {sid}: {int(fast.sum())} of {fast.size} agent-steps move faster than "
+                f"{max_speed_mps:g} m/s (worst: rollout {r}, object {int(object_id[a])}, "
+                f"simulated step {t}, {speed.ravel()[worst]:.5g} m/s); {_OFFICIAL}"
+            )
+    return out
