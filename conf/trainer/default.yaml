@@ -18,3 +18,6 @@ log_every_n_steps: 10
 num_sanity_val_steps: 0
 deterministic: false
 fast_dev_run: false
+# checkpoints appear under their name only complete, also when /tmp is another disk
+plugins:
+  - _target_: drope_traj.model.checkpoint_io.AtomicCheckpointIO

@@ -8,6 +8,7 @@ such batch to PNGs under ``output_dir`` and hands them to every logger that take
 
 from __future__ import annotations
 
+import glob
 import logging
 import resource
 import time
@@ -131,13 +132,17 @@ class StepCheckpoints(Callback):
 
     def _save(self, trainer: Trainer) -> None:
         path = self.dirpath / f"step_{trainer.global_step:06d}.ckpt"
-        if path.exists():
+        if path.exists() and path.with_suffix(".json").exists():
+            # done; a checkpoint without its record (a stop in between) is redone. The same test on
+            # every rank (a shared folder), since save_checkpoint holds a barrier
             return
         trainer.save_checkpoint(path)
         if trainer.is_global_zero:
             wall, cpu = self._totals()
             record = {"step": trainer.global_step, "scenes_seen": self.scenes_seen,
                       "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1)}
+            for stale in self.dirpath.glob(f".{glob.escape(path.stem)}.json.*.tmp"):
+                stale.unlink(missing_ok=True)  # of a record write that was killed
             atomic_write_json(path.with_suffix(".json"), record)
         log.info("step checkpoint: %s", path)
 
