@@ -19,9 +19,10 @@ only look at agents near a road edge). So each scenario's rollouts are also chec
 (:func:`drope_traj.womd.submission.implausible_rollouts`), and ``drope-wosac`` warns on stderr,
 and in the JSON field ``warnings`` (always present, ``[]`` when none), when
 
-- an agent is more than ``MAX_MAP_DISTANCE_M`` = 50 m from every map point at some simulated
-  step (WOMD map polylines are sampled every ~0.5 m across the whole scene; an agent whose
-  logged current position is already that far is exempt), or
+- an agent is more than ``MAX_MAP_DISTANCE_M`` = 50 m from every map point at a simulated step
+  where its log is within 50 m of one (WOMD map polylines are sampled every ~0.5 m; steps where
+  the log lacks the agent, e.g. it left the area the map covers, or has it off the map too, are
+  not checked), or
 - an agent moves faster than ``MAX_SPEED_MPS`` = 70 m/s (252 km/h) between two consecutive 10 Hz
   positions, the jump from the logged current state to the first simulated step included.
 

@@ -3,6 +3,7 @@ realism metric rewards: agents far from every map feature, speeds no road user r
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from drope_traj.womd.submission import (MAX_MAP_DISTANCE_M, MAX_SPEED_MPS, impla
                                         write_submission)
 from drope_traj.womd.tfrecord import TFRecordWriter
 from drope_traj.wosac import main
-from tests.metrics.conftest import make_rollouts, make_scenario
+from tests.metrics.conftest import make_rollouts, make_scenario, womd_arrays, womd_pair  # noqa: F401
 from tests.metrics.test_submission import META
 
 
@@ -42,6 +43,22 @@ def test_an_agent_off_the_map_in_the_log_itself_is_exempt() -> None:
     scenario = make_scenario(scenario_id="lot")
     scenario.y[2] += 100.0  # logged 100 m beside the road (a parking lot the map does not cover)
     assert implausible_rollouts(scenario, make_rollouts(scenario, num_rollouts=4)) == []
+
+
+def test_an_agent_whose_log_ends_may_drive_on_beyond_the_map() -> None:
+    scenario = make_scenario(scenario_id="exit")
+    rollouts = make_rollouts(scenario, num_rollouts=4)
+    rollouts.y[2, 1] += 0.75 * np.arange(1, 81)  # as in the far test, but the log ends at step 60
+    scenario.valid[int(np.flatnonzero(scenario.object_id == rollouts.object_id[1])[0]), 60:] = False
+    assert implausible_rollouts(scenario, rollouts) == []
+
+
+def test_the_public_submission_gets_no_warning_shifted_by_10_km_it_gets_two(womd_arrays) -> None:
+    scenario, rollouts = womd_arrays
+    assert implausible_rollouts(scenario, rollouts) == []
+    shifted = dataclasses.replace(rollouts, y=rollouts.y + np.float32(10_000))
+    far, fast = implausible_rollouts(scenario, shifted)
+    assert "agent-steps are more than 50 m from every map point" in far and "faster than 70 m/s" in fast
 
 
 def test_a_speed_no_road_user_reaches_is_named_also_the_jump_from_the_current_state() -> None:

@@ -392,9 +392,9 @@ def read_submission(path: str | Path) -> Iterator[ScenarioRolloutArrays]:
 # Plausibility (what the official metric does not punish)
 # --------------------------------------------------------------------------------------------
 
-#: A sim agent farther than this from every map point at some step is "far from the map" (m).
-#: WOMD map polylines are sampled every ~0.5 m and cover the whole scene, so no logged road user
-#: is anywhere near this far from one.
+#: A sim agent farther than this from every map point at a step where its log is within it is
+#: "far from the map" (m). WOMD map polylines are sampled every ~0.5 m; the sim agents of the
+#: public validation scenario stay within 27 m of a map point throughout their logs.
 MAX_MAP_DISTANCE_M = 50.0
 #: A speed between two consecutive 10 Hz positions above this is one no road user reaches (m/s,
 #: 252 km/h); the jump from the logged current state to the first simulated step counts too.
@@ -413,8 +413,9 @@ def implausible_rollouts(
     the realism meta-metric rewards or ignores: an agent farther than ``max_map_distance_m``
     from every map point at some step, or faster than ``max_speed_mps`` between two steps.
 
-    Pure: reads both inputs, changes neither. An agent whose logged current position is itself
-    farther than ``max_map_distance_m`` from the map is exempt from the map-distance check.
+    Pure: reads both inputs, changes neither. The map distance is checked only at steps where
+    the log has the agent within ``max_map_distance_m`` of the map: an agent whose log ends (it
+    left the area the map covers) may drive on beyond the map, as may one logged off the map.
     Objects of ``rollouts`` missing from ``scenario`` are left to the validation; non-finite
     positions are left to it too (ignored here). A scenario without map points gets no
     map-distance check.
@@ -443,17 +444,24 @@ def implausible_rollouts(
         if finite.any():
             dist[finite] = cKDTree(points).query(xy[finite], k=1)[0]
         far = np.nan_to_num(dist, nan=-1.0) > max_map_distance_m
-        # an agent whose logged current position is already that far is off the map in the log
-        # itself (e.g. a parking lot the map does not cover): not the rollout's doing
+        # Only where the log has the agent, near the map itself: an agent whose log ends (it left
+        # the covered area) may drive on off the map, one logged off the map (a parking lot the
+        # map lacks) may stay there.
         cur = int(scenario.current_index)
-        start = np.stack([np.asarray(scenario.x, np.float64)[rows, cur],
-                          np.asarray(scenario.y, np.float64)[rows, cur]], axis=1)
-        start_ok = (rows >= 0) & np.isfinite(start).all(axis=1)
-        start_dist = np.full(num_a, np.inf)
-        if start_ok.any():
-            start_dist[start_ok] = cKDTree(points).query(start[start_ok], k=1)[0]
-        exempt = np.broadcast_to((start_dist > max_map_distance_m)[None, :, None], (num_r, num_a, num_t))
-        far &= ~exempt.ravel()
+        log_x = np.full((num_a, num_t), np.nan)
+        log_y = np.full((num_a, num_t), np.nan)
+        known = rows >= 0
+        steps = np.asarray(scenario.x).shape[1] - cur - 1
+        n = max(min(num_t, steps), 0)
+        valid = np.asarray(scenario.valid)[rows[known], cur + 1:cur + 1 + n]
+        log_x[known, :n] = np.where(valid, np.asarray(scenario.x, np.float64)[rows[known], cur + 1:cur + 1 + n], np.nan)
+        log_y[known, :n] = np.where(valid, np.asarray(scenario.y, np.float64)[rows[known], cur + 1:cur + 1 + n], np.nan)
+        log_xy = np.stack([log_x.ravel(), log_y.ravel()], axis=1)
+        log_ok = np.isfinite(log_xy).all(axis=1)
+        log_near = np.zeros(num_a * num_t, bool)
+        if log_ok.any():
+            log_near[log_ok] = cKDTree(points).query(log_xy[log_ok], k=1)[0] <= max_map_distance_m
+        far &= np.broadcast_to(log_near.reshape(1, num_a, num_t), (num_r, num_a, num_t)).ravel()
         if far.any():
             worst = int(np.nanargmax(np.where(far, dist, np.nan)))
             r, a, t = where(worst)
