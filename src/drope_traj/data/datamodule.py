@@ -37,6 +37,7 @@ from drope_traj.data.dataset import SceneStream, as_is
 from drope_traj.data.schema import GROUPS
 from drope_traj.data.shards import read_manifest
 from drope_traj.data.writing import space_hash
+from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 
 log = logging.getLogger(__name__)
@@ -107,11 +108,11 @@ class SceneDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         if batch_size < 1 or num_workers < 0 or (val_subset is not None and val_subset < 1):
-            raise ValueError(f"need batch_size >= 1, num_workers >= 0, val_subset None or >= 1; got "
+            raise ConfigValueError(f"need batch_size >= 1, num_workers >= 0, val_subset None or >= 1; got "
                              f"{batch_size}, {num_workers}, {val_subset}")
         methods = multiprocessing.get_all_start_methods()
         if multiprocessing_context is not None and multiprocessing_context not in methods:
-            raise ValueError(f"data.multiprocessing_context={multiprocessing_context!r} is not a start method "
+            raise ConfigValueError(f"data.multiprocessing_context={multiprocessing_context!r} is not a start method "
                              f"of this platform; choose one of {methods} or null")
         self.multiprocessing_context = multiprocessing_context
         self.dirs = {"train": train_dir, "val": val_dir, "test": test_dir}
@@ -129,11 +130,11 @@ class SceneDataModule(L.LightningDataModule):
         if split not in self._manifests:
             root = self.dirs[split]
             if root is None:
-                raise ValueError(f"SceneDataModule has no {split}_dir configured")
+                raise ConfigValueError(f"SceneDataModule has no {split}_dir configured")
             manifest = read_manifest(root)
             expected = space_hash(self.action_space)
             if manifest["action_space_hash"] != expected:
-                raise ValueError(f"{root}: shards were labelled with action space {manifest['config']['action_space']} "
+                raise ConfigValueError(f"{root}: shards were labelled with action space {manifest['config']['action_space']} "
                                  f"(hash {manifest['action_space_hash']}), the model uses hash {expected}; "
                                  "re-run drope-preprocess with the same action_space")
             self._manifests[split] = manifest
@@ -199,5 +200,5 @@ class SceneDataModule(L.LightningDataModule):
         now = self._fingerprint()
         diff = sorted(k for k in state_dict if state_dict[k] != now.get(k))
         if diff:
-            raise ValueError("checkpoint's data state does not match this SceneDataModule: " +
+            raise ConfigValueError("checkpoint's data state does not match this SceneDataModule: " +
                              ", ".join(f"{k}: saved {state_dict[k]!r}, now {now.get(k)!r}" for k in diff))

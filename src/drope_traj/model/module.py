@@ -29,14 +29,15 @@ from lightning import LightningModule
 from torch import nn
 
 from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 from drope_traj.metrics import MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
-from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.rollouts import logged_rollouts
 
@@ -111,15 +112,15 @@ class DRoPETrajModule(LightningModule):
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
-            raise ValueError(
+            raise ConfigValueError(
                 f"net.num_actions={net.num_actions} does not match action_space.num_actions="
                 f"{action_space.num_actions}"
             )
         if num_eval_rollouts < 1 or val_rollout_batches < 0:
-            raise ValueError(f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
+            raise ConfigValueError(f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
                              f"but got {num_eval_rollouts}, {val_rollout_batches}")
         if on_nonfinite not in NONFINITE_POLICIES:
-            raise ValueError(f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
+            raise ConfigValueError(f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
         self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism"])
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
@@ -287,7 +288,7 @@ class DRoPETrajModule(LightningModule):
             return {"optimizer": optimizer}
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
-            raise ValueError("the LR schedule needs a finite length: set trainer.max_steps")
+            raise ConfigValueError("the LR schedule needs a finite length: set trainer.max_steps")
         scheduler = self.scheduler_factory(optimizer, **self._schedule_kwargs(int(total)))
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
@@ -321,7 +322,7 @@ class DRoPETrajModule(LightningModule):
             return
         done = int(old.last_epoch)
         if done > total:
-            raise ValueError(f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
+            raise ConfigValueError(f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
                              f"set trainer.max_steps to at least {done}")
         new = self.scheduler_factory(old.optimizer, **self._schedule_kwargs(total))
         new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
