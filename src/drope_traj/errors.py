@@ -1,5 +1,6 @@
-"""The error classes and exit codes every Hydra app shares (``drope-preprocess``, ``-train``,
-``-eval``, ``-generate``); :func:`drope_traj.hydra_utils.hydra_app` turns them into one line.
+"""The error classes and exit codes every app shares: the Hydra apps (``drope-preprocess``,
+``-train``, ``-eval``, ``-generate``; :func:`drope_traj.hydra_utils.hydra_app` turns errors into one
+line) and the argparse ones (``drope-womd``, ``drope-wosac``; :func:`exit_code_of`).
 
 Exit codes (sysexits.h):
 
@@ -23,6 +24,20 @@ EXIT_DATA = 65
 EXIT_IO = 74
 
 
+def exit_code_of(err: BaseException) -> int:
+    """Exit code of a caught error for the argparse apps (``drope-womd``, ``drope-wosac``):
+    a path that is missing or of the wrong kind is usage, another OS failure is I/O, the rest
+    (corrupt records, rollouts that do not fit) is data. A message that wraps an OS error (``raise
+    ValueError(...) from err``) is classified by that error."""
+    if not isinstance(err, OSError) and isinstance(err.__cause__, OSError):
+        err = err.__cause__
+    if isinstance(err, UsageError | FileNotFoundError | IsADirectoryError | NotADirectoryError | PermissionError):
+        return EXIT_USAGE
+    if isinstance(err, OSError):
+        return EXIT_IO
+    return EXIT_DATA
+
+
 class UsageError(Exception):
     """A bad config value, override or path; the message names it and what was expected."""
 
@@ -40,4 +55,4 @@ class OutputConflictError(UsageError, RuntimeError):
 
 
 __all__ = ["EXIT_DATA", "EXIT_IO", "EXIT_USAGE", "ConfigValueError", "DataError", "OutputConflictError",
-           "UsageError"]
+           "UsageError", "exit_code_of"]

@@ -42,6 +42,7 @@ import torch
 from google.protobuf import text_format
 from tqdm import tqdm
 
+from drope_traj.errors import EXIT_USAGE, exit_code_of
 from drope_traj.metrics.config import load_config
 from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
 from drope_traj.womd import protos
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.threads < 1:
         print("drope-wosac: error: --threads must be >= 1", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     warnings: list[str] = []
@@ -174,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     except (ValueError, TFRecordError, OSError) as err:
         print(f"drope-wosac: error: {err}", file=sys.stderr)
-        return 2
+        return exit_code_of(err)
     for line in warnings[:MAX_WARNING_LINES]:
         print(f"drope-wosac: warning: implausible rollouts: {line}", file=sys.stderr)
     if len(warnings) > MAX_WARNING_LINES:

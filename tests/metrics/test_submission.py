@@ -112,7 +112,7 @@ def test_cli_reports_bad_submission(tmp_path, womd_pair, capsys):
     sub.scenario_rollouts.add(scenario_id="0000000000000000").joint_scenes.add()
     path = tmp_path / "wrong.binproto"
     path.write_bytes(sub.SerializeToString())
-    assert main(["--scenario", str(scenario_file), "--rollouts", str(path)]) == 2
+    assert main(["--scenario", str(scenario_file), "--rollouts", str(path)]) == 65  # EX_DATAERR
     assert "0000000000000000" in capsys.readouterr().err
 
 
@@ -164,5 +164,5 @@ def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
         expected = score_scenario(s, r)
         for field, value in expected.items():
             assert row[field] == pytest.approx(value, abs=1e-6), field
-    assert main(["--scenario", str(record), "--rollouts", str(tmp_path / "missing.binproto")]) == 2
+    assert main(["--scenario", str(record), "--rollouts", str(tmp_path / "missing.binproto")]) == 64  # EX_USAGE
     assert "missing.binproto" in capsys.readouterr().err

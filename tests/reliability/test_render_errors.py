@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.cli import EXIT_DATA_ERROR, main
+from drope_traj.errors import EXIT_DATA
+from drope_traj.womd.cli import main
 from tests.data.conftest import make_scenario
 
 
@@ -33,7 +34,7 @@ def _nan_at(field: str, track: int, step: int) -> dict:
 @pytest.mark.parametrize("field", ["x", "y", "heading", "length"])
 def test_nan_state_is_named(tmp_path: Path, capsys, field: str) -> None:
     path = _file(tmp_path, **_nan_at(field, 2, 7))
-    assert main(["render", str(path), "-o", str(tmp_path / "p.png")]) == EXIT_DATA_ERROR
+    assert main(["render", str(path), "-o", str(tmp_path / "p.png")]) == EXIT_DATA
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert str(path) in err and "record 0" in err and "scenario bad" in err
@@ -45,7 +46,7 @@ def test_nan_map_point_is_named(tmp_path: Path, capsys) -> None:
     points = make_scenario(3, scenario_id="bad").map_points.copy()
     points[4, 1] = np.inf
     path = _file(tmp_path, map_points=points)
-    assert main(["render", str(path), "-o", str(tmp_path / "p.png")]) == EXIT_DATA_ERROR
+    assert main(["render", str(path), "-o", str(tmp_path / "p.png")]) == EXIT_DATA
     err = capsys.readouterr().err
     assert "map point" in err and "point 4" in err and "scenario bad" in err
 
@@ -63,6 +64,6 @@ def test_out_of_range_sdc_and_predict_warn(tmp_path: Path, capsys) -> None:
 
 def test_step_out_of_range_is_one_line(tmp_path: Path, capsys) -> None:
     path = _file(tmp_path)
-    assert main(["render", str(path), "--step", "500", "-o", str(tmp_path / "p.png")]) == EXIT_DATA_ERROR
+    assert main(["render", str(path), "--step", "500", "-o", str(tmp_path / "p.png")]) == EXIT_DATA
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "step 500 outside" in err and "scenario bad" in err

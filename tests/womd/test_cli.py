@@ -61,7 +61,7 @@ def test_corrupt_file_gives_one_line_error(synthetic_file: Path, tmp_path: Path,
     first_len = int.from_bytes(synthetic_file.read_bytes()[:8], "little")
     second = first_len + 16
     bad = _damage(synthetic_file, tmp_path / "bad.tfrecord", second + 40)
-    assert main(["inspect", str(bad)]) == 1
+    assert main(["inspect", str(bad)]) == 65  # EX_DATAERR
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert err[0] == (f"drope-womd: error: {bad}: record 1 at byte offset {second}: "
@@ -84,7 +84,7 @@ def test_truncated_file_exit_code_via_subprocess(scenario_path: Path, tmp_path: 
     bad.write_bytes(scenario_path.read_bytes()[:500_000])
     proc = subprocess.run([sys.executable, "-m", "drope_traj.womd.cli", "inspect", str(bad)],
                           capture_output=True, text=True, timeout=120, check=False)
-    assert proc.returncode == 1
+    assert proc.returncode == 65
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in proc.stderr
@@ -92,7 +92,7 @@ def test_truncated_file_exit_code_via_subprocess(scenario_path: Path, tmp_path: 
 
 
 def test_missing_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert main(["inspect", str(tmp_path / "nope.tfrecord")]) == 1
+    assert main(["inspect", str(tmp_path / "nope.tfrecord")]) == 64  # EX_USAGE
     assert "no such file" in capsys.readouterr().err
 
 
@@ -112,7 +112,7 @@ def test_render_synthetic_index_and_bad_index(synthetic_file: Path, tmp_path: Pa
     assert main(["render", str(synthetic_file), "--index", "2", "--step", "0", "-o", str(out),
                  "--dpi", "50"]) == 0
     assert _is_png(out) and "scenario syn2" in capsys.readouterr().out
-    assert main(["render", str(synthetic_file), "--index", "7", "-o", str(out)]) == 1
+    assert main(["render", str(synthetic_file), "--index", "7", "-o", str(out)]) == 65
     assert "no scenario with index 7 (the file holds 3)" in capsys.readouterr().err
-    assert main(["render", str(synthetic_file), "--step", "500", "-o", str(out)]) == 1
+    assert main(["render", str(synthetic_file), "--step", "500", "-o", str(out)]) == 65
     assert "step 500 outside 0..90" in capsys.readouterr().err

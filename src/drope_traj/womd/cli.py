@@ -21,6 +21,7 @@ from collections import Counter
 
 from google.protobuf.message import Message
 
+from drope_traj.errors import EXIT_IO, exit_code_of
 from drope_traj.womd.arrays import MapKind
 from drope_traj.womd.convert import iter_located_scenarios, scenario_to_arrays
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError
@@ -29,7 +30,6 @@ log = logging.getLogger(__name__)
 
 _OBJECT_TYPE_NAMES = {0: "unset", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
 _DIFFICULTY_NAMES = {0: "none", 1: "level_1", 2: "level_2"}
-EXIT_DATA_ERROR = 1
 
 
 def summarize(scenario: Message) -> dict:
@@ -166,10 +166,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except BrokenPipeError:  # output piped into e.g. `head`: stop quietly, as Unix tools do
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_DATA_ERROR
+        return EXIT_IO
     except (TFRecordError, OSError, ValueError) as exc:
         print(f"drope-womd: error: {exc}", file=sys.stderr)
-        return EXIT_DATA_ERROR
+        return exit_code_of(exc)
 
 
 if __name__ == "__main__":
