@@ -67,6 +67,9 @@ def _read_all(root: Path, **kw) -> None:
     ("log_x", lambda a: np.full_like(a, np.inf), "where log_valid"),
     ("log_map_point_offsets", lambda a: a[::-1].copy(), "CSR offsets"),
     ("sdc_index", lambda a: np.array(999, np.int64), "indices in"),
+    ("agent_type", lambda a: np.full_like(a, 9), "codes in [0, 5)"),
+    ("map_light", lambda a: np.full_like(a, 12), "codes in [0, 9)"),
+    ("action", lambda a: np.full_like(a, -2), "codes in"),
 ])
 def test_bad_member_names_shard_scene_and_member(shard_dir: Path, tmp_path: Path, member: str, fn, found: str) -> None:
     root, shard = _copy(shard_dir, tmp_path)
@@ -76,6 +79,15 @@ def test_bad_member_names_shard_scene_and_member(shard_dir: Path, tmp_path: Path
             read()
         msg = str(err.value)
         assert shard.name in msg and "'000001'" in msg and repr(member) in msg and found in msg, msg
+
+
+def test_action_labels_must_lie_in_the_manifests_vocabulary(shard_dir: Path, tmp_path: Path) -> None:
+    """An action index past the vocabulary of the shards' action space is named before training
+    (cross-entropy would otherwise fail deep inside torch, or a smaller vocabulary pass silently)."""
+    root, shard = _copy(shard_dir, tmp_path)
+    _edit_member(shard, 1, "action", lambda a: np.full_like(a, 30_000))
+    with pytest.raises(ShardError, match=r"'action'.*codes in \[-1, \d+\) \(V\)"):
+        _read_all(root)
 
 
 def test_points_per_token_must_match_the_manifest(shard_dir: Path, tmp_path: Path) -> None:
@@ -182,3 +194,17 @@ def test_preprocess_skips_a_scenario_with_a_non_finite_valid_position(tmp_path: 
     manifest = preprocess(str(path), tmp_path / "out", small_space(), small_config())
     assert manifest["num_scenes"] == 1 and manifest["num_skipped"] == 1
     assert "SchemaError" in manifest["skipped"][0]["reason"] and "agent_pos" in manifest["skipped"][0]["reason"]
+
+
+def test_a_packed_payload_that_would_inflate_too_far_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    import io
+    import zipfile
+
+    from drope_traj.data import shards
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("log_x.npy", b"\0" * 4096)  # compresses to a few bytes
+    monkeypatch.setattr(shards, "MAX_PACKED_BYTES", 1024)
+    with pytest.raises(ShardError, match="would inflate to 4096 bytes"):
+        shards._load_packed(buf.getvalue(), ("log_x",), "s.tar", "000001", "log.npz")

@@ -61,6 +61,8 @@ class Member:
         finite: ``None``, ``"all"`` or a bool member's name (finite where it is true).
         index_of: values must lie in ``[0, size)`` of this symbol.
         offsets_of: CSR offsets over this symbol (0 first, non-decreasing, its size last).
+        values: codes must lie in ``[lo, hi)``; ``hi`` may be a symbol (``"V"``, the action
+            vocabulary, known from the manifest's action space).
         doc: what it holds.
     """
 
@@ -70,6 +72,7 @@ class Member:
     finite: str | None = None
     index_of: str | None = None
     offsets_of: str | None = None
+    values: tuple[int, int | str] | None = None
     doc: str = ""
 
     @property
@@ -81,15 +84,15 @@ _M = Member
 SCHEMA: dict[str, Member] = {
     # --- model: agents (2 Hz, scene frame) ------------------------------------------------------
     "agent_id": _M("int64", "A", doc="WOMD Track.id"),
-    "agent_type": _M("int8", "A", doc="ObjectType"),
+    "agent_type": _M("int8", "A", values=(0, 5), doc="ObjectType"),
     "agent_size": _M("float32", "A,3", finite="all", doc="length, width, height"),
     "agent_pos": _M("float32", "A,T,2", finite="all", doc="relative to origin; 0 where invalid"),
     "agent_heading": _M("float32", "A,T", finite="all", doc="rad, wrapped"),
     "agent_speed": _M("float32", "A,T", finite="all", doc="m/s along heading"),
     "agent_vel_local": _M("float32", "A,T,2", finite="all", doc="velocity in the agent frame"),
     "agent_valid": _M("bool", "A,T"),
-    "action": _M("int16", "A,T", doc="action label, -1 = masked"),
-    "prev_action": _M("int16", "A,T", doc="previous action, -1 = unknown"),
+    "action": _M("int16", "A,T", values=(-1, "V"), doc="action label, -1 = masked"),
+    "prev_action": _M("int16", "A,T", values=(-1, "V"), doc="previous action, -1 = unknown"),
     "agent_sim_mask": _M("bool", "A", doc="valid at the current step"),
     "agent_eval_mask": _M("bool", "A", doc="sdc + tracks_to_predict"),
     "agent_z": _M("float32", "A", finite="all", doc="centre z at the current step"),
@@ -98,9 +101,9 @@ SCHEMA: dict[str, Member] = {
     "map_points": _M("float32", "M,P,2", finite="all", doc="points in the token's own frame"),
     "map_pos": _M("float32", "M,2", finite="all", doc="token midpoint, scene frame"),
     "map_heading": _M("float32", "M", finite="all"),
-    "map_kind": _M("int8", "M", doc="MapKind"),
+    "map_kind": _M("int8", "M", values=(0, 8), doc="MapKind"),
     "map_subtype": _M("int8", "M"),
-    "map_light": _M("int8", "M,T", doc="SignalState per 2 Hz step"),
+    "map_light": _M("int8", "M,T", values=(0, 9), doc="SignalState per 2 Hz step"),
     # --- model: provenance and counts -----------------------------------------------------------
     "origin": _M("float64", "2", finite="all", doc="scene-frame origin in scenario coordinates"),
     "scenario_id": _M("str", ""),
@@ -114,7 +117,7 @@ SCHEMA: dict[str, Member] = {
     "log_current_index": _M("int64", "", "log", index_of="L", doc="10 in WOMD"),
     "log_sdc_index": _M("int64", "", "log", index_of="N", doc="sdc on the log object axis"),
     "log_object_id": _M("int64", "N", "log", doc="Track.id of the simulated and scored objects"),
-    "log_object_type": _M("int8", "N", "log"),
+    "log_object_type": _M("int8", "N", "log", values=(0, 5)),
     "log_x": _M("float32", "N,L", "log", finite="log_valid", doc="box centre"),
     "log_y": _M("float32", "N,L", "log", finite="log_valid"),
     "log_z": _M("float32", "N,L", "log", finite="log_valid"),
@@ -125,13 +128,13 @@ SCHEMA: dict[str, Member] = {
     "log_valid": _M("bool", "N,L", "log"),
     "log_tracks_to_predict": _M("int64", "K", "log", index_of="N", doc="indices on the log object axis"),
     "log_map_id": _M("int64", "F", "log"),
-    "log_map_kind": _M("int8", "F", "log", doc="MapKind"),
+    "log_map_kind": _M("int8", "F", "log", values=(0, 8), doc="MapKind"),
     "log_map_subtype": _M("int8", "F", "log"),
     "log_map_point_offsets": _M("int64", "F+1", "log", offsets_of="Q"),
     "log_map_points": _M("float32", "Q,3", "log", finite="all"),
     "log_signal_lane_id": _M("int64", "S", "log"),
     "log_signal_present": _M("bool", "L,S", "log"),
-    "log_signal_state": _M("int8", "L,S", "log", doc="SignalState"),
+    "log_signal_state": _M("int8", "L,S", "log", values=(0, 9), doc="SignalState"),
     "log_signal_stop_point": _M("float32", "L,S,3", "log", finite="log_signal_present"),
 }
 del _M
@@ -237,6 +240,13 @@ def _check_values(name: str, member: Member, scene: dict[str, np.ndarray], sizes
         if n is not None and (lo < 0 or hi >= n):
             raise SchemaError(name, f"member {name!r}: expected indices in [0, {n}) ({member.index_of}), "
                                     f"found values in [{lo}, {hi}]")
+    if member.values is not None and value.size:
+        lo, hi = member.values
+        top = sizes.get(hi) if isinstance(hi, str) else hi
+        vmin, vmax = int(value.min()), int(value.max())
+        if vmin < lo or (top is not None and vmax >= top):
+            span = f"[{lo}, {top})" + (f" ({hi})" if isinstance(hi, str) else "")
+            raise SchemaError(name, f"member {name!r}: expected codes in {span}, found values in [{vmin}, {vmax}]")
     if member.offsets_of is not None:
         n = sizes.get(member.offsets_of)
         if value[0] != 0 or (np.diff(value) < 0).any() or (n is not None and value[-1] != n):

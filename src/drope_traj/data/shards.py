@@ -206,9 +206,19 @@ def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
     return scene
 
 
+#: Largest decompressed size of one scene's packed payload (a generated scene holds ~0.4 MB, a
+#: dense WOMD one a few MB): a shard from elsewhere cannot make the loader inflate a zip bomb.
+MAX_PACKED_BYTES = 256 * 2**20
+
+
 def _load_packed(data: bytes, names: tuple[str, ...], url: str, key: str, suffix: str) -> dict[str, np.ndarray]:
     """The arrays of one packed ``.npz`` member; exactly ``names`` must be inside."""
     try:
+        with zipfile.ZipFile(io.BytesIO(data)) as archive:
+            inflated = sum(info.file_size for info in archive.infolist())
+        if inflated > MAX_PACKED_BYTES:
+            raise ShardError(f"corrupt shard {url}: scene {key!r} {suffix} would inflate to {inflated} bytes "
+                             f"(more than {MAX_PACKED_BYTES}); refusing to decompress it")
         npz = np.load(io.BytesIO(data), allow_pickle=False)
         if not isinstance(npz, np.lib.npyio.NpzFile):
             raise ValueError("not an .npz archive")
@@ -285,6 +295,15 @@ def read_manifest(root: str) -> dict:
 
 
 def manifest_sizes(manifest: dict) -> dict[str, int]:
-    """Symbol sizes a manifest fixes for every scene (``P`` = the scene config's points per token)."""
-    p = manifest.get("config", {}).get("scene", {}).get("points_per_token")
-    return {"P": int(p)} if isinstance(p, int) else {}
+    """Symbol sizes a manifest fixes for every scene: ``P`` (the scene config's points per token)
+    and ``V`` (the action vocabulary of the action space the labels were made with)."""
+    config = manifest.get("config", {})
+    sizes = {}
+    p = config.get("scene", {}).get("points_per_token")
+    if isinstance(p, int):
+        sizes["P"] = int(p)
+    space = config.get("action_space", {})
+    accel, yaw = space.get("accel_bins"), space.get("yaw_rate_bins")
+    if isinstance(accel, list) and isinstance(yaw, list):
+        sizes["V"] = len(accel) * len(yaw)
+    return sizes
