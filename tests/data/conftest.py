@@ -138,3 +138,13 @@ def real_scenario_path() -> Path:
     if not REAL_SCENARIO.is_file():
         pytest.skip(f"real WOMD sample not found at {REAL_SCENARIO}")
     return REAL_SCENARIO
+
+
+def raw_inputs(tmp_path: Path, files: int = 2, per_file: int = 5) -> Path:
+    """``files`` TFRecords of ``per_file`` small scenarios each under ``tmp_path / "raw"``."""
+    raw = tmp_path / "raw"
+    raw.mkdir()
+    for f in range(files):
+        write_tfrecord(raw / f"in-{f}.tfrecord", [make_scenario(f * 10 + i, scenario_id=f"s{f}_{i}")
+                                                  for i in range(per_file)])
+    return raw

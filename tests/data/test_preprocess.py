@@ -16,16 +16,11 @@ from drope_traj.data.writing import preprocess
 from drope_traj.paths import CONF_DIR
 from drope_traj.preprocess import run
 
-from .conftest import make_scenario, small_config, small_space, write_tfrecord
+from .conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 
 
 def _raw(tmp_path: Path, files: int = 2, per_file: int = 5) -> Path:
-    raw = tmp_path / "raw"
-    raw.mkdir()
-    for f in range(files):
-        write_tfrecord(raw / f"in-{f}.tfrecord", [make_scenario(f * 10 + i, scenario_id=f"s{f}_{i}")
-                                                  for i in range(per_file)])
-    return raw
+    return raw_inputs(tmp_path, files, per_file)
 
 
 def test_manifest_and_provenance(tmp_path: Path) -> None:

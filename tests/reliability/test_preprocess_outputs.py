@@ -18,16 +18,11 @@ from drope_traj.data.shards import MANIFEST, read_manifest
 from drope_traj.data.writing import NoScenesError, preprocess
 from drope_traj.paths import PROJECT_ROOT
 from drope_traj.womd import write_records
-from tests.data.conftest import make_scenario, small_config, small_space, write_tfrecord
+from tests.data.conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 
 
 def _raw(tmp_path: Path, files: int = 2, per_file: int = 3) -> Path:
-    raw = tmp_path / "raw"
-    raw.mkdir()
-    for f in range(files):
-        write_tfrecord(raw / f"in-{f}.tfrecord", [make_scenario(f * 10 + i, scenario_id=f"s{f}_{i}")
-                                                  for i in range(per_file)])
-    return raw
+    return raw_inputs(tmp_path, files, per_file)
 
 
 def _run(raw: Path, out: Path, spp: int = 2, overwrite: bool = False, **scene) -> dict:
