@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.data import shards as shards_mod
+from drope_traj import fileio
 from drope_traj.data.shards import MANIFEST, read_manifest
 from drope_traj.data.writing import NoScenesError, preprocess
 from drope_traj.paths import PROJECT_ROOT
@@ -98,7 +98,7 @@ def _stop_after(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
                 raise _Stop
         return real_replace(src, dst)
 
-    monkeypatch.setattr(shards_mod.os, "replace", replace)
+    monkeypatch.setattr(fileio.os, "replace", replace)
 
 
 @pytest.mark.parametrize("overwrite", [False, True])

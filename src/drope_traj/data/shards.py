@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import secrets
 import tarfile
 import zipfile
 from collections.abc import Iterator
@@ -36,7 +34,16 @@ import numpy as np
 from webdataset.gopen import gopen
 from webdataset.tariterators import tar_file_iterator
 
-from drope_traj.data.schema import FORMAT_VERSION, GROUPS, PACKED, SCHEMA, SchemaError, check_scene, members_of
+from drope_traj.data.schema import (
+    FORMAT_VERSION,
+    GROUPS,
+    PACKED,
+    SCHEMA,
+    SchemaError,
+    check_scene,
+    members_of,
+)
+from drope_traj.fileio import atomic_write_bytes
 
 MANIFEST = "manifest.json"
 _REWRITE = "re-run drope-preprocess on the raw input with the same output_dir and overwrite=true to rewrite it"
@@ -44,35 +51,6 @@ _REWRITE = "re-run drope-preprocess on the raw input with the same output_dir an
 
 class ShardError(RuntimeError):
     """A shard or manifest is unreadable or incomplete; the message names the file."""
-
-
-def temp_name(path: Path) -> Path:
-    """A fresh hidden name next to ``path`` (``.<name>.<random>.tmp``) for an atomic write."""
-    return path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
-
-    The temporary file is created with ``open(..., "xb")`` rather than ``mkstemp`` so that the
-    result gets ordinary permissions (0666 minus the umask, e.g. 0644), not mkstemp's 0600.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_name(path)
-    fh = open(tmp, "xb")  # noqa: SIM115 - outside the try: a name clash must not unlink the other file
-    try:
-        with fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_json(path: Path, obj: dict) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
 
 
 def _npy_bytes(value: np.ndarray) -> bytes:

@@ -43,8 +43,9 @@ from tqdm import tqdm
 
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
 from drope_traj.data.schema import check_scene
-from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, atomic_write_json, write_shard
+from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, write_shard
 from drope_traj.errors import ConfigValueError, OutputConflictError
+from drope_traj.fileio import atomic_write_json
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays

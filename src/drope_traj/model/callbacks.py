@@ -20,7 +20,7 @@ from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.data.shards import atomic_write_json
+from drope_traj.fileio import atomic_write_json
 from drope_traj.model.plotting import draw_scene, rollout_gif
 
 log = logging.getLogger(__name__)
