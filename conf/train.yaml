@@ -24,5 +24,6 @@ tags: [dev]
 train: true
 test: false            # also score the best checkpoint on the test split after fitting
 ckpt_path: null        # resume from this checkpoint (model, optimizer, loops, data order)
+init_from: null        # start a new run from this checkpoint's weights only (fine-tuning)
 seed: 42
 optimized_metric: val/agent_minADE   # what hparams_search minimises

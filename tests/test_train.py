@@ -5,14 +5,19 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+from unittest.mock import patch
 
 import hydra
+import lightning as L
 import pytest
+import torch
 from omegaconf import OmegaConf
 
+from drope_traj.errors import UsageError
 from drope_traj.eval import evaluate
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 from drope_traj.train import train
@@ -189,7 +194,6 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     """Preprocess, move the shard folder, delete the raw TFRecord: drope-eval still scores, and every
     realism number (model, constant velocity, log) equals the metric computed on the raw scenarios."""
-    import shutil
 
     import drope_traj.model.module as module
     from drope_traj.metrics import SimAgentsRealism
@@ -250,7 +254,50 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
 def test_every_experiment_runs_with_fast_dev_run(compose_cfg, data_root: Path, experiment: str) -> None:
     """Each experiment file trains and validates one batch (on the tiny data), not only composes."""
+    # init_from (the closed-loop fine-tuning) names a run of this machine: start from fresh weights
     cfg = compose_cfg("train", [f"experiment={experiment}", *tiny(data_root), "trainer.fast_dev_run=true",
-                                "logger=csv", "test=false"])
+                                "logger=csv", "test=false", "init_from=null"])
     metrics = train(cfg)
     assert math.isfinite(metrics["train/loss"])
+    if cfg.model.closed_loop is not None:
+        assert math.isfinite(metrics["train/closed_loop_drift"])
+
+
+def test_closed_loop_fine_tuning_starts_from_the_weights_of_a_teacher_forced_run(
+        compose_cfg, data_root: Path, tmp_path: Path) -> None:
+    ckpt = ["callbacks.step_checkpoints=null", "logger=csv", "test=false", "trainer.val_check_interval=2",
+            "trainer.limit_val_batches=1"]
+    first = compose_cfg("train", ["experiment=converge", *tiny(data_root), "trainer.max_steps=2",
+                                  *ckpt])
+    train(first)
+    start = tmp_path / "tf.ckpt"  # both runs write into the fixture's one output folder
+    shutil.copy(tmp_path / "output" / "checkpoints" / "last.ckpt", start)
+    weights = torch.load(start, weights_only=True)["state_dict"]
+    seen: dict = {}
+
+    class Probe(L.Callback):
+        def on_train_start(self, trainer, pl_module) -> None:
+            seen.update({k: v.clone() for k, v in pl_module.state_dict().items()})
+
+    second = compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root), "trainer.max_steps=2",
+                                   f"init_from={start}", *ckpt])
+    with patch.object(L.Trainer, "__init__", _with_callback(Probe())):
+        metrics = train(second)
+    assert seen.keys() == weights.keys() and all(torch.equal(seen[k], weights[k]) for k in weights)
+    assert math.isfinite(metrics["train/closed_loop_drift"])
+    with pytest.raises(UsageError, match="either ckpt_path .* or init_from"):
+        train(compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root),
+                                    f"init_from={start}", f"ckpt_path={start}"]))
+    with pytest.raises(UsageError, match="init_from=.*no such file"):
+        train(compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root),
+                                    f"init_from={tmp_path / 'missing.ckpt'}"]))
+
+
+def _with_callback(callback):
+    """A ``Trainer.__init__`` that appends ``callback`` to the configured ones."""
+    init = L.Trainer.__init__
+
+    def patched(self, *args, callbacks=None, **kwargs):
+        init(self, *args, callbacks=[*(callbacks or []), callback], **kwargs)
+
+    return patched

@@ -58,3 +58,6 @@ realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism
 # Per-scenario realism of the two references (constant velocity, the logged future) is
 # deterministic: cache it here so that it costs nothing after the first evaluation.
 reference_cache: ${paths.data_dir}/cache/realism_reference.json
+# Closed-loop (CAT-K) training instead of teacher forcing; usually a fine-tuning stage started with
+# init_from=<teacher-forced checkpoint> (conf/experiment/converge_closed_loop.yaml, results/learning_curve.md).
+closed_loop: null          # e.g. {_target_: drope_traj.model.closed_loop.ClosedLoopTraining, top_k: 5}

@@ -242,6 +242,24 @@ def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
     return checkpoint
 
 
+def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "init_from") -> None:
+    """Load only the weights of the checkpoint at ``path`` into ``model`` (a new run: fresh optimizer,
+    schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
+
+    Raises:
+        UsageError, DataError: as :func:`load_checkpoint`; DataError also when the weights do not
+            fit the model (another width, depth or attention variant), naming ``key=path``.
+    """
+    checkpoint = load_checkpoint(path, key)
+    try:
+        model.load_state_dict(checkpoint["state_dict"], strict=True)
+    except RuntimeError as exc:
+        detail = one_line(str(exc).split("\n\t", 1)[-1])[:300]
+        raise DataError(f"{key}={path}: its weights do not fit this model ({detail}); "
+                        "train with the same model.net settings") from None
+    log.info("initialised the weights from %s=%s (step %s of that run)", key, path, checkpoint.get("global_step", "?"))
+
+
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
     """Instantiate every ``_target_`` entry of a dict-of-components group (callbacks, loggers).
 
@@ -330,6 +348,7 @@ __all__ = [
     "apply_extras",
     "check_checkpoint",
     "check_ckpt_path",
+    "init_weights",
     "classify",
     "hydra_app",
     "load_checkpoint",

@@ -381,6 +381,38 @@ def _candidate_costs(
     return cost + heading_weight * d_heading[..., None, :] ** 2 + speed_weight * d_speed[..., :, None] ** 2
 
 
+def _per_type_bins(agent_type: torch.Tensor, space: ActionSpace, like: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Each agent's scaled bins and speed bounds: ``accel [..., Na]``, ``yaw [..., Nw]``, ``v_min, v_max [...]``."""
+    ref = torch.empty((), dtype=like.dtype, device=like.device)
+    accel = torch.tensor(space.accel_bins, dtype=like.dtype, device=like.device) * \
+        space._type_table("accel_scale", agent_type, ref)[..., None]  # [..., Na]
+    yaw_rate = torch.tensor(space.yaw_rate_bins, dtype=like.dtype, device=like.device) * \
+        space._type_table("yaw_rate_scale", agent_type, ref)[..., None]  # [..., Nw]
+    v_min, v_max = space.speed_bounds(agent_type, ref)
+    return accel, yaw_rate, v_min, v_max
+
+
+def action_costs(
+    state: torch.Tensor,
+    target: torch.Tensor,
+    agent_type: torch.Tensor,
+    space: ActionSpace,
+    heading_weight: float = 1.0,
+    speed_weight: float = 0.01,
+) -> torch.Tensor:
+    """Cost of every action from ``state [..., 4]`` towards ``target [..., 4]``: ``[..., V]``.
+
+    The cost ``infer_actions`` labels with (``|dp|^2 + heading_weight * wrap(dh)^2 +
+    speed_weight * dv^2``), indexed like the actions (``a * num_yaw_rates + w``), so that its
+    argmin is the label a state would get towards the logged next state — what closed-loop
+    training (``drope_traj.model.closed_loop``) recomputes from simulated states.
+    """
+    accel, yaw_rate, v_min, v_max = _per_type_bins(agent_type, space, state)
+    cost = _candidate_costs(state, target, accel, yaw_rate, v_min, v_max, space, heading_weight, speed_weight)
+    return cost.flatten(-2)  # [..., Na * Nw]
+
+
 def infer_actions(
     pos: torch.Tensor,
     heading: torch.Tensor,
@@ -424,12 +456,7 @@ def infer_actions(
     if reset is None:
         reset = torch.zeros_like(valid)
     reset = reset.bool().expand_as(valid)
-    ref = torch.empty((), dtype=dtype, device=pos.device)
-    accel_a = torch.tensor(space.accel_bins, dtype=dtype, device=pos.device) * \
-        space._type_table("accel_scale", agent_type, ref)[..., None]  # [..., Na]
-    yaw_w = torch.tensor(space.yaw_rate_bins, dtype=dtype, device=pos.device) * \
-        space._type_table("yaw_rate_scale", agent_type, ref)[..., None]  # [..., Nw]
-    v_min, v_max = space.speed_bounds(agent_type, ref)
+    accel_a, yaw_w, v_min, v_max = _per_type_bins(agent_type, space, pos)
 
     actions = torch.full(valid.shape, -1, dtype=torch.long, device=pos.device)  # [..., T]
     states = torch.zeros_like(log)  # [..., T, 4]
@@ -472,6 +499,7 @@ __all__ = [
     "ActionSpace",
     "InferredActions",
     "TypeDynamics",
+    "action_costs",
     "forward_step",
     "infer_actions",
     "power_bins",

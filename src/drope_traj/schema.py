@@ -58,6 +58,7 @@ class TrainConfig:
     train: bool = True
     test: bool = False
     ckpt_path: Optional[str] = None
+    init_from: Optional[str] = None
     seed: Optional[int] = None
     optimized_metric: Optional[str] = None
     data: Any = None

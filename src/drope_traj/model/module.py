@@ -34,6 +34,7 @@ from drope_traj.kinematics import ActionSpace
 from drope_traj.metrics import MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
+from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import RolloutResult, rollout
@@ -88,6 +89,10 @@ class DRoPETrajModule(LightningModule):
             the optimizer state as they were, logs a warning and counts it in
             ``train/skipped_steps`` (the step still counts towards ``max_steps`` and the schedule).
             Either way a checkpoint with a non-finite parameter is never written.
+        closed_loop: train on the policy's own rollouts kept near the log, relabelled towards
+            it (CAT-K, :mod:`drope_traj.model.closed_loop`) instead of teacher forcing; validation
+            and test losses stay teacher-forced so that curves remain comparable. None = teacher
+            forcing. Usually a fine-tuning stage from a teacher-forced checkpoint (``init_from``).
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
     step-based schedule for the new total and continues it at the restored step, i.e. the run
@@ -109,6 +114,7 @@ class DRoPETrajModule(LightningModule):
         realism: nn.Module | None = None,
         reference_cache: str | None = None,
         on_nonfinite: str = "fail",
+        closed_loop: ClosedLoopTraining | None = None,
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -121,11 +127,13 @@ class DRoPETrajModule(LightningModule):
                              f"but got {num_eval_rollouts}, {val_rollout_batches}")
         if on_nonfinite not in NONFINITE_POLICIES:
             raise ConfigValueError(f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
-        self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism"])
+        self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism",
+                                          "closed_loop"])
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
         self.realism = realism
+        self.closed_loop = closed_loop
         # Floor and ceiling on the same scenes; their scores depend on no weight.
         self.realism_cv = copy.deepcopy(realism) if realism is not None else None
         self.realism_log = copy.deepcopy(realism) if realism is not None else None
@@ -144,9 +152,20 @@ class DRoPETrajModule(LightningModule):
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Masked cross-entropy and top-1 accuracy of the next-action prediction."""
+        """Masked cross-entropy and top-1 accuracy of the next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
         labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
+        return self._cross_entropy(logits, labels, batch)
+
+    def closed_loop_loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the rollout's drift."""
+        targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
+        logits = self.net(targets.agents, map_inputs(batch))  # [B, A, T - 1, V]
+        return (*self._cross_entropy(logits, targets.labels, batch), targets.drift)
+
+    @staticmethod
+    def _cross_entropy(logits: torch.Tensor, labels: torch.Tensor, batch: SceneBatch
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
         if not bool((labels >= 0).any()):
             raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
         loss = F.cross_entropy(logits.flatten(0, 2).float(), labels.flatten(), ignore_index=-1)
@@ -155,13 +174,20 @@ class DRoPETrajModule(LightningModule):
         return loss, acc
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
-        loss, acc = self.loss(batch)
+        extra = {}
+        if self.closed_loop is None:
+            loss, acc = self.loss(batch)
+        else:
+            loss, acc, drift = self.closed_loop_loss(batch)
+            extra["train/closed_loop_drift"] = drift
         self._step_ids = list(batch.scenario_id)
         self._loss_finite = bool(torch.isfinite(loss))
         if not self._loss_finite and self.hparams.on_nonfinite == "fail":
             raise NonFiniteError(self._describe(f"loss is {float(loss)}"))
         if self._loss_finite:
             self.log_dict({"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True)
+            if extra:
+                self.log_dict(extra, batch_size=batch.batch_size)
         # a non-finite loss is still back-propagated in "skip" mode: its gradients are non-finite on
         # every rank after the DDP all-reduce, so all ranks skip the same step (no hang).
         return loss

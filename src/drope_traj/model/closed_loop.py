@@ -1,0 +1,134 @@
+"""Closed-loop training targets in the manner of CAT-K (Zhang et al., CVPR 2025).
+
+Teacher forcing trains the policy on logged states only; in a rollout it meets its own, slightly
+wrong states, which it has never seen, and drifts (exposure bias: on the embedded data the
+closed-loop realism stops improving while the teacher-forced loss still falls,
+``results/learning_curve.md``). CAT-K trains on the policy's own rollouts instead, kept near the
+log: at every step each simulated agent executes, among the policy's ``top_k`` most likely
+actions, the one whose next state comes nearest to the logged next state, and the training label
+is the action that, from the *simulated* state, leads back to the log. The network thus learns
+to recover from its own errors while the rollout never leaves the logged scene far behind.
+
+Agents simulated in a rollout (valid at the current step) get simulated tokens from the current
+step on, valid at every step as in :func:`drope_traj.model.rollout.rollout`; every other agent
+keeps its logged tokens and labels (teacher forcing). The label cost is the preprocessing's
+(``drope_traj.kinematics.action_costs``; its weights here must match ``scene.heading_weight`` /
+``scene.speed_weight`` of the shards, the defaults do).
+
+Shapes: B scenes, A agents, T tokens (steps 0..17), V actions, K candidate actions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+
+from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.errors import ConfigValueError
+from drope_traj.kinematics import ActionSpace, action_costs, forward_step
+from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.model.rollout import state_tokens
+from drope_traj.nn.encoders import AgentInputs
+from drope_traj.nn.network import DRoPETraj
+
+
+@dataclass(frozen=True)
+class ClosedLoopTraining:
+    """How closed-loop (CAT-K) training picks what it executes and what it trains on.
+
+    Attributes:
+        top_k: candidates per agent and step: the executed action is the one of the policy's
+            ``top_k`` most likely whose result is nearest to the log (1: the policy's argmax,
+            i.e. free-running; the full vocabulary: the log replayed, i.e. teacher forcing).
+        heading_weight, speed_weight: weights of the label cost (as in preprocessing).
+    """
+
+    top_k: int = 5
+    heading_weight: float = 1.0
+    speed_weight: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.top_k < 1:
+            raise ConfigValueError(f"model.closed_loop.top_k must be >= 1, got {self.top_k}")
+
+
+@dataclass
+class ClosedLoopTargets:
+    """Tokens and labels of one closed-loop training batch."""
+
+    agents: AgentInputs  # [B, A, T] network inputs: simulated from the current step on for rolled agents
+    labels: torch.Tensor  # [B, A, T] int64 action labels, -1 = none
+    rolled: torch.Tensor  # [B, A] bool, agents whose tokens were simulated
+    drift: torch.Tensor  # [] mean distance (m) of simulated to logged positions after the current step
+
+
+def _logged_states(batch: SceneBatch) -> torch.Tensor:
+    """``[B, A, NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
+    return torch.cat((batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1)
+
+
+def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
+    """The tokens of ``agents`` at ``steps`` (static fields kept)."""
+    return replace(agents, speed=agents.speed[:, :, steps], vel_local=agents.vel_local[:, :, steps],
+                   prev_action=agents.prev_action[:, :, steps], pos=agents.pos[:, :, steps],
+                   heading=agents.heading[:, :, steps], valid=agents.valid[:, :, steps])
+
+
+def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor) -> AgentInputs:
+    """Logged tokens with the simulated steps ``CURRENT_STEP + 1 ..`` of the rolled agents."""
+    c = CURRENT_STEP
+    mask = rolled[:, :, None]  # [B, A, 1]
+
+    def merge(name: str) -> torch.Tensor:
+        old = getattr(logged, name)  # [B, A, T, ...]
+        new = torch.cat([getattr(s, name) for s in sim], dim=2)  # [B, A, T - c - 1, ...]
+        m = mask.view(mask.shape + (1,) * (old.dim() - 3))
+        return torch.cat((old[:, :, : c + 1], torch.where(m, new, old[:, :, c + 1 :])), dim=2)
+
+    return replace(logged, **{n: merge(n) for n in ("speed", "vel_local", "prev_action", "pos", "heading", "valid")})
+
+
+@torch.no_grad()
+def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
+                        config: ClosedLoopTraining) -> ClosedLoopTargets:
+    """Roll the policy out near the log and relabel its tokens (see the module docstring)."""
+    c, last = CURRENT_STEP, NUM_STEPS - 2  # tokens 0..last; token t's label is the action t -> t + 1
+    logged = agent_inputs(batch, slice(0, last + 1))  # [B, A, T]
+    labels = batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()  # [B, A, T]
+    log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, NUM_STEPS]
+    log_state = _logged_states(batch).masked_fill(~log_valid[..., None], 0.0)  # [B, A, NUM_STEPS, 4]
+    rolled = log_valid[:, :, c]  # [B, A]
+    types = batch.agent_type
+
+    map_ctx = net.encode_map(map_inputs(batch))
+    caches = net.empty_caches()
+    state = log_state[:, :, c]  # [B, A, 4]
+    new = _steps(logged, slice(0, c + 1))  # the logged history feeds the first decode
+    sim: list[AgentInputs] = []
+    drift, counted = state.new_zeros(()), 0
+    for t in range(c, last + 1):
+        target = log_state[:, :, t + 1]  # [B, A, 4]
+        has_target = rolled & log_valid[:, :, t + 1]  # [B, A]
+        cost = action_costs(state, target, types, space, config.heading_weight, config.speed_weight)  # [B, A, V]
+        labels[:, :, t] = torch.where(rolled, torch.where(has_target, cost.argmin(-1), -1), labels[:, :, t])
+        if t > c:
+            here = rolled & log_valid[:, :, t]
+            gap = (state[..., :2] - log_state[:, :, t, :2]).norm(dim=-1)  # [B, A]
+            drift, counted = drift + gap[here].sum(), counted + int(here.sum())
+        if t == last:
+            break
+        logits = net.decode(new, map_ctx, caches)[:, :, -1]  # [B, A, V]
+        candidates = logits.topk(min(config.top_k, logits.shape[-1]), dim=-1).indices  # [B, A, K]
+        nearest = cost.gather(-1, candidates).argmin(-1, keepdim=True)  # [B, A, 1]
+        action = torch.where(has_target, candidates.gather(-1, nearest)[..., 0], candidates[..., 0])  # [B, A]
+        action = action.masked_fill(~rolled, -1)
+        accel, yaw_rate = space.decode(action, types, dtype=state.dtype)
+        state = forward_step(state, accel, yaw_rate, space.dt, types, space, space.substeps)  # [B, A, 4]
+        new = state_tokens(state, action.clamp(min=0), logged, rolled)  # token t + 1, T = 1
+        sim.append(new)
+    agents = _overwrite_future(logged, sim, rolled)
+    return ClosedLoopTargets(agents=agents, labels=labels, rolled=rolled, drift=drift / max(counted, 1))
+
+
+__all__ = ["ClosedLoopTargets", "ClosedLoopTraining", "closed_loop_targets"]
