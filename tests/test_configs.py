@@ -54,6 +54,13 @@ def test_every_experiment_composes(compose_cfg, experiment: str) -> None:
         hydra.utils.instantiate(cfg.trainer, logger=False)
 
 
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_composes_for_eval_too(compose_cfg, experiment: str) -> None:
+    """drope-eval takes the training run's overrides (the learning curve scores its checkpoints so)."""
+    cfg = compose_cfg("eval", [f"experiment={experiment}", "ckpt_path=some.ckpt"])
+    validate_targets(cfg)
+
+
 @pytest.mark.parametrize("trainer", ["cpu", "gpu", "ddp", "ddp_sim"])
 def test_trainer_configs_compose(compose_cfg, trainer: str) -> None:
     cfg = compose_cfg("train", [f"trainer={trainer}"])

@@ -86,9 +86,10 @@ class EvalConfig:
     model: Any = None
     trainer: Any = None
     logger: Any = None
-    # Training callbacks an experiment file sets (e.g. step checkpoints); drope-eval ignores them,
-    # so that one experiment composes for both apps.
+    # Training callbacks and the weights a fine-tuning experiment starts from (init_from); drope-eval
+    # ignores them, so that one experiment composes for both apps.
     callbacks: Any = None
+    init_from: Optional[str] = None
     paths: PathsConfig = field(default_factory=PathsConfig)
     extras: ExtrasConfig = field(default_factory=ExtrasConfig)
 
