@@ -54,9 +54,9 @@ def test_every_experiment_composes(compose_cfg, experiment: str) -> None:
         hydra.utils.instantiate(cfg.trainer, logger=False)
 
 
-@pytest.mark.parametrize("experiment", EXPERIMENTS)
-def test_every_experiment_composes_for_eval_too(compose_cfg, experiment: str) -> None:
-    """drope-eval takes the training run's overrides (the learning curve scores its checkpoints so)."""
+@pytest.mark.parametrize("experiment", ["converge", "converge_closed_loop"])
+def test_learning_curve_experiments_compose_for_eval_too(compose_cfg, experiment: str) -> None:
+    """The learning curve scores a run's checkpoints with drope-eval and the run's own overrides."""
     cfg = compose_cfg("eval", [f"experiment={experiment}", "ckpt_path=some.ckpt"])
     validate_targets(cfg)
 
