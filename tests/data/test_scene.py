@@ -12,7 +12,7 @@ from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import load_scenarios
-from drope_traj.womd.arrays import MapKind
+from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
 from .conftest import make_scenario, small_config, small_space
 
@@ -42,10 +42,11 @@ def test_wosac_agent_sets_and_labels() -> None:
     sim_ids = set(sc.object_id[sc.valid[:, 10]])
     assert set(ids[scene["agent_sim_mask"]]) == sim_ids
     assert set(ids[scene["agent_eval_mask"]]) == set(sc.object_id[[0, 1, 2]])
-    # The late object (valid from 10 Hz step 30) has labels only from its first 2 Hz step on.
-    late = int(np.flatnonzero(ids == sc.object_id[-1])[0])
-    assert not scene["agent_sim_mask"][late]
-    assert (scene["action"][late, :6] == -1).all() and (scene["action"][late, 6:-1] >= 0).all()
+    # The late object (valid from 10 Hz step 30) is seen only in the future: not kept.
+    assert sc.object_id[-1] not in ids
+    # The leaving object (valid up to 10 Hz step 59) has labels only up to its last 2 Hz step.
+    gone = int(np.flatnonzero(ids == sc.object_id[-2])[0])
+    assert (scene["action"][gone, :11] >= 0).all() and (scene["action"][gone, 11:] == -1).all()
     # Object a-3 misses 10 Hz step 55 = 2 Hz step 11: transitions 10->11 and 11->12 are masked.
     gap = int(np.flatnonzero(ids == sc.object_id[-3])[0])
     assert scene["action"][gap, 10] == -1 and scene["action"][gap, 11] == -1 and scene["action"][gap, 12] >= 0
@@ -64,9 +65,51 @@ def test_agent_cap_keeps_every_sim_agent() -> None:
     num_sim = int(sc.valid[:, 10].sum())
     assert scene["agent_sim_mask"].sum() == num_sim  # all kept although the cap is 3
     assert int(scene["num_sim_over_cap"]) == num_sim - 3
-    assert int(scene["num_agents_dropped"]) == 10 - num_sim  # non-sim objects went
+    # Non-sim objects seen in the history went; the future-only one was never a candidate.
+    assert int(scene["num_agents_dropped"]) == 10 - num_sim - 1
     roomy = build_scene(sc, small_space(), small_config(max_agents=64), "f", 0)
-    assert len(roomy["agent_id"]) == 10 and int(roomy["num_agents_dropped"]) == 0
+    assert len(roomy["agent_id"]) == 9 and int(roomy["num_agents_dropped"]) == 0
+    assert sc.object_id[-1] not in roomy["agent_id"]
+
+
+def with_object(sc: ScenarioArrays, x: np.ndarray, y: np.ndarray, valid: np.ndarray) -> ScenarioArrays:
+    """``sc`` plus one car with the given 10 Hz track (appended last)."""
+    def add(a: np.ndarray, row) -> np.ndarray:
+        return np.concatenate((a, np.asarray(row, dtype=a.dtype)[None]))
+
+    t = sc.num_steps
+    return dataclasses.replace(
+        sc, object_id=add(sc.object_id, 9999), object_type=add(sc.object_type, 1),
+        x=add(sc.x, x), y=add(sc.y, y), z=add(sc.z, np.zeros(t)), heading=add(sc.heading, np.zeros(t)),
+        vx=add(sc.vx, np.full(t, 5.0)), vy=add(sc.vy, np.zeros(t)), valid=add(sc.valid, valid),
+        length=add(sc.length, np.full(t, 4.5)), width=add(sc.width, np.full(t, 2.0)),
+        height=add(sc.height, np.full(t, 1.6)),
+    )
+
+
+@pytest.mark.parametrize("max_agents", [7, 64])
+def test_future_only_object_leaves_model_inputs_unchanged(max_agents) -> None:
+    """Two scenarios that differ only in an object seen after the current step: same inputs.
+
+    The object drives past the sdc at 1 m in the future, so a ranking over every step would put it
+    first among the context agents and (with the cap binding at 7) push out one seen in history.
+    """
+    sc = make_scenario(6, num_objects=12)
+    history_only = sc.valid.copy()
+    history_only[3:9, 10:] = False  # six context agents: seen at 2 Hz steps 0 and 1 only
+    sc = dataclasses.replace(sc, valid=history_only)
+    valid = np.zeros(sc.num_steps, dtype=bool)
+    valid[15:] = True  # first seen at 10 Hz step 15 (2 Hz step 3, after the current step 2)
+    sdc_x, sdc_y = sc.x[sc.sdc_index], sc.y[sc.sdc_index]
+    other = with_object(sc, sdc_x + 1.0, sdc_y, valid)
+    far = with_object(sc, sdc_x + 500.0, sdc_y - 300.0, valid)
+    base = build_scene(sc, small_space(), small_config(max_agents=max_agents), "f", 0)
+    for variant in (other, far):
+        scene = build_scene(variant, small_space(), small_config(max_agents=max_agents), "f", 0)
+        assert 9999 not in scene["agent_id"]
+        assert len(scene["agent_id"]) == (7 if max_agents == 7 else 5 + 6)  # 5 sim + the context kept
+        for name in (*MODEL_MEMBERS, "num_agents_dropped"):
+            np.testing.assert_array_equal(scene[name], base[name], err_msg=name)
 
 
 def test_map_tokens_segments_lights_and_cap() -> None:

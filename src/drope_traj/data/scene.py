@@ -10,10 +10,11 @@ scenes into a ``SceneBatch`` with the same names. The choices, in short:
   their points in the segment's own frame. Pose (``agent_pos``/``agent_heading``,
   ``map_pos``/``map_heading``) is kept separately for the rotary encodings.
 * Agents (WOSAC rules, wosac-metrics.md §1.2): sim agents = valid at the current step, eval
-  agents = sdc + ``tracks_to_predict``. Both are always kept; the ``max_agents`` cap only drops
-  other objects (those seen at some 2 Hz step but not at the current one), nearest to the sdc
-  first. If the sim agents alone exceed the cap the scene keeps them all (the cap is exceeded,
-  counted in ``num_sim_over_cap`` and logged) because a submission must contain every one.
+  agents = sdc + ``tracks_to_predict``. Both are always kept; other objects are context agents
+  only if seen at a history 2 Hz step, and the ``max_agents`` cap keeps those nearest to the sdc
+  over the history (objects seen only in the future are never kept: no leak of the future). If
+  the sim agents alone exceed the cap the scene keeps them all (the cap is exceeded, counted in
+  ``num_sim_over_cap`` and logged) because a submission must contain every one.
 * Map: every polyline is cut into pieces of at most ``segment_length`` metres (polygons are
   closed first), resampled to ``points_per_token`` points; pose = midpoint and the direction of
   the polyline edge at the midpoint (midpoint to next point); stop signs are one point with
@@ -98,22 +99,28 @@ def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
 def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.ndarray, int, int]:
     """Objects to keep, in order: sdc, other sim/eval agents, others; nearest to the sdc first.
 
+    Only the history and the current step decide (2 Hz steps ``0..CURRENT_STEP``): context agents
+    are the objects seen there, ranked by their closest approach to the sdc there. An object seen
+    only in the future is never kept, and nothing of the future changes which objects are kept or
+    their order, so the model's inputs carry no trace of the future. Sim and eval agents (seen at
+    some 2 Hz step) are kept whatever the cap.
+
     Returns:
-        ``(kept object indices, number dropped, sim agents over the cap)``.
+        ``(kept object indices, context agents dropped by the cap, sim agents over the cap)``.
     """
-    valid2 = sc.valid[:, idx]  # [A, T]
-    seen = valid2.any(-1)
-    sim = sc.valid[:, WOMD_CURRENT]
-    must = sim.copy()
+    past = idx[: CURRENT_STEP + 1]  # WOMD indices of the history and current 2 Hz steps
+    valid_past = sc.valid[:, past]  # [A, T0]
+    must = sc.valid[:, WOMD_CURRENT].copy()  # sim agents
     must[sc.tracks_to_predict] = True
     must[sc.sdc_index] = True
-    must &= seen
+    must &= sc.valid[:, idx].any(-1)
+    candidate = must | valid_past.any(-1)
     sdc_xy = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]])
-    dist = np.hypot(sc.x[:, idx] - sdc_xy[0], sc.y[:, idx] - sdc_xy[1])  # [A, T]
-    dist = np.where(valid2, dist, np.inf).min(-1)
+    dist = np.hypot(sc.x[:, past] - sdc_xy[0], sc.y[:, past] - sdc_xy[1])  # [A, T0]
+    dist = np.where(valid_past, dist, np.inf).min(-1)  # [A]
     group = np.where(np.arange(sc.num_objects) == sc.sdc_index, 0, np.where(must, 1, 2))
     order = np.lexsort((dist, group))  # group first, then distance
-    order = order[seen[order]]
+    order = order[candidate[order]]
     num_must = int(must.sum())
     keep = order[: max(cap, num_must)]
     return keep, int(len(order) - len(keep)), max(0, num_must - cap)
