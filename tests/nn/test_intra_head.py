@@ -27,15 +27,18 @@ def test_scores_split_into_position_and_heading_terms(rope_fraction):
     pose_k = torch.randn(1, 6, 3, generator=g, dtype=torch.float64) * 30
     q_rot, k_rot = module.rotate(q, k, pose_q, pose_k)
     scores = q_rot @ k_rot.transpose(-1, -2)  # [1, H, Nq, Nk]
-    freqs = position_frequencies(pr // 2, 1.0, 1000.0, dtype=torch.float64)
+    # Head h takes every G-th rung of one ladder of G * Pr/2 wavelengths, from rung h mod G.
+    groups = module.frequency_groups
+    ladder = position_frequencies(groups * pr // 2, 1.0, 1000.0, dtype=torch.float64)
     d_xy = pose_k[0, None, :, :2] - pose_q[0, :, None, :2]  # [Nq, Nk, 2]
     d_theta = pose_k[0, None, :, 2] - pose_q[0, :, None, 2]  # [Nq, Nk]
-    pos_delta = (d_xy[..., None] * freqs).flatten(-2)  # [Nq, Nk, Pr]
-    delta = torch.cat((pos_delta, d_theta[..., None].expand(4, 6, 16 - pr)), -1)  # [Nq, Nk, P]
     qp = torch.stack((q[0, :, :, :16], q[0, :, :, 16:]), -1)  # [H, Nq, P, 2]
     kp = torch.stack((k[0, :, :, :16], k[0, :, :, 16:]), -1)  # [H, Nk, P, 2]
-    expected = torch.einsum("hipa,ijpab,hjpb->hij", qp, rotation_matrix(delta), kp)
-    torch.testing.assert_close(scores[0], expected)
+    for h in range(2):
+        pos_delta = (d_xy[..., None] * ladder[h % groups :: groups]).flatten(-2)  # [Nq, Nk, Pr]
+        delta = torch.cat((pos_delta, d_theta[..., None].expand(4, 6, 16 - pr)), -1)  # [Nq, Nk, P]
+        expected = torch.einsum("ipa,ijpab,jpb->ij", qp[h], rotation_matrix(delta), kp[h])
+        torch.testing.assert_close(scores[0, h], expected)
 
 
 @pytest.mark.parametrize("rope_fraction", [0.0, 1.0, 0.3])

@@ -2,10 +2,22 @@
 
 Scores add over pairs, so each head's score is a position term plus a heading term (Zhao et al.
 2025, Sec. 4). The split is ``rope_fraction`` of the pairs for position (first pairs), the rest for
-heading; one table is shared by all heads.
+heading.
+
+A fair spectrum: a head here holds only ``Fr = rope_pairs / 2`` frequencies per axis, fewer than
+the ``P / 2`` of a head-by-head position head. One table shared by every head would leave the
+layer with ``Fr`` wavelengths per axis (2 at head width 16: {1 m, 1 km}, nothing at the 5-50 m of
+interactions) where head-by-head has ``P / 2`` ({1, 10, 100, 1000} m). So the heads are dealt
+distinct tables: ``G`` head groups (head ``h`` in group ``h mod G``) share one geometric ladder of
+``G * Fr`` wavelengths, group ``g`` taking every ``G``-th rung from rung ``g`` (each head still
+spans short to long). ``G`` is the smallest divisor of ``H`` with ``G * Fr >= P / 2``, so at the
+default split the layer holds head-by-head's wavelengths, each in as many pairs per axis
+(``tests/nn/test_wavelengths.py`` prints and pins both).
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from torch import Tensor
@@ -65,9 +77,23 @@ class IntraHeadAttention(RotaryAttention):
         self.rope_fraction = rope_fraction
         self.rope_pairs = rope_pairs
         self.harmonics = harmonics
+        self.frequency_groups = frequency_groups(num_heads, self.num_pairs // 2, rope_pairs // 2)
 
     def angle_weights(self) -> Tensor:
-        """``[1, P, 3]``: position pairs first, heading pairs after, shared by every head."""
-        position = position_weights(self.frequencies(self.rope_pairs // 2))  # [Pr, 3]
+        """``[G, P, 3]``: per head group its rungs of the shared ladder (position pairs first), then
+        the heading pairs."""
+        groups = self.frequency_groups
+        ladder = self.frequencies(groups * self.rope_pairs // 2)  # [G * Fr]
         heading = heading_weights(self.num_pairs - self.rope_pairs, self.harmonics)  # [P - Pr, 3]
-        return torch.cat((position, heading))[None]  # [1, P, 3]
+        tables = [torch.cat((position_weights(ladder[g::groups]), heading)) for g in range(groups)]
+        return torch.stack(tables)  # [G, P, 3]
+
+
+def frequency_groups(num_heads: int, ladder: int, per_head: int) -> int:
+    """Smallest divisor ``G`` of ``num_heads`` with ``G * per_head >= ladder`` (else ``num_heads``).
+
+    ``ladder`` is the number of frequencies per axis a full position head holds (``P / 2``);
+    ``per_head`` what one intra-head head holds (``Fr``).
+    """
+    needed = math.ceil(ladder / per_head)
+    return next((g for g in range(needed, num_heads + 1) if num_heads % g == 0), num_heads)
