@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
-from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
+from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import MapKind, ScenarioArrays

@@ -1,15 +1,20 @@
-"""RPE's own claims: kNN == full when K >= N, kNN == full restricted to the neighbours, geometry."""
+"""RPE's own claims: kNN == full when K >= N, kNN == full restricted to the neighbours, geometry,
+and, inside the network, one relative-pose embedding per relation shared by its layers (QCNet)."""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 
 import pytest
 import torch
 
+from drope_traj.bench.model import scene_inputs
 from drope_traj.nn.attention import RPEAttention
 from drope_traj.nn.attention import rpe as rpe_module
-from drope_traj.nn.attention.rpe import nearest_keys, relative_pose, wrap_angle
+from drope_traj.nn.attention.rpe import FourierEmbedding, nearest_keys, relative_pose, wrap_angle
+from drope_traj.nn.network import Block, DRoPETraj
 
 
 def pair(k_neighbours: int) -> tuple[RPEAttention, RPEAttention]:
@@ -94,3 +99,85 @@ def test_wrap_angle_range():
 def test_rejects_bad_neighbour_count():
     with pytest.raises(ValueError, match="k_neighbours"):
         RPEAttention(dim=32, num_heads=4, k_neighbours=0)
+
+
+# --- inside the network: one relative-pose embedding per relation, shared by its layers ---------
+
+
+def rpe_net(share_embedding: bool = True, num_layers: int = 3) -> DRoPETraj:
+    attention = functools.partial(RPEAttention, k_neighbours=5, num_frequencies=8, share_embedding=share_embedding)
+    torch.manual_seed(0)
+    return DRoPETraj(attention=attention, num_actions=9, dim=32, num_heads=4, num_layers=num_layers).double().eval()
+
+
+def net_inputs(agents: int = 7, map_tokens: int = 11, steps: int = 4):
+    a, m = scene_inputs(agents, map_tokens, num_actions=9, steps=steps, seed=4)
+    cast = lambda x: x.double() if x.is_floating_point() else x
+    a = type(a)(**{f.name: cast(getattr(a, f.name)) for f in dataclasses.fields(a)})
+    m = type(m)(**{f.name: cast(getattr(m, f.name)) for f in dataclasses.fields(m)})
+    a.valid[0, -1, :2] = False  # an agent that appears late
+    return a, m
+
+
+@pytest.mark.parametrize("share_embedding", [True, False])
+def test_network_finds_neighbours_once_per_relation(monkeypatch, share_embedding):
+    """3 relations (map-map, agent-agent, agent->map): kNN 3 times per forward, not 3 x layers;
+    the Fourier embedding 3 times when shared, once per layer and relation when not."""
+    net, (agents, maps) = rpe_net(share_embedding), net_inputs()
+    calls = {"knn": 0, "embed": 0}
+    real_knn, real_embed = rpe_module.nearest_keys, FourierEmbedding.forward
+
+    def knn(*args, **kwargs):
+        calls["knn"] += 1
+        return real_knn(*args, **kwargs)
+
+    def embed(self, x):
+        calls["embed"] += 1
+        return real_embed(self, x)
+
+    monkeypatch.setattr(rpe_module, "nearest_keys", knn)
+    monkeypatch.setattr(FourierEmbedding, "forward", embed)
+    net(agents, maps)
+    assert calls == {"knn": 3, "embed": 3 if share_embedding else 3 * 3}
+    embeddings = {id(m) for m in net.modules() if isinstance(m, FourierEmbedding)}
+    assert len(embeddings) == (3 if share_embedding else 3 * 3)
+
+
+def test_shared_relation_equals_each_layer_relating_itself(monkeypatch):
+    """Computing the relation once and handing it to every layer is only a saving: with the
+    layers' tied encoders relating their own poses the logits are the same."""
+    net, (agents, maps) = rpe_net(), net_inputs()
+    once = net(agents, maps)
+    monkeypatch.setattr(Block, "map_relation", lambda self, pose, mask: None)
+    monkeypatch.setattr(Block, "agent_relations", lambda self, pose, valid, ctx: (None, None))
+    torch.testing.assert_close(net(agents, maps), once, rtol=0, atol=0)
+
+
+def test_shared_parameters_are_counted_once_and_survive_a_checkpoint():
+    shared, per_layer = rpe_net(True), rpe_net(False)
+    embed = sum(p.numel() for p in FourierEmbedding(3, 32, 8).parameters())
+    norm = 2 * 32
+    assert per_layer.num_parameters - shared.num_parameters == 3 * (3 - 1) * embed - 3 * 3 * norm
+    agents, maps = net_inputs()
+    state = {k: v.clone() for k, v in shared.state_dict().items()}
+    torch.manual_seed(1)
+    fresh = rpe_net(True)
+    for p in fresh.parameters():
+        torch.nn.init.normal_(p)
+    fresh.load_state_dict(state)
+    torch.testing.assert_close(fresh(agents, maps), shared(agents, maps), rtol=0, atol=0)
+    layers = [block.a2a_attn for block in fresh.blocks]
+    assert all(layer.relation is layers[0].relation for layer in layers)
+
+
+def test_rpe_network_cached_decoding_matches_full_sequence():
+    net, (agents, maps) = rpe_net(), net_inputs(steps=5)
+    map_ctx = net.encode_map(maps)
+    full = net.decode(agents, map_ctx)  # [B, A, T, V]
+    window = lambda t0, t1: dataclasses.replace(
+        agents, **{f: getattr(agents, f)[:, :, t0:t1] for f in ("speed", "vel_local", "prev_action", "pos",
+                                                                 "heading", "valid")})
+    caches = net.empty_caches()
+    pieces = [net.decode(window(0, 2), map_ctx, caches)]
+    pieces += [net.decode(window(t, t + 1), map_ctx, caches) for t in range(2, 5)]
+    torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)

@@ -17,6 +17,12 @@ The map does not change over a rollout (lights are the last observed ones), so i
 the agent->map keys and values projected from them, are computed once per scene
 (:meth:`DRoPETraj.encode_map`) and reused at every rollout step.
 
+What an attention variant derives from poses alone (RPE: the K nearest keys and their relative-pose
+embedding) belongs to the relation, not to a layer, as in QCNet: it is computed once per forward
+for each of the three relations, by its first block's layer (``encode_relation``), and handed to
+the layers of every block, whose relation parameters are tied to the first's (``share_relation``).
+The other variants relate nothing and are unaffected.
+
 References:
     Zhao et al., "DRoPE: Directional Rotary Position Embedding for Efficient Agent Interaction
     Modeling", 2025. Zhou et al., "Query-Centric Trajectory Prediction" (QCNet), CVPR 2023, for the
@@ -47,6 +53,22 @@ AttentionFactory = Callable[..., nn.Module]
 MapContext = tuple[KeyValues, torch.Tensor]
 
 
+def agents_per_step(pose: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Agent-agent attention runs per step: ``pose [B, A, T, 3]`` -> ``[B*T, A, 3]`` and the
+    key mask ``[B*T, A]`` of ``valid [B, A, T]``."""
+    p = rearrange(pose, "b a t s -> (b t) a s")
+    return p, nonempty_key_mask(rearrange(valid, "b a t -> (b t) a"))
+
+
+def fold_rollouts(x: torch.Tensor, num_scenes: int) -> torch.Tensor:
+    """``[B*R, A, T, C] -> [B, R*A*T, C]``: the R rollouts of a scene share its map, so agent->map
+    folds them into the query axis (queries are independent in cross-attention) instead of
+    repeating the map R times."""
+    r = x.shape[0] // num_scenes
+    assert r * num_scenes == x.shape[0], "agent batch must hold a whole number of rollouts per scene"
+    return rearrange(x, "(b r) a t c -> b (r a t) c", r=r)
+
+
 class Block(nn.Module):
     """One layer of factorised attention (agent-agent, map-map, agent->map, time)."""
 
@@ -65,17 +87,45 @@ class Block(nn.Module):
         self.time_attn = TemporalAttention(dim, num_heads, rope_base, dropout)
         self.time_ff = FeedForward(dim, ff_mult, dropout)
 
-    def forward_map(self, m: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def share_relations(self, first: Block) -> None:
+        """Tie this block's relation parameters to ``first``'s (one relation encoder each)."""
+        for attn, owner in zip(self.spatial_attentions(), first.spatial_attentions()):
+            attn.share_relation(owner)
+
+    def spatial_attentions(self) -> tuple[nn.Module, nn.Module, nn.Module]:
+        """The map-map, agent-agent and agent->map attention layers."""
+        return self.map_attn, self.a2a_attn, self.a2m_attn
+
+    def map_relation(self, pose: torch.Tensor, mask: torch.Tensor) -> object | None:
+        """Map-map relation, shared by every block. Shapes: pose ``[B, M, 3]``, mask ``[B, M]``."""
+        return self.map_attn.encode_relation(pose, pose, key_padding_mask=nonempty_key_mask(mask))
+
+    def forward_map(
+        self, m: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor, relation: object | None = None
+    ) -> torch.Tensor:
         """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``."""
         h = self.map_norm(m)
         m = m + self.map_attn(
-            x_q=h, x_kv=h, pose_q=pose, pose_kv=pose, key_padding_mask=nonempty_key_mask(mask), causal=False
+            x_q=h, x_kv=h, pose_q=pose, pose_kv=pose, key_padding_mask=nonempty_key_mask(mask), causal=False,
+            relation=relation,
         )
         return self.map_ff(m)  # [B, M, C]
 
     def project_map(self, m: torch.Tensor, pose: torch.Tensor) -> KeyValues:
         """Agent->map keys/values of this block's map tokens ``m [B, M, C]``, ``pose [B, M, 3]``."""
         return self.a2m_attn.project_kv(self.a2m_kv_norm(m), pose)  # k, v: [B, H, M, D]
+
+    def agent_relations(
+        self, pose: torch.Tensor, valid: torch.Tensor, map_ctx: MapContext
+    ) -> tuple[object | None, object | None]:
+        """Agent-agent and agent->map relations, shared by every block (shapes as
+        :meth:`forward_agents`)."""
+        p, key_mask = agents_per_step(pose, valid)
+        a2a = self.a2a_attn.encode_relation(p, p, key_padding_mask=key_mask)
+        map_kv, m_mask = map_ctx
+        p_q = fold_rollouts(pose, m_mask.shape[0])
+        a2m = self.a2m_attn.encode_relation(p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask))
+        return a2a, a2m
 
     def forward_agents(
         self,
@@ -84,27 +134,26 @@ class Block(nn.Module):
         valid: torch.Tensor,
         map_ctx: MapContext,
         cache: KVCache | None,
+        relations: tuple[object | None, object | None] = (None, None),
     ) -> torch.Tensor:
         """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
         ``map_ctx`` = this block's map keys/values ``[B', H, M, D]`` (from :meth:`project_map`)
-        and mask ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row."""
+        and mask ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row;
+        ``relations`` from :meth:`agent_relations` (None: each layer relates its own poses)."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
-        p = rearrange(pose, "b a t s -> (b t) a s")
-        key_mask = nonempty_key_mask(rearrange(valid, "b a t -> (b t) a"))
-        y = self.a2a_attn(x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False)
+        p, key_mask = agents_per_step(pose, valid)
+        y = self.a2a_attn(
+            x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False, relation=relations[0]
+        )
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
         map_kv, m_mask = map_ctx
-        # Rollouts share their scene's map: fold the R copies of a scene into its query axis
-        # (queries are independent in cross-attention) instead of repeating the map R times.
-        fold = "(b r) a t c -> b (r a t) c"
         r = b // m_mask.shape[0]
-        assert r * m_mask.shape[0] == b, "agent batch must hold a whole number of rollouts per scene"
-        h = rearrange(self.a2m_norm(x), fold, r=r)
+        h = fold_rollouts(self.a2m_norm(x), m_mask.shape[0])
         y = self.a2m_attn(
-            x_q=h, x_kv=map_kv, pose_q=rearrange(pose, fold, r=r),
-            key_padding_mask=nonempty_key_mask(m_mask), causal=False,
+            x_q=h, x_kv=map_kv, pose_q=fold_rollouts(pose, m_mask.shape[0]),
+            key_padding_mask=nonempty_key_mask(m_mask), causal=False, relation=relations[1],
         )
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
 
@@ -157,6 +206,8 @@ class DRoPETraj(nn.Module):
         self.blocks = nn.ModuleList(
             Block(attention, dim, num_heads, ff_mult, dropout, temporal_rope_base) for _ in range(num_layers)
         )
+        for block in self.blocks[1:]:
+            block.share_relations(self.blocks[0])
         self.head = nn.Sequential(nn.LayerNorm(dim), MLP(dim, dim, num_actions))
         log.info("DRoPETraj: %d layers, dim %d, %s trainable parameters", num_layers, dim, f"{self.num_parameters:,}")
 
@@ -175,9 +226,10 @@ class DRoPETraj(nn.Module):
             one ``(KeyValues with k, v [B, H, M, D] and pose [B, M, 3], mask [B, M])`` per block.
         """
         m, pose, mask = self.map_encoder(map_inputs), map_inputs.pose, map_inputs.mask  # [B, M, C]
+        relation = self.blocks[0].map_relation(pose, mask)
         out = []
         for block in self.blocks:
-            m = block.forward_map(m, pose, mask)
+            m = block.forward_map(m, pose, mask, relation)
             out.append((block.project_map(m, pose), mask))
         return out
 
@@ -200,8 +252,10 @@ class DRoPETraj(nn.Module):
             ``[B, A, T, V]`` logits of the action from each step to the next.
         """
         x, pose, valid = self.agent_encoder(agents), agents.pose, agents.valid  # [B, A, T, C]
+        relations = self.blocks[0].agent_relations(pose, valid, map_ctx[0])
         for i, block in enumerate(self.blocks):
-            x = block.forward_agents(x, pose, valid, map_ctx[i], None if caches is None else caches[i])
+            cache = None if caches is None else caches[i]
+            x = block.forward_agents(x, pose, valid, map_ctx[i], cache, relations)
         return self.head(x)  # [B, A, T, V]
 
     def forward(self, agents: AgentInputs, map_inputs: MapInputs) -> torch.Tensor:

@@ -7,7 +7,14 @@ hooks, each the identity by default:
 * ``embed_pose(x, pose)``: change tokens before projection (``scene_centric``);
 * ``rotate_queries(q, pose_q)`` / ``rotate_keys(k, pose_kv)``: rotate ``[B, H, N, D]`` queries
   and keys by their own poses (rotary family; ``rotate`` does both and may share one table);
-* ``attend(q, k, v, pose_q, pose_kv, mask)``: replace the kernel (``rpe``).
+* ``attend(q, k, v, pose_q, pose_kv, mask, relation)``: replace the kernel (``rpe``).
+
+What a variant derives from the poses alone can be shared by every layer of one relation
+(agent-agent, map-map, agent->map), as QCNet shares its relative-pose embeddings: the ``relate``
+hook computes it (None by default), :meth:`PoseAttention.encode_relation` runs it once per forward
+on the relation's first layer, ``share_relation`` lets the later layers read the first one's
+parameters, and ``forward(..., relation=...)`` hands the result to each layer. Without a
+``relation`` a layer relates its own poses, so a standalone call is unchanged.
 
 Keys and values depend on the key tokens and poses only, so cross-attention to tokens that do not
 change (the map during a closed-loop rollout) projects them once with ``project_kv`` and passes the
@@ -164,8 +171,13 @@ class PoseAttention(nn.Module):
         key_padding_mask: Tensor | None = None,
         causal: bool = False,
         attn_mask: Tensor | None = None,
+        relation: object | None = None,
     ) -> Tensor:
-        """Attend from ``x_q`` to ``x_kv``; see the class docstring for shapes and masks."""
+        """Attend from ``x_q`` to ``x_kv``; see the class docstring for shapes and masks.
+
+        ``relation`` is :meth:`encode_relation` of the same poses and masks (computed once and
+        shared by the layers of a relation), or None to relate them here.
+        """
         q = self.split_heads(self.q_proj(self.embed_pose(x_q, pose_q)))  # [B, H, Nq, D]
         if isinstance(x_kv, KeyValues):
             kv, q = x_kv, self.rotate_queries(q, pose_q)  # keys were rotated by project_kv
@@ -178,7 +190,9 @@ class PoseAttention(nn.Module):
             kv = KeyValues(k, v, pose_kv)
         nq, nk = q.shape[2], kv.k.shape[2]
         mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, x_q.device)
-        out = self.attend(q, kv.k, kv.v, pose_q, kv.pose, mask)  # [B, H, Nq, D]
+        if relation is None:
+            relation = self.relate(pose_q, kv.pose, mask)
+        out = self.attend(q, kv.k, kv.v, pose_q, kv.pose, mask, relation)  # [B, H, Nq, D]
         return self.out_proj(rearrange(out, "b h n d -> b n (h d)"))  # [B, Nq, C]
 
     def project_kv(self, x_kv: Tensor, pose_kv: Tensor) -> KeyValues:
@@ -186,6 +200,32 @@ class PoseAttention(nn.Module):
         x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
         k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
         return KeyValues(self.rotate_keys(k, pose_kv), v, pose_kv)
+
+    def encode_relation(
+        self,
+        pose_q: Tensor,
+        pose_kv: Tensor,
+        key_padding_mask: Tensor | None = None,
+        causal: bool = False,
+        attn_mask: Tensor | None = None,
+    ) -> object | None:
+        """What every layer of a relation shares about its poses (``relate``), once per forward.
+
+        Takes the arguments of :meth:`forward` that do not depend on the tokens.
+        """
+        nq, nk = pose_q.shape[1], pose_kv.shape[1]
+        mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, pose_q.device)
+        return self.relate(pose_q, pose_kv, mask)
+
+    def share_relation(self, owner: PoseAttention) -> None:
+        """Hook: use ``owner``'s (the relation's first layer) parameters for ``relate``. No-op."""
+
+    def relate(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> object | None:
+        """Hook: what the layers of a relation share, from poses ``[B, Nq|Nk, 3]`` and the mask.
+
+        None by default (nothing to share).
+        """
+        return None
 
     def split_heads(self, x: Tensor) -> Tensor:
         """``[B, N, H * D] -> [B, H, N, D]`` (a view)."""
@@ -217,6 +257,7 @@ class PoseAttention(nn.Module):
         pose_q: Tensor,
         pose_kv: Tensor,
         mask: Tensor | None,
+        relation: object | None = None,
     ) -> Tensor:
         """Hook: the attention kernel. Default: fused SDPA, NaN-safe for rows with no key.
 
@@ -224,11 +265,17 @@ class PoseAttention(nn.Module):
             q: ``[B, H, Nq, D]``; k, v: ``[B, H, Nk, D]``.
             pose_q, pose_kv: poses (unused here; kernels like RPE need them).
             mask: bool, broadcastable to ``[B, H, Nq, Nk]``, True = may attend; or None.
+            relation: what ``relate`` gave for these poses (unused here).
 
         Returns:
             ``[B, H, Nq, D]``.
         """
-        return sdpa(q, k, v, mask, self.dropout if self.training else 0.0)
+        return sdpa(q, k, v, mask, self.dropout_p)
+
+    @property
+    def dropout_p(self) -> float:
+        """Attention-probability dropout of this call (none in eval mode)."""
+        return self.dropout if self.training else 0.0
 
 
 def sdpa(q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None, dropout_p: float) -> Tensor:

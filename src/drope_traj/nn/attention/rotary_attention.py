@@ -194,12 +194,12 @@ class RotaryAttention(PoseAttention):
         pose_q: Tensor,
         pose_kv: Tensor,
         mask: Tensor | None,
+        relation: object | None = None,
     ) -> Tensor:
         """SDPA; with value transport, values and outputs are rotated around it."""
-        dropout_p = self.dropout if self.training else 0.0
         if not self.value_transport:
-            return sdpa(q, k, v, mask, dropout_p)  # [B, H, Nq, D]
+            return sdpa(q, k, v, mask, self.dropout_p)  # [B, H, Nq, D]
         (v,) = PoseRotation.apply(self, pose_kv, False, v)  # [B, H, Nk, D]
-        out = sdpa(q, k, v, mask, dropout_p)  # [B, H, Nq, D]
+        out = sdpa(q, k, v, mask, self.dropout_p)  # [B, H, Nq, D]
         (out,) = PoseRotation.apply(self, pose_q, True, out)  # [B, H, Nq, D]
         return out

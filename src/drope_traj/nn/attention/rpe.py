@@ -7,13 +7,23 @@ and an MLP turn it into ``r_ij [C]``; the score is ``q_i . (k_j + W_k r_ij)`` an
 full mode. As in the paper, ``k_neighbours`` (default 50) limits each query to its K nearest
 allowed keys, which makes it O(N.K). This is the only variant that leaves SDPA.
 
-Reference: ZikangZhou/QCNet ``layers/attention_layer.py`` (``to_k_r`` / ``to_v_r``) and
-``layers/fourier_embedding.py``; Zhao et al. 2025 use it with 50 neighbours.
+As QCNet builds it, ``r_ij`` belongs to the *relation* (agent-agent, map-map, agent->map), not to
+a layer: the neighbours, the relative poses and their embedding are computed once per forward
+(:class:`RelativePoseEncoder`, the ``relate`` hook) and every layer of the relation reads them
+(``share_relation``: the network hands the first layer's encoder to the others). Each layer keeps
+its own ``LayerNorm`` of ``r`` and its ``W_k`` / ``W_v`` (QCNet's ``attn_prenorm_r``, ``to_k_r``,
+``to_v_r``). ``share_embedding=False`` is the earlier variant: one embedding per layer (the
+neighbours are still found once per relation; they depend on the poses only).
+
+Reference: ZikangZhou/QCNet ``layers/attention_layer.py`` (``to_k_r`` / ``to_v_r``),
+``layers/fourier_embedding.py`` and ``modules/qcnet_agent_encoder.py`` (``r_a2a_emb`` etc.,
+embedded once before the layer loop); Zhao et al. 2025 use it with 50 neighbours.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import ClassVar
 
 import torch
@@ -22,7 +32,15 @@ from torch import Tensor, nn
 
 from drope_traj.nn.attention.base import PoseAttention
 
-__all__ = ["FourierEmbedding", "RPEAttention", "nearest_keys", "relative_pose", "wrap_angle"]
+__all__ = [
+    "FourierEmbedding",
+    "Neighbours",
+    "RPEAttention",
+    "RelativePoseEncoder",
+    "nearest_keys",
+    "relative_pose",
+    "wrap_angle",
+]
 
 #: Entries of the [chunk, Nk] distance block scanned at once when picking neighbours.
 _KNN_BLOCK = 1 << 22
@@ -129,6 +147,54 @@ def gather_keys(x: Tensor, index: Tensor) -> Tensor:
     return x[batch, index]  # [B, Nq, K, ...]
 
 
+@dataclass
+class Neighbours:
+    """What RPE derives from one relation's poses, shared by the relation's layers.
+
+    ``K = Nk`` and ``index = None`` in full mode (every key).
+    """
+
+    index: Tensor | None  # [B, Nq, K] long, which keys each query scores
+    valid: Tensor  # [B, Nq, K] bool, False = a slot without an allowed key
+    pose: Tensor  # [B, Nq, K, 3] relative pose of each key seen from its query
+    embedding: Tensor | None  # [B, Nq, K, C] r_ij, or None when each layer embeds ``pose`` itself
+
+
+class RelativePoseEncoder(nn.Module):
+    """Neighbours, relative poses and (optionally) their Fourier embedding, for one relation.
+
+    Args:
+        dim: embedding width ``C``.
+        k_neighbours: keys per query; ``None`` = every key.
+        num_frequencies: learnable Fourier frequencies per input; ``None`` = no embedding here
+            (the layers embed the relative poses themselves).
+    """
+
+    def __init__(self, dim: int, k_neighbours: int | None, num_frequencies: int | None) -> None:
+        super().__init__()
+        self.k_neighbours = k_neighbours
+        self.embed = None if num_frequencies is None else FourierEmbedding(3, dim, num_frequencies)
+
+    def forward(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> Neighbours:
+        """Shapes: pose_q ``[B, Nq, 3]``, pose_kv ``[B, Nk, 3]``, mask broadcastable to
+        ``[B, 1, Nq, Nk]`` (True = may attend) or None."""
+        b, nq, nk = pose_q.shape[0], pose_q.shape[1], pose_kv.shape[1]
+        if mask is None:
+            allowed = torch.ones(1, 1, 1, dtype=torch.bool, device=pose_q.device)  # [1, 1, 1]
+        else:
+            allowed = mask[:, 0]  # [B|1, Nq|1, Nk]
+        if self.k_neighbours is None:
+            index, valid, pose_sel = None, allowed.expand(b, nq, nk), pose_kv[:, None]  # [B, 1, Nk, 3]
+        else:
+            index, valid = nearest_keys(pose_q[..., :2], pose_kv[..., :2], allowed, min(self.k_neighbours, nk))
+            pose_sel = gather_keys(pose_kv, index)  # [B, Nq, K, 3]
+        rel = relative_pose(pose_q[:, :, None], pose_sel)  # [B, Nq, K, 3]
+        embedding = None
+        if self.embed is not None:
+            embedding = self.embed(rel.to(self.embed.frequencies.dtype))  # [B, Nq, K, C]
+        return Neighbours(index, valid, rel, embedding)
+
+
 class RPEAttention(PoseAttention):
     """Attention with QCNet-style relative-pose embeddings on keys and values.
 
@@ -138,6 +204,8 @@ class RPEAttention(PoseAttention):
         k_neighbours: keys per query (nearest allowed ones by distance); ``None`` = every key
             (full mode, O(N^2) memory).
         num_frequencies: learnable Fourier frequencies per relative-pose input (QCNet: 64).
+        share_embedding: embed each relation's relative poses once per forward, shared by all its
+            layers (QCNet); False = one embedding per layer.
         dropout: attention-probability dropout.
         bias: projection bias.
     """
@@ -152,6 +220,7 @@ class RPEAttention(PoseAttention):
         num_heads: int,
         k_neighbours: int | None = 50,
         num_frequencies: int = 64,
+        share_embedding: bool = True,
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
@@ -159,11 +228,26 @@ class RPEAttention(PoseAttention):
         if k_neighbours is not None and k_neighbours < 1:
             raise ValueError(f"Expected k_neighbours >= 1 or None (full), but got {k_neighbours}")
         self.k_neighbours = k_neighbours
+        self.share_embedding = share_embedding
         self.memory = "O(N²)" if k_neighbours is None else "O(N·K)"  # full mode is quadratic
-        self.relative_embed = FourierEmbedding(3, dim, num_frequencies)
+        if share_embedding:
+            self.relation = RelativePoseEncoder(dim, k_neighbours, num_frequencies)
+            self.norm_r = nn.LayerNorm(dim)
+        else:
+            self.relation = RelativePoseEncoder(dim, k_neighbours, None)
+            self.relative_embed = FourierEmbedding(3, dim, num_frequencies)
         self.to_k_r = nn.Linear(dim, dim, bias=False)
         self.to_v_r = nn.Linear(dim, dim, bias=False)
         self.attn_drop = nn.Dropout(dropout)
+
+    def relate(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> Neighbours:
+        """Neighbours and relative-pose embedding of the relation (once per forward)."""
+        return self.relation(pose_q, pose_kv, mask)
+
+    def share_relation(self, owner: PoseAttention) -> None:
+        """Read ``owner``'s relative-pose encoder (its parameters are tied, not copied)."""
+        assert isinstance(owner, RPEAttention) and owner.share_embedding == self.share_embedding
+        self.relation = owner.relation
 
     def attend(
         self,
@@ -173,35 +257,30 @@ class RPEAttention(PoseAttention):
         pose_q: Tensor,
         pose_kv: Tensor,
         mask: Tensor | None,
+        relation: Neighbours | None = None,
     ) -> Tensor:
         """Score each query against its neighbour keys plus their relative-pose embeddings.
 
         Shapes: q ``[B, H, Nq, D]``, k/v ``[B, H, Nk, D]``, mask broadcastable to
         ``[B, 1, Nq, Nk]`` -> ``[B, H, Nq, D]``.
         """
-        b, h, nq, d = q.shape
-        nk = k.shape[2]
-        if mask is None:
-            allowed = torch.ones(1, 1, 1, dtype=torch.bool, device=q.device)  # [1, 1, 1]
-        else:
-            allowed = mask[:, 0]  # [B|1, Nq|1, Nk]
+        h, d = q.shape[1], q.shape[3]
+        nb = self.relate(pose_q, pose_kv, mask) if relation is None else relation
         k = rearrange(k, "b h n d -> b n h d")  # [B, Nk, H, D]
         v = rearrange(v, "b h n d -> b n h d")  # [B, Nk, H, D]
-        if self.k_neighbours is None:
-            valid = allowed.expand(b, nq, nk)  # [B, Nq, Nk]
-            k_sel, v_sel, pose_sel = k[:, None], v[:, None], pose_kv[:, None]  # [B, 1, Nk, ...]
+        if nb.index is None:
+            k_sel, v_sel = k[:, None], v[:, None]  # [B, 1, Nk, H, D]
         else:
-            k_eff = min(self.k_neighbours, nk)
-            index, valid = nearest_keys(pose_q[..., :2], pose_kv[..., :2], allowed, k_eff)
-            k_sel, v_sel = gather_keys(k, index), gather_keys(v, index)  # [B, Nq, K, H, D]
-            pose_sel = gather_keys(pose_kv, index)  # [B, Nq, K, 3]
-        rel = relative_pose(pose_q[:, :, None], pose_sel).to(q.dtype)  # [B, Nq, K, 3]
-        r = self.relative_embed(rel)  # [B, Nq, K, C]
+            k_sel, v_sel = gather_keys(k, nb.index), gather_keys(v, nb.index)  # [B, Nq, K, H, D]
+        if nb.embedding is None:
+            r = self.relative_embed(nb.pose.to(q.dtype))  # [B, Nq, K, C]
+        else:
+            r = self.norm_r(nb.embedding)  # [B, Nq, K, C]
         k_r = rearrange(self.to_k_r(r), "b q k (h d) -> b q k h d", h=h)  # [B, Nq, K, H, D]
         v_r = rearrange(self.to_v_r(r), "b q k (h d) -> b q k h d", h=h)  # [B, Nq, K, H, D]
         scores = torch.einsum("bhqd,bqkhd->bhqk", q, k_sel + k_r) / math.sqrt(d)  # [B, H, Nq, K]
-        scores = scores.masked_fill(~valid[:, None], -math.inf)  # [B, H, Nq, K]
-        row_ok = valid.any(-1)[:, None, :, None]  # [B, 1, Nq, 1]
+        scores = scores.masked_fill(~nb.valid[:, None], -math.inf)  # [B, H, Nq, K]
+        row_ok = nb.valid.any(-1)[:, None, :, None]  # [B, 1, Nq, 1]
         attn = torch.softmax(scores.masked_fill(~row_ok, 0.0), dim=-1) * row_ok  # [B, H, Nq, K]
         attn = self.attn_drop(attn)  # [B, H, Nq, K]
         return torch.einsum("bhqk,bqkhd->bhqd", attn, v_sel + v_r)  # [B, H, Nq, D]
