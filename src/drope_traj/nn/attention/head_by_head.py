@@ -7,6 +7,8 @@ rotations of q and k, so the kernel is fused SDPA and memory stays O(N).
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import torch
 from torch import Tensor
 
@@ -19,42 +21,10 @@ __all__ = ["HeadByHeadAttention"]
 class HeadByHeadAttention(RotaryAttention):
     """Even heads rotate by 2-D RoPE of ``(x, y)``, odd heads by DRoPE of the heading.
 
-    Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H >= 2`` (from the network).
-        min_wavelength: shortest RoPE wavelength in metres.
-        max_wavelength: longest RoPE wavelength in metres.
-        harmonics: DRoPE integer harmonics ``K`` (1 = the paper; pair ``i`` of a heading head
-            turns by ``(i mod K + 1) * theta``).
-        value_transport: also rotate values / outputs (see ``RotaryAttention``).
-        dropout: attention-probability dropout.
-        bias: projection bias.
+    Takes the arguments of :class:`RotaryAttention`; ``num_heads`` must be even.
     """
 
-    def __init__(
-        self,
-        dim: int,
-        num_heads: int,
-        min_wavelength: float = 1.0,
-        max_wavelength: float = 1000.0,
-        harmonics: int = 1,
-        value_transport: bool = False,
-        dropout: float = 0.0,
-        bias: bool = True,
-    ) -> None:
-        super().__init__(
-            dim=dim,
-            num_heads=num_heads,
-            min_wavelength=min_wavelength,
-            max_wavelength=max_wavelength,
-            value_transport=value_transport,
-            dropout=dropout,
-            bias=bias,
-        )
-        self.require_head_halves("head_by_head")
-        if harmonics < 1:
-            raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
-        self.harmonics = harmonics
+    alternating_heads: ClassVar[bool] = True
 
     def angle_weights(self) -> Tensor:
         """``[2, P, 3]``: group 0 (even heads) 2-D RoPE, group 1 (odd heads) DRoPE."""

@@ -32,16 +32,10 @@ class IntraHeadAttention(RotaryAttention):
     """Pairs ``[0, Pr)`` of each head turn by 2-D RoPE, pairs ``[Pr, P)`` by DRoPE.
 
     Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H`` (from the network).
+        dim, num_heads, min_wavelength, max_wavelength, harmonics, value_transport, dropout,
+            bias: as in :class:`RotaryAttention`.
         rope_fraction: share of each head's pairs rotated by position; ``Pr = round(f * P)`` must
             be even (x and y halves) and leave at least one heading pair.
-        min_wavelength: shortest RoPE wavelength in metres.
-        max_wavelength: longest RoPE wavelength in metres.
-        harmonics: DRoPE integer harmonics ``K`` (1 = the paper).
-        value_transport: also rotate values / outputs (see ``RotaryAttention``).
-        dropout: attention-probability dropout.
-        bias: projection bias.
     """
 
     def __init__(
@@ -56,27 +50,17 @@ class IntraHeadAttention(RotaryAttention):
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
-        super().__init__(
-            dim=dim,
-            num_heads=num_heads,
-            min_wavelength=min_wavelength,
-            max_wavelength=max_wavelength,
-            value_transport=value_transport,
-            dropout=dropout,
-            bias=bias,
-        )
+        super().__init__(dim=dim, num_heads=num_heads, min_wavelength=min_wavelength,
+                         max_wavelength=max_wavelength, harmonics=harmonics,
+                         value_transport=value_transport, dropout=dropout, bias=bias)
         rope_pairs = round(rope_fraction * self.num_pairs)
         if not 0 < rope_pairs < self.num_pairs or rope_pairs % 2 != 0:
             raise ValueError(
                 f"rope_fraction={rope_fraction} gives {rope_pairs} of {self.num_pairs} pairs per "
-                "head "
-                "for position; need an even count strictly between 0 and the pair count"
+                "head for position; need an even count strictly between 0 and the pair count"
             )
-        if harmonics < 1:
-            raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.rope_fraction = rope_fraction
         self.rope_pairs = rope_pairs
-        self.harmonics = harmonics
         self.frequency_groups = frequency_groups(num_heads, self.num_pairs // 2, rope_pairs // 2)
 
     def angle_weights(self) -> Tensor:

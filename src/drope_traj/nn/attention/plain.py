@@ -12,9 +12,5 @@ class PlainAttention(PoseAttention):
 
     Trivially translation-invariant and heading-periodic, because it never reads a pose.
 
-    Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H`` (from the network).
-        dropout: attention-probability dropout.
-        bias: projection bias.
+    Takes the arguments of :class:`PoseAttention`.
     """

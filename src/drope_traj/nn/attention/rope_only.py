@@ -23,17 +23,13 @@ class RoPEOnlyAttention(RotaryAttention):
     """Even heads 2-D RoPE of ``(x, y)``; odd heads 1-D multi-frequency RoPE of the heading.
 
     Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H >= 2`` (from the network).
-        min_wavelength: shortest RoPE wavelength in metres.
-        max_wavelength: longest RoPE wavelength in metres.
+        dim, num_heads, min_wavelength, max_wavelength, value_transport, dropout, bias: as in
+            :class:`RotaryAttention`; ``num_heads`` must be even.
         heading_base: frequency base of the heading RoPE (RoFormer: 10000).
-        value_transport: also rotate values / outputs (see ``RotaryAttention``).
-        dropout: attention-probability dropout.
-        bias: projection bias.
     """
 
     heading_periodic: ClassVar[bool] = False
+    alternating_heads: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -46,16 +42,9 @@ class RoPEOnlyAttention(RotaryAttention):
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
-        super().__init__(
-            dim=dim,
-            num_heads=num_heads,
-            min_wavelength=min_wavelength,
-            max_wavelength=max_wavelength,
-            value_transport=value_transport,
-            dropout=dropout,
-            bias=bias,
-        )
-        self.require_head_halves("rope_only")
+        super().__init__(dim=dim, num_heads=num_heads, min_wavelength=min_wavelength,
+                         max_wavelength=max_wavelength, harmonics=1,
+                         value_transport=value_transport, dropout=dropout, bias=bias)
         self.heading_base = heading_base
 
     def angle_weights(self) -> Tensor:

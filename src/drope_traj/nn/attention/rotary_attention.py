@@ -70,18 +70,20 @@ class RotaryAttention(PoseAttention):
     """Base of the rotary variants: subclasses implement ``angle_weights``.
 
     Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H`` (from the network).
+        dim, num_heads, dropout, bias: as in :class:`PoseAttention` (``dim``, ``num_heads`` come
+            from the network).
         min_wavelength: shortest RoPE wavelength in metres.
         max_wavelength: longest RoPE wavelength in metres.
+        harmonics: DRoPE integer harmonics ``K`` (1 = the paper; pair ``i`` of the heading part
+            turns by ``(i mod K + 1) * theta``); read by the variants with DRoPE pairs.
         value_transport: rotate values by the key pose and outputs back by the query pose.
-        dropout: attention-probability dropout.
-        bias: projection bias.
+
+    A variant that lays position heads and heading heads alternately (``alternating_heads``)
+    needs an even ``num_heads``, and its position heads split their pairs between x and y, so
+    ``head_dim`` divisible by 4; both are checked here, naming the variant.
     """
 
-    translation_invariant: ClassVar[bool] = True
-    heading_periodic: ClassVar[bool] = True
-    memory: ClassVar[str] = "O(N)"
+    alternating_heads: ClassVar[bool] = False
 
     def __init__(
         self,
@@ -89,17 +91,23 @@ class RotaryAttention(PoseAttention):
         num_heads: int,
         min_wavelength: float = 1.0,
         max_wavelength: float = 1000.0,
+        harmonics: int = 1,
         value_transport: bool = False,
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
         super().__init__(dim=dim, num_heads=num_heads, dropout=dropout, bias=bias)
+        if harmonics < 1:
+            raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.min_wavelength = min_wavelength
         self.max_wavelength = max_wavelength
+        self.harmonics = harmonics
         self.value_transport = value_transport
         self.num_pairs = self.head_dim // 2
         position_frequencies(1, min_wavelength, max_wavelength)  # validates the range
         self._table_weight_cache: dict[tuple[torch.device, torch.dtype], Tensor] = {}
+        if self.alternating_heads:
+            self.require_head_halves(type(self).__name__)
 
     def angle_weights(self) -> Tensor:
         """Pose-to-angle weights ``[G, P, 3]`` (float64): pair ``p`` of head group ``g`` turns by
@@ -108,9 +116,7 @@ class RotaryAttention(PoseAttention):
         raise NotImplementedError
 
     def require_head_halves(self, variant: str) -> None:
-        """Check the layout of the head-by-head family: position heads and heading heads
-        alternate, so ``num_heads`` must be even, and 2-D RoPE splits each position head's pairs
-        between x and y, so ``head_dim`` must be divisible by 4.
+        """Check the layout of the head-by-head family (see the class docstring).
 
         Raises:
             ValueError: naming ``variant`` and the offending value.

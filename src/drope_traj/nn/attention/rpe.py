@@ -199,15 +199,12 @@ class RPEAttention(PoseAttention):
     """Attention with QCNet-style relative-pose embeddings on keys and values.
 
     Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H`` (from the network).
+        dim, num_heads, dropout, bias: as in :class:`PoseAttention`.
         k_neighbours: keys per query (nearest allowed ones by distance); ``None`` = every key
             (full mode, O(N^2) memory).
         num_frequencies: learnable Fourier frequencies per relative-pose input (QCNet: 64).
         share_embedding: embed each relation's relative poses once per forward, shared by all its
             layers (QCNet); False = one embedding per layer.
-        dropout: attention-probability dropout.
-        bias: projection bias.
     """
 
     translation_invariant: ClassVar[bool] = True
@@ -265,7 +262,7 @@ class RPEAttention(PoseAttention):
         ``[B, 1, Nq, Nk]`` -> ``[B, H, Nq, D]``.
         """
         h, d = q.shape[1], q.shape[3]
-        nb = self.relate(pose_q, pose_kv, mask) if relation is None else relation
+        nb = self.relate(pose_q, pose_kv, mask) if relation is None else relation  # direct calls
         k = rearrange(k, "b h n d -> b n h d")  # [B, Nk, H, D]
         v = rearrange(v, "b h n d -> b n h d")  # [B, Nk, H, D]
         if nb.index is None:

@@ -40,13 +40,10 @@ class SceneCentricAttention(PoseAttention):
     """Adds ``Linear(sinusoidal(pose))`` to every token, then plain multi-head attention.
 
     Args:
-        dim: token width ``C`` (from the network).
-        num_heads: heads ``H`` (from the network).
+        dim, num_heads, dropout, bias: as in :class:`PoseAttention`.
         num_frequencies: sinusoid frequencies per coordinate.
         min_wavelength: shortest wavelength in metres.
         max_wavelength: longest wavelength in metres.
-        dropout: attention-probability dropout.
-        bias: projection bias.
     """
 
     translation_invariant: ClassVar[bool] = False
