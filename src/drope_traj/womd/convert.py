@@ -5,10 +5,10 @@ Both directions are lossless for every field ``ScenarioArrays`` holds, so scenar
 
 Speed: attribute access on protobuf messages is the cost (~0.15 us per field). Track states
 and map points, 90% of a scenario, are therefore decoded with numpy straight from each track's /
-feature's serialised bytes when they have WOMD's fixed-size wire layout (every row's tag bytes
-are checked; anything else falls back to attribute access, with identical results). The other
-repeated structures are read in one pass into flat lists and converted with one ``np.array``
-call. Python loops run over tracks (A), map features (M) and, for a byte scan, states; never
+feature's serialised bytes when they have WOMD's fixed-size wire layout
+(:mod:`drope_traj.womd.wire`: every row's tag bytes are checked; anything else falls back to
+attribute access here, with identical results). The other repeated structures are read in one
+pass into flat lists and converted with one ``np.array`` call. Python loops run over tracks (A), map features (M) and, for a byte scan, states; never
 over fields. About 10 ms per WOMD scenario instead of ~40 ms with attribute access alone.
 
 Lossless extras (kept in ``ScenarioArrays.extras`` as plain numpy arrays, so safe to store):
@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from drope_traj.womd import protos
+from drope_traj.womd import protos, wire
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError, iter_records_with_offsets
 
@@ -121,128 +121,23 @@ def _tracks_to_arrays(scenario: Message, num_steps: int) -> dict[str, np.ndarray
     }
 
 
-# --- wire-level fast paths ----------------------------------------------------------------------
-#
-# Attribute access on protobuf messages costs ~0.1-0.2 us per field, which for 7,553 states x 10
-# fields and ~20k map points x 3 coordinates dominates the conversion. The common wire layouts
-# are fixed-size, so they are decoded with numpy straight from the serialised bytes (one C call
-# per track / map feature). Every row's tag bytes are verified; any row with another layout
-# (missing fields, unknown fields, ...) falls back to attribute access, so results never depend
-# on which path ran (tests compare both).
+# --- wire-level fast paths (drope_traj.womd.wire) with attribute access for the other layouts --
 
 _STATE_GETTER = attrgetter(
     "center_x", "center_y", "center_z", "length", "width", "height", "heading",
     "velocity_x", "velocity_y", "valid",
 )
 _XYZ = attrgetter("x", "y", "z")
-# ObjectState with all ten fields (numbers 2-11): 3 x (tag + f64), 6 x (tag + f32), tag + bool
-# = 59 bytes.
-_FULL_STATE_BYTES = 59
-_FULL_STATE_TAGS = (0, 0x11), (9, 0x19), (18, 0x21), (27, 0x2D), (32, 0x35), (37, 0x3D), \
-    (42, 0x45), (47, 0x4D), (52, 0x55), (57, 0x58)
-_F64_COLS = np.r_[1:9, 10:18, 19:27]
-_F32_COLS = np.r_[28:32, 33:37, 38:42, 43:47, 48:52, 53:57]
-# One repeated MapPoint entry with x, y and z: field tag, length 27, 3 x (tag + f64) = 29 bytes.
-_POINT_ENTRY_BYTES = 29
-_POINT_TAGS = (1, 27), (2, 0x09), (11, 0x11), (20, 0x19)
-_POINT_COLS = np.r_[3:11, 12:20, 21:29]
-# Tag byte of the point field per kind (field number << 3 | length-delimited).
-_POINT_FIELD_TAG = {
-    MapKind.LANE: (8 << 3) | 2,
-    MapKind.ROAD_LINE: (2 << 3) | 2,
-    MapKind.ROAD_EDGE: (2 << 3) | 2,
-    MapKind.CROSSWALK: (1 << 3) | 2,
-    MapKind.SPEED_BUMP: (1 << 3) | 2,
-    MapKind.DRIVEWAY: (1 << 3) | 2,
-}
-
-
-def _varint_size(value: int) -> int:
-    if value < 0:
-        return 10  # negative int32/int64 are sign-extended to 64 bits
-    size = 1
-    while value >= 0x80:
-        value >>= 7
-        size += 1
-    return size
-
-
-def _rows(buffer: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
-    """Gather ``width`` bytes at each start: ``[N] -> [N, width]`` uint8."""
-    return buffer[starts[:, None] + np.arange(width)]
-
-
-def _tags_ok(rows: np.ndarray, tags) -> np.ndarray:
-    ok = np.ones(rows.shape[0], dtype=bool)
-    for column, value in tags:
-        ok &= rows[:, column] == value
-    return ok
-
-
-def _state_entries(tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Serialised tracks and each state's payload start and length, or None for odd layouts."""
-    blobs, starts, lengths, base = [], [], [], 0
-    for track in tracks:
-        blob = track.SerializeToString()
-        pos = (1 + _varint_size(track.id) if track.HasField("id") else 0) + (
-            2 if track.HasField("object_type") else 0)
-        end = len(blob)
-        for _ in range(len(track.states)):
-            # a state is tag 0x1a, a one-byte length (< 128) and the payload
-            if pos + 2 > end or blob[pos] != 0x1A or blob[pos + 1] >= 0x80:
-                return None
-            starts.append(base + pos + 2)
-            lengths.append(blob[pos + 1])
-            pos += 2 + blob[pos + 1]
-        if pos != end:
-            return None
-        blobs.append(blob)
-        base += end
-    buffer = np.frombuffer(b"".join(blobs), dtype=np.uint8)
-    return buffer, np.array(starts, dtype=np.int64), np.array(lengths, dtype=np.int64)
 
 
 def _state_table(tracks) -> np.ndarray:
     """All states as ``[A * T, 10]`` float64 (x, y, z, l, w, h, heading, vx, vy, valid)."""
-    num = sum(len(t.states) for t in tracks)
-    table = np.zeros((num, 10), dtype=np.float64)
-    entries = _state_entries(tracks) if num else None
-    done = np.zeros(num, dtype=bool)
-    if entries is not None:
-        buffer, starts, lengths = entries
-        full = np.flatnonzero(lengths == _FULL_STATE_BYTES)
-        rows = _rows(buffer, starts[full], _FULL_STATE_BYTES)  # [K, 59]
-        good = _tags_ok(rows, _FULL_STATE_TAGS) & (rows[:, 58] <= 1)
-        full, rows = full[good], rows[good]
-        table[full, 0:3] = np.ascontiguousarray(rows[:, _F64_COLS]).view("<f8")
-        table[full, 3:9] = np.ascontiguousarray(rows[:, _F32_COLS]).view("<f4")
-        table[full, 9] = rows[:, 58]
-        done[full] = True
-        # WOMD's empty invalid state: center_z and valid only (11 bytes)
-        sparse = np.flatnonzero(lengths == 11)
-        rows = _rows(buffer, starts[sparse], 11)  # [K, 11]
-        good = _tags_ok(rows, ((0, 0x21), (9, 0x58))) & (rows[:, 10] <= 1)
-        sparse, rows = sparse[good], rows[good]
-        table[sparse, 2] = np.ascontiguousarray(rows[:, 1:9]).view("<f8")[:, 0]
-        table[sparse, 9] = rows[:, 10]
-        done[sparse] = True
-        done[lengths == 0] = True  # an empty state is all defaults
-    rest = np.flatnonzero(~done)
+    table, decoded = wire.decode_states(tracks)
+    rest = np.flatnonzero(~decoded)
     if rest.size:
         states = [s for track in tracks for s in track.states]
         table[rest] = [_STATE_GETTER(states[i]) for i in rest.tolist()]
     return table
-
-
-def _point_prefix(kind: int, data: Message) -> int:
-    """Bytes before the first point entry in ``data``'s serialisation (fields < points)."""
-    if kind == MapKind.LANE:
-        return (9 if data.HasField("speed_limit_mph") else 0) + (
-            1 + _varint_size(data.type) if data.HasField("type") else 0) + (
-            2 if data.HasField("interpolating") else 0)
-    if kind in (MapKind.ROAD_LINE, MapKind.ROAD_EDGE):
-        return 1 + _varint_size(data.type) if data.HasField("type") else 0
-    return 0
 
 
 def _map_points(
@@ -269,20 +164,10 @@ def _map_points(
     return points
 
 
-def _points_wire(owners, counts: np.ndarray, within: np.ndarray) -> np.ndarray | None:
-    blobs = [data.SerializeToString() for _, _, data in owners]
-    sizes = np.fromiter(map(len, blobs), np.int64, len(blobs))
-    prefix = np.fromiter((_point_prefix(k, d) for _, k, d in owners), np.int64, len(owners))
-    if np.any(prefix + counts * _POINT_ENTRY_BYTES > sizes):
-        return None
-    base = np.cumsum(sizes) - sizes
-    starts = np.repeat(base + prefix, counts) + within * _POINT_ENTRY_BYTES  # [Q]
-    buffer = np.frombuffer(b"".join(blobs), dtype=np.uint8)
-    rows = _rows(buffer, starts, _POINT_ENTRY_BYTES)  # [Q, 29]
-    tags = np.repeat([_POINT_FIELD_TAG[k] for _, k, _ in owners], counts)
-    if not (np.all(rows[:, 0] == tags) and _tags_ok(rows, _POINT_TAGS).all()):
-        return None
-    return np.ascontiguousarray(rows[:, _POINT_COLS]).view("<f8")  # [Q, 3]
+def _points_wire(owners: list[tuple[int, int, Message]], counts: np.ndarray,
+                 within: np.ndarray) -> np.ndarray | None:
+    """``(feature, kind, member)`` owners' points from their bytes, None for other layouts."""
+    return wire.decode_points([(k, data) for _, k, data in owners], counts, within)
 
 
 def _map_to_arrays(features) -> dict[str, np.ndarray]:
