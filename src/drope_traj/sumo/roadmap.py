@@ -21,7 +21,9 @@ index, so a crop is a few vectorised mask operations.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -119,7 +121,7 @@ class RoadMap:
 
 
 class _Builder:
-    """Accumulates features while the net is walked."""
+    """Accumulates features while the net is walked; a feature's id is its index."""
 
     def __init__(self) -> None:
         self.kind: list[int] = []
@@ -141,6 +143,22 @@ class _Builder:
         self.exit.append([])
         self.stop_lanes.append([])
         return len(self.kind) - 1
+
+    def road_map(self, signals: list[SignalLane], drivable: shapely.Geometry,
+                 parking: list[tuple[np.ndarray, float]]) -> RoadMap:
+        """The accumulated features as CSR arrays, links deduplicated and sorted."""
+        lengths = np.array([len(p) for p in self.polys], dtype=np.int64)
+        return RoadMap(
+            kind=np.asarray(self.kind, dtype=np.int8),
+            subtype=np.asarray(self.subtype, dtype=np.int8),
+            offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            points=np.concatenate(self.polys, axis=0),
+            speed_mph=np.asarray(self.speed, dtype=np.float64),
+            interpolating=np.asarray(self.interpolating, dtype=bool),
+            entry=[np.asarray(sorted(set(e)), dtype=np.int64) for e in self.entry],
+            exit=[np.asarray(sorted(set(e)), dtype=np.int64) for e in self.exit],
+            stop_lanes=[np.asarray(s, dtype=np.int64) for s in self.stop_lanes],
+            signals=signals, drivable=drivable, parking=parking)
 
 
 def _lane_type(lane: sumolib.net.lane.Lane) -> int:
@@ -214,7 +232,95 @@ def _drivable_area(net: sumolib.net.Net) -> shapely.Geometry:
     return union
 
 
-def _ring_features(b: _Builder, area: shapely.Geometry) -> None:
+def _parking_strips(normal: list[sumolib.net.edge.Edge]) -> list[tuple[np.ndarray, float]]:
+    """Centre line and width of every parking strip (not a map feature: cars get parked on them)."""
+    return [(np.asarray(lane.getShape()), lane.getWidth())
+            for edge in normal for lane in edge.getLanes()
+            if not (_is_vehicle(lane) or _is_bike(lane)) and _is_parking(lane)]
+
+
+def _add_edge_lanes(b: _Builder, normal: list[sumolib.net.edge.Edge]) -> dict[str, int]:
+    """One lane per vehicle or bike lane of a normal edge; returns SUMO lane id -> feature."""
+    lane_feature: dict[str, int] = {}
+    for edge in normal:
+        for lane in edge.getLanes():
+            if _is_vehicle(lane) or _is_bike(lane):
+                lane_feature[lane.getID()] = b.add(
+                    MapKind.LANE, _lane_type(lane), resample(np.asarray(lane.getShape())),
+                    lane.getSpeed() * MPS_TO_MPH)
+    return lane_feature
+
+
+_Link = tuple[sumolib.net.edge.Edge, int, sumolib.net.connection.Connection, int]
+
+
+def _links(normal: list[sumolib.net.edge.Edge], lane_feature: dict[str, int]) -> Iterator[_Link]:
+    """``(edge, from feature, connection, to feature)`` of every connection between lanes that
+    are features, in a fixed order (edges, their lanes, connections by to-lane id)."""
+    for edge in normal:
+        for lane in edge.getLanes():
+            src = lane_feature.get(lane.getID())
+            if src is None:
+                continue
+            for conn in sorted(lane.getOutgoing(), key=lambda c: c.getToLane().getID()):
+                dst = lane_feature.get(conn.getToLane().getID())
+                if dst is not None:
+                    yield edge, src, conn, dst
+
+
+def _add_junction_lanes(b: _Builder, net: sumolib.net.Net, normal: list[sumolib.net.edge.Edge],
+                        lane_feature: dict[str, int]) -> list[SignalLane]:
+    """Entry/exit links between edge lanes, and one lane per connection through a junction;
+    returns the signal-controlled ones."""
+    arrows = _arrow_links(net)
+    signals: list[SignalLane] = []
+    for _, src, conn, dst in _links(normal, lane_feature):
+        if not conn.getViaLaneID():
+            b.exit[src].append(dst)
+            b.entry[dst].append(src)
+            continue
+        via_lane = net.getLane(conn.getViaLaneID())
+        m = b.add(MapKind.LANE, b.subtype[src], resample(_connection_shape(net, conn)),
+                  via_lane.getSpeed() * MPS_TO_MPH)
+        b.interpolating[m] = True
+        b.entry[m].append(src)
+        b.exit[m].append(dst)
+        b.exit[src].append(m)
+        b.entry[dst].append(m)
+        if conn.getTLSID():
+            signals.append(SignalLane(m, conn.getTLSID(), conn.getTLLinkIndex(),
+                                      (conn.getTLSID(), conn.getTLLinkIndex()) in arrows))
+    return signals
+
+
+def _add_border(b: _Builder, lane: sumolib.net.lane.Lane, kind: int) -> None:
+    """A road line along the left border of ``lane`` (skipped where the offset is degenerate)."""
+    border = LineString(lane.getShape()).offset_curve(lane.getWidth() / 2)
+    if not border.is_empty and border.geom_type == "LineString":
+        b.add(MapKind.ROAD_LINE, kind, resample(np.asarray(border.coords)))
+
+
+def _add_road_lines(b: _Builder, normal: list[sumolib.net.edge.Edge]) -> None:
+    """Lane borders inside each edge, and one yellow centre line per two-way road."""
+    for edge in normal:
+        lanes = edge.getLanes()
+        for lo, hi in pairwise(lanes):
+            road = [_is_vehicle(x) or _is_bike(x) for x in (lo, hi)]
+            if not road[1] or not (road[0] or _is_parking(lo)):
+                continue
+            _add_border(b, lo, LINE_BROKEN_WHITE if _is_vehicle(lo) and _is_vehicle(hi)
+                        else LINE_SOLID_WHITE)
+        opposite = [e for e in edge.getToNode().getOutgoing()
+                    if e.getToNode() == edge.getFromNode()]
+        if opposite and edge.getID() < opposite[0].getID() and lanes and _is_vehicle(lanes[-1]):
+            n_vehicle = sum(_is_vehicle(x) for x in lanes)
+            _add_border(b, lanes[-1],
+                        LINE_SOLID_DOUBLE_YELLOW if n_vehicle >= 2 else LINE_BROKEN_YELLOW)
+
+
+def _add_road_edges(b: _Builder, area: shapely.Geometry) -> None:
+    """The rings of the drivable area, road on the left (counter-clockwise outside, clockwise
+    holes), small slivers dropped."""
     polys = list(getattr(area, "geoms", [area]))
     for poly in polys:
         if poly.is_empty or poly.area < 2.0:
@@ -225,78 +331,8 @@ def _ring_features(b: _Builder, area: shapely.Geometry) -> None:
             b.add(MapKind.ROAD_EDGE, EDGE_BOUNDARY, resample(np.asarray(ring.coords)))
 
 
-def build_road_map(net_path: Path) -> RoadMap:
-    """Extract every map feature of a net (see the module docstring)."""
-    if not Path(net_path).exists():
-        raise FileNotFoundError(f"net file {net_path} does not exist")
-    net = sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True,
-                              withPrograms=True)
-    b = _Builder()
-    lane_feature: dict[str, int] = {}
-    normal = sorted((e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID())
-    parking: list[tuple[np.ndarray, float]] = []
-    for edge in normal:
-        for lane in edge.getLanes():
-            if _is_vehicle(lane) or _is_bike(lane):
-                lane_feature[lane.getID()] = b.add(
-                    MapKind.LANE, _lane_type(lane), resample(np.asarray(lane.getShape())),
-                    lane.getSpeed() * MPS_TO_MPH)
-            elif _is_parking(lane):
-                parking.append((np.asarray(lane.getShape()), lane.getWidth()))
-
-    arrows = _arrow_links(net)
-    signals: list[SignalLane] = []
-    stop_edges: dict[str, set[int]] = {}
-    for edge in normal:
-        for lane in edge.getLanes():
-            src = lane_feature.get(lane.getID())
-            if src is None:
-                continue
-            for conn in sorted(lane.getOutgoing(), key=lambda c: c.getToLane().getID()):
-                dst = lane_feature.get(conn.getToLane().getID())
-                if dst is None:
-                    continue
-                if conn.getState() in ("s", "w"):
-                    stop_edges.setdefault(edge.getID(), set()).add(src)
-                if not conn.getViaLaneID():
-                    b.exit[src].append(dst)
-                    b.entry[dst].append(src)
-                    continue
-                via_lane = net.getLane(conn.getViaLaneID())
-                m = b.add(MapKind.LANE, b.subtype[src], resample(_connection_shape(net, conn)),
-                          via_lane.getSpeed() * MPS_TO_MPH)
-                b.interpolating[m] = True
-                b.entry[m].append(src)
-                b.exit[m].append(dst)
-                b.exit[src].append(m)
-                b.entry[dst].append(m)
-                if conn.getTLSID():
-                    signals.append(SignalLane(m, conn.getTLSID(), conn.getTLLinkIndex(),
-                                              (conn.getTLSID(), conn.getTLLinkIndex()) in arrows))
-
-    for edge in normal:
-        lanes = edge.getLanes()
-        for lo, hi in zip(lanes[:-1], lanes[1:]):
-            road = [_is_vehicle(x) or _is_bike(x) for x in (lo, hi)]
-            if not road[1] or not (road[0] or _is_parking(lo)):
-                continue
-            kind = LINE_BROKEN_WHITE if _is_vehicle(lo) and _is_vehicle(hi) else LINE_SOLID_WHITE
-            border = LineString(lo.getShape()).offset_curve(lo.getWidth() / 2)
-            if not border.is_empty and border.geom_type == "LineString":
-                b.add(MapKind.ROAD_LINE, kind, resample(np.asarray(border.coords)))
-        opposite = [e for e in edge.getToNode().getOutgoing()
-                    if e.getToNode() == edge.getFromNode()]
-        if opposite and edge.getID() < opposite[0].getID() and lanes and _is_vehicle(lanes[-1]):
-            n_vehicle = sum(_is_vehicle(x) for x in lanes)
-            kind = LINE_SOLID_DOUBLE_YELLOW if n_vehicle >= 2 else LINE_BROKEN_YELLOW
-            top = lanes[-1]
-            border = LineString(top.getShape()).offset_curve(top.getWidth() / 2)
-            if not border.is_empty and border.geom_type == "LineString":
-                b.add(MapKind.ROAD_LINE, kind, resample(np.asarray(border.coords)))
-
-    drivable = _drivable_area(net)
-    _ring_features(b, drivable)
-
+def _add_crosswalks(b: _Builder, net: sumolib.net.Net) -> None:
+    """The rectangle of each crossing lane, by crossing id."""
     crossings = [e for e in net.getEdges(withInternal=True) if e.getFunction() == "crossing"]
     for edge in sorted(crossings, key=lambda e: e.getID()):
         for lane in edge.getLanes():
@@ -306,6 +342,15 @@ def build_road_map(net_path: Path) -> RoadMap:
             n = np.array([-d[1], d[0]]) * lane.getWidth() / 2
             b.add(MapKind.CROSSWALK, 0, np.stack([p0 - n, p1 - n, p1 + n, p0 + n]))
 
+
+def _add_stop_signs(b: _Builder, net: sumolib.net.Net, normal: list[sumolib.net.edge.Edge],
+                    lane_feature: dict[str, int]) -> None:
+    """One stop sign per approach with stop (``s``) or all-way-stop (``w``) links, at the right
+    kerb level with the stop line, controlling the approach's lanes."""
+    stop_edges: dict[str, set[int]] = {}
+    for edge, src, conn, _ in _links(normal, lane_feature):
+        if conn.getState() in ("s", "w"):
+            stop_edges.setdefault(edge.getID(), set()).add(src)
     for edge_id in sorted(stop_edges):
         edge = net.getEdge(edge_id)
         kerb = next(x for x in edge.getLanes() if _is_vehicle(x) or _is_bike(x))
@@ -316,16 +361,27 @@ def build_road_map(net_path: Path) -> RoadMap:
         m = b.add(MapKind.STOP_SIGN, 0, shape[-1] + right * (kerb.getWidth() / 2 + 0.5))
         b.stop_lanes[m] = sorted(stop_edges[edge_id])
 
-    lengths = np.array([len(p) for p in b.polys], dtype=np.int64)
-    return RoadMap(
-        kind=np.asarray(b.kind, dtype=np.int8), subtype=np.asarray(b.subtype, dtype=np.int8),
-        offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
-        points=np.concatenate(b.polys, axis=0), speed_mph=np.asarray(b.speed, dtype=np.float64),
-        interpolating=np.asarray(b.interpolating, dtype=bool),
-        entry=[np.asarray(sorted(set(e)), dtype=np.int64) for e in b.entry],
-        exit=[np.asarray(sorted(set(e)), dtype=np.int64) for e in b.exit],
-        stop_lanes=[np.asarray(s, dtype=np.int64) for s in b.stop_lanes],
-        signals=signals, drivable=drivable, parking=parking)
+
+def build_road_map(net_path: Path) -> RoadMap:
+    """Extract every map feature of a net (see the module docstring), kind by kind.
+
+    The order of the builders fixes the feature ids: edge lanes, junction lanes, road lines,
+    road edges, crosswalks, stop signs.
+    """
+    if not Path(net_path).exists():
+        raise FileNotFoundError(f"net file {net_path} does not exist")
+    net = sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True,
+                              withPrograms=True)
+    normal = sorted((e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID())
+    b = _Builder()
+    lane_feature = _add_edge_lanes(b, normal)
+    signals = _add_junction_lanes(b, net, normal, lane_feature)
+    _add_road_lines(b, normal)
+    drivable = _drivable_area(net)
+    _add_road_edges(b, drivable)
+    _add_crosswalks(b, net)
+    _add_stop_signs(b, net, normal, lane_feature)
+    return b.road_map(signals, drivable, _parking_strips(normal))
 
 
 @dataclass
