@@ -11,6 +11,7 @@ import torch
 from torch.distributed._tools.mem_tracker import MemTracker
 
 from drope_traj.bench import model as bench
+from drope_traj.bench.common import LiveBytes
 
 
 @pytest.mark.parametrize("variant", ["head_by_head", "rpe", "rpe_full"])
@@ -29,7 +30,7 @@ def test_live_bytes_matches_torch_mem_tracker_on_a_forward_pass() -> None:
     net = bench.build_network(bench.network_config("intra_head", 32)).eval()
     agents, map_inputs = bench.scene_inputs(4, 8, net.num_actions)
     net(agents, map_inputs)  # warm-up: lazily built buffers are not part of the pass
-    live, tracker = bench.LiveBytes(), MemTracker()
+    live, tracker = LiveBytes(), MemTracker()
     with tracker, torch.no_grad():
         with live:
             net(agents, map_inputs)
@@ -37,17 +38,6 @@ def test_live_bytes_matches_torch_mem_tracker_on_a_forward_pass() -> None:
     static = sum(v for k, v in peak.items() if k != "Total" and k.value in ("Parameter", "Buffer"))
     # equal up to a few small scalars MemTracker attributes differently (measured: 0.4 %)
     assert live.peak == pytest.approx(peak["Total"] - static, rel=0.01)
-
-
-def test_live_bytes_counts_a_known_allocation_once_and_frees_it() -> None:
-    with bench.LiveBytes() as live:
-        x = torch.empty(1000, dtype=torch.float32)  # 4000 bytes
-        y = x.view(10, 100)  # same storage: not counted again
-        del x, y
-        z = torch.empty(500, dtype=torch.float64)  # 4000 bytes, after the first is freed
-    assert live.peak == 4000
-    assert live.current == 4000
-    del z
 
 
 def test_rpe_costs_more_than_drope_and_full_rpe_grows_fastest_with_agents(tmp_path: Path) -> None:

@@ -33,18 +33,13 @@ Outputs (``--out``, default ``results/``): ``attention.json`` (machine, method, 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import math
-import os
-import platform
-import shlex
 import statistics
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -52,7 +47,15 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from tqdm import tqdm
 
+from drope_traj.bench.common import (
+    run_meta,
+    save_figure,
+    saved_bytes,
+    storage_ids,
+    write_dataclass_csv,
+)
 from drope_traj.bench.flops import flop_counter
+from drope_traj.fileio import atomic_write_text
 from drope_traj.nn.attention import PoseAttention
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 
@@ -174,19 +177,10 @@ def measure_once(
     """
     from torch.distributed._tools.mem_tracker import MemTracker
 
-    existing = {p.untyped_storage().data_ptr() for p in module.parameters()}
-    existing |= {x.untyped_storage().data_ptr(), pose.untyped_storage().data_ptr()}
-    saved: dict[int, int] = {}
-
-    def pack(t: torch.Tensor) -> torch.Tensor:
-        storage = t.untyped_storage()
-        if storage.data_ptr() not in existing:
-            saved[storage.data_ptr()] = max(saved.get(storage.data_ptr(), 0), storage.nbytes())
-        return t
-
+    existing = storage_ids(*module.parameters(), x, pose)
     tracker, counter = MemTracker(), flop_counter()
     start = time.perf_counter()
-    with tracker, counter, torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+    with tracker, counter, saved_bytes(existing, keep=False) as saved:
         step(module, x, pose)
     seconds = time.perf_counter() - start
     peak = tracker.get_tracker_snapshot("peak")
@@ -275,49 +269,6 @@ def add_ratios(rows: list[Row]) -> None:
         r.flops_ratio = r.flops / b.flops if b.flops else None
 
 
-def machine() -> dict[str, str]:
-    """What ran the benchmark."""
-    cpu = platform.processor()
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.exists():
-        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
-                 if line.startswith("model name")]
-        cpu = f"{names[0]} ({len(names)} logical CPUs visible)" if names else cpu
-    return {
-        "platform": platform.platform(),
-        "cpu": cpu,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "threads": str(torch.get_num_threads()),
-    }
-
-
-def machine_line(device: str = "cpu") -> str:
-    """What ran the benchmark, in one line: the GPU's name, or the CPU model, cores and torch threads."""
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(0)
-    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                  if line.startswith("model name")), platform.processor())
-    return f"{model}, {os.cpu_count()} cores, torch threads {torch.get_num_threads()}"
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and ``os.replace``."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_csv(path: Path, rows: list[Row]) -> None:
-    """All rows as CSV."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=[fl.name for fl in fields(Row)])
-        writer.writeheader()
-        writer.writerows(asdict(r) for r in rows)
-    os.replace(tmp, path)
-
-
 def plot(
     path: Path, rows: list[Row], tokens_axis_width: int, width_axis_tokens: int, batch: int
 ) -> None:
@@ -371,10 +322,8 @@ def plot(
     fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 10), fontsize=10)
     fig.suptitle(f"Attention variants: one self-attention layer, forward + backward, B = {batch}, "
                  f"{rows[0].heads} heads (CPU)", fontsize=12)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100, format="png")
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def growth_exponent(rows: list[Row], variant: str, key: str, width: int) -> float | None:
@@ -492,8 +441,8 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / meta["name"]
     payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
-    write_atomic(stem.with_suffix(".json"), json.dumps(payload, indent=1))
-    write_csv(stem.with_suffix(".csv"), rows)
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(payload, indent=1))
+    write_dataclass_csv(stem.with_suffix(".csv"), rows, Row)
     tokens = sorted({r.tokens for r in rows})
     widths = sorted({r.width for r in rows})
     plot(
@@ -503,7 +452,7 @@ def run(args: argparse.Namespace) -> int:
         width_axis_tokens=max(n for n in tokens if n <= 1024 or n == tokens[0]),
         batch=meta["batch"],
     )
-    write_atomic(stem.with_suffix(".md"), summary_markdown(rows, meta))
+    atomic_write_text(stem.with_suffix(".md"), summary_markdown(rows, meta))
     for r in rows:
         if not r.skipped:
             print(f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
@@ -527,11 +476,7 @@ def sweep(args: argparse.Namespace) -> tuple[dict, list[Row]]:
         rows.extend(measure_shape(variants, n, c, args))
     add_ratios(rows)
     meta = {
-        "command": "drope-bench attention " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "wall_seconds": round(time.perf_counter() - started, 1),
-        "machine": machine(),
-        "method": METHOD,
+        **run_meta("attention", started, METHOD),
         "heads": args.heads,
         "batch": args.batch,
         "name": args.name,

@@ -17,8 +17,6 @@ Example (``results/learning_curve.md``; under ``drope-bench`` give the options b
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import logging
 import math
@@ -30,7 +28,9 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from drope_traj.bench.attention import machine_line, write_atomic
+from drope_traj.bench import common
+from drope_traj.bench.common import machine_line, save_figure
+from drope_traj.fileio import atomic_write_text
 from drope_traj.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
@@ -168,22 +168,16 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
         ax.set_title(title)
         ax.set_xlabel("training scenes seen")
         ax.legend(fontsize=7)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".png.tmp")
-    tmp.write_bytes(buf.getvalue())
-    tmp.replace(path)
 
 
 def write_csv(rows: list[dict[str, float]], path: Path) -> None:
-    buf = io.StringIO()
+    """The curve as CSV, one row per checkpoint (an empty file for no rows)."""
     if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    write_atomic(path, buf.getvalue())
+        common.write_csv(path, rows, list(rows[0]))
+    else:
+        atomic_write_text(path, "")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -207,7 +201,7 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     command = command or shlex.join(["drope-bench", "learning-curve", *sys.argv[2:]])
     write_csv(rows, args.out.with_suffix(".csv"))
     plot(rows, args.out.with_suffix(".png"))
-    write_atomic(args.out.with_suffix(".md"), markdown(rows, command, args.run, args.split, args.out.with_suffix(".png").name))
+    atomic_write_text(args.out.with_suffix(".md"), markdown(rows, command, args.run, args.split, args.out.with_suffix(".png").name))
     print(args.out.with_suffix(".md").read_text())
     return 0
 

@@ -23,9 +23,9 @@ Method (CPU, no allocator statistics):
   would not fit in this machine's RAM (full RPE at large width needs hundreds of GB) are
   measured too. ``--real`` runs the same passes on real tensors; ``tests/bench`` checks that both
   give identical numbers.
-* *Peak live bytes*: :class:`LiveBytes`, a ``TorchDispatchMode`` that adds the storage bytes of
-  every tensor an op creates, subtracts them when the storage is freed (weakref finaliser) and
-  keeps the maximum -- the CPU analogue of ``torch.cuda.max_memory_allocated`` minus what existed
+* *Peak live bytes*: :class:`~drope_traj.bench.common.LiveBytes`, a ``TorchDispatchMode`` that
+  adds the storage bytes of every tensor an op creates, subtracts them when the storage is freed
+  (weakref finaliser) and keeps the maximum -- the CPU analogue of ``torch.cuda.max_memory_allocated`` minus what existed
   before the pass (parameters and inputs). It counts what ``torch.distributed._tools.mem_tracker``
   counts (``tests/bench`` compares them) at a cost linear in the number of ops; MemTracker rescans
   every live storage on each op, 70 s per large case here.
@@ -43,16 +43,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import csv
 import json
 import logging
 import math
-import os
-import shlex
-import sys
 import time
-import weakref
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
@@ -61,13 +55,19 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch._subclasses.fake_tensor import FakeTensorMode
-from torch.utils._python_dispatch import TorchDispatchMode
-from torch.utils._pytree import tree_leaves
 from tqdm import tqdm
 
 from drope_traj import schema  # noqa: F401  (registers the config resolvers)
-from drope_traj.bench.attention import machine, write_atomic
+from drope_traj.bench.common import (
+    LiveBytes,
+    run_meta,
+    save_figure,
+    saved_bytes,
+    storage_ids,
+    write_dataclass_csv,
+)
 from drope_traj.bench.flops import flop_counter
+from drope_traj.fileio import atomic_write_text
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.nn.network import DRoPETraj
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
@@ -104,69 +104,6 @@ class Row:
     train_flops: int
     train_forward_flops: int
     fake: bool
-
-
-class LiveBytes(TorchDispatchMode):
-    """Peak bytes of live tensor storages created inside the context.
-
-    Each new storage an op returns is counted once, when first seen, and subtracted when its
-    last reference dies (``weakref.finalize`` on the storage object, which torch keeps unique per
-    storage). An output that shares the storage of one of the op's inputs (a view, an in-place
-    result) is not new; if that storage was never counted it existed before the context
-    (parameters, inputs) and stays out, which is what "memory of the pass" means here.
-    """
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.current = 0
-        self.peak = 0
-        self._seen: set[int] = set()
-
-    def _release(self, key: int, nbytes: int) -> None:
-        self._seen.discard(key)
-        self.current -= nbytes
-
-    def _track(self, t: torch.Tensor, input_keys: set[int]) -> None:
-        storage = t.untyped_storage()
-        key = id(storage)
-        if key in self._seen or key in input_keys:
-            return  # already counted, or a view / in-place result of a storage from before the pass
-        nbytes = storage.nbytes()
-        self._seen.add(key)
-        self.current += nbytes
-        self.peak = max(self.peak, self.current)
-        weakref.finalize(storage, self._release, key, nbytes)
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # noqa: ANN001 (torch protocol)
-        kwargs = kwargs or {}
-        input_keys = {id(x.untyped_storage()) for x in tree_leaves((args, kwargs)) if isinstance(x, torch.Tensor)}
-        out = func(*args, **kwargs)
-        for leaf in tree_leaves(out):
-            if isinstance(leaf, torch.Tensor):
-                self._track(leaf, input_keys)
-        return out
-
-
-@contextlib.contextmanager
-def saved_bytes(existing: set[int]) -> Iterator[dict[int, int]]:
-    """Bytes of distinct storages autograd saves for backward, keyed by storage identity.
-
-    Args:
-        existing: ``id`` of storages to ignore (parameters and inputs).
-    """
-    saved: dict[int, int] = {}
-    keep: list[torch.UntypedStorage] = []  # keeps ids unique while counting
-
-    def pack(t: torch.Tensor) -> torch.Tensor:
-        storage = t.untyped_storage()
-        key = id(storage)
-        if key not in existing and key not in saved:
-            saved[key] = storage.nbytes()
-            keep.append(storage)
-        return t
-
-    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
-        yield saved
 
 
 def network_config(variant: str, width: int) -> dict:
@@ -213,10 +150,6 @@ def scene_inputs(agents: int, map_tokens: int, num_actions: int, steps: int = TO
     return agent_inputs, map_inputs
 
 
-def _storage_ids(*tensors: torch.Tensor) -> set[int]:
-    return {id(t.untyped_storage()) for t in tensors}
-
-
 def measure_case(variant: str, width: int, agents: int, map_tokens: int, sweep: str, fake: bool,
                  steps: int = TOKENS_PER_AGENT) -> Row:
     """Eval and train passes of one variant at one shape (see the module docstring for the method)."""
@@ -225,7 +158,7 @@ def measure_case(variant: str, width: int, agents: int, map_tokens: int, sweep: 
     with mode:
         net = build_network(net_cfg)
         agent_inputs, map_inputs = scene_inputs(agents, map_tokens, net.num_actions, steps)
-        existing = _storage_ids(*net.parameters(), *net.buffers(),
+        existing = storage_ids(*net.parameters(), *net.buffers(),
                                 *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
                                 *(getattr(map_inputs, f.name) for f in fields(map_inputs)))
         net.eval()
@@ -277,16 +210,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", default="efficiency", help="output file stem")
 
 
-def write_csv(path: Path, rows: list[Row]) -> None:
-    """All rows as CSV (atomic)."""
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=[fl.name for fl in fields(Row)])
-        writer.writeheader()
-        writer.writerows(asdict(r) for r in rows)
-    os.replace(tmp, path)
-
-
 PANELS = (
     ("train_peak_bytes", "training memory (peak live) [MiB]", 2.0**-20),
     ("eval_peak_bytes", "evaluation memory (peak live) [MiB]", 2.0**-20),
@@ -326,10 +249,8 @@ def plot(path: Path, rows: list[Row]) -> None:
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=11)
     fig.suptitle("DRoPE-Traj whole model, batch = 1 scene, T = 18 tokens per agent", fontsize=12)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 METHOD = (
@@ -354,16 +275,9 @@ def run(args: argparse.Namespace) -> int:
         rows.append(measure_case(variant, width, agents, map_tokens, sweep, fake=not args.real))
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
-    meta = {
-        "command": "drope-bench model " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
-        "wall_seconds": round(time.perf_counter() - started, 1),
-        "machine": machine(),
-        "method": METHOD,
-        "rows": [asdict(r) for r in rows],
-    }
-    write_atomic(stem.with_suffix(".json"), json.dumps(meta, indent=1) + "\n")
-    write_csv(stem.with_suffix(".csv"), rows)
+    meta = {**run_meta("model", started, METHOD), "rows": [asdict(r) for r in rows]}
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(meta, indent=1) + "\n")
+    write_dataclass_csv(stem.with_suffix(".csv"), rows, Row)
     if not args.no_plot:
         plot(stem.with_suffix(".png"), rows)
     log.info("wrote %s.{csv,json%s} in %.0f s", stem, "" if args.no_plot else ",png", meta["wall_seconds"])

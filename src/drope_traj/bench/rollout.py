@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from drope_traj.bench.attention import machine_line
+from drope_traj.bench.common import machine_line
 from drope_traj.data.batch import NUM_STEPS, SceneBatch
 from drope_traj.kinematics import ActionSpace, replay
 from drope_traj.model.rollout import rollout

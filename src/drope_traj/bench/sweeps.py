@@ -23,7 +23,6 @@ import csv
 import json
 import logging
 import math
-import os
 import statistics
 import sys
 from collections.abc import Iterable, Sequence
@@ -31,6 +30,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import OmegaConf
+
+from drope_traj.bench.common import save_figure, write_csv
+from drope_traj.fileio import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -249,13 +251,9 @@ def paper_lines() -> list[str]:
 def write_rows_csv(path: Path, runs: Sequence[Run], stage: str) -> None:
     """One row per job: folder, variant, seed and the table metrics (atomic)."""
     keys = [f"{stage}/{k}" for k, _ in TABLE_METRICS]
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["run", "variant", "seed", *keys, "metrics_source"])
-        for r in runs:
-            writer.writerow([str(r.path), r.variant, r.seed, *(r.metrics.get(k, "") for k in keys), r.source])
-    os.replace(tmp, path)
+    header = ["run", "variant", "seed", *keys, "metrics_source"]
+    rows = [[str(r.path), r.variant, r.seed, *(r.metrics.get(k, "") for k in keys), r.source] for r in runs]
+    write_csv(path, (dict(zip(header, row, strict=True)) for row in rows), header)
 
 
 def paired_lines(runs: Sequence[Run], stage: str, reference: str = REFERENCE_VARIANT) -> list[str]:
@@ -323,10 +321,8 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
     axes[0].invert_yaxis()
     fig.suptitle(f"{stage} split: seeds (dots), mean ± std (squares)", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -347,9 +343,7 @@ def main(argv: list[str] | None = None) -> int:
     md = args.out.with_suffix(".md")
     png = args.out.with_suffix(".png")
     plot_ablation(runs, stage, png)
-    tmp = md.with_suffix(".md.tmp")
-    tmp.write_text(ablation_markdown(runs, stage, preamble, figure=png.name))
-    os.replace(tmp, md)
+    atomic_write_text(md, ablation_markdown(runs, stage, preamble, figure=png.name))
     write_rows_csv(args.out.with_suffix(".csv"), runs, stage)
     print(f"{len(runs)} jobs -> {md}, {png} and {args.out.with_suffix('.csv')}")
     return 0

@@ -23,8 +23,9 @@ from pathlib import Path
 
 import torch
 
-from drope_traj.bench.attention import machine_line, write_atomic
+from drope_traj.bench.common import machine_line
 from drope_traj.bench.sweeps import VARIANT_ORDER
+from drope_traj.fileio import atomic_write_text
 
 DEFAULT_VARIANTS = list(VARIANT_ORDER)  # the paper's five
 
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
               "overrides": args.overrides, "rows": rows}
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
-    write_atomic(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     first = rows[0]
     lines = ["# Training step wall time per attention variant", "", f"Command: `{command}`  ",
              f"Machine: {report['machine']}  ",
@@ -101,5 +102,5 @@ def run(args: argparse.Namespace) -> int:
              "| variant | parameters | step (s) | vs fastest |", "|---|---|---|---|"]
     lines += [f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} | {r['step_s'] / fastest:.1f}x |"
               for r in rows]
-    write_atomic(stem.with_suffix(".md"), "\n".join(lines) + "\n")
+    atomic_write_text(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     return 0

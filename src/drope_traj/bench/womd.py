@@ -30,6 +30,8 @@ import google.protobuf
 import numpy as np
 from google.protobuf.internal import api_implementation
 
+from drope_traj.bench.common import cpu_models
+from drope_traj.fileio import atomic_write_text
 from drope_traj.paths import PROJECT_ROOT
 from drope_traj.womd import protos
 from drope_traj.womd.convert import scenario_to_arrays
@@ -65,14 +67,8 @@ def _machine() -> dict:
 
 
 def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+    names = cpu_models()
+    return names[0] if names else platform.processor() or "unknown"
 
 
 def _timed(fn: Callable[[], int], repeats: int) -> tuple[float, int]:
@@ -145,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 def _write_reports(report: dict, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = out_dir / "womd_io.json", out_dir / "womd_io.md"
-    _atomic_write(json_path, json.dumps(report, indent=2) + "\n")
+    atomic_write_text(json_path, json.dumps(report, indent=2) + "\n")
     m = report["machine"]
     lines = [
         "# WOMD TFRecord I/O throughput",
@@ -166,11 +162,5 @@ def _write_reports(report: dict, out_dir: Path) -> None:
     ]
     lines += [f"| {r['stage']} | {r['seconds']:.3f} | {r['records_per_s']:.1f} | "
               f"{r['mb_per_s']:.1f} |" for r in report["results"]]
-    _atomic_write(md_path, "\n".join(lines) + "\n")
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
     log.info("wrote %s and %s", json_path, md_path)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)

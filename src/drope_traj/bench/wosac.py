@@ -34,6 +34,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from drope_traj.fileio import atomic_write_text
 from drope_traj.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
@@ -288,13 +289,9 @@ def run(args: argparse.Namespace) -> int:
     }
     args.out.mkdir(parents=True, exist_ok=True)
     json_path = args.out / "wosac_speed.json"
-    tmp = json_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    os.replace(tmp, json_path)
+    atomic_write_text(json_path, json.dumps(result, indent=2) + "\n")
     md_path = args.out / "wosac_speed.md"
-    tmp = md_path.with_suffix(".md.tmp")
-    tmp.write_text(_markdown(result))
-    os.replace(tmp, md_path)
+    atomic_write_text(md_path, _markdown(result))
     print(json.dumps(result, indent=2))
     return 0
 
