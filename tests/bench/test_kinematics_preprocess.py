@@ -9,8 +9,7 @@ from pathlib import Path
 from drope_traj.bench import kinematics as bench_kinematics
 from drope_traj.bench import preprocess as bench_preprocess
 from drope_traj.kinematics import ActionSpace
-
-from .conftest import make_scenario, write_tfrecord
+from tests.data.conftest import make_scenario, write_tfrecord
 
 
 def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:
