@@ -113,7 +113,7 @@ def test_02_rollouts_per_variant_from_checkpoint_or_fresh(generated: Path, tmp_p
 
 def test_03_sweeps_tables_and_curves_from_a_multirun(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     sweep = write_fake_sweep(tmp_path / "logs" / "paper_ablation" / "multiruns" / "2026-01-01_00-00-00",
-                             ["rpe", "head_by_head"], [0, 1], wandb_only=(3,))
+                             ["rpe", "head_by_head"], [0, 1], wandb_runs=(3,))
     book = execute("03_sweeps.ipynb", {"DROPE_NB_LOG_ROOT": str(tmp_path / "logs")}, monkeypatch)
     out = text_output(book)
     assert "4 jobs in" in out and "table from the test split" in out and "W&B offline runs: 1" in out

@@ -2,8 +2,10 @@
 
 Each job gets ``.hydra/{config,hydra,overrides}.yaml`` (the fields the sweep reader uses, under
 the same keys Hydra writes), a ``csv/version_0/metrics.csv`` written by Lightning's own
-``CSVLogger`` plus ``metrics.json`` (what the train app writes), or -- for the jobs in
-``wandb_only`` -- only an offline W&B ``wandb-summary.json``, so every metric source is exercised.
+``CSVLogger`` and ``metrics.json`` (what the train app writes) -- except the jobs in ``csv_only``,
+which have only the CSV log, so every metric source is exercised. Jobs in ``wandb_runs`` also
+get an offline W&B run folder laid out as wandb 0.31 leaves it (its metrics live in the binary
+``run-<id>.wandb`` log, left empty here: the reader only lists these folders).
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ def final_values(variant_index: int, seed: int) -> dict[str, float]:
             "val/minADE": base + 0.1}
 
 
-def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], wandb_only: tuple[int, ...] = ()) -> Path:
-    """Write jobs ``root/<num>`` for every (variant, seed); jobs in ``wandb_only`` logged to W&B alone."""
+def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], csv_only: tuple[int, ...] = (),
+                     wandb_runs: tuple[int, ...] = ()) -> Path:
+    """Write jobs ``root/<num>`` for every (variant, seed); jobs in ``csv_only`` lack ``metrics.json``."""
     num = 0
     for vi, variant in enumerate(variants):
         for seed in seeds:
@@ -37,17 +40,16 @@ def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], wandb_on
                 "overrides": {"task": overrides}, "job": {"num": num}}}), job / ".hydra" / "hydra.yaml")
             OmegaConf.save(OmegaConf.create(overrides), job / ".hydra" / "overrides.yaml")
             final = final_values(vi, seed)
-            if num not in wandb_only:
-                logger = CSVLogger(save_dir=str(job), name="csv", version=0)
-                for step in range(0, 30, 10):
-                    logger.log_metrics({"train/loss": 3.0 / (1 + step / 10) + vi, "epoch": 0}, step=step)
-                logger.log_metrics(final, step=29)
-                logger.save()
-            if num in wandb_only:
-                files = job / "wandb" / f"offline-run-20260101_000000-{num:08d}" / "files"
-                files.mkdir(parents=True)
-                (files / "wandb-summary.json").write_text(json.dumps({**final, "_runtime": 3.2, "_step": 29}))
-            else:
+            logger = CSVLogger(save_dir=str(job), name="csv", version=0)
+            for step in range(0, 30, 10):
+                logger.log_metrics({"train/loss": 3.0 / (1 + step / 10) + vi, "epoch": 0}, step=step)
+            logger.log_metrics(final, step=29)
+            logger.save()
+            if num not in csv_only:
                 (job / "metrics.json").write_text(json.dumps(final))
+            if num in wandb_runs:
+                offline = job / "wandb" / f"offline-run-20260101_000000-{num:08d}"
+                (offline / "files").mkdir(parents=True)
+                (offline / f"run-{num:08d}.wandb").write_bytes(b"")
             num += 1
     return root

@@ -2,25 +2,29 @@
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from tests.bench.fake_sweep import final_values, write_fake_sweep
 from drope_traj.bench import sweeps
+from tests.bench.fake_sweep import final_values, write_fake_sweep
 
 
 @pytest.fixture
 def sweep(tmp_path: Path) -> Path:
-    return write_fake_sweep(tmp_path / "multirun", ["rpe", "head_by_head"], [0, 1, 2], wandb_only=(1,))
+    return write_fake_sweep(tmp_path / "multirun", ["rpe", "head_by_head"], [0, 1, 2], csv_only=(1,))
 
 
 def test_every_job_is_found_with_its_variant_seed_and_source(sweep: Path) -> None:
     runs = sweeps.load_sweep([sweep])
     assert [(r.variant, r.seed) for r in runs] == [("rpe", 0), ("rpe", 1), ("rpe", 2),
                                                     ("head_by_head", 0), ("head_by_head", 1), ("head_by_head", 2)]
-    assert runs[1].source.endswith("wandb-summary.json") and "_runtime" not in runs[1].metrics
+    assert runs[1].source == "csv/version_0/metrics.csv" and "epoch" not in runs[1].metrics
+    assert runs[1].metrics["test/minADE"] == pytest.approx(final_values(0, 1)["test/minADE"])
     assert runs[0].source == "metrics.json"
     assert runs[0].overrides == ["model/net/attention=rpe", "seed=0"]
     assert sweeps.stage_of(runs) == "test"
@@ -81,3 +85,26 @@ def test_jobs_without_metrics_are_listed_but_not_counted(sweep: Path, tmp_path: 
 def test_missing_folder_is_named(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="nowhere"):
         sweeps.find_runs([tmp_path / "nowhere"])
+
+
+def test_a_real_offline_wandb_run_is_not_a_metric_source(sweep: Path) -> None:
+    """The installed wandb writes an offline run's summary only into its binary ``run-<id>.wandb``
+    log, which the reader does not parse: a job that logged to W&B alone has no metrics. If this
+    fails, wandb writes ``files/wandb-summary.json`` again and the reader could read it."""
+    job = sweep / "2"
+    (job / "metrics.json").unlink()
+    for log in sweeps.csv_logs(job):
+        log.unlink()
+    script = ("import sys, wandb\n"
+              "run = wandb.init(mode='offline', dir=sys.argv[1], project='p',\n"
+              "                 settings=wandb.Settings(console='off', silent=True))\n"
+              "for i in range(3):\n"
+              "    run.log({'test/minADE': 1.0 + i})\n"
+              "run.finish()\n")
+    subprocess.run([sys.executable, "-c", script, str(job)], check=True, timeout=60,
+                   env={**os.environ, "WANDB_SILENT": "true"})
+    (offline,) = (job / "wandb").glob("offline-run-*")
+    assert list(offline.glob("run-*.wandb")) and not list(offline.rglob("wandb-summary.json"))
+    assert sweeps.wandb_runs(job) == [offline]  # listed for `wandb sync`, not read
+    run = sweeps.load_run(job)
+    assert run.metrics == {} and run.source == ""

@@ -1,10 +1,13 @@
 """Read a Hydra multirun of ``drope-train`` into a table, and write the paper's Table 2 from it.
 
 Every job of a sweep leaves a folder with ``.hydra/{config,hydra,overrides}.yaml`` and, from the
-train app, ``metrics.json`` (the final logged scalars). Loggers add ``csv/version_*/metrics.csv``
-(one row per logging step) and, for wandb in offline mode, ``wandb/offline-run-*/files/
-wandb-summary.json``. The metric names are the same everywhere (``val/minADE``,
-``test/metametric``, ...), so :func:`final_metrics` takes the first of these sources that exists.
+train app, ``metrics.json`` (the final logged scalars). The CSV logger adds
+``csv/version_*/metrics.csv`` (one row per logging step). The metric names are the same in both
+(``val/minADE``, ``test/metametric``, ...), so :func:`final_metrics` takes the first that exists.
+W&B runs are not read: an offline run of the installed wandb (0.31) keeps its history and summary
+only inside the binary ``run-<id>.wandb`` transaction log (``files/`` holds ``requirements.txt``,
+no ``wandb-summary.json``), and wandb has no public reader for that file; a job with neither
+source is listed as failed or still running.
 
 The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
@@ -113,18 +116,19 @@ def csv_logs(run: Path) -> list[Path]:
     return sorted(run.glob("csv/version_*/metrics.csv"), key=lambda p: int(p.parent.name.split("_")[-1]))
 
 
-def wandb_summaries(run: Path) -> list[Path]:
-    """``wandb-summary.json`` of the job's wandb runs (offline or synced)."""
-    return sorted(run.glob("wandb/*run-*/files/wandb-summary.json"))
+def wandb_runs(run: Path) -> list[Path]:
+    """The job's W&B run folders (``wandb/offline-run-*`` for ``wandb sync``, or synced ``run-*``),
+    for the dashboards; their metrics are not read (see the module docstring)."""
+    return sorted(p for p in run.glob("wandb/*run-*") if p.is_dir())
 
 
 def final_metrics(run: Path) -> tuple[dict[str, float], str]:
     """Final scalar metrics of a job and the file they came from.
 
-    Order: ``metrics.json`` (the train app's own record), then the last CSV log, then the wandb
-    summary. Non-numeric entries (wandb's ``_runtime`` dicts, images) are dropped.
+    Order: ``metrics.json`` (the train app's own record), then the last CSV log. Non-numeric
+    and ``_``-prefixed entries of ``metrics.json`` are dropped.
     """
-    candidates = [run / "metrics.json", *reversed(csv_logs(run)), *reversed(wandb_summaries(run))]
+    candidates = [run / "metrics.json", *reversed(csv_logs(run))]
     for path in candidates:
         if not path.is_file():
             continue
@@ -150,7 +154,7 @@ def load_run(path: Path | str) -> Run:
             if f"{stage}/{new}" in metrics:
                 metrics.setdefault(f"{stage}/{old}", metrics[f"{stage}/{new}"])
     if not metrics:
-        log.warning("%s: no metrics.json, CSV log or wandb summary (job failed or still running?)", path)
+        log.warning("%s: no metrics.json or CSV log (job failed or still running?)", path)
     return Run(path=path, variant=choices.get(VARIANT_CHOICE, choices.get("model", "?")),
                seed=None if seed is None else int(seed), overrides=list(hydra_cfg.overrides.task),
                metrics=metrics, source=source, choices=choices)
