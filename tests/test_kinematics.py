@@ -40,7 +40,7 @@ def _random_states(n: int, dtype: torch.dtype, gen: torch.Generator) -> torch.Te
 def test_power_bins_symmetric_with_zero() -> None:
     bins = power_bins(9, 6.0, 2.0)
     assert bins[0] == -6.0 and bins[-1] == 6.0 and bins[4] == 0.0
-    assert all(abs(a + b) < 1e-12 for a, b in zip(bins, reversed(bins)))
+    assert all(abs(a + b) < 1e-12 for a, b in zip(bins, reversed(bins), strict=True))
     with pytest.raises(ValueError, match="num >= 2"):
         power_bins(1, 6.0, 2.0)
 

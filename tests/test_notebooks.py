@@ -21,9 +21,9 @@ from hydra.core.global_hydra import GlobalHydra
 from nbclient import NotebookClient
 from omegaconf import OmegaConf, open_dict
 
-from tests.bench.fake_sweep import write_fake_sweep
 from drope_traj import schema  # noqa: F401  (config resolvers)
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
+from tests.bench.fake_sweep import write_fake_sweep
 
 NOTEBOOKS = PROJECT_ROOT / "notebooks"
 WOMD = PROJECT_ROOT.parent / "shared" / "womd" / "motion_data_one_scenario.tfrecord"

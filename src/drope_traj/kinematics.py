@@ -26,7 +26,7 @@ Shapes: ``...`` any batch shape (e.g. ``[B, A]``), T 2 Hz steps, S action steps,
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -125,7 +125,7 @@ class ActionSpace:
             object.__setattr__(self, name, _as_dynamics(getattr(self, name)))
         for name in ("accel_bins", "yaw_rate_bins"):
             bins = getattr(self, name)
-            if len(bins) < 1 or any(b >= c for b, c in zip(bins, bins[1:])):
+            if len(bins) < 1 or any(b >= c for b, c in zip(bins, bins[1:], strict=False)):
                 raise ValueError(f"ActionSpace.{name} must be non-empty and increasing, got {bins}")
         if self.dt <= 0 or self.substeps < 1:
             raise ValueError(f"ActionSpace needs dt > 0 and substeps >= 1, got {self.dt}, {self.substeps}")
@@ -144,7 +144,7 @@ class ActionSpace:
         cyclist: TypeDynamics | Mapping | None = None,
         dt: float = STEP_SECONDS,
         substeps: int = SUBSTEPS,
-    ) -> "ActionSpace":
+    ) -> ActionSpace:
         """Build the bins with ``power_bins`` (the form the configs use)."""
         return cls(
             accel_bins=power_bins(num_accel, max_accel, accel_power),

@@ -22,7 +22,7 @@ import inspect
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any
 
 import hydra
 from hydra.core.config_store import ConfigStore
@@ -57,10 +57,10 @@ class TrainConfig:
     tags: list[str] = field(default_factory=lambda: ["dev"])
     train: bool = True
     test: bool = False
-    ckpt_path: Optional[str] = None
-    init_from: Optional[str] = None
-    seed: Optional[int] = None
-    optimized_metric: Optional[str] = None
+    ckpt_path: str | None = None
+    init_from: str | None = None
+    seed: int | None = None
+    optimized_metric: str | None = None
     data: Any = None
     model: Any = None
     trainer: Any = None
@@ -78,7 +78,7 @@ class EvalConfig:
     tags: list[str] = field(default_factory=lambda: ["dev"])
     ckpt_path: str = "???"
     split: str = "test"
-    seed: Optional[int] = None
+    seed: int | None = None
     num_pictures: int = 4
     gif: bool = True
     submission: Any = None
@@ -89,7 +89,7 @@ class EvalConfig:
     # Training callbacks and the weights a fine-tuning experiment starts from (init_from); drope-eval
     # ignores them, so that one experiment composes for both apps.
     callbacks: Any = None
-    init_from: Optional[str] = None
+    init_from: str | None = None
     paths: PathsConfig = field(default_factory=PathsConfig)
     extras: ExtrasConfig = field(default_factory=ExtrasConfig)
 

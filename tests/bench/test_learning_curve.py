@@ -13,7 +13,11 @@ from drope_traj.train import train
 from tests.test_train import data_root, tiny  # noqa: F401  (fixture)
 
 
-def test_step_checkpoints_record_scenes_seen_and_cpu_time(compose_cfg, data_root: Path, tmp_path: Path) -> None:  # noqa: F811
+def test_step_checkpoints_record_scenes_seen_and_cpu_time(
+    compose_cfg,
+    data_root: Path,  # noqa: F811  (pytest fixture imported above)
+    tmp_path: Path,
+) -> None:
     curve = tmp_path / "curve"
     cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_steps=3", "trainer.limit_val_batches=0", "callbacks=none",
                                 "+callbacks.steps._target_=drope_traj.model.callbacks.StepCheckpoints",

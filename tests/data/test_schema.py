@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from drope_traj.data.dataset import SceneStream
-from drope_traj.data.schema import LOG_MEMBERS, MODEL_MEMBERS, SCHEMA, check_scene
 from drope_traj.data.scene import build_scene, log_payload, scenario_from_log
+from drope_traj.data.schema import LOG_MEMBERS, MODEL_MEMBERS, SCHEMA, check_scene
 from drope_traj.data.shards import ShardError, iter_samples, read_manifest, read_shard, write_shard
 from drope_traj.metrics.scene import eval_agent_indices, sim_agent_indices
 

@@ -296,8 +296,8 @@ def _record(dataset: Path) -> None:
 
 if __name__ == "__main__":
     # Generates the tiny test dataset into argv[1] (if absent) and records the fixture.
-    from tests.sumo.conftest import tiny_config
     from drope_traj.sumo.generator import generate_dataset
+    from tests.sumo.conftest import tiny_config
 
     torch.set_num_threads(1)
     out = Path(sys.argv[1])

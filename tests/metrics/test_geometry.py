@@ -35,7 +35,7 @@ def test_central_diff_nan_ends():
 
 def _polygon(x, y, h, length, width):
     cx, cy = box_corners(*(torch.tensor(v, dtype=torch.float64) for v in (x, y, h, length, width)))
-    return Polygon(list(zip(cx.tolist(), cy.tolist())))
+    return Polygon(list(zip(cx.tolist(), cy.tolist(), strict=True)))
 
 
 def _reference_signed_distance(pa: Polygon, pb: Polygon) -> float:

@@ -66,8 +66,8 @@ def test_2024_config_reweights_only(womd_arrays):
 def test_float64_scenes_agree(womd_arrays, womd_pair):
     """The same algorithm in float64 stays within the 1e-3 target (spec: ~3e-5)."""
     from drope_traj.metrics.config import load_config
-    from drope_traj.metrics.scoring import ScenarioMaps, score_scenes
     from drope_traj.metrics.scene import build_scenes
+    from drope_traj.metrics.scoring import ScenarioMaps, score_scenes
 
     scenario, rollouts = womd_arrays
     scenes = build_scenes(scenario, rollouts, dtype=torch.float64)

@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from drope_traj.metrics import BUCKET_FIELDS, METRIC_FIELDS, MinADE, SimAgentsRealism, score_scenario
+from drope_traj.metrics import (
+    BUCKET_FIELDS,
+    METRIC_FIELDS,
+    MinADE,
+    SimAgentsRealism,
+    score_scenario,
+)
 
 from .conftest import make_rollouts, make_scenario
 

@@ -155,12 +155,12 @@ def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
     with TFRecordWriter(record) as writer:
         for s in scenarios:
             writer.write(arrays_to_scenario(s).SerializeToString())
-    shards = write_submission(zip(scenarios, rollouts), tmp_path / "sub", META, shard_bytes=1)
+    shards = write_submission(zip(scenarios, rollouts, strict=True), tmp_path / "sub", META, shard_bytes=1)
     archive = package_submission(shards, tmp_path / "submission.tar.gz")
     assert main(["--scenario", str(record), "--rollouts", str(archive), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert [r["scenario_id"] for r in out["scenarios"]] == ["syn0", "syn1"]
-    for row, s, r in zip(out["scenarios"], scenarios, rollouts):
+    for row, s, r in zip(out["scenarios"], scenarios, rollouts, strict=True):
         expected = score_scenario(s, r)
         for field, value in expected.items():
             assert row[field] == pytest.approx(value, abs=1e-6), field

@@ -39,7 +39,10 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
     ones = np.ones((a, t), np.float32)
     lanes = [np.stack([np.linspace(-30, 60, 10), np.full(10, 4.0 * k), np.zeros(10)], -1) for k in range(4)]
     m = len(lanes)
-    off = lambda lengths: np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)  # noqa: E731
+
+    def off(lengths):
+        return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
     return ScenarioArrays(
         scenario_id=f"tiny{seed:05d}", timestamps=np.arange(t) * 0.1, current_index=10, sdc_index=0,
         object_id=np.arange(a, dtype=np.int64) + 1, object_type=np.ones(a, np.int8),

@@ -114,7 +114,7 @@ def test_init_from_loads_weights_only_and_refuses_another_model(space: ActionSpa
     path = tmp_path / "tf.ckpt"
     torch.save({"state_dict": source.state_dict(), "global_step": 7}, path)
     init_weights(target, path)
-    for (name, p), q in zip(source.state_dict().items(), target.state_dict().values()):
+    for (name, p), q in zip(source.state_dict().items(), target.state_dict().values(), strict=True):
         assert torch.equal(p, q), name
     wider = _module(space, None, dim=48)
     with pytest.raises(DataError, match="init_from=.*do not fit this model"):

@@ -19,8 +19,10 @@ from drope_traj.womd.rollouts import NUM_SIM_STEPS
 from .conftest import synthetic_batch
 from .test_network import tiny_net
 
+DEFAULT_SAMPLER = Sampler()
 
-def run(net, batch, space, seed, use_cache, r=3, sampler=Sampler()):
+
+def run(net, batch, space, seed, use_cache, r=3, sampler=DEFAULT_SAMPLER):
     return rollout(net, batch, space, sampler, r, torch.Generator().manual_seed(seed), use_cache=use_cache)
 
 

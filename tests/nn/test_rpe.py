@@ -112,7 +112,10 @@ def rpe_net(share_embedding: bool = True, num_layers: int = 3) -> DRoPETraj:
 
 def net_inputs(agents: int = 7, map_tokens: int = 11, steps: int = 4):
     a, m = scene_inputs(agents, map_tokens, num_actions=9, steps=steps, seed=4)
-    cast = lambda x: x.double() if x.is_floating_point() else x
+
+    def cast(x):
+        return x.double() if x.is_floating_point() else x
+
     a = type(a)(**{f.name: cast(getattr(a, f.name)) for f in dataclasses.fields(a)})
     m = type(m)(**{f.name: cast(getattr(m, f.name)) for f in dataclasses.fields(m)})
     a.valid[0, -1, :2] = False  # an agent that appears late
@@ -174,9 +177,11 @@ def test_rpe_network_cached_decoding_matches_full_sequence():
     net, (agents, maps) = rpe_net(), net_inputs(steps=5)
     map_ctx = net.encode_map(maps)
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
-    window = lambda t0, t1: dataclasses.replace(
-        agents, **{f: getattr(agents, f)[:, :, t0:t1] for f in ("speed", "vel_local", "prev_action", "pos",
-                                                                 "heading", "valid")})
+
+    def window(t0, t1):
+        fields = ("speed", "vel_local", "prev_action", "pos", "heading", "valid")
+        return dataclasses.replace(agents, **{f: getattr(agents, f)[:, :, t0:t1] for f in fields})
+
     caches = net.empty_caches()
     pieces = [net.decode(window(0, 2), map_ctx, caches)]
     pieces += [net.decode(window(t, t + 1), map_ctx, caches) for t in range(2, 5)]

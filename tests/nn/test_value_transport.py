@@ -61,5 +61,8 @@ def test_pose_rotation_gradient_matches_gradcheck(inverse):
     x = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
     y = torch.randn(1, 2, 3, 8, generator=g, dtype=torch.float64, requires_grad=True)
     pose = torch.randn(1, 3, 3, generator=g, dtype=torch.float64) * 5
-    rotate = lambda a, b: PoseRotation.apply(module, pose, inverse, a, b)  # noqa: E731
+
+    def rotate(a, b):
+        return PoseRotation.apply(module, pose, inverse, a, b)
+
     assert torch.autograd.gradcheck(rotate, (x, y))

@@ -30,4 +30,4 @@ class Poison(Callback):
 
     def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
                            batch_idx: int) -> None:
-        CHANGED[batch_idx] = any(not torch.equal(a, p) for a, p in zip(self._before, pl_module.parameters()))
+        CHANGED[batch_idx] = any(not torch.equal(a, p) for a, p in zip(self._before, pl_module.parameters(), strict=True))

@@ -16,6 +16,7 @@ with the trainer config's ``AtomicCheckpointIO``, and the JSON record next to it
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import random
@@ -86,12 +87,12 @@ def _trials(tmp_path: Path, run, reference: dict[str, str], sizes: list[int], ch
     for trial in range(TRIALS):
         out = tmp_path / f"trial{trial}"
         first = _kill_point(sizes, rng, by_write=trial % 2 == 1)
-        status, _ = run_killed(lambda: run(out), first)
+        status, _ = run_killed(functools.partial(run, out), first)
         # timings in the JSON files make a run's byte count vary by a few bytes
         assert status == "killed" or first > total - 256, (trial, first, total)
         check_visible(out, reference)
         # a kill during the resume (it may finish first)
-        run_killed(lambda: run(out), _kill_point(sizes, rng, by_write=trial % 2 == 0))
+        run_killed(functools.partial(run, out), _kill_point(sizes, rng, by_write=trial % 2 == 0))
         check_visible(out, reference)
         run(out)
         assert _final(out) == reference, f"trial {trial} (killed after {first} bytes) differs from the straight run"

@@ -94,7 +94,10 @@ def raw_input(tiny_root: Path) -> Path:
 
 
 def test_preprocess_paths(raw_input, tmp_path, monkeypatch, capsys) -> None:
-    run = lambda *a: _run(preprocess_app, [*a, f"hydra.run.dir={tmp_path}/h"], monkeypatch, capsys)  # noqa: E731
+
+    def run(*a):
+        return _run(preprocess_app, [*a, f"hydra.run.dir={tmp_path}/h"], monkeypatch, capsys)
+
     got, err = run(f"input={tmp_path}/none.tfrecord", f"output_dir={tmp_path}/o")
     assert (got, err) == (EXIT_USAGE, f"drope-preprocess: error: no such file: '{tmp_path}/none.tfrecord'")
     got, err = run(f"output_dir={tmp_path}/o")

@@ -11,11 +11,15 @@ import numpy as np
 import pytest
 
 from drope_traj.womd.convert import arrays_to_scenario
-from drope_traj.womd.submission import (MAX_MAP_DISTANCE_M, MAX_SPEED_MPS, implausible_rollouts,
-                                        write_submission)
+from drope_traj.womd.submission import (
+    MAX_MAP_DISTANCE_M,
+    MAX_SPEED_MPS,
+    implausible_rollouts,
+    write_submission,
+)
 from drope_traj.womd.tfrecord import TFRecordWriter
 from drope_traj.wosac import main
-from tests.metrics.conftest import make_rollouts, make_scenario, womd_arrays, womd_pair  # noqa: F401
+from tests.metrics.conftest import make_rollouts, make_scenario, womd_arrays, womd_pair  # noqa: F401  (fixtures)
 from tests.metrics.test_submission import META
 
 
@@ -53,7 +57,7 @@ def test_an_agent_whose_log_ends_may_drive_on_beyond_the_map() -> None:
     assert implausible_rollouts(scenario, rollouts) == []
 
 
-def test_the_public_submission_gets_no_warning_shifted_by_10_km_it_gets_two(womd_arrays) -> None:
+def test_the_public_submission_gets_no_warning_shifted_by_10_km_it_gets_two(womd_arrays) -> None:  # noqa: F811  (pytest fixture imported above)
     scenario, rollouts = womd_arrays
     assert implausible_rollouts(scenario, rollouts) == []
     shifted = dataclasses.replace(rollouts, y=rollouts.y + np.float32(10_000))

@@ -247,7 +247,7 @@ def measure_shape(
     timings = time_interleaved(modules, x, pose, args, warm_seconds)
     use_cpu = args.threads == 1  # thread CPU time covers all the work only with one thread
     for name, runs in timings.items():
-        cpu, wall = zip(*runs)
+        cpu, wall = zip(*runs, strict=True)
         chosen = cpu if use_cpu else wall
         rows[name].time_ms = 1e3 * min(chosen)
         rows[name].time_median_ms = 1e3 * statistics.median(chosen)
@@ -305,7 +305,7 @@ def plot(
                 else:
                     marker = markers[i % len(markers)]
                     style = dict(color=cmap(i % 10), linewidth=1.4, marker=marker)
-                ax.plot(*zip(*pts), markersize=4.5, label=v, **style)
+                ax.plot(*zip(*pts, strict=True), markersize=4.5, label=v, **style)
             ax.set_xscale("log", base=2)
             if key == "time_ratio":  # linear: the interesting range is 1 .. 2
                 ax.axhline(TIME_TARGET, color="grey", linewidth=1.2, linestyle=":",

@@ -18,9 +18,9 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import math
 import json
 import logging
+import math
 import platform
 import time
 from dataclasses import asdict
@@ -29,7 +29,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, replay, speed_along_heading, upsample_10hz
+from drope_traj.kinematics import (
+    ActionSpace,
+    TypeDynamics,
+    infer_actions,
+    replay,
+    speed_along_heading,
+    upsample_10hz,
+)
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 

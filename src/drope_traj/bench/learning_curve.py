@@ -152,14 +152,14 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
         ("off-road rate ↓", "offroad_rate", "cv_offroad_rate", "log_offroad_rate"),
     )
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), constrained_layout=True)
-    for ax, (title, key, cv, logged) in zip(axes.flat, panels):
+    for ax, (title, key, cv, logged) in zip(axes.flat, panels, strict=True):
         ax.plot(x, [r[key] for r in rows], "o-", color="C0", label="model")
         if cv:
             ax.axhline(rows[-1][cv], color="C3", ls="--", label="constant velocity")
         if logged:
             ax.axhline(rows[-1][logged], color="C2", ls=":", label="logged future")
         if key == "gap_closed":
-            for level, name in ((0.0, "CV"), (1.0, "log")):
+            for level, _name in ((0.0, "CV"), (1.0, "log")):
                 ax.axhline(level, color="0.6", lw=0.8)
             for k, c in (("gap_kinematic", "C1"), ("gap_interactive", "C4"), ("gap_map_based", "C5")):
                 ax.plot(x, [r[k] for r in rows], ".-", color=c, lw=0.8, label=k.replace("gap_", ""))

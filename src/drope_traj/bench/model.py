@@ -238,7 +238,7 @@ def plot(path: Path, rows: list[Row]) -> None:
             for i, v in enumerate(variants):
                 pts = sorted((getattr(r, sweep), getattr(r, key) * scale) for r in mine if r.variant == v)
                 style = {"linestyle": "--"} if v.startswith("rpe") else {}
-                ax.plot(*zip(*pts), marker="o", markersize=4, color=cmap(i % 10), label=v, **style)
+                ax.plot(*zip(*pts, strict=True), marker="o", markersize=4, color=cmap(i % 10), label=v, **style)
             ax.set_xscale("log", base=2)
             ax.set_yscale("log")
             ax.set_xlabel(xlabel)

@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     for agents in args.agents:
         batch = synthetic_scene(space, agents, args.map_tokens).to(args.device)
 
-        def go(cache: bool, r: int) -> None:
+        def go(cache: bool, r: int, batch: SceneBatch = batch) -> None:
             g = torch.Generator(device=args.device).manual_seed(0)
             rollout(net, batch, space, sampler, r, g, use_cache=cache)
 

@@ -308,7 +308,7 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
     table = summarise(runs, stage)
     variants = list(table)
     fig, axes = plt.subplots(1, 2, figsize=(11, 0.45 * len(variants) + 1.6), sharey=True)
-    for ax, (key, label) in zip(axes, (("minADE", "minADE (m) ↓"), ("metametric", "realism meta-metric ↑"))):
+    for ax, (key, label) in zip(axes, (("minADE", "minADE (m) ↓"), ("metametric", "realism meta-metric ↑")), strict=True):
         for i, variant in enumerate(variants):
             cell = table[variant][key]
             ax.errorbar(cell.mean, i, xerr=cell.std, fmt="s", color="C0", capsize=4, zorder=2)

@@ -60,7 +60,7 @@ class SceneBatch:
     #: rebuilt from the shard's ``log_*`` members; ``None`` when the loader skipped them (training).
     scenarios: list[ScenarioArrays] | None = None
 
-    def to(self, device: torch.device | str) -> "SceneBatch":
+    def to(self, device: torch.device | str) -> SceneBatch:
         """Move every tensor field to ``device`` (Lightning calls this via ``transfer_batch``)."""
         out = {}
         for f in fields(self):
@@ -68,7 +68,7 @@ class SceneBatch:
             out[f.name] = v.to(device) if isinstance(v, torch.Tensor) else v
         return SceneBatch(**out)
 
-    def pin_memory(self) -> "SceneBatch":
+    def pin_memory(self) -> SceneBatch:
         """Page-locked copy of every tensor field (the DataLoader calls this with ``pin_memory=True``)."""
         out = {}
         for f in fields(self):

@@ -29,7 +29,13 @@ from torch.utils.data import IterableDataset, get_worker_info
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.collate import collate_scenes
 from drope_traj.data.schema import GROUPS, members_of
-from drope_traj.data.shards import ShardError, decode_sample, iter_samples, manifest_sizes, read_manifest
+from drope_traj.data.shards import (
+    ShardError,
+    decode_sample,
+    iter_samples,
+    manifest_sizes,
+    read_manifest,
+)
 
 log = logging.getLogger(__name__)
 
@@ -143,7 +149,7 @@ class SceneStream(IterableDataset):
     def __len__(self) -> int:
         return self.num_batches()
 
-    def __iter__(self) -> "SceneIterator":
+    def __iter__(self) -> SceneIterator:
         info = get_worker_info()
         worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
         if workers != max(1, self.num_workers):
@@ -185,7 +191,7 @@ class SceneIterator:
             scenes = [scenes[j] for j in rng.permutation(len(scenes))]
         return scenes
 
-    def __iter__(self) -> "SceneIterator":
+    def __iter__(self) -> SceneIterator:
         return self
 
     def __next__(self) -> SceneBatch:

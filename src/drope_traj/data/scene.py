@@ -323,7 +323,10 @@ def log_payload(sc: ScenarioArrays) -> dict[str, np.ndarray]:
     rows = np.nonzero(keep)[0]
     new = np.full(sc.num_objects, -1, dtype=np.int64)
     new[rows] = np.arange(len(rows))
-    f32 = lambda a: np.asarray(a, dtype=np.float32)  # noqa: E731
+
+    def f32(a):
+        return np.asarray(a, dtype=np.float32)
+
     return {
         "log_timestamps": np.asarray(sc.timestamps, dtype=np.float64),
         "log_current_index": np.array(c, dtype=np.int64),

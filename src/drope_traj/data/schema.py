@@ -197,7 +197,7 @@ def check_scene(scene: dict[str, np.ndarray], members: tuple[str, ...] | None = 
         ok_dtype = value.dtype.kind == "U" if member.dtype == "str" else value.dtype == np.dtype(member.dtype)
         if not ok_dtype or value.ndim != len(member.dims):
             raise SchemaError(name, f"member {name!r}: expected {_expected(member, bound)}, found {_describe(value)}")
-        for axis, (dim, n) in enumerate(zip(member.dims, value.shape)):
+        for axis, (dim, n) in enumerate(zip(member.dims, value.shape, strict=True)):
             sym, extra = dim, 0
             if dim.isdigit():
                 want = int(dim)

@@ -33,6 +33,7 @@ from drope_traj.womd.validation import (
     sim_agent_indices,
 )
 
+
 @dataclass
 class Scenes:
     """The log scene and R sim scenes of one scenario.

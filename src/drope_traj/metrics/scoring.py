@@ -219,7 +219,7 @@ def score_scenario(
     scenes = build_scenes(scenario, rollouts, num_rollouts, device)
     maps = ScenarioMaps.from_scenario(scenario, device)
     values = score_scenes(scenes, maps, cfg)
-    return dict(zip(METRIC_FIELDS, values.tolist()))
+    return dict(zip(METRIC_FIELDS, values.tolist(), strict=True))
 
 
 def bucket_weights(config: MetricsConfig) -> dict[str, dict[str, float]]:

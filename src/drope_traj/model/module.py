@@ -21,7 +21,8 @@ from __future__ import annotations
 import copy
 import hashlib
 import logging
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import torch
 import torch.nn.functional as F

@@ -16,9 +16,9 @@ matplotlib.use("Agg")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from PIL import Image  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from PIL import Image  # noqa: E402
 
 from drope_traj.data.batch import CURRENT_STEP, SceneBatch  # noqa: E402
 from drope_traj.model.rollout import RolloutResult  # noqa: E402
@@ -30,7 +30,7 @@ def map_polylines(batch: SceneBatch, b: int) -> list[np.ndarray]:
     c, s = batch.map_heading[b].float().cos().cpu(), batch.map_heading[b].float().sin().cpu()  # [M]
     rot = torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)  # [M, 2, 2]
     world = torch.einsum("mij,mpj->mpi", rot, pts) + batch.map_pos[b].float().cpu()[:, None]  # [M, P, 2]
-    return [w.numpy() for w, ok in zip(world, batch.map_mask[b].cpu()) if ok]
+    return [w.numpy() for w, ok in zip(world, batch.map_mask[b].cpu(), strict=True) if ok]
 
 
 def _extent(batch: SceneBatch, b: int, result: RolloutResult, margin: float = 15.0) -> tuple[float, ...]:

@@ -22,8 +22,8 @@ import torch
 
 from drope_traj.data.batch import CURRENT_STEP, NUM_FUTURE, SceneBatch
 from drope_traj.kinematics import ActionSpace, forward_step, upsample_10hz
-from drope_traj.model.sampling import Sampler
 from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.model.sampling import Sampler
 from drope_traj.nn.encoders import AgentInputs
 from drope_traj.nn.network import DRoPETraj
 

@@ -37,7 +37,7 @@ class AgentInputs:
         """``[B, A, T, 3]`` (x, y, heading), what the attention variants rotate by."""
         return torch.cat((self.pos, self.heading[..., None]), dim=-1)
 
-    def repeat_interleave(self, r: int) -> "AgentInputs":
+    def repeat_interleave(self, r: int) -> AgentInputs:
         """Each scene ``r`` times in a row along B (``[B, ...] -> [B * r, ...]``), for rollouts."""
         return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
 
@@ -60,7 +60,7 @@ class MapInputs:
         """``[B, M, 3]`` (x, y, heading)."""
         return torch.cat((self.pos, self.heading[..., None]), dim=-1)
 
-    def repeat_interleave(self, r: int) -> "MapInputs":
+    def repeat_interleave(self, r: int) -> MapInputs:
         """Each scene ``r`` times in a row along B."""
         return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
 

@@ -34,7 +34,7 @@ Shapes: B scenes, A agents, T steps, M map tokens, C channels, V actions.
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 from einops import rearrange
@@ -89,7 +89,7 @@ class Block(nn.Module):
 
     def share_relations(self, first: Block) -> None:
         """Tie this block's relation parameters to ``first``'s (one relation encoder each)."""
-        for attn, owner in zip(self.spatial_attentions(), first.spatial_attentions()):
+        for attn, owner in zip(self.spatial_attentions(), first.spatial_attentions(), strict=True):
             attn.share_relation(owner)
 
     def spatial_attentions(self) -> tuple[nn.Module, nn.Module, nn.Module]:

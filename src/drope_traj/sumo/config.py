@@ -248,5 +248,5 @@ class GenerateConfig:
             order = sorted(range(len(free)), key=lambda i: (base[i] - raw[i], i))
             for i in order[: self.num_scenes - sum(base)]:
                 base[i] += 1
-            counts.update({s.name: b for s, b in zip(free, base)})
+            counts.update({s.name: b for s, b in zip(free, base, strict=True)})
         return {s.name: counts[s.name] for s in self.splits}

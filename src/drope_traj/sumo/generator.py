@@ -37,8 +37,7 @@ from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_v
 from drope_traj.sumo.network import NetworkInfo, build_network
 from drope_traj.sumo.roadmap import RoadMap, build_road_map
 from drope_traj.sumo.scenes import Parked, WindowStats, iter_scenes, place_parked_cars
-from drope_traj.sumo.simulate import (Fcd, SignalSwitches, read_fcd, read_signal_switches,
-                                      run_sumo)
+from drope_traj.sumo.simulate import Fcd, SignalSwitches, read_fcd, read_signal_switches, run_sumo
 from drope_traj.sumo.tools import check_sumo
 from drope_traj.womd.arrays import MapKind, ObjectType
 from drope_traj.womd.convert import arrays_to_scenario

@@ -117,7 +117,7 @@ class RoadMap:
     def counts(self) -> dict[str, int]:
         """Feature counts by kind name."""
         kinds, n = np.unique(self.kind, return_counts=True)
-        return {MapKind.NAMES[int(k)]: int(c) for k, c in zip(kinds, n)}
+        return {MapKind.NAMES[int(k)]: int(c) for k, c in zip(kinds, n, strict=True)}
 
 
 class _Builder:
@@ -457,9 +457,9 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
         return v[keep[v]] if len(v) else v
 
     entry = [kept(road.entry[m]) if lane else np.zeros(0, np.int64)
-             for m, lane in zip(src, is_lane)]
+             for m, lane in zip(src, is_lane, strict=True)]
     exit_ = [kept(road.exit[m]) if lane else np.zeros(0, np.int64)
-             for m, lane in zip(src, is_lane)]
+             for m, lane in zip(src, is_lane, strict=True)]
     stops = [kept(road.stop_lanes[m]) for m in src]
     lengths = np.array([len(p) for p in polys], dtype=np.int64)
     points = np.zeros((int(lengths.sum()), 3), dtype=np.float64)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from functools import lru_cache
+from functools import cache
 from importlib import metadata
 from pathlib import Path
 
@@ -26,7 +26,7 @@ class SumoToolError(RuntimeError):
     """A SUMO tool exited with an error; the message carries the command and its stderr."""
 
 
-@lru_cache(maxsize=None)
+@cache
 def sumo_home() -> Path:
     """The SUMO installation folder (holds ``bin/`` and ``tools/``)."""
     env = os.environ.get("SUMO_HOME")

@@ -111,7 +111,11 @@ def cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from drope_traj.womd.render import RenderError, check_drawable, render_scenario  # matplotlib only here
+    from drope_traj.womd.render import (  # matplotlib only here
+        RenderError,
+        check_drawable,
+        render_scenario,
+    )
 
     stats = ReadStats()
     for k, located in enumerate(iter_located_scenarios(args.file, skip_corrupt=args.skip_corrupt,

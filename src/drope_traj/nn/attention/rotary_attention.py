@@ -49,7 +49,7 @@ class PoseRotation(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx: Any, module: "RotaryAttention", pose: Tensor, inverse: bool, *xs: Tensor):
+    def forward(ctx: Any, module: RotaryAttention, pose: Tensor, inverse: bool, *xs: Tensor):
         cos, sin = module.tables(pose)  # [B, N, G, D]
         sin = -sin if inverse else sin
         ctx.module, ctx.inverse = module, inverse
