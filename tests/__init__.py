@@ -1,1 +1,2 @@
-"""Test suite; a package so that tests/<area> folders do not shadow top-level modules (e.g. sumo)."""
+"""Test suite; a package so that tests/<area> folders do not shadow top-level modules (e.g.
+sumo)."""

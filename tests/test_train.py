@@ -75,7 +75,8 @@ def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg
 
 
 def test_resume_continues_at_saved_step_with_same_data_order(compose_cfg, data_root: Path, tmp_path: Path) -> None:
-    """6 batches per epoch; stop after 3, resume from the mid-epoch checkpoint, compare with a straight run."""
+    """6 batches per epoch; stop after 3, resume from the mid-epoch checkpoint, compare with a
+    straight run."""
     common = [*tiny(data_root), "trainer.max_epochs=1", "trainer.limit_val_batches=0", "model.scheduler=null",
               "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
               "+callbacks.ckpt.save_last=true", "+callbacks.ckpt.every_n_train_steps=3",
@@ -106,7 +107,7 @@ def _check_sweep(sweep: Path) -> None:
 
 
 def test_two_job_multirun_in_process(data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """``-m model=rpe,head_by_head`` through the real ``@hydra.main`` entry point (basic launcher)."""
+    """``-m model=rpe,head_by_head`` through the real ``@hydra.main`` entry (basic launcher)."""
     from hydra.core.global_hydra import GlobalHydra
 
     from drope_traj.train import main
@@ -192,8 +193,9 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(compose_cfg, 
 
 def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data_root: Path, tmp_path: Path,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    """Preprocess, move the shard folder, delete the raw TFRecord: drope-eval still scores, and every
-    realism number (model, constant velocity, log) equals the metric computed on the raw scenarios."""
+    """Preprocess, move the shard folder, delete the raw TFRecord: drope-eval still scores, and
+    every realism number (model, constant velocity, log) equals the metric computed on the raw
+    scenarios."""
 
     import drope_traj.model.module as module
     from drope_traj.metrics import SimAgentsRealism

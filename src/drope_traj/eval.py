@@ -2,7 +2,8 @@
 
 Thin app: compose, check, load the weights, run ``Trainer.test`` (every batch is rolled out),
 then print and save the metrics table (the model's realism and minADE between a constant-velocity
-rollout's and the logged future's on the same scenes, with the gap closed), rollout PNGs and a GIF, and optionally a WOSAC submission. Example::
+rollout's and the logged future's on the same scenes, with the gap closed), rollout PNGs and a
+GIF, and optionally a WOSAC submission. Example::
 
     drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
 
@@ -67,9 +68,11 @@ def metrics_table(metrics: dict[str, float], split: str) -> str:
     for key, label in HEADLINE:
         if p + key in metrics:
             lines.append(f"| {label} | {_cell(metrics[p + key])} | {_cell(metrics.get(p + 'cv/' + key))} "
-                         f"| {_cell(metrics.get(p + 'log/' + key))} | {_cell(metrics.get(p + 'gap_closed/' + key))} |")
+                         f"| {_cell(metrics.get(p + 'log/' + key))} "
+                         f"| {_cell(metrics.get(p + 'gap_closed/' + key))} |")
     if p + "agent_minADE" in metrics:
-        lines.append(f"| minADE, per agent (2 Hz, best rollout per agent) ↓ | {_cell(metrics[p + 'agent_minADE'])} "
+        lines.append("| minADE, per agent (2 Hz, best rollout per agent) ↓ "
+                     f"| {_cell(metrics[p + 'agent_minADE'])} "
                      f"| {_cell(metrics.get(p + 'cv_agent_minADE'))} | 0.0000 | — |")
     lines += ["", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {metrics[k]:.4f} |" for k in sorted(metrics)]

@@ -223,7 +223,7 @@ def check_ckpt_path(cfg: DictConfig, key: str = "ckpt_path") -> None:
 
 
 def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
-    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (never anything less safe).
+    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (nothing less safe).
 
     Raises:
         UsageError, DataError: as :func:`check_checkpoint`; DataError also when the archive
@@ -243,8 +243,8 @@ def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
 
 
 def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "init_from") -> None:
-    """Load only the weights of the checkpoint at ``path`` into ``model`` (a new run: fresh optimizer,
-    schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
+    """Load only the weights of the checkpoint at ``path`` into ``model`` (a new run: fresh
+    optimizer, schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
 
     Raises:
         UsageError, DataError: as :func:`load_checkpoint`; DataError also when the weights do not

@@ -283,7 +283,7 @@ def rollout(
     agent_type: torch.Tensor | None = None,
     space: ActionSpace | None = None,
 ) -> torch.Tensor:
-    """States after each of S action steps: ``state0 [..., 4]``, actions ``[..., S]`` -> ``[..., S, 4]``.
+    """States after each of S steps: ``state0 [..., 4]``, actions ``[..., S]`` -> ``[..., S, 4]``.
 
     The end of every step of ``upsample_10hz`` (the same sub-step integration as ``forward_step``).
     """
@@ -383,7 +383,10 @@ def _candidate_costs(
 
 def _per_type_bins(agent_type: torch.Tensor, space: ActionSpace, like: torch.Tensor
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Each agent's scaled bins and speed bounds: ``accel [..., Na]``, ``yaw [..., Nw]``, ``v_min, v_max [...]``."""
+    """Each agent's scaled bins and speed bounds.
+
+    Returns ``accel [..., Na]``, ``yaw [..., Nw]``, ``v_min, v_max [...]``.
+    """
     ref = torch.empty((), dtype=like.dtype, device=like.device)
     accel = torch.tensor(space.accel_bins, dtype=like.dtype, device=like.device) * \
         space._type_table("accel_scale", agent_type, ref)[..., None]  # [..., Na]

@@ -5,7 +5,8 @@ call :func:`drope_traj.data.writing.preprocess` (or only rebuild the manifest wi
 ``stage=manifest``). Examples::
 
     drope-preprocess input='data/generated/train/*.tfrecord*' output_dir=data/processed/train
-    drope-preprocess -m hydra/launcher=submitit_slurm num_jobs=50 'job_index=range(0,50)' input=... output_dir=...
+    drope-preprocess -m hydra/launcher=submitit_slurm num_jobs=50 'job_index=range(0,50)' \\
+        input=... output_dir=...
 
 See ``conf/preprocess.yaml`` for every option and ``drope_traj.data.writing`` for the format.
 

@@ -86,8 +86,8 @@ class EvalConfig:
     model: Any = None
     trainer: Any = None
     logger: Any = None
-    # Training callbacks and the weights a fine-tuning experiment starts from (init_from); drope-eval
-    # ignores them, so that one experiment composes for both apps.
+    # Training callbacks and the weights a fine-tuning experiment starts from (init_from);
+    # drope-eval ignores them, so that one experiment composes for both apps.
     callbacks: Any = None
     init_from: str | None = None
     paths: PathsConfig = field(default_factory=PathsConfig)
@@ -178,8 +178,8 @@ def validate_targets(cfg: DictConfig, prefix: str = "") -> None:
     """Check every ``_target_`` node of ``cfg`` against its class or function signature.
 
     Raises:
-        ConfigValueError: (a ``ValueError``) listing every unknown key and every primitive value of the wrong type, each
-            with its full key (e.g. ``model.net.dimm``).
+        ConfigValueError: (a ``ValueError``) listing every unknown key and every primitive value
+            of the wrong type, each with its full key (e.g. ``model.net.dimm``).
     """
     errors: list[str] = []
 

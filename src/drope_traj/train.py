@@ -5,7 +5,8 @@ Thin app: compose, check, instantiate, call ``Trainer.fit``, return the metrics.
     drope-train experiment=quickstart
     drope-train -m model=rpe,intra_head,head_by_head      # one run dir + dashboard run per job
     drope-train ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt
-    drope-train experiment=converge_closed_loop init_from=<teacher-forced run>/checkpoints/curve/step_001000.ckpt
+    drope-train experiment=converge_closed_loop \\
+        init_from=<teacher-forced run>/checkpoints/curve/step_001000.ckpt
 
 See ``conf/train.yaml`` for the groups and ``drope_traj.schema`` for the start-up checks. A user
 error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
@@ -46,7 +47,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     schema.validate_targets(cfg)
     check_ckpt_path(cfg)
     if cfg.get("init_from") and cfg.ckpt_path:
-        raise UsageError("set either ckpt_path (resume a run) or init_from (start a new run from its weights), not both")
+        raise UsageError("set either ckpt_path (resume a run) or init_from (start a new run from its "
+                         "weights), not both")
     apply_extras(cfg)
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)

@@ -184,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         document, non_finite = finite_json({"scenarios": rows, "dataset": means})
         if non_finite:
-            print(f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as null, "
+            print(f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as "
+                  "null, "
                   f"first {non_finite[0]} (listed in the JSON field non_finite)", file=sys.stderr)
         print(json.dumps({**document, "non_finite": non_finite, "warnings": warnings}, indent=1,
                          allow_nan=False))

@@ -27,7 +27,8 @@ def final_values(variant_index: int, seed: int) -> dict[str, float]:
 
 def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], csv_only: tuple[int, ...] = (),
                      wandb_runs: tuple[int, ...] = ()) -> Path:
-    """Write jobs ``root/<num>`` for every (variant, seed); jobs in ``csv_only`` lack ``metrics.json``."""
+    """Write jobs ``root/<num>`` for every (variant, seed); those in ``csv_only`` lack
+    ``metrics.json``."""
     num = 0
     for vi, variant in enumerate(variants):
         for seed in seeds:

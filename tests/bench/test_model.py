@@ -1,4 +1,4 @@
-"""``drope-bench model``: the byte and FLOP accounting is exact, fake tensors agree with real ones."""
+"""``drope-bench model``: byte and FLOP accounting is exact, fake tensors agree with real ones."""
 
 from __future__ import annotations
 
@@ -53,7 +53,8 @@ def test_rpe_costs_more_than_drope_and_full_rpe_grows_fastest_with_agents(tmp_pa
     big = ("width", 32, 8, 16)
     flops = {v: int(by[(big[0], v, *big[1:])]["eval_flops"]) for v in args.variants}
     assert flops["rpe_full"] > 2 * flops["head_by_head"]
-    # head-by-head rotates q/k (elementwise, 0 FLOPs): its matmuls equal scene-centric's up to the pose features
+    # head-by-head rotates q/k (elementwise, 0 FLOPs): its matmuls equal scene-centric's up to the
+    # pose features
     assert flops["head_by_head"] <= flops["scene_centric"]
     growth = {v: int(by[("agents", v, 16, 8, 16)]["train_peak_bytes"]) / int(by[("agents", v, 16, 4, 16)]["train_peak_bytes"])
               for v in args.variants}

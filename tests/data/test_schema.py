@@ -1,4 +1,5 @@
-"""The shard schema is checked on read: bad members, manifests and old formats fail naming what is wrong."""
+"""The shard schema is checked on read: bad members, manifests and old formats fail, naming what
+is wrong."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ def _copy(shard_dir: Path, tmp_path: Path) -> tuple[Path, Path]:
 
 
 def _edit_member(shard: Path, scene: int, member: str, fn: Callable[[np.ndarray], np.ndarray]) -> None:
-    """Rewrite ``shard`` with ``member`` of scene ``scene`` replaced by ``fn(old)`` (raw tar, no checks)."""
+    """Rewrite ``shard`` with ``member`` of scene ``scene`` replaced by ``fn(old)`` (raw tar, no
+    checks)."""
     samples = list(iter_samples(str(shard)))
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
@@ -83,7 +85,8 @@ def test_bad_member_names_shard_scene_and_member(shard_dir: Path, tmp_path: Path
 
 def test_action_labels_must_lie_in_the_manifests_vocabulary(shard_dir: Path, tmp_path: Path) -> None:
     """An action index past the vocabulary of the shards' action space is named before training
-    (cross-entropy would otherwise fail deep inside torch, or a smaller vocabulary pass silently)."""
+    (cross-entropy would otherwise fail deep inside torch, or a smaller vocabulary pass
+    silently)."""
     root, shard = _copy(shard_dir, tmp_path)
     _edit_member(shard, 1, "action", lambda a: np.full_like(a, 30_000))
     with pytest.raises(ShardError, match=r"'action'.*codes in \[-1, \d+\) \(V\)"):
@@ -91,7 +94,8 @@ def test_action_labels_must_lie_in_the_manifests_vocabulary(shard_dir: Path, tmp
 
 
 def test_points_per_token_must_match_the_manifest(shard_dir: Path, tmp_path: Path) -> None:
-    """A scene consistent in itself but with another P would break collation: caught against the manifest."""
+    """A scene consistent in itself but with another P would break collation: caught against the
+    manifest."""
     root, shard = _copy(shard_dir, tmp_path)
     _edit_member(shard, 0, "map_points", lambda a: np.concatenate([a, a[:, :1]], axis=1))
     list(read_shard(str(shard)))  # alone, P is free

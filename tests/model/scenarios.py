@@ -65,7 +65,8 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
 
 
 def make_split(root: Path, name: str, num_scenes: int, space: ActionSpace, scenes_per_shard: int = 2) -> Path:
-    """``num_scenes`` tiny scenarios -> TFRecord -> shards in ``root / name``; returns the shard folder."""
+    """``num_scenes`` tiny scenarios -> TFRecord -> shards in ``root / name``; returns the shard
+    folder."""
     raw = root / f"{name}_raw"
     raw.mkdir(parents=True, exist_ok=True)
     seed0 = {"train": 0, "val": 10_000, "test": 20_000}[name]

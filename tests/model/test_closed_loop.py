@@ -1,4 +1,4 @@
-"""Closed-loop (CAT-K) training targets: the two limits of top_k, untouched agents, the module step."""
+"""Closed-loop (CAT-K) training targets: the two limits of top_k, untouched agents, module step."""
 
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def _late_agent_batch(space: ActionSpace) -> SceneBatch:
 
 
 def test_the_whole_vocabulary_as_candidates_replays_the_log(space: ActionSpace) -> None:
-    """top_k = V: every agent executes its nearest action, which on kinematic data is the logged one."""
+    """top_k = V: every agent executes its nearest action, on kinematic data the logged one."""
     batch = _late_agent_batch(space)
     net = tiny_net(space).double()
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=space.num_actions))
@@ -51,7 +51,8 @@ def test_the_whole_vocabulary_as_candidates_replays_the_log(space: ActionSpace) 
 
 
 def test_one_candidate_drives_like_the_greedy_rollout(space: ActionSpace) -> None:
-    """top_k = 1: the simulated tokens are the greedy policy's own rollout, relabelled towards the log."""
+    """top_k = 1: the simulated tokens are the greedy policy's own rollout, relabelled towards the
+    log."""
     batch = synthetic_batch(space, dtype=torch.float64)
     net = tiny_net(space).double()
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=1))

@@ -155,8 +155,10 @@ def test_a_bug_keeps_its_traceback() -> None:
 
 
 def test_dataloader_worker_message_is_reduced_to_its_last_line() -> None:
-    wrapped = ("Caught ShardError in DataLoader worker process 0.\nOriginal Traceback (most recent call last):\n"
-               '  File "x.py", line 1, in f\n    g()\ndrope_traj.data.shards.ShardError: corrupt shard a.tar: eof\n')
+    wrapped = ("Caught ShardError in DataLoader worker process 0.\n"
+               "Original Traceback (most recent call last):\n"
+               '  File "x.py", line 1, in f\n    g()\n'
+               "drope_traj.data.shards.ShardError: corrupt shard a.tar: eof\n")
     assert one_line(wrapped) == "corrupt shard a.tar: eof"
     assert classify(RuntimeError(wrapped)) == (EXIT_DATA, "corrupt shard a.tar: eof")
 

@@ -88,7 +88,7 @@ class _Stop(BaseException):
 
 
 def _stop_after(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
-    """Make the n-th atomic write (0-based) stop the job half-way: temp file written, not renamed."""
+    """Make the n-th atomic write (0-based) stop the job half-way: temp written, not renamed."""
     real_replace, calls = os.replace, [0]
 
     def replace(src, dst):

@@ -38,7 +38,7 @@ def test_resume_with_larger_max_steps_continues_to_the_new_end(compose_cfg, tiny
 
 
 def test_resume_with_same_max_steps_keeps_the_restored_scheduler(compose_cfg, tiny_root: Path, tmp_path: Path) -> None:
-    """A mid-run resume (same max_steps) must not touch the scheduler: straight == stopped + resumed."""
+    """A mid-run resume (same max_steps) must not touch the scheduler: straight == stop + resume."""
     common = [*tiny_train(tiny_root), "trainer.max_steps=4"]
     a, b = tmp_path / "a", tmp_path / "b"
     train(compose_cfg("train", [*common, f"+callbacks.ckpt.dirpath={a}", "+callbacks.ckpt.every_n_train_steps=2",

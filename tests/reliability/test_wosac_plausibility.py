@@ -34,7 +34,8 @@ def test_plausible_rollouts_get_no_warning() -> None:
 def test_an_agent_far_from_the_map_is_named() -> None:
     scenario = make_scenario(scenario_id="far")
     rollouts = make_rollouts(scenario, num_rollouts=4)
-    # rollout 2, agent 1 drifts sideways: 0.2 m per step (2 m/s, a plausible speed), ~ 60 m at the end
+    # rollout 2, agent 1 drifts sideways: 0.2 m per step (2 m/s, a plausible speed), ~ 60 m at the
+    # end
     rollouts.y[2, 1] += 0.75 * np.arange(1, 81)
     [warning] = implausible_rollouts(scenario, rollouts)
     assert "scenario far" in warning and f"{MAX_MAP_DISTANCE_M:g} m from every map point" in warning

@@ -1,7 +1,8 @@
 """``drope-bench SUITE [options]``: benchmarks that write figures into ``results/``.
 
-Each suite is a module ``drope_traj.bench.<suite>`` (hyphens become underscores) exposing ``add_arguments(parser)`` and
-``run(args) -> int``; modules are imported only when their suite is chosen.
+Each suite is a module ``drope_traj.bench.<suite>`` (hyphens become underscores) exposing
+``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only when their suite is
+chosen.
 """
 
 from __future__ import annotations

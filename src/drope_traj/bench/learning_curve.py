@@ -1,4 +1,4 @@
-"""``python -m drope_traj.bench.learning_curve RUN``: closed-loop learning curve of one training run.
+"""``python -m drope_traj.bench.learning_curve RUN``: closed-loop learning curve of one run.
 
 Scores every step checkpoint that :class:`~drope_traj.model.callbacks.StepCheckpoints` left in
 ``RUN/checkpoints/curve/`` with ``drope-eval`` (same experiment and overrides as the run, read
@@ -112,21 +112,27 @@ def _fmt(v: float, digits: int = 3) -> str:
 
 def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, figure: str) -> str:
     head = ["| step | scenes seen | train CPU-h | realism | gap closed | kin. / inter. / map gap | "
-            "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | val loss |",
+            "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | "
+            "val loss |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         head.append(
-            f"| {int(r['step'])} | {int(r['scenes_seen']) if math.isfinite(r['scenes_seen']) else '—'} "
+            f"| {int(r['step'])} "
+            f"| {int(r['scenes_seen']) if math.isfinite(r['scenes_seen']) else '—'} "
             f"| {_fmt(r['train_cpu_h'], 2)} | {_fmt(r['metametric'])} | {_fmt(r['gap_closed'])} "
-            f"| {_fmt(r['gap_kinematic'], 2)} / {_fmt(r['gap_interactive'], 2)} / {_fmt(r['gap_map_based'], 2)} "
+            f"| {_fmt(r['gap_kinematic'], 2)} / {_fmt(r['gap_interactive'], 2)} "
+            f"/ {_fmt(r['gap_map_based'], 2)} "
             f"| {_fmt(r['wosac_minADE'], 2)} ({_fmt(r['cv_wosac_minADE'], 2)}) "
             f"| {_fmt(r['agent_minADE'], 2)} ({_fmt(r['cv_agent_minADE'], 2)}) "
-            f"| {_fmt(r['collision_rate'])} ({_fmt(r['cv_collision_rate'])} / {_fmt(r['log_collision_rate'])}) "
-            f"| {_fmt(r['offroad_rate'])} ({_fmt(r['cv_offroad_rate'])} / {_fmt(r['log_offroad_rate'])}) "
+            f"| {_fmt(r['collision_rate'])} "
+            f"({_fmt(r['cv_collision_rate'])} / {_fmt(r['log_collision_rate'])}) "
+            f"| {_fmt(r['offroad_rate'])} "
+            f"({_fmt(r['cv_offroad_rate'])} / {_fmt(r['log_offroad_rate'])}) "
             f"| {_fmt(r['loss'])} |")
     ref = rows[-1] if rows else {}
     levels = (f"Realism floor (constant velocity) {_fmt(ref.get('cv_metametric', math.nan))}, "
-              f"ceiling (the logged future as every rollout) {_fmt(ref.get('log_metametric', math.nan))} "
+              "ceiling (the logged future as every rollout) "
+              f"{_fmt(ref.get('log_metametric', math.nan))} "
               f"on the same {split} scenes. Gap closed = (model − CV) / (log − CV).") if rows else ""
     return "\n".join([
         "# Learning curve", "",

@@ -25,8 +25,9 @@ Method (CPU, no allocator statistics):
   give identical numbers.
 * *Peak live bytes*: :class:`~drope_traj.bench.common.LiveBytes`, a ``TorchDispatchMode`` that
   adds the storage bytes of every tensor an op creates, subtracts them when the storage is freed
-  (weakref finaliser) and keeps the maximum -- the CPU analogue of ``torch.cuda.max_memory_allocated`` minus what existed
-  before the pass (parameters and inputs). It counts what ``torch.distributed._tools.mem_tracker``
+  (weakref finaliser) and keeps the maximum -- the CPU analogue of
+  ``torch.cuda.max_memory_allocated`` minus what existed before the pass (parameters and inputs).
+  It counts what ``torch.distributed._tools.mem_tracker``
   counts (``tests/bench`` compares them) at a cost linear in the number of ops; MemTracker rescans
   every live storage on each op, 70 s per large case here.
 * *Saved for backward*: distinct storages packed by ``torch.autograd.graph.saved_tensors_hooks``,
@@ -107,7 +108,7 @@ class Row:
 
 
 def network_config(variant: str, width: int) -> dict:
-    """The network node of ``conf/model/default.yaml`` with one attention variant and width, resolved.
+    """The network node of ``conf/model/default.yaml``, resolved, with one attention variant, width.
 
     Resolving builds the action space (for ``num_actions``), which reads tensor values, so it runs
     outside ``FakeTensorMode``; :func:`build_network` instantiates the result inside it.
@@ -152,7 +153,7 @@ def scene_inputs(agents: int, map_tokens: int, num_actions: int, steps: int = TO
 
 def measure_case(variant: str, width: int, agents: int, map_tokens: int, sweep: str, fake: bool,
                  steps: int = TOKENS_PER_AGENT) -> Row:
-    """Eval and train passes of one variant at one shape (see the module docstring for the method)."""
+    """Eval and train passes of one variant at one shape (method: see the module docstring)."""
     net_cfg = network_config(variant, width)
     mode = FakeTensorMode() if fake else contextlib.nullcontext()
     with mode:
@@ -219,7 +220,7 @@ SWEEPS = (("width", "QKV width C"), ("agents", "agents A"), ("map_tokens", "map 
 
 
 def plot(path: Path, rows: list[Row]) -> None:
-    """3 x 3 log-log panels: (train memory, eval memory, eval FLOPs) x (width, agents, map tokens)."""
+    """3 x 3 log-log panels: (train memory, eval memory, eval FLOPs) x (width, agents, map)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -257,10 +258,11 @@ METHOD = (
     "Whole DRoPE-Traj network from conf/model/default.yaml (4 layers, 4 heads, ff x4) with one "
     "attention variant; batch 1 scene, T = 18 agent tokens per agent, every agent and map token "
     "valid. Eval = forward under no_grad; train = forward + backward of logits.sum(). Passes run "
-    "under FakeTensorMode (true shapes and dtypes, no data; --real runs real tensors, and the tests "
-    "check both agree). Peak memory = peak of live tensor-storage bytes created during the pass "
-    "(LiveBytes dispatch mode; parameters and inputs excluded). Saved = distinct storages packed by "
-    "saved_tensors_hooks. FLOPs = FlopCounterMode + CPU SDPA formulas (matmul-like ops only)."
+    "under FakeTensorMode (true shapes and dtypes, no data; --real runs real tensors, and the "
+    "tests check both agree). Peak memory = peak of live tensor-storage bytes created during the "
+    "pass (LiveBytes dispatch mode; parameters and inputs excluded). Saved = distinct storages "
+    "packed by saved_tensors_hooks. FLOPs = FlopCounterMode + CPU SDPA formulas (matmul-like ops "
+    "only)."
 )
 
 
@@ -283,6 +285,7 @@ def run(args: argparse.Namespace) -> int:
     log.info("wrote %s.{csv,json%s} in %.0f s", stem, "" if args.no_plot else ",png", meta["wall_seconds"])
     for r in rows:
         print(f"{r.sweep:10s} {r.variant:14s} C={r.width:4d} A={r.agents:4d} M={r.map_tokens:5d} "
-              f"train {r.train_peak_bytes / 2**20:10.1f} MiB  eval {r.eval_peak_bytes / 2**20:9.1f} MiB  "
+              f"train {r.train_peak_bytes / 2**20:10.1f} MiB  "
+              f"eval {r.eval_peak_bytes / 2**20:9.1f} MiB  "
               f"eval {r.eval_flops / 1e9:9.2f} GFLOP")
     return 0

@@ -105,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
         rows.append({"agents": agents, "map_tokens": args.map_tokens, "steps": 16, "cached_s": cached,
                      "uncached_s": uncached, "speedup": uncached / cached, "rollouts": args.rollouts,
                      "scene_s": per_scene})
-        print(f"agents={agents}: cached {cached:.3f}s, uncached {uncached:.3f}s, speed-up {uncached / cached:.1f}x; "
+        print(f"agents={agents}: cached {cached:.3f}s, uncached {uncached:.3f}s, "
+              f"speed-up {uncached / cached:.1f}x; "
               f"{args.rollouts} rollouts per scene {per_scene:.3f}s")
     report = {"command": "drope-bench " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else "drope-bench rollout",
               "machine": machine_line(args.device), "device": args.device, "params": net.num_parameters,
@@ -115,12 +116,13 @@ def run(args: argparse.Namespace) -> int:
     (args.out / f"rollout{suffix}.json").write_text(json.dumps(report, indent=2) + "\n")
     lines = [f"# Closed-loop rollout speed ({args.device})", "",
              f"Command: `drope-bench rollout {' '.join(sys.argv[2:])}`  ", f"Machine: {report['machine']}  ",
-             f"Network: default DRoPE-Traj, head-by-head, 64-dim, 4 layers, {net.num_parameters:,} parameters, "
+             "Network: default DRoPE-Traj, head-by-head, 64-dim, 4 layers, "
+             f"{net.num_parameters:,} parameters, "
              f"{space.num_actions} actions; {args.map_tokens} map tokens; sampler top_p={args.top_p}; "
              f"median of {args.repeats} runs.", "",
              "| agents | 16 steps, KV cache (s) | 16 steps, no cache (s) | speed-up | "
              f"{args.rollouts} rollouts / scene, cached (s) |", "|---|---|---|---|---|"]
-    lines += [f"| {r['agents']} | {r['cached_s']:.3f} | {r['uncached_s']:.3f} | {r['speedup']:.1f}x | {r['scene_s']:.3f} |"
-              for r in rows]
+    lines += [f"| {r['agents']} | {r['cached_s']:.3f} | {r['uncached_s']:.3f} | {r['speedup']:.1f}x "
+              f"| {r['scene_s']:.3f} |" for r in rows]
     (args.out / f"rollout{suffix}.md").write_text("\n".join(lines) + "\n")
     return 0 if all(math.isfinite(r["speedup"]) for r in rows) else 1

@@ -15,8 +15,8 @@ The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
 which writes ``ablation.md`` (mean ± std over seeds per variant, differences to a reference
 variant paired by seed, the commands and seeds), ``ablation.csv`` (one row per job) and
-``ablation.png`` (every seed's minADE and realism meta-metric per variant). Only standard-library types are used, so a notebook can turn
-the rows into whatever frame library it likes.
+``ablation.png`` (every seed's minADE and realism meta-metric per variant). Only standard-library
+types are used, so a notebook can turn the rows into whatever frame library it likes.
 """
 
 from __future__ import annotations

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
     for variant in args.variants:
         row = time_variant(args.overrides, variant, args.repeats)
         rows.append(row)
-        print(f"{variant}: {row['step_s']:.3f} s per step ({row['batch_scenes']} scenes, {row['agents']} agents, "
+        print(f"{variant}: {row['step_s']:.3f} s per step "
+              f"({row['batch_scenes']} scenes, {row['agents']} agents, "
               f"{row['map_tokens']} map tokens)", flush=True)
     fastest = min(r["step_s"] for r in rows)
     command = "drope-bench " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "drope-bench train-step"
@@ -95,12 +96,13 @@ def run(args: argparse.Namespace) -> int:
     first = rows[0]
     lines = ["# Training step wall time per attention variant", "", f"Command: `{command}`  ",
              f"Machine: {report['machine']}  ",
-             f"Batch: the first training batch of `{' '.join(args.overrides)}` — {first['batch_scenes']} scenes, "
-             f"{first['agents']} agents in {first['agent_slots']} slots, {first['map_tokens']} map tokens in "
-             f"{first['map_slots']} slots; forward + backward + optimiser step, median of {args.repeats} after a "
-             "warm-up.", "",
+             f"Batch: the first training batch of `{' '.join(args.overrides)}` — "
+             f"{first['batch_scenes']} scenes, "
+             f"{first['agents']} agents in {first['agent_slots']} slots, "
+             f"{first['map_tokens']} map tokens in {first['map_slots']} slots; "
+             f"forward + backward + optimiser step, median of {args.repeats} after a warm-up.", "",
              "| variant | parameters | step (s) | vs fastest |", "|---|---|---|---|"]
-    lines += [f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} | {r['step_s'] / fastest:.1f}x |"
-              for r in rows]
+    lines += [f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
+              f"| {r['step_s'] / fastest:.1f}x |" for r in rows]
     atomic_write_text(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     return 0

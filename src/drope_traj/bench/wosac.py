@@ -305,7 +305,8 @@ def _markdown(r: dict) -> str:
         "",
         f"Machine: {m['platform']}, {m['cpu_count']} CPU cores, torch {m['torch']} "
         f"({m['torch_threads']} threads, device {m['device']}); load average "
-        f"{m['loadavg_before'][0]:.1f} before / {m['loadavg_after'][0]:.1f} after (shared machine).",
+        f"{m['loadavg_before'][0]:.1f} before / {m['loadavg_after'][0]:.1f} after "
+        "(shared machine).",
         "",
         f"Input: public WOMD pair, scenario `{r['scenario']}`, {r['rollouts']} rollouts, "
         f"{r['sim_agents']} sim agents, 2025 config.",
@@ -320,7 +321,8 @@ def _markdown(r: dict) -> str:
     ]
     if "cli_total_s" in r:
         lines += [
-            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} | {r['cli_total_cpu_s']:.3f} |",
+            f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} "
+            f"| {r['cli_total_cpu_s']:.3f} |",
             f"| interpreter + imports alone | {r['interpreter_and_imports_s']:.3f} | "
             f"{r['interpreter_and_imports_cpu_s']:.3f} |",
             f"| `drope-wosac` beyond start-up | {r['cli_beyond_startup_s']:.3f} | "

@@ -3,7 +3,8 @@
 Modules (import what you need; this package imports nothing heavy itself):
 
 * ``batch``: ``SceneBatch`` (padded, model-ready), ``NUM_STEPS``, ``CURRENT_STEP``.
-* ``schema``: ``SCHEMA``, every shard member (dtype, shape symbols, group, finiteness), ``check_scene``.
+* ``schema``: ``SCHEMA``, every shard member (dtype, shape symbols, group, finiteness),
+  ``check_scene``.
 * ``scene``: ``build_scene(ScenarioArrays, ActionSpace, SceneConfig, source, record_index)``,
   ``log_payload`` / ``scenario_from_log`` (the evaluation payload).
 * ``shards``: tar/``.npy`` shard I/O checked against ``SCHEMA``, ``read_manifest``, ``ShardError``.

@@ -69,7 +69,7 @@ class SceneBatch:
         return SceneBatch(**out)
 
     def pin_memory(self) -> SceneBatch:
-        """Page-locked copy of every tensor field (the DataLoader calls this with ``pin_memory=True``)."""
+        """Page-locked copy of every tensor field (called by the DataLoader's ``pin_memory``)."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)

@@ -134,7 +134,8 @@ class SceneDataModule(L.LightningDataModule):
             manifest = read_manifest(root)
             expected = space_hash(self.action_space)
             if manifest["action_space_hash"] != expected:
-                raise ConfigValueError(f"{root}: shards were labelled with action space {manifest['config']['action_space']} "
+                raise ConfigValueError(f"{root}: shards were labelled with action space "
+                                 f"{manifest['config']['action_space']} "
                                  f"(hash {manifest['action_space_hash']}), the model uses hash {expected}; "
                                  "re-run drope-preprocess with the same action_space")
             self._manifests[split] = manifest
@@ -158,7 +159,8 @@ class SceneDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool, batch_size: int, max_scenes: int | None) -> EpochLoader:
         self.manifest(split)
-        # Training decodes the model members only; evaluation also the log payload (closed-loop scoring).
+        # Training decodes the model members only; evaluation also the log payload (closed-loop
+        # scoring).
         groups = ("model",) if split == "train" else GROUPS
         dataset = SceneStream(self.dirs[split], batch_size=batch_size, shuffle=shuffle, seed=self.seed,
                               shuffle_window=self.shuffle_window, equalize=shuffle and self._placement()[1] > 1,

@@ -178,7 +178,8 @@ class SceneIterator:
         scenes = []
         for piece in self.windows[self.window]:
             url, seen = self.ds.urls[piece.shard], 0
-            # Every sample is walked (the rest undecoded) so the count must match the manifest exactly.
+            # Every sample is walked (the rest undecoded), so the count must match the manifest
+            # exactly.
             for i, sample in enumerate(iter_samples(url)):
                 seen = i + 1
                 if piece.start <= i < piece.stop:

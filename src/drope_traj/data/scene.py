@@ -77,7 +77,8 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         if self.max_agents < 1 or self.max_map_tokens < 1 or self.points_per_token < 2:
-            raise ValueError(f"SceneConfig needs max_agents, max_map_tokens >= 1 and points_per_token >= 2: {self}")
+            raise ValueError("SceneConfig needs max_agents, max_map_tokens >= 1 and "
+                             f"points_per_token >= 2: {self}")
         if self.segment_length <= 0:
             raise ValueError(f"SceneConfig.segment_length must be > 0, got {self.segment_length}")
 
@@ -89,7 +90,8 @@ class SceneError(ValueError):
 def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
     """WOMD indices of the 2 Hz grid; raises ``SceneError`` unless it matches ``SceneBatch``."""
     if current_index != WOMD_CURRENT or num_steps < WOMD_CURRENT + STRIDE * (NUM_STEPS - CURRENT_STEP - 1) + 1:
-        raise SceneError(f"expected >= 91 steps with current index 10, got {num_steps} steps, current {current_index}")
+        raise SceneError("expected >= 91 steps with current index 10, "
+                         f"got {num_steps} steps, current {current_index}")
     return np.arange(0, STRIDE * NUM_STEPS, STRIDE)
 
 
@@ -349,7 +351,7 @@ def log_payload(sc: ScenarioArrays) -> dict[str, np.ndarray]:
 
 
 def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
-    """A ``ScenarioArrays`` from a scene's ``log_*`` members (what the metrics and submissions read).
+    """A ``ScenarioArrays`` from a scene's ``log_*`` members (what metrics and submissions read).
 
     Fields the payload does not carry are empty: velocities are zeros, no lane connectivity,
     speed limits or stop-sign lanes, ``predict_difficulty`` ones, ``objects_of_interest`` empty.

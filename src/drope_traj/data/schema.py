@@ -1,4 +1,4 @@
-"""The scene-shard schema: every ``.npy`` member of a scene, declared once, checked on write and read.
+"""The scene-shard schema: every ``.npy`` member of a scene, declared once, checked on write/read.
 
 A scene is one sample of a shard: members ``{key}.{name}.npy`` for every name of ``SCHEMA``.
 Each member declares its dtype, its shape in symbols, the group it belongs to, and which of its
@@ -140,7 +140,8 @@ SCHEMA: dict[str, Member] = {
 del _M
 
 GROUPS = ("model", "log")
-#: Groups stored as one ``.npz`` tar member per scene (group -> member suffix); others: one ``.npy`` each.
+#: Groups stored as one ``.npz`` tar member per scene (group -> member suffix); others: one
+#: ``.npy`` each.
 PACKED = {"log": "log.npz"}
 MODEL_MEMBERS = tuple(n for n, m in SCHEMA.items() if m.group == "model")
 LOG_MEMBERS = tuple(n for n, m in SCHEMA.items() if m.group == "log")
@@ -149,7 +150,7 @@ _SUM = re.compile(r"^([A-Z])\+(\d+)$")
 
 
 class SchemaError(ValueError):
-    """A scene that breaks ``SCHEMA``; ``member`` names the member (``None``: the scene as a whole)."""
+    """A scene that breaks ``SCHEMA``; ``member`` names the member (``None``: the whole scene)."""
 
     def __init__(self, member: str | None, message: str) -> None:
         super().__init__(message)

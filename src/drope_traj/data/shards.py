@@ -2,7 +2,7 @@
 
 Layout of an output directory::
 
-    <dir>/<input-stem>-<chunk:05d>.tar    one shard: scenes ``{key}.{member}.npy`` (key = 000000, 000001, ...)
+    <dir>/<input-stem>-<chunk:05d>.tar    one shard: scenes ``{key}.{member}.npy``, key 000000, ...
     <dir>/<input-stem>-<chunk:05d>.json   its done-marker: scene count, skips, config hash
     <dir>/manifest.json                   all shards, counts, config, skipped scenes and why
 
@@ -46,7 +46,10 @@ from drope_traj.data.schema import (
 from drope_traj.fileio import atomic_write_bytes
 
 MANIFEST = "manifest.json"
-_REWRITE = "re-run drope-preprocess on the raw input with the same output_dir and overwrite=true to rewrite it"
+_REWRITE = (
+    "re-run drope-preprocess on the raw input with the same output_dir and overwrite=true to "
+    "rewrite it"
+)
 
 
 class ShardError(RuntimeError):
@@ -60,7 +63,7 @@ def _npy_bytes(value: np.ndarray) -> bytes:
 
 
 def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
-    """An ``.npz`` (zip of ``{name}.npy``, deflate level 1: most of level 6's gain at a fraction of the time)."""
+    """An ``.npz`` (zip of ``{name}.npy``), deflate level 1: most of level 6's gain, far faster."""
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
         for name, value in arrays.items():
@@ -267,7 +270,8 @@ def read_manifest(root: str) -> dict:
         raise ShardError(f"manifest {url} lists shard {next(n for n in names if names.count(n) > 1)} twice")
     total = sum(s["scenes"] for s in shards)
     if manifest.get("num_scenes") != total or manifest.get("num_shards") != len(shards):
-        raise ShardError(f"manifest {url} says {manifest.get('num_scenes')} scenes in {manifest.get('num_shards')} "
+        raise ShardError(f"manifest {url} says {manifest.get('num_scenes')} scenes in "
+                         f"{manifest.get('num_shards')} "
                          f"shards, its shard list holds {total} in {len(shards)}")
     return manifest
 

@@ -181,7 +181,8 @@ def process_file(task: _Task) -> dict:
 
 
 def _remove_leftovers(task: _Task, num_chunks: int) -> None:
-    """Remove what this input file left that this config does not make: stale chunks, orphans, temps.
+    """Remove what this input file left that this config does not make: stale chunks, orphans,
+    temps.
 
     Only this file's names are touched (in a cluster fan-out another job owns the other files).
     A stale marker is removed before its shard, so no marker ever names a missing shard.
@@ -196,7 +197,8 @@ def _remove_leftovers(task: _Task, num_chunks: int) -> None:
     for shard in sorted(out.glob(f"{name}-[0-9][0-9][0-9][0-9][0-9].tar")):
         marker = shard.with_suffix(".json")
         if not marker.exists() or json.loads(marker.read_text()).get("shard") != shard.name:
-            shard.unlink()  # an orphan: its marker was removed (stale), never written (a stop) or names none
+            # an orphan: its marker was removed (stale), never written (a stop) or names none
+            shard.unlink()
     for tmp in out.glob(f".{name}-*.tmp"):
         tmp.unlink(missing_ok=True)  # a stop during a write
 

@@ -286,7 +286,7 @@ class SegmentIndex:
 
 
 def _lower_bound(q: Tensor, centre: Tensor, radius: Tensor) -> Tensor:
-    """``|q - centre| - radius`` (may be negative) for broadcasting shapes. ``[..., 2] -> [...]``."""
+    """``|q - centre| - radius`` (may be negative), broadcasting: ``[..., 2] -> [...]``."""
     dx = q[..., 0] - centre[..., 0]
     dy = q[..., 1] - centre[..., 1]
     return torch.sqrt(dx * dx + dy * dy) - radius

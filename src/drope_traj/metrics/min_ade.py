@@ -43,7 +43,8 @@ class MinADE(Metric):
         b, _, a, t, d = pred.shape
         if tuple(target.shape) != (b, a, t, d):
             raise ValueError(
-                f"Expected `target` of shape {[b, a, t, d]} to match `pred`, got {list(target.shape)}"
+                f"Expected `target` of shape {[b, a, t, d]} to match `pred`, "
+                f"got {list(target.shape)}"
             )
         if tuple(valid.shape) != (b, a, t) or tuple(agent_mask.shape) != (b, a):
             raise ValueError(

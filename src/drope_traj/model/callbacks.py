@@ -39,7 +39,8 @@ class RolloutPictures(Callback):
     def __init__(self, output_dir: str, num_scenes: int = 2, every_n_epochs: int = 1, gif: bool = False) -> None:
         super().__init__()
         if num_scenes < 0 or every_n_epochs < 1:
-            raise ValueError(f"Expected num_scenes >= 0 and every_n_epochs >= 1, got {num_scenes}, {every_n_epochs}")
+            raise ValueError("Expected num_scenes >= 0 and every_n_epochs >= 1, "
+                             f"got {num_scenes}, {every_n_epochs}")
         self.output_dir, self.num_scenes, self.every_n_epochs, self.gif = Path(output_dir), num_scenes, every_n_epochs, gif
         self.paths: list[Path] = []
         self._drawn = 0

@@ -57,7 +57,8 @@ class ClosedLoopTraining:
 class ClosedLoopTargets:
     """Tokens and labels of one closed-loop training batch."""
 
-    agents: AgentInputs  # [B, A, T] network inputs: simulated from the current step on for rolled agents
+    # [B, A, T] network inputs: simulated from the current step on for rolled agents
+    agents: AgentInputs
     labels: torch.Tensor  # [B, A, T] int64 action labels, -1 = none
     rolled: torch.Tensor  # [B, A] bool, agents whose tokens were simulated
     drift: torch.Tensor  # [] mean distance (m) of simulated to logged positions after the current step

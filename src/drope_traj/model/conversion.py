@@ -50,8 +50,8 @@ def load_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
     No raw input file is read (the shards carry what closed-loop scoring needs).
 
     Raises:
-        ValueError: if the batch was loaded without the log payload (``SceneStream(groups=("model",))``)
-            or a scenario does not belong to its scene.
+        ValueError: if the batch was loaded without the log payload
+            (``SceneStream(groups=("model",))``) or a scenario does not belong to its scene.
     """
     if batch.scenarios is None:
         raise ValueError("this batch carries no logged scenarios: load it with the shard member group 'log' "

@@ -70,7 +70,8 @@ class DRoPETrajModule(LightningModule):
         net: the policy network.
         action_space: the kinematic vocabulary the labels index (must match preprocessing).
         optimizer: partial taking ``params`` (two groups: decayed weights, undecayed rest).
-        scheduler: partial taking ``(optimizer, total_steps=...)``, stepped every batch; None = none.
+        scheduler: partial taking ``(optimizer, total_steps=...)``, stepped every batch;
+            None = none.
         sampler: how rollouts draw actions.
         num_eval_rollouts: R rollouts per scene in validation and test.
         val_rollout_batches: validation batches that are also rolled out (rollouts cost far more
@@ -78,10 +79,11 @@ class DRoPETrajModule(LightningModule):
         rollout_seed: seed of the rollout generator (per batch: ``rollout_seed + batch_idx``).
         use_kv_cache: rollouts with the temporal KV cache (same result, faster).
         realism: optional WOSAC realism metric (``drope_traj.metrics.SimAgentsRealism``), updated
-            with the logged scenarios the shards carry (``SceneBatch.scenarios``); None = minADE only. Two
-            copies score the references on the same scenes — constant velocity (``<stage>/cv/...``)
-            and the logged future (``<stage>/log/...``) — and ``<stage>/gap_closed/...`` places the
-            model between them (``drope_traj.metrics.reference``).
+            with the logged scenarios the shards carry (``SceneBatch.scenarios``); None = minADE
+            only. Two copies score the references on the same scenes — constant velocity
+            (``<stage>/cv/...``) and the logged future (``<stage>/log/...``) — and
+            ``<stage>/gap_closed/...`` places the model between them
+            (``drope_traj.metrics.reference``).
         reference_cache: JSON file caching the references' per-scenario scores (they are
             deterministic), e.g. beside the data; None keeps them in memory for this run.
         on_nonfinite: what a training step whose loss or gradient is not finite does: ``"fail"``
@@ -153,13 +155,13 @@ class DRoPETrajModule(LightningModule):
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Masked cross-entropy and top-1 accuracy of the next-action prediction (teacher forcing)."""
+        """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
         labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
         return self._cross_entropy(logits, labels, batch)
 
     def closed_loop_loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the rollout's drift."""
+        """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift."""
         targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
         logits = self.net(targets.agents, map_inputs(batch))  # [B, A, T - 1, V]
         return (*self._cross_entropy(logits, targets.labels, batch), targets.drift)
@@ -196,11 +198,12 @@ class DRoPETrajModule(LightningModule):
     # --- non-finite guard --------------------------------------------------------------------
     def _describe(self, what: str) -> str:
         ids = ", ".join(self._step_ids) if self._step_ids else "?"
-        return (f"non-finite training step {self.global_step}: {what} on the batch of scenarios [{ids}] "
+        return (f"non-finite training step {self.global_step}: {what} on the batch of scenarios "
+                f"[{ids}] "
                 f"(model.on_nonfinite=skip skips such steps instead)")
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
-        """After backward (and the DDP all-reduce), before clipping and the update: check finiteness."""
+        """After backward (and the DDP all-reduce), before clipping and update: check finiteness."""
         grads = [(n, p.grad) for n, p in self.named_parameters() if p.grad is not None]
         finite = self._loss_finite
         # fp16 AMP: the grad scaler itself skips steps with inf gradients and lowers its scale
@@ -223,7 +226,8 @@ class DRoPETrajModule(LightningModule):
         raise _SkipStep
 
     def optimizer_step(self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None) -> None:
-        """The default step, except that a step the non-finite guard rejects leaves weights and state alone."""
+        """The default step, except that a step the non-finite guard rejects leaves weights and
+        state alone."""
         try:
             optimizer.step(closure=optimizer_closure)
         except _SkipStep:
@@ -235,7 +239,8 @@ class DRoPETrajModule(LightningModule):
         bad = [k for k, v in checkpoint["state_dict"].items()
                if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
         if bad:
-            raise NonFiniteError(f"refusing to write a checkpoint at step {checkpoint.get('global_step', '?')}: parameter {bad[0]}"
+            raise NonFiniteError("refusing to write a checkpoint at step "
+                                 f"{checkpoint.get('global_step', '?')}: parameter {bad[0]}"
                                  + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "") + " is not finite")
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
 
@@ -328,7 +333,7 @@ class DRoPETrajModule(LightningModule):
         return kwargs
 
     def on_train_start(self) -> None:
-        """Extend a restored step schedule to this run's length (resume with a larger ``max_steps``).
+        """Extend a restored step schedule to this run's length (resume, larger ``max_steps``).
 
         Lightning restores the scheduler's state, ``total_steps`` included, after
         :meth:`configure_optimizers`; a one-cycle schedule of the old run would then fail at its old
@@ -355,6 +360,6 @@ class DRoPETrajModule(LightningModule):
         new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
         new.step()  # sets every group's lr to the new schedule's value at step ``done``
         config.scheduler = new
-        log.info("resumed at step %d with a schedule of %d steps (the checkpoint's had %d): rebuilt it for %d steps "
-                 "and continued at step %d, lr %s", done, total, old_total, total, done,
+        log.info("resumed at step %d with a schedule of %d steps (the checkpoint's had %d): "
+                 "rebuilt it for %d steps and continued at step %d, lr %s", done, total, old_total, total, done,
                  [f"{g['lr']:.3g}" for g in new.optimizer.param_groups])

@@ -47,7 +47,7 @@ from drope_traj.nn.temporal import KVCache, TemporalAttention
 
 log = logging.getLogger(__name__)
 
-#: ``attention(dim=..., num_heads=...)`` -> a pose attention module (see ``drope_traj.nn.attention``).
+#: ``attention(dim=..., num_heads=...)`` -> a pose attention module (``drope_traj.nn.attention``).
 AttentionFactory = Callable[..., nn.Module]
 #: One block's agent->map context: the map's projected keys/values and its mask ``[B, M]``.
 MapContext = tuple[KeyValues, torch.Tensor]

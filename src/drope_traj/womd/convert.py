@@ -8,8 +8,9 @@ and map points, 90% of a scenario, are therefore decoded with numpy straight fro
 feature's serialised bytes when they have WOMD's fixed-size wire layout
 (:mod:`drope_traj.womd.wire`: every row's tag bytes are checked; anything else falls back to
 attribute access here, with identical results). The other repeated structures are read in one
-pass into flat lists and converted with one ``np.array`` call. Python loops run over tracks (A), map features (M) and, for a byte scan, states; never
-over fields. About 10 ms per WOMD scenario instead of ~40 ms with attribute access alone.
+pass into flat lists and converted with one ``np.array`` call. Python loops run over tracks (A),
+map features (M) and, for a byte scan, states; never over fields. About 10 ms per WOMD scenario
+instead of ~40 ms with attribute access alone.
 
 Lossless extras (kept in ``ScenarioArrays.extras`` as plain numpy arrays, so safe to store):
 

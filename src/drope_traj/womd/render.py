@@ -61,7 +61,8 @@ def check_drawable(arrays: ScenarioArrays) -> list[str]:
     stops = arrays.signal_present[..., None] & ~np.isfinite(arrays.signal_stop_point)
     if stops.any():
         t, s, _ = (int(i) for i in np.argwhere(stops)[0])
-        errors.append(f"non-finite stop point of signal {s} (lane id {int(arrays.signal_lane_id[s])}) at step {t}")
+        errors.append(f"non-finite stop point of signal {s} "
+                      f"(lane id {int(arrays.signal_lane_id[s])}) at step {t}")
     if errors:
         raise RenderError(f"{where}: cannot draw: " + "; ".join(errors))
     warnings = []

@@ -33,7 +33,7 @@ class ScenarioRolloutArrays:
         return int(self.x.shape[0])
 
     def repeat(self, num_rollouts: int) -> ScenarioRolloutArrays:
-        """This single rollout (R = 1) copied ``num_rollouts`` times, e.g. a deterministic baseline."""
+        """This rollout (R = 1) copied ``num_rollouts`` times, e.g. a deterministic baseline."""
         if self.num_rollouts != 1:
             raise ValueError(
                 f"scenario {self.scenario_id}: repeat() takes one rollout, got {self.num_rollouts}"

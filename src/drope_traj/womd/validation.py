@@ -98,7 +98,8 @@ def check_rollouts(
     if (counts > 1).any():
         dup = uniq[counts > 1]
         raise ValueError(
-            f"scenario {sid}: duplicate object ids {dup.tolist()}: object {int(dup[0])} is simulated "
+            f"scenario {sid}: duplicate object ids {dup.tolist()}: "
+            f"object {int(dup[0])} is simulated "
             f"{int(counts[counts > 1][0])} times in every rollout (all {r} share the object axis)"
         )
     sim_idx = sim_agent_indices(scenario)

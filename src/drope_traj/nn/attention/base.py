@@ -196,7 +196,7 @@ class PoseAttention(nn.Module):
         return self.out_proj(rearrange(out, "b h n d -> b n (h d)"))  # [B, Nq, C]
 
     def project_kv(self, x_kv: Tensor, pose_kv: Tensor) -> KeyValues:
-        """Keys and values of ``x_kv [B, Nk, C]`` at ``pose_kv [B, Nk, 3]``, for reuse as ``x_kv``."""
+        """Keys and values of ``x_kv [B, Nk, C]`` at ``pose_kv [B, Nk, 3]`` (reuse as ``x_kv``)."""
         x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
         k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
         return KeyValues(self.rotate_keys(k, pose_kv), v, pose_kv)
