@@ -20,7 +20,9 @@ TINY_NET = ["model.net.dim=32", "model.net.num_layers=1"]
 
 
 def test_paper_variants_have_model_configs() -> None:
-    assert {"head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"} <= set(MODEL_VARIANTS)
+    assert {"head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"} <= set(
+        MODEL_VARIANTS
+    )
 
 
 def test_default_train_config_composes_and_validates(compose_cfg) -> None:
@@ -40,8 +42,14 @@ def test_every_model_variant_instantiates(compose_cfg, variant: str) -> None:
     assert isinstance(model, DRoPETrajModule)
     attn = model.net.blocks[0].a2a_attn
     # Stated independently of the YAML, so a model file that switches the wrong variant fails.
-    expected = {"head_by_head": "HeadByHeadAttention", "intra_head": "IntraHeadAttention", "plain": "PlainAttention",
-                "rope_only": "RoPEOnlyAttention", "rpe": "RPEAttention", "scene_centric": "SceneCentricAttention"}
+    expected = {
+        "head_by_head": "HeadByHeadAttention",
+        "intra_head": "IntraHeadAttention",
+        "plain": "PlainAttention",
+        "rope_only": "RoPEOnlyAttention",
+        "rpe": "RPEAttention",
+        "scene_centric": "SceneCentricAttention",
+    }
     assert type(attn).__name__ == expected[variant], f"model={variant} built {type(attn).__name__}"
     assert model.net.num_actions == model.action_space.num_actions
 

@@ -29,12 +29,15 @@ def space() -> ActionSpace:
 
 
 def _random_states(n: int, dtype: torch.dtype, gen: torch.Generator) -> torch.Tensor:
-    return torch.stack([
-        torch.randn(n, generator=gen, dtype=dtype) * 50,
-        torch.randn(n, generator=gen, dtype=dtype) * 50,
-        (torch.rand(n, generator=gen, dtype=dtype) * 2 - 1) * math.pi,
-        torch.rand(n, generator=gen, dtype=dtype) * 20,
-    ], dim=-1)
+    return torch.stack(
+        [
+            torch.randn(n, generator=gen, dtype=dtype) * 50,
+            torch.randn(n, generator=gen, dtype=dtype) * 50,
+            (torch.rand(n, generator=gen, dtype=dtype) * 2 - 1) * math.pi,
+            torch.rand(n, generator=gen, dtype=dtype) * 20,
+        ],
+        dim=-1,
+    )
 
 
 def test_power_bins_symmetric_with_zero() -> None:
@@ -68,12 +71,16 @@ def test_forward_step_closed_forms(dtype: torch.dtype) -> None:
     state = torch.tensor([[1.0, 2.0, 0.3, 4.0]], dtype=dtype)
     # Constant speed, straight: moves speed * dt along the heading.
     out = forward_step(state, torch.zeros(1, dtype=dtype), torch.zeros(1, dtype=dtype))
-    expected = torch.tensor([[1.0 + 2.0 * math.cos(0.3), 2.0 + 2.0 * math.sin(0.3), 0.3, 4.0]], dtype=dtype)
+    expected = torch.tensor(
+        [[1.0 + 2.0 * math.cos(0.3), 2.0 + 2.0 * math.sin(0.3), 0.3, 4.0]], dtype=dtype
+    )
     torch.testing.assert_close(out, expected)
     # Constant acceleration: distance v*dt + a*dt^2/2 (midpoint rule is exact here).
     out = forward_step(state, torch.full((1,), 2.0, dtype=dtype), torch.zeros(1, dtype=dtype))
     dist = 4.0 * 0.5 + 0.5 * 2.0 * 0.25
-    torch.testing.assert_close(out[0, :2], state[0, :2] + dist * torch.tensor([math.cos(0.3), math.sin(0.3)], dtype=dtype))
+    torch.testing.assert_close(
+        out[0, :2], state[0, :2] + dist * torch.tensor([math.cos(0.3), math.sin(0.3)], dtype=dtype)
+    )
     # Constant yaw rate at constant speed stays on the circle of radius v / w (to 1e-3 m).
     w = 0.8
     out = rollout(state, torch.zeros(1, 8, dtype=dtype), torch.full((1, 8), w, dtype=dtype))
@@ -86,16 +93,31 @@ def test_forward_step_closed_forms(dtype: torch.dtype) -> None:
 def test_pedestrian_turns_in_place_and_does_not_reverse(space: ActionSpace) -> None:
     state = torch.tensor([[5.0, -3.0, 0.0, 0.0]], dtype=torch.float64)
     ped = torch.tensor([PEDESTRIAN])
-    out = forward_step(state, torch.tensor([-1.0], dtype=torch.float64), torch.tensor([2.0], dtype=torch.float64),
-                       agent_type=ped, space=space)
+    out = forward_step(
+        state,
+        torch.tensor([-1.0], dtype=torch.float64),
+        torch.tensor([2.0], dtype=torch.float64),
+        agent_type=ped,
+        space=space,
+    )
     assert out[0, :2].tolist() == [5.0, -3.0]  # braking at rest keeps it at rest
     assert out[0, 2].item() == pytest.approx(1.0)  # ... while the heading turns
     assert out[0, 3].item() == 0.0
-    veh = forward_step(state, torch.tensor([-1.0], dtype=torch.float64), torch.zeros(1, dtype=torch.float64),
-                       agent_type=torch.tensor([VEHICLE]), space=space)
+    veh = forward_step(
+        state,
+        torch.tensor([-1.0], dtype=torch.float64),
+        torch.zeros(1, dtype=torch.float64),
+        agent_type=torch.tensor([VEHICLE]),
+        space=space,
+    )
     assert veh[0, 3].item() == pytest.approx(-0.5)  # vehicles may reverse
     with pytest.raises(ValueError, match="space"):
-        forward_step(state, torch.zeros(1, dtype=torch.float64), torch.zeros(1, dtype=torch.float64), agent_type=ped)
+        forward_step(
+            state,
+            torch.zeros(1, dtype=torch.float64),
+            torch.zeros(1, dtype=torch.float64),
+            agent_type=ped,
+        )
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -139,10 +161,14 @@ def test_closed_loop_error_stays_bounded(space: ActionSpace) -> None:
     state0 = _random_states(n, torch.float64, gen)
     accel = torch.randn(n, 90, generator=gen, dtype=torch.float64)
     yaw = torch.randn(n, 90, generator=gen, dtype=torch.float64) * 0.2
-    fine = torch.cat((state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), dim=1)
+    fine = torch.cat(
+        (state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), dim=1
+    )
     log = fine[:, ::5]  # [n, 19, 4]
     types = torch.full((n,), VEHICLE)
-    res = infer_actions(log[..., :2], log[..., 2], log[..., 3], torch.ones(n, 19, dtype=torch.bool), types, space)
+    res = infer_actions(
+        log[..., :2], log[..., 2], log[..., 3], torch.ones(n, 19, dtype=torch.bool), types, space
+    )
     err = (res.state[..., :2] - log[..., :2]).norm(dim=-1)  # [n, 19]
     assert err.mean() < 0.1
     # No drift: the error at 9 s is no larger than at 2 s (+ noise).
@@ -170,7 +196,9 @@ def test_masks_for_gaps_and_late_objects(space: ActionSpace) -> None:
     # A reset re-anchors at the requested step.
     reset = torch.zeros(steps, dtype=torch.bool)
     reset[2] = True
-    res = infer_actions(pos + 0.013, heading, speed, valid, torch.full((3,), VEHICLE), space, reset=reset)
+    res = infer_actions(
+        pos + 0.013, heading, speed, valid, torch.full((3,), VEHICLE), space, reset=reset
+    )
     torch.testing.assert_close(res.state[0, 2, :2], pos[0, 2] + 0.013)
 
 
@@ -185,7 +213,14 @@ def test_speed_along_heading_and_wrap() -> None:
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
 def test_runs_on_gpu(space: ActionSpace) -> None:
     state = torch.zeros(4, 4, device="cuda")
-    accel, yaw = space.decode(torch.arange(4, device="cuda"), torch.ones(4, dtype=torch.long, device="cuda"))
-    out = upsample_10hz(state, accel[:, None], yaw[:, None], agent_type=torch.ones(4, dtype=torch.long, device="cuda"),
-                        space=space)
+    accel, yaw = space.decode(
+        torch.arange(4, device="cuda"), torch.ones(4, dtype=torch.long, device="cuda")
+    )
+    out = upsample_10hz(
+        state,
+        accel[:, None],
+        yaw[:, None],
+        agent_type=torch.ones(4, dtype=torch.long, device="cuda"),
+        space=space,
+    )
     assert out.device.type == "cuda" and out.shape == (4, 5, 4)

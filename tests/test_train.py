@@ -29,8 +29,10 @@ VARIANTS = ["head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"]
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """12 train, 4 val and 4 test scenes labelled with the tiny action space."""
-    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
-                           OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]))
+    node = OmegaConf.merge(
+        OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+        OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
+    )
     space = hydra.utils.instantiate(node)
     root = tmp_path_factory.mktemp("tiny_data")
     for split, n in (("train", 12), ("val", 4), ("test", 4)):
@@ -40,33 +42,58 @@ def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def tiny(root: Path) -> list[str]:
     return [
-        f"data.train_dir={root / 'train'}", f"data.val_dir={root / 'val'}", f"data.test_dir={root / 'test'}",
-        "data.num_workers=0", "data.batch_size=2", "data.eval_batch_size=2", *TINY_ACTION_SPACE,
-        "model.net.dim=32", "model.net.num_layers=1", "model.num_eval_rollouts=2", "model.val_rollout_batches=1",
-        "logger=csv", "trainer=cpu", "extras.print_config=false", "trainer.log_every_n_steps=1",
+        f"data.train_dir={root / 'train'}",
+        f"data.val_dir={root / 'val'}",
+        f"data.test_dir={root / 'test'}",
+        "data.num_workers=0",
+        "data.batch_size=2",
+        "data.eval_batch_size=2",
+        *TINY_ACTION_SPACE,
+        "model.net.dim=32",
+        "model.net.num_layers=1",
+        "model.num_eval_rollouts=2",
+        "model.val_rollout_batches=1",
+        "logger=csv",
+        "trainer=cpu",
+        "extras.print_config=false",
+        "trainer.log_every_n_steps=1",
     ]
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_fast_dev_run_every_variant(compose_cfg, data_root: Path, variant: str) -> None:
-    cfg = compose_cfg("train", [*tiny(data_root), f"model={variant}", "trainer.fast_dev_run=true", "callbacks=none"])
+    cfg = compose_cfg(
+        "train",
+        [*tiny(data_root), f"model={variant}", "trainer.fast_dev_run=true", "callbacks=none"],
+    )
     metrics = train(cfg)
     assert math.isfinite(metrics["train/loss"]) and math.isfinite(metrics["val/agent_minADE"])
     assert "val/cv_agent_minADE" in metrics
 
 
-def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg, data_root: Path) -> None:
+def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(
+    compose_cfg, data_root: Path
+) -> None:
     cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_epochs=1"])
     out = Path(cfg.paths.output_dir)
     metrics = train(cfg)
-    assert {"val/agent_minADE", "val/cv_agent_minADE", "val/loss"} <= set(json.loads((out / "metrics.json").read_text()))
+    assert {"val/agent_minADE", "val/cv_agent_minADE", "val/loss"} <= set(
+        json.loads((out / "metrics.json").read_text())
+    )
     assert metrics["val/agent_minADE"] > 0
     assert (out / "checkpoints" / "last.ckpt").is_file()
     assert list((out / "rollouts").glob("val_*.png"))
     assert (out / "csv" / "version_0" / "metrics.csv").is_file()
 
-    ecfg = compose_cfg("eval", [*tiny(data_root), f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}", "num_pictures=1",
-                                "gif=false"])
+    ecfg = compose_cfg(
+        "eval",
+        [
+            *tiny(data_root),
+            f"ckpt_path={out / 'checkpoints' / 'last.ckpt'}",
+            "num_pictures=1",
+            "gif=false",
+        ],
+    )
     scores = evaluate(ecfg)
     assert scores["test/agent_minADE"] > 0 and scores["test/cv_agent_minADE"] > 0
     eout = Path(ecfg.paths.output_dir)
@@ -74,22 +101,58 @@ def test_fit_writes_checkpoints_metrics_pictures_then_eval_scores_it(compose_cfg
     assert list((eout / "rollouts").glob("test_*.png"))
 
 
-def test_resume_continues_at_saved_step_with_same_data_order(compose_cfg, data_root: Path, tmp_path: Path) -> None:
+def test_resume_continues_at_saved_step_with_same_data_order(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
     """6 batches per epoch; stop after 3, resume from the mid-epoch checkpoint, compare with a
     straight run."""
-    common = [*tiny(data_root), "trainer.max_epochs=1", "trainer.limit_val_batches=0", "model.scheduler=null",
-              "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-              "+callbacks.ckpt.save_last=true", "+callbacks.ckpt.every_n_train_steps=3",
-              "+callbacks.ckpt.save_top_k=-1", "+callbacks.record._target_=tests.model.scenarios.RecordScenarios"]
+    common = [
+        *tiny(data_root),
+        "trainer.max_epochs=1",
+        "trainer.limit_val_batches=0",
+        "model.scheduler=null",
+        "callbacks=none",
+        "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+        "+callbacks.ckpt.save_last=true",
+        "+callbacks.ckpt.every_n_train_steps=3",
+        "+callbacks.ckpt.save_top_k=-1",
+        "+callbacks.record._target_=tests.model.scenarios.RecordScenarios",
+    ]
     straight = tmp_path / "straight.jsonl"
-    train(compose_cfg("train", [*common, f"+callbacks.record.path={straight}",
-                                f"+callbacks.ckpt.dirpath={tmp_path / 'a'}"]))
+    train(
+        compose_cfg(
+            "train",
+            [
+                *common,
+                f"+callbacks.record.path={straight}",
+                f"+callbacks.ckpt.dirpath={tmp_path / 'a'}",
+            ],
+        )
+    )
     first = tmp_path / "first.jsonl"
-    train(compose_cfg("train", [*common, f"+callbacks.record.path={first}", "trainer.max_steps=3",
-                                f"+callbacks.ckpt.dirpath={tmp_path / 'b'}"]))
+    train(
+        compose_cfg(
+            "train",
+            [
+                *common,
+                f"+callbacks.record.path={first}",
+                "trainer.max_steps=3",
+                f"+callbacks.ckpt.dirpath={tmp_path / 'b'}",
+            ],
+        )
+    )
     resumed = tmp_path / "resumed.jsonl"
-    train(compose_cfg("train", [*common, f"+callbacks.record.path={resumed}", f"ckpt_path={tmp_path / 'b' / 'last.ckpt'}",
-                                f"+callbacks.ckpt.dirpath={tmp_path / 'c'}"]))
+    train(
+        compose_cfg(
+            "train",
+            [
+                *common,
+                f"+callbacks.record.path={resumed}",
+                f"ckpt_path={tmp_path / 'b' / 'last.ckpt'}",
+                f"+callbacks.ckpt.dirpath={tmp_path / 'c'}",
+            ],
+        )
+    )
     full, head, tail = read_record(straight), read_record(first), read_record(resumed)
     assert sorted(full) == list(range(6)) and sorted(head) == [0, 1, 2]
     assert min(tail) == 3, "the resumed run must start at the saved global step"
@@ -106,7 +169,9 @@ def _check_sweep(sweep: Path) -> None:
         assert (run / "csv" / "version_0" / "metrics.csv").is_file()
 
 
-def test_two_job_multirun_in_process(data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_two_job_multirun_in_process(
+    data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """``-m model=rpe,head_by_head`` through the real ``@hydra.main`` entry (basic launcher)."""
     from hydra.core.global_hydra import GlobalHydra
 
@@ -114,9 +179,21 @@ def test_two_job_multirun_in_process(data_root: Path, tmp_path: Path, monkeypatc
 
     sweep = tmp_path / "sweep"
     monkeypatch.setenv("PROJECT_ROOT", str(tmp_path))
-    monkeypatch.setattr(sys, "argv", ["drope-train", "-m", "model=rpe,head_by_head", *tiny(data_root),
-                                      "trainer.max_epochs=1", "trainer.limit_train_batches=2",
-                                      "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "drope-train",
+            "-m",
+            "model=rpe,head_by_head",
+            *tiny(data_root),
+            "trainer.max_epochs=1",
+            "trainer.limit_train_batches=2",
+            "trainer.limit_val_batches=1",
+            "callbacks=none",
+            f"hydra.sweep.dir={sweep}",
+        ],
+    )
     GlobalHydra.instance().clear()
     main()
     GlobalHydra.instance().clear()
@@ -127,49 +204,110 @@ def test_two_job_multirun_in_process(data_root: Path, tmp_path: Path, monkeypatc
 def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_path: Path) -> None:
     """The same sweep as a user types it, in a fresh interpreter."""
     sweep = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "drope_traj.train", "-m", "model=rpe,head_by_head", *tiny(data_root),
-           "trainer.max_epochs=1", "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "callbacks=none", f"hydra.sweep.dir={sweep}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "drope_traj.train",
+        "-m",
+        "model=rpe,head_by_head",
+        *tiny(data_root),
+        "trainer.max_epochs=1",
+        "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1",
+        "callbacks=none",
+        f"hydra.sweep.dir={sweep}",
+    ]
     env = {**os.environ, "PROJECT_ROOT": str(tmp_path)}
-    proc = subprocess.run(cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     _check_sweep(sweep)
 
 
 def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
     """trainer=ddp_sim: 2 gloo processes split the shards, metrics are reduced across them."""
-    cfg = compose_cfg("train", [*tiny(data_root), "trainer=ddp_sim", "trainer.max_epochs=1",
-                                "trainer.limit_train_batches=2", "callbacks=none"])
+    cfg = compose_cfg(
+        "train",
+        [
+            *tiny(data_root),
+            "trainer=ddp_sim",
+            "trainer.max_epochs=1",
+            "trainer.limit_train_batches=2",
+            "callbacks=none",
+        ],
+    )
     metrics = train(cfg)
-    assert math.isfinite(metrics["val/agent_minADE"]) and math.isfinite(metrics["val/cv_agent_minADE"])
+    assert math.isfinite(metrics["val/agent_minADE"]) and math.isfinite(
+        metrics["val/cv_agent_minADE"]
+    )
 
 
 def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_path: Path) -> None:
     from drope_traj.bench.cli import main as bench_main
 
     out = tmp_path / "bench"
-    argv = ["train-step", "--variants", "head_by_head", "rpe", "--repeats", "1", "--out", str(out),
-            "--overrides", *[o for o in tiny(data_root) if not o.startswith(("logger", "trainer", "extras"))]]
+    argv = [
+        "train-step",
+        "--variants",
+        "head_by_head",
+        "rpe",
+        "--repeats",
+        "1",
+        "--out",
+        str(out),
+        "--overrides",
+        *[o for o in tiny(data_root) if not o.startswith(("logger", "trainer", "extras"))],
+    ]
     assert bench_main(argv) == 0
     report = json.loads((out / "train_step.json").read_text())
     assert [r["variant"] for r in report["rows"]] == ["head_by_head", "rpe"]
-    assert all(r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"])
+    assert all(
+        r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"]
+    )
     assert "| `rpe` |" in (out / "train_step.md").read_text()
 
 
-def test_eval_places_realism_between_constant_velocity_and_the_log(compose_cfg, data_root: Path, tmp_path: Path) -> None:
+def test_eval_places_realism_between_constant_velocity_and_the_log(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
     """drope-eval with a realism metric reports the references on the same scenes, the gap closed
     between them, both minADEs, and caches the references' per-scenario scores."""
-    cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_steps=2", "trainer.limit_val_batches=0",
-                                "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-                                f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}", "+callbacks.ckpt.save_last=true"])
+    cfg = compose_cfg(
+        "train",
+        [
+            *tiny(data_root),
+            "trainer.max_steps=2",
+            "trainer.limit_val_batches=0",
+            "callbacks=none",
+            "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+            f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}",
+            "+callbacks.ckpt.save_last=true",
+        ],
+    )
     train(cfg)
     cache = tmp_path / "reference.json"
-    realism = ["model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
-               f"model.reference_cache={cache}"]
-    ecfg = compose_cfg("eval", [*tiny(data_root), *realism, f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
-                                "num_pictures=0", "gif=false"])
+    realism = [
+        "model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
+        f"model.reference_cache={cache}",
+    ]
+    ecfg = compose_cfg(
+        "eval",
+        [
+            *tiny(data_root),
+            *realism,
+            f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
+            "num_pictures=0",
+            "gif=false",
+        ],
+    )
     m = evaluate(ecfg)
-    for key in ("metametric", "simulated_collision_rate", "simulated_offroad_rate", "kinematic_metrics"):
+    for key in (
+        "metametric",
+        "simulated_collision_rate",
+        "simulated_offroad_rate",
+        "kinematic_metrics",
+    ):
         model, cv, logged = m[f"test/{key}"], m[f"test/cv/{key}"], m[f"test/log/{key}"]
         if abs(logged - cv) > 1e-9:
             assert m[f"test/gap_closed/{key}"] == pytest.approx((model - cv) / (logged - cv))
@@ -180,19 +318,36 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(compose_cfg, 
     table = (Path(ecfg.paths.output_dir) / "metrics.md").read_text()
     assert "const. velocity" in table and "gap closed" in table
     stored = json.loads(cache.read_text())["scores"]
-    assert len(stored) == 2 * 4 and {k.split("|")[0][:3] for k in stored} == {"cv-", "log"}  # 4 test scenes
+    assert len(stored) == 2 * 4 and {k.split("|")[0][:3] for k in stored} == {
+        "cv-",
+        "log",
+    }  # 4 test scenes
 
     # A second evaluation reads the references from the cache (poisoned here to prove it).
     poisoned = {k: [0.5] * len(v) for k, v in stored.items()}
     cache.write_text(json.dumps({"scores": poisoned}))
-    again = evaluate(compose_cfg("eval", [*tiny(data_root), *realism, f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
-                                          "num_pictures=0", "gif=false", f"hydra.run.dir={tmp_path / 'again'}"]))
-    assert again["test/cv/metametric"] == pytest.approx(0.5) and again["test/log/metametric"] == pytest.approx(0.5)
+    again = evaluate(
+        compose_cfg(
+            "eval",
+            [
+                *tiny(data_root),
+                *realism,
+                f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
+                "num_pictures=0",
+                "gif=false",
+                f"hydra.run.dir={tmp_path / 'again'}",
+            ],
+        )
+    )
+    assert again["test/cv/metametric"] == pytest.approx(0.5) and again[
+        "test/log/metametric"
+    ] == pytest.approx(0.5)
     assert again["test/metametric"] == pytest.approx(m["test/metametric"])
 
 
-def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data_root: Path, tmp_path: Path,
-                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(
+    compose_cfg, data_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Preprocess, move the shard folder, delete the raw TFRecord: drope-eval still scores, and
     every realism number (model, constant velocity, log) equals the metric computed on the raw
     scenarios."""
@@ -202,19 +357,33 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
     from drope_traj.womd import iter_records_with_offsets, protos, scenario_to_arrays
     from drope_traj.womd.rollouts import logged_rollouts
 
-    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
-                           OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]))
+    node = OmegaConf.merge(
+        OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+        OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
+    )
     split = make_split(tmp_path / "made", "test", 4, hydra.utils.instantiate(node))
     raw = tmp_path / "made" / "test_raw" / "test.tfrecord"
-    scenarios = [scenario_to_arrays(protos.Scenario.FromString(p)) for _, _, p in iter_records_with_offsets(raw)]
+    scenarios = [
+        scenario_to_arrays(protos.Scenario.FromString(p))
+        for _, _, p in iter_records_with_offsets(raw)
+    ]
     moved = tmp_path / "elsewhere" / "test"
     shutil.move(str(split), moved)
     shutil.rmtree(raw.parent)
     assert not raw.exists() and not split.exists()
 
-    cfg = compose_cfg("train", [*tiny(data_root), "trainer.max_steps=2", "trainer.limit_val_batches=0",
-                                "callbacks=none", "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-                                f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}", "+callbacks.ckpt.save_last=true"])
+    cfg = compose_cfg(
+        "train",
+        [
+            *tiny(data_root),
+            "trainer.max_steps=2",
+            "trainer.limit_val_batches=0",
+            "callbacks=none",
+            "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+            f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}",
+            "+callbacks.ckpt.save_last=true",
+        ],
+    )
     train(cfg)
     calls: list = []  # to_scenario_rollouts per batch: model, then constant velocity
 
@@ -224,17 +393,33 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
 
     convert = module.to_scenario_rollouts
     monkeypatch.setattr(module, "to_scenario_rollouts", recording)
-    realism = ["model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
-               f"model.reference_cache={tmp_path / 'reference.json'}"]
-    submission = ("submission={_target_:drope_traj.womd.submission.SubmissionMetadata,account_name:a@b.c,"
-                  "unique_method_name:t,authors:[a],affiliation:x,uses_lidar_data:false,uses_camera_data:false,"
-                  "uses_public_model_pretraining:false,num_model_parameters:1K,"
-                  "acknowledge_complies_with_closed_loop_requirement:true}")
-    ecfg = compose_cfg("eval", [*tiny(data_root), f"data.test_dir={moved}", *realism, submission,
-                                f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}", "num_pictures=0", "gif=false"])
+    realism = [
+        "model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
+        f"model.reference_cache={tmp_path / 'reference.json'}",
+    ]
+    submission = (
+        "submission={_target_:drope_traj.womd.submission.SubmissionMetadata,account_name:a@b.c,"
+        "unique_method_name:t,authors:[a],affiliation:x,uses_lidar_data:false,uses_camera_data:false,"
+        "uses_public_model_pretraining:false,num_model_parameters:1K,"
+        "acknowledge_complies_with_closed_loop_requirement:true}"
+    )
+    ecfg = compose_cfg(
+        "eval",
+        [
+            *tiny(data_root),
+            f"data.test_dir={moved}",
+            *realism,
+            submission,
+            f"ckpt_path={tmp_path / 'ckpt' / 'last.ckpt'}",
+            "num_pictures=0",
+            "gif=false",
+        ],
+    )
     m = evaluate(ecfg)
     assert len(calls) == 2 * 2  # 2 test batches of 2 scenes
-    assert (Path(ecfg.paths.output_dir) / "submission" / "submission.tar.gz").is_file()  # validated against the logs
+    assert (
+        Path(ecfg.paths.output_dir) / "submission" / "submission.tar.gz"
+    ).is_file()  # validated against the logs
 
     by_id = {sc.scenario_id: sc for sc in scenarios}
     refs = {name: SimAgentsRealism(num_rollouts=2) for name in ("", "cv/", "log/")}
@@ -249,16 +434,31 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(compose_cfg, data
         expected = {k: float(v) for k, v in ref.compute().items()}
         assert int(ref.num_scenarios) == 4
         for key, value in expected.items():
-            assert m[f"test/{prefix}{key}"] == pytest.approx(value, rel=1e-6, abs=1e-7), f"{prefix}{key}"
+            assert m[f"test/{prefix}{key}"] == pytest.approx(value, rel=1e-6, abs=1e-7), (
+                f"{prefix}{key}"
+            )
     assert m["test/metametric"] > 0
 
 
-@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml")))
-def test_every_experiment_runs_with_fast_dev_run(compose_cfg, data_root: Path, experiment: str) -> None:
+@pytest.mark.parametrize(
+    "experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+)
+def test_every_experiment_runs_with_fast_dev_run(
+    compose_cfg, data_root: Path, experiment: str
+) -> None:
     """Each experiment file trains and validates one batch (on the tiny data), not only composes."""
     # init_from (the closed-loop fine-tuning) names a run of this machine: start from fresh weights
-    cfg = compose_cfg("train", [f"experiment={experiment}", *tiny(data_root), "trainer.fast_dev_run=true",
-                                "logger=csv", "test=false", "init_from=null"])
+    cfg = compose_cfg(
+        "train",
+        [
+            f"experiment={experiment}",
+            *tiny(data_root),
+            "trainer.fast_dev_run=true",
+            "logger=csv",
+            "test=false",
+            "init_from=null",
+        ],
+    )
     metrics = train(cfg)
     assert math.isfinite(metrics["train/loss"])
     if cfg.model.closed_loop is not None:
@@ -266,11 +466,18 @@ def test_every_experiment_runs_with_fast_dev_run(compose_cfg, data_root: Path, e
 
 
 def test_closed_loop_fine_tuning_starts_from_the_weights_of_a_teacher_forced_run(
-        compose_cfg, data_root: Path, tmp_path: Path) -> None:
-    ckpt = ["callbacks.step_checkpoints=null", "logger=csv", "test=false", "trainer.val_check_interval=2",
-            "trainer.limit_val_batches=1"]
-    first = compose_cfg("train", ["experiment=converge", *tiny(data_root), "trainer.max_steps=2",
-                                  *ckpt])
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
+    ckpt = [
+        "callbacks.step_checkpoints=null",
+        "logger=csv",
+        "test=false",
+        "trainer.val_check_interval=2",
+        "trainer.limit_val_batches=1",
+    ]
+    first = compose_cfg(
+        "train", ["experiment=converge", *tiny(data_root), "trainer.max_steps=2", *ckpt]
+    )
     train(first)
     start = tmp_path / "tf.ckpt"  # both runs write into the fixture's one output folder
     shutil.copy(tmp_path / "output" / "checkpoints" / "last.ckpt", start)
@@ -281,18 +488,43 @@ def test_closed_loop_fine_tuning_starts_from_the_weights_of_a_teacher_forced_run
         def on_train_start(self, trainer, pl_module) -> None:
             seen.update({k: v.clone() for k, v in pl_module.state_dict().items()})
 
-    second = compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root), "trainer.max_steps=2",
-                                   f"init_from={start}", *ckpt])
+    second = compose_cfg(
+        "train",
+        [
+            "experiment=converge_closed_loop",
+            *tiny(data_root),
+            "trainer.max_steps=2",
+            f"init_from={start}",
+            *ckpt,
+        ],
+    )
     with patch.object(L.Trainer, "__init__", _with_callback(Probe())):
         metrics = train(second)
     assert seen.keys() == weights.keys() and all(torch.equal(seen[k], weights[k]) for k in weights)
     assert math.isfinite(metrics["train/closed_loop_drift"])
     with pytest.raises(UsageError, match="either ckpt_path .* or init_from"):
-        train(compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root),
-                                    f"init_from={start}", f"ckpt_path={start}"]))
+        train(
+            compose_cfg(
+                "train",
+                [
+                    "experiment=converge_closed_loop",
+                    *tiny(data_root),
+                    f"init_from={start}",
+                    f"ckpt_path={start}",
+                ],
+            )
+        )
     with pytest.raises(UsageError, match="init_from=.*no such file"):
-        train(compose_cfg("train", ["experiment=converge_closed_loop", *tiny(data_root),
-                                    f"init_from={tmp_path / 'missing.ckpt'}"]))
+        train(
+            compose_cfg(
+                "train",
+                [
+                    "experiment=converge_closed_loop",
+                    *tiny(data_root),
+                    f"init_from={tmp_path / 'missing.ckpt'}",
+                ],
+            )
+        )
 
 
 def _with_callback(callback):

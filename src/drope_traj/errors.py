@@ -31,7 +31,10 @@ def exit_code_of(err: BaseException) -> int:
     ValueError(...) from err``) is classified by that error."""
     if not isinstance(err, OSError) and isinstance(err.__cause__, OSError):
         err = err.__cause__
-    if isinstance(err, UsageError | FileNotFoundError | IsADirectoryError | NotADirectoryError | PermissionError):
+    if isinstance(
+        err,
+        UsageError | FileNotFoundError | IsADirectoryError | NotADirectoryError | PermissionError,
+    ):
         return EXIT_USAGE
     if isinstance(err, OSError):
         return EXIT_IO
@@ -54,5 +57,13 @@ class OutputConflictError(UsageError, RuntimeError):
     """An output folder holds results of another config (a ``RuntimeError`` too)."""
 
 
-__all__ = ["EXIT_DATA", "EXIT_IO", "EXIT_USAGE", "ConfigValueError", "DataError", "OutputConflictError",
-           "UsageError", "exit_code_of"]
+__all__ = [
+    "EXIT_DATA",
+    "EXIT_IO",
+    "EXIT_USAGE",
+    "ConfigValueError",
+    "DataError",
+    "OutputConflictError",
+    "UsageError",
+    "exit_code_of",
+]

@@ -67,13 +67,17 @@ def metrics_table(metrics: dict[str, float], split: str) -> str:
     lines = ["| metric | model | const. velocity | log | gap closed |", "|---|---|---|---|---|"]
     for key, label in HEADLINE:
         if p + key in metrics:
-            lines.append(f"| {label} | {_cell(metrics[p + key])} | {_cell(metrics.get(p + 'cv/' + key))} "
-                         f"| {_cell(metrics.get(p + 'log/' + key))} "
-                         f"| {_cell(metrics.get(p + 'gap_closed/' + key))} |")
+            lines.append(
+                f"| {label} | {_cell(metrics[p + key])} | {_cell(metrics.get(p + 'cv/' + key))} "
+                f"| {_cell(metrics.get(p + 'log/' + key))} "
+                f"| {_cell(metrics.get(p + 'gap_closed/' + key))} |"
+            )
     if p + "agent_minADE" in metrics:
-        lines.append("| minADE, per agent (2 Hz, best rollout per agent) ↓ "
-                     f"| {_cell(metrics[p + 'agent_minADE'])} "
-                     f"| {_cell(metrics.get(p + 'cv_agent_minADE'))} | 0.0000 | — |")
+        lines.append(
+            "| minADE, per agent (2 Hz, best rollout per agent) ↓ "
+            f"| {_cell(metrics[p + 'agent_minADE'])} "
+            f"| {_cell(metrics.get(p + 'cv_agent_minADE'))} | 0.0000 | — |"
+        )
     lines += ["", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {metrics[k]:.4f} |" for k in sorted(metrics)]
     return "\n".join(lines)
@@ -100,12 +104,16 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     try:
         model.load_state_dict(checkpoint["state_dict"])
     except RuntimeError as exc:
-        raise UsageError(f"ckpt_path={cfg.ckpt_path} does not fit the model config (pass the experiment/model "
-                         f"overrides it was trained with): {one_line(exc)}") from None
+        raise UsageError(
+            f"ckpt_path={cfg.ckpt_path} does not fit the model config (pass the experiment/model "
+            f"overrides it was trained with): {one_line(exc)}"
+        ) from None
     callbacks = [RolloutPictures(str(out / "rollouts"), num_scenes=cfg.num_pictures, gif=cfg.gif)]
     if cfg.submission is not None:
         metadata = hydra.utils.instantiate(cfg.submission)
-        callbacks.append(SubmissionWriter(out / "submission", metadata, model.hparams.num_eval_rollouts))
+        callbacks.append(
+            SubmissionWriter(out / "submission", metadata, model.hparams.num_eval_rollouts)
+        )
     loggers = instantiate_group(cfg.get("logger"), "logger")
     trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     try:
@@ -118,11 +126,16 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             raise ValueError(f"split must be 'test' or 'val', got {cfg.split!r}")
     finally:
         finish_loggers(loggers)
-    metrics = {k.replace("test/", f"{cfg.split}/"): v for k, v in scalar_metrics(trainer.callback_metrics).items()}
+    metrics = {
+        k.replace("test/", f"{cfg.split}/"): v
+        for k, v in scalar_metrics(trainer.callback_metrics).items()
+    }
     table = metrics_table(metrics, cfg.split)
     if trainer.is_global_zero:
-        print(f"\nClosed-loop evaluation of {cfg.ckpt_path} on '{cfg.split}' "
-              f"({model.hparams.num_eval_rollouts} rollouts per scene)\n{table}\n")
+        print(
+            f"\nClosed-loop evaluation of {cfg.ckpt_path} on '{cfg.split}' "
+            f"({model.hparams.num_eval_rollouts} rollouts per scene)\n{table}\n"
+        )
         (out / "metrics.md").write_text(table + "\n")
         log.info("rollout pictures: %s", [str(p) for p in callbacks[0].paths])
     write_metrics(metrics, out / "metrics.json")

@@ -46,8 +46,13 @@ def atomic_write_text(path: Path | str, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path: Path | str, obj: Any, indent: int | None = 1, sort_keys: bool = True,
-                      allow_nan: bool = True) -> None:
+def atomic_write_json(
+    path: Path | str,
+    obj: Any,
+    indent: int | None = 1,
+    sort_keys: bool = True,
+    allow_nan: bool = True,
+) -> None:
     """JSON with a trailing newline, written atomically; ``allow_nan=False`` refuses NaN / inf
     (strict JSON)."""
     text = json.dumps(obj, indent=indent, sort_keys=sort_keys, allow_nan=allow_nan) + "\n"

@@ -34,7 +34,9 @@ def _number(cfg: DictConfig, key: str, kind: type = int):
             raise ValueError
         return kind(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"{key}: expected {'an integer' if kind is int else 'a number'}, got {value!r}") from None
+        raise ConfigError(
+            f"{key}: expected {'an integer' if kind is int else 'a number'}, got {value!r}"
+        ) from None
 
 
 def build_config(cfg: DictConfig) -> GenerateConfig:
@@ -43,13 +45,19 @@ def build_config(cfg: DictConfig) -> GenerateConfig:
     for name, split in cfg.splits.items():
         unknown = set(split) - {"num_scenes", "fraction"}
         if unknown:
-            raise ConfigError(f"splits.{name}: unknown keys {sorted(unknown)}; allowed are "
-                              "['fraction', 'num_scenes']")
+            raise ConfigError(
+                f"splits.{name}: unknown keys {sorted(unknown)}; allowed are "
+                "['fraction', 'num_scenes']"
+            )
         count = None if split.num_scenes is None else _number(cfg, f"splits.{name}.num_scenes")
         splits.append(SplitConfig(str(name), count, _number(cfg, f"splits.{name}.fraction", float)))
     return GenerateConfig(
-        output_dir=str(cfg.output_dir), seed=_number(cfg, "seed"), num_scenes=_number(cfg, "num_scenes"),
-        scenes_per_shard=_number(cfg, "scenes_per_shard"), workers=_number(cfg, "workers"), splits=splits,
+        output_dir=str(cfg.output_dir),
+        seed=_number(cfg, "seed"),
+        num_scenes=_number(cfg, "num_scenes"),
+        scenes_per_shard=_number(cfg, "scenes_per_shard"),
+        workers=_number(cfg, "workers"),
+        splits=splits,
         network=instantiate(cfg.network, _convert_="all"),
         demand=instantiate(cfg.demand, _convert_="all"),
         scenes=instantiate(cfg.scenes, _convert_="all"),

@@ -65,7 +65,9 @@ def _os_line(exc: OSError) -> str:
         return f"{where}: {what}"
     if exc.errno in _IO_ERRNOS:  # e.g. ENOSPC from a write(): the OSError names no file
         outputs = ", ".join(_OUTPUTS)
-        return f"{what} (errno {exc.errno}) while writing" + (f" under {outputs}" if outputs else "")
+        return f"{what} (errno {exc.errno}) while writing" + (
+            f" under {outputs}" if outputs else ""
+        )
     return one_line(str(exc))
 
 
@@ -87,22 +89,44 @@ def classify(exc: BaseException) -> tuple[int, str] | None:
         inner = classify(exc.__cause__)
         if inner is not None and inner[0] != EXIT_USAGE:
             return inner  # e.g. a DataModule that found a broken manifest while being built
-    if isinstance(exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)):
+    if isinstance(
+        exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)
+    ):
         return EXIT_USAGE, one_line(exc)
-    if isinstance(exc, ShardError) and isinstance(exc.__cause__, (FileNotFoundError, NotADirectoryError)):
-        return EXIT_USAGE, one_line(exc)  # a shard folder that does not exist (or was never preprocessed)
-    if isinstance(exc, (DataError, ShardError, TFRecordError, SceneError, NoScenesError, NonFiniteError,
-                        DecodeError)):
+    if isinstance(exc, ShardError) and isinstance(
+        exc.__cause__, (FileNotFoundError, NotADirectoryError)
+    ):
+        return EXIT_USAGE, one_line(
+            exc
+        )  # a shard folder that does not exist (or was never preprocessed)
+    if isinstance(
+        exc,
+        (
+            DataError,
+            ShardError,
+            TFRecordError,
+            SceneError,
+            NoScenesError,
+            NonFiniteError,
+            DecodeError,
+        ),
+    ):
         return EXIT_DATA, one_line(exc)
     if isinstance(exc, OSError):
         return (EXIT_IO if exc.errno in _IO_ERRNOS else EXIT_USAGE), _os_line(exc)
     text = str(exc)
     if isinstance(exc, RuntimeError) and "file write failed" in text:  # torch.save on a full disk
         outputs = ", ".join(_OUTPUTS)
-        return EXIT_IO, f"writing a checkpoint failed (disk full?) under {outputs or 'the output folder'}: " + one_line(text)
+        return (
+            EXIT_IO,
+            f"writing a checkpoint failed (disk full?) under {outputs or 'the output folder'}: "
+            + one_line(text),
+        )
     if isinstance(exc, RuntimeError) and text.startswith("Error(s) in loading state_dict"):
-        return EXIT_USAGE, ("the checkpoint does not fit the model config (pass the experiment/model overrides "
-                            "it was trained with): " + one_line(text))
+        return EXIT_USAGE, (
+            "the checkpoint does not fit the model config (pass the experiment/model overrides "
+            "it was trained with): " + one_line(text)
+        )
     if "Original Traceback" in text:  # a DataLoader worker's error of a kind classified above
         last = [ln.strip() for ln in text.splitlines() if ln.strip()][-1]
         if last.split(":", 1)[0].endswith(("ShardError", "TFRecordError", "SceneError")):
@@ -131,7 +155,9 @@ def _report_and_exit(prog: str, exc: BaseException) -> None:
     sys.exit(code)
 
 
-def hydra_app(config_name: str, prog: str) -> Callable[[Callable[[DictConfig], Any]], Callable[..., Any]]:
+def hydra_app(
+    config_name: str, prog: str
+) -> Callable[[Callable[[DictConfig], Any]], Callable[..., Any]]:
     """``@hydra.main`` for drope-traj's apps, reporting a user error in one line.
 
     ``@hydra_app("train", "drope-train")`` composes ``conf/train.yaml``. A usage, data or I/O
@@ -151,15 +177,18 @@ def hydra_app(config_name: str, prog: str) -> Callable[[Callable[[DictConfig], A
                 if isinstance(value, str) and value not in _OUTPUTS:
                     _OUTPUTS.append(value)
             if os.environ.get(_REPORTING) != "1" or _multirun():
-                return task(cfg)  # a multirun's failed job: Hydra names its overrides, then entry reports
+                return task(
+                    cfg
+                )  # a multirun's failed job: Hydra names its overrides, then entry reports
             try:
                 return task(cfg)
             except Exception as exc:  # noqa: BLE001 - classified, anything else re-raised
                 _report_and_exit(prog, exc)
                 raise
 
-        hydra_main = hydra.main(config_path=str(CONF_DIR), config_name=config_name,
-                                version_base="1.3")(task_with_outputs)
+        hydra_main = hydra.main(
+            config_path=str(CONF_DIR), config_name=config_name, version_base="1.3"
+        )(task_with_outputs)
 
         @functools.wraps(task)
         def entry(cfg: DictConfig | None = None) -> Any:
@@ -198,13 +227,17 @@ def check_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> Path:
     if not p.exists():
         raise UsageError(f"{key}={path}: no such file (expected a .ckpt written by drope-train)")
     if p.is_dir():
-        raise UsageError(f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)")
+        raise UsageError(
+            f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)"
+        )
     size = p.stat().st_size
     if size == 0:
         raise DataError(f"{key}={path}: empty file (0 bytes), expected a PyTorch checkpoint")
     if not zipfile.is_zipfile(p):
-        raise DataError(f"{key}={path}: not a PyTorch checkpoint ({size} bytes, no zip archive: truncated, "
-                        "damaged or another kind of file)")
+        raise DataError(
+            f"{key}={path}: not a PyTorch checkpoint ({size} bytes, no zip archive: truncated, "
+            "damaged or another kind of file)"
+        )
     try:
         with zipfile.ZipFile(p) as archive:
             bad = archive.testzip()
@@ -236,9 +269,13 @@ def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, KeyError) as exc:
         lines = [ln for ln in str(exc).splitlines() if "WeightsUnpickler error" in ln] or [str(exc)]
-        raise DataError(f"{key}={path}: cannot be loaded as plain weights: {one_line(lines[0])}") from None
+        raise DataError(
+            f"{key}={path}: cannot be loaded as plain weights: {one_line(lines[0])}"
+        ) from None
     if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
-        raise DataError(f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)")
+        raise DataError(
+            f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)"
+        )
     return checkpoint
 
 
@@ -255,9 +292,16 @@ def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "in
         model.load_state_dict(checkpoint["state_dict"], strict=True)
     except RuntimeError as exc:
         detail = one_line(str(exc).split("\n\t", 1)[-1])[:300]
-        raise DataError(f"{key}={path}: its weights do not fit this model ({detail}); "
-                        "train with the same model.net settings") from None
-    log.info("initialised the weights from %s=%s (step %s of that run)", key, path, checkpoint.get("global_step", "?"))
+        raise DataError(
+            f"{key}={path}: its weights do not fit this model ({detail}); "
+            "train with the same model.net settings"
+        ) from None
+    log.info(
+        "initialised the weights from %s=%s (step %s of that run)",
+        key,
+        path,
+        checkpoint.get("global_step", "?"),
+    )
 
 
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
@@ -309,8 +353,11 @@ def log_hyperparameters(cfg: DictConfig, model: LightningModule, trainer: Traine
     """
     if not trainer.loggers:
         return
-    hparams = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("data", "model", "trainer", "callbacks")
-               if k in cfg}
+    hparams = {
+        k: OmegaConf.to_container(cfg[k], resolve=True)
+        for k in ("data", "model", "trainer", "callbacks")
+        if k in cfg
+    }
     hparams.update({k: cfg.get(k) for k in ("task_name", "tags", "ckpt_path", "seed")})
     params = list(model.parameters())
     hparams["model/params/total"] = sum(p.numel() for p in params)

@@ -88,7 +88,9 @@ def power_bins(num: int, max_abs: float, power: float) -> tuple[float, ...]:
     ``num`` odd guarantees an exact zero bin (constant speed / straight ahead).
     """
     if num < 2 or max_abs <= 0 or power <= 0:
-        raise ValueError(f"power_bins needs num >= 2, max_abs > 0, power > 0; got {num}, {max_abs}, {power}")
+        raise ValueError(
+            f"power_bins needs num >= 2, max_abs > 0, power > 0; got {num}, {max_abs}, {power}"
+        )
     half = (num - 1) / 2.0
     u = (torch.arange(num, dtype=torch.float64) - half) / half  # exact 0 for odd num
     return tuple(float(v) for v in max_abs * torch.sign(u) * u.abs() ** power)
@@ -128,7 +130,9 @@ class ActionSpace:
             if len(bins) < 1 or any(b >= c for b, c in zip(bins, bins[1:], strict=False)):
                 raise ValueError(f"ActionSpace.{name} must be non-empty and increasing, got {bins}")
         if self.dt <= 0 or self.substeps < 1:
-            raise ValueError(f"ActionSpace needs dt > 0 and substeps >= 1, got {self.dt}, {self.substeps}")
+            raise ValueError(
+                f"ActionSpace needs dt > 0 and substeps >= 1, got {self.dt}, {self.substeps}"
+            )
 
     @classmethod
     def from_grid(
@@ -175,21 +179,29 @@ class ActionSpace:
         return (self.vehicle, self.vehicle, self.pedestrian, self.cyclist, self.vehicle)
 
     def _type_table(self, attr: str, agent_type: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-        table = torch.tensor([getattr(d, attr) for d in self.type_dynamics()], dtype=like.dtype,
-                             device=like.device)
+        table = torch.tensor(
+            [getattr(d, attr) for d in self.type_dynamics()], dtype=like.dtype, device=like.device
+        )
         return table[agent_type.clamp(0, len(table) - 1)]
 
-    def speed_bounds(self, agent_type: torch.Tensor | None, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def speed_bounds(
+        self, agent_type: torch.Tensor | None, like: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(min, max) speed per agent, shaped like ``agent_type`` (scalars when it is None)."""
         if agent_type is None:
             vehicle = self.vehicle
-            return (torch.tensor(vehicle.min_speed, dtype=like.dtype, device=like.device),
-                    torch.tensor(vehicle.max_speed, dtype=like.dtype, device=like.device))
-        return (self._type_table("min_speed", agent_type, like),
-                self._type_table("max_speed", agent_type, like))
+            return (
+                torch.tensor(vehicle.min_speed, dtype=like.dtype, device=like.device),
+                torch.tensor(vehicle.max_speed, dtype=like.dtype, device=like.device),
+            )
+        return (
+            self._type_table("min_speed", agent_type, like),
+            self._type_table("max_speed", agent_type, like),
+        )
 
-    def decode(self, idx: torch.Tensor, agent_type: torch.Tensor,
-               dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    def decode(
+        self, idx: torch.Tensor, agent_type: torch.Tensor, dtype: torch.dtype = torch.float32
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Action indices -> (acceleration m/s^2, yaw rate rad/s).
 
         Args:
@@ -204,20 +216,31 @@ class ActionSpace:
         accel_bins = torch.tensor(self.accel_bins, dtype=dtype, device=idx.device)
         yaw_bins = torch.tensor(self.yaw_rate_bins, dtype=dtype, device=idx.device)
         safe = idx.clamp(min=0)
-        accel = accel_bins[safe // self.num_yaw_rates] * self._type_table("accel_scale", agent_type, ref)
-        yaw_rate = yaw_bins[safe % self.num_yaw_rates] * self._type_table("yaw_rate_scale", agent_type, ref)
+        accel = accel_bins[safe // self.num_yaw_rates] * self._type_table(
+            "accel_scale", agent_type, ref
+        )
+        yaw_rate = yaw_bins[safe % self.num_yaw_rates] * self._type_table(
+            "yaw_rate_scale", agent_type, ref
+        )
         masked = idx < 0
         return accel.masked_fill(masked, 0.0), yaw_rate.masked_fill(masked, 0.0)
 
-    def all_actions(self, agent_type: torch.Tensor,
-                    dtype: torch.dtype = torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    def all_actions(
+        self, agent_type: torch.Tensor, dtype: torch.dtype = torch.float32
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Every action for every agent: ``(accel [..., K], yaw_rate [..., K])``."""
         idx = torch.arange(self.num_actions, device=agent_type.device)
         return self.decode(idx, agent_type[..., None], dtype=dtype)
 
 
-def _substep(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h: float,
-             v_min: torch.Tensor, v_max: torch.Tensor) -> torch.Tensor:
+def _substep(
+    state: torch.Tensor,
+    accel: torch.Tensor,
+    yaw_rate: torch.Tensor,
+    h: float,
+    v_min: torch.Tensor,
+    v_max: torch.Tensor,
+) -> torch.Tensor:
     """One sub-step of ``h`` seconds: speed and heading linear in time.
 
     The displacement is the chord of the arc at the mean speed, ``v_mid * h * sinc(w h / 2)``
@@ -235,11 +258,14 @@ def _substep(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h
     return torch.stack((x, y, wrap_angle(new_heading), new_speed), dim=-1)
 
 
-def _bounds(agent_type: torch.Tensor | None, state: torch.Tensor,
-            space: ActionSpace | None) -> tuple[torch.Tensor, torch.Tensor]:
+def _bounds(
+    agent_type: torch.Tensor | None, state: torch.Tensor, space: ActionSpace | None
+) -> tuple[torch.Tensor, torch.Tensor]:
     if space is None:
         if agent_type is not None:
-            raise ValueError("agent_type selects per-type speed bounds and needs the ActionSpace: pass space=")
+            raise ValueError(
+                "agent_type selects per-type speed bounds and needs the ActionSpace: pass space="
+            )
         inf = torch.tensor(math.inf, dtype=state.dtype, device=state.device)
         return -inf, inf
     return space.speed_bounds(agent_type, state[..., 0])
@@ -375,23 +401,34 @@ def _candidate_costs(
     dx = mid_speed @ (chord * torch.cos(mid_heading)).transpose(-1, -2)  # [..., Na, Nw]
     dy = mid_speed @ (chord * torch.sin(mid_heading)).transpose(-1, -2)
     tx, ty, th, tv = target.unbind(-1)
-    cost = (x0[..., None, None] + dx - tx[..., None, None]) ** 2 + (y0[..., None, None] + dy - ty[..., None, None]) ** 2
+    cost = (x0[..., None, None] + dx - tx[..., None, None]) ** 2 + (
+        y0[..., None, None] + dy - ty[..., None, None]
+    ) ** 2
     d_heading = wrap_angle(heading0[..., None] + yaw_rate * space.dt - th[..., None])  # [..., Nw]
     d_speed = speed[..., -1] - tv[..., None]  # [..., Na]
-    return cost + heading_weight * d_heading[..., None, :] ** 2 + speed_weight * d_speed[..., :, None] ** 2
+    return (
+        cost
+        + heading_weight * d_heading[..., None, :] ** 2
+        + speed_weight * d_speed[..., :, None] ** 2
+    )
 
 
-def _per_type_bins(agent_type: torch.Tensor, space: ActionSpace, like: torch.Tensor
-                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _per_type_bins(
+    agent_type: torch.Tensor, space: ActionSpace, like: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Each agent's scaled bins and speed bounds.
 
     Returns ``accel [..., Na]``, ``yaw [..., Nw]``, ``v_min, v_max [...]``.
     """
     ref = torch.empty((), dtype=like.dtype, device=like.device)
-    accel = torch.tensor(space.accel_bins, dtype=like.dtype, device=like.device) * \
-        space._type_table("accel_scale", agent_type, ref)[..., None]  # [..., Na]
-    yaw_rate = torch.tensor(space.yaw_rate_bins, dtype=like.dtype, device=like.device) * \
-        space._type_table("yaw_rate_scale", agent_type, ref)[..., None]  # [..., Nw]
+    accel = (
+        torch.tensor(space.accel_bins, dtype=like.dtype, device=like.device)
+        * space._type_table("accel_scale", agent_type, ref)[..., None]
+    )  # [..., Na]
+    yaw_rate = (
+        torch.tensor(space.yaw_rate_bins, dtype=like.dtype, device=like.device)
+        * space._type_table("yaw_rate_scale", agent_type, ref)[..., None]
+    )  # [..., Nw]
     v_min, v_max = space.speed_bounds(agent_type, ref)
     return accel, yaw_rate, v_min, v_max
 
@@ -412,7 +449,9 @@ def action_costs(
     training (``drope_traj.model.closed_loop``) recomputes from simulated states.
     """
     accel, yaw_rate, v_min, v_max = _per_type_bins(agent_type, space, state)
-    cost = _candidate_costs(state, target, accel, yaw_rate, v_min, v_max, space, heading_weight, speed_weight)
+    cost = _candidate_costs(
+        state, target, accel, yaw_rate, v_min, v_max, space, heading_weight, speed_weight
+    )
     return cost.flatten(-2)  # [..., Na * Nw]
 
 
@@ -472,7 +511,9 @@ def infer_actions(
         if t == num_steps - 1:
             break
         target = log[..., t + 1, :]  # [..., 4]
-        cost = _candidate_costs(state, target, accel_a, yaw_w, v_min, v_max, space, heading_weight, speed_weight)
+        cost = _candidate_costs(
+            state, target, accel_a, yaw_w, v_min, v_max, space, heading_weight, speed_weight
+        )
         best = cost.flatten(-2).argmin(-1)  # [...], index a * Nw + w
         labelled = valid[..., t] & valid[..., t + 1]
         actions[..., t] = torch.where(labelled, best, torch.full_like(best, -1))

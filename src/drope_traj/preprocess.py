@@ -39,13 +39,23 @@ def run(cfg: DictConfig) -> dict:
         manifest = build_manifest(Path(cfg.output_dir), space, scene, cfg.scenes_per_shard)
     elif cfg.stage == "all":
         inputs = OmegaConf.to_container(cfg.input) if OmegaConf.is_list(cfg.input) else cfg.input
-        manifest = preprocess(inputs, cfg.output_dir, space, scene, scenes_per_shard=cfg.scenes_per_shard,
-                              num_workers=cfg.num_workers, num_jobs=cfg.num_jobs, job_index=cfg.job_index,
-                              overwrite=cfg.overwrite)
+        manifest = preprocess(
+            inputs,
+            cfg.output_dir,
+            space,
+            scene,
+            scenes_per_shard=cfg.scenes_per_shard,
+            num_workers=cfg.num_workers,
+            num_jobs=cfg.num_jobs,
+            job_index=cfg.job_index,
+            overwrite=cfg.overwrite,
+        )
     else:
         raise UsageError(f"stage must be 'all' or 'manifest', got {cfg.stage!r}")
-    print(f"{cfg.output_dir}: {manifest['num_scenes']} scenes in {manifest['num_shards']} shards, "
-          f"{manifest['num_skipped']} skipped (config {manifest['config_hash']})")
+    print(
+        f"{cfg.output_dir}: {manifest['num_scenes']} scenes in {manifest['num_shards']} shards, "
+        f"{manifest['num_skipped']} skipped (config {manifest['config_hash']})"
+    )
     return manifest
 
 

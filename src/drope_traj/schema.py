@@ -168,7 +168,9 @@ def _check_node(node: DictConfig, key: str, errors: list[str]) -> None:
         value = node[name]
         allowed = _allowed_types(hints.get(name, params[name].annotation))
         if allowed and (isinstance(value, _PRIMITIVES) or value is None):
-            ok = isinstance(value, allowed) and not (isinstance(value, bool) and bool not in allowed)
+            ok = isinstance(value, allowed) and not (
+                isinstance(value, bool) and bool not in allowed
+            )
             if not ok:
                 names = ", ".join(t.__name__ for t in allowed)
                 errors.append(f"{full}: expected {names}, got {type(value).__name__} {value!r}")

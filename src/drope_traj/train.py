@@ -47,8 +47,10 @@ def train(cfg: DictConfig) -> dict[str, float]:
     schema.validate_targets(cfg)
     check_ckpt_path(cfg)
     if cfg.get("init_from") and cfg.ckpt_path:
-        raise UsageError("set either ckpt_path (resume a run) or init_from (start a new run from its "
-                         "weights), not both")
+        raise UsageError(
+            "set either ckpt_path (resume a run) or init_from (start a new run from its "
+            "weights), not both"
+        )
     apply_extras(cfg)
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)
@@ -57,15 +59,20 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if cfg.get("init_from"):
         init_weights(model, cfg.init_from)
     loggers = instantiate_group(cfg.get("logger"), "logger")
-    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=instantiate_group(cfg.get("callbacks"), "callbacks"),
-                                      logger=loggers or False)
+    trainer = hydra.utils.instantiate(
+        cfg.trainer,
+        callbacks=instantiate_group(cfg.get("callbacks"), "callbacks"),
+        logger=loggers or False,
+    )
     log_hyperparameters(cfg, model, trainer)
     try:
         if cfg.train:
             trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path, weights_only=True)
         metrics = scalar_metrics(trainer.callback_metrics)
         if cfg.test:
-            best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+            best = (
+                trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+            )
             trainer.test(model, datamodule=datamodule, ckpt_path=best or None, weights_only=True)
             metrics.update(scalar_metrics(trainer.callback_metrics))
     finally:

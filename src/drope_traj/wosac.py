@@ -148,11 +148,15 @@ def _bucketed_proto(means: dict[str, float]) -> object:
     )
 
 
-def finite_json(obj: object, where: str = "", found: list[str] | None = None) -> tuple[object, list[str]]:
+def finite_json(
+    obj: object, where: str = "", found: list[str] | None = None
+) -> tuple[object, list[str]]:
     """``obj`` with every non-finite float replaced by None, and the JSON paths of those floats."""
     found = [] if found is None else found
     if isinstance(obj, dict):
-        return {k: finite_json(v, f"{where}.{k}" if where else str(k), found)[0] for k, v in obj.items()}, found
+        return {
+            k: finite_json(v, f"{where}.{k}" if where else str(k), found)[0] for k, v in obj.items()
+        }, found
     if isinstance(obj, (list, tuple)):
         return [finite_json(v, f"{where}[{i}]", found)[0] for i, v in enumerate(obj)], found
     if isinstance(obj, float) and not math.isfinite(obj):
@@ -179,16 +183,27 @@ def main(argv: list[str] | None = None) -> int:
     for line in warnings[:MAX_WARNING_LINES]:
         print(f"drope-wosac: warning: implausible rollouts: {line}", file=sys.stderr)
     if len(warnings) > MAX_WARNING_LINES:
-        print(f"drope-wosac: warning: {len(warnings) - MAX_WARNING_LINES} more plausibility warnings"
-              + (" (all in the JSON field warnings)" if args.json else " (--json lists all)"), file=sys.stderr)
+        print(
+            f"drope-wosac: warning: {len(warnings) - MAX_WARNING_LINES} more plausibility warnings"
+            + (" (all in the JSON field warnings)" if args.json else " (--json lists all)"),
+            file=sys.stderr,
+        )
     if args.json:
         document, non_finite = finite_json({"scenarios": rows, "dataset": means})
         if non_finite:
-            print(f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as "
-                  "null, "
-                  f"first {non_finite[0]} (listed in the JSON field non_finite)", file=sys.stderr)
-        print(json.dumps({**document, "non_finite": non_finite, "warnings": warnings}, indent=1,
-                         allow_nan=False))
+            print(
+                f"drope-wosac: warning: {len(non_finite)} non-finite metric values written as "
+                "null, "
+                f"first {non_finite[0]} (listed in the JSON field non_finite)",
+                file=sys.stderr,
+            )
+        print(
+            json.dumps(
+                {**document, "non_finite": non_finite, "warnings": warnings},
+                indent=1,
+                allow_nan=False,
+            )
+        )
         return 0
     for row in rows:
         print("# SimAgentMetrics")

@@ -20,13 +20,24 @@ from omegaconf import OmegaConf
 def final_values(variant_index: int, seed: int) -> dict[str, float]:
     """Deterministic fake final metrics of one job."""
     base = 1.0 + 0.5 * variant_index + 0.01 * seed
-    return {"test/minADE": base, "test/cv_minADE": 3.0, "test/metametric": 0.6 - 0.01 * variant_index + 0.001 * seed,
-            "test/kinematic_metrics": 0.4, "test/interactive_metrics": 0.7, "test/map_based_metrics": 0.8,
-            "val/minADE": base + 0.1}
+    return {
+        "test/minADE": base,
+        "test/cv_minADE": 3.0,
+        "test/metametric": 0.6 - 0.01 * variant_index + 0.001 * seed,
+        "test/kinematic_metrics": 0.4,
+        "test/interactive_metrics": 0.7,
+        "test/map_based_metrics": 0.8,
+        "val/minADE": base + 0.1,
+    }
 
 
-def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], csv_only: tuple[int, ...] = (),
-                     wandb_runs: tuple[int, ...] = ()) -> Path:
+def write_fake_sweep(
+    root: Path,
+    variants: list[str],
+    seeds: list[int],
+    csv_only: tuple[int, ...] = (),
+    wandb_runs: tuple[int, ...] = (),
+) -> Path:
     """Write jobs ``root/<num>`` for every (variant, seed); those in ``csv_only`` lack
     ``metrics.json``."""
     num = 0
@@ -35,15 +46,31 @@ def write_fake_sweep(root: Path, variants: list[str], seeds: list[int], csv_only
             job = root / str(num)
             (job / ".hydra").mkdir(parents=True)
             overrides = [f"model/net/attention={variant}", f"seed={seed}"]
-            OmegaConf.save(OmegaConf.create({"seed": seed, "task_name": "paper_ablation"}), job / ".hydra" / "config.yaml")
-            OmegaConf.save(OmegaConf.create({"hydra": {
-                "runtime": {"choices": {"model": "head_by_head", "model/net/attention": variant}},
-                "overrides": {"task": overrides}, "job": {"num": num}}}), job / ".hydra" / "hydra.yaml")
+            OmegaConf.save(
+                OmegaConf.create({"seed": seed, "task_name": "paper_ablation"}),
+                job / ".hydra" / "config.yaml",
+            )
+            OmegaConf.save(
+                OmegaConf.create(
+                    {
+                        "hydra": {
+                            "runtime": {
+                                "choices": {"model": "head_by_head", "model/net/attention": variant}
+                            },
+                            "overrides": {"task": overrides},
+                            "job": {"num": num},
+                        }
+                    }
+                ),
+                job / ".hydra" / "hydra.yaml",
+            )
             OmegaConf.save(OmegaConf.create(overrides), job / ".hydra" / "overrides.yaml")
             final = final_values(vi, seed)
             logger = CSVLogger(save_dir=str(job), name="csv", version=0)
             for step in range(0, 30, 10):
-                logger.log_metrics({"train/loss": 3.0 / (1 + step / 10) + vi, "epoch": 0}, step=step)
+                logger.log_metrics(
+                    {"train/loss": 3.0 / (1 + step / 10) + vi, "epoch": 0}, step=step
+                )
             logger.log_metrics(final, step=29)
             logger.save()
             if num not in csv_only:

@@ -17,8 +17,22 @@ def parse(*argv: str) -> argparse.Namespace:
 
 def test_tiny_sweep_writes_every_output(tmp_path):
     args = parse(
-        "--tokens", "16", "32", "--widths", "16", "--heads", "2", "--max-repeats", "1",
-        "--variants", "head_by_head", "rpe_full", "--full-max-tokens", "16", "--out", str(tmp_path),
+        "--tokens",
+        "16",
+        "32",
+        "--widths",
+        "16",
+        "--heads",
+        "2",
+        "--max-repeats",
+        "1",
+        "--variants",
+        "head_by_head",
+        "rpe_full",
+        "--full-max-tokens",
+        "16",
+        "--out",
+        str(tmp_path),
     )
     assert attention.run(args) == 0
     data = json.loads((tmp_path / "attention.json").read_text())

@@ -18,18 +18,37 @@ def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:
     rows = bench_kinematics.summarise(errors, 2.0)
     vehicles = next(r for r in rows if r["type"] == "vehicle" and r["subset"] == "moving")
     assert vehicles["objects"] > 0
-    assert vehicles["ade2_mean"] < 0.05 and vehicles["fde2_mean"] < 0.1 and vehicles["ade10_mean"] < 0.1
+    assert (
+        vehicles["ade2_mean"] < 0.05
+        and vehicles["fde2_mean"] < 0.1
+        and vehicles["ade10_mean"] < 0.1
+    )
     quantiles = bench_kinematics.control_quantiles(scenarios, ActionSpace.from_grid())
     assert {r["control"] for r in quantiles} == {"accel", "yaw_rate"}
 
 
 def test_preprocess_bench_writes_tables(tmp_path: Path) -> None:
-    write_tfrecord(tmp_path / "g.tfrecord", [make_scenario(s, scenario_id=f"g{s}") for s in range(4)])
+    write_tfrecord(
+        tmp_path / "g.tfrecord", [make_scenario(s, scenario_id=f"g{s}") for s in range(4)]
+    )
     parser = argparse.ArgumentParser()
     bench_preprocess.add_arguments(parser)
-    args = parser.parse_args(["--real", str(tmp_path / "absent"), "--generated", str(tmp_path / "g.tfrecord"),
-                              "--loader-seconds", "0.5", "--loader-workers", "0", "--batch-size", "2",
-                              "--out", str(tmp_path / "res" / "preprocess")])
+    args = parser.parse_args(
+        [
+            "--real",
+            str(tmp_path / "absent"),
+            "--generated",
+            str(tmp_path / "g.tfrecord"),
+            "--loader-seconds",
+            "0.5",
+            "--loader-workers",
+            "0",
+            "--batch-size",
+            "2",
+            "--out",
+            str(tmp_path / "res" / "preprocess"),
+        ]
+    )
     assert bench_preprocess.run(args) == 0
     result = json.loads((tmp_path / "res" / "preprocess.json").read_text())
     assert result["loader"][0]["scenes"] >= 4 and result["preprocess"][0]["scenes_per_s"] > 0

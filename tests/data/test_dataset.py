@@ -62,10 +62,15 @@ def test_two_ranks_two_workers_disjoint_and_complete(shard_dir: Path) -> None:
 
 
 def test_equalized_ranks_yield_equal_batches(shard_dir: Path) -> None:
-    counts = [len(EpochLoader(_stream(shard_dir, r, 3, 2, shuffle=True, equalize=True), 0)) for r in range(3)]
+    counts = [
+        len(EpochLoader(_stream(shard_dir, r, 3, 2, shuffle=True, equalize=True), 0))
+        for r in range(3)
+    ]
     assert len(set(counts)) == 1
-    total = sum(len(_ids(EpochLoader(_stream(shard_dir, r, 3, 0, shuffle=True, equalize=True), 0)))
-                for r in range(3))
+    total = sum(
+        len(_ids(EpochLoader(_stream(shard_dir, r, 3, 0, shuffle=True, equalize=True), 0)))
+        for r in range(3)
+    )
     assert total == 24  # 24 // 3 per rank: nothing lost when it divides
 
 
@@ -102,8 +107,12 @@ def test_collated_batch_shapes(shard_dir: Path) -> None:
     assert isinstance(batch, SceneBatch) and batch.batch_size == 3
     b, a = batch.agent_mask.shape
     assert batch.agent_pos.shape == (b, a, 19, 2) and batch.action.dtype == torch.long
-    assert (batch.action[~batch.agent_mask] == -1).all() and not batch.agent_valid[~batch.agent_mask].any()
-    assert batch.map_points.shape[:2] == batch.map_mask.shape and batch.origin.dtype == torch.float64
+    assert (batch.action[~batch.agent_mask] == -1).all() and not batch.agent_valid[
+        ~batch.agent_mask
+    ].any()
+    assert (
+        batch.map_points.shape[:2] == batch.map_mask.shape and batch.origin.dtype == torch.float64
+    )
     moved = batch.to("cpu")
     assert moved.scenario_id == batch.scenario_id
 
@@ -138,15 +147,31 @@ class _CrashAfter(L.Callback):
 
 
 def _trainer(tmp_path: Path, **kw) -> L.Trainer:
-    return L.Trainer(default_root_dir=tmp_path, logger=False, enable_checkpointing=False,
-                     enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
-                     num_sanity_val_steps=0, accelerator="cpu", **kw)
+    return L.Trainer(
+        default_root_dir=tmp_path,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+        accelerator="cpu",
+        **kw,
+    )
 
 
 def test_lightning_checkpoint_resumes_mid_epoch(shard_dir: Path, tmp_path: Path) -> None:
     def dm() -> SceneDataModule:
-        return SceneDataModule(str(shard_dir), None, None, small_space(), batch_size=2, num_workers=2,
-                               seed=7, drop_last=False)
+        return SceneDataModule(
+            str(shard_dir),
+            None,
+            None,
+            small_space(),
+            batch_size=2,
+            num_workers=2,
+            seed=7,
+            drop_last=False,
+        )
 
     ckpt = tmp_path / "mid.ckpt"
     first = _Recorder()
@@ -159,9 +184,13 @@ def test_lightning_checkpoint_resumes_mid_epoch(shard_dir: Path, tmp_path: Path)
     _trainer(tmp_path, max_epochs=1).fit(second, datamodule=dm(), ckpt_path=ckpt, weights_only=True)
     assert Counter(first.seen + second.seen) == Counter(ALL)
     # A checkpoint from other data is refused with a message.
-    other = SceneDataModule(str(shard_dir), None, None, small_space(), batch_size=2, num_workers=2, seed=8)
+    other = SceneDataModule(
+        str(shard_dir), None, None, small_space(), batch_size=2, num_workers=2, seed=8
+    )
     with pytest.raises(ValueError, match="seed"):
-        _trainer(tmp_path, max_epochs=1).fit(_Recorder(), datamodule=other, ckpt_path=ckpt, weights_only=True)
+        _trainer(tmp_path, max_epochs=1).fit(
+            _Recorder(), datamodule=other, ckpt_path=ckpt, weights_only=True
+        )
 
 
 def test_workers_start_from_a_forkserver_and_see_the_same_scenes(shard_dir: Path) -> None:
@@ -190,9 +219,18 @@ def test_val_subset_and_config(shard_dir: Path, tmp_path: Path) -> None:
     for split in ("train", "val", "test"):
         (data_dir / "processed" / split).symlink_to(shard_dir)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=["data=generated", f"paths.data_dir={data_dir}",
-                                          "data.val_subset=5", "data.num_workers=0", "data.eval_batch_size=2",
-                                          "data.action_space.num_accel=9", "data.action_space.num_yaw_rate=9"])
+        cfg = compose(
+            "train",
+            overrides=[
+                "data=generated",
+                f"paths.data_dir={data_dir}",
+                "data.val_subset=5",
+                "data.num_workers=0",
+                "data.eval_batch_size=2",
+                "data.action_space.num_accel=9",
+                "data.action_space.num_yaw_rate=9",
+            ],
+        )
     dm = instantiate(cfg.data)
     assert isinstance(dm, SceneDataModule) and dm.action_space == small_space()
     dm.setup("fit")

@@ -26,9 +26,19 @@ def _raw(tmp_path: Path, files: int = 2, per_file: int = 5) -> Path:
 def test_manifest_and_provenance(tmp_path: Path) -> None:
     raw = _raw(tmp_path)
     out = tmp_path / "out"
-    manifest = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2,
-                          num_workers=2)
-    assert manifest["num_scenes"] == 10 and manifest["num_shards"] == 6 and manifest["num_skipped"] == 0
+    manifest = preprocess(
+        str(raw / "*.tfrecord"),
+        out,
+        small_space(),
+        small_config(),
+        scenes_per_shard=2,
+        num_workers=2,
+    )
+    assert (
+        manifest["num_scenes"] == 10
+        and manifest["num_shards"] == 6
+        and manifest["num_skipped"] == 0
+    )
     assert [s["scenes"] for s in manifest["shards"]] == [2, 2, 1, 2, 2, 1]
     assert read_manifest(str(out)) == manifest
     scenes = list(read_shard(str(out / "in-1.tfrecord-00001.tar")))
@@ -40,22 +50,40 @@ def test_manifest_and_provenance(tmp_path: Path) -> None:
 def test_rerun_is_idempotent_and_resumes(tmp_path: Path) -> None:
     raw = _raw(tmp_path, files=1)
     out = tmp_path / "out"
-    first = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2)
+    first = preprocess(
+        str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2
+    )
     stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.tar")}
-    again = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2)
+    again = preprocess(
+        str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2
+    )
     assert again["shards"] == first["shards"]
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.tar")} == stamps  # nothing rewritten
     # An interrupted run: one shard never finished (no marker) -> only it is redone.
     (out / "in-0.tfrecord-00001.json").unlink()
     (out / "in-0.tfrecord-00001.tar").unlink()
-    resumed = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2)
+    resumed = preprocess(
+        str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2
+    )
     assert resumed["shards"] == first["shards"]
     assert (out / "in-0.tfrecord-00000.tar").stat().st_mtime_ns == stamps["in-0.tfrecord-00000.tar"]
     # Another config into the same folder is refused unless overwrite.
     with pytest.raises(RuntimeError, match="config hash"):
-        preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(max_agents=3), scenes_per_shard=2)
-    redone = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(max_agents=3),
-                        scenes_per_shard=2, overwrite=True)
+        preprocess(
+            str(raw / "*.tfrecord"),
+            out,
+            small_space(),
+            small_config(max_agents=3),
+            scenes_per_shard=2,
+        )
+    redone = preprocess(
+        str(raw / "*.tfrecord"),
+        out,
+        small_space(),
+        small_config(max_agents=3),
+        scenes_per_shard=2,
+        overwrite=True,
+    )
     assert redone["config_hash"] != first["config_hash"] and redone["num_scenes"] == 5
 
 
@@ -64,7 +92,9 @@ def test_job_split_covers_every_file_once(tmp_path: Path) -> None:
     out = tmp_path / "out"
     names = []
     for job in range(2):
-        m = preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), num_jobs=2, job_index=job)
+        m = preprocess(
+            str(raw / "*.tfrecord"), out, small_space(), small_config(), num_jobs=2, job_index=job
+        )
         names.append({s["name"] for s in m["shards"]})
     assert names[0] < names[1] and len(names[1]) == 3  # job 1's manifest sees job 0's shards too
 
@@ -90,7 +120,7 @@ def test_corrupt_shard_names_the_file(tmp_path: Path, shard_dir: Path) -> None:
     shutil.copytree(shard_dir, root)
     victim = root / read_manifest(str(root))["shards"][1]["name"]
     data = bytearray(victim.read_bytes())
-    data[len(data) // 2: len(data) // 2 + 600] = b"\x00garbage" * 75
+    data[len(data) // 2 : len(data) // 2 + 600] = b"\x00garbage" * 75
     victim.write_bytes(bytes(data))
     with pytest.raises(ShardError, match=victim.name):
         list(read_shard(str(victim)))
@@ -124,13 +154,32 @@ def test_npy_members_load_without_pickle(shard_dir: Path) -> None:
 def test_hydra_app(tmp_path: Path) -> None:
     raw = _raw(tmp_path, files=1, per_file=2)
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("preprocess", overrides=[f"input={raw}/*.tfrecord", f"output_dir={tmp_path / 'out'}",
-                                               "scene.max_map_tokens=32", "scene.points_per_token=5"])
+        cfg = compose(
+            "preprocess",
+            overrides=[
+                f"input={raw}/*.tfrecord",
+                f"output_dir={tmp_path / 'out'}",
+                "scene.max_map_tokens=32",
+                "scene.points_per_token=5",
+            ],
+        )
     manifest = run(cfg)
     assert manifest["num_scenes"] == 2
-    assert json.loads((tmp_path / "out" / "manifest.json").read_text())["config"]["scene"]["max_map_tokens"] == 32
+    assert (
+        json.loads((tmp_path / "out" / "manifest.json").read_text())["config"]["scene"][
+            "max_map_tokens"
+        ]
+        == 32
+    )
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("preprocess", overrides=[f"input={raw}/*.tfrecord", f"output_dir={tmp_path / 'out'}",
-                                               "scene.max_map_tokens=32", "scene.points_per_token=5",
-                                               "stage=manifest"])
+        cfg = compose(
+            "preprocess",
+            overrides=[
+                f"input={raw}/*.tfrecord",
+                f"output_dir={tmp_path / 'out'}",
+                "scene.max_map_tokens=32",
+                "scene.points_per_token=5",
+                "stage=manifest",
+            ],
+        )
     assert run(cfg)["shards"] == manifest["shards"]

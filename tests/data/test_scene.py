@@ -25,7 +25,9 @@ def test_fields_shapes_and_dtypes() -> None:
     assert set(scene) == set(SCENE_FIELDS)
     for name, (dtype, shape) in SCENE_FIELDS.items():
         value = scene[name]
-        assert str(value.dtype).startswith("<U") if dtype == "str" else value.dtype == np.dtype(dtype), name
+        assert (
+            str(value.dtype).startswith("<U") if dtype == "str" else value.dtype == np.dtype(dtype)
+        ), name
         assert value.ndim == (len(shape.split(",")) if shape else 0), name
     a = len(scene["agent_id"])
     assert scene["agent_pos"].shape == (a, NUM_STEPS, 2)
@@ -49,7 +51,11 @@ def test_wosac_agent_sets_and_labels() -> None:
     assert (scene["action"][gone, :11] >= 0).all() and (scene["action"][gone, 11:] == -1).all()
     # Object a-3 misses 10 Hz step 55 = 2 Hz step 11: transitions 10->11 and 11->12 are masked.
     gap = int(np.flatnonzero(ids == sc.object_id[-3])[0])
-    assert scene["action"][gap, 10] == -1 and scene["action"][gap, 11] == -1 and scene["action"][gap, 12] >= 0
+    assert (
+        scene["action"][gap, 10] == -1
+        and scene["action"][gap, 11] == -1
+        and scene["action"][gap, 12] >= 0
+    )
     assert (scene["action"][:, -1] == -1).all()
     np.testing.assert_array_equal(scene["prev_action"][:, 1:], scene["action"][:, :-1])
     # Invalid steps hold zeros, never made-up values.
@@ -72,17 +78,28 @@ def test_agent_cap_keeps_every_sim_agent() -> None:
     assert sc.object_id[-1] not in roomy["agent_id"]
 
 
-def with_object(sc: ScenarioArrays, x: np.ndarray, y: np.ndarray, valid: np.ndarray) -> ScenarioArrays:
+def with_object(
+    sc: ScenarioArrays, x: np.ndarray, y: np.ndarray, valid: np.ndarray
+) -> ScenarioArrays:
     """``sc`` plus one car with the given 10 Hz track (appended last)."""
+
     def add(a: np.ndarray, row) -> np.ndarray:
         return np.concatenate((a, np.asarray(row, dtype=a.dtype)[None]))
 
     t = sc.num_steps
     return dataclasses.replace(
-        sc, object_id=add(sc.object_id, 9999), object_type=add(sc.object_type, 1),
-        x=add(sc.x, x), y=add(sc.y, y), z=add(sc.z, np.zeros(t)), heading=add(sc.heading, np.zeros(t)),
-        vx=add(sc.vx, np.full(t, 5.0)), vy=add(sc.vy, np.zeros(t)), valid=add(sc.valid, valid),
-        length=add(sc.length, np.full(t, 4.5)), width=add(sc.width, np.full(t, 2.0)),
+        sc,
+        object_id=add(sc.object_id, 9999),
+        object_type=add(sc.object_type, 1),
+        x=add(sc.x, x),
+        y=add(sc.y, y),
+        z=add(sc.z, np.zeros(t)),
+        heading=add(sc.heading, np.zeros(t)),
+        vx=add(sc.vx, np.full(t, 5.0)),
+        vy=add(sc.vy, np.zeros(t)),
+        valid=add(sc.valid, valid),
+        length=add(sc.length, np.full(t, 4.5)),
+        width=add(sc.width, np.full(t, 2.0)),
         height=add(sc.height, np.full(t, 1.6)),
     )
 
@@ -107,7 +124,9 @@ def test_future_only_object_leaves_model_inputs_unchanged(max_agents) -> None:
     for variant in (other, far):
         scene = build_scene(variant, small_space(), small_config(max_agents=max_agents), "f", 0)
         assert 9999 not in scene["agent_id"]
-        assert len(scene["agent_id"]) == (7 if max_agents == 7 else 5 + 6)  # 5 sim + the context kept
+        assert len(scene["agent_id"]) == (
+            7 if max_agents == 7 else 5 + 6
+        )  # 5 sim + the context kept
         for name in (*MODEL_MEMBERS, "num_agents_dropped"):
             np.testing.assert_array_equal(scene[name], base[name], err_msg=name)
 
@@ -118,7 +137,11 @@ def test_map_tokens_segments_lights_and_cap() -> None:
     kinds = scene["map_kind"]
     assert (kinds == MapKind.LANE).sum() == 3 + 1 + 1 + 1  # the 60 m lane -> 3 pieces of 20 m
     stop = kinds == MapKind.STOP_SIGN
-    assert stop.sum() == 1 and scene["map_heading"][stop] == 0 and (scene["map_points"][stop] == 0).all()
+    assert (
+        stop.sum() == 1
+        and scene["map_heading"][stop] == 0
+        and (scene["map_points"][stop] == 0).all()
+    )
     # Points in the segment frame: straight lanes along +x lie on the local x axis, centred.
     lane = np.flatnonzero(kinds == MapKind.LANE)[0]
     np.testing.assert_allclose(scene["map_points"][lane, :, 1], 0.0, atol=1e-4)
@@ -145,8 +168,9 @@ def test_split_polyline_respects_length() -> None:
 def test_translation_leaves_pose_free_features_unchanged() -> None:
     sc = make_scenario(4)
     dx, dy = 12345.678, -9876.54321
-    moved = dataclasses.replace(sc, x=sc.x + dx, y=sc.y + dy,
-                                map_points=sc.map_points + np.array([dx, dy, 0.0]))
+    moved = dataclasses.replace(
+        sc, x=sc.x + dx, y=sc.y + dy, map_points=sc.map_points + np.array([dx, dy, 0.0])
+    )
     a = build_scene(sc, small_space(), small_config(), "f", 0)
     b = build_scene(moved, small_space(), small_config(), "f", 0)
     np.testing.assert_allclose(b["origin"] - a["origin"], [dx, dy], atol=1e-9)
@@ -162,7 +186,9 @@ def test_translation_leaves_pose_free_features_unchanged() -> None:
 def test_bad_scenarios_raise_scene_error() -> None:
     sc = make_scenario(5)
     with pytest.raises(SceneError, match="current index"):
-        build_scene(dataclasses.replace(sc, current_index=11), small_space(), small_config(), "f", 0)
+        build_scene(
+            dataclasses.replace(sc, current_index=11), small_space(), small_config(), "f", 0
+        )
     valid = sc.valid.copy()
     valid[0, 10] = False
     with pytest.raises(SceneError, match="sdc"):
@@ -171,8 +197,13 @@ def test_bad_scenarios_raise_scene_error() -> None:
 
 def test_real_womd_scenario_preprocesses(real_scenario_path) -> None:
     sc = next(load_scenarios(real_scenario_path))
-    scene = build_scene(sc, ActionSpace.from_grid(), small_config(max_agents=128, max_map_tokens=1024,
-                                                                  points_per_token=11), str(real_scenario_path), 0)
+    scene = build_scene(
+        sc,
+        ActionSpace.from_grid(),
+        small_config(max_agents=128, max_map_tokens=1024, points_per_token=11),
+        str(real_scenario_path),
+        0,
+    )
     assert str(scene["scenario_id"]) == "637f20cafde22ff8"
     assert scene["agent_sim_mask"].sum() == 50  # the real submission holds 50 objects
     assert scene["agent_eval_mask"].sum() == 1 + len(sc.tracks_to_predict)
@@ -183,5 +214,10 @@ def test_real_womd_scenario_preprocesses(real_scenario_path) -> None:
     assert (np.abs(scene["agent_heading"]) <= np.pi).all()
     seg = np.linalg.norm(np.diff(scene["map_points"], axis=1), axis=-1).sum(-1)
     assert (seg <= 25.0 + 1e-3).all()
-    assert set(np.unique(scene["map_kind"])) >= {MapKind.LANE, MapKind.ROAD_LINE, MapKind.ROAD_EDGE, MapKind.STOP_SIGN}
+    assert set(np.unique(scene["map_kind"])) >= {
+        MapKind.LANE,
+        MapKind.ROAD_LINE,
+        MapKind.ROAD_EDGE,
+        MapKind.STOP_SIGN,
+    }
     assert (scene["map_light"] > 0).any()

@@ -28,7 +28,9 @@ def _copy(shard_dir: Path, tmp_path: Path) -> tuple[Path, Path]:
     return root, root / read_manifest(str(root))["shards"][0]["name"]
 
 
-def _edit_member(shard: Path, scene: int, member: str, fn: Callable[[np.ndarray], np.ndarray]) -> None:
+def _edit_member(
+    shard: Path, scene: int, member: str, fn: Callable[[np.ndarray], np.ndarray]
+) -> None:
     """Rewrite ``shard`` with ``member`` of scene ``scene`` replaced by ``fn(old)`` (raw tar, no
     checks)."""
     samples = list(iter_samples(str(shard)))
@@ -60,20 +62,25 @@ def _read_all(root: Path, **kw) -> None:
         pass
 
 
-@pytest.mark.parametrize(("member", "fn", "found"), [
-    ("agent_pos", lambda a: np.full_like(a, np.nan), "non-finite"),
-    ("agent_pos", lambda a: a.astype(np.float64), "float64"),
-    ("agent_pos", lambda a: a[..., :1], "axis 2"),
-    ("action", lambda a: a.astype(np.float32), "float32"),
-    ("map_points", lambda a: np.concatenate([a, a[:1]]), "map_points"),
-    ("log_x", lambda a: np.full_like(a, np.inf), "where log_valid"),
-    ("log_map_point_offsets", lambda a: a[::-1].copy(), "CSR offsets"),
-    ("sdc_index", lambda a: np.array(999, np.int64), "indices in"),
-    ("agent_type", lambda a: np.full_like(a, 9), "codes in [0, 5)"),
-    ("map_light", lambda a: np.full_like(a, 12), "codes in [0, 9)"),
-    ("action", lambda a: np.full_like(a, -2), "codes in"),
-])
-def test_bad_member_names_shard_scene_and_member(shard_dir: Path, tmp_path: Path, member: str, fn, found: str) -> None:
+@pytest.mark.parametrize(
+    ("member", "fn", "found"),
+    [
+        ("agent_pos", lambda a: np.full_like(a, np.nan), "non-finite"),
+        ("agent_pos", lambda a: a.astype(np.float64), "float64"),
+        ("agent_pos", lambda a: a[..., :1], "axis 2"),
+        ("action", lambda a: a.astype(np.float32), "float32"),
+        ("map_points", lambda a: np.concatenate([a, a[:1]]), "map_points"),
+        ("log_x", lambda a: np.full_like(a, np.inf), "where log_valid"),
+        ("log_map_point_offsets", lambda a: a[::-1].copy(), "CSR offsets"),
+        ("sdc_index", lambda a: np.array(999, np.int64), "indices in"),
+        ("agent_type", lambda a: np.full_like(a, 9), "codes in [0, 5)"),
+        ("map_light", lambda a: np.full_like(a, 12), "codes in [0, 9)"),
+        ("action", lambda a: np.full_like(a, -2), "codes in"),
+    ],
+)
+def test_bad_member_names_shard_scene_and_member(
+    shard_dir: Path, tmp_path: Path, member: str, fn, found: str
+) -> None:
     root, shard = _copy(shard_dir, tmp_path)
     _edit_member(shard, 1, member, fn)
     for read in (lambda: list(read_shard(str(shard))), lambda: _read_all(root)):
@@ -83,7 +90,9 @@ def test_bad_member_names_shard_scene_and_member(shard_dir: Path, tmp_path: Path
         assert shard.name in msg and "'000001'" in msg and repr(member) in msg and found in msg, msg
 
 
-def test_action_labels_must_lie_in_the_manifests_vocabulary(shard_dir: Path, tmp_path: Path) -> None:
+def test_action_labels_must_lie_in_the_manifests_vocabulary(
+    shard_dir: Path, tmp_path: Path
+) -> None:
     """An action index past the vocabulary of the shards' action space is named before training
     (cross-entropy would otherwise fail deep inside torch, or a smaller vocabulary pass
     silently)."""
@@ -103,7 +112,9 @@ def test_points_per_token_must_match_the_manifest(shard_dir: Path, tmp_path: Pat
         _read_all(root)
 
 
-def test_training_skips_the_log_payload_but_still_checks_it_is_there(shard_dir: Path, tmp_path: Path) -> None:
+def test_training_skips_the_log_payload_but_still_checks_it_is_there(
+    shard_dir: Path, tmp_path: Path
+) -> None:
     batch = next(iter(SceneStream(str(shard_dir), batch_size=2, groups=("model",))))
     assert batch.scenarios is None
     full = next(iter(SceneStream(str(shard_dir), batch_size=2)))
@@ -116,7 +127,9 @@ def test_training_skips_the_log_payload_but_still_checks_it_is_there(shard_dir: 
         _read_all(root)
 
 
-def test_manifest_names_must_be_plain_files_and_counts_exact(shard_dir: Path, tmp_path: Path) -> None:
+def test_manifest_names_must_be_plain_files_and_counts_exact(
+    shard_dir: Path, tmp_path: Path
+) -> None:
     root, shard = _copy(shard_dir, tmp_path)
     path = root / "manifest.json"
     good = json.loads(path.read_text())
@@ -130,7 +143,9 @@ def test_manifest_names_must_be_plain_files_and_counts_exact(shard_dir: Path, tm
     fewer["shards"][0]["scenes"] -= 1
     fewer["num_scenes"] -= 1
     path.write_text(json.dumps(fewer))
-    with pytest.raises(ShardError, match=rf"{shard.name}: manifest lists 2 scenes, the file holds 3"):
+    with pytest.raises(
+        ShardError, match=rf"{shard.name}: manifest lists 2 scenes, the file holds 3"
+    ):
         _read_all(root)
     fewer["num_scenes"] += 1  # totals that disagree with the list
     path.write_text(json.dumps(fewer))
@@ -176,10 +191,14 @@ def test_log_payload_round_trips_what_the_metrics_read() -> None:
     back = scenario_from_log({**payload, "scenario_id": np.array(sc.scenario_id)})
     sim, back_sim = sim_agent_indices(sc), sim_agent_indices(back)
     np.testing.assert_array_equal(sc.object_id[sim], back.object_id[back_sim])
-    np.testing.assert_array_equal(sc.object_id[eval_agent_indices(sc)], back.object_id[eval_agent_indices(back)])
+    np.testing.assert_array_equal(
+        sc.object_id[eval_agent_indices(sc)], back.object_id[eval_agent_indices(back)]
+    )
     assert back.object_id[back.sdc_index] == sc.object_id[sc.sdc_index]
     for name in ("x", "y", "z", "heading", "length", "width", "height"):
-        np.testing.assert_array_equal(getattr(sc, name)[sim].astype(np.float32), getattr(back, name)[back_sim])
+        np.testing.assert_array_equal(
+            getattr(sc, name)[sim].astype(np.float32), getattr(back, name)[back_sim]
+        )
     np.testing.assert_array_equal(sc.map_points.astype(np.float32), back.map_points)
     np.testing.assert_array_equal(sc.map_point_offsets, back.map_point_offsets)
     np.testing.assert_array_equal(sc.signal_state, back.signal_state)
@@ -194,13 +213,20 @@ def test_preprocess_skips_a_scenario_with_a_non_finite_valid_position(tmp_path: 
     bad = make_scenario(1, scenario_id="nan")
     bad.x[2, 10] = np.nan  # object 2 is valid at the current step
     (tmp_path / "raw").mkdir()
-    path = write_tfrecord(tmp_path / "raw" / "in.tfrecord", [make_scenario(0, scenario_id="good"), bad])
+    path = write_tfrecord(
+        tmp_path / "raw" / "in.tfrecord", [make_scenario(0, scenario_id="good"), bad]
+    )
     manifest = preprocess(str(path), tmp_path / "out", small_space(), small_config())
     assert manifest["num_scenes"] == 1 and manifest["num_skipped"] == 1
-    assert "SchemaError" in manifest["skipped"][0]["reason"] and "agent_pos" in manifest["skipped"][0]["reason"]
+    assert (
+        "SchemaError" in manifest["skipped"][0]["reason"]
+        and "agent_pos" in manifest["skipped"][0]["reason"]
+    )
 
 
-def test_a_packed_payload_that_would_inflate_too_far_is_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_packed_payload_that_would_inflate_too_far_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     import io
     import zipfile
 

@@ -18,18 +18,48 @@ from drope_traj.metrics.estimators import (
 )
 
 OFFICIAL_EDGES = {
-    "linear_acceleration": [-12.0, -9.818181991577148, -7.636363506317139, -5.454545021057129,
-                            -3.2727270126342773, -1.0909090042114258, 1.0909099578857422,
-                            3.2727279663085938, 5.454545974731445, 7.636363983154297,
-                            9.818181991577148, 12.0],
-    "angular_speed": [-0.628000020980835, -0.5138182044029236, -0.3996363878250122,
-                      -0.28545454144477844, -0.17127272486686707, -0.0570908784866333,
-                      0.057090938091278076, 0.17127275466918945, 0.28545457124710083,
-                      0.3996363878250122, 0.5138182640075684, 0.628000020980835],
-    "angular_acceleration": [-3.140000104904175, -2.5690910816192627, -1.998181939125061,
-                             -1.4272727966308594, -0.8563637733459473, -0.28545475006103516,
-                             0.28545451164245605, 0.8563635349273682, 1.4272725582122803,
-                             1.9981815814971924, 2.5690906047821045, 3.140000104904175],
+    "linear_acceleration": [
+        -12.0,
+        -9.818181991577148,
+        -7.636363506317139,
+        -5.454545021057129,
+        -3.2727270126342773,
+        -1.0909090042114258,
+        1.0909099578857422,
+        3.2727279663085938,
+        5.454545974731445,
+        7.636363983154297,
+        9.818181991577148,
+        12.0,
+    ],
+    "angular_speed": [
+        -0.628000020980835,
+        -0.5138182044029236,
+        -0.3996363878250122,
+        -0.28545454144477844,
+        -0.17127272486686707,
+        -0.0570908784866333,
+        0.057090938091278076,
+        0.17127275466918945,
+        0.28545457124710083,
+        0.3996363878250122,
+        0.5138182640075684,
+        0.628000020980835,
+    ],
+    "angular_acceleration": [
+        -3.140000104904175,
+        -2.5690910816192627,
+        -1.998181939125061,
+        -1.4272727966308594,
+        -0.8563637733459473,
+        -0.28545475006103516,
+        0.28545451164245605,
+        0.8563635349273682,
+        1.4272725582122803,
+        1.9981815814971924,
+        2.5690906047821045,
+        3.140000104904175,
+    ],
     "distance_to_road_edge": [-20, -14, -8, -2, 4, 10, 16, 22, 28, 34, 40],
     "time_to_collision": [0.5 * i for i in range(11)],
 }
@@ -69,7 +99,9 @@ def test_bad_config_names_the_key(tmp_path):
 
 def test_histogram_bins_clip_nan_and_last_bin_closed():
     edges = torch.tensor([0.0, 1.0, 2.0, 3.0])
-    v = torch.tensor([-5.0, 0.0, 0.999, 1.0, 2.5, 3.0, 99.0, float("nan"), float("inf"), -float("inf")])
+    v = torch.tensor(
+        [-5.0, 0.0, 0.999, 1.0, 2.5, 3.0, 99.0, float("nan"), float("inf"), -float("inf")]
+    )
     assert histogram_bins(v, edges).tolist() == [0, 0, 0, 1, 2, 2, 2, 2, 2, 0]
 
 
@@ -79,7 +111,12 @@ def test_histogram_log_likelihood_formula_counts_nan_in_total():
     log = torch.tensor([[1.0, 24.0, 12.0, float("nan")]])
     ll = histogram_log_likelihood(sim, log, cfg)
     denom = 4 + 10 * 0.1
-    expected = [math.log(2.1 / denom), math.log(2.1 / denom), math.log(0.1 / denom), math.log(2.1 / denom)]
+    expected = [
+        math.log(2.1 / denom),
+        math.log(2.1 / denom),
+        math.log(0.1 / denom),
+        math.log(2.1 / denom),
+    ]
     assert ll[0].tolist() == pytest.approx(expected, rel=1e-6)
 
 
@@ -97,7 +134,9 @@ def test_bernoulli_uses_proto_default_pseudocount():
     sim = torch.zeros(32, 2, dtype=torch.bool)
     sim[:24, 1] = True
     ll = bernoulli_log_likelihood(sim, torch.tensor([False, False]), cfg)
-    assert ll.tolist() == pytest.approx([math.log(32.001 / 32.002), math.log(8.001 / 32.002)], abs=1e-7)
+    assert ll.tolist() == pytest.approx(
+        [math.log(32.001 / 32.002), math.log(8.001 / 32.002)], abs=1e-7
+    )
 
 
 def test_masked_likelihood_selects_and_empty_is_nan():

@@ -22,9 +22,13 @@ def test_kinematics_constant_velocity_and_wrapped_yaw_rate():
     assert torch.isnan(k.linear_speed[[0, -1]]).all()
     assert torch.isnan(k.linear_acceleration[[0, 1, -2, -1]]).all()
     torch.testing.assert_close(k.linear_speed[1:-1], torch.full((89,), 10.0, dtype=torch.float64))
-    torch.testing.assert_close(k.linear_acceleration[2:-2], torch.zeros(87, dtype=torch.float64), atol=1e-9, rtol=0)
+    torch.testing.assert_close(
+        k.linear_acceleration[2:-2], torch.zeros(87, dtype=torch.float64), atol=1e-9, rtol=0
+    )
     torch.testing.assert_close(k.angular_speed[1:-1], torch.ones(89, dtype=torch.float64))
-    torch.testing.assert_close(k.angular_acceleration[2:-2], torch.zeros(87, dtype=torch.float64), atol=1e-6, rtol=0)
+    torch.testing.assert_close(
+        k.angular_acceleration[2:-2], torch.zeros(87, dtype=torch.float64), atol=1e-6, rtol=0
+    )
 
 
 def _scene(xs, ys, hs, length=4.5, width=2.0, valid=None):
@@ -32,18 +36,29 @@ def _scene(xs, ys, hs, length=4.5, width=2.0, valid=None):
     y = torch.tensor(ys, dtype=torch.float64)[None, :, None]
     h = torch.tensor(hs, dtype=torch.float64)[None, :, None]
     s = x.shape[1]
-    lw = (torch.full((s, 1), length, dtype=torch.float64), torch.full((s, 1), width, dtype=torch.float64))
-    v = torch.ones_like(x, dtype=torch.bool) if valid is None else torch.tensor(valid)[None, :, None]
+    lw = (
+        torch.full((s, 1), length, dtype=torch.float64),
+        torch.full((s, 1), width, dtype=torch.float64),
+    )
+    v = (
+        torch.ones_like(x, dtype=torch.bool)
+        if valid is None
+        else torch.tensor(valid)[None, :, None]
+    )
     return x, y, h, lw[0], lw[1], v
 
 
 def test_distance_to_nearest_object_rounded_boxes():
     # Aligned boxes 10 m apart: the rounding does not matter, gap = 10 - 4.5.
     x, y, h, L, W, v = _scene([0.0, 10.0, 5.5], [0.0, 0.0, 3.0], [0.0, 0.0, 0.0])
-    d = F.distance_to_nearest_object(x[:, :2], y[:, :2], h[:, :2], L[:2], W[:2], v[:, :2], torch.tensor([0]))
+    d = F.distance_to_nearest_object(
+        x[:, :2], y[:, :2], h[:, :2], L[:2], W[:2], v[:, :2], torch.tensor([0])
+    )
     assert d.item() == pytest.approx(5.5)
     # Diagonal neighbour: cores (half 1.55 x 0.3) are 2.4 m apart on both axes, radius 0.7 each.
-    d = F.distance_to_nearest_object(x[:, [0, 2]], y[:, [0, 2]], h[:, [0, 2]], L[:2], W[:2], v[:, :2], torch.tensor([0]))
+    d = F.distance_to_nearest_object(
+        x[:, [0, 2]], y[:, [0, 2]], h[:, [0, 2]], L[:2], W[:2], v[:, :2], torch.tensor([0])
+    )
     assert d.item() == pytest.approx(2.4 * math.sqrt(2) - 1.4)
     # Invalid partner: no pair, 1e10.
     x, y, h, L, W, v = _scene([0.0, 10.0], [0.0, 0.0], [0.0, 0.0], valid=[True, False])
@@ -64,7 +79,16 @@ def test_time_to_collision_follows_leader_with_raw_headings():
     ttc = F.time_to_collision(x, y, h2, L, W, speed, v, torch.tensor([0]))
     assert ttc.item() == pytest.approx((40.0 - 4.5) / 10.0)
     # A faster leader: TTC is capped at 5 s.
-    ttc = F.time_to_collision(x, y, h, L, W, torch.tensor([[[1.0], [5.0], [9.0]]], dtype=torch.float64), v, torch.tensor([0]))
+    ttc = F.time_to_collision(
+        x,
+        y,
+        h,
+        L,
+        W,
+        torch.tensor([[[1.0], [5.0], [9.0]]], dtype=torch.float64),
+        v,
+        torch.tensor([0]),
+    )
     assert ttc.item() == F.TTC_MAX_SECONDS
 
 
@@ -106,7 +130,9 @@ def test_road_edge_uses_max_over_corners_and_invalid_value():
     road = F.RoadEdgeMap.from_scenario(sc, "cpu")
     x = torch.tensor([[0.0, 0.0]])
     y = torch.tensor([[-2.0, -4.5]])
-    cx, cy = F.box_corners(x, y, torch.zeros_like(x), torch.full_like(x, 4.5), torch.full_like(x, 2.0))
+    cx, cy = F.box_corners(
+        x, y, torch.zeros_like(x), torch.full_like(x, 4.5), torch.full_like(x, 2.0)
+    )
     valid = torch.tensor([[True, True]])
     d = F.distance_to_road_edge(cx, cy, torch.zeros_like(cx), valid, road)
     assert d[0].tolist() == pytest.approx([-1.0, 1.5], abs=1e-5)

@@ -158,7 +158,9 @@ def _time_to_collision_dense(x, y, heading, length, width, speed, valid, eval_in
     other_speed = torch.gather(speed, 1, best)
     rel = speed[:, eval_index] - other_speed
     hit = any_followed & (rel > 0)
-    ttc = torch.where(hit, best_gap / torch.where(hit, rel, torch.ones_like(rel)), F.TTC_MAX_SECONDS)
+    ttc = torch.where(
+        hit, best_gap / torch.where(hit, rel, torch.ones_like(rel)), F.TTC_MAX_SECONDS
+    )
     return ttc.clamp(max=F.TTC_MAX_SECONDS)
 
 
@@ -177,7 +179,13 @@ def test_traffic_light_violation_equals_dense_reference(scene_inputs) -> None:
     c, fired = CURRENT_INDEX, 0
     for scenario, scenes, maps in scene_inputs:
         ev = scenes.eval_index
-        args = (scenes.x[:, ev, c:], scenes.y[:, ev, c:], scenes.valid[:, ev, c:], maps.traffic_lights, c)
+        args = (
+            scenes.x[:, ev, c:],
+            scenes.y[:, ev, c:],
+            scenes.valid[:, ev, c:],
+            maps.traffic_lights,
+            c,
+        )
         got, want = F.traffic_light_violation(*args), _traffic_light_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id
         fired += int(want.sum())
@@ -190,12 +198,14 @@ def test_lane_search_equals_brute_force_near_origin_and_map(scene_inputs) -> Non
     for scenario, _, maps in scene_inputs:
         tl = maps.traffic_lights
         pts = tl.index.start
-        q = torch.cat([
-            pts[torch.randint(0, pts.shape[0], (400,), generator=gen)]
-            + 15 * torch.randn(400, 2, generator=gen),
-            3 * torch.randn(100, 2, generator=gen),
-            pts[:50],  # exactly on segment starts: ties
-        ])
+        q = torch.cat(
+            [
+                pts[torch.randint(0, pts.shape[0], (400,), generator=gen)]
+                + 15 * torch.randn(400, 2, generator=gen),
+                3 * torch.randn(100, 2, generator=gen),
+                pts[:50],  # exactly on segment starts: ties
+            ]
+        )
         assert torch.equal(tl.nearest_lane(q), _nearest_lane_brute(tl, q)), scenario.scenario_id
 
 
@@ -217,9 +227,13 @@ def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> Non
     gen = torch.Generator().manual_seed(1)
     for scenario, scenes, maps in scene_inputs:
         ev = scenes.eval_index
-        cx, cy = F.box_corners(scenes.x[:, ev, fut], scenes.y[:, ev, fut],
-                               scenes.heading[:, ev, fut], scenes.length[ev, fut],
-                               scenes.width[ev, fut])
+        cx, cy = F.box_corners(
+            scenes.x[:, ev, fut],
+            scenes.y[:, ev, fut],
+            scenes.heading[:, ev, fut],
+            scenes.length[ev, fut],
+            scenes.width[ev, fut],
+        )
         bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2
         valid = scenes.valid[:, ev, fut]
         q = torch.stack([cx[valid], cy[valid], bottom.unsqueeze(-1).expand_as(cx)[valid]], -1)
@@ -243,9 +257,14 @@ def _distance_to_nearest_object_dense(x, y, heading, length, width, valid, eval_
         return v.unsqueeze(1)
 
     dist = F.box_signed_distance(
-        ob(x) - ev(x), ob(y) - ev(y),
-        ev(heading), ev(length) / 2 - ev(radius), ev(width) / 2 - ev(radius),
-        ob(heading), ob(length) / 2 - ob(radius), ob(width) / 2 - ob(radius),
+        ob(x) - ev(x),
+        ob(y) - ev(y),
+        ev(heading),
+        ev(length) / 2 - ev(radius),
+        ev(width) / 2 - ev(radius),
+        ob(heading),
+        ob(length) / 2 - ob(radius),
+        ob(width) / 2 - ob(radius),
     ) - (ev(radius) + ob(radius))  # [N, E, S, T]
     not_self = eval_index[:, None] != torch.arange(s)[None, :]
     ok = ev(valid) & ob(valid) & not_self[None, :, :, None]
@@ -257,8 +276,15 @@ def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None
     fut = slice(CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
         x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
-        args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut], scenes.valid[..., fut],
-                scenes.eval_index)
+        args = (
+            x,
+            y,
+            h,
+            scenes.length[:, fut],
+            scenes.width[:, fut],
+            scenes.valid[..., fut],
+            scenes.eval_index,
+        )
         want = _distance_to_nearest_object_dense(*args)
         assert torch.equal(F.distance_to_nearest_object(*args), want), scenario.scenario_id
         shared = F.pair_offsets(x, y, scenes.eval_index)
@@ -275,9 +301,16 @@ def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
     fut = slice(CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
         x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
-        args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut],
-                F.speed_2d(scenes.x, scenes.y, DT)[..., fut], scenes.valid[..., fut],
-                scenes.eval_index)
+        args = (
+            x,
+            y,
+            h,
+            scenes.length[:, fut],
+            scenes.width[:, fut],
+            F.speed_2d(scenes.x, scenes.y, DT)[..., fut],
+            scenes.valid[..., fut],
+            scenes.eval_index,
+        )
         got, want = F.time_to_collision(*args), _time_to_collision_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id
         shared = F.pair_offsets(x, y, scenes.eval_index)

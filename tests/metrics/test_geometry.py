@@ -80,9 +80,11 @@ def test_box_signed_distance_touching_is_zero():
 
 
 def _brute_force(q, start, end, score):
-    s = score(q[:, None].expand(-1, len(start), -1).reshape(-1, q.shape[1]),
-              start[None].expand(len(q), -1, -1).reshape(-1, q.shape[1]),
-              end[None].expand(len(q), -1, -1).reshape(-1, q.shape[1])).view(len(q), -1)
+    s = score(
+        q[:, None].expand(-1, len(start), -1).reshape(-1, q.shape[1]),
+        start[None].expand(len(q), -1, -1).reshape(-1, q.shape[1]),
+        end[None].expand(len(q), -1, -1).reshape(-1, q.shape[1]),
+    ).view(len(q), -1)
     return s.argmin(dim=1), s
 
 
@@ -102,8 +104,14 @@ def test_nearest_segment_equals_brute_force(leaf, cell):
     ends = np.concatenate([p[1:] for p in pts]).astype(np.float32)
     group = np.repeat(np.arange(3), 39)
     index = SegmentIndex.build(
-        starts, ends, np.arange(len(starts)), group, np.stack([starts, ends], 1), "cpu",
-        leaf_size=leaf, cell_size=cell,
+        starts,
+        ends,
+        np.arange(len(starts)),
+        group,
+        np.stack([starts, ends], 1),
+        "cpu",
+        leaf_size=leaf,
+        cell_size=cell,
     )
     q = torch.tensor(rng.uniform(-80, 80, (500, 2)), dtype=torch.float32)
     q[:10] = torch.tensor(pts[0][1:11], dtype=torch.float32)  # on shared vertices: ties
@@ -118,7 +126,9 @@ def test_grouped_nearest_segment_equals_brute_force_with_shuffled_order(leaf, ce
     """Box-corner groups [Q, 4, 2] (shared pruning, per-point seeds) and a tie-break order
     that is not the segment index, with duplicated segments so that ties cross leaves."""
     rng = np.random.default_rng(10 + leaf)
-    pts = [np.cumsum(rng.normal(0, 0.7, (60, 2)), axis=0) + rng.uniform(-15, 15, 2) for _ in range(4)]
+    pts = [
+        np.cumsum(rng.normal(0, 0.7, (60, 2)), axis=0) + rng.uniform(-15, 15, 2) for _ in range(4)
+    ]
     pts[3][:8] = pts[1][:8]
     pts[2][20:30] = pts[0][20:30]
     starts = np.concatenate([p[:-1] for p in pts]).astype(np.float32)
@@ -126,14 +136,21 @@ def test_grouped_nearest_segment_equals_brute_force_with_shuffled_order(leaf, ce
     group = np.repeat(np.arange(4), 59)
     order = rng.permutation(len(starts)) * 3 + 7
     index = SegmentIndex.build(
-        starts, ends, order, group, np.stack([starts, ends], 1), "cpu",
-        leaf_size=leaf, cell_size=cell,
+        starts,
+        ends,
+        order,
+        group,
+        np.stack([starts, ends], 1),
+        "cpu",
+        leaf_size=leaf,
+        cell_size=cell,
     )
     centre = torch.tensor(rng.uniform(-30, 30, (400, 2)), dtype=torch.float32)
     centre[:20] = torch.tensor(pts[1][1:21], dtype=torch.float32)
     heading = torch.tensor(rng.uniform(-3, 3, 400), dtype=torch.float32)
-    cx, cy = box_corners(centre[:, 0], centre[:, 1], heading, torch.full((400,), 4.5),
-                         torch.full((400,), 2.0))
+    cx, cy = box_corners(
+        centre[:, 0], centre[:, 1], heading, torch.full((400,), 4.5), torch.full((400,), 2.0)
+    )
     q = torch.stack([cx, cy], dim=-1)  # [400, 4, 2]
     q[20:40, 0] = torch.tensor(pts[3][:20], dtype=torch.float32)  # shared vertices: ties
     got = nearest_segment(q, index, _dist)
@@ -147,22 +164,37 @@ def test_grouped_nearest_segment_equals_brute_force_with_shuffled_order(leaf, ce
 def test_nearest_segment_order_breaks_ties():
     starts = np.array([[0, 0], [0, 0]], np.float32)
     ends = np.array([[1, 0], [1, 0]], np.float32)
-    index = SegmentIndex.build(starts, ends, np.array([5, 2]), np.array([0, 1]),
-                               np.stack([starts, ends], 1), "cpu")
+    index = SegmentIndex.build(
+        starts, ends, np.array([5, 2]), np.array([0, 1]), np.stack([starts, ends], 1), "cpu"
+    )
     assert nearest_segment(torch.tensor([[0.5, 1.0]]), index, _dist).item() == 1
 
 
 def test_box_signed_distance_symmetric_and_rigid_invariant():
     rng = np.random.default_rng(7)
     n = 1000
-    v = {k: torch.tensor(rng.uniform(lo, hi, n)) for k, lo, hi in
-         [("dx", -10, 10), ("dy", -10, 10), ("ha", -7, 7), ("hb", -7, 7),
-          ("la", 0.2, 4), ("wa", 0.2, 2), ("lb", 0.2, 4), ("wb", 0.2, 2)]}
+    v = {
+        k: torch.tensor(rng.uniform(lo, hi, n))
+        for k, lo, hi in [
+            ("dx", -10, 10),
+            ("dy", -10, 10),
+            ("ha", -7, 7),
+            ("hb", -7, 7),
+            ("la", 0.2, 4),
+            ("wa", 0.2, 2),
+            ("lb", 0.2, 4),
+            ("wb", 0.2, 2),
+        ]
+    }
     ab = box_signed_distance(v["dx"], v["dy"], v["ha"], v["la"], v["wa"], v["hb"], v["lb"], v["wb"])
-    ba = box_signed_distance(-v["dx"], -v["dy"], v["hb"], v["lb"], v["wb"], v["ha"], v["la"], v["wa"])
+    ba = box_signed_distance(
+        -v["dx"], -v["dy"], v["hb"], v["lb"], v["wb"], v["ha"], v["la"], v["wa"]
+    )
     torch.testing.assert_close(ab, ba)
     phi = torch.tensor(rng.uniform(-4, 4, n))
     rx = torch.cos(phi) * v["dx"] - torch.sin(phi) * v["dy"]
     ry = torch.sin(phi) * v["dx"] + torch.cos(phi) * v["dy"]
-    rot = box_signed_distance(rx, ry, v["ha"] + phi, v["la"], v["wa"], v["hb"] + phi, v["lb"], v["wb"])
+    rot = box_signed_distance(
+        rx, ry, v["ha"] + phi, v["la"], v["wa"], v["hb"] + phi, v["lb"], v["wb"]
+    )
     torch.testing.assert_close(ab, rot)

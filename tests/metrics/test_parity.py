@@ -15,7 +15,9 @@ TOL = 1e-3
 
 def test_cli_json_matches_official_2025(womd_pair, capsys):
     scenario_file, submission_file, official = womd_pair
-    assert main(["--scenario", str(scenario_file), "--rollouts", str(submission_file), "--json"]) == 0
+    assert (
+        main(["--scenario", str(scenario_file), "--rollouts", str(submission_file), "--json"]) == 0
+    )
     out = json.loads(capsys.readouterr().out)
     (row,) = out["scenarios"]
     assert row["scenario_id"] == "637f20cafde22ff8"
@@ -43,12 +45,24 @@ def test_metric_class_equals_functional_and_buckets(womd_arrays, womd_pair):
     for field in METRIC_FIELDS:
         assert out[field].item() == pytest.approx(single[field], abs=1e-12)
         assert abs(out[field].item() - official[field]) < TOL
-    kin = sum(official[f"{n}_likelihood"] for n in
-              ("linear_speed", "linear_acceleration", "angular_speed", "angular_acceleration")) / 4
+    kin = (
+        sum(
+            official[f"{n}_likelihood"]
+            for n in (
+                "linear_speed",
+                "linear_acceleration",
+                "angular_speed",
+                "angular_acceleration",
+            )
+        )
+        / 4
+    )
     assert out["kinematic_metrics"].item() == pytest.approx(kin, abs=TOL)
-    inter = (0.1 * official["distance_to_nearest_object_likelihood"]
-             + 0.25 * official["collision_indication_likelihood"]
-             + 0.1 * official["time_to_collision_likelihood"]) / 0.45
+    inter = (
+        0.1 * official["distance_to_nearest_object_likelihood"]
+        + 0.25 * official["collision_indication_likelihood"]
+        + 0.1 * official["time_to_collision_likelihood"]
+    ) / 0.45
     assert out["interactive_metrics"].item() == pytest.approx(inter, abs=TOL)
 
 
@@ -58,8 +72,11 @@ def test_2024_config_reweights_only(womd_arrays):
     m24 = score_scenario(scenario, rollouts, "2024")
     for field in METRIC_FIELDS[1:]:
         assert m24[field] == pytest.approx(m25[field], abs=1e-12)
-    expected = m25["metametric"] + 0.05 * m25["distance_to_road_edge_likelihood"] - 0.05 * m25[
-        "traffic_light_violation_likelihood"]
+    expected = (
+        m25["metametric"]
+        + 0.05 * m25["distance_to_road_edge_likelihood"]
+        - 0.05 * m25["traffic_light_violation_likelihood"]
+    )
     assert m24["metametric"] == pytest.approx(expected, abs=1e-6)
 
 

@@ -31,7 +31,11 @@ def test_scores_are_probabilities_and_log_rollouts_have_zero_ade(synthetic):
     perfect = replace(rollouts)
     sim = np.nonzero(scenario.valid[:, 10])[0]
     for name in ("x", "y", "z"):
-        setattr(perfect, name, np.repeat(getattr(scenario, name)[sim, 11:][None], 4, 0).astype(np.float32))
+        setattr(
+            perfect,
+            name,
+            np.repeat(getattr(scenario, name)[sim, 11:][None], 4, 0).astype(np.float32),
+        )
     perfect.heading = np.repeat(scenario.heading[sim, 11:][None], 4, 0)
     m = score_scenario(scenario, perfect, num_rollouts=4)
     assert m["average_displacement_error"] == pytest.approx(0.0, abs=1e-6)
@@ -43,8 +47,12 @@ def test_rollout_order_does_not_matter(synthetic):
     scenario, rollouts = synthetic
     perm = np.random.default_rng(0).permutation(len(rollouts.object_id))
     shuffled = replace(
-        rollouts, object_id=rollouts.object_id[perm], x=rollouts.x[:, perm], y=rollouts.y[:, perm],
-        z=rollouts.z[:, perm], heading=rollouts.heading[:, perm],
+        rollouts,
+        object_id=rollouts.object_id[perm],
+        x=rollouts.x[:, perm],
+        y=rollouts.y[:, perm],
+        z=rollouts.z[:, perm],
+        heading=rollouts.heading[:, perm],
     )
     a = score_scenario(scenario, rollouts, num_rollouts=4)
     b = score_scenario(scenario, shuffled, num_rollouts=4)
@@ -59,14 +67,35 @@ def _bad(rollouts, **changes):
     "mutate, match",
     [
         (lambda r: _bad(r, scenario_id="other"), "not for scenario 'synthetic0001'"),
-        (lambda r: _bad(r, object_id=r.object_id[:-1], x=r.x[:, :-1], y=r.y[:, :-1], z=r.z[:, :-1],
-                        heading=r.heading[:, :-1]), r"sim agents \[103\] are missing"),
-        (lambda r: _bad(r, object_id=np.r_[r.object_id[:-1], 104]), r"objects \[104\] are not sim agents"),
-        (lambda r: _bad(r, object_id=np.r_[r.object_id[:-1], r.object_id[0]]), "duplicate object ids"),
-        (lambda r: _bad(r, x=r.x[..., :79], y=r.y[..., :79], z=r.z[..., :79], heading=r.heading[..., :79]),
-         "79 steps, expected 80"),
-        (lambda r: _bad(r, x=r.x[:3], y=r.y[:3], z=r.z[:3], heading=r.heading[:3]),
-         r"incorrect number of rollouts \(actual: 3, expected: 4\)"),
+        (
+            lambda r: _bad(
+                r,
+                object_id=r.object_id[:-1],
+                x=r.x[:, :-1],
+                y=r.y[:, :-1],
+                z=r.z[:, :-1],
+                heading=r.heading[:, :-1],
+            ),
+            r"sim agents \[103\] are missing",
+        ),
+        (
+            lambda r: _bad(r, object_id=np.r_[r.object_id[:-1], 104]),
+            r"objects \[104\] are not sim agents",
+        ),
+        (
+            lambda r: _bad(r, object_id=np.r_[r.object_id[:-1], r.object_id[0]]),
+            "duplicate object ids",
+        ),
+        (
+            lambda r: _bad(
+                r, x=r.x[..., :79], y=r.y[..., :79], z=r.z[..., :79], heading=r.heading[..., :79]
+            ),
+            "79 steps, expected 80",
+        ),
+        (
+            lambda r: _bad(r, x=r.x[:3], y=r.y[:3], z=r.z[:3], heading=r.heading[:3]),
+            r"incorrect number of rollouts \(actual: 3, expected: 4\)",
+        ),
     ],
 )
 def test_bad_rollouts_raise_naming_the_problem(synthetic, mutate, match):
@@ -158,13 +187,16 @@ def test_min_ade_per_agent_minimum_and_masks():
 
 def test_fewer_rollouts_on_the_real_pair(womd_arrays):
     scenario, rollouts = womd_arrays
-    sub = replace(rollouts, x=rollouts.x[:8], y=rollouts.y[:8], z=rollouts.z[:8], heading=rollouts.heading[:8])
+    sub = replace(
+        rollouts, x=rollouts.x[:8], y=rollouts.y[:8], z=rollouts.z[:8], heading=rollouts.heading[:8]
+    )
     metric = SimAgentsRealism(num_rollouts=8)
     metric.update([scenario], [sub])
     out = metric.compute()
     assert 0.0 < out["metametric"].item() < 1.0
     assert out["simulated_collision_rate"].item() == pytest.approx(
-        score_scenario(scenario, sub, num_rollouts=8)["simulated_collision_rate"])
+        score_scenario(scenario, sub, num_rollouts=8)["simulated_collision_rate"]
+    )
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -182,17 +214,30 @@ def test_scenario_without_map_or_signals_scores(synthetic):
     scenario, rollouts = synthetic
     bare = replace(
         scenario,
-        map_kind=np.zeros(0, np.int8), map_subtype=np.zeros(0, np.int8), map_id=np.zeros(0, np.int64),
-        map_point_offsets=np.zeros(1, np.int64), map_points=np.zeros((0, 3)),
-        signal_lane_id=np.zeros(0, np.int64), signal_present=np.zeros((91, 0), bool),
-        signal_state=np.zeros((91, 0), np.int8), signal_stop_point=np.zeros((91, 0, 3)),
+        map_kind=np.zeros(0, np.int8),
+        map_subtype=np.zeros(0, np.int8),
+        map_id=np.zeros(0, np.int64),
+        map_point_offsets=np.zeros(1, np.int64),
+        map_points=np.zeros((0, 3)),
+        signal_lane_id=np.zeros(0, np.int64),
+        signal_present=np.zeros((91, 0), bool),
+        signal_state=np.zeros((91, 0), np.int8),
+        signal_stop_point=np.zeros((91, 0, 3)),
     )
     m = score_scenario(bare, rollouts, num_rollouts=4)
     assert m["simulated_offroad_rate"] == 0.0 and m["simulated_traffic_light_violation_rate"] == 0.0
     # Signals whose lane is missing never fire.
-    no_lanes = replace(bare, signal_lane_id=np.array([4]), signal_present=np.ones((91, 1), bool),
-                       signal_state=np.full((91, 1), 4, np.int8), signal_stop_point=np.zeros((91, 1, 3)))
-    assert score_scenario(no_lanes, rollouts, num_rollouts=4)["simulated_traffic_light_violation_rate"] == 0.0
+    no_lanes = replace(
+        bare,
+        signal_lane_id=np.array([4]),
+        signal_present=np.ones((91, 1), bool),
+        signal_state=np.full((91, 1), 4, np.int8),
+        signal_stop_point=np.zeros((91, 1, 3)),
+    )
+    assert (
+        score_scenario(no_lanes, rollouts, num_rollouts=4)["simulated_traffic_light_violation_rate"]
+        == 0.0
+    )
 
 
 def test_logged_rollouts_hold_gaps_and_score_zero_ade(synthetic):
@@ -219,7 +264,9 @@ def test_gap_closed_and_score_cache_round_trip(tmp_path):
     assert gap_closed(0.6, 0.5, 0.9) == pytest.approx(0.25)
     assert gap_closed(0.2, 0.3, 0.1) == pytest.approx(0.5)  # rates: lower is better, same formula
     assert math.isnan(gap_closed(0.5, 0.5, 0.5))
-    table = gap_closed_table({"metametric": 0.7, "x": 1.0}, {"metametric": 0.5}, {"metametric": 0.9})
+    table = gap_closed_table(
+        {"metametric": 0.7, "x": 1.0}, {"metametric": 0.5}, {"metametric": 0.9}
+    )
     assert table == {"metametric": pytest.approx(0.5)}
     path = tmp_path / "cache.json"
     cache = ScoreCache(path)

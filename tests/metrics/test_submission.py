@@ -38,7 +38,9 @@ META = SubmissionMetadata(
 
 def test_proto_round_trip_is_exact(synthetic):
     _, rollouts = synthetic
-    back = rollouts_from_proto(protos.ScenarioRollouts.FromString(rollouts_to_proto(rollouts).SerializeToString()))
+    back = rollouts_from_proto(
+        protos.ScenarioRollouts.FromString(rollouts_to_proto(rollouts).SerializeToString())
+    )
     assert back.scenario_id == rollouts.scenario_id
     assert np.array_equal(back.object_id, rollouts.object_id)
     for name in ("x", "y", "z", "heading"):
@@ -46,16 +48,23 @@ def test_proto_round_trip_is_exact(synthetic):
 
 
 def test_shards_by_bytes_metadata_and_archive_root(tmp_path):
-    pairs = [(s, make_rollouts(s, num_rollouts=32)) for s in
-             (make_scenario(scenario_id=f"s{i}", seed=i) for i in range(3))]
+    pairs = [
+        (s, make_rollouts(s, num_rollouts=32))
+        for s in (make_scenario(scenario_id=f"s{i}", seed=i) for i in range(3))
+    ]
     one = len(rollouts_to_proto(pairs[0][1]).SerializeToString())
-    shards = write_submission(pairs, tmp_path / "out", META, shard_bytes=int(one * 1.5), num_rollouts=32)
+    shards = write_submission(
+        pairs, tmp_path / "out", META, shard_bytes=int(one * 1.5), num_rollouts=32
+    )
     assert [p.name for p in shards] == [f"submission.binproto-0000{i}-of-00003" for i in range(3)]
     for path in shards:
         msg = protos.SimAgentsChallengeSubmission.FromString(path.read_bytes())
         assert len(msg.scenario_rollouts) == 1
         assert msg.submission_type == 1 and msg.unique_method_name == "drope-traj-test"
-        assert msg.HasField("uses_lidar_data") and msg.acknowledge_complies_with_closed_loop_requirement
+        assert (
+            msg.HasField("uses_lidar_data")
+            and msg.acknowledge_complies_with_closed_loop_requirement
+        )
         assert msg.num_model_parameters == "3M"
     archive = package_submission(shards, tmp_path / "submission.tar.gz")
     with tarfile.open(archive, "r:gz") as tar:
@@ -155,7 +164,9 @@ def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
     with TFRecordWriter(record) as writer:
         for s in scenarios:
             writer.write(arrays_to_scenario(s).SerializeToString())
-    shards = write_submission(zip(scenarios, rollouts, strict=True), tmp_path / "sub", META, shard_bytes=1)
+    shards = write_submission(
+        zip(scenarios, rollouts, strict=True), tmp_path / "sub", META, shard_bytes=1
+    )
     archive = package_submission(shards, tmp_path / "submission.tar.gz")
     assert main(["--scenario", str(record), "--rollouts", str(archive), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -164,5 +175,7 @@ def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
         expected = score_scenario(s, r)
         for field, value in expected.items():
             assert row[field] == pytest.approx(value, abs=1e-6), field
-    assert main(["--scenario", str(record), "--rollouts", str(tmp_path / "missing.binproto")]) == 64  # EX_USAGE
+    assert (
+        main(["--scenario", str(record), "--rollouts", str(tmp_path / "missing.binproto")]) == 64
+    )  # EX_USAGE
     assert "missing.binproto" in capsys.readouterr().err

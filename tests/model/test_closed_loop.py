@@ -43,7 +43,9 @@ def test_the_whole_vocabulary_as_candidates_replays_the_log(space: ActionSpace) 
     rolled = out.rolled
     assert torch.equal(rolled, batch.agent_valid[:, :, CURRENT_STEP] & batch.agent_mask)
     torch.testing.assert_close(out.agents.pos[rolled], logged.pos[rolled], rtol=0, atol=1e-6)
-    torch.testing.assert_close(out.agents.heading[rolled], logged.heading[rolled], rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        out.agents.heading[rolled], logged.heading[rolled], rtol=0, atol=1e-6
+    )
     torch.testing.assert_close(out.agents.speed[rolled], logged.speed[rolled], rtol=0, atol=1e-6)
     expected = batch.action[:, :, TOKENS].masked_fill(~batch.agent_mask[:, :, None], -1)
     assert torch.equal(out.labels, expected)
@@ -58,10 +60,16 @@ def test_one_candidate_drives_like_the_greedy_rollout(space: ActionSpace) -> Non
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=1))
     greedy = rollout(net, batch, space, Sampler(top_k=1), 1, torch.Generator().manual_seed(0))
     rolled = out.rolled  # [B, A]
-    sim_pos = greedy.pos[:, 0, :, : NUM_STEPS - CURRENT_STEP - 2]  # states after actions 2..16 -> tokens 3..17
-    torch.testing.assert_close(out.agents.pos[:, :, FUTURE_TOKENS][rolled], sim_pos[rolled], rtol=0, atol=1e-9)
-    assert torch.equal(out.agents.prev_action[:, :, FUTURE_TOKENS][rolled],
-                       greedy.action[:, 0, :, : NUM_STEPS - CURRENT_STEP - 2][rolled])
+    sim_pos = greedy.pos[
+        :, 0, :, : NUM_STEPS - CURRENT_STEP - 2
+    ]  # states after actions 2..16 -> tokens 3..17
+    torch.testing.assert_close(
+        out.agents.pos[:, :, FUTURE_TOKENS][rolled], sim_pos[rolled], rtol=0, atol=1e-9
+    )
+    assert torch.equal(
+        out.agents.prev_action[:, :, FUTURE_TOKENS][rolled],
+        greedy.action[:, 0, :, : NUM_STEPS - CURRENT_STEP - 2][rolled],
+    )
     assert bool(out.agents.valid[:, :, FUTURE_TOKENS][rolled].all())
     assert float(out.drift) > 0.1  # an untrained greedy policy leaves the log
     # every simulated step whose logged next state exists has a label (towards the log)
@@ -90,11 +98,17 @@ def test_bad_top_k_names_the_key() -> None:
 def _module(space: ActionSpace, closed_loop: ClosedLoopTraining | None, **net) -> DRoPETrajModule:
     import pytorch_optimizer
 
-    return DRoPETrajModule(tiny_net(space, **net).train(), space, functools.partial(pytorch_optimizer.Adan, lr=1e-3),
-                           closed_loop=closed_loop)
+    return DRoPETrajModule(
+        tiny_net(space, **net).train(),
+        space,
+        functools.partial(pytorch_optimizer.Adan, lr=1e-3),
+        closed_loop=closed_loop,
+    )
 
 
-def test_a_closed_loop_training_step_trains_every_parameter_on_finite_loss(space: ActionSpace) -> None:
+def test_a_closed_loop_training_step_trains_every_parameter_on_finite_loss(
+    space: ActionSpace,
+) -> None:
     module = _module(space, ClosedLoopTraining(top_k=3))
     batch = synthetic_batch(space)
     loss, acc, drift = module.closed_loop_loss(batch)
@@ -107,10 +121,14 @@ def test_a_closed_loop_training_step_trains_every_parameter_on_finite_loss(space
     exact.net.load_state_dict(module.net.state_dict())
     batch64 = synthetic_batch(space, dtype=torch.float64)
     exact.net.double()
-    torch.testing.assert_close(exact.closed_loop_loss(batch64)[0], exact.loss(batch64)[0], rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(
+        exact.closed_loop_loss(batch64)[0], exact.loss(batch64)[0], rtol=1e-6, atol=1e-6
+    )
 
 
-def test_init_from_loads_weights_only_and_refuses_another_model(space: ActionSpace, tmp_path) -> None:
+def test_init_from_loads_weights_only_and_refuses_another_model(
+    space: ActionSpace, tmp_path
+) -> None:
     source, target = _module(space, None), _module(space, ClosedLoopTraining())
     path = tmp_path / "tf.ckpt"
     torch.save({"state_dict": source.state_dict(), "global_step": 7}, path)

@@ -10,13 +10,25 @@ from drope_traj.model.module import DRoPETrajModule
 
 from .conftest import synthetic_batch, tiny_action_space
 
-TINY_SPACE = ["data.action_space.num_accel=5", "data.action_space.max_accel=4.0",
-              "data.action_space.num_yaw_rate=5", "data.action_space.max_yaw_rate=0.6"]
+TINY_SPACE = [
+    "data.action_space.num_accel=5",
+    "data.action_space.max_accel=4.0",
+    "data.action_space.num_yaw_rate=5",
+    "data.action_space.max_yaw_rate=0.6",
+]
 
 
 def tiny_module(compose_cfg, *overrides: str) -> DRoPETrajModule:
-    cfg = compose_cfg("train", [*TINY_SPACE, "model.net.dim=32", "model.net.num_layers=2", "model.scheduler=null",
-                                *overrides])
+    cfg = compose_cfg(
+        "train",
+        [
+            *TINY_SPACE,
+            "model.net.dim=32",
+            "model.net.num_layers=2",
+            "model.scheduler=null",
+            *overrides,
+        ],
+    )
     torch.manual_seed(0)
     return hydra.utils.instantiate(cfg.model)
 
@@ -62,7 +74,9 @@ def test_optimizer_groups_cover_every_parameter_once(compose_cfg) -> None:
 
 
 def test_mismatched_action_space_fails_at_construction(compose_cfg) -> None:
-    cfg = compose_cfg("train", [*TINY_SPACE, "model.net.dim=32", "model.net.num_layers=1",
-                                "model.net.num_actions=7"])
+    cfg = compose_cfg(
+        "train",
+        [*TINY_SPACE, "model.net.dim=32", "model.net.num_layers=1", "model.net.num_actions=7"],
+    )
     with pytest.raises(Exception, match="num_actions"):
         hydra.utils.instantiate(cfg.model)

@@ -20,7 +20,9 @@ def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
     kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=NUM_STEPS - 1)
     kwargs.update(overrides)
     torch.manual_seed(0)
-    return DRoPETraj(attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions, **kwargs).eval()
+    return DRoPETraj(
+        attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions, **kwargs
+    ).eval()
 
 
 def logits(net: DRoPETraj, batch: SceneBatch) -> torch.Tensor:
@@ -40,11 +42,15 @@ def test_gradients_are_finite_with_padding(space: ActionSpace, batch: SceneBatch
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
 
 
-def test_translation_of_whole_scene_leaves_head_by_head_logits_unchanged(space: ActionSpace) -> None:
+def test_translation_of_whole_scene_leaves_head_by_head_logits_unchanged(
+    space: ActionSpace,
+) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
     net = tiny_net(space).double()
     shift = torch.tensor([1234.5, -987.25], dtype=torch.float64)
-    moved = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift})
+    moved = SceneBatch(
+        **{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift}
+    )
     torch.testing.assert_close(logits(net, moved), logits(net, batch), rtol=1e-9, atol=1e-9)
 
 
@@ -54,17 +60,33 @@ def test_translation_changes_scene_centric_logits(space: ActionSpace) -> None:
 
     batch = synthetic_batch(space, dtype=torch.float64)
     torch.manual_seed(0)
-    net = DRoPETraj(attention=functools.partial(SceneCentricAttention), num_actions=space.num_actions, dim=32,
-                    num_heads=4, num_layers=2).double().eval()
+    net = (
+        DRoPETraj(
+            attention=functools.partial(SceneCentricAttention),
+            num_actions=space.num_actions,
+            dim=32,
+            num_heads=4,
+            num_layers=2,
+        )
+        .double()
+        .eval()
+    )
     shift = torch.tensor([50.0, -20.0], dtype=torch.float64)
-    moved = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift})
+    moved = SceneBatch(
+        **{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift}
+    )
     assert not torch.allclose(logits(net, moved), logits(net, batch), atol=1e-6)
 
 
 def test_padded_agents_do_not_influence_real_ones(space: ActionSpace, batch: SceneBatch) -> None:
     net = tiny_net(space)
-    changed = SceneBatch(**{**batch.__dict__, "agent_pos": batch.agent_pos.clone(),
-                            "agent_speed": batch.agent_speed.clone()})
+    changed = SceneBatch(
+        **{
+            **batch.__dict__,
+            "agent_pos": batch.agent_pos.clone(),
+            "agent_speed": batch.agent_speed.clone(),
+        }
+    )
     changed.agent_pos[-1, -1] += 7.0  # the padded agent of scene 1
     changed.agent_speed[-1, -1] += 3.0
     torch.testing.assert_close(logits(net, changed)[-1, :-1], logits(net, batch)[-1, :-1])

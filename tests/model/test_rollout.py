@@ -23,7 +23,9 @@ DEFAULT_SAMPLER = Sampler()
 
 
 def run(net, batch, space, seed, use_cache, r=3, sampler=DEFAULT_SAMPLER):
-    return rollout(net, batch, space, sampler, r, torch.Generator().manual_seed(seed), use_cache=use_cache)
+    return rollout(
+        net, batch, space, sampler, r, torch.Generator().manual_seed(seed), use_cache=use_cache
+    )
 
 
 def test_cached_and_uncached_rollouts_agree_exactly(space: ActionSpace) -> None:
@@ -85,7 +87,9 @@ def test_inverse_cdf_draws_follow_the_distribution_and_skip_zero_mass() -> None:
     assert sample_categorical(one_hot, g).tolist() == [4, 0, 2]
 
 
-@pytest.mark.parametrize("kwargs", [{"temperature": -1.0}, {"top_k": 0}, {"top_p": 0.0}, {"top_p": 1.5}])
+@pytest.mark.parametrize(
+    "kwargs", [{"temperature": -1.0}, {"top_k": 0}, {"top_p": 0.0}, {"top_p": 1.5}]
+)
 def test_sampler_rejects_bad_arguments(kwargs: dict) -> None:
     with pytest.raises(ValueError, match="Expected"):
         Sampler(**kwargs)
@@ -97,7 +101,9 @@ def test_constant_velocity_keeps_speed_and_heading(space: ActionSpace, batch: Sc
     sim = cv.sim_mask
     t = torch.arange(1, NUM_FUTURE + 1, dtype=s0.dtype) * space.dt  # [S]
     heading, speed = s0[..., 2:3], s0[..., 3:4]
-    expected = s0[..., None, :2] + (speed * t)[..., None] * torch.stack((heading.cos(), heading.sin()), -1)
+    expected = s0[..., None, :2] + (speed * t)[..., None] * torch.stack(
+        (heading.cos(), heading.sin()), -1
+    )
     torch.testing.assert_close(cv.pos[:, 0][sim], expected[sim], atol=1e-4, rtol=1e-5)
 
 
@@ -113,10 +119,16 @@ def test_conversion_to_scenario_rollouts(space: ActionSpace) -> None:
         assert o.x.shape == (2, int(sim.sum()), NUM_SIM_STEPS) and o.x.dtype == np.float32
         np.testing.assert_array_equal(o.object_id, batch.agent_id[b, sim].numpy())
         # every fifth 10 Hz step is the 2 Hz state, shifted back into the scenario frame
-        np.testing.assert_allclose(o.x[:, :, 4::5], res.state[b][:, sim, :, 0].numpy() + batch.origin[b, 0].item(),
-                                   atol=1e-3)
-        np.testing.assert_allclose(o.y[:, :, 4::5], res.state[b][:, sim, :, 1].numpy() + batch.origin[b, 1].item(),
-                                   atol=1e-3)
+        np.testing.assert_allclose(
+            o.x[:, :, 4::5],
+            res.state[b][:, sim, :, 0].numpy() + batch.origin[b, 0].item(),
+            atol=1e-3,
+        )
+        np.testing.assert_allclose(
+            o.y[:, :, 4::5],
+            res.state[b][:, sim, :, 1].numpy() + batch.origin[b, 1].item(),
+            atol=1e-3,
+        )
         assert (o.z == 3.5).all() and np.all(np.abs(o.heading) <= math.pi + 1e-6)
 
 
@@ -125,4 +137,6 @@ def test_history_is_ground_truth(space: ActionSpace, batch: SceneBatch) -> None:
     res = run(tiny_net(space), batch, space, 0, True)
     c = CURRENT_STEP  # the logged state, read straight from the batch (not through current_state)
     assert res.state0[..., :2].equal(batch.agent_pos[:, :, c])
-    assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(batch.agent_speed[:, :, c])
+    assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(
+        batch.agent_speed[:, :, c]
+    )

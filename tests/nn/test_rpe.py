@@ -105,9 +105,15 @@ def test_rejects_bad_neighbour_count():
 
 
 def rpe_net(share_embedding: bool = True, num_layers: int = 3) -> DRoPETraj:
-    attention = functools.partial(RPEAttention, k_neighbours=5, num_frequencies=8, share_embedding=share_embedding)
+    attention = functools.partial(
+        RPEAttention, k_neighbours=5, num_frequencies=8, share_embedding=share_embedding
+    )
     torch.manual_seed(0)
-    return DRoPETraj(attention=attention, num_actions=9, dim=32, num_heads=4, num_layers=num_layers).double().eval()
+    return (
+        DRoPETraj(attention=attention, num_actions=9, dim=32, num_heads=4, num_layers=num_layers)
+        .double()
+        .eval()
+    )
 
 
 def net_inputs(agents: int = 7, map_tokens: int = 11, steps: int = 4):

@@ -20,7 +20,9 @@ from hydra.utils import instantiate
 from drope_traj.nn.attention.rotary_attention import RotaryAttention
 from drope_traj.paths import CONF_DIR
 
-VARIANTS = sorted(path.stem for path in (Path(CONF_DIR) / "model" / "net" / "attention").glob("*.yaml"))
+VARIANTS = sorted(
+    path.stem for path in (Path(CONF_DIR) / "model" / "net" / "attention").glob("*.yaml")
+)
 
 
 def build(name: str, dim: int, num_heads: int) -> torch.nn.Module:
@@ -55,7 +57,10 @@ def test_intra_head_and_head_by_head_cover_the_same_wavelengths(dim, num_heads):
         if not isinstance(module, RotaryAttention):
             continue
         for axis, heads in wavelengths(module).items():
-            print(f"  {name:16s} {axis}: " + " | ".join(" ".join(f"{w:g}" for w in h) or "-" for h in heads))
+            print(
+                f"  {name:16s} {axis}: "
+                + " | ".join(" ".join(f"{w:g}" for w in h) or "-" for h in heads)
+            )
     for axis in ("x", "y"):
         assert slots(intra, axis) == slots(hbh, axis), axis
         covered = sorted(slots(intra, axis))
@@ -69,7 +74,9 @@ def test_intra_head_and_head_by_head_cover_the_same_wavelengths(dim, num_heads):
 def heading_pairs(module: RotaryAttention) -> int:
     """Pairs of the whole layer that turn with the heading."""
     weights = module.angle_weights()  # [G, P, 3]
-    return sum(int((weights[h % weights.shape[0], :, 2] != 0).sum()) for h in range(module.num_heads))
+    return sum(
+        int((weights[h % weights.shape[0], :, 2] != 0).sum()) for h in range(module.num_heads)
+    )
 
 
 def test_default_spectrum_is_the_decades():

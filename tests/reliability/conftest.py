@@ -14,8 +14,10 @@ from tests.model.scenarios import TINY_ACTION_SPACE, make_split
 
 @pytest.fixture(scope="session")
 def tiny_space():
-    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
-                           OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]))
+    node = OmegaConf.merge(
+        OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+        OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
+    )
     return hydra.utils.instantiate(node)
 
 
@@ -31,10 +33,24 @@ def tiny_root(tmp_path_factory: pytest.TempPathFactory, tiny_space) -> Path:
 def tiny_train(root: Path) -> list[str]:
     """Overrides for a few-second training on ``root`` (no validation, no pictures)."""
     return [
-        f"data.train_dir={root / 'train'}", f"data.val_dir={root / 'val'}", f"data.test_dir={root / 'test'}",
-        "data.num_workers=0", "data.batch_size=2", "data.eval_batch_size=2", *TINY_ACTION_SPACE,
-        "model.net.dim=16", "model.net.num_layers=1", "model.net.ff_mult=1", "model.num_eval_rollouts=1",
-        "logger=csv", "trainer=cpu", "extras.print_config=false", "trainer.log_every_n_steps=1",
-        "trainer.max_epochs=-1", "trainer.limit_val_batches=0", "callbacks=none",
-        "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint", "+callbacks.ckpt.save_last=true",
+        f"data.train_dir={root / 'train'}",
+        f"data.val_dir={root / 'val'}",
+        f"data.test_dir={root / 'test'}",
+        "data.num_workers=0",
+        "data.batch_size=2",
+        "data.eval_batch_size=2",
+        *TINY_ACTION_SPACE,
+        "model.net.dim=16",
+        "model.net.num_layers=1",
+        "model.net.ff_mult=1",
+        "model.num_eval_rollouts=1",
+        "logger=csv",
+        "trainer=cpu",
+        "extras.print_config=false",
+        "trainer.log_every_n_steps=1",
+        "trainer.max_epochs=-1",
+        "trainer.limit_val_batches=0",
+        "callbacks=none",
+        "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+        "+callbacks.ckpt.save_last=true",
     ]

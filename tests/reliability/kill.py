@@ -104,5 +104,7 @@ def run_killed(fn: Callable[[], object], budget: int | None) -> tuple[str, list[
     _, status = os.waitpid(pid, 0)
     if os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL:
         return "killed", []
-    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, f"writer child failed (status {status})"
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0, (
+        f"writer child failed (status {status})"
+    )
     return "done", json.loads(report)

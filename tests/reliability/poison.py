@@ -19,15 +19,22 @@ class Poison(Callback):
         self._before: list[torch.Tensor] = []
         CHANGED.clear()
 
-    def on_train_batch_start(self, trainer: Trainer, pl_module: LightningModule, batch: Any, batch_idx: int) -> None:
+    def on_train_batch_start(
+        self, trainer: Trainer, pl_module: LightningModule, batch: Any, batch_idx: int
+    ) -> None:
         self._before = [p.detach().clone() for p in pl_module.parameters()]
         if batch_idx in self.loss_steps:
             batch.agent_pos.fill_(float("nan"))
 
     def on_after_backward(self, trainer: Trainer, pl_module: LightningModule) -> None:
         if trainer.fit_loop.epoch_loop.batch_idx in self.grad_steps:
-            next(p for p in pl_module.parameters() if p.grad is not None).grad.view(-1)[0] = float("inf")
+            next(p for p in pl_module.parameters() if p.grad is not None).grad.view(-1)[0] = float(
+                "inf"
+            )
 
-    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
-                           batch_idx: int) -> None:
-        CHANGED[batch_idx] = any(not torch.equal(a, p) for a, p in zip(self._before, pl_module.parameters(), strict=True))
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        CHANGED[batch_idx] = any(
+            not torch.equal(a, p) for a, p in zip(self._before, pl_module.parameters(), strict=True)
+        )

@@ -22,7 +22,10 @@ N = 6
 
 
 def _payloads() -> list[bytes]:
-    return [arrays_to_scenario(make_scenario(i, scenario_id=f"s{i}")).SerializeToString() for i in range(N)]
+    return [
+        arrays_to_scenario(make_scenario(i, scenario_id=f"s{i}")).SerializeToString()
+        for i in range(N)
+    ]
 
 
 def _damaged(tmp_path: Path, compression: str, damage: str) -> tuple[Path, list[bytes]]:
@@ -42,11 +45,15 @@ def _damaged(tmp_path: Path, compression: str, damage: str) -> tuple[Path, list[
 
 @pytest.mark.parametrize("compression", ["gzip", "zlib"])
 @pytest.mark.parametrize("damage", ["cut70", "flip70"])
-def test_reader_keeps_records_before_the_damage(tmp_path: Path, compression: str, damage: str) -> None:
+def test_reader_keeps_records_before_the_damage(
+    tmp_path: Path, compression: str, damage: str
+) -> None:
     path, payloads = _damaged(tmp_path, compression, damage)
     mode = "zlib" if compression == "zlib" else "auto"
     got = []
-    with pytest.raises(TFRecordError, match=r"a\.tfrecord.*record \d+ at uncompressed byte offset \d+") as info:
+    with pytest.raises(
+        TFRecordError, match=r"a\.tfrecord.*record \d+ at uncompressed byte offset \d+"
+    ) as info:
         for payload in iter_records(path, compression=mode):
             got.append(payload)
     assert 1 <= len(got) < N and got == payloads[: len(got)]
@@ -61,11 +68,16 @@ def test_reader_keeps_records_before_the_damage(tmp_path: Path, compression: str
 def test_preprocess_keeps_what_a_cut_gzip_holds(tmp_path: Path) -> None:
     path, _ = _damaged(tmp_path, "gzip", "cut70")
     readable = sum(1 for _ in iter_records(path, skip_corrupt=True))
-    manifest = preprocess(str(path), tmp_path / "out", small_space(), small_config(), scenes_per_shard=4)
+    manifest = preprocess(
+        str(path), tmp_path / "out", small_space(), small_config(), scenes_per_shard=4
+    )
     assert manifest["num_scenes"] == readable >= 1
     assert manifest["num_skipped"] == 1
     (lost,) = manifest["skipped"]
-    assert lost["source"] == str(path.resolve()) and f"record {readable} at uncompressed byte offset" in lost["reason"]
+    assert (
+        lost["source"] == str(path.resolve())
+        and f"record {readable} at uncompressed byte offset" in lost["reason"]
+    )
     assert read_manifest(str(tmp_path / "out"))["num_scenes"] == readable
     errors = json.loads((tmp_path / "out" / f"{path.name}-read-errors.json").read_text())
     assert len(errors["errors"]) == 1

@@ -74,8 +74,14 @@ def _kill_point(sizes: list[int], rng: random.Random, by_write: bool) -> int:
     return sum(sizes[:i]) + rng.randint(1, max(sizes[i], 1))
 
 
-def _trials(tmp_path: Path, run, reference: dict[str, str], sizes: list[int], check_visible,
-            litter: str | None = None) -> None:
+def _trials(
+    tmp_path: Path,
+    run,
+    reference: dict[str, str],
+    sizes: list[int],
+    check_visible,
+    litter: str | None = None,
+) -> None:
     """``TRIALS`` kill-resume-kill-finish cycles, each against ``reference`` (the straight run).
 
     Args:
@@ -95,7 +101,9 @@ def _trials(tmp_path: Path, run, reference: dict[str, str], sizes: list[int], ch
         run_killed(functools.partial(run, out), _kill_point(sizes, rng, by_write=trial % 2 == 0))
         check_visible(out, reference)
         run(out)
-        assert _final(out) == reference, f"trial {trial} (killed after {first} bytes) differs from the straight run"
+        assert _final(out) == reference, (
+            f"trial {trial} (killed after {first} bytes) differs from the straight run"
+        )
         allowed = {str(p.relative_to(out)) for p in out.glob(litter)} if litter else set()
         left = set(_tree(out)) - set(reference) - allowed
         assert not left, f"trial {trial}: temporaries left after the finished run: {sorted(left)}"
@@ -114,8 +122,10 @@ def test_preprocess_killed_inside_writes_resumes_to_the_straight_run(tmp_path: P
     raw = tmp_path / "raw"
     raw.mkdir()
     for f in range(2):
-        write_tfrecord(raw / f"in-{f}.tfrecord", [make_scenario(f * 10 + i, scenario_id=f"s{f}_{i}")
-                                                  for i in range(3)])
+        write_tfrecord(
+            raw / f"in-{f}.tfrecord",
+            [make_scenario(f * 10 + i, scenario_id=f"s{f}_{i}") for i in range(3)],
+        )
 
     def run(out: Path) -> None:
         preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(), scenes_per_shard=2)
@@ -148,6 +158,7 @@ class _InlineExecutor:
 
     def submit(self, fn, *args):
         from concurrent.futures import Future
+
         fut: Future = Future()
         fut.set_result(fn(*args))
         return fut
@@ -155,8 +166,16 @@ class _InlineExecutor:
 
 def _fake_simulate(spec, cfg, attempt, workdir):
     net = SimpleNamespace(family="grid", car_lane_km=1.0, num_junctions=4, num_signals=1)
-    return SimpleNamespace(sumo_seed=spec.index, network=net, demand=SimpleNamespace(sigma=0.5, car_density=20.0),
-                           fcd=None, signals=None, road=None, parked=SimpleNamespace(kind=[]), rng=None)
+    return SimpleNamespace(
+        sumo_seed=spec.index,
+        network=net,
+        demand=SimpleNamespace(sigma=0.5, car_density=20.0),
+        fcd=None,
+        signals=None,
+        road=None,
+        parked=SimpleNamespace(kind=[]),
+        rng=None,
+    )
 
 
 def _fake_scenes(fcd, signals, road, parked, cfg, rng, key, stats):
@@ -165,14 +184,17 @@ def _fake_scenes(fcd, signals, road, parked, cfg, rng, key, stats):
         yield make_scenario(zlib.crc32(f"{key}/{i}".encode()) % 100_000, scenario_id=f"{key}/{i}")
 
 
-def test_generate_killed_inside_writes_resumes_to_the_straight_run(tmp_path: Path,
-                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+def test_generate_killed_inside_writes_resumes_to_the_straight_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setattr(generator, "check_sumo", lambda: None)
     monkeypatch.setattr(generator, "simulate", _fake_simulate)
     monkeypatch.setattr(generator, "iter_scenes", _fake_scenes)
     monkeypatch.setattr(generator, "ProcessPoolExecutor", _InlineExecutor)
-    node = OmegaConf.merge(OmegaConf.load(CONF_DIR / "generate.yaml"),
-                           OmegaConf.from_dotlist(["num_scenes=12", "scenes_per_shard=2", "workers=1"]))
+    node = OmegaConf.merge(
+        OmegaConf.load(CONF_DIR / "generate.yaml"),
+        OmegaConf.from_dotlist(["num_scenes=12", "scenes_per_shard=2", "workers=1"]),
+    )
     base = build_config(node)
 
     def run(out: Path) -> None:
@@ -190,7 +212,9 @@ def test_generate_killed_inside_writes_resumes_to_the_straight_run(tmp_path: Pat
         manifest = final.pop("manifest.json", None)
         for name, digest in final.items():
             assert ref.get(name) == digest, f"{name} is visible and is not the finished shard"
-        if manifest is not None:  # rewritten after every shard: what it calls done must be there, finished
+        if (
+            manifest is not None
+        ):  # rewritten after every shard: what it calls done must be there, finished
             doc = json.loads((out / "manifest.json").read_text())
             for split in doc["splits"].values():
                 for shard in split["shards"]:
@@ -203,8 +227,9 @@ def test_generate_killed_inside_writes_resumes_to_the_straight_run(tmp_path: Pat
 # -- checkpoints ---------------------------------------------------------------------------------
 
 
-def test_checkpoint_saving_killed_inside_writes(compose_cfg, tiny_root: Path, tmp_path: Path,
-                                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_checkpoint_saving_killed_inside_writes(
+    compose_cfg, tiny_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import hydra
 
     scratch = tmp_path / "system-tmp"  # fsspec's transaction writes to a mkstemp file: keep it here
@@ -214,8 +239,12 @@ def test_checkpoint_saving_killed_inside_writes(compose_cfg, tiny_root: Path, tm
     overrides = [o for o in tiny_train(tiny_root) if "callbacks.ckpt" not in o]
     cfg = compose_cfg("train", [*overrides, "trainer.max_steps=1"])
     torch.manual_seed(0)
-    trainer = hydra.utils.instantiate(cfg.trainer, callbacks=[], logger=False, enable_checkpointing=False)
-    assert isinstance(trainer.strategy.checkpoint_io, AtomicCheckpointIO)  # conf/trainer/default.yaml
+    trainer = hydra.utils.instantiate(
+        cfg.trainer, callbacks=[], logger=False, enable_checkpointing=False
+    )
+    assert isinstance(
+        trainer.strategy.checkpoint_io, AtomicCheckpointIO
+    )  # conf/trainer/default.yaml
     trainer.fit(hydra.utils.instantiate(cfg.model), datamodule=hydra.utils.instantiate(cfg.data))
 
     def run(out: Path) -> None:

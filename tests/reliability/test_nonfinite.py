@@ -19,14 +19,20 @@ def _all_finite(ckpt: Path) -> bool:
 
 
 def _common(root: Path, out: Path, max_steps: int) -> list[str]:
-    return [*tiny_train(root), f"trainer.max_steps={max_steps}", f"+callbacks.ckpt.dirpath={out}",
-            "+callbacks.ckpt.every_n_train_steps=1", "+callbacks.ckpt.save_top_k=-1",
-            "+callbacks.poison._target_=tests.reliability.poison.Poison"]
+    return [
+        *tiny_train(root),
+        f"trainer.max_steps={max_steps}",
+        f"+callbacks.ckpt.dirpath={out}",
+        "+callbacks.ckpt.every_n_train_steps=1",
+        "+callbacks.ckpt.save_top_k=-1",
+        "+callbacks.poison._target_=tests.reliability.poison.Poison",
+    ]
 
 
 @pytest.mark.parametrize("kind", ["loss", "grad"])
 def test_fail_names_the_step_and_scenarios_and_writes_no_poisoned_checkpoint(
-        compose_cfg, tiny_root: Path, tmp_path: Path, kind: str) -> None:
+    compose_cfg, tiny_root: Path, tmp_path: Path, kind: str
+) -> None:
     out = tmp_path / "ckpt"
     cfg = compose_cfg("train", [*_common(tiny_root, out, 4), f"+callbacks.poison.{kind}_steps=[2]"])
     with pytest.raises(NonFiniteError) as err:
@@ -39,10 +45,21 @@ def test_fail_names_the_step_and_scenarios_and_writes_no_poisoned_checkpoint(
     assert ckpts and all(_all_finite(c) for c in ckpts)
 
 
-def test_skip_leaves_weights_alone_counts_and_goes_on(compose_cfg, tiny_root: Path, tmp_path: Path) -> None:
+def test_skip_leaves_weights_alone_counts_and_goes_on(
+    compose_cfg, tiny_root: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "ckpt"
-    metrics = train(compose_cfg("train", [*_common(tiny_root, out, 4), "model.on_nonfinite=skip",
-                                          "+callbacks.poison.loss_steps=[1]", "+callbacks.poison.grad_steps=[3]"]))
+    metrics = train(
+        compose_cfg(
+            "train",
+            [
+                *_common(tiny_root, out, 4),
+                "model.on_nonfinite=skip",
+                "+callbacks.poison.loss_steps=[1]",
+                "+callbacks.poison.grad_steps=[3]",
+            ],
+        )
+    )
     assert poison.CHANGED == {0: True, 1: False, 2: True, 3: False}
     assert metrics["train/skipped_steps"] == 2
     state = torch.load(out / "last.ckpt", weights_only=True)
@@ -55,6 +72,9 @@ def test_a_checkpoint_with_non_finite_parameters_is_refused(tmp_path: Path) -> N
 
     module = DRoPETrajModule.__new__(DRoPETrajModule)
     torch.nn.Module.__init__(module)
-    ckpt = {"state_dict": {"net.w": torch.tensor([1.0, float("nan")]), "net.i": torch.tensor([1])}, "global_step": 7}
+    ckpt = {
+        "state_dict": {"net.w": torch.tensor([1.0, float("nan")]), "net.i": torch.tensor([1])},
+        "global_step": 7,
+    }
     with pytest.raises(NonFiniteError, match="step 7: parameter net.w is not finite"):
         DRoPETrajModule.on_save_checkpoint(module, ckpt)

@@ -26,8 +26,14 @@ def _raw(tmp_path: Path, files: int = 2, per_file: int = 3) -> Path:
 
 
 def _run(raw: Path, out: Path, spp: int = 2, overwrite: bool = False, **scene) -> dict:
-    return preprocess(str(raw / "*.tfrecord"), out, small_space(), small_config(**scene), scenes_per_shard=spp,
-                      overwrite=overwrite)
+    return preprocess(
+        str(raw / "*.tfrecord"),
+        out,
+        small_space(),
+        small_config(**scene),
+        scenes_per_shard=spp,
+        overwrite=overwrite,
+    )
 
 
 def _contents(out: Path) -> dict[str, str]:
@@ -72,7 +78,9 @@ def test_overwrite_of_a_finished_folder_same_config_loses_nothing(tmp_path: Path
     _check_consistent(out)
 
 
-def test_overwrite_with_another_config_replaces_and_removes_what_it_no_longer_makes(tmp_path: Path) -> None:
+def test_overwrite_with_another_config_replaces_and_removes_what_it_no_longer_makes(
+    tmp_path: Path,
+) -> None:
     raw, out = _raw(tmp_path), tmp_path / "out"
     _run(raw, out, spp=1)  # 6 shards
     redone = _run(raw, out, spp=2, overwrite=True)  # 4 shards, other names for chunks 2
@@ -102,8 +110,9 @@ def _stop_after(monkeypatch: pytest.MonkeyPatch, n: int) -> None:
 
 
 @pytest.mark.parametrize("overwrite", [False, True])
-def test_a_rerun_after_a_stop_at_any_write_converges(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                     overwrite: bool) -> None:
+def test_a_rerun_after_a_stop_at_any_write_converges(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, overwrite: bool
+) -> None:
     raw = _raw(tmp_path)
     start = tmp_path / "start"
     if overwrite:
@@ -156,10 +165,24 @@ def test_the_app_exits_65_with_one_line(tmp_path: Path) -> None:
     raw.mkdir()
     write_records(raw / "b.tfrecord", [b"\xff not a proto", b"\x00\x01"])
     env = {**os.environ, "PROJECT_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "drope_traj.preprocess", f"input={raw}/*.tfrecord",
-                           f"output_dir={tmp_path / 'out'}", f"hydra.run.dir={tmp_path / 'hydra'}"],
-                          cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "drope_traj.preprocess",
+            f"input={raw}/*.tfrecord",
+            f"output_dir={tmp_path / 'out'}",
+            f"hydra.run.dir={tmp_path / 'hydra'}",
+        ],
+        cwd=PROJECT_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 65, proc.stderr[-2000:]
     last = proc.stderr.strip().splitlines()[-1]
-    assert last.startswith("drope-preprocess: ") and "no scene from 2 records" in last, proc.stderr[-2000:]
+    assert last.startswith("drope-preprocess: ") and "no scene from 2 records" in last, proc.stderr[
+        -2000:
+    ]
     assert "Traceback" not in proc.stderr

@@ -53,8 +53,12 @@ def test_nan_map_point_is_named(tmp_path: Path, capsys) -> None:
 
 def test_out_of_range_sdc_and_predict_warn(tmp_path: Path, capsys) -> None:
     base = make_scenario(3, scenario_id="bad")
-    path = _file(tmp_path, sdc_index=base.num_objects + 5,
-                 tracks_to_predict=np.array([1, 99], np.int64), predict_difficulty=np.array([1, 1], np.int8))
+    path = _file(
+        tmp_path,
+        sdc_index=base.num_objects + 5,
+        tracks_to_predict=np.array([1, 99], np.int64),
+        predict_difficulty=np.array([1, 1], np.int8),
+    )
     assert main(["render", str(path), "-o", str(tmp_path / "p.png")]) == 0
     err = capsys.readouterr().err
     assert f"sdc_track_index {base.num_objects + 5} is outside the {base.num_objects} tracks" in err

@@ -29,7 +29,9 @@ def test_finite_json_nulls_and_lists_non_finite_numbers() -> None:
     assert where == ["a[1]", "b.c"]
 
 
-def test_json_is_valid_when_a_rollout_is_1e30_away(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_json_is_valid_when_a_rollout_is_1e30_away(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     scenario = make_scenario(scenario_id="far", seed=0)
     rollouts = make_rollouts(scenario, num_rollouts=4, seed=1)
     rollouts.x[:] += 1e30  # every rollout: minADE is inf
@@ -37,11 +39,17 @@ def test_json_is_valid_when_a_rollout_is_1e30_away(tmp_path: Path, capsys: pytes
     with TFRecordWriter(record) as writer:
         writer.write(arrays_to_scenario(scenario).SerializeToString())
     [shard] = write_submission([(scenario, rollouts)], tmp_path / "sub", META, num_rollouts=4)
-    assert main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"]) == 0
+    assert (
+        main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"])
+        == 0
+    )
     captured = capsys.readouterr()
     doc = _strict(captured.out)
-    assert {"scenarios[0].min_average_displacement_error", "dataset.min_average_displacement_error",
-            "scenarios[0].average_displacement_error"} <= set(doc["non_finite"]), doc["non_finite"]
+    assert {
+        "scenarios[0].min_average_displacement_error",
+        "dataset.min_average_displacement_error",
+        "scenarios[0].average_displacement_error",
+    } <= set(doc["non_finite"]), doc["non_finite"]
     for where in doc["non_finite"]:
         assert where.startswith(("scenarios[0].", "dataset.")), where
         head, _, field = where.rpartition(".")
@@ -67,7 +75,9 @@ def test_a_missing_agent_in_one_rollout_is_named() -> None:
     msg = rollouts_to_proto(make_rollouts(scenario, num_rollouts=2, seed=1))
     gone = msg.joint_scenes[1].simulated_trajectories[-1].object_id
     del msg.joint_scenes[1].simulated_trajectories[-1]
-    with pytest.raises(ValueError, match=f"scenario gap: rollout 1 lacks object {gone}, which rollout 0 simulates"):
+    with pytest.raises(
+        ValueError, match=f"scenario gap: rollout 1 lacks object {gone}, which rollout 0 simulates"
+    ):
         rollouts_from_proto(msg)
 
 
@@ -79,5 +89,8 @@ def test_check_rollouts_names_the_duplicated_object() -> None:
     scenario = make_scenario(scenario_id="dup", seed=0)
     rollouts = make_rollouts(scenario, num_rollouts=2, seed=1)
     rollouts.object_id = np.r_[rollouts.object_id[:-1], rollouts.object_id[0]]
-    with pytest.raises(ValueError, match=f"scenario dup: .*object {int(rollouts.object_id[0])} is simulated 2 times"):
+    with pytest.raises(
+        ValueError,
+        match=f"scenario dup: .*object {int(rollouts.object_id[0])} is simulated 2 times",
+    ):
         check_rollouts(scenario, rollouts, num_rollouts=2)

@@ -63,7 +63,10 @@ def test_the_public_submission_gets_no_warning_shifted_by_10_km_it_gets_two(womd
     assert implausible_rollouts(scenario, rollouts) == []
     shifted = dataclasses.replace(rollouts, y=rollouts.y + np.float32(10_000))
     far, fast = implausible_rollouts(scenario, shifted)
-    assert "agent-steps are more than 50 m from every map point" in far and "faster than 70 m/s" in fast
+    assert (
+        "agent-steps are more than 50 m from every map point" in far
+        and "faster than 70 m/s" in fast
+    )
 
 
 def test_a_speed_no_road_user_reaches_is_named_also_the_jump_from_the_current_state() -> None:
@@ -81,8 +84,9 @@ def test_a_speed_no_road_user_reaches_is_named_also_the_jump_from_the_current_st
     assert "rollout 3" in warning and "simulated step 0," in warning
 
 
-def test_drope_wosac_warns_on_stderr_and_in_json_when_shifted_10_km(tmp_path: Path,
-                                                                    capsys: pytest.CaptureFixture) -> None:
+def test_drope_wosac_warns_on_stderr_and_in_json_when_shifted_10_km(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     scenario = make_scenario(scenario_id="shifted")
     rollouts = make_rollouts(scenario, num_rollouts=4)
     rollouts.y[:] += 10_000.0  # what scored 0.469 vs 0.258 on the public pair
@@ -106,14 +110,23 @@ def test_drope_wosac_warns_on_stderr_and_in_json_when_shifted_10_km(tmp_path: Pa
     assert "# SimAgentsBucketedMetrics" in captured.out
 
 
-def test_json_warnings_is_empty_for_plausible_rollouts(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_json_warnings_is_empty_for_plausible_rollouts(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     scenario = make_scenario(scenario_id="fine")
     record = tmp_path / "scenarios.tfrecord"
     with TFRecordWriter(record) as writer:
         writer.write(arrays_to_scenario(scenario).SerializeToString())
-    [shard] = write_submission([(scenario, make_rollouts(scenario, num_rollouts=4))], tmp_path / "sub", META,
-                               num_rollouts=4)
-    assert main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"]) == 0
+    [shard] = write_submission(
+        [(scenario, make_rollouts(scenario, num_rollouts=4))],
+        tmp_path / "sub",
+        META,
+        num_rollouts=4,
+    )
+    assert (
+        main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"])
+        == 0
+    )
     captured = capsys.readouterr()
     assert json.loads(captured.out)["warnings"] == []
     assert "implausible" not in captured.err

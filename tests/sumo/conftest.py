@@ -22,11 +22,19 @@ from drope_traj.sumo.generator import generate_dataset
 
 #: Small nets, short warm-up, few scenes: the whole dataset takes a few seconds per shard.
 TINY = [
-    "num_scenes=6", "scenes_per_shard=4", "seed=7", "workers=2",
-    "network.families=[grid,spider]", "network.family_weights=[0.6,0.4]",
-    "network.grid_junctions=[3,4]", "network.grid_attach_m=[0,0]",
-    "network.spider_arms=[4,5]", "network.spider_circles=[2,2]", "network.max_car_lane_km=12",
-    "scenes.warmup_s=100", "scenes.max_sdcs_per_window=3",
+    "num_scenes=6",
+    "scenes_per_shard=4",
+    "seed=7",
+    "workers=2",
+    "network.families=[grid,spider]",
+    "network.family_weights=[0.6,0.4]",
+    "network.grid_junctions=[3,4]",
+    "network.grid_attach_m=[0,0]",
+    "network.spider_arms=[4,5]",
+    "network.spider_circles=[2,2]",
+    "network.max_car_lane_km=12",
+    "scenes.warmup_s=100",
+    "scenes.max_sdcs_per_window=3",
 ]
 
 
@@ -34,8 +42,7 @@ def tiny_config(output_dir: Path, overrides: list[str] | None = None) -> Generat
     """The tiny test config composed from the real ``conf/generate.yaml``."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("generate", overrides=[*TINY, f"output_dir={output_dir}",
-                                             *(overrides or [])])
+        cfg = compose("generate", overrides=[*TINY, f"output_dir={output_dir}", *(overrides or [])])
     GlobalHydra.instance().clear()
     return build_config(cfg)
 

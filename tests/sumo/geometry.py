@@ -45,11 +45,14 @@ def on_road(scene: ScenarioArrays, points: np.ndarray) -> np.ndarray:
     return cross > 0
 
 
-def inside_polygons(scene: ScenarioArrays, kind: int, points: np.ndarray,
-                    grow: float) -> np.ndarray:
+def inside_polygons(
+    scene: ScenarioArrays, kind: int, points: np.ndarray, grow: float
+) -> np.ndarray:
     """Points inside any polygon feature of ``kind`` grown by ``grow`` metres. Shape: ``[N]``."""
-    polys = [Polygon(scene.polyline(m)[:, :2]).buffer(grow)
-             for m in np.flatnonzero(scene.map_kind == kind)]
+    polys = [
+        Polygon(scene.polyline(m)[:, :2]).buffer(grow)
+        for m in np.flatnonzero(scene.map_kind == kind)
+    ]
     if not polys:
         return np.zeros(len(points), dtype=bool)
     return contains_xy(union_all(polys), points[:, 0], points[:, 1])

@@ -63,30 +63,47 @@ def test_lanes_connect_end_to_start(scenes: list[ScenarioArrays]) -> None:
         index = {int(i): m for m, i in enumerate(s.map_id)}
         for m in np.flatnonzero(s.map_kind == MapKind.LANE):
             end = s.polyline(m)[-1]
-            for e in s.lane_exit[s.lane_exit_offsets[m]:s.lane_exit_offsets[m + 1]]:
+            for e in s.lane_exit[s.lane_exit_offsets[m] : s.lane_exit_offsets[m + 1]]:
                 np.testing.assert_allclose(s.polyline(index[int(e)])[0], end, atol=1e-6)
                 links += 1
             if s.lane_interpolating[m]:
                 assert s.lane_entry_offsets[m + 1] - s.lane_entry_offsets[m] <= 1
                 assert s.lane_exit_offsets[m + 1] - s.lane_exit_offsets[m] <= 1
-        spacing = [np.linalg.norm(np.diff(s.polyline(m)[:, :2], axis=0), axis=1)
-                   for m in np.flatnonzero(s.map_kind == MapKind.LANE)]
+        spacing = [
+            np.linalg.norm(np.diff(s.polyline(m)[:, :2], axis=0), axis=1)
+            for m in np.flatnonzero(s.map_kind == MapKind.LANE)
+        ]
         assert np.concatenate(spacing).max() <= 0.5 + 1e-6
     assert links > 100
 
 
 def test_no_nan_anywhere(scenes: list[ScenarioArrays]) -> None:
     for s in scenes:
-        for name in ("x", "y", "z", "length", "width", "height", "heading", "vx", "vy",
-                     "map_points", "lane_speed_limit_mph", "signal_stop_point"):
+        for name in (
+            "x",
+            "y",
+            "z",
+            "length",
+            "width",
+            "height",
+            "heading",
+            "vx",
+            "vy",
+            "map_points",
+            "lane_speed_limit_mph",
+            "signal_stop_point",
+        ):
             assert np.isfinite(getattr(s, name)).all(), name
 
 
 def test_box_sizes_by_type(scenes: list[ScenarioArrays]) -> None:
     for s in scenes:
         v = s.valid
-        for kind, (lo, hi) in {ObjectType.VEHICLE: (2.0, 12.5), ObjectType.CYCLIST: (1.5, 2.0),
-                               ObjectType.PEDESTRIAN: (0.2, 0.6)}.items():
+        for kind, (lo, hi) in {
+            ObjectType.VEHICLE: (2.0, 12.5),
+            ObjectType.CYCLIST: (1.5, 2.0),
+            ObjectType.PEDESTRIAN: (0.2, 0.6),
+        }.items():
             rows = s.object_type == kind
             lengths = s.length[rows][v[rows]]
             assert ((lengths >= lo) & (lengths <= hi)).all(), kind
@@ -100,8 +117,12 @@ def test_moving_vehicles_are_on_lane_centrelines(scenes: list[ScenarioArrays]) -
     within, total = 0, 0
     for s in scenes:
         lanes = segments(s, MapKind.LANE)
-        feature = np.concatenate([np.full(max(len(s.polyline(m)) - 1, 0), m)
-                                  for m in np.flatnonzero(s.map_kind == MapKind.LANE)])
+        feature = np.concatenate(
+            [
+                np.full(max(len(s.polyline(m)) - 1, 0), m)
+                for m in np.flatnonzero(s.map_kind == MapKind.LANE)
+            ]
+        )
         rows = _moving_vehicles_now(s)
         if not len(rows):
             continue
@@ -141,7 +162,7 @@ def test_vehicle_centres_inside_road_edges(scenes: list[ScenarioArrays]) -> None
     for s in scenes:
         rows = s.object_type == ObjectType.VEHICLE
         pts = np.stack([s.x[rows][s.valid[rows]], s.y[rows][s.valid[rows]]], axis=1)
-        inside.append(on_road(s, pts[:: 5]))
+        inside.append(on_road(s, pts[::5]))
     inside = np.concatenate(inside)
     assert inside.mean() >= 0.99, inside.mean()
 
@@ -152,7 +173,7 @@ def test_pedestrians_on_sidewalks_or_crosswalks(scenes: list[ScenarioArrays]) ->
     ok = []
     for s in scenes:
         rows = s.object_type == ObjectType.PEDESTRIAN
-        pts = np.stack([s.x[rows][s.valid[rows]], s.y[rows][s.valid[rows]]], axis=1)[:: 5]
+        pts = np.stack([s.x[rows][s.valid[rows]], s.y[rows][s.valid[rows]]], axis=1)[::5]
         if len(pts):
             ok.append(~on_road(s, pts) | inside_polygons(s, MapKind.CROSSWALK, pts, 1.0))
     ok = np.concatenate(ok)
@@ -172,8 +193,10 @@ def test_traffic_lights_change_over_time(scenes: list[ScenarioArrays]) -> None:
         # Stop points sit at the start of their lane (the stop line).
         first = {int(i): s.polyline(m)[0] for m, i in enumerate(s.map_id)}
         for j, lane in enumerate(s.signal_lane_id):
-            np.testing.assert_allclose(s.signal_stop_point[:, j], np.broadcast_to(
-                first[int(lane)], s.signal_stop_point[:, j].shape))
+            np.testing.assert_allclose(
+                s.signal_stop_point[:, j],
+                np.broadcast_to(first[int(lane)], s.signal_stop_point[:, j].shape),
+            )
     assert seen & stop and seen & go
     assert changing > 0
 
@@ -218,8 +241,9 @@ def test_logged_vehicles_and_cyclists_score_on_road(scenes: list[ScenarioArrays]
     for s in scenes:
         keep = s.object_type[s.tracks_to_predict] != ObjectType.PEDESTRIAN
         road_users = dataclasses.replace(s, tracks_to_predict=s.tracks_to_predict[keep])
-        metrics = score_scenario(road_users, logged_rollouts(s, num_rollouts),
-                                 num_rollouts=num_rollouts)
+        metrics = score_scenario(
+            road_users, logged_rollouts(s, num_rollouts), num_rollouts=num_rollouts
+        )
         n = len(eval_agent_indices(road_users))
         offroad += metrics["simulated_offroad_rate"] * n
         total += n

@@ -54,8 +54,12 @@ def _csr(lengths: np.ndarray) -> np.ndarray:
 
 
 def make_arrays(
-    seed: int, num_objects: int = 6, num_steps: int = 11, num_features: int = 9,
-    num_signal_lanes: int = 3, scenario_id: str = "synthetic",
+    seed: int,
+    num_objects: int = 6,
+    num_steps: int = 11,
+    num_features: int = 9,
+    num_signal_lanes: int = 3,
+    scenario_id: str = "synthetic",
 ) -> ScenarioArrays:
     """A random but *canonical* ScenarioArrays: exactly what ``scenario_to_arrays`` would return
     for the proto it describes (so arrays -> proto -> arrays must be the identity)."""
@@ -89,8 +93,16 @@ def make_arrays(
         sdc_index=int(rng.integers(0, a)) if a else -1,
         object_id=rng.choice(10_000, a, replace=False).astype(np.int64),
         object_type=rng.integers(0, 5, a).astype(np.int8),
-        x=x, y=y, z=z, length=length, width=width, height=height, heading=heading,
-        vx=vx, vy=vy, valid=valid,
+        x=x,
+        y=y,
+        z=z,
+        length=length,
+        width=width,
+        height=height,
+        heading=heading,
+        vx=vx,
+        vy=vy,
+        valid=valid,
         tracks_to_predict=rng.choice(max(a, 1), min(a, 2), replace=False).astype(np.int64),
         predict_difficulty=rng.integers(0, 3, min(a, 2)).astype(np.int8),
         objects_of_interest=rng.integers(0, 10_000, 1).astype(np.int64),
@@ -111,8 +123,10 @@ def make_arrays(
         signal_present=present,
         signal_state=state,
         signal_stop_point=stop,
-        extras={"lane_topology_bytes": np.zeros(0, np.uint8),
-                "lane_topology_offsets": np.zeros(m + 1, np.int64)},
+        extras={
+            "lane_topology_bytes": np.zeros(0, np.uint8),
+            "lane_topology_offsets": np.zeros(m + 1, np.int64),
+        },
     )
 
 

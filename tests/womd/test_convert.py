@@ -73,13 +73,17 @@ def test_values_follow_the_proto(scenario_record: bytes) -> None:
     ls = scenario.dynamic_map_states[20].lane_states[4]
     s = int(np.flatnonzero(arrays.signal_lane_id == ls.lane)[0])
     assert arrays.signal_state[20, s] == ls.state
-    assert arrays.signal_stop_point[20, s].tolist() == [ls.stop_point.x, ls.stop_point.y,
-                                                        ls.stop_point.z]
+    assert arrays.signal_stop_point[20, s].tolist() == [
+        ls.stop_point.x,
+        ls.stop_point.y,
+        ls.stop_point.z,
+    ]
 
 
 def _slow_states(scenario) -> np.ndarray:
-    return np.array([convert._STATE_GETTER(s) for t in scenario.tracks for s in t.states],
-                    dtype=np.float64).reshape(-1, 10)
+    return np.array(
+        [convert._STATE_GETTER(s) for t in scenario.tracks for s in t.states], dtype=np.float64
+    ).reshape(-1, 10)
 
 
 def _slow_points(scenario) -> np.ndarray:
@@ -101,8 +105,9 @@ def _assert_fast_paths_match(scenario) -> None:
     np.testing.assert_array_equal(scenario_to_arrays(scenario).map_points, _slow_points(scenario))
 
 
-def test_wire_fast_paths_run_and_match_attribute_access(scenario_record: bytes,
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_wire_fast_paths_run_and_match_attribute_access(
+    scenario_record: bytes, monkeypatch: pytest.MonkeyPatch
+) -> None:
     scenario = protos.Scenario.FromString(scenario_record)
     expected_states, expected_points = _slow_points_and_states(scenario)
 
@@ -113,9 +118,15 @@ def test_wire_fast_paths_run_and_match_attribute_access(scenario_record: bytes,
     np.testing.assert_array_equal(convert._state_table(scenario.tracks), expected_states)
     arrays = scenario_to_arrays(scenario)  # the point fallback would call _XYZ per point:
     np.testing.assert_array_equal(arrays.map_points, expected_points)
-    owners = [(m, convert._KIND_OF_MEMBER[f.WhichOneof("feature_data")],
-               getattr(f, f.WhichOneof("feature_data"))) for m, f in
-              enumerate(scenario.map_features) if f.WhichOneof("feature_data") != "stop_sign"]
+    owners = [
+        (
+            m,
+            convert._KIND_OF_MEMBER[f.WhichOneof("feature_data")],
+            getattr(f, f.WhichOneof("feature_data")),
+        )
+        for m, f in enumerate(scenario.map_features)
+        if f.WhichOneof("feature_data") != "stop_sign"
+    ]
     counts = np.diff(arrays.map_point_offsets)[[m for m, _, _ in owners]]
     within = np.concatenate([np.arange(n) for n in counts])
     assert convert._points_wire(owners, counts, within) is not None
@@ -128,8 +139,18 @@ def _slow_points_and_states(scenario) -> tuple[np.ndarray, np.ndarray]:
 def test_fast_paths_fall_back_on_other_layouts() -> None:
     scenario = protos.Scenario(timestamps_seconds=[0.0, 0.1, 0.2])
     track = scenario.tracks.add(id=-5, object_type=2)
-    track.states.add(center_x=1.0, center_y=2.0, center_z=3.0, length=4.0, width=5.0,
-                     height=6.0, heading=7.0, velocity_x=8.0, velocity_y=9.0, valid=True)
+    track.states.add(
+        center_x=1.0,
+        center_y=2.0,
+        center_z=3.0,
+        length=4.0,
+        width=5.0,
+        height=6.0,
+        heading=7.0,
+        velocity_x=8.0,
+        velocity_y=9.0,
+        valid=True,
+    )
     track.states.add(center_z=1e-4, valid=False)
     track.states.add(center_x=0.5, valid=False)  # an odd layout -> attribute access
     lane = scenario.map_features.add(id=1).lane
@@ -151,8 +172,12 @@ def test_empty_scenario() -> None:
     assert arrays.num_objects == 0 and arrays.num_steps == 0
     assert arrays.x.shape == (0, 0) and arrays.map_points.shape == (0, 3)
     assert arrays.signal_present.shape == (0, 0)
-    assert arrays_to_scenario(arrays).SerializeToString() == protos.Scenario(
-        scenario_id="", sdc_track_index=0, current_time_index=0).SerializeToString()
+    assert (
+        arrays_to_scenario(arrays).SerializeToString()
+        == protos.Scenario(
+            scenario_id="", sdc_track_index=0, current_time_index=0
+        ).SerializeToString()
+    )
 
 
 def test_inconsistent_state_count_is_reported(tmp_path: Path) -> None:
@@ -183,9 +208,10 @@ def test_undecodable_payload_is_a_tfrecord_error(tmp_path: Path) -> None:
 
 def test_globs_and_lists(tmp_path: Path) -> None:
     for i in range(3):
-        write_records(tmp_path / f"shard-{i}.tfrecord",
-                      [arrays_to_scenario(make_arrays(i, scenario_id=f"id{i}"))
-                       .SerializeToString()])
+        write_records(
+            tmp_path / f"shard-{i}.tfrecord",
+            [arrays_to_scenario(make_arrays(i, scenario_id=f"id{i}")).SerializeToString()],
+        )
     ids = [a.scenario_id for a in load_scenarios(str(tmp_path / "shard-*.tfrecord"))]
     assert ids == ["id0", "id1", "id2"]
     assert len(expand_paths([tmp_path / "shard-0.tfrecord", str(tmp_path / "shard-[12]*")])) == 3
@@ -220,19 +246,31 @@ def _kwargs(draw, fields: dict) -> dict:
 def scenarios(draw):
     """Random ``Scenario`` messages, including fields ScenarioArrays keeps only as extras."""
     num_steps = draw(st.integers(0, 5))
-    scenario = protos.Scenario(timestamps_seconds=draw(st.lists(_F64, min_size=num_steps,
-                                                                max_size=num_steps)))
-    state_fields = {"center_x": _F64, "center_y": _F64, "center_z": _F64, "length": _F32,
-                    "width": _F32, "height": _F32, "heading": _F32, "velocity_x": _F32,
-                    "velocity_y": _F32, "valid": st.booleans()}
+    scenario = protos.Scenario(
+        timestamps_seconds=draw(st.lists(_F64, min_size=num_steps, max_size=num_steps))
+    )
+    state_fields = {
+        "center_x": _F64,
+        "center_y": _F64,
+        "center_z": _F64,
+        "length": _F32,
+        "width": _F32,
+        "height": _F32,
+        "heading": _F32,
+        "velocity_x": _F32,
+        "velocity_y": _F32,
+        "valid": st.booleans(),
+    }
     for _ in range(draw(st.integers(0, 4))):
-        track = scenario.tracks.add(**_kwargs(draw, {"id": _I32,
-                                                     "object_type": st.integers(0, 4)}))
+        track = scenario.tracks.add(**_kwargs(draw, {"id": _I32, "object_type": st.integers(0, 4)}))
         for _ in range(num_steps):
             track.states.add(**_kwargs(draw, state_fields))
     scenario.objects_of_interest.extend(draw(st.lists(_I32, max_size=3)))
-    for name, strategy in (("scenario_id", st.text(max_size=20)), ("sdc_track_index", _I32),
-                           ("current_time_index", _I32)):
+    for name, strategy in (
+        ("scenario_id", st.text(max_size=20)),
+        ("sdc_track_index", _I32),
+        ("current_time_index", _I32),
+    ):
         value = _maybe(draw, strategy)
         if value is not None:
             setattr(scenario, name, value)
@@ -240,8 +278,20 @@ def scenarios(draw):
     points = st.lists(point, max_size=4)
     for _ in range(draw(st.integers(0, 6))):
         feature = scenario.map_features.add(id=draw(_I64))
-        kind = draw(st.sampled_from(["lane", "road_line", "road_edge", "stop_sign", "crosswalk",
-                                     "speed_bump", "driveway", None]))
+        kind = draw(
+            st.sampled_from(
+                [
+                    "lane",
+                    "road_line",
+                    "road_edge",
+                    "stop_sign",
+                    "crosswalk",
+                    "speed_bump",
+                    "driveway",
+                    None,
+                ]
+            )
+        )
         if kind == "lane":
             lane = feature.lane
             lane.speed_limit_mph = draw(_F64)
@@ -271,8 +321,9 @@ def scenarios(draw):
         dms = scenario.dynamic_map_states.add()
         for lane_id in lane_ids:
             if draw(st.booleans()):
-                dms.lane_states.add(lane=lane_id, state=draw(st.integers(0, 8)),
-                                    stop_point=draw(point))
+                dms.lane_states.add(
+                    lane=lane_id, state=draw(st.integers(0, 8)), stop_point=draw(point)
+                )
     for _ in range(draw(st.integers(0, 2))):
         scenario.tracks_to_predict.add(track_index=draw(_I32), difficulty=draw(st.integers(0, 2)))
     if draw(st.booleans()):
@@ -289,22 +340,31 @@ def test_random_protos_round_trip(scenario) -> None:
     _assert_fast_paths_match(parsed)
     arrays = scenario_to_arrays(parsed)
     rebuilt = arrays_to_scenario(arrays)
-    assert_arrays_equal(scenario_to_arrays(protos.Scenario.FromString(
-        rebuilt.SerializeToString())), arrays)
+    assert_arrays_equal(
+        scenario_to_arrays(protos.Scenario.FromString(rebuilt.SerializeToString())), arrays
+    )
     # everything but wire presence of default values survives
     assert rebuilt.tracks_to_predict == parsed.tracks_to_predict
     assert [f.lane.left_neighbors for f in rebuilt.map_features] == [
-        f.lane.left_neighbors for f in parsed.map_features]
+        f.lane.left_neighbors for f in parsed.map_features
+    ]
     assert list(rebuilt.compressed_frame_laser_data) == list(parsed.compressed_frame_laser_data)
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), objects=st.integers(0, 8), steps=st.integers(1, 12),
-       features=st.integers(0, 12), lanes=st.integers(0, 4))
-def test_random_arrays_round_trip(seed: int, objects: int, steps: int, features: int,
-                                  lanes: int) -> None:
-    arrays = make_arrays(seed, num_objects=objects, num_steps=steps, num_features=features,
-                         num_signal_lanes=lanes)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    objects=st.integers(0, 8),
+    steps=st.integers(1, 12),
+    features=st.integers(0, 12),
+    lanes=st.integers(0, 4),
+)
+def test_random_arrays_round_trip(
+    seed: int, objects: int, steps: int, features: int, lanes: int
+) -> None:
+    arrays = make_arrays(
+        seed, num_objects=objects, num_steps=steps, num_features=features, num_signal_lanes=lanes
+    )
     data = arrays_to_scenario(arrays).SerializeToString()
     assert_arrays_equal(scenario_to_arrays(protos.Scenario.FromString(data)), arrays)
 

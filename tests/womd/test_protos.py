@@ -12,10 +12,18 @@ from drope_traj.womd import protos
 def test_full_names_match_the_official_package() -> None:
     assert protos.Scenario.DESCRIPTOR.full_name == "waymo.open_dataset.Scenario"
     sub = protos.SimAgentsChallengeSubmission
-    assert sub.DESCRIPTOR.enum_types_by_name["SubmissionType"].values_by_name[
-        "SIM_AGENTS_SUBMISSION"].number == 1
-    assert protos.TrafficSignalLaneState.DESCRIPTOR.enum_types_by_name["State"].values_by_name[
-        "LANE_STATE_FLASHING_CAUTION"].number == 8
+    assert (
+        sub.DESCRIPTOR.enum_types_by_name["SubmissionType"]
+        .values_by_name["SIM_AGENTS_SUBMISSION"]
+        .number
+        == 1
+    )
+    assert (
+        protos.TrafficSignalLaneState.DESCRIPTOR.enum_types_by_name["State"]
+        .values_by_name["LANE_STATE_FLASHING_CAUTION"]
+        .number
+        == 8
+    )
 
 
 def test_private_pool_is_not_the_default_pool() -> None:
@@ -24,20 +32,62 @@ def test_private_pool_is_not_the_default_pool() -> None:
     assert protos.Scenario.DESCRIPTOR.file.pool is protos.POOL
 
 
-@pytest.mark.parametrize("message, fields", [
-    ("Scenario", {"timestamps_seconds": 1, "tracks": 2, "objects_of_interest": 4,
-                  "scenario_id": 5, "sdc_track_index": 6, "dynamic_map_states": 7,
-                  "map_features": 8, "current_time_index": 10, "tracks_to_predict": 11,
-                  "compressed_frame_laser_data": 12, "frame_camera_tokens": 13}),
-    ("ObjectState", {"center_x": 2, "length": 5, "width": 6, "valid": 11}),
-    ("SimulatedTrajectory", {"center_x": 2, "heading": 5, "object_id": 6, "width": 7,
-                             "length": 8, "height": 9, "object_type": 10, "valid": 11}),
-    ("MapFeature", {"id": 1, "lane": 3, "road_line": 4, "road_edge": 5, "stop_sign": 7,
-                    "crosswalk": 8, "speed_bump": 9, "driveway": 10}),
-    ("SimAgentMetrics", {"min_average_displacement_error": 13,
-                         "traffic_light_violation_likelihood": 16,
-                         "simulated_traffic_light_violation_rate": 17}),
-])
+@pytest.mark.parametrize(
+    "message, fields",
+    [
+        (
+            "Scenario",
+            {
+                "timestamps_seconds": 1,
+                "tracks": 2,
+                "objects_of_interest": 4,
+                "scenario_id": 5,
+                "sdc_track_index": 6,
+                "dynamic_map_states": 7,
+                "map_features": 8,
+                "current_time_index": 10,
+                "tracks_to_predict": 11,
+                "compressed_frame_laser_data": 12,
+                "frame_camera_tokens": 13,
+            },
+        ),
+        ("ObjectState", {"center_x": 2, "length": 5, "width": 6, "valid": 11}),
+        (
+            "SimulatedTrajectory",
+            {
+                "center_x": 2,
+                "heading": 5,
+                "object_id": 6,
+                "width": 7,
+                "length": 8,
+                "height": 9,
+                "object_type": 10,
+                "valid": 11,
+            },
+        ),
+        (
+            "MapFeature",
+            {
+                "id": 1,
+                "lane": 3,
+                "road_line": 4,
+                "road_edge": 5,
+                "stop_sign": 7,
+                "crosswalk": 8,
+                "speed_bump": 9,
+                "driveway": 10,
+            },
+        ),
+        (
+            "SimAgentMetrics",
+            {
+                "min_average_displacement_error": 13,
+                "traffic_light_violation_likelihood": 16,
+                "simulated_traffic_light_violation_rate": 17,
+            },
+        ),
+    ],
+)
 def test_field_numbers(message: str, fields: dict[str, int]) -> None:
     desc = protos.message_class(message).DESCRIPTOR
     assert {name: desc.fields_by_name[name].number for name in fields} == fields
@@ -120,14 +170,20 @@ def test_metrics_config_parses_from_text_format() -> None:
     assert config.linear_speed.WhichOneof("estimator") == "histogram"
     assert config.linear_speed.histogram.num_bins == 10
     assert config.collision_indication.bernoulli.additive_smoothing_pseudocount == (
-        pytest.approx(0.1))
+        pytest.approx(0.1)
+    )
 
 
 def test_submission_messages_round_trip() -> None:
     sub = protos.SimAgentsChallengeSubmission(
-        submission_type=1, account_name="a@b.c", unique_method_name="m",
-        authors=["x", "y"], uses_lidar_data=False, num_model_parameters="3M",
-        public_model_names=["p"], acknowledge_complies_with_closed_loop_requirement=True,
+        submission_type=1,
+        account_name="a@b.c",
+        unique_method_name="m",
+        authors=["x", "y"],
+        uses_lidar_data=False,
+        num_model_parameters="3M",
+        public_model_names=["p"],
+        acknowledge_complies_with_closed_loop_requirement=True,
     )
     rollouts = sub.scenario_rollouts.add(scenario_id="abc")
     rollouts.joint_scenes.add().simulated_trajectories.add(object_id=1, center_x=[1.0] * 80)

@@ -37,8 +37,14 @@ def test_summary_numbers(scenario_path: Path) -> None:
     assert scenario.sdc_track_index == 82
     assert [p.track_index for p in scenario.tracks_to_predict] == [72, 43, 42]
     kinds = Counter(f.WhichOneof("feature_data") for f in scenario.map_features)
-    assert kinds == {"lane": 199, "road_line": 59, "road_edge": 28, "stop_sign": 8,
-                     "crosswalk": 4, "speed_bump": 3}
+    assert kinds == {
+        "lane": 199,
+        "road_line": 59,
+        "road_edge": 28,
+        "stop_sign": 8,
+        "crosswalk": 4,
+        "speed_bump": 3,
+    }
 
 
 def test_reserialised_scenario_equals_record(scenario_record: bytes) -> None:

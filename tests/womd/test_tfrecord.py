@@ -33,8 +33,12 @@ def _framed(payloads: list[bytes]) -> bytes:
     out = io.BytesIO()
     for p in payloads:
         length = struct.pack("<Q", len(p))
-        out.write(length + struct.pack("<I", masked_crc32c(length)) + p
-                  + struct.pack("<I", masked_crc32c(p)))
+        out.write(
+            length
+            + struct.pack("<I", masked_crc32c(length))
+            + p
+            + struct.pack("<I", masked_crc32c(p))
+        )
     return out.getvalue()
 
 
@@ -58,14 +62,14 @@ def test_crc32c_check_value() -> None:
 
 def test_mask_vectors_from_the_format_notes() -> None:
     assert masked_crc32c(b"") == 0xA282EAD8  # the mask constant itself
-    assert _framed([b""]) == bytes.fromhex("0000000000000000" "29039807" "d8ea82a2")
+    assert _framed([b""]) == bytes.fromhex("000000000000000029039807d8ea82a2")
     for crc in (0, 1, 0xE3069283, 0xFFFFFFFF, 0x12345678):
         assert unmask_crc(mask_crc(crc)) == crc
 
 
 def test_real_file_header_vectors(scenario_path: Path) -> None:
     head = scenario_path.read_bytes()[:12]
-    assert head == bytes.fromhex("738a0e0000000000" "19374411")
+    assert head == bytes.fromhex("738a0e000000000019374411")
     data = scenario_path.read_bytes()
     assert struct.unpack("<I", data[-4:])[0] == 0x82B6FE07 == masked_crc32c(data[12:-4])
 
@@ -138,8 +142,10 @@ def _flip(data: bytes, pos: int) -> bytes:
     return bytes(out)
 
 
-@pytest.mark.parametrize("where, reason", [(3, "length CRC"), (9, "length CRC"),
-                                           (12 + 7, "payload CRC"), (12 + 5 + 1, "payload CRC")])
+@pytest.mark.parametrize(
+    "where, reason",
+    [(3, "length CRC"), (9, "length CRC"), (12 + 7, "payload CRC"), (12 + 5 + 1, "payload CRC")],
+)
 def test_flipped_byte_in_record_1(tmp_path: Path, where: int, reason: str) -> None:
     data = _framed(PAYLOADS)
     start = _offsets(PAYLOADS)[2]  # third record (index 2), 10240-byte payload
@@ -297,8 +303,11 @@ def test_random_bytes_only_raise_tfrecord_error(data: bytes, skip: bool, strict:
     for blob in (data, b"\x1f\x8b" + data):  # also exercise the gzip path
         stats = ReadStats()
         try:
-            out = list(iter_records(io.BytesIO(blob), skip_corrupt=skip, strict_trailing=strict,
-                                    stats=stats))
+            out = list(
+                iter_records(
+                    io.BytesIO(blob), skip_corrupt=skip, strict_trailing=strict, stats=stats
+                )
+            )
         except TFRecordError as err:
             assert err.path == "<stream>" or err.path
             continue
@@ -332,10 +341,13 @@ def test_damaged_files_never_yield_garbage(flips: list[tuple[int, int]], cut: in
 
 
 @settings(max_examples=50, deadline=5000)
-@given(payloads=st.lists(st.binary(max_size=300), max_size=6),
-       compression=st.sampled_from([None, "gzip", "zlib"]))
-def test_round_trip_property(tmp_path_factory, payloads: list[bytes],
-                             compression: str | None) -> None:
+@given(
+    payloads=st.lists(st.binary(max_size=300), max_size=6),
+    compression=st.sampled_from([None, "gzip", "zlib"]),
+)
+def test_round_trip_property(
+    tmp_path_factory, payloads: list[bytes], compression: str | None
+) -> None:
     path = tmp_path_factory.mktemp("rt") / "p.tfrecord"
     write_records(path, payloads, compression=compression)
     mode = "zlib" if compression == "zlib" else "auto"

@@ -103,20 +103,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variants", nargs="+", default=None, help="YAML names (default: all)")
     parser.add_argument("--quick", action="store_true", help="small grid: N 64..1024, C 32 and 128")
     parser.add_argument("--max-repeats", type=int, default=30, help="most timed runs per case")
-    parser.add_argument("--case-budget", type=float, default=3.0,
-                        help="seconds of timed runs after which a variant stops repeating")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch intra-op threads (1 = steadiest on a shared machine)")
-    parser.add_argument("--pair-budget", type=int, default=2**25,
-                        help="max pairs x width for non-O(N) variants")
-    parser.add_argument("--full-max-tokens", type=int, default=512,
-                        help="largest N for O(N^2) variants")
+    parser.add_argument(
+        "--case-budget",
+        type=float,
+        default=3.0,
+        help="seconds of timed runs after which a variant stops repeating",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads (1 = steadiest on a shared machine)",
+    )
+    parser.add_argument(
+        "--pair-budget", type=int, default=2**25, help="max pairs x width for non-O(N) variants"
+    )
+    parser.add_argument(
+        "--full-max-tokens", type=int, default=512, help="largest N for O(N^2) variants"
+    )
     parser.add_argument("--batch", type=int, default=1, help="scenes per call B")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--name", default="attention", help="output file stem")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--from-json", type=Path, default=None,
-                        help="re-render PNG/MD/CSV from an earlier JSON instead of measuring")
+    parser.add_argument(
+        "--from-json",
+        type=Path,
+        default=None,
+        help="re-render PNG/MD/CSV from an earlier JSON instead of measuring",
+    )
 
 
 def load_variants(names: list[str] | None) -> dict[str, Callable[..., PoseAttention]]:
@@ -295,9 +309,14 @@ def plot(
         ):
             ax = axes[row_idx, col]
             for i, v in enumerate(variants):
-                pts = sorted((getattr(r, axis_key), getattr(r, key) * scale) for r in rows
-                             if r.variant == v and getattr(r, fixed_key) == fixed and not r.skipped
-                             and (key != "time_ratio" or r.memory_class == "O(N)"))
+                pts = sorted(
+                    (getattr(r, axis_key), getattr(r, key) * scale)
+                    for r in rows
+                    if r.variant == v
+                    and getattr(r, fixed_key) == fixed
+                    and not r.skipped
+                    and (key != "time_ratio" or r.memory_class == "O(N)")
+                )
                 if not pts:
                     continue
                 if v == BASELINE:
@@ -308,10 +327,23 @@ def plot(
                 ax.plot(*zip(*pts, strict=True), markersize=4.5, label=v, **style)
             ax.set_xscale("log", base=2)
             if key == "time_ratio":  # linear: the interesting range is 1 .. 2
-                ax.axhline(TIME_TARGET, color="grey", linewidth=1.2, linestyle=":",
-                           label=f"{TIME_TARGET}x target")
-                ax.text(0.98, TIME_TARGET, f"{TIME_TARGET}x target", ha="right", va="bottom",
-                        transform=ax.get_yaxis_transform(), fontsize=8, color="grey")
+                ax.axhline(
+                    TIME_TARGET,
+                    color="grey",
+                    linewidth=1.2,
+                    linestyle=":",
+                    label=f"{TIME_TARGET}x target",
+                )
+                ax.text(
+                    0.98,
+                    TIME_TARGET,
+                    f"{TIME_TARGET}x target",
+                    ha="right",
+                    va="bottom",
+                    transform=ax.get_yaxis_transform(),
+                    fontsize=8,
+                    color="grey",
+                )
             else:
                 ax.set_yscale("log")
             ax.set_xlabel("tokens N" if axis_key == "tokens" else "QKV width C")
@@ -320,16 +352,22 @@ def plot(
             ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 10), fontsize=10)
-    fig.suptitle(f"Attention variants: one self-attention layer, forward + backward, B = {batch}, "
-                 f"{rows[0].heads} heads (CPU)", fontsize=12)
+    fig.suptitle(
+        f"Attention variants: one self-attention layer, forward + backward, B = {batch}, "
+        f"{rows[0].heads} heads (CPU)",
+        fontsize=12,
+    )
     save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
 def growth_exponent(rows: list[Row], variant: str, key: str, width: int) -> float | None:
     """Slope of log(metric) vs log(N) between the two largest measured N at ``width``."""
-    pts = sorted((r.tokens, getattr(r, key)) for r in rows
-                 if r.variant == variant and r.width == width and not r.skipped)
+    pts = sorted(
+        (r.tokens, getattr(r, key))
+        for r in rows
+        if r.variant == variant and r.width == width and not r.skipped
+    )
     if len(pts) < 2:
         return None
     (n1, m1), (n2, m2) = pts[-2], pts[-1]
@@ -340,13 +378,21 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
     """Command, machine, method, per-variant ratios and the target check."""
     ok = [r for r in rows if not r.skipped]
     lines = [
-        "# Attention variants: time, memory, FLOPs", "",
-        f"Command: `{meta['command']}`  ", f"Date: {meta['date']}  ",
+        "# Attention variants: time, memory, FLOPs",
+        "",
+        f"Command: `{meta['command']}`  ",
+        f"Date: {meta['date']}  ",
         f"Sweep wall time: {meta['wall_seconds']} s  ",
-        "Machine: " + ", ".join(f"{k} {v}" for k, v in meta["machine"].items()), "",
-        "## Method", "", meta["method"], "",
-        "## Ratios to plain SDPA (same N and width)", "",
-        "median [min, max] over all measured shapes; `N>=1024` = shapes with N >= 1024 only.", "",
+        "Machine: " + ", ".join(f"{k} {v}" for k, v in meta["machine"].items()),
+        "",
+        "## Method",
+        "",
+        meta["method"],
+        "",
+        "## Ratios to plain SDPA (same N and width)",
+        "",
+        "median [min, max] over all measured shapes; `N>=1024` = shapes with N >= 1024 only.",
+        "",
         "| variant | memory class | time | time N>=1024 | peak memory | saved for bwd | FLOPs |",
         "|---|---|---|---|---|---|---|",
     ]
@@ -358,14 +404,21 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
 
     for v in sorted({r.variant for r in ok}, key=lambda v: (v != BASELINE, v)):
         mine = [r for r in ok if r.variant == v]
-        lines.append("| " + " | ".join([
-            v, mine[0].memory_class,
-            span([r.time_ratio for r in mine if r.time_ratio]),
-            span([r.time_ratio for r in mine if r.time_ratio and r.tokens >= 1024]),
-            span([r.peak_ratio for r in mine if r.peak_ratio]),
-            span([r.saved_ratio for r in mine if r.saved_ratio]),
-            span([r.flops_ratio for r in mine if r.flops_ratio]),
-        ]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    v,
+                    mine[0].memory_class,
+                    span([r.time_ratio for r in mine if r.time_ratio]),
+                    span([r.time_ratio for r in mine if r.time_ratio and r.tokens >= 1024]),
+                    span([r.peak_ratio for r in mine if r.peak_ratio]),
+                    span([r.saved_ratio for r in mine if r.saved_ratio]),
+                    span([r.flops_ratio for r in mine if r.flops_ratio]),
+                ]
+            )
+            + " |"
+        )
     lines += ["", "## Targets", ""]
     for v in TARGET_VARIANTS:
         mine = [r for r in ok if r.variant == v]
@@ -383,8 +436,11 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
         )
     for v in TARGET_VARIANTS:
         mine = [r for r in ok if r.variant == v]
-        passing = [n for n in sorted({r.tokens for r in mine})
-                   if all(r.time_ratio <= TIME_TARGET for r in mine if r.tokens >= n)]
+        passing = [
+            n
+            for n in sorted({r.tokens for r in mine})
+            if all(r.time_ratio <= TIME_TARGET for r in mine if r.tokens >= n)
+        ]
         if mine:
             lines.append(
                 f"- `{v}` meets the time target at every measured shape with N >= "
@@ -398,8 +454,10 @@ def summary_markdown(rows: list[Row], meta: dict) -> str:
         widths = sorted({r.width for r in ok if r.variant == v})
         slopes = [(w, growth_exponent(rows, v, "peak_bytes", w)) for w in widths]
         text = ", ".join(f"C={w}: {s:.2f}" for w, s in slopes if s is not None)
-        lines.append(f"- `{v}` ({ok[[r.variant for r in ok].index(v)].memory_class}): peak-memory "
-                     f"growth exponent d log M / d log N between its two largest N: {text or '-'}.")
+        lines.append(
+            f"- `{v}` ({ok[[r.variant for r in ok].index(v)].memory_class}): peak-memory "
+            f"growth exponent d log M / d log N between its two largest N: {text or '-'}."
+        )
     skipped = [r for r in rows if r.skipped]
     if skipped:
         lines += ["", "## Skipped cases", ""]
@@ -455,10 +513,12 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(stem.with_suffix(".md"), summary_markdown(rows, meta))
     for r in rows:
         if not r.skipped:
-            print(f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
-                  f"({r.time_ratio:6.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB "
-                  f"({r.peak_ratio:7.2f}x)  "
-                  f"{r.flops / 1e9:8.3f} GFLOP ({r.flops_ratio:6.2f}x)")
+            print(
+                f"{r.variant:16s} N={r.tokens:5d} C={r.width:4d}  {r.time_ms:9.2f} ms "
+                f"({r.time_ratio:6.2f}x)  peak {r.peak_bytes / 2**20:9.2f} MiB "
+                f"({r.peak_ratio:7.2f}x)  "
+                f"{r.flops / 1e9:8.3f} GFLOP ({r.flops_ratio:6.2f}x)"
+            )
     print(f"wrote {stem}.{{json,csv,png,md}}")
     return 0
 

@@ -50,8 +50,9 @@ def cpu_models() -> list[str]:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
         return []
-    return [line.split(":", 1)[1].strip() for line in text.splitlines()
-            if line.startswith("model name")]
+    return [
+        line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("model name")
+    ]
 
 
 def machine() -> dict[str, str]:
@@ -148,8 +149,11 @@ class LiveBytes(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):  # torch protocol
         kwargs = kwargs or {}
-        input_keys = {id(x.untyped_storage()) for x in tree_leaves((args, kwargs))
-                      if isinstance(x, torch.Tensor)}
+        input_keys = {
+            id(x.untyped_storage())
+            for x in tree_leaves((args, kwargs))
+            if isinstance(x, torch.Tensor)
+        }
         out = func(*args, **kwargs)
         for leaf in tree_leaves(out):
             if isinstance(leaf, torch.Tensor):

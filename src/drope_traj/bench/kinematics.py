@@ -44,7 +44,11 @@ log = logging.getLogger(__name__)
 
 STRIDE = 5
 CURRENT_10HZ = 10
-TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian", ObjectType.CYCLIST: "cyclist"}
+TYPE_NAMES = {
+    ObjectType.VEHICLE: "vehicle",
+    ObjectType.PEDESTRIAN: "pedestrian",
+    ObjectType.CYCLIST: "cyclist",
+}
 
 
 def scenario_errors(
@@ -61,25 +65,45 @@ def scenario_errors(
     x = torch.from_numpy(sc.x - sc.x[sc.sdc_index, cur])  # [A, 91] float64
     y = torch.from_numpy(sc.y - sc.y[sc.sdc_index, cur])
     heading = torch.from_numpy(sc.heading.astype(np.float64))
-    speed = speed_along_heading(torch.from_numpy(sc.vx.astype(np.float64)),
-                                torch.from_numpy(sc.vy.astype(np.float64)), heading)
+    speed = speed_along_heading(
+        torch.from_numpy(sc.vx.astype(np.float64)),
+        torch.from_numpy(sc.vy.astype(np.float64)),
+        heading,
+    )
     valid = torch.from_numpy(sc.valid)
     types = torch.from_numpy(sc.object_type.astype(np.int64))
     pos = torch.stack((x, y), dim=-1)  # [A, 91, 2]
     keep = valid[:, idx[c2:]].all(-1)  # current + all 16 future 2 Hz steps
     if not keep.any():
         return {k: np.zeros(0) for k in ("type", "moved", "ade2", "fde2", "ade10")}
-    pos, heading, speed, valid, types = pos[keep], heading[keep], speed[keep], valid[keep], types[keep]
+    pos, heading, speed, valid, types = (
+        pos[keep],
+        heading[keep],
+        speed[keep],
+        valid[keep],
+        types[keep],
+    )
     reset = torch.zeros(len(idx), dtype=torch.bool)
     reset[c2] = True
-    res = infer_actions(pos[:, idx], heading[:, idx], speed[:, idx], valid[:, idx], types, space,
-                        reset=reset, heading_weight=heading_weight, speed_weight=speed_weight)
+    res = infer_actions(
+        pos[:, idx],
+        heading[:, idx],
+        speed[:, idx],
+        valid[:, idx],
+        types,
+        space,
+        reset=reset,
+        heading_weight=heading_weight,
+        speed_weight=speed_weight,
+    )
     state0 = torch.cat((pos[:, cur], heading[:, cur, None], speed[:, cur, None]), dim=-1)  # [N, 4]
     labels = res.action[:, c2:-1]  # [N, 16]
     coarse = replay(state0, labels, types, space)  # [N, 16, 4]
-    err2 = (coarse[..., :2] - pos[:, idx[c2 + 1:]]).norm(dim=-1)  # [N, 16]
+    err2 = (coarse[..., :2] - pos[:, idx[c2 + 1 :]]).norm(dim=-1)  # [N, 16]
     accel, yaw_rate = space.decode(labels, types[:, None], dtype=torch.float64)
-    fine = upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)  # [N, 80, 4]
+    fine = upsample_10hz(
+        state0, accel, yaw_rate, space.dt, types, space, space.substeps
+    )  # [N, 80, 4]
     future = slice(cur + 1, cur + 1 + fine.shape[1])
     err10 = (fine[..., :2] - pos[:, future]).norm(dim=-1)  # [N, 80]
     v10 = valid[:, future].double()
@@ -112,19 +136,29 @@ def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> li
     rows = []
     dynamics = space.type_dynamics()
     for k, name in TYPE_NAMES.items():
-        limits = {"accel": space.accel_bins[-1] * dynamics[k].accel_scale,
-                  "yaw_rate": space.yaw_rate_bins[-1] * dynamics[k].yaw_rate_scale}
+        limits = {
+            "accel": space.accel_bins[-1] * dynamics[k].accel_scale,
+            "yaw_rate": space.yaw_rate_bins[-1] * dynamics[k].yaw_rate_scale,
+        }
         for label, values in (("accel", acc[k]), ("yaw_rate", yaw[k])):
             data = np.concatenate(values) if values else np.zeros(0)
             if len(data):
-                rows.append({"type": name, "control": label, "n": int(len(data)),
-                             **{f"q{q}": float(np.quantile(data, q)) for q in qs},
-                             "range": limits[label], "frac_within_range": float(np.mean(np.abs(data) <= limits[label]))})
+                rows.append(
+                    {
+                        "type": name,
+                        "control": label,
+                        "n": int(len(data)),
+                        **{f"q{q}": float(np.quantile(data, q)) for q in qs},
+                        "range": limits[label],
+                        "frac_within_range": float(np.mean(np.abs(data) <= limits[label])),
+                    }
+                )
     return rows
 
 
-def collect(scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float,
-            speed_weight: float) -> dict[str, np.ndarray]:
+def collect(
+    scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float, speed_weight: float
+) -> dict[str, np.ndarray]:
     parts = [scenario_errors(sc, space, heading_weight, speed_weight) for sc in scenarios]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -141,51 +175,85 @@ def summarise(errors: dict[str, np.ndarray], moving_min_distance: float) -> list
             row = {"type": name, "subset": subset, "objects": n}
             for key in ("ade2", "fde2", "ade10"):
                 row[f"{key}_mean"] = float(errors[key][sel].mean()) if n else float("nan")
-                row[f"{key}_p95"] = float(np.quantile(errors[key][sel], 0.95)) if n else float("nan")
+                row[f"{key}_p95"] = (
+                    float(np.quantile(errors[key][sel], 0.95)) if n else float("nan")
+                )
             rows.append(row)
     return rows
 
 
-def _grid_spaces(base: ActionSpace, sizes: list[int], powers: list[float], max_yaws: list[float]
-                 ) -> list[tuple[str, ActionSpace]]:
+def _grid_spaces(
+    base: ActionSpace, sizes: list[int], powers: list[float], max_yaws: list[float]
+) -> list[tuple[str, ActionSpace]]:
     """Bin layouts compared by ``--grid``: sizes x spacing x yaw range, same per-type settings."""
     out = []
     for n in sizes:
         for power in powers:
             for max_yaw in max_yaws:
                 name = f"{n}x{n} power={power} accel=+-6 yaw=+-{max_yaw}"
-                out.append((name, ActionSpace.from_grid(
-                    num_accel=n, max_accel=6.0, accel_power=power, num_yaw_rate=n, max_yaw_rate=max_yaw,
-                    yaw_rate_power=power, vehicle=base.vehicle, pedestrian=base.pedestrian,
-                    cyclist=base.cyclist)))
+                out.append(
+                    (
+                        name,
+                        ActionSpace.from_grid(
+                            num_accel=n,
+                            max_accel=6.0,
+                            accel_power=power,
+                            num_yaw_rate=n,
+                            max_yaw_rate=max_yaw,
+                            yaw_rate_power=power,
+                            vehicle=base.vehicle,
+                            pedestrian=base.pedestrian,
+                            cyclist=base.cyclist,
+                        ),
+                    )
+                )
     return out
 
 
 def _pedestrian_spaces(base: ActionSpace) -> list[tuple[str, ActionSpace]]:
     """Pedestrian scalings compared by ``--pedestrian-grid`` (vehicle bins unchanged)."""
     out = []
-    for accel_scale, yaw_scale, min_speed in ((1.0, 1.0, -math.inf), (0.5, 1.0, 0.0), (0.5, 3.0, 0.0),
-                                              (1.0, 3.0, 0.0), (0.5, 3.0, -math.inf)):
+    for accel_scale, yaw_scale, min_speed in (
+        (1.0, 1.0, -math.inf),
+        (0.5, 1.0, 0.0),
+        (0.5, 3.0, 0.0),
+        (1.0, 3.0, 0.0),
+        (0.5, 3.0, -math.inf),
+    ):
         ped = TypeDynamics(accel_scale=accel_scale, yaw_rate_scale=yaw_scale, min_speed=min_speed)
-        out.append((f"ped accel x{accel_scale} yaw x{yaw_scale} vmin={min_speed}",
-                    dataclasses.replace(base, pedestrian=ped)))
+        out.append(
+            (
+                f"ped accel x{accel_scale} yaw x{yaw_scale} vmin={min_speed}",
+                dataclasses.replace(base, pedestrian=ped),
+            )
+        )
     return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--input", nargs="+", default=["../shared/womd/motion_data_one_scenario.tfrecord"],
-                        help="TFRecord files or globs (real WOMD and/or generated)")
+    parser.add_argument(
+        "--input",
+        nargs="+",
+        default=["../shared/womd/motion_data_one_scenario.tfrecord"],
+        help="TFRecord files or globs (real WOMD and/or generated)",
+    )
     parser.add_argument("--label", default="womd", help="name of this data in the output files")
     parser.add_argument("--max-scenarios", type=int, default=200)
     parser.add_argument("--heading-weight", type=float, default=1.0)
     parser.add_argument("--speed-weight", type=float, default=0.01)
-    parser.add_argument("--moving-min-distance", type=float, default=2.0,
-                        help="metres travelled over the 8 s future to count as moving")
+    parser.add_argument(
+        "--moving-min-distance",
+        type=float,
+        default=2.0,
+        help="metres travelled over the 8 s future to count as moving",
+    )
     parser.add_argument("--grid", action="store_true", help="also sweep bin layouts (vehicles)")
     parser.add_argument("--grid-sizes", type=int, nargs="+", default=[13, 21, 33])
     parser.add_argument("--grid-powers", type=float, nargs="+", default=[1.0, 1.5, 2.0, 3.0])
     parser.add_argument("--grid-max-yaw", type=float, nargs="+", default=[1.0, 1.5])
-    parser.add_argument("--pedestrian-grid", action="store_true", help="also sweep pedestrian scalings")
+    parser.add_argument(
+        "--pedestrian-grid", action="store_true", help="also sweep pedestrian scalings"
+    )
     parser.add_argument("--out", default="results/kinematics", help="output path stem")
 
 
@@ -197,8 +265,9 @@ def run(args: argparse.Namespace) -> int:
         if len(scenarios) >= args.max_scenarios:
             break
     t0 = time.perf_counter()
-    rows = summarise(collect(scenarios, space, args.heading_weight, args.speed_weight),
-                     args.moving_min_distance)
+    rows = summarise(
+        collect(scenarios, space, args.heading_weight, args.speed_weight), args.moving_min_distance
+    )
     elapsed = time.perf_counter() - t0
     for row in rows:
         row["data"] = args.label
@@ -226,15 +295,26 @@ def run(args: argparse.Namespace) -> int:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    meta = {"control_quantiles": control_quantiles(scenarios, space), "action_space": asdict(space), "num_actions": space.num_actions, "input": args.input,
-            "scenarios": len(scenarios), "seconds_default_space": elapsed,
-            "machine": platform.platform(), "torch": torch.__version__}
+    meta = {
+        "control_quantiles": control_quantiles(scenarios, space),
+        "action_space": asdict(space),
+        "num_actions": space.num_actions,
+        "input": args.input,
+        "scenarios": len(scenarios),
+        "seconds_default_space": elapsed,
+        "machine": platform.platform(),
+        "torch": torch.__version__,
+    }
     with open(out.with_name(f"{out.name}_{args.label}{suffix}.json"), "w") as fh:
         json.dump(meta, fh, indent=1, default=str)
-    header = f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7}"
+    header = (
+        f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7}"
+    )
     print(header)
     for row in rows:
-        print(f"{row['space']:<40} {row['type']:<11} {row['subset']:<7} {row['objects']:>5} "
-              f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f}")
+        print(
+            f"{row['space']:<40} {row['type']:<11} {row['subset']:<7} {row['objects']:>5} "
+            f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f}"
+        )
     print(f"wrote {csv_path}")
     return 0

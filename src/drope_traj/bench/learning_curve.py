@@ -63,17 +63,34 @@ def curve_checkpoints(run: Path) -> list[tuple[Path, dict]]:
     out = []
     for ckpt in sorted((run / "checkpoints" / "curve").glob("step_*.ckpt")):
         side = ckpt.with_suffix(".json")
-        record = json.loads(side.read_text()) if side.is_file() else {"step": int(ckpt.stem.split("_")[1])}
+        record = (
+            json.loads(side.read_text())
+            if side.is_file()
+            else {"step": int(ckpt.stem.split("_")[1])}
+        )
         out.append((ckpt, record))
     return out
 
 
 def eval_command(run: Path, ckpt: Path, out: Path, split: str, extra: list[str]) -> list[str]:
     """The ``drope-eval`` command that scores ``ckpt`` with the run's own overrides."""
-    overrides = [str(o) for o in OmegaConf.load(run / ".hydra" / "overrides.yaml")
-                 if not str(o).startswith(("hydra.", "ckpt_path=", "trainer.max_steps="))]
-    return [sys.executable, "-m", "drope_traj.eval", *overrides, f"ckpt_path={ckpt.resolve()}", f"split={split}",
-            f"hydra.run.dir={out.resolve()}", "num_pictures=2", "gif=false", *extra]
+    overrides = [
+        str(o)
+        for o in OmegaConf.load(run / ".hydra" / "overrides.yaml")
+        if not str(o).startswith(("hydra.", "ckpt_path=", "trainer.max_steps="))
+    ]
+    return [
+        sys.executable,
+        "-m",
+        "drope_traj.eval",
+        *overrides,
+        f"ckpt_path={ckpt.resolve()}",
+        f"split={split}",
+        f"hydra.run.dir={out.resolve()}",
+        "num_pictures=2",
+        "gif=false",
+        *extra,
+    ]
 
 
 def evaluate_curve(run: Path, split: str, extra: list[str]) -> list[dict[str, float]]:
@@ -88,8 +105,10 @@ def evaluate_curve(run: Path, split: str, extra: list[str]) -> list[dict[str, fl
             start = time.perf_counter()
             result = subprocess.run(cmd, cwd=PROJECT_ROOT, capture_output=True, text=True)
             if result.returncode != 0:
-                raise SystemExit(f"learning_curve: drope-eval of {ckpt} failed (exit {result.returncode}):\n"
-                                 f"{result.stderr[-2000:]}")
+                raise SystemExit(
+                    f"learning_curve: drope-eval of {ckpt} failed (exit {result.returncode}):\n"
+                    f"{result.stderr[-2000:]}"
+                )
             log.info("%s scored in %.0f s", ckpt.name, time.perf_counter() - start)
         metrics = json.loads(metrics_file.read_text())
         row: dict[str, float] = {
@@ -111,10 +130,12 @@ def _fmt(v: float, digits: int = 3) -> str:
 
 
 def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, figure: str) -> str:
-    head = ["| step | scenes seen | train CPU-h | realism | gap closed | kin. / inter. / map gap | "
-            "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | "
-            "val loss |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    head = [
+        "| step | scenes seen | train CPU-h | realism | gap closed | kin. / inter. / map gap | "
+        "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | "
+        "val loss |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         head.append(
             f"| {int(r['step'])} "
@@ -128,17 +149,35 @@ def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, 
             f"({_fmt(r['cv_collision_rate'])} / {_fmt(r['log_collision_rate'])}) "
             f"| {_fmt(r['offroad_rate'])} "
             f"({_fmt(r['cv_offroad_rate'])} / {_fmt(r['log_offroad_rate'])}) "
-            f"| {_fmt(r['loss'])} |")
+            f"| {_fmt(r['loss'])} |"
+        )
     ref = rows[-1] if rows else {}
-    levels = (f"Realism floor (constant velocity) {_fmt(ref.get('cv_metametric', math.nan))}, "
-              "ceiling (the logged future as every rollout) "
-              f"{_fmt(ref.get('log_metametric', math.nan))} "
-              f"on the same {split} scenes. Gap closed = (model − CV) / (log − CV).") if rows else ""
-    return "\n".join([
-        "# Learning curve", "",
-        f"Command: `{command}`  ", f"Run: `{run}`  ", f"Machine: {machine_line()}", "",
-        levels, "", *head, "", f"![learning curve]({figure})", "",
-    ])
+    levels = (
+        (
+            f"Realism floor (constant velocity) {_fmt(ref.get('cv_metametric', math.nan))}, "
+            "ceiling (the logged future as every rollout) "
+            f"{_fmt(ref.get('log_metametric', math.nan))} "
+            f"on the same {split} scenes. Gap closed = (model − CV) / (log − CV)."
+        )
+        if rows
+        else ""
+    )
+    return "\n".join(
+        [
+            "# Learning curve",
+            "",
+            f"Command: `{command}`  ",
+            f"Run: `{run}`  ",
+            f"Machine: {machine_line()}",
+            "",
+            levels,
+            "",
+            *head,
+            "",
+            f"![learning curve]({figure})",
+            "",
+        ]
+    )
 
 
 def plot(rows: list[dict[str, float]], path: Path) -> None:
@@ -167,7 +206,11 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
         if key == "gap_closed":
             for level, _name in ((0.0, "CV"), (1.0, "log")):
                 ax.axhline(level, color="0.6", lw=0.8)
-            for k, c in (("gap_kinematic", "C1"), ("gap_interactive", "C4"), ("gap_map_based", "C5")):
+            for k, c in (
+                ("gap_kinematic", "C1"),
+                ("gap_interactive", "C4"),
+                ("gap_map_based", "C5"),
+            ):
                 ax.plot(x, [r[k] for r in rows], ".-", color=c, lw=0.8, label=k.replace("gap_", ""))
         ax.set_xscale("log")
         ax.set_xlim(min(x) / 1.5, max(x) * 1.5)
@@ -188,10 +231,16 @@ def write_csv(rows: list[dict[str, float]], path: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="training run folder (holds checkpoints/curve/)")
-    parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results" / "learning_curve",
-                        help="output path without suffix (.md, .csv, .png)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=PROJECT_ROOT / "results" / "learning_curve",
+        help="output path without suffix (.md, .csv, .png)",
+    )
     parser.add_argument("--split", default="val", choices=("val", "test"))
-    parser.add_argument("overrides", nargs="*", help="extra drope-eval overrides (e.g. model.num_eval_rollouts=32)")
+    parser.add_argument(
+        "overrides", nargs="*", help="extra drope-eval overrides (e.g. model.num_eval_rollouts=32)"
+    )
 
 
 def run(args: argparse.Namespace, command: str | None = None) -> int:
@@ -199,22 +248,30 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     curve = args.run / "checkpoints" / "curve"
     if not curve.is_dir():
-        raise SystemExit(f"learning_curve: {args.run}: no checkpoints/curve/ folder "
-                         "(train with callbacks.step_checkpoints)")
+        raise SystemExit(
+            f"learning_curve: {args.run}: no checkpoints/curve/ folder "
+            "(train with callbacks.step_checkpoints)"
+        )
     rows = evaluate_curve(args.run, args.split, args.overrides)
     if not rows:
         raise SystemExit(f"learning_curve: {curve}: no step_*.ckpt")
     command = command or shlex.join(["drope-bench", "learning-curve", *sys.argv[2:]])
     write_csv(rows, args.out.with_suffix(".csv"))
     plot(rows, args.out.with_suffix(".png"))
-    atomic_write_text(args.out.with_suffix(".md"), markdown(rows, command, args.run, args.split, args.out.with_suffix(".png").name))
+    atomic_write_text(
+        args.out.with_suffix(".md"),
+        markdown(rows, command, args.run, args.split, args.out.with_suffix(".png").name),
+    )
     print(args.out.with_suffix(".md").read_text())
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m drope_traj.bench.learning_curve", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m drope_traj.bench.learning_curve",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     add_arguments(parser)
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_intermixed_args(argv)

@@ -114,7 +114,9 @@ def network_config(variant: str, width: int) -> dict:
     outside ``FakeTensorMode``; :func:`build_network` instantiates the result inside it.
     """
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"model/net/attention={variant}", f"model.net.dim={width}"])
+        cfg = compose(
+            "train", overrides=[f"model/net/attention={variant}", f"model.net.dim={width}"]
+        )
     return OmegaConf.to_container(cfg.model.net, resolve=True)
 
 
@@ -124,8 +126,9 @@ def build_network(net_cfg: dict) -> DRoPETraj:
     return instantiate(net_cfg)
 
 
-def scene_inputs(agents: int, map_tokens: int, num_actions: int, steps: int = TOKENS_PER_AGENT,
-                 seed: int = 0) -> tuple[AgentInputs, MapInputs]:
+def scene_inputs(
+    agents: int, map_tokens: int, num_actions: int, steps: int = TOKENS_PER_AGENT, seed: int = 0
+) -> tuple[AgentInputs, MapInputs]:
     """One scene of ``agents`` agents over ``steps`` tokens and ``map_tokens`` map segments.
 
     Agents and map segments are spread uniformly over a square whose side grows with the count
@@ -136,32 +139,48 @@ def scene_inputs(agents: int, map_tokens: int, num_actions: int, steps: int = TO
     side = math.sqrt(150.0 * agents)
     a, t, m = agents, steps, map_tokens
     agent_inputs = AgentInputs(
-        agent_type=torch.randint(1, 4, (1, a), generator=g), size=torch.rand(1, a, 3, generator=g) * 4,
-        speed=torch.rand(1, a, t, generator=g) * 15, vel_local=torch.rand(1, a, t, 2, generator=g) * 15,
+        agent_type=torch.randint(1, 4, (1, a), generator=g),
+        size=torch.rand(1, a, 3, generator=g) * 4,
+        speed=torch.rand(1, a, t, generator=g) * 15,
+        vel_local=torch.rand(1, a, t, 2, generator=g) * 15,
         prev_action=torch.randint(0, num_actions, (1, a, t), generator=g),
-        pos=torch.rand(1, a, t, 2, generator=g) * side, heading=(torch.rand(1, a, t, generator=g) * 2 - 1) * math.pi,
+        pos=torch.rand(1, a, t, 2, generator=g) * side,
+        heading=(torch.rand(1, a, t, generator=g) * 2 - 1) * math.pi,
         valid=torch.ones(1, a, t, dtype=torch.bool),
     )
     map_inputs = MapInputs(
-        points=torch.rand(1, m, POINTS_PER_TOKEN, 2, generator=g) * 25, kind=torch.randint(1, 4, (1, m), generator=g),
-        subtype=torch.randint(0, 3, (1, m), generator=g), light=torch.randint(0, 9, (1, m), generator=g),
-        pos=torch.rand(1, m, 2, generator=g) * side * 1.5, heading=(torch.rand(1, m, generator=g) * 2 - 1) * math.pi,
+        points=torch.rand(1, m, POINTS_PER_TOKEN, 2, generator=g) * 25,
+        kind=torch.randint(1, 4, (1, m), generator=g),
+        subtype=torch.randint(0, 3, (1, m), generator=g),
+        light=torch.randint(0, 9, (1, m), generator=g),
+        pos=torch.rand(1, m, 2, generator=g) * side * 1.5,
+        heading=(torch.rand(1, m, generator=g) * 2 - 1) * math.pi,
         mask=torch.ones(1, m, dtype=torch.bool),
     )
     return agent_inputs, map_inputs
 
 
-def measure_case(variant: str, width: int, agents: int, map_tokens: int, sweep: str, fake: bool,
-                 steps: int = TOKENS_PER_AGENT) -> Row:
+def measure_case(
+    variant: str,
+    width: int,
+    agents: int,
+    map_tokens: int,
+    sweep: str,
+    fake: bool,
+    steps: int = TOKENS_PER_AGENT,
+) -> Row:
     """Eval and train passes of one variant at one shape (method: see the module docstring)."""
     net_cfg = network_config(variant, width)
     mode = FakeTensorMode() if fake else contextlib.nullcontext()
     with mode:
         net = build_network(net_cfg)
         agent_inputs, map_inputs = scene_inputs(agents, map_tokens, net.num_actions, steps)
-        existing = storage_ids(*net.parameters(), *net.buffers(),
-                                *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
-                                *(getattr(map_inputs, f.name) for f in fields(map_inputs)))
+        existing = storage_ids(
+            *net.parameters(),
+            *net.buffers(),
+            *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
+            *(getattr(map_inputs, f.name) for f in fields(map_inputs)),
+        )
         net.eval()
         live, counter = LiveBytes(), flop_counter()
         with torch.no_grad(), live, counter:
@@ -174,11 +193,27 @@ def measure_case(variant: str, width: int, agents: int, map_tokens: int, sweep: 
             logits = net(agent_inputs, map_inputs)  # [1, A, T, V]
             forward_flops = int(counter.get_total_flops())
             logits.sum().backward()
-        train_peak, train_flops, train_saved = live.peak, int(counter.get_total_flops()), sum(saved.values())
-    return Row(sweep=sweep, variant=variant, width=width, agents=agents, map_tokens=map_tokens, steps=steps,
-               parameters=net.num_parameters, eval_peak_bytes=eval_peak, eval_flops=eval_flops,
-               train_peak_bytes=train_peak, train_saved_bytes=train_saved, train_flops=train_flops,
-               train_forward_flops=forward_flops, fake=fake)
+        train_peak, train_flops, train_saved = (
+            live.peak,
+            int(counter.get_total_flops()),
+            sum(saved.values()),
+        )
+    return Row(
+        sweep=sweep,
+        variant=variant,
+        width=width,
+        agents=agents,
+        map_tokens=map_tokens,
+        steps=steps,
+        parameters=net.num_parameters,
+        eval_peak_bytes=eval_peak,
+        eval_flops=eval_flops,
+        train_peak_bytes=train_peak,
+        train_saved_bytes=train_saved,
+        train_flops=train_flops,
+        train_forward_flops=forward_flops,
+        fake=fake,
+    )
 
 
 def cases(args: argparse.Namespace) -> list[tuple[str, int, int, int]]:
@@ -196,16 +231,37 @@ def cases(args: argparse.Namespace) -> list[tuple[str, int, int, int]]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``drope-bench model``."""
-    parser.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS),
-                        help="attention YAML names under conf/model/net/attention")
-    parser.add_argument("--widths", type=int, nargs="+", default=None, help="QKV widths C (width sweep)")
-    parser.add_argument("--agents", type=int, nargs="+", default=None, help="agent counts (agents sweep)")
-    parser.add_argument("--map-tokens", type=int, nargs="+", default=None, help="map tokens (map sweep)")
-    parser.add_argument("--fixed-width", type=int, default=64, help="width of the agents and map sweeps")
-    parser.add_argument("--base-agents", type=int, default=None, help="agents of the width/map sweeps (128)")
-    parser.add_argument("--base-map-tokens", type=int, default=None, help="map tokens of the width/agents sweeps (1024)")
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=list(DEFAULT_VARIANTS),
+        help="attention YAML names under conf/model/net/attention",
+    )
+    parser.add_argument(
+        "--widths", type=int, nargs="+", default=None, help="QKV widths C (width sweep)"
+    )
+    parser.add_argument(
+        "--agents", type=int, nargs="+", default=None, help="agent counts (agents sweep)"
+    )
+    parser.add_argument(
+        "--map-tokens", type=int, nargs="+", default=None, help="map tokens (map sweep)"
+    )
+    parser.add_argument(
+        "--fixed-width", type=int, default=64, help="width of the agents and map sweeps"
+    )
+    parser.add_argument(
+        "--base-agents", type=int, default=None, help="agents of the width/map sweeps (128)"
+    )
+    parser.add_argument(
+        "--base-map-tokens",
+        type=int,
+        default=None,
+        help="map tokens of the width/agents sweeps (1024)",
+    )
     parser.add_argument("--quick", action="store_true", help="tiny shapes (tests)")
-    parser.add_argument("--real", action="store_true", help="real tensors instead of FakeTensorMode (small shapes!)")
+    parser.add_argument(
+        "--real", action="store_true", help="real tensors instead of FakeTensorMode (small shapes!)"
+    )
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--name", default="efficiency", help="output file stem")
@@ -237,15 +293,28 @@ def plot(path: Path, rows: list[Row]) -> None:
         for row_idx, (key, label, scale) in enumerate(PANELS):
             ax = axes[row_idx, col]
             for i, v in enumerate(variants):
-                pts = sorted((getattr(r, sweep), getattr(r, key) * scale) for r in mine if r.variant == v)
+                pts = sorted(
+                    (getattr(r, sweep), getattr(r, key) * scale) for r in mine if r.variant == v
+                )
                 style = {"linestyle": "--"} if v.startswith("rpe") else {}
-                ax.plot(*zip(*pts, strict=True), marker="o", markersize=4, color=cmap(i % 10), label=v, **style)
+                ax.plot(
+                    *zip(*pts, strict=True),
+                    marker="o",
+                    markersize=4,
+                    color=cmap(i % 10),
+                    label=v,
+                    **style,
+                )
             ax.set_xscale("log", base=2)
             ax.set_yscale("log")
             ax.set_xlabel(xlabel)
             ax.set_ylabel(label)
-            ax.set_title(f"{label.split(' [')[0]} vs {xlabel.split()[-1]} ("
-                         + ", ".join(f"{k}={v}" for k, v in fixed.items()) + ")", fontsize=9)
+            ax.set_title(
+                f"{label.split(' [')[0]} vs {xlabel.split()[-1]} ("
+                + ", ".join(f"{k}={v}" for k, v in fixed.items())
+                + ")",
+                fontsize=9,
+            )
             ax.grid(True, which="both", alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), fontsize=11)
@@ -282,10 +351,17 @@ def run(args: argparse.Namespace) -> int:
     write_dataclass_csv(stem.with_suffix(".csv"), rows, Row)
     if not args.no_plot:
         plot(stem.with_suffix(".png"), rows)
-    log.info("wrote %s.{csv,json%s} in %.0f s", stem, "" if args.no_plot else ",png", meta["wall_seconds"])
+    log.info(
+        "wrote %s.{csv,json%s} in %.0f s",
+        stem,
+        "" if args.no_plot else ",png",
+        meta["wall_seconds"],
+    )
     for r in rows:
-        print(f"{r.sweep:10s} {r.variant:14s} C={r.width:4d} A={r.agents:4d} M={r.map_tokens:5d} "
-              f"train {r.train_peak_bytes / 2**20:10.1f} MiB  "
-              f"eval {r.eval_peak_bytes / 2**20:9.1f} MiB  "
-              f"eval {r.eval_flops / 1e9:9.2f} GFLOP")
+        print(
+            f"{r.sweep:10s} {r.variant:14s} C={r.width:4d} A={r.agents:4d} M={r.map_tokens:5d} "
+            f"train {r.train_peak_bytes / 2**20:10.1f} MiB  "
+            f"eval {r.eval_peak_bytes / 2**20:9.1f} MiB  "
+            f"eval {r.eval_flops / 1e9:9.2f} GFLOP"
+        )
     return 0

@@ -40,7 +40,9 @@ from drope_traj.womd import expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays
 
 
-def _stage_times(payloads: list[bytes], space: ActionSpace, config: SceneConfig) -> dict[str, float]:
+def _stage_times(
+    payloads: list[bytes], space: ActionSpace, config: SceneConfig
+) -> dict[str, float]:
     """Mean seconds per scene of each stage over ``payloads``."""
     parse = agents = tokens = 0.0
     for payload in payloads:
@@ -58,8 +60,13 @@ def _stage_times(payloads: list[bytes], space: ActionSpace, config: SceneConfig)
         parse, agents, tokens = parse + t1 - t0, agents + t2 - t1, tokens + t3 - t2
     n = len(payloads)
     total = (parse + agents + tokens) / n
-    return {"scenes": n, "parse_ms": 1e3 * parse / n, "agents_labels_ms": 1e3 * agents / n,
-            "map_ms": 1e3 * tokens / n, "scenes_per_s": 1.0 / total}
+    return {
+        "scenes": n,
+        "parse_ms": 1e3 * parse / n,
+        "agents_labels_ms": 1e3 * agents / n,
+        "map_ms": 1e3 * tokens / n,
+        "scenes_per_s": 1.0 / total,
+    }
 
 
 def _payloads(pattern: str, limit: int) -> list[bytes]:
@@ -73,7 +80,9 @@ def _payloads(pattern: str, limit: int) -> list[bytes]:
 
 
 def _loader_rate(root: Path, workers: int, batch_size: int, seconds: float) -> dict[str, float]:
-    ds = SceneStream(str(root), batch_size=batch_size, shuffle=True, seed=0, groups=("model",))  # as training reads
+    ds = SceneStream(
+        str(root), batch_size=batch_size, shuffle=True, seed=0, groups=("model",)
+    )  # as training reads
     ds.set_distributed(0, 1, workers)
     loader = EpochLoader(ds, workers)
     scenes = batches = epochs = 0
@@ -84,13 +93,21 @@ def _loader_rate(root: Path, workers: int, batch_size: int, seconds: float) -> d
             batches += 1
         epochs += 1
     elapsed = time.perf_counter() - start
-    return {"workers": workers, "batch_size": batch_size, "epochs": epochs, "scenes": scenes,
-            "scenes_per_s": scenes / elapsed, "batches_per_s": batches / elapsed}
+    return {
+        "workers": workers,
+        "batch_size": batch_size,
+        "epochs": epochs,
+        "scenes": scenes,
+        "scenes_per_s": scenes / elapsed,
+        "batches_per_s": batches / elapsed,
+    }
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--real", default="../shared/womd/motion_data_one_scenario.tfrecord")
-    parser.add_argument("--real-repeat", type=int, default=5, help="times the real scenario is processed")
+    parser.add_argument(
+        "--real-repeat", type=int, default=5, help="times the real scenario is processed"
+    )
     parser.add_argument("--generated", default="data/generated/train/*.tfrecord*")
     parser.add_argument("--max-generated", type=int, default=32)
     parser.add_argument("--loader-workers", type=int, default=2)
@@ -116,13 +133,23 @@ def run(args: argparse.Namespace) -> int:
         tmp = Path(tempfile.mkdtemp(prefix="bench-preprocess-"))
         try:
             t0 = time.perf_counter()
-            manifest = preprocess(args.generated, tmp, space, config, scenes_per_shard=8, num_workers=1)
+            manifest = preprocess(
+                args.generated, tmp, space, config, scenes_per_shard=8, num_workers=1
+            )
             write_s = time.perf_counter() - t0
-            rows.append({"data": "generated", "stage": "write_all_files", "scenes": manifest["num_scenes"],
-                         "scenes_per_s": manifest["num_scenes"] / write_s})
+            rows.append(
+                {
+                    "data": "generated",
+                    "stage": "write_all_files",
+                    "scenes": manifest["num_scenes"],
+                    "scenes_per_s": manifest["num_scenes"] / write_s,
+                }
+            )
             size = sum(p.stat().st_size for p in tmp.glob("*.tar"))
             rows[-1]["bytes_per_scene"] = size / max(1, manifest["num_scenes"])
-            loader_rows.append(_loader_rate(tmp, args.loader_workers, args.batch_size, args.loader_seconds))
+            loader_rows.append(
+                _loader_rate(tmp, args.loader_workers, args.batch_size, args.loader_seconds)
+            )
         finally:
             shutil.rmtree(tmp)
     out = Path(args.out)
@@ -132,9 +159,15 @@ def run(args: argparse.Namespace) -> int:
         writer = csv.DictWriter(fh, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
-    meta = {"preprocess": rows, "loader": loader_rows, "machine": platform.platform(),
-            "cpus": torch.get_num_threads(), "torch": torch.__version__, "num_actions": space.num_actions,
-            "args": vars(args)}
+    meta = {
+        "preprocess": rows,
+        "loader": loader_rows,
+        "machine": platform.platform(),
+        "cpus": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "num_actions": space.num_actions,
+        "args": vars(args),
+    }
     with open(out.with_suffix(".json"), "w") as fh:
         json.dump(meta, fh, indent=1)
     for r in rows:

@@ -56,11 +56,24 @@ VARIANT_ORDER = ("rpe", "intra_head", "head_by_head", "rope_only", "scene_centri
 REFERENCE_VARIANT = "head_by_head"
 #: The paper's Table 2 (validation split of real WOMD), for the side-by-side rows.
 PAPER_TABLE2 = {
-    "rpe": {"minADE": 1.3910, "kinematic_metrics": 0.4820, "interactive_metrics": 0.7878, "map_based_metrics": 0.8416},
-    "intra_head": {"minADE": 1.4289, "kinematic_metrics": 0.4804, "interactive_metrics": 0.7843,
-                   "map_based_metrics": 0.8345},
-    "head_by_head": {"minADE": 1.3745, "kinematic_metrics": 0.4827, "interactive_metrics": 0.7894,
-                     "map_based_metrics": 0.8449},
+    "rpe": {
+        "minADE": 1.3910,
+        "kinematic_metrics": 0.4820,
+        "interactive_metrics": 0.7878,
+        "map_based_metrics": 0.8416,
+    },
+    "intra_head": {
+        "minADE": 1.4289,
+        "kinematic_metrics": 0.4804,
+        "interactive_metrics": 0.7843,
+        "map_based_metrics": 0.8345,
+    },
+    "head_by_head": {
+        "minADE": 1.3745,
+        "kinematic_metrics": 0.4827,
+        "interactive_metrics": 0.7894,
+        "map_based_metrics": 0.8449,
+    },
 }
 
 
@@ -98,7 +111,9 @@ def read_csv_log(path: Path) -> list[dict[str, float]]:
                     try:
                         row[key] = float(value)
                     except ValueError as err:
-                        raise ValueError(f"{path}: column {key!r} holds {value!r}, not a number") from err
+                        raise ValueError(
+                            f"{path}: column {key!r} holds {value!r}, not a number"
+                        ) from err
             rows.append(row)
     return rows
 
@@ -113,7 +128,9 @@ def last_values(rows: Sequence[dict[str, float]]) -> dict[str, float]:
 
 def csv_logs(run: Path) -> list[Path]:
     """``metrics.csv`` files of a job, oldest version first."""
-    return sorted(run.glob("csv/version_*/metrics.csv"), key=lambda p: int(p.parent.name.split("_")[-1]))
+    return sorted(
+        run.glob("csv/version_*/metrics.csv"), key=lambda p: int(p.parent.name.split("_")[-1])
+    )
 
 
 def wandb_runs(run: Path) -> list[Path]:
@@ -135,8 +152,11 @@ def final_metrics(run: Path) -> tuple[dict[str, float], str]:
         if path.suffix == ".csv":
             return last_values(read_csv_log(path)), str(path.relative_to(run))
         data = json.loads(path.read_text())
-        numbers = {k: float(v) for k, v in data.items()
-                   if isinstance(v, (int, float)) and not isinstance(v, bool) and not k.startswith("_")}
+        numbers = {
+            k: float(v)
+            for k, v in data.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and not k.startswith("_")
+        }
         return numbers, str(path.relative_to(run))
     return {}, ""
 
@@ -149,15 +169,24 @@ def load_run(path: Path | str) -> Run:
     config = OmegaConf.load(path / ".hydra" / "config.yaml")
     seed = config.get("seed")
     metrics, source = final_metrics(path)
-    for stage in ("val", "test"):  # the per-agent minADE was logged as "minADE" before it was named apart
+    for stage in (
+        "val",
+        "test",
+    ):  # the per-agent minADE was logged as "minADE" before it was named apart
         for old, new in (("minADE", "agent_minADE"), ("cv_minADE", "cv_agent_minADE")):
             if f"{stage}/{new}" in metrics:
                 metrics.setdefault(f"{stage}/{old}", metrics[f"{stage}/{new}"])
     if not metrics:
         log.warning("%s: no metrics.json or CSV log (job failed or still running?)", path)
-    return Run(path=path, variant=choices.get(VARIANT_CHOICE, choices.get("model", "?")),
-               seed=None if seed is None else int(seed), overrides=list(hydra_cfg.overrides.task),
-               metrics=metrics, source=source, choices=choices)
+    return Run(
+        path=path,
+        variant=choices.get(VARIANT_CHOICE, choices.get("model", "?")),
+        seed=None if seed is None else int(seed),
+        overrides=list(hydra_cfg.overrides.task),
+        metrics=metrics,
+        source=source,
+        choices=choices,
+    )
 
 
 def load_sweep(roots: Iterable[Path | str]) -> list[Run]:
@@ -216,8 +245,11 @@ def paired_deltas(
     for variant in variants_in_order(runs):
         if variant == reference:
             continue
-        diffs = [r.metrics[name] - ref[r.seed] for r in runs
-                 if r.variant == variant and name in r.metrics and r.seed in ref]
+        diffs = [
+            r.metrics[name] - ref[r.seed]
+            for r in runs
+            if r.variant == variant and name in r.metrics and r.seed in ref
+        ]
         out[variant] = summary_of(diffs)
     return out
 
@@ -227,28 +259,46 @@ def summarise(runs: Sequence[Run], stage: str) -> dict[str, dict[str, Summary]]:
     table: dict[str, dict[str, Summary]] = {}
     for variant in variants_in_order(runs):
         mine = [r for r in runs if r.variant == variant]
-        table[variant] = {key: summary_of([r.metrics[f"{stage}/{key}"] for r in mine if f"{stage}/{key}" in r.metrics])
-                          for key, _ in TABLE_METRICS}
+        table[variant] = {
+            key: summary_of(
+                [r.metrics[f"{stage}/{key}"] for r in mine if f"{stage}/{key}" in r.metrics]
+            )
+            for key, _ in TABLE_METRICS
+        }
     return table
 
 
-def markdown_table(table: dict[str, dict[str, Summary]], seeds: dict[str, list[int | None]]) -> list[str]:
+def markdown_table(
+    table: dict[str, dict[str, Summary]], seeds: dict[str, list[int | None]]
+) -> list[str]:
     """Table 2 as markdown lines, one row per variant."""
     head = "| variant | seeds | " + " | ".join(label for _, label in TABLE_METRICS) + " |"
     lines = [head, "|" + "---|" * (len(TABLE_METRICS) + 2)]
     for variant, row in table.items():
         cells = [str(row[key]) for key, _ in TABLE_METRICS]
-        lines.append(f"| `{variant}` | {','.join(str(s) for s in seeds[variant])} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| `{variant}` | {','.join(str(s) for s in seeds[variant])} | "
+            + " | ".join(cells)
+            + " |"
+        )
     return lines
 
 
 def paper_lines() -> list[str]:
     """The paper's Table 2 rows, for comparison (real WOMD validation, not our data)."""
-    lines = ["| variant (paper, WOMD val) | minADE ↓ | kinematic ↑ | interactive ↑ | map-based ↑ |", "|---|---|---|---|---|"]
+    lines = [
+        "| variant (paper, WOMD val) | minADE ↓ | kinematic ↑ | interactive ↑ | map-based ↑ |",
+        "|---|---|---|---|---|",
+    ]
     for variant, row in PAPER_TABLE2.items():
-        lines.append(f"| `{variant}` | " + " | ".join(f"{row[k]:.4f}" for k in
-                                                     ("minADE", "kinematic_metrics", "interactive_metrics",
-                                                      "map_based_metrics")) + " |")
+        lines.append(
+            f"| `{variant}` | "
+            + " | ".join(
+                f"{row[k]:.4f}"
+                for k in ("minADE", "kinematic_metrics", "interactive_metrics", "map_based_metrics")
+            )
+            + " |"
+        )
     return lines
 
 
@@ -256,20 +306,33 @@ def write_rows_csv(path: Path, runs: Sequence[Run], stage: str) -> None:
     """One row per job: folder, variant, seed and the table metrics (atomic)."""
     keys = [f"{stage}/{k}" for k, _ in TABLE_METRICS]
     header = ["run", "variant", "seed", *keys, "metrics_source"]
-    rows = [[str(r.path), r.variant, r.seed, *(r.metrics.get(k, "") for k in keys), r.source] for r in runs]
+    rows = [
+        [str(r.path), r.variant, r.seed, *(r.metrics.get(k, "") for k in keys), r.source]
+        for r in runs
+    ]
     write_csv(path, (dict(zip(header, row, strict=True)) for row in rows), header)
 
 
 def paired_lines(runs: Sequence[Run], stage: str, reference: str = REFERENCE_VARIANT) -> list[str]:
     """Markdown table of :func:`paired_deltas` for minADE and the meta-metric (empty without
     ``reference`` jobs)."""
-    ade, meta = paired_deltas(runs, stage, "minADE", reference), paired_deltas(runs, stage, "metametric", reference)
+    ade, meta = (
+        paired_deltas(runs, stage, "minADE", reference),
+        paired_deltas(runs, stage, "metametric", reference),
+    )
     if not ade:
         return []
-    lines = [f"## Paired by seed: variant − `{reference}`", "",
-             "Negative Δ minADE / positive Δ meta = better than the reference on the same seeds.", "",
-             "| variant | seeds | Δ minADE | Δ realism meta |", "|---|---|---|---|"]
-    lines += [f"| `{v}` | {ade[v].n} | {ade[v]} | {meta.get(v, Summary(math.nan, 0.0, 0))} |" for v in ade]
+    lines = [
+        f"## Paired by seed: variant − `{reference}`",
+        "",
+        "Negative Δ minADE / positive Δ meta = better than the reference on the same seeds.",
+        "",
+        "| variant | seeds | Δ minADE | Δ realism meta |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| `{v}` | {ade[v].n} | {ade[v]} | {meta.get(v, Summary(math.nan, 0.0, 0))} |" for v in ade
+    ]
     return [*lines, ""]
 
 
@@ -278,23 +341,46 @@ def job_name(run: Run) -> str:
     return f"{run.path.parent.name}/{run.path.name}"
 
 
-def ablation_markdown(runs: Sequence[Run], stage: str, preamble: str = "", figure: str | None = None) -> str:
+def ablation_markdown(
+    runs: Sequence[Run], stage: str, preamble: str = "", figure: str | None = None
+) -> str:
     """The whole ``ablation.md``: preamble, our table, paired differences, the figure, the
     paper's table, per-job overrides."""
     table = summarise(runs, stage)
-    scored = [r for r in runs if f"{stage}/minADE" in r.metrics]  # jobs still running or failed have none
-    seeds = {v: sorted({r.seed for r in scored if r.variant == v}, key=lambda s: -1 if s is None else s)
-             for v in table}
-    lines = [preamble.rstrip(), "", f"## Our table ({stage} split, mean ± sample std over seeds)", "",
-             *markdown_table(table, seeds), "", *paired_lines(runs, stage)]
+    scored = [
+        r for r in runs if f"{stage}/minADE" in r.metrics
+    ]  # jobs still running or failed have none
+    seeds = {
+        v: sorted({r.seed for r in scored if r.variant == v}, key=lambda s: -1 if s is None else s)
+        for v in table
+    }
+    lines = [
+        preamble.rstrip(),
+        "",
+        f"## Our table ({stage} split, mean ± sample std over seeds)",
+        "",
+        *markdown_table(table, seeds),
+        "",
+        *paired_lines(runs, stage),
+    ]
     if figure:
         lines += [f"![every seed's minADE and realism meta-metric per variant]({figure})", ""]
-    lines += ["## The paper's Table 2", "", *paper_lines(), "",
-              "## Jobs", "", "| job | variant | seed | overrides | metrics from |", "|---|---|---|---|---|"]
+    lines += [
+        "## The paper's Table 2",
+        "",
+        *paper_lines(),
+        "",
+        "## Jobs",
+        "",
+        "| job | variant | seed | overrides | metrics from |",
+        "|---|---|---|---|---|",
+    ]
     order = {v: i for i, v in enumerate(table)}
     for r in sorted(runs, key=lambda r: (order[r.variant], -1 if r.seed is None else r.seed)):
         source = f"`{r.source}`" if r.source else "none (job failed or still running)"
-        lines.append(f"| `{job_name(r)}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | {source} |")
+        lines.append(
+            f"| `{job_name(r)}` | `{r.variant}` | {r.seed} | `{' '.join(r.overrides)}` | {source} |"
+        )
     return "\n".join(lines).lstrip() + "\n"
 
 
@@ -308,16 +394,27 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
     table = summarise(runs, stage)
     variants = list(table)
     fig, axes = plt.subplots(1, 2, figsize=(11, 0.45 * len(variants) + 1.6), sharey=True)
-    for ax, (key, label) in zip(axes, (("minADE", "minADE (m) ↓"), ("metametric", "realism meta-metric ↑")), strict=True):
+    for ax, (key, label) in zip(
+        axes, (("minADE", "minADE (m) ↓"), ("metametric", "realism meta-metric ↑")), strict=True
+    ):
         for i, variant in enumerate(variants):
             cell = table[variant][key]
             ax.errorbar(cell.mean, i, xerr=cell.std, fmt="s", color="C0", capsize=4, zorder=2)
-            values = [r.metrics[f"{stage}/{key}"] for r in runs if r.variant == variant and f"{stage}/{key}" in r.metrics]
+            values = [
+                r.metrics[f"{stage}/{key}"]
+                for r in runs
+                if r.variant == variant and f"{stage}/{key}" in r.metrics
+            ]
             ax.scatter(values, [i] * len(values), s=14, color="C1", alpha=0.8, zorder=3)
-        if key == "minADE" and all("cv_minADE" in table[v] and math.isfinite(table[v]["cv_minADE"].mean)
-                                   for v in variants):
-            ax.axvline(statistics.fmean(table[v]["cv_minADE"].mean for v in variants), color="0.5", ls="--",
-                       label="constant velocity")
+        if key == "minADE" and all(
+            "cv_minADE" in table[v] and math.isfinite(table[v]["cv_minADE"].mean) for v in variants
+        ):
+            ax.axvline(
+                statistics.fmean(table[v]["cv_minADE"].mean for v in variants),
+                color="0.5",
+                ls="--",
+                label="constant velocity",
+            )
             ax.legend(loc="lower right", fontsize=8)
         ax.set_xlabel(label)
         ax.grid(axis="x", alpha=0.3)
@@ -331,16 +428,26 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """CLI: collect multirun folders into ``<out>.md`` and ``<out>.csv``."""
-    parser = argparse.ArgumentParser(prog="python -m drope_traj.bench.sweeps", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m drope_traj.bench.sweeps", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("sweeps", nargs="+", type=Path, help="multirun folder(s) of drope-train -m")
-    parser.add_argument("--out", type=Path, required=True, help="output stem, e.g. results/ablation")
-    parser.add_argument("--stage", choices=("val", "test"), default=None, help="default: test if every job has it")
-    parser.add_argument("--preamble", type=Path, default=None, help="markdown file put above the table")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="output stem, e.g. results/ablation"
+    )
+    parser.add_argument(
+        "--stage", choices=("val", "test"), default=None, help="default: test if every job has it"
+    )
+    parser.add_argument(
+        "--preamble", type=Path, default=None, help="markdown file put above the table"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     runs = load_sweep(args.sweeps)
     if not runs:
-        raise SystemExit(f"no multirun jobs (.hydra/overrides.yaml) under {[str(s) for s in args.sweeps]}")
+        raise SystemExit(
+            f"no multirun jobs (.hydra/overrides.yaml) under {[str(s) for s in args.sweeps]}"
+        )
     stage = args.stage or stage_of(runs)
     preamble = args.preamble.read_text() if args.preamble else ""
     args.out.parent.mkdir(parents=True, exist_ok=True)

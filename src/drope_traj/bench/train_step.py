@@ -31,10 +31,18 @@ DEFAULT_VARIANTS = list(VARIANT_ORDER)  # the paper's five
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--variants", nargs="+", default=DEFAULT_VARIANTS, help="model/net/attention choices")
-    parser.add_argument("--overrides", nargs="*", default=["experiment=paper_ablation"],
-                        help="train-config overrides shared by every variant")
-    parser.add_argument("--repeats", type=int, default=3, help="timed steps per variant (median reported)")
+    parser.add_argument(
+        "--variants", nargs="+", default=DEFAULT_VARIANTS, help="model/net/attention choices"
+    )
+    parser.add_argument(
+        "--overrides",
+        nargs="*",
+        default=["experiment=paper_ablation"],
+        help="train-config overrides shared by every variant",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="timed steps per variant (median reported)"
+    )
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
     parser.add_argument("--name", default="train_step", help="output file stem")
 
@@ -72,10 +80,17 @@ def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
 
     step()  # warm-up
     times = [step() for _ in range(repeats)]
-    return {"variant": variant, "step_s": statistics.median(times), "times_s": times,
-            "batch_scenes": int(batch.batch_size), "agents": int(batch.agent_mask.sum()),
-            "agent_slots": int(batch.agent_mask.shape[1]), "map_tokens": int(batch.map_mask.sum()),
-            "map_slots": int(batch.map_mask.shape[1]), "parameters": int(model.net.num_parameters)}
+    return {
+        "variant": variant,
+        "step_s": statistics.median(times),
+        "times_s": times,
+        "batch_scenes": int(batch.batch_size),
+        "agents": int(batch.agent_mask.sum()),
+        "agent_slots": int(batch.agent_mask.shape[1]),
+        "map_tokens": int(batch.map_mask.sum()),
+        "map_slots": int(batch.map_mask.shape[1]),
+        "parameters": int(model.net.num_parameters),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,26 +98,45 @@ def run(args: argparse.Namespace) -> int:
     for variant in args.variants:
         row = time_variant(args.overrides, variant, args.repeats)
         rows.append(row)
-        print(f"{variant}: {row['step_s']:.3f} s per step "
-              f"({row['batch_scenes']} scenes, {row['agents']} agents, "
-              f"{row['map_tokens']} map tokens)", flush=True)
+        print(
+            f"{variant}: {row['step_s']:.3f} s per step "
+            f"({row['batch_scenes']} scenes, {row['agents']} agents, "
+            f"{row['map_tokens']} map tokens)",
+            flush=True,
+        )
     fastest = min(r["step_s"] for r in rows)
-    command = "drope-bench " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "drope-bench train-step"
-    report = {"command": command, "machine": machine_line(), "torch": torch.__version__,
-              "overrides": args.overrides, "rows": rows}
+    command = (
+        "drope-bench " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "drope-bench train-step"
+    )
+    report = {
+        "command": command,
+        "machine": machine_line(),
+        "torch": torch.__version__,
+        "overrides": args.overrides,
+        "rows": rows,
+    }
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
     atomic_write_text(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     first = rows[0]
-    lines = ["# Training step wall time per attention variant", "", f"Command: `{command}`  ",
-             f"Machine: {report['machine']}  ",
-             f"Batch: the first training batch of `{' '.join(args.overrides)}` — "
-             f"{first['batch_scenes']} scenes, "
-             f"{first['agents']} agents in {first['agent_slots']} slots, "
-             f"{first['map_tokens']} map tokens in {first['map_slots']} slots; "
-             f"forward + backward + optimiser step, median of {args.repeats} after a warm-up.", "",
-             "| variant | parameters | step (s) | vs fastest |", "|---|---|---|---|"]
-    lines += [f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
-              f"| {r['step_s'] / fastest:.1f}x |" for r in rows]
+    lines = [
+        "# Training step wall time per attention variant",
+        "",
+        f"Command: `{command}`  ",
+        f"Machine: {report['machine']}  ",
+        f"Batch: the first training batch of `{' '.join(args.overrides)}` — "
+        f"{first['batch_scenes']} scenes, "
+        f"{first['agents']} agents in {first['agent_slots']} slots, "
+        f"{first['map_tokens']} map tokens in {first['map_slots']} slots; "
+        f"forward + backward + optimiser step, median of {args.repeats} after a warm-up.",
+        "",
+        "| variant | parameters | step (s) | vs fastest |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
+        f"| {r['step_s'] / fastest:.1f}x |"
+        for r in rows
+    ]
     atomic_write_text(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     return 0

@@ -43,12 +43,21 @@ DEFAULT_SOURCE = PROJECT_ROOT.parent / "shared" / "womd" / "motion_data_one_scen
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--source", type=Path, default=DEFAULT_SOURCE,
-                        help="TFRecord whose first record is repeated (default: the WOMD sample)")
-    parser.add_argument("--target-mb", type=float, default=200.0,
-                        help="size of the benchmark file in MB (10**6 bytes)")
-    parser.add_argument("--repeats", type=int, default=2,
-                        help="passes per stage; the fastest is reported")
+    parser.add_argument(
+        "--source",
+        type=Path,
+        default=DEFAULT_SOURCE,
+        help="TFRecord whose first record is repeated (default: the WOMD sample)",
+    )
+    parser.add_argument(
+        "--target-mb",
+        type=float,
+        default=200.0,
+        help="size of the benchmark file in MB (10**6 bytes)",
+    )
+    parser.add_argument(
+        "--repeats", type=int, default=2, help="passes per stage; the fastest is reported"
+    )
     parser.add_argument("--tmp-dir", type=Path, default=None, help="where the file is written")
     parser.add_argument("--out-dir", type=Path, default=PROJECT_ROOT / "results")
 
@@ -100,8 +109,12 @@ def _stages(path: Path, record: bytes, copies: int) -> dict[str, Callable[[], in
             n += arrays.num_objects > 0
         return n
 
-    return {"write": write, "read": read, "read+parse": read_parse,
-            "read+parse+convert": read_parse_convert}
+    return {
+        "write": write,
+        "read": read,
+        "read+parse": read_parse,
+        "read+parse+convert": read_parse_convert,
+    }
 
 
 def run(args: argparse.Namespace) -> int:
@@ -118,11 +131,21 @@ def run(args: argparse.Namespace) -> int:
             seconds, count = _timed(fn, args.repeats)
             assert count == copies, f"{stage}: {count} records, expected {copies}"
             size_mb = path.stat().st_size / 1e6
-            results.append({"stage": stage, "seconds": round(seconds, 4),
-                            "records_per_s": round(copies / seconds, 1),
-                            "mb_per_s": round(size_mb / seconds, 1)})
-            log.info("%-20s %7.3f s  %9.1f records/s  %8.1f MB/s", stage, seconds,
-                     copies / seconds, size_mb / seconds)
+            results.append(
+                {
+                    "stage": stage,
+                    "seconds": round(seconds, 4),
+                    "records_per_s": round(copies / seconds, 1),
+                    "mb_per_s": round(size_mb / seconds, 1),
+                }
+            )
+            log.info(
+                "%-20s %7.3f s  %9.1f records/s  %8.1f MB/s",
+                stage,
+                seconds,
+                copies / seconds,
+                size_mb / seconds,
+            )
     report = {
         "command": f"drope-bench womd --target-mb {args.target_mb:g} --repeats {args.repeats}",
         "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
@@ -148,19 +171,25 @@ def _write_reports(report: dict, out_dir: Path) -> None:
         "",
         f"Command: `{report['command'].strip()}` ({report['date']})",
         "",
-        (f"Machine: {m['processor']}, {m['cpu_count']} cores, {m['platform']}; Python "
-         f"{m['python']}, protobuf {m['protobuf']}, numpy {m['numpy']}, CRC32C {m['crc32c']}. "
-         f"1-minute load average at the end: {m['load_average_1min']} (the cores are shared; "
-         "a higher load means lower numbers)."),
+        (
+            f"Machine: {m['processor']}, {m['cpu_count']} cores, {m['platform']}; Python "
+            f"{m['python']}, protobuf {m['protobuf']}, numpy {m['numpy']}, CRC32C {m['crc32c']}. "
+            f"1-minute load average at the end: {m['load_average_1min']} (the cores are shared; "
+            "a higher load means lower numbers)."
+        ),
         "",
-        (f"Input: the real WOMD record ({report['record_bytes']:,} bytes) repeated "
-         f"{report['records']} times = {report['file_mb']} MB, read from the page cache; "
-         f"fastest of {report['repeats']} passes."),
+        (
+            f"Input: the real WOMD record ({report['record_bytes']:,} bytes) repeated "
+            f"{report['records']} times = {report['file_mb']} MB, read from the page cache; "
+            f"fastest of {report['repeats']} passes."
+        ),
         "",
         "| stage | seconds | records/s | MB/s |",
         "|---|---:|---:|---:|",
     ]
-    lines += [f"| {r['stage']} | {r['seconds']:.3f} | {r['records_per_s']:.1f} | "
-              f"{r['mb_per_s']:.1f} |" for r in report["results"]]
+    lines += [
+        f"| {r['stage']} | {r['seconds']:.3f} | {r['records_per_s']:.1f} | {r['mb_per_s']:.1f} |"
+        for r in report["results"]
+    ]
     atomic_write_text(md_path, "\n".join(lines) + "\n")
     log.info("wrote %s and %s", json_path, md_path)

@@ -44,7 +44,9 @@ OFFICIAL_SECONDS = (110.0, 143.0)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", type=Path, default=SHARED_WOMD / "motion_data_one_scenario.tfrecord")
+    parser.add_argument(
+        "--scenario", type=Path, default=SHARED_WOMD / "motion_data_one_scenario.tfrecord"
+    )
     parser.add_argument("--rollouts", type=Path, default=SHARED_WOMD / "test_submission.binproto")
     parser.add_argument("--repeats", type=int, default=5, help="warm repetitions")
     parser.add_argument("--batch", type=int, default=16, help="scenarios in the batch run")
@@ -52,10 +54,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", type=Path, default=PROJECT_ROOT / "results", help="output folder")
     parser.add_argument("--no-cli", action="store_true", help="skip the subprocess CLI timing")
-    parser.add_argument("--generated", type=Path, default=None,
-                        help="drope-generate output folder to time (default: generate one)")
-    parser.add_argument("--generated-scenes", type=int, default=16,
-                        help="scenes to generate and time (0 = skip the generated scenes)")
+    parser.add_argument(
+        "--generated",
+        type=Path,
+        default=None,
+        help="drope-generate output folder to time (default: generate one)",
+    )
+    parser.add_argument(
+        "--generated-scenes",
+        type=int,
+        default=16,
+        help="scenes to generate and time (0 = skip the generated scenes)",
+    )
     parser.add_argument("--generated-seed", type=int, default=11, help="drope-generate seed")
 
 
@@ -76,8 +86,18 @@ def _cli_timing(scenario: Path, rollouts: Path, threads: int) -> dict[str, float
     )
     startup = f"import torch; torch.set_num_threads({threads}); {startup}"
     base = [_subprocess_seconds([sys.executable, "-c", startup]) for _ in range(2)]
-    cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(scenario),
-           "--rollouts", str(rollouts), "--json", "--threads", str(threads)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "drope_traj.wosac",
+        "--scenario",
+        str(scenario),
+        "--rollouts",
+        str(rollouts),
+        "--json",
+        "--threads",
+        str(threads),
+    ]
     full = [_subprocess_seconds(cmd) for _ in range(2)]
     (bw, bc), (fw, fc) = min(base), min(full)
     return {
@@ -100,13 +120,15 @@ def _perturbed(scenario, rollouts, count: int, seed: int = 0) -> tuple[list, lis
         sid = f"{scenario.scenario_id}-{i:04d}"
         scenarios.append(replace(scenario, scenario_id=sid))
         shape = rollouts.x.shape
-        rollout_sets.append(replace(
-            rollouts,
-            scenario_id=sid,
-            x=(rollouts.x + rng.normal(0, 0.3, shape)).astype(np.float32),
-            y=(rollouts.y + rng.normal(0, 0.3, shape)).astype(np.float32),
-            heading=(rollouts.heading + rng.normal(0, 0.02, shape)).astype(np.float32),
-        ))
+        rollout_sets.append(
+            replace(
+                rollouts,
+                scenario_id=sid,
+                x=(rollouts.x + rng.normal(0, 0.3, shape)).astype(np.float32),
+                y=(rollouts.y + rng.normal(0, 0.3, shape)).astype(np.float32),
+                heading=(rollouts.heading + rng.normal(0, 0.02, shape)).astype(np.float32),
+            )
+        )
     return scenarios, rollout_sets
 
 
@@ -174,9 +196,16 @@ def _generated_timing(args: argparse.Namespace, num_rollouts: int) -> dict:
         if folder is None:
             folder = Path(tmp) / "generated"
             subprocess.run(
-                [sys.executable, "-m", "drope_traj.generate", f"num_scenes={args.generated_scenes}",
-                 f"seed={args.generated_seed}", f"output_dir={folder}"],
-                check=True, stdout=subprocess.DEVNULL,
+                [
+                    sys.executable,
+                    "-m",
+                    "drope_traj.generate",
+                    f"num_scenes={args.generated_scenes}",
+                    f"seed={args.generated_seed}",
+                    f"output_dir={folder}",
+                ],
+                check=True,
+                stdout=subprocess.DEVNULL,
             )
         files = sorted(folder.glob("*/*.tfrecord"))
         scenes = []
@@ -188,21 +217,24 @@ def _generated_timing(args: argparse.Namespace, num_rollouts: int) -> dict:
             t0, c0 = time.perf_counter(), time.process_time()
             score_scenario(scenario, rollouts, device=args.device)
             wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-            scenes.append({
-                "scenario": scenario.scenario_id,
-                "sim_agents": int(len(sim_agent_indices(scenario))),
-                "scored": int(len(eval_agent_indices(scenario))),
-                "lanes": int((scenario.map_kind == MapKind.LANE).sum()),
-                "signals": int(scenario.signal_lane_id.shape[0]),
-                "wall_s": wall,
-                "cpu_s": cpu,
-            })
+            scenes.append(
+                {
+                    "scenario": scenario.scenario_id,
+                    "sim_agents": int(len(sim_agent_indices(scenario))),
+                    "scored": int(len(eval_agent_indices(scenario))),
+                    "lanes": int((scenario.map_kind == MapKind.LANE).sum()),
+                    "signals": int(scenario.signal_lane_id.shape[0]),
+                    "wall_s": wall,
+                    "cpu_s": cpu,
+                }
+            )
             log.info("generated %s: %.3f s", scenario.scenario_id, wall)
     wall = np.array([s["wall_s"] for s in scenes])
     cpu = np.array([s["cpu_s"] for s in scenes])
     return {
-        "generated_source": str(args.generated) if args.generated else
-        f"drope-generate num_scenes={args.generated_scenes} seed={args.generated_seed}",
+        "generated_source": str(args.generated)
+        if args.generated
+        else f"drope-generate num_scenes={args.generated_scenes} seed={args.generated_seed}",
         "generated_scenes": scenes,
         "generated_median_s": float(np.median(wall)),
         "generated_p90_s": float(np.percentile(wall, 90)),
@@ -358,9 +390,11 @@ def _markdown(r: dict) -> str:
             "",
             "| scenario | sim agents | scored | lanes | signals | wall s | CPU s |",
             "|---|---|---|---|---|---|---|",
-            *(f"| `{s['scenario']}` | {s['sim_agents']} | {s['scored']} | {s['lanes']} | "
-              f"{s['signals']} | {s['wall_s']:.3f} | {s['cpu_s']:.3f} |"
-              for s in r["generated_scenes"]),
+            *(
+                f"| `{s['scenario']}` | {s['sim_agents']} | {s['scored']} | {s['lanes']} | "
+                f"{s['signals']} | {s['wall_s']:.3f} | {s['cpu_s']:.3f} |"
+                for s in r["generated_scenes"]
+            ),
             "",
         ]
     return "\n".join(lines)

@@ -15,9 +15,21 @@ import torch
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.scene import scenario_from_log
 
-_AGENT_FIELDS = ("agent_id", "agent_type", "agent_size", "agent_pos", "agent_heading", "agent_speed",
-                 "agent_vel_local", "agent_valid", "action", "prev_action", "agent_sim_mask",
-                 "agent_eval_mask", "agent_z")
+_AGENT_FIELDS = (
+    "agent_id",
+    "agent_type",
+    "agent_size",
+    "agent_pos",
+    "agent_heading",
+    "agent_speed",
+    "agent_vel_local",
+    "agent_valid",
+    "action",
+    "prev_action",
+    "agent_sim_mask",
+    "agent_eval_mask",
+    "agent_z",
+)
 _MAP_FIELDS = ("map_points", "map_pos", "map_heading", "map_kind", "map_subtype", "map_light")
 _FILL = {"action": -1, "prev_action": -1}
 
@@ -45,13 +57,17 @@ def collate_scenes(scenes: list[dict[str, np.ndarray]]) -> SceneBatch:
         out[name] = _pad_stack([s[name] for s in scenes], num_agents, _FILL.get(name, 0))
     for name in _MAP_FIELDS:
         out[name] = _pad_stack([s[name] for s in scenes], num_map, 0)
-    out["agent_mask"] = _pad_stack([np.ones(len(s["agent_id"]), bool) for s in scenes], num_agents, 0)
+    out["agent_mask"] = _pad_stack(
+        [np.ones(len(s["agent_id"]), bool) for s in scenes], num_agents, 0
+    )
     out["map_mask"] = _pad_stack([np.ones(len(s["map_pos"]), bool) for s in scenes], num_map, 0)
     out["sdc_index"] = torch.tensor([int(s["sdc_index"]) for s in scenes], dtype=torch.long)
     out["origin"] = torch.from_numpy(np.stack([s["origin"] for s in scenes]).astype(np.float64))
     out["record_index"] = torch.tensor([int(s["record_index"]) for s in scenes], dtype=torch.long)
     out["scenario_id"] = [str(s["scenario_id"]) for s in scenes]
     out["source"] = [str(s["source"]) for s in scenes]
-    if all("log_x" in s for s in scenes):  # the evaluation payload was decoded: one scenario per scene
+    if all(
+        "log_x" in s for s in scenes
+    ):  # the evaluation payload was decoded: one scenario per scene
         out["scenarios"] = [scenario_from_log(s) for s in scenes]
     return SceneBatch(**out)

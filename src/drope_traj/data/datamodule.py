@@ -50,13 +50,25 @@ class EpochLoader(StatefulDataLoader):
     Persistent workers are not supported: they would keep the previous epoch's dataset copy.
     """
 
-    def __init__(self, dataset: SceneStream, num_workers: int, epoch_fn: Callable[[], int] | None = None,
-                 pin_memory: bool = False, prefetch_factor: int | None = None,
-                 multiprocessing_context: str | None = None) -> None:
-        super().__init__(dataset, batch_size=None, num_workers=num_workers, collate_fn=as_is,
-                         pin_memory=pin_memory, prefetch_factor=prefetch_factor if num_workers > 0 else None,
-                         persistent_workers=False,
-                         multiprocessing_context=multiprocessing_context if num_workers > 0 else None)
+    def __init__(
+        self,
+        dataset: SceneStream,
+        num_workers: int,
+        epoch_fn: Callable[[], int] | None = None,
+        pin_memory: bool = False,
+        prefetch_factor: int | None = None,
+        multiprocessing_context: str | None = None,
+    ) -> None:
+        super().__init__(
+            dataset,
+            batch_size=None,
+            num_workers=num_workers,
+            collate_fn=as_is,
+            pin_memory=pin_memory,
+            prefetch_factor=prefetch_factor if num_workers > 0 else None,
+            persistent_workers=False,
+            multiprocessing_context=multiprocessing_context if num_workers > 0 else None,
+        )
         self._epoch_fn = epoch_fn
         self._passes = 0
 
@@ -108,12 +120,16 @@ class SceneDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         if batch_size < 1 or num_workers < 0 or (val_subset is not None and val_subset < 1):
-            raise ConfigValueError(f"need batch_size >= 1, num_workers >= 0, val_subset None or >= 1; got "
-                             f"{batch_size}, {num_workers}, {val_subset}")
+            raise ConfigValueError(
+                f"need batch_size >= 1, num_workers >= 0, val_subset None or >= 1; got "
+                f"{batch_size}, {num_workers}, {val_subset}"
+            )
         methods = multiprocessing.get_all_start_methods()
         if multiprocessing_context is not None and multiprocessing_context not in methods:
-            raise ConfigValueError(f"data.multiprocessing_context={multiprocessing_context!r} is not a start method "
-                             f"of this platform; choose one of {methods} or null")
+            raise ConfigValueError(
+                f"data.multiprocessing_context={multiprocessing_context!r} is not a start method "
+                f"of this platform; choose one of {methods} or null"
+            )
         self.multiprocessing_context = multiprocessing_context
         self.dirs = {"train": train_dir, "val": val_dir, "test": test_dir}
         self.action_space = action_space
@@ -134,16 +150,23 @@ class SceneDataModule(L.LightningDataModule):
             manifest = read_manifest(root)
             expected = space_hash(self.action_space)
             if manifest["action_space_hash"] != expected:
-                raise ConfigValueError(f"{root}: shards were labelled with action space "
-                                 f"{manifest['config']['action_space']} "
-                                 f"(hash {manifest['action_space_hash']}), the model uses hash {expected}; "
-                                 "re-run drope-preprocess with the same action_space")
+                raise ConfigValueError(
+                    f"{root}: shards were labelled with action space "
+                    f"{manifest['config']['action_space']} "
+                    f"(hash {manifest['action_space_hash']}), the model uses hash {expected}; "
+                    "re-run drope-preprocess with the same action_space"
+                )
             self._manifests[split] = manifest
         return self._manifests[split]
 
     def setup(self, stage: str | None = None) -> None:
         """Read and check the manifests the stage needs (fails early, naming the folder)."""
-        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        needed = {
+            "fit": ("train", "val"),
+            "validate": ("val",),
+            "test": ("test",),
+            "predict": ("test",),
+        }
         for split in needed.get(stage or "", ("train", "val", "test")):
             if self.dirs[split] is not None:
                 self.manifest(split)
@@ -157,19 +180,35 @@ class SceneDataModule(L.LightningDataModule):
     def _epoch(self) -> int:
         return int(self.trainer.current_epoch)
 
-    def _loader(self, split: str, shuffle: bool, batch_size: int, max_scenes: int | None) -> EpochLoader:
+    def _loader(
+        self, split: str, shuffle: bool, batch_size: int, max_scenes: int | None
+    ) -> EpochLoader:
         self.manifest(split)
         # Training decodes the model members only; evaluation also the log payload (closed-loop
         # scoring).
         groups = ("model",) if split == "train" else GROUPS
-        dataset = SceneStream(self.dirs[split], batch_size=batch_size, shuffle=shuffle, seed=self.seed,
-                              shuffle_window=self.shuffle_window, equalize=shuffle and self._placement()[1] > 1,
-                              drop_last=shuffle and self.drop_last, max_scenes=max_scenes, groups=groups)
+        dataset = SceneStream(
+            self.dirs[split],
+            batch_size=batch_size,
+            shuffle=shuffle,
+            seed=self.seed,
+            shuffle_window=self.shuffle_window,
+            equalize=shuffle and self._placement()[1] > 1,
+            drop_last=shuffle and self.drop_last,
+            max_scenes=max_scenes,
+            groups=groups,
+        )
         rank, world = self._placement()
         dataset.set_distributed(rank, world, self.num_workers)
         epoch_fn = self._epoch if (shuffle and self.trainer is not None) else None
-        return EpochLoader(dataset, self.num_workers, epoch_fn=epoch_fn, pin_memory=self.pin_memory,
-                           prefetch_factor=self.prefetch_factor, multiprocessing_context=self.multiprocessing_context)
+        return EpochLoader(
+            dataset,
+            self.num_workers,
+            epoch_fn=epoch_fn,
+            pin_memory=self.pin_memory,
+            prefetch_factor=self.prefetch_factor,
+            multiprocessing_context=self.multiprocessing_context,
+        )
 
     def train_dataloader(self) -> EpochLoader:
         return self._loader("train", True, self.batch_size, None)
@@ -202,5 +241,7 @@ class SceneDataModule(L.LightningDataModule):
         now = self._fingerprint()
         diff = sorted(k for k in state_dict if state_dict[k] != now.get(k))
         if diff:
-            raise ConfigValueError("checkpoint's data state does not match this SceneDataModule: " +
-                             ", ".join(f"{k}: saved {state_dict[k]!r}, now {now.get(k)!r}" for k in diff))
+            raise ConfigValueError(
+                "checkpoint's data state does not match this SceneDataModule: "
+                + ", ".join(f"{k}: saved {state_dict[k]!r}, now {now.get(k)!r}" for k in diff)
+            )

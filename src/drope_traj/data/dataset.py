@@ -49,8 +49,13 @@ class Piece:
     stop: int
 
 
-def split_epoch(counts: list[int], order: np.ndarray, num_slots: int, equalize: bool,
-                max_scenes: int | None = None) -> list[list[Piece]]:
+def split_epoch(
+    counts: list[int],
+    order: np.ndarray,
+    num_slots: int,
+    equalize: bool,
+    max_scenes: int | None = None,
+) -> list[list[Piece]]:
     """Cut the scenes of shards ``order`` (counts per shard) into ``num_slots`` contiguous slices.
 
     Args:
@@ -71,7 +76,9 @@ def split_epoch(counts: list[int], order: np.ndarray, num_slots: int, equalize: 
         bounds = [(s * per, (s + 1) * per) for s in range(num_slots)]
     else:
         bounds = [(s * total // num_slots, (s + 1) * total // num_slots) for s in range(num_slots)]
-    starts = np.concatenate(([0], np.cumsum([counts[i] for i in order])))  # global offset of each shard
+    starts = np.concatenate(
+        ([0], np.cumsum([counts[i] for i in order]))
+    )  # global offset of each shard
     slots: list[list[Piece]] = []
     for lo, hi in bounds:
         pieces = []
@@ -99,14 +106,25 @@ class SceneStream(IterableDataset):
             and skips the evaluation payload, evaluation also ``"log"`` (``SceneBatch.scenarios``).
     """
 
-    def __init__(self, root: str, batch_size: int, shuffle: bool = False, seed: int = 0,
-                 shuffle_window: int = 4, equalize: bool = False, drop_last: bool = False,
-                 max_scenes: int | None = None, groups: tuple[str, ...] = GROUPS) -> None:
+    def __init__(
+        self,
+        root: str,
+        batch_size: int,
+        shuffle: bool = False,
+        seed: int = 0,
+        shuffle_window: int = 4,
+        equalize: bool = False,
+        drop_last: bool = False,
+        max_scenes: int | None = None,
+        groups: tuple[str, ...] = GROUPS,
+    ) -> None:
         super().__init__()
         self.groups = tuple(groups)
         members_of(self.groups)  # unknown group -> ValueError
         if batch_size < 1 or shuffle_window < 1:
-            raise ValueError(f"batch_size and shuffle_window must be >= 1, got {batch_size}, {shuffle_window}")
+            raise ValueError(
+                f"batch_size and shuffle_window must be >= 1, got {batch_size}, {shuffle_window}"
+            )
         self.root = str(root).rstrip("/")
         self.manifest = read_manifest(self.root)
         self.urls = [f"{self.root}/{s['name']}" for s in self.manifest["shards"]]
@@ -123,8 +141,10 @@ class SceneStream(IterableDataset):
     def set_distributed(self, rank: int, world_size: int, num_workers: int) -> None:
         """Where this copy runs: DDP rank, world size and the loader's worker count (0 = main)."""
         if not 0 <= rank < world_size or num_workers < 0:
-            raise ValueError(f"need 0 <= rank < world_size and num_workers >= 0, got {rank}, {world_size}, "
-                             f"{num_workers}")
+            raise ValueError(
+                f"need 0 <= rank < world_size and num_workers >= 0, got {rank}, {world_size}, "
+                f"{num_workers}"
+            )
         self.rank, self.world_size, self.num_workers = rank, world_size, num_workers
 
     def shard_order(self, epoch: int) -> np.ndarray:
@@ -133,7 +153,9 @@ class SceneStream(IterableDataset):
         return np.random.default_rng([self.seed, epoch]).permutation(len(self.counts))
 
     def slot_pieces(self, epoch: int, slot: int, num_slots: int) -> list[Piece]:
-        return split_epoch(self.counts, self.shard_order(epoch), num_slots, self.equalize, self.max_scenes)[slot]
+        return split_epoch(
+            self.counts, self.shard_order(epoch), num_slots, self.equalize, self.max_scenes
+        )[slot]
 
     def _batches_in(self, pieces: list[Piece]) -> int:
         n = sum(p.stop - p.start for p in pieces)
@@ -142,8 +164,13 @@ class SceneStream(IterableDataset):
     def num_batches(self) -> int:
         """Batches this rank yields in the current epoch (exact: batching happens per slot)."""
         workers = max(1, self.num_workers)
-        slots = split_epoch(self.counts, self.shard_order(self.epoch), self.world_size * workers,
-                            self.equalize, self.max_scenes)
+        slots = split_epoch(
+            self.counts,
+            self.shard_order(self.epoch),
+            self.world_size * workers,
+            self.equalize,
+            self.max_scenes,
+        )
         return sum(self._batches_in(slots[self.rank * workers + w]) for w in range(workers))
 
     def __len__(self) -> int:
@@ -153,9 +180,13 @@ class SceneStream(IterableDataset):
         info = get_worker_info()
         worker, workers = (0, 1) if info is None else (info.id, info.num_workers)
         if workers != max(1, self.num_workers):
-            raise RuntimeError(f"SceneStream configured for {self.num_workers} workers runs in {workers}: "
-                               "call set_distributed(rank, world_size, num_workers) with the loader's count")
-        return SceneIterator(self, self.epoch, self.rank * workers + worker, self.world_size * workers)
+            raise RuntimeError(
+                f"SceneStream configured for {self.num_workers} workers runs in {workers}: "
+                "call set_distributed(rank, world_size, num_workers) with the loader's count"
+            )
+        return SceneIterator(
+            self, self.epoch, self.rank * workers + worker, self.world_size * workers
+        )
 
 
 class SceneIterator:
@@ -169,7 +200,7 @@ class SceneIterator:
         self.epoch = epoch
         pieces = self.ds.slot_pieces(epoch, self.slot, self.num_slots)
         w = self.ds.shuffle_window
-        self.windows = [pieces[i: i + w] for i in range(0, len(pieces), w)]
+        self.windows = [pieces[i : i + w] for i in range(0, len(pieces), w)]
         self.window, self.pos = 0, 0  # window index, scenes already yielded from it
         self.batches_left = self.ds._batches_in(pieces)
         self._buffer: list[dict] | None = None
@@ -185,8 +216,10 @@ class SceneIterator:
                 if piece.start <= i < piece.stop:
                     scenes.append(decode_sample(sample, url, self.ds.groups, self.ds.sizes))
             if seen != self.ds.counts[piece.shard]:
-                raise ShardError(f"corrupt shard {url}: manifest lists {self.ds.counts[piece.shard]} scenes, "
-                                 f"the file holds {seen}")
+                raise ShardError(
+                    f"corrupt shard {url}: manifest lists {self.ds.counts[piece.shard]} scenes, "
+                    f"the file holds {seen}"
+                )
         if self.ds.shuffle:
             rng = np.random.default_rng([self.ds.seed, self.epoch, self.slot, self.window])
             scenes = [scenes[j] for j in rng.permutation(len(scenes))]
@@ -202,7 +235,7 @@ class SceneIterator:
         while len(batch) < self.ds.batch_size and self.window < len(self.windows):
             if self._buffer is None:
                 self._buffer = self._load_window()
-            take = self._buffer[self.pos: self.pos + self.ds.batch_size - len(batch)]
+            take = self._buffer[self.pos : self.pos + self.ds.batch_size - len(batch)]
             batch += take
             self.pos += len(take)
             if self.pos >= len(self._buffer):
@@ -213,15 +246,27 @@ class SceneIterator:
         return collate_scenes(batch)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"epoch": self.epoch, "slot": self.slot, "num_slots": self.num_slots,
-                "window": self.window, "pos": self.pos, "batches_left": self.batches_left}
+        return {
+            "epoch": self.epoch,
+            "slot": self.slot,
+            "num_slots": self.num_slots,
+            "window": self.window,
+            "pos": self.pos,
+            "batches_left": self.batches_left,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if (state["slot"], state["num_slots"]) != (self.slot, self.num_slots):
-            raise ValueError(f"loader state is for slot {state['slot']} of {state['num_slots']}, this is slot "
-                             f"{self.slot} of {self.num_slots}: resume with the same world size and num_workers")
+            raise ValueError(
+                f"loader state is for slot {state['slot']} of {state['num_slots']}, this is slot "
+                f"{self.slot} of {self.num_slots}: resume with the same world size and num_workers"
+            )
         self._start(int(state["epoch"]))
-        self.window, self.pos, self.batches_left = int(state["window"]), int(state["pos"]), int(state["batches_left"])
+        self.window, self.pos, self.batches_left = (
+            int(state["window"]),
+            int(state["pos"]),
+            int(state["batches_left"]),
+        )
 
 
 def as_is(batch: SceneBatch) -> SceneBatch:

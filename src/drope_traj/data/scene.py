@@ -77,8 +77,10 @@ class SceneConfig:
 
     def __post_init__(self) -> None:
         if self.max_agents < 1 or self.max_map_tokens < 1 or self.points_per_token < 2:
-            raise ValueError("SceneConfig needs max_agents, max_map_tokens >= 1 and "
-                             f"points_per_token >= 2: {self}")
+            raise ValueError(
+                "SceneConfig needs max_agents, max_map_tokens >= 1 and "
+                f"points_per_token >= 2: {self}"
+            )
         if self.segment_length <= 0:
             raise ValueError(f"SceneConfig.segment_length must be > 0, got {self.segment_length}")
 
@@ -89,9 +91,14 @@ class SceneError(ValueError):
 
 def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
     """WOMD indices of the 2 Hz grid; raises ``SceneError`` unless it matches ``SceneBatch``."""
-    if current_index != WOMD_CURRENT or num_steps < WOMD_CURRENT + STRIDE * (NUM_STEPS - CURRENT_STEP - 1) + 1:
-        raise SceneError("expected >= 91 steps with current index 10, "
-                         f"got {num_steps} steps, current {current_index}")
+    if (
+        current_index != WOMD_CURRENT
+        or num_steps < WOMD_CURRENT + STRIDE * (NUM_STEPS - CURRENT_STEP - 1) + 1
+    ):
+        raise SceneError(
+            "expected >= 91 steps with current index 10, "
+            f"got {num_steps} steps, current {current_index}"
+        )
     return np.arange(0, STRIDE * NUM_STEPS, STRIDE)
 
 
@@ -128,13 +135,21 @@ def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.nda
     return keep, int(len(order) - len(keep)), max(0, num_must - cap)
 
 
-def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: np.ndarray,
-                 space: ActionSpace, config: SceneConfig) -> dict[str, np.ndarray]:
+def agent_arrays(
+    sc: ScenarioArrays,
+    keep: np.ndarray,
+    idx: np.ndarray,
+    origin: np.ndarray,
+    space: ActionSpace,
+    config: SceneConfig,
+) -> dict[str, np.ndarray]:
     """Pose, motion features, masks and action labels of the kept objects at 2 Hz."""
     valid = sc.valid[keep][:, idx]  # [A, T]
     x = sc.x[keep][:, idx] - origin[0]  # [A, T] float64
     y = sc.y[keep][:, idx] - origin[1]
-    heading = np.arctan2(np.sin(sc.heading[keep][:, idx]), np.cos(sc.heading[keep][:, idx])).astype(np.float64)
+    heading = np.arctan2(np.sin(sc.heading[keep][:, idx]), np.cos(sc.heading[keep][:, idx])).astype(
+        np.float64
+    )
     vx = sc.vx[keep][:, idx].astype(np.float64)
     vy = sc.vy[keep][:, idx].astype(np.float64)
     cos, sin = np.cos(heading), np.sin(heading)
@@ -146,16 +161,24 @@ def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: 
     # Size and z at the current step, else at the first valid 2 Hz step.
     ref = np.where(valid[:, CURRENT_STEP], CURRENT_STEP, valid.argmax(-1))
     ref10 = idx[ref]
-    size = np.stack((sc.length[keep, ref10], sc.width[keep, ref10], sc.height[keep, ref10]), axis=-1)
+    size = np.stack(
+        (sc.length[keep, ref10], sc.width[keep, ref10], sc.height[keep, ref10]), axis=-1
+    )
     types = sc.object_type[keep].astype(np.int64)
 
     t_valid = torch.from_numpy(valid)
     reset = torch.zeros(NUM_STEPS, dtype=torch.bool)
     reset[CURRENT_STEP] = True
     labels = infer_actions(
-        torch.from_numpy(np.stack((x, y), axis=-1)), torch.from_numpy(heading),
-        torch.from_numpy(speed), t_valid, torch.from_numpy(types), space,
-        reset=reset, heading_weight=config.heading_weight, speed_weight=config.speed_weight,
+        torch.from_numpy(np.stack((x, y), axis=-1)),
+        torch.from_numpy(heading),
+        torch.from_numpy(speed),
+        t_valid,
+        torch.from_numpy(types),
+        space,
+        reset=reset,
+        heading_weight=config.heading_weight,
+        speed_weight=config.speed_weight,
     ).action.numpy()  # [A, T]
     prev = np.concatenate((np.full((len(keep), 1), -1), labels[:, :-1]), axis=1)
 
@@ -182,8 +205,9 @@ def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: 
 # --- map ----------------------------------------------------------------------------------------
 
 
-def split_polyline(points: np.ndarray, segment_length: float, num_points: int
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def split_polyline(
+    points: np.ndarray, segment_length: float, num_points: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cut a polyline into equal pieces of at most ``segment_length`` and resample each.
 
     Args:
@@ -204,22 +228,29 @@ def split_polyline(points: np.ndarray, segment_length: float, num_points: int
     bounds = np.linspace(0.0, s[-1], pieces + 1)
     frac = np.linspace(0.0, 1.0, num_points)
     at = bounds[:-1, None] + (bounds[1:] - bounds[:-1])[:, None] * frac  # [S, P] arc length
-    res = np.stack((np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])), axis=-1)  # [S, P, 2]
+    res = np.stack(
+        (np.interp(at, s, points[:, 0]), np.interp(at, s, points[:, 1])), axis=-1
+    )  # [S, P, 2]
     s_mid = 0.5 * (bounds[:-1] + bounds[1:])  # [S]
     mid = np.stack((np.interp(s_mid, s, points[:, 0]), np.interp(s_mid, s, points[:, 1])), axis=-1)
     edge = np.clip(np.searchsorted(s, s_mid, side="right") - 1, 0, len(edges) - 1)
     heading = np.arctan2(edges[edge, 1], edges[edge, 0])  # [S]
     cos, sin = np.cos(heading)[:, None], np.sin(heading)[:, None]
     rel = res - mid[:, None, :]
-    local = np.stack((rel[..., 0] * cos + rel[..., 1] * sin, -rel[..., 0] * sin + rel[..., 1] * cos), axis=-1)
+    local = np.stack(
+        (rel[..., 0] * cos + rel[..., 1] * sin, -rel[..., 0] * sin + rel[..., 1] * cos), axis=-1
+    )
     return mid, heading, local
 
 
-def map_tokens(sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: SceneConfig
-               ) -> dict[str, np.ndarray]:
+def map_tokens(
+    sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: SceneConfig
+) -> dict[str, np.ndarray]:
     """Every map feature cut into tokens (no cap yet), scene frame."""
     light_of_lane = {int(lane): j for j, lane in enumerate(sc.signal_lane_id)}
-    lights = sc.signal_state[idx] if sc.signal_state.size else np.zeros((len(idx), 0), np.int8)  # [T, S]
+    lights = (
+        sc.signal_state[idx] if sc.signal_state.size else np.zeros((len(idx), 0), np.int8)
+    )  # [T, S]
     mids, headings, points, kinds, subtypes, light_rows = [], [], [], [], [], []
     no_light = np.zeros(len(idx), dtype=np.int8)
     for m in range(len(sc.map_id)):
@@ -232,7 +263,9 @@ def map_tokens(sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: 
         else:
             if kind in _POLYGONS and len(poly) > 2:
                 poly = np.concatenate((poly, poly[:1]))
-            mid, heading, local = split_polyline(poly, config.segment_length, config.points_per_token)
+            mid, heading, local = split_polyline(
+                poly, config.segment_length, config.points_per_token
+            )
         j = light_of_lane.get(int(sc.map_id[m])) if kind == MapKind.LANE else None
         light = lights[:, j] if j is not None else no_light
         n = len(mid)
@@ -244,9 +277,14 @@ def map_tokens(sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: 
         light_rows.append(np.broadcast_to(light, (n, len(idx))))
     if not mids:
         P = config.points_per_token
-        return {"map_points": np.zeros((0, P, 2), np.float32), "map_pos": np.zeros((0, 2), np.float32),
-                "map_heading": np.zeros(0, np.float32), "map_kind": np.zeros(0, np.int8),
-                "map_subtype": np.zeros(0, np.int8), "map_light": np.zeros((0, len(idx)), np.int8)}
+        return {
+            "map_points": np.zeros((0, P, 2), np.float32),
+            "map_pos": np.zeros((0, 2), np.float32),
+            "map_heading": np.zeros(0, np.float32),
+            "map_kind": np.zeros(0, np.int8),
+            "map_subtype": np.zeros(0, np.int8),
+            "map_light": np.zeros((0, len(idx)), np.int8),
+        }
     return {
         "map_points": np.concatenate(points).astype(np.float32),
         "map_pos": np.concatenate(mids).astype(np.float32),
@@ -257,7 +295,9 @@ def map_tokens(sc: ScenarioArrays, idx: np.ndarray, origin: np.ndarray, config: 
     }
 
 
-def cap_map(tokens: dict[str, np.ndarray], anchors: np.ndarray, cap: int) -> tuple[dict[str, np.ndarray], int]:
+def cap_map(
+    tokens: dict[str, np.ndarray], anchors: np.ndarray, cap: int
+) -> tuple[dict[str, np.ndarray], int]:
     """Keep the ``cap`` tokens nearest to any anchor point (``[Q, 2]``), in their original order."""
     num = len(tokens["map_pos"])
     if num <= cap:
@@ -275,8 +315,9 @@ def cap_map(tokens: dict[str, np.ndarray], anchors: np.ndarray, cap: int) -> tup
 # --- scene --------------------------------------------------------------------------------------
 
 
-def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, source: str,
-                record_index: int) -> dict[str, np.ndarray]:
+def build_scene(
+    sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, source: str, record_index: int
+) -> dict[str, np.ndarray]:
     """Preprocess one scenario into the arrays of ``SCENE_FIELDS``.
 
     Raises:
@@ -285,15 +326,23 @@ def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, sou
     idx = two_hz_indices(sc.num_steps, sc.current_index)
     if not (0 <= sc.sdc_index < sc.num_objects) or not sc.valid[sc.sdc_index, WOMD_CURRENT]:
         raise SceneError(f"sdc (index {sc.sdc_index}) is missing or invalid at the current step")
-    origin = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]], dtype=np.float64)
+    origin = np.array(
+        [sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]], dtype=np.float64
+    )
     keep, dropped, over = select_agents(sc, idx, config.max_agents)
     if over:
-        log.warning("scenario %s: %d sim agents exceed max_agents=%d; all are kept",
-                    sc.scenario_id, int(sc.valid[:, WOMD_CURRENT].sum()), config.max_agents)
+        log.warning(
+            "scenario %s: %d sim agents exceed max_agents=%d; all are kept",
+            sc.scenario_id,
+            int(sc.valid[:, WOMD_CURRENT].sum()),
+            config.max_agents,
+        )
     scene = agent_arrays(sc, keep, idx, origin, space, config)
     past = scene["agent_valid"][:, : CURRENT_STEP + 1]
     anchors = scene["agent_pos"][:, : CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
-    tokens, map_dropped = cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
+    tokens, map_dropped = cap_map(
+        map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens
+    )
     scene.update(tokens)
     scene.update(log_payload(sc))
     scene.update(
@@ -335,7 +384,10 @@ def log_payload(sc: ScenarioArrays) -> dict[str, np.ndarray]:
         "log_sdc_index": np.array(new[sc.sdc_index], dtype=np.int64),
         "log_object_id": sc.object_id[rows].astype(np.int64),
         "log_object_type": sc.object_type[rows].astype(np.int8),
-        **{f"log_{k}": f32(getattr(sc, k)[rows]) for k in ("x", "y", "z", "heading", "length", "width", "height")},
+        **{
+            f"log_{k}": f32(getattr(sc, k)[rows])
+            for k in ("x", "y", "z", "heading", "length", "width", "height")
+        },
         "log_valid": sc.valid[rows].astype(bool),
         "log_tracks_to_predict": new[np.asarray(sc.tracks_to_predict, dtype=np.int64)],
         "log_map_id": sc.map_id.astype(np.int64),
@@ -362,19 +414,40 @@ def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
     no_offsets = np.zeros(f + 1, np.int64)
     k = len(scene["log_tracks_to_predict"])
     return ScenarioArrays(
-        scenario_id=str(scene["scenario_id"]), timestamps=scene["log_timestamps"],
-        current_index=int(scene["log_current_index"]), sdc_index=int(scene["log_sdc_index"]),
-        object_id=scene["log_object_id"], object_type=scene["log_object_type"],
-        x=scene["log_x"], y=scene["log_y"], z=scene["log_z"], length=scene["log_length"],
-        width=scene["log_width"], height=scene["log_height"], heading=scene["log_heading"],
-        vx=np.zeros((n, t), np.float32), vy=np.zeros((n, t), np.float32), valid=scene["log_valid"],
-        tracks_to_predict=scene["log_tracks_to_predict"], predict_difficulty=np.ones(k, np.int8),
+        scenario_id=str(scene["scenario_id"]),
+        timestamps=scene["log_timestamps"],
+        current_index=int(scene["log_current_index"]),
+        sdc_index=int(scene["log_sdc_index"]),
+        object_id=scene["log_object_id"],
+        object_type=scene["log_object_type"],
+        x=scene["log_x"],
+        y=scene["log_y"],
+        z=scene["log_z"],
+        length=scene["log_length"],
+        width=scene["log_width"],
+        height=scene["log_height"],
+        heading=scene["log_heading"],
+        vx=np.zeros((n, t), np.float32),
+        vy=np.zeros((n, t), np.float32),
+        valid=scene["log_valid"],
+        tracks_to_predict=scene["log_tracks_to_predict"],
+        predict_difficulty=np.ones(k, np.int8),
         objects_of_interest=empty,
-        map_id=scene["log_map_id"], map_kind=scene["log_map_kind"], map_subtype=scene["log_map_subtype"],
-        map_point_offsets=scene["log_map_point_offsets"], map_points=scene["log_map_points"],
-        lane_speed_limit_mph=np.zeros(f), lane_interpolating=np.zeros(f, bool),
-        lane_entry_offsets=no_offsets, lane_entry=empty, lane_exit_offsets=no_offsets.copy(), lane_exit=empty,
-        stop_sign_lane_offsets=no_offsets.copy(), stop_sign_lane=empty,
-        signal_lane_id=scene["log_signal_lane_id"], signal_present=scene["log_signal_present"],
-        signal_state=scene["log_signal_state"], signal_stop_point=scene["log_signal_stop_point"],
+        map_id=scene["log_map_id"],
+        map_kind=scene["log_map_kind"],
+        map_subtype=scene["log_map_subtype"],
+        map_point_offsets=scene["log_map_point_offsets"],
+        map_points=scene["log_map_points"],
+        lane_speed_limit_mph=np.zeros(f),
+        lane_interpolating=np.zeros(f, bool),
+        lane_entry_offsets=no_offsets,
+        lane_entry=empty,
+        lane_exit_offsets=no_offsets.copy(),
+        lane_exit=empty,
+        stop_sign_lane_offsets=no_offsets.copy(),
+        stop_sign_lane=empty,
+        signal_lane_id=scene["log_signal_lane_id"],
+        signal_present=scene["log_signal_present"],
+        signal_state=scene["log_signal_state"],
+        signal_stop_point=scene["log_signal_stop_point"],
     )

@@ -126,7 +126,9 @@ SCHEMA: dict[str, Member] = {
     "log_width": _M("float32", "N,L", "log", finite="log_valid"),
     "log_height": _M("float32", "N,L", "log", finite="log_valid"),
     "log_valid": _M("bool", "N,L", "log"),
-    "log_tracks_to_predict": _M("int64", "K", "log", index_of="N", doc="indices on the log object axis"),
+    "log_tracks_to_predict": _M(
+        "int64", "K", "log", index_of="N", doc="indices on the log object axis"
+    ),
     "log_map_id": _M("int64", "F", "log"),
     "log_map_kind": _M("int8", "F", "log", values=(0, 8), doc="MapKind"),
     "log_map_subtype": _M("int8", "F", "log"),
@@ -173,8 +175,11 @@ def _expected(member: Member, sizes: dict[str, int]) -> str:
     return f"{member.dtype} ({', '.join(one(d) for d in member.dims)})"
 
 
-def check_scene(scene: dict[str, np.ndarray], members: tuple[str, ...] | None = None,
-                sizes: dict[str, int] | None = None) -> dict[str, int]:
+def check_scene(
+    scene: dict[str, np.ndarray],
+    members: tuple[str, ...] | None = None,
+    sizes: dict[str, int] | None = None,
+) -> dict[str, int]:
     """Check ``members`` (default: all) of one scene against ``SCHEMA``; return the symbol sizes.
 
     Args:
@@ -187,17 +192,28 @@ def check_scene(scene: dict[str, np.ndarray], members: tuple[str, ...] | None = 
     """
     names = tuple(SCHEMA) if members is None else members
     bound = {**FIXED_SIZES, **(sizes or {})}
-    origin = {k: "fixed" for k in FIXED_SIZES} | {k: "the manifest" for k in sizes or {}}  # who set each symbol
+    origin = {k: "fixed" for k in FIXED_SIZES} | {
+        k: "the manifest" for k in sizes or {}
+    }  # who set each symbol
     for name in names:
         member = SCHEMA[name]
         if name not in scene:
             raise SchemaError(name, f"member {name!r} is missing")
         value = scene[name]
         if not isinstance(value, np.ndarray):
-            raise SchemaError(name, f"member {name!r}: expected a numpy array, found {type(value).__name__}")
-        ok_dtype = value.dtype.kind == "U" if member.dtype == "str" else value.dtype == np.dtype(member.dtype)
+            raise SchemaError(
+                name, f"member {name!r}: expected a numpy array, found {type(value).__name__}"
+            )
+        ok_dtype = (
+            value.dtype.kind == "U"
+            if member.dtype == "str"
+            else value.dtype == np.dtype(member.dtype)
+        )
         if not ok_dtype or value.ndim != len(member.dims):
-            raise SchemaError(name, f"member {name!r}: expected {_expected(member, bound)}, found {_describe(value)}")
+            raise SchemaError(
+                name,
+                f"member {name!r}: expected {_expected(member, bound)}, found {_describe(value)}",
+            )
         for axis, (dim, n) in enumerate(zip(member.dims, value.shape, strict=True)):
             sym, extra = dim, 0
             if dim.isdigit():
@@ -209,51 +225,71 @@ def check_scene(scene: dict[str, np.ndarray], members: tuple[str, ...] | None = 
                 if sym not in bound:
                     bound[sym], origin[sym] = n - extra, repr(name)
                     if bound[sym] < 0:
-                        raise SchemaError(name, f"member {name!r}: axis {axis} ({dim}) has size {n}")
+                        raise SchemaError(
+                            name, f"member {name!r}: axis {axis} ({dim}) has size {n}"
+                        )
                     continue
                 want = bound[sym] + extra
             if n != want:
                 by = f", {sym} set by {origin[sym]}" if not dim.isdigit() else ""
-                raise SchemaError(name, f"member {name!r}: expected {_expected(member, bound)}, found "
-                                        f"{_describe(value)} (axis {axis} is {dim} = {want}{by})")
+                raise SchemaError(
+                    name,
+                    f"member {name!r}: expected {_expected(member, bound)}, found "
+                    f"{_describe(value)} (axis {axis} is {dim} = {want}{by})",
+                )
     for name in names:
         _check_values(name, SCHEMA[name], scene, bound)
     return bound
 
 
-def _check_values(name: str, member: Member, scene: dict[str, np.ndarray], sizes: dict[str, int]) -> None:
+def _check_values(
+    name: str, member: Member, scene: dict[str, np.ndarray], sizes: dict[str, int]
+) -> None:
     value = scene[name]
     if member.finite is not None:
         bad = ~np.isfinite(value)
         if member.finite != "all":
             mask = scene.get(member.finite)
             if mask is None:
-                raise SchemaError(member.finite, f"member {member.finite!r} (the mask of {name!r}) is missing")
+                raise SchemaError(
+                    member.finite, f"member {member.finite!r} (the mask of {name!r}) is missing"
+                )
             bad &= mask.reshape(mask.shape + (1,) * (value.ndim - mask.ndim))
         if bad.any():
             where = tuple(int(i[0]) for i in np.nonzero(bad))
             scope = "" if member.finite == "all" else f" where {member.finite}"
-            raise SchemaError(name, f"member {name!r}: expected finite values{scope}, found "
-                                    f"{int(bad.sum())} non-finite (first {value[where]} at {list(where)})")
+            raise SchemaError(
+                name,
+                f"member {name!r}: expected finite values{scope}, found "
+                f"{int(bad.sum())} non-finite (first {value[where]} at {list(where)})",
+            )
     if member.index_of is not None and value.size:
         n = sizes.get(member.index_of)
         lo, hi = int(value.min()), int(value.max())
         if n is not None and (lo < 0 or hi >= n):
-            raise SchemaError(name, f"member {name!r}: expected indices in [0, {n}) ({member.index_of}), "
-                                    f"found values in [{lo}, {hi}]")
+            raise SchemaError(
+                name,
+                f"member {name!r}: expected indices in [0, {n}) ({member.index_of}), "
+                f"found values in [{lo}, {hi}]",
+            )
     if member.values is not None and value.size:
         lo, hi = member.values
         top = sizes.get(hi) if isinstance(hi, str) else hi
         vmin, vmax = int(value.min()), int(value.max())
         if vmin < lo or (top is not None and vmax >= top):
             span = f"[{lo}, {top})" + (f" ({hi})" if isinstance(hi, str) else "")
-            raise SchemaError(name, f"member {name!r}: expected codes in {span}, found values in [{vmin}, {vmax}]")
+            raise SchemaError(
+                name, f"member {name!r}: expected codes in {span}, found values in [{vmin}, {vmax}]"
+            )
     if member.offsets_of is not None:
         n = sizes.get(member.offsets_of)
         if value[0] != 0 or (np.diff(value) < 0).any() or (n is not None and value[-1] != n):
-            raise SchemaError(name, f"member {name!r}: expected CSR offsets from 0, non-decreasing, ending at "
-                                    f"{member.offsets_of} = {n}; found first {int(value[0])}, last {int(value[-1])}"
-                                    f"{', decreasing' if (np.diff(value) < 0).any() else ''}")
+            raise SchemaError(
+                name,
+                f"member {name!r}: expected CSR offsets from 0, non-decreasing, ending at "
+                f"{member.offsets_of} = {n}; found first {int(value[0])}, last {int(value[-1])}"
+                f"{', decreasing' if (np.diff(value) < 0).any() else ''}",
+            )
 
 
 def members_of(groups: tuple[str, ...]) -> tuple[str, ...]:
@@ -264,5 +300,16 @@ def members_of(groups: tuple[str, ...]) -> tuple[str, ...]:
     return tuple(n for n, m in SCHEMA.items() if m.group in groups)
 
 
-__all__ = ["FIXED_SIZES", "FORMAT_VERSION", "GROUPS", "PACKED", "LOG_MEMBERS", "MODEL_MEMBERS", "Member", "SCHEMA",
-           "SchemaError", "check_scene", "members_of"]
+__all__ = [
+    "FIXED_SIZES",
+    "FORMAT_VERSION",
+    "GROUPS",
+    "PACKED",
+    "LOG_MEMBERS",
+    "MODEL_MEMBERS",
+    "Member",
+    "SCHEMA",
+    "SchemaError",
+    "check_scene",
+    "members_of",
+]

@@ -96,11 +96,15 @@ def write_shard(path: Path, scenes: list[dict[str, np.ndarray]]) -> None:
         for i, scene in enumerate(scenes):
             extra = set(scene) - set(SCHEMA)
             if extra:
-                raise ValueError(f"scene {i} for {path} has members {sorted(extra)} that the schema lacks")
+                raise ValueError(
+                    f"scene {i} for {path} has members {sorted(extra)} that the schema lacks"
+                )
             try:
                 check_scene(scene)
             except SchemaError as exc:
-                raise ValueError(f"scene {i} ({scene.get('scenario_id', '?')}) for {path}: {exc}") from exc
+                raise ValueError(
+                    f"scene {i} ({scene.get('scenario_id', '?')}) for {path}: {exc}"
+                ) from exc
             for suffix, data in _tar_members(scene):
                 info = tarfile.TarInfo(f"{i:06d}.{suffix}")
                 info.size = len(data)
@@ -129,7 +133,9 @@ def iter_samples(url: str) -> Iterator[dict]:
                 yield sample
                 sample, count = {}, count + 1
             if not sample and key != f"{count:06d}":
-                raise ShardError(f"corrupt shard {url}: scene {count} has key {key!r}, expected {count:06d}")
+                raise ShardError(
+                    f"corrupt shard {url}: scene {count} has key {key!r}, expected {count:06d}"
+                )
             sample["__key__"] = key
             if suffix in sample:
                 raise ShardError(f"corrupt shard {url}: scene {key!r} holds {suffix!r} twice")
@@ -142,8 +148,9 @@ def iter_samples(url: str) -> Iterator[dict]:
         stream.close()
 
 
-def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
-                  sizes: dict[str, int] | None = None) -> dict[str, np.ndarray]:
+def decode_sample(
+    sample: dict, url: str, groups: tuple[str, ...] = GROUPS, sizes: dict[str, int] | None = None
+) -> dict[str, np.ndarray]:
     """Decode and check the members of ``groups`` of one raw sample (``np.load``, no pickle).
 
     Every schema member must be present and no other (also those not decoded).
@@ -161,8 +168,11 @@ def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
     if missing:
         old = set(missing) <= set(PACKED.values())
         hint = f" (written by an older drope-preprocess? {_REWRITE})" if old else ""
-        raise ShardError(f"corrupt shard {url}: scene {key!r} lacks member {missing[0]!r}"
-                         + (f" and {len(missing) - 1} more" if len(missing) > 1 else "") + hint)
+        raise ShardError(
+            f"corrupt shard {url}: scene {key!r} lacks member {missing[0]!r}"
+            + (f" and {len(missing) - 1} more" if len(missing) > 1 else "")
+            + hint
+        )
     extra = sorted(present - expected)
     if extra:
         raise ShardError(f"corrupt shard {url}: scene {key!r} has unknown member {extra[0]!r}")
@@ -182,7 +192,9 @@ def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
         check_scene(scene, wanted, sizes)
     except SchemaError as exc:
         sid = scene.get("scenario_id")
-        label = f"scene {key!r}" + (f" ({sid})" if sid is not None and sid.dtype.kind == "U" and sid.ndim == 0 else "")
+        label = f"scene {key!r}" + (
+            f" ({sid})" if sid is not None and sid.dtype.kind == "U" and sid.ndim == 0 else ""
+        )
         raise ShardError(f"bad shard {url}: {label}: {exc}") from exc
     return scene
 
@@ -192,14 +204,18 @@ def decode_sample(sample: dict, url: str, groups: tuple[str, ...] = GROUPS,
 MAX_PACKED_BYTES = 256 * 2**20
 
 
-def _load_packed(data: bytes, names: tuple[str, ...], url: str, key: str, suffix: str) -> dict[str, np.ndarray]:
+def _load_packed(
+    data: bytes, names: tuple[str, ...], url: str, key: str, suffix: str
+) -> dict[str, np.ndarray]:
     """The arrays of one packed ``.npz`` member; exactly ``names`` must be inside."""
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             inflated = sum(info.file_size for info in archive.infolist())
         if inflated > MAX_PACKED_BYTES:
-            raise ShardError(f"corrupt shard {url}: scene {key!r} {suffix} would inflate to {inflated} bytes "
-                             f"(more than {MAX_PACKED_BYTES}); refusing to decompress it")
+            raise ShardError(
+                f"corrupt shard {url}: scene {key!r} {suffix} would inflate to {inflated} bytes "
+                f"(more than {MAX_PACKED_BYTES}); refusing to decompress it"
+            )
         npz = np.load(io.BytesIO(data), allow_pickle=False)
         if not isinstance(npz, np.lib.npyio.NpzFile):
             raise ValueError("not an .npz archive")
@@ -214,8 +230,9 @@ def _load_packed(data: bytes, names: tuple[str, ...], url: str, key: str, suffix
         raise ShardError(f"corrupt shard {url}: scene {key!r} member {suffix!r}: {exc}") from exc
 
 
-def read_shard(url: str, groups: tuple[str, ...] = GROUPS,
-               sizes: dict[str, int] | None = None) -> Iterator[dict[str, np.ndarray]]:
+def read_shard(
+    url: str, groups: tuple[str, ...] = GROUPS, sizes: dict[str, int] | None = None
+) -> Iterator[dict[str, np.ndarray]]:
     """Stream the checked scenes of one shard (local path or any URL ``webdataset.gopen`` opens).
 
     Args:
@@ -232,8 +249,14 @@ def read_shard(url: str, groups: tuple[str, ...] = GROUPS,
 
 def _plain_name(name: object) -> bool:
     """A file name without any directory part ('x.tar', not '../x.tar', '/x.tar', 'a/x.tar')."""
-    return (isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
-            and "\x00" not in name and name.endswith(".tar"))
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and "/" not in name
+        and "\\" not in name
+        and "\x00" not in name
+        and name.endswith(".tar")
+    )
 
 
 def read_manifest(root: str) -> dict:
@@ -252,27 +275,37 @@ def read_manifest(root: str) -> dict:
         raise ShardError(f"manifest {url} is not a JSON object")
     version = manifest.get("format_version")
     if version != FORMAT_VERSION:
-        raise ShardError(f"manifest {url} has shard format_version {version}, this drope-traj reads "
-                         f"{FORMAT_VERSION}: {_REWRITE}")
+        raise ShardError(
+            f"manifest {url} has shard format_version {version}, this drope-traj reads "
+            f"{FORMAT_VERSION}: {_REWRITE}"
+        )
     shards = manifest.get("shards")
     if not isinstance(shards, list):
         raise ShardError(f"manifest {url} has no list of shards")
     for i, shard in enumerate(shards):
         name = shard.get("name") if isinstance(shard, dict) else None
         if not _plain_name(name):
-            raise ShardError(f"manifest {url}: shard {i} has name {name!r}, expected a plain file name "
-                             "inside the folder ('<name>.tar', no directory part)")
+            raise ShardError(
+                f"manifest {url}: shard {i} has name {name!r}, expected a plain file name "
+                "inside the folder ('<name>.tar', no directory part)"
+            )
         scenes = shard.get("scenes")
         if not isinstance(scenes, int) or isinstance(scenes, bool) or scenes < 1:
-            raise ShardError(f"manifest {url}: shard {name} has scene count {scenes!r}, expected an integer >= 1")
+            raise ShardError(
+                f"manifest {url}: shard {name} has scene count {scenes!r}, expected an integer >= 1"
+            )
     names = [s["name"] for s in shards]
     if len(set(names)) != len(names):
-        raise ShardError(f"manifest {url} lists shard {next(n for n in names if names.count(n) > 1)} twice")
+        raise ShardError(
+            f"manifest {url} lists shard {next(n for n in names if names.count(n) > 1)} twice"
+        )
     total = sum(s["scenes"] for s in shards)
     if manifest.get("num_scenes") != total or manifest.get("num_shards") != len(shards):
-        raise ShardError(f"manifest {url} says {manifest.get('num_scenes')} scenes in "
-                         f"{manifest.get('num_shards')} "
-                         f"shards, its shard list holds {total} in {len(shards)}")
+        raise ShardError(
+            f"manifest {url} says {manifest.get('num_scenes')} scenes in "
+            f"{manifest.get('num_shards')} "
+            f"shards, its shard list holds {total} in {len(shards)}"
+        )
     return manifest
 
 

@@ -55,15 +55,24 @@ log = logging.getLogger(__name__)
 
 def config_hash(space: ActionSpace, scene: SceneConfig, scenes_per_shard: int) -> str:
     """Hash of everything that changes shard contents (16 hex chars)."""
-    blob = json.dumps({"format_version": FORMAT_VERSION, "action_space": asdict(space),
-                       "scene": asdict(scene), "scenes_per_shard": scenes_per_shard},
-                      sort_keys=True, default=str)
+    blob = json.dumps(
+        {
+            "format_version": FORMAT_VERSION,
+            "action_space": asdict(space),
+            "scene": asdict(scene),
+            "scenes_per_shard": scenes_per_shard,
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def space_hash(space: ActionSpace) -> str:
     """Hash of the action space alone (the DataModule checks it against the model's)."""
-    return hashlib.sha256(json.dumps(asdict(space), sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return hashlib.sha256(
+        json.dumps(asdict(space), sort_keys=True, default=str).encode()
+    ).hexdigest()[:16]
 
 
 class NoScenesError(RuntimeError):
@@ -99,27 +108,37 @@ def _finished(task: _Task, chunk: int) -> bool:
     if digest != task.digest:
         if task.overwrite:
             return False  # redone; _flush replaces shard and marker
-        raise OutputConflictError(f"{marker} was written with config hash {digest}, this run has {task.digest}: "
-                           "use a new output_dir or overwrite=true")
+        raise OutputConflictError(
+            f"{marker} was written with config hash {digest}, this run has {task.digest}: "
+            "use a new output_dir or overwrite=true"
+        )
     if content.get("shard") and not (marker.parent / content["shard"]).is_file():
-        log.warning("%s names shard %s, which is missing: redoing the chunk", marker, content["shard"])
+        log.warning(
+            "%s names shard %s, which is missing: redoing the chunk", marker, content["shard"]
+        )
         return False
     return True
 
 
 def _records(task: _Task, stats: ReadStats) -> Iterator[tuple[int, bytes]]:
     """``(record_index, payload)``; damaged framing is skipped by the reader and counted."""
-    for index, _offset, payload in iter_records_with_offsets(task.path, skip_corrupt=True, stats=stats):
+    for index, _offset, payload in iter_records_with_offsets(
+        task.path, skip_corrupt=True, stats=stats
+    ):
         yield index, payload
 
 
-def _flush(task: _Task, chunk: int, scenes: list[dict], skipped: list[dict], seconds: float) -> dict:
+def _flush(
+    task: _Task, chunk: int, scenes: list[dict], skipped: list[dict], seconds: float
+) -> dict:
     out = Path(task.output_dir)
     name = shard_name(task.path, chunk)
     # old marker first: from here until the new marker exists the chunk reads as unfinished
     _marker(out, task.path, chunk).unlink(missing_ok=True)
     if scenes:
-        write_shard(out / f"{name}.tar", scenes)  # atomic: the old shard stays until the new one is complete
+        write_shard(
+            out / f"{name}.tar", scenes
+        )  # atomic: the old shard stays until the new one is complete
     else:
         (out / f"{name}.tar").unlink(missing_ok=True)
     marker = {
@@ -161,10 +180,18 @@ def process_file(task: _Task) -> dict:
         try:
             arrays = scenario_to_arrays(protos.Scenario.FromString(payload))
             scene = build_scene(arrays, task.space, task.scene, task.path, index)
-            check_scene(scene)  # e.g. NaN at a valid step of the raw log: skipped here, not a failed shard write
+            check_scene(
+                scene
+            )  # e.g. NaN at a valid step of the raw log: skipped here, not a failed shard write
             scenes.append(scene)
         except (DecodeError, SceneError, ValueError, IndexError) as exc:
-            skipped.append({"source": task.path, "record_index": index, "reason": f"{type(exc).__name__}: {exc}"})
+            skipped.append(
+                {
+                    "source": task.path,
+                    "record_index": index,
+                    "reason": f"{type(exc).__name__}: {exc}",
+                }
+            )
             log.warning("%s record %d skipped: %s", task.path, index, exc)
     if chunk >= 0 and chunk not in done:
         _flush(task, chunk, scenes, skipped, time.perf_counter() - start)
@@ -172,12 +199,23 @@ def process_file(task: _Task) -> dict:
     errors = Path(task.output_dir) / f"{Path(task.path).name}-read-errors.json"
     if stats.skipped:
         # Damaged framing: recorded in a marker of its own so the manifest reports it.
-        atomic_write_json(errors, {"config_hash": task.digest, "source": task.path, "errors": list(stats.errors)})
-    elif errors.exists() and json.loads(errors.read_text()).get("config_hash") != task.digest and task.overwrite:
+        atomic_write_json(
+            errors, {"config_hash": task.digest, "source": task.path, "errors": list(stats.errors)}
+        )
+    elif (
+        errors.exists()
+        and json.loads(errors.read_text()).get("config_hash") != task.digest
+        and task.overwrite
+    ):
         errors.unlink()
     _remove_leftovers(task, chunk + 1)
-    return {"path": task.path, "written": written, "reused_chunks": len(done), "read_errors": stats.skipped,
-            "records": records + stats.skipped}
+    return {
+        "path": task.path,
+        "written": written,
+        "reused_chunks": len(done),
+        "read_errors": stats.skipped,
+        "records": records + stats.skipped,
+    }
 
 
 def _remove_leftovers(task: _Task, num_chunks: int) -> None:
@@ -203,8 +241,13 @@ def _remove_leftovers(task: _Task, num_chunks: int) -> None:
         tmp.unlink(missing_ok=True)  # a stop during a write
 
 
-def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, scenes_per_shard: int,
-                   ignore_stale: bool = False) -> dict:
+def build_manifest(
+    output_dir: Path,
+    space: ActionSpace,
+    scene: SceneConfig,
+    scenes_per_shard: int,
+    ignore_stale: bool = False,
+) -> dict:
     """Collect every marker in ``output_dir`` into ``manifest.json`` (atomic) and return it.
 
     Args:
@@ -223,10 +266,15 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
             if ignore_stale:
                 stale += 1
                 continue
-            raise OutputConflictError(f"{marker_path} has config hash {marker.get('config_hash')}, expected {digest}: "
-                                      "use a new output_dir or overwrite=true")
+            raise OutputConflictError(
+                f"{marker_path} has config hash {marker.get('config_hash')}, expected {digest}: "
+                "use a new output_dir or overwrite=true"
+            )
         if "errors" in marker:
-            skipped += [{"source": marker["source"], "record_index": None, "reason": e} for e in marker["errors"]]
+            skipped += [
+                {"source": marker["source"], "record_index": None, "reason": e}
+                for e in marker["errors"]
+            ]
             continue
         skipped += marker["skipped"]
         seconds += marker["seconds"]
@@ -234,14 +282,22 @@ def build_manifest(output_dir: Path, space: ActionSpace, scene: SceneConfig, sce
             drops[key] += marker[key]
         if marker["shard"]:
             if not (output_dir / marker["shard"]).is_file():
-                raise RuntimeError(f"{marker_path} names shard {marker['shard']}, which is missing: "
-                                   "re-run drope-preprocess to redo it")
-            shards.append({"name": marker["shard"], "scenes": marker["scenes"], "source": marker["source"]})
+                raise RuntimeError(
+                    f"{marker_path} names shard {marker['shard']}, which is missing: "
+                    "re-run drope-preprocess to redo it"
+                )
+            shards.append(
+                {"name": marker["shard"], "scenes": marker["scenes"], "source": marker["source"]}
+            )
     manifest = {
         "format_version": FORMAT_VERSION,
         "config_hash": digest,
         "action_space_hash": space_hash(space),
-        "config": {"action_space": asdict(space), "scene": asdict(scene), "scenes_per_shard": scenes_per_shard},
+        "config": {
+            "action_space": asdict(space),
+            "scene": asdict(scene),
+            "scenes_per_shard": scenes_per_shard,
+        },
         "num_shards": len(shards),
         "num_scenes": int(sum(s["scenes"] for s in shards)),
         "num_skipped": len(skipped),
@@ -290,22 +346,37 @@ def preprocess(
         NoScenesError: the input holds records but not one became a scene (reasons counted).
     """
     if scenes_per_shard < 1 or num_workers < 1 or not 0 <= job_index < num_jobs:
-        raise ConfigValueError(f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
-                         f"{scenes_per_shard}, {num_workers}, {job_index}, {num_jobs}")
+        raise ConfigValueError(
+            f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
+            f"{scenes_per_shard}, {num_workers}, {job_index}, {num_jobs}"
+        )
     files = [str(p.resolve()) for p in expand_paths(inputs)]
     names = [Path(f).name for f in files]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
-        raise ConfigValueError(f"input files must have distinct names (shards are named after them): {dup}")
+        raise ConfigValueError(
+            f"input files must have distinct names (shards are named after them): {dup}"
+        )
     out = Path(output_dir)
     out.mkdir(parents=True, exist_ok=True)
     digest = config_hash(space, scene, scenes_per_shard)
-    if overwrite and any(json.loads(m.read_text()).get("config_hash") != digest
-                         for m in out.glob("*.json") if m.name != MANIFEST):
-        (out / MANIFEST).unlink(missing_ok=True)  # the folder is being converted: no manifest meanwhile
+    if overwrite and any(
+        json.loads(m.read_text()).get("config_hash") != digest
+        for m in out.glob("*.json")
+        if m.name != MANIFEST
+    ):
+        (out / MANIFEST).unlink(
+            missing_ok=True
+        )  # the folder is being converted: no manifest meanwhile
     mine = files[job_index::num_jobs]
     tasks = [_Task(f, str(out), space, scene, scenes_per_shard, digest, overwrite) for f in mine]
-    log.info("preprocessing %d of %d input files into %s with %d processes", len(tasks), len(files), out, num_workers)
+    log.info(
+        "preprocessing %d of %d input files into %s with %d processes",
+        len(tasks),
+        len(files),
+        out,
+        num_workers,
+    )
     bar = tqdm(total=len(tasks), desc="files", unit="file")
     try:  # closed on an error too, so that an error line starts a line of its own
         if num_workers == 1 or len(tasks) <= 1:
@@ -326,9 +397,16 @@ def preprocess(
         _remove_stale_of_missing_inputs(out, digest, {Path(f).name for f in files})
     manifest = build_manifest(out, space, scene, scenes_per_shard, ignore_stale=overwrite)
     if manifest["num_scenes"] == 0 and sum(r["records"] for r in results) > 0:
-        raise NoScenesError(_no_scene_message(sum(r["records"] for r in results), len(tasks), manifest["skipped"]))
-    log.info("wrote %d scenes this run; manifest: %d scenes in %d shards, %d skipped", written,
-             manifest["num_scenes"], manifest["num_shards"], manifest["num_skipped"])
+        raise NoScenesError(
+            _no_scene_message(sum(r["records"] for r in results), len(tasks), manifest["skipped"])
+        )
+    log.info(
+        "wrote %d scenes this run; manifest: %d scenes in %d shards, %d skipped",
+        written,
+        manifest["num_scenes"],
+        manifest["num_shards"],
+        manifest["num_skipped"],
+    )
     return manifest
 
 
@@ -338,7 +416,10 @@ def _remove_stale_of_missing_inputs(out: Path, digest: str, names: set[str]) -> 
         if marker.name == MANIFEST:
             continue
         content = json.loads(marker.read_text())
-        if content.get("config_hash") == digest or Path(str(content.get("source", ""))).name in names:
+        if (
+            content.get("config_hash") == digest
+            or Path(str(content.get("source", ""))).name in names
+        ):
             continue
         marker.unlink()
         if content.get("shard") and Path(content["shard"]).name == content["shard"]:
@@ -350,13 +431,26 @@ def _no_scene_message(records: int, files: int, skipped: list[dict]) -> str:
     counts: dict[str, int] = {}
     for entry in skipped:
         reason = str(entry.get("reason", "?"))
-        kind = reason.split(":", 1)[0] if entry.get("record_index") is not None else "damaged framing"
+        kind = (
+            reason.split(":", 1)[0] if entry.get("record_index") is not None else "damaged framing"
+        )
         counts[kind] = counts.get(kind, 0) + 1
     first = next((str(e.get("reason")) for e in skipped), "")
-    reasons = ", ".join(f"{n} {k}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1])) or "none recorded"
-    return (f"no scene from {records} records in {files} input files: all skipped ({reasons}); "
-            f"first: {first[:200]}")
+    reasons = (
+        ", ".join(f"{n} {k}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
+        or "none recorded"
+    )
+    return (
+        f"no scene from {records} records in {files} input files: all skipped ({reasons}); "
+        f"first: {first[:200]}"
+    )
 
 
-__all__ = ["NoScenesError", "build_manifest", "config_hash", "preprocess", "process_file", "space_hash"]
-
+__all__ = [
+    "NoScenesError",
+    "build_manifest",
+    "config_hash",
+    "preprocess",
+    "process_file",
+    "space_hash",
+]

@@ -42,7 +42,9 @@ def histogram_log_likelihood(sim: Tensor, log: Tensor, feature: FeatureConfig) -
     log_bins = histogram_bins(log, edges)  # [E, T]
     if feature.independent_timesteps:
         counts = torch.zeros(e, num_bins, dtype=torch.float32, device=sim.device)
-        counts.scatter_add_(1, sim_bins.permute(1, 0, 2).reshape(e, -1), torch.ones(e, r * t, device=sim.device))
+        counts.scatter_add_(
+            1, sim_bins.permute(1, 0, 2).reshape(e, -1), torch.ones(e, r * t, device=sim.device)
+        )
         total = float(r * t)
         chosen = torch.gather(counts, 1, log_bins)  # [E, T]
     else:
@@ -72,4 +74,8 @@ def masked_likelihood(log_likelihood: Tensor, mask: Tensor) -> Tensor:
     Values are selected, not multiplied by the mask, so a masked NaN cannot leak in.
     """
     selected = log_likelihood[mask].to(torch.float64)
-    return torch.exp(selected.sum() / selected.numel()) if selected.numel() else selected.new_tensor(float("nan"))
+    return (
+        torch.exp(selected.sum() / selected.numel())
+        if selected.numel()
+        else selected.new_tensor(float("nan"))
+    )

@@ -248,7 +248,13 @@ def time_to_collision(
         & (lat_gap < 0)
         & ((lat_gap < -TTC_SMALL_OVERLAP) | (dpsi <= TTC_SMALL_HEADING_DIFF))
     )
-    ni, ei, si, ti, long_gap = ni[followed], ei[followed], si[followed], ti[followed], long_gap[followed]
+    ni, ei, si, ti, long_gap = (
+        ni[followed],
+        ei[followed],
+        si[followed],
+        ti[followed],
+        long_gap[followed],
+    )
     # Nearest followed object per (scene, ego, step), the first object index on ties.
     flat = (ni * e + ei) * t + ti
     best_gap = torch.full((n * e * t,), float("inf"), dtype=x.dtype, device=x.device)
@@ -456,7 +462,9 @@ class TrafficLightMap:
         tight[start.shape[0] :, 1] = p_start
         padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
         lane_of_point = np.repeat(np.arange(num_lanes), n_points)
-        slot = np.arange(lane_of_point.shape[0]) - np.repeat(np.cumsum(n_points) - n_points, n_points)
+        slot = np.arange(lane_of_point.shape[0]) - np.repeat(
+            np.cumsum(n_points) - n_points, n_points
+        )
         first_point = np.repeat(offsets[:-1][keep], n_points)
         padded[lane_of_point, slot] = points[first_point + slot]
         lane_ids = scenario.map_id[keep]
@@ -471,6 +479,7 @@ class TrafficLightMap:
         stop = np.where(
             scenario.signal_present[..., None], scenario.signal_stop_point[..., :2], 0.0
         ).astype(np.float32)
+
         def as_t(a: np.ndarray, dt: torch.dtype | None = None) -> Tensor:
             return torch.as_tensor(np.asarray(a), dtype=dt, device=device)
 
@@ -506,7 +515,9 @@ def _lane_score(p: Tensor, s: Tensor, e: Tensor) -> Tensor:
 def _projection(p: Tensor, a: Tensor, u: Tensor) -> Tensor:
     """Unclamped ``((p - a) . u) / (u . u)``, 0 where ``u . u == 0``. ``[..., 2] -> [...]``."""
     uu = (u * u).sum(-1)
-    return torch.where(uu > 0, ((p - a) * u).sum(-1) / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0)
+    return torch.where(
+        uu > 0, ((p - a) * u).sum(-1) / torch.where(uu > 0, uu, torch.ones_like(uu)), 0.0
+    )
 
 
 def _projection_xy(px: Tensor, py: Tensor, a: Tensor, u: Tensor) -> Tensor:

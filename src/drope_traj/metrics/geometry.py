@@ -235,10 +235,18 @@ class SegmentIndex:
 
         if g == 0:
             return SegmentIndex(
-                as_t(start), as_t(end), as_t(order, torch.int64),
-                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
-                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
-                as_t(np.zeros((0, 1)), torch.int64), as_t(np.zeros((0, 2))), as_t(np.zeros(0)),
+                as_t(start),
+                as_t(end),
+                as_t(order, torch.int64),
+                as_t(np.zeros((0, 1)), torch.int64),
+                as_t(np.zeros((0, 2))),
+                as_t(np.zeros(0)),
+                as_t(np.zeros((0, 1)), torch.int64),
+                as_t(np.zeros((0, 2))),
+                as_t(np.zeros(0)),
+                as_t(np.zeros((0, 1)), torch.int64),
+                as_t(np.zeros((0, 2))),
+                as_t(np.zeros(0)),
             )
         first = np.r_[True, group[1:] != group[:-1]]
         group_start = np.maximum.accumulate(np.where(first, np.arange(g), 0))
@@ -265,6 +273,7 @@ class SegmentIndex:
                 break
         k3 = int(block.max()) + 1
         block_centre, block_radius = _bounding_circles(cell_centre, cell_radius, block, k3)
+
         # Float32 rounding must never prune a true candidate: pad every radius.
         def pad(r: np.ndarray) -> np.ndarray:
             return r * (1 + 1e-6) + 1e-3
@@ -361,6 +370,7 @@ def nearest_segment(
     first_leaf = best_leaf.repeat_interleave(m)  # [Q * M]
     upper_pt, upper_key = leaf_rows(flat_q, first_leaf)  # [Q * M] attained bounds
     upper = upper_pt.view(qn, m).amax(dim=1)  # [Q] bound of the group
+
     # Candidate blocks, cells and leaves per group, then leaves per point.
     def descend(pq: Tensor, key: Tensor, table: Tensor, m_centre: Tensor, m_radius: Tensor):
         """Members of ``table[key]`` whose group bound reaches ``upper``, as padded rows."""

@@ -33,8 +33,12 @@ class MinADE(Metric):
 
     def __init__(self) -> None:
         super().__init__()
-        self.add_state("ade_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("num_agents", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum")
+        self.add_state(
+            "ade_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum"
+        )
+        self.add_state(
+            "num_agents", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum"
+        )
 
     def update(self, pred: Tensor, target: Tensor, valid: Tensor, agent_mask: Tensor) -> None:
         """Add a batch. Raises ``ValueError`` on shapes that do not line up."""

@@ -83,7 +83,9 @@ class ScoreCache:
                     for k, v in data["scores"].items()
                 }
             except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
-                log.warning("reference score cache %s is unreadable (%s); starting empty", self.path, err)
+                log.warning(
+                    "reference score cache %s is unreadable (%s); starting empty", self.path, err
+                )
 
     def __len__(self) -> int:
         return len(self._scores)
@@ -103,7 +105,9 @@ class ScoreCache:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         strict = {k: [x if math.isfinite(x) else None for x in v] for k, v in self._scores.items()}
         text = json.dumps({"scores": strict}, allow_nan=False) + "\n"
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent
+        )
         try:
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)

@@ -94,7 +94,12 @@ def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     kin = F.kinematic_features(
         scenes.x[:, ev], scenes.y[:, ev], scenes.z[:, ev], scenes.heading[:, ev], DT
     )  # [N, E, T]
-    x, y, h, valid = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut], scenes.valid[..., fut]
+    x, y, h, valid = (
+        scenes.x[..., fut],
+        scenes.y[..., fut],
+        scenes.heading[..., fut],
+        scenes.valid[..., fut],
+    )
     length, width = scenes.length[:, fut], scenes.width[:, fut]  # [S, 80]
     offsets = F.pair_offsets(x, y, ev)  # [N, E, S, 80] each, shared by the two features
     dist = F.distance_to_nearest_object(x, y, h, length, width, valid, ev, offsets)

@@ -16,7 +16,9 @@ from drope_traj.kinematics import ActionSpace, rollout
 from drope_traj.model.rollout import RolloutResult, current_state
 
 
-def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = NUM_FUTURE) -> RolloutResult:
+def constant_velocity(
+    batch: SceneBatch, space: ActionSpace, num_steps: int = NUM_FUTURE
+) -> RolloutResult:
     """One deterministic rollout (R = 1) at constant speed and heading.
 
     Args:
@@ -29,11 +31,15 @@ def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = NU
         action is the index of (0 m/s², 0 rad/s) if the vocabulary holds it, else -1.
     """
     state0 = current_state(batch)  # [B, A, 4]
-    zero = torch.zeros(*state0.shape[:2], num_steps, dtype=state0.dtype, device=state0.device)  # [B, A, S]
+    zero = torch.zeros(
+        *state0.shape[:2], num_steps, dtype=state0.dtype, device=state0.device
+    )  # [B, A, S]
     states = rollout(state0, zero, zero, space.dt, batch.agent_type, space)  # [B, A, S, 4]
     sim = batch.agent_sim_mask & batch.agent_mask
     idle = _idle_action(space)
-    action = torch.full(zero.shape, idle, dtype=torch.long, device=zero.device).masked_fill(~sim[..., None], -1)
+    action = torch.full(zero.shape, idle, dtype=torch.long, device=zero.device).masked_fill(
+        ~sim[..., None], -1
+    )
     return RolloutResult(state0=state0, state=states[:, None], action=action[:, None], sim_mask=sim)
 
 

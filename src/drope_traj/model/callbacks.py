@@ -36,24 +36,42 @@ class RolloutPictures(Callback):
         gif: also animate the first scene (``.gif``).
     """
 
-    def __init__(self, output_dir: str, num_scenes: int = 2, every_n_epochs: int = 1, gif: bool = False) -> None:
+    def __init__(
+        self, output_dir: str, num_scenes: int = 2, every_n_epochs: int = 1, gif: bool = False
+    ) -> None:
         super().__init__()
         if num_scenes < 0 or every_n_epochs < 1:
-            raise ValueError("Expected num_scenes >= 0 and every_n_epochs >= 1, "
-                             f"got {num_scenes}, {every_n_epochs}")
-        self.output_dir, self.num_scenes, self.every_n_epochs, self.gif = Path(output_dir), num_scenes, every_n_epochs, gif
+            raise ValueError(
+                "Expected num_scenes >= 0 and every_n_epochs >= 1, "
+                f"got {num_scenes}, {every_n_epochs}"
+            )
+        self.output_dir, self.num_scenes, self.every_n_epochs, self.gif = (
+            Path(output_dir),
+            num_scenes,
+            every_n_epochs,
+            gif,
+        )
         self.paths: list[Path] = []
         self._drawn = 0
 
     def _on_batch_end(self, trainer: Trainer, stage: str, outputs: Any, batch: SceneBatch) -> None:
-        if not isinstance(outputs, dict) or "rollout" not in outputs or self._drawn >= self.num_scenes:
+        if (
+            not isinstance(outputs, dict)
+            or "rollout" not in outputs
+            or self._drawn >= self.num_scenes
+        ):
             return
         if trainer.sanity_checking or not trainer.is_global_zero:
             return
         result = outputs["rollout"]
         for b in range(min(batch.batch_size, self.num_scenes - self._drawn)):
             name = f"{stage}_step{trainer.global_step:06d}_{batch.scenario_id[b]}"
-            fig = draw_scene(batch, b, result, title=f"{batch.scenario_id[b]} ({stage}, step {trainer.global_step})")
+            fig = draw_scene(
+                batch,
+                b,
+                result,
+                title=f"{batch.scenario_id[b]} ({stage}, step {trainer.global_step})",
+            )
             path = self.output_dir / f"{name}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
             fig.savefig(path)
@@ -77,12 +95,26 @@ class RolloutPictures(Callback):
     def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         self._drawn = 0
 
-    def on_validation_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
-                                batch_idx: int, dataloader_idx: int = 0) -> None:
+    def on_validation_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         self._on_batch_end(trainer, "val", outputs, batch)
 
-    def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
-                          batch_idx: int, dataloader_idx: int = 0) -> None:
+    def on_test_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         self._on_batch_end(trainer, "test", outputs, batch)
 
 
@@ -120,8 +152,10 @@ class StepCheckpoints(Callback):
         self._start_wall, self._start_cpu = time.perf_counter(), self._cpu_now()
 
     def _totals(self) -> tuple[float, float]:
-        return (self._wall + time.perf_counter() - self._start_wall,
-                self._cpu + self._cpu_now() - self._start_cpu)
+        return (
+            self._wall + time.perf_counter() - self._start_wall,
+            self._cpu + self._cpu_now() - self._start_cpu,
+        )
 
     def state_dict(self) -> dict[str, Any]:
         wall, cpu = self._totals()
@@ -140,15 +174,20 @@ class StepCheckpoints(Callback):
         trainer.save_checkpoint(path)
         if trainer.is_global_zero:
             wall, cpu = self._totals()
-            record = {"step": trainer.global_step, "scenes_seen": self.scenes_seen,
-                      "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1)}
+            record = {
+                "step": trainer.global_step,
+                "scenes_seen": self.scenes_seen,
+                "train_wall_s": round(wall, 1),
+                "train_cpu_s": round(cpu, 1),
+            }
             for stale in self.dirpath.glob(f".{glob.escape(path.stem)}.json.*.tmp"):
                 stale.unlink(missing_ok=True)  # of a record write that was killed
             atomic_write_json(path.with_suffix(".json"), record)
         log.info("step checkpoint: %s", path)
 
-    def on_train_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
-                           batch_idx: int) -> None:
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
         self.scenes_seen += int(getattr(batch, "batch_size", 0)) * trainer.world_size
         if trainer.global_step in self.steps:
             self._save(trainer)

@@ -29,7 +29,9 @@ from drope_traj.fileio import atomic_write_bytes
 class AtomicCheckpointIO(TorchCheckpointIO):
     """``TorchCheckpointIO`` whose local writes are atomic in the checkpoint's own folder."""
 
-    def save_checkpoint(self, checkpoint: dict[str, Any], path, storage_options: Any | None = None) -> None:
+    def save_checkpoint(
+        self, checkpoint: dict[str, Any], path, storage_options: Any | None = None
+    ) -> None:
         fs = get_filesystem(path)
         protocols = fs.protocol if isinstance(fs.protocol, tuple) else (fs.protocol,)
         if storage_options is not None or "file" not in protocols:

@@ -61,22 +61,34 @@ class ClosedLoopTargets:
     agents: AgentInputs
     labels: torch.Tensor  # [B, A, T] int64 action labels, -1 = none
     rolled: torch.Tensor  # [B, A] bool, agents whose tokens were simulated
-    drift: torch.Tensor  # [] mean distance (m) of simulated to logged positions after the current step
+    drift: (
+        torch.Tensor
+    )  # [] mean distance (m) of simulated to logged positions after the current step
 
 
 def _logged_states(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
-    return torch.cat((batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1)
+    return torch.cat(
+        (batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1
+    )
 
 
 def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
     """The tokens of ``agents`` at ``steps`` (static fields kept)."""
-    return replace(agents, speed=agents.speed[:, :, steps], vel_local=agents.vel_local[:, :, steps],
-                   prev_action=agents.prev_action[:, :, steps], pos=agents.pos[:, :, steps],
-                   heading=agents.heading[:, :, steps], valid=agents.valid[:, :, steps])
+    return replace(
+        agents,
+        speed=agents.speed[:, :, steps],
+        vel_local=agents.vel_local[:, :, steps],
+        prev_action=agents.prev_action[:, :, steps],
+        pos=agents.pos[:, :, steps],
+        heading=agents.heading[:, :, steps],
+        valid=agents.valid[:, :, steps],
+    )
 
 
-def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor) -> AgentInputs:
+def _overwrite_future(
+    logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor
+) -> AgentInputs:
     """Logged tokens with the simulated steps ``CURRENT_STEP + 1 ..`` of the rolled agents."""
     c = CURRENT_STEP
     mask = rolled[:, :, None]  # [B, A, 1]
@@ -87,18 +99,29 @@ def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch
         m = mask.view(mask.shape + (1,) * (old.dim() - 3))
         return torch.cat((old[:, :, : c + 1], torch.where(m, new, old[:, :, c + 1 :])), dim=2)
 
-    return replace(logged, **{n: merge(n) for n in ("speed", "vel_local", "prev_action", "pos", "heading", "valid")})
+    return replace(
+        logged,
+        **{n: merge(n) for n in ("speed", "vel_local", "prev_action", "pos", "heading", "valid")},
+    )
 
 
 @torch.no_grad()
-def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
-                        config: ClosedLoopTraining) -> ClosedLoopTargets:
+def closed_loop_targets(
+    net: DRoPETraj, batch: SceneBatch, space: ActionSpace, config: ClosedLoopTraining
+) -> ClosedLoopTargets:
     """Roll the policy out near the log and relabel its tokens (see the module docstring)."""
-    c, last = CURRENT_STEP, NUM_STEPS - 2  # tokens 0..last; token t's label is the action t -> t + 1
+    c, last = (
+        CURRENT_STEP,
+        NUM_STEPS - 2,
+    )  # tokens 0..last; token t's label is the action t -> t + 1
     logged = agent_inputs(batch, slice(0, last + 1))  # [B, A, T]
-    labels = batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()  # [B, A, T]
+    labels = (
+        batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()
+    )  # [B, A, T]
     log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, NUM_STEPS]
-    log_state = _logged_states(batch).masked_fill(~log_valid[..., None], 0.0)  # [B, A, NUM_STEPS, 4]
+    log_state = _logged_states(batch).masked_fill(
+        ~log_valid[..., None], 0.0
+    )  # [B, A, NUM_STEPS, 4]
     rolled = log_valid[:, :, c]  # [B, A]
     types = batch.agent_type
 
@@ -111,8 +134,12 @@ def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
     for t in range(c, last + 1):
         target = log_state[:, :, t + 1]  # [B, A, 4]
         has_target = rolled & log_valid[:, :, t + 1]  # [B, A]
-        cost = action_costs(state, target, types, space, config.heading_weight, config.speed_weight)  # [B, A, V]
-        labels[:, :, t] = torch.where(rolled, torch.where(has_target, cost.argmin(-1), -1), labels[:, :, t])
+        cost = action_costs(
+            state, target, types, space, config.heading_weight, config.speed_weight
+        )  # [B, A, V]
+        labels[:, :, t] = torch.where(
+            rolled, torch.where(has_target, cost.argmin(-1), -1), labels[:, :, t]
+        )
         if t > c:
             here = rolled & log_valid[:, :, t]
             gap = (state[..., :2] - log_state[:, :, t, :2]).norm(dim=-1)  # [B, A]
@@ -122,14 +149,20 @@ def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
         logits = net.decode(new, map_ctx, caches)[:, :, -1]  # [B, A, V]
         candidates = logits.topk(min(config.top_k, logits.shape[-1]), dim=-1).indices  # [B, A, K]
         nearest = cost.gather(-1, candidates).argmin(-1, keepdim=True)  # [B, A, 1]
-        action = torch.where(has_target, candidates.gather(-1, nearest)[..., 0], candidates[..., 0])  # [B, A]
+        action = torch.where(
+            has_target, candidates.gather(-1, nearest)[..., 0], candidates[..., 0]
+        )  # [B, A]
         action = action.masked_fill(~rolled, -1)
         accel, yaw_rate = space.decode(action, types, dtype=state.dtype)
-        state = forward_step(state, accel, yaw_rate, space.dt, types, space, space.substeps)  # [B, A, 4]
+        state = forward_step(
+            state, accel, yaw_rate, space.dt, types, space, space.substeps
+        )  # [B, A, 4]
         new = state_tokens(state, action.clamp(min=0), logged, rolled)  # token t + 1, T = 1
         sim.append(new)
     agents = _overwrite_future(logged, sim, rolled)
-    return ClosedLoopTargets(agents=agents, labels=labels, rolled=rolled, drift=drift / max(counted, 1))
+    return ClosedLoopTargets(
+        agents=agents, labels=labels, rolled=rolled, drift=drift / max(counted, 1)
+    )
 
 
 __all__ = ["ClosedLoopTargets", "ClosedLoopTraining", "closed_loop_targets"]

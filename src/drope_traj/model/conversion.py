@@ -20,7 +20,9 @@ from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 
 
-def to_scenario_rollouts(batch: SceneBatch, result: RolloutResult, space: ActionSpace) -> list[ScenarioRolloutArrays]:
+def to_scenario_rollouts(
+    batch: SceneBatch, result: RolloutResult, space: ActionSpace
+) -> list[ScenarioRolloutArrays]:
     """One :class:`ScenarioRolloutArrays` per scene: 10 Hz, scenario frame, simulated agents.
 
     Positions get the scene's ``origin`` added back in float64; z stays at the current step's
@@ -32,15 +34,25 @@ def to_scenario_rollouts(batch: SceneBatch, result: RolloutResult, space: Action
     for b in range(batch.batch_size):
         idx = result.sim_mask[b].nonzero().squeeze(-1).cpu()  # [A_sim]
         s = states[b][:, idx]  # [R, A_sim, 80, 4]
-        z = batch.agent_z[b, idx.to(batch.agent_z.device)].double().cpu()[None, :, None].expand_as(s[..., 0])
-        out.append(ScenarioRolloutArrays(
-            scenario_id=batch.scenario_id[b],
-            object_id=batch.agent_id[b, idx.to(batch.agent_id.device)].cpu().numpy().astype(np.int64),
-            x=(s[..., 0] + origin[b, 0]).numpy().astype(np.float32),
-            y=(s[..., 1] + origin[b, 1]).numpy().astype(np.float32),
-            z=z.numpy().astype(np.float32),
-            heading=s[..., 2].numpy().astype(np.float32),
-        ))
+        z = (
+            batch.agent_z[b, idx.to(batch.agent_z.device)]
+            .double()
+            .cpu()[None, :, None]
+            .expand_as(s[..., 0])
+        )
+        out.append(
+            ScenarioRolloutArrays(
+                scenario_id=batch.scenario_id[b],
+                object_id=batch.agent_id[b, idx.to(batch.agent_id.device)]
+                .cpu()
+                .numpy()
+                .astype(np.int64),
+                x=(s[..., 0] + origin[b, 0]).numpy().astype(np.float32),
+                y=(s[..., 1] + origin[b, 1]).numpy().astype(np.float32),
+                z=z.numpy().astype(np.float32),
+                heading=s[..., 2].numpy().astype(np.float32),
+            )
+        )
     return out
 
 
@@ -54,15 +66,20 @@ def load_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
             (``SceneStream(groups=("model",))``) or a scenario does not belong to its scene.
     """
     if batch.scenarios is None:
-        raise ValueError("this batch carries no logged scenarios: load it with the shard member group 'log' "
-                         "(SceneStream(..., groups=('model', 'log')), as the val / test loaders do)")
+        raise ValueError(
+            "this batch carries no logged scenarios: load it with the shard member group 'log' "
+            "(SceneStream(..., groups=('model', 'log')), as the val / test loaders do)"
+        )
     if len(batch.scenarios) != batch.batch_size:
-        raise ValueError(f"batch of {batch.batch_size} scenes carries {len(batch.scenarios)} logged scenarios")
+        raise ValueError(
+            f"batch of {batch.batch_size} scenes carries {len(batch.scenarios)} logged scenarios"
+        )
     for b, sc in enumerate(batch.scenarios):
         if sc.scenario_id != batch.scenario_id[b]:
-            raise ValueError(f"scene {b} ({batch.scenario_id[b]}) carries the log of scenario {sc.scenario_id}")
+            raise ValueError(
+                f"scene {b} ({batch.scenario_id[b]}) carries the log of scenario {sc.scenario_id}"
+            )
     return list(batch.scenarios)
 
 
 __all__ = ["load_scenarios", "to_scenario_rollouts"]
-

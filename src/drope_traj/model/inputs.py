@@ -17,9 +17,14 @@ def agent_inputs(batch: SceneBatch, steps: slice) -> AgentInputs:
     """Ground-truth agent inputs of ``batch`` at ``steps``; padded agents are invalid everywhere."""
     valid = batch.agent_valid[:, :, steps] & batch.agent_mask[:, :, None]  # [B, A, T]
     return AgentInputs(
-        agent_type=batch.agent_type, size=batch.agent_size, speed=batch.agent_speed[:, :, steps],
-        vel_local=batch.agent_vel_local[:, :, steps], prev_action=batch.prev_action[:, :, steps],
-        pos=batch.agent_pos[:, :, steps], heading=batch.agent_heading[:, :, steps], valid=valid,
+        agent_type=batch.agent_type,
+        size=batch.agent_size,
+        speed=batch.agent_speed[:, :, steps],
+        vel_local=batch.agent_vel_local[:, :, steps],
+        prev_action=batch.prev_action[:, :, steps],
+        pos=batch.agent_pos[:, :, steps],
+        heading=batch.agent_heading[:, :, steps],
+        valid=valid,
     )
 
 
@@ -27,8 +32,12 @@ def map_inputs(batch: SceneBatch) -> MapInputs:
     """Map of ``batch``. Lights are taken at the current step: a simulator does not know the
     future signal phases (WOSAC gives none), so training must not see them either."""
     return MapInputs(
-        points=batch.map_points, kind=batch.map_kind, subtype=batch.map_subtype,
-        light=batch.map_light[:, :, CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
+        points=batch.map_points,
+        kind=batch.map_kind,
+        subtype=batch.map_subtype,
+        light=batch.map_light[:, :, CURRENT_STEP],
+        pos=batch.map_pos,
+        heading=batch.map_heading,
         mask=batch.map_mask,
     )
 

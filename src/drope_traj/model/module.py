@@ -126,12 +126,25 @@ class DRoPETrajModule(LightningModule):
                 f"{action_space.num_actions}"
             )
         if num_eval_rollouts < 1 or val_rollout_batches < 0:
-            raise ConfigValueError(f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
-                             f"but got {num_eval_rollouts}, {val_rollout_batches}")
+            raise ConfigValueError(
+                f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
+                f"but got {num_eval_rollouts}, {val_rollout_batches}"
+            )
         if on_nonfinite not in NONFINITE_POLICIES:
-            raise ConfigValueError(f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
-        self.save_hyperparameters(ignore=["net", "action_space", "optimizer", "scheduler", "sampler", "realism",
-                                          "closed_loop"])
+            raise ConfigValueError(
+                f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}"
+            )
+        self.save_hyperparameters(
+            ignore=[
+                "net",
+                "action_space",
+                "optimizer",
+                "scheduler",
+                "sampler",
+                "realism",
+                "closed_loop",
+            ]
+        )
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
@@ -143,8 +156,12 @@ class DRoPETrajModule(LightningModule):
         self.reference_cache = ScoreCache(reference_cache)
         space_id = hashlib.sha1(repr(action_space).encode()).hexdigest()[:12]
         self._cv_tag = f"cv-{space_id}"
-        self.min_ade = nn.ModuleDict({f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")})
-        self.skipped_steps = 0          # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
+        self.min_ade = nn.ModuleDict(
+            {f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")}
+        )
+        self.skipped_steps = (
+            0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
+        )
         self._step_ids: list[str] = []  # scenario ids of the current training batch
         self._loss_finite = True
 
@@ -157,18 +174,23 @@ class DRoPETrajModule(LightningModule):
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
-        labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
+        labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(
+            ~batch.agent_mask[:, :, None], -1
+        )  # [B, A, T - 1]
         return self._cross_entropy(logits, labels, batch)
 
-    def closed_loop_loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def closed_loop_loss(
+        self, batch: SceneBatch
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift."""
         targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
         logits = self.net(targets.agents, map_inputs(batch))  # [B, A, T - 1, V]
         return (*self._cross_entropy(logits, targets.labels, batch), targets.drift)
 
     @staticmethod
-    def _cross_entropy(logits: torch.Tensor, labels: torch.Tensor, batch: SceneBatch
-                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _cross_entropy(
+        logits: torch.Tensor, labels: torch.Tensor, batch: SceneBatch
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         if not bool((labels >= 0).any()):
             raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
         loss = F.cross_entropy(logits.flatten(0, 2).float(), labels.flatten(), ignore_index=-1)
@@ -188,7 +210,9 @@ class DRoPETrajModule(LightningModule):
         if not self._loss_finite and self.hparams.on_nonfinite == "fail":
             raise NonFiniteError(self._describe(f"loss is {float(loss)}"))
         if self._loss_finite:
-            self.log_dict({"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True)
+            self.log_dict(
+                {"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True
+            )
             if extra:
                 self.log_dict(extra, batch_size=batch.batch_size)
         # a non-finite loss is still back-propagated in "skip" mode: its gradients are non-finite on
@@ -198,9 +222,11 @@ class DRoPETrajModule(LightningModule):
     # --- non-finite guard --------------------------------------------------------------------
     def _describe(self, what: str) -> str:
         ids = ", ".join(self._step_ids) if self._step_ids else "?"
-        return (f"non-finite training step {self.global_step}: {what} on the batch of scenarios "
-                f"[{ids}] "
-                f"(model.on_nonfinite=skip skips such steps instead)")
+        return (
+            f"non-finite training step {self.global_step}: {what} on the batch of scenarios "
+            f"[{ids}] "
+            f"(model.on_nonfinite=skip skips such steps instead)"
+        )
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """After backward (and the DDP all-reduce), before clipping and update: check finiteness."""
@@ -215,17 +241,26 @@ class DRoPETrajModule(LightningModule):
             return
         if self._loss_finite:
             bad = [n for n, g in grads if not bool(torch.isfinite(g).all())]
-            what = f"gradient of {bad[0]}" + (f" (and {len(bad) - 1} more parameters)" if len(bad) > 1 else "")
+            what = f"gradient of {bad[0]}" + (
+                f" (and {len(bad) - 1} more parameters)" if len(bad) > 1 else ""
+            )
             what += " is not finite"
         else:
             what = "loss is not finite"
         if self.hparams.on_nonfinite == "fail":
             raise NonFiniteError(self._describe(what))
         self.skipped_steps += 1
-        log.warning("skipped %s", self._describe(what).removesuffix(" (model.on_nonfinite=skip skips such steps instead)"))
+        log.warning(
+            "skipped %s",
+            self._describe(what).removesuffix(
+                " (model.on_nonfinite=skip skips such steps instead)"
+            ),
+        )
         raise _SkipStep
 
-    def optimizer_step(self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None) -> None:
+    def optimizer_step(
+        self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None
+    ) -> None:
         """The default step, except that a step the non-finite guard rejects leaves weights and
         state alone."""
         try:
@@ -236,12 +271,18 @@ class DRoPETrajModule(LightningModule):
             self.log("train/skipped_steps", float(self.skipped_steps), batch_size=1)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        bad = [k for k, v in checkpoint["state_dict"].items()
-               if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        bad = [
+            k
+            for k, v in checkpoint["state_dict"].items()
+            if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
+        ]
         if bad:
-            raise NonFiniteError("refusing to write a checkpoint at step "
-                                 f"{checkpoint.get('global_step', '?')}: parameter {bad[0]}"
-                                 + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "") + " is not finite")
+            raise NonFiniteError(
+                "refusing to write a checkpoint at step "
+                f"{checkpoint.get('global_step', '?')}: parameter {bad[0]}"
+                + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
+                + " is not finite"
+            )
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -251,18 +292,36 @@ class DRoPETrajModule(LightningModule):
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
         """Closed-loop rollouts of ``batch`` with a generator seeded by ``seed``."""
         generator = torch.Generator(device=self.device).manual_seed(seed)
-        return rollout(self.net, batch, self.action_space, self.sampler, num_rollouts, generator,
-                       use_cache=self.hparams.use_kv_cache)
+        return rollout(
+            self.net,
+            batch,
+            self.action_space,
+            self.sampler,
+            num_rollouts,
+            generator,
+            use_cache=self.hparams.use_kv_cache,
+        )
 
-    def _evaluate(self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool) -> dict[str, Any]:
+    def _evaluate(
+        self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool
+    ) -> dict[str, Any]:
         loss, acc = self.loss(batch)
-        self.log_dict({f"{stage}/loss": loss, f"{stage}/acc": acc}, batch_size=batch.batch_size, sync_dist=True)
+        self.log_dict(
+            {f"{stage}/loss": loss, f"{stage}/acc": acc},
+            batch_size=batch.batch_size,
+            sync_dist=True,
+        )
         if not with_rollout:
             return {}
-        result = self.simulate(batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx)
+        result = self.simulate(
+            batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx
+        )
         cv = constant_velocity(batch, self.action_space)
         future = slice(CURRENT_STEP + 1, NUM_STEPS)
-        target, valid = batch.agent_pos[:, :, future], batch.agent_valid[:, :, future]  # [B, A, S, 2], [B, A, S]
+        target, valid = (
+            batch.agent_pos[:, :, future],
+            batch.agent_valid[:, :, future],
+        )  # [B, A, S, 2], [B, A, S]
         scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
         for name, res in (("model", result), ("cv", cv)):
             metric = self.min_ade[f"{stage}_{name}"]
@@ -273,7 +332,9 @@ class DRoPETrajModule(LightningModule):
             scenarios = load_scenarios(batch)
             r = self.hparams.num_eval_rollouts
             self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
-            cv_rollouts = [ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)]
+            cv_rollouts = [
+                ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)
+            ]
             self.realism_cv.update(scenarios, cv_rollouts, self.reference_cache, self._cv_tag)
             logged = [logged_rollouts(sc, r) for sc in scenarios]
             self.realism_log.update(scenarios, logged, self.reference_cache, "log")
@@ -295,7 +356,9 @@ class DRoPETrajModule(LightningModule):
         values[f"{stage}/wosac_minADE"] = model["min_average_displacement_error"]
         values.update({f"{stage}/cv/{k}": v for k, v in cv.items()})
         values.update({f"{stage}/log/{k}": v for k, v in logged.items()})
-        values.update({f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()})
+        values.update(
+            {f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()}
+        )
         self.log_dict(values, sync_dist=False)
         for metric in (self.realism, self.realism_cv, self.realism_log):
             metric.reset()
@@ -314,15 +377,22 @@ class DRoPETrajModule(LightningModule):
         params = [p for p in self.net.parameters() if p.requires_grad]
         decay = [p for p in params if p.dim() >= 2]
         no_decay = [p for p in params if p.dim() < 2]
-        assert len(decay) + len(no_decay) == len(params), "every parameter must be in exactly one group"
-        optimizer = self.optimizer_factory(params=[{"params": decay}, {"params": no_decay, "weight_decay": 0.0}])
+        assert len(decay) + len(no_decay) == len(params), (
+            "every parameter must be in exactly one group"
+        )
+        optimizer = self.optimizer_factory(
+            params=[{"params": decay}, {"params": no_decay, "weight_decay": 0.0}]
+        )
         if self.scheduler_factory is None:
             return {"optimizer": optimizer}
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ConfigValueError("the LR schedule needs a finite length: set trainer.max_steps")
         scheduler = self.scheduler_factory(optimizer, **self._schedule_kwargs(int(total)))
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": scheduler, "interval": "step"},
+        }
 
     def _schedule_kwargs(self, total: int) -> dict[str, Any]:
         kwargs: dict[str, Any] = {"total_steps": total}
@@ -354,12 +424,21 @@ class DRoPETrajModule(LightningModule):
             return
         done = int(old.last_epoch)
         if done > total:
-            raise ConfigValueError(f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
-                             f"set trainer.max_steps to at least {done}")
+            raise ConfigValueError(
+                f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
+                f"set trainer.max_steps to at least {done}"
+            )
         new = self.scheduler_factory(old.optimizer, **self._schedule_kwargs(total))
         new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
         new.step()  # sets every group's lr to the new schedule's value at step ``done``
         config.scheduler = new
-        log.info("resumed at step %d with a schedule of %d steps (the checkpoint's had %d): "
-                 "rebuilt it for %d steps and continued at step %d, lr %s", done, total, old_total, total, done,
-                 [f"{g['lr']:.3g}" for g in new.optimizer.param_groups])
+        log.info(
+            "resumed at step %d with a schedule of %d steps (the checkpoint's had %d): "
+            "rebuilt it for %d steps and continued at step %d, lr %s",
+            done,
+            total,
+            old_total,
+            total,
+            done,
+            [f"{g['lr']:.3g}" for g in new.optimizer.param_groups],
+        )

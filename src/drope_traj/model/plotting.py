@@ -29,21 +29,31 @@ def map_polylines(batch: SceneBatch, b: int) -> list[np.ndarray]:
     pts = batch.map_points[b].float().cpu()  # [M, P, 2]
     c, s = batch.map_heading[b].float().cos().cpu(), batch.map_heading[b].float().sin().cpu()  # [M]
     rot = torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)  # [M, 2, 2]
-    world = torch.einsum("mij,mpj->mpi", rot, pts) + batch.map_pos[b].float().cpu()[:, None]  # [M, P, 2]
+    world = (
+        torch.einsum("mij,mpj->mpi", rot, pts) + batch.map_pos[b].float().cpu()[:, None]
+    )  # [M, P, 2]
     return [w.numpy() for w, ok in zip(world, batch.map_mask[b].cpu(), strict=True) if ok]
 
 
-def _extent(batch: SceneBatch, b: int, result: RolloutResult, margin: float = 15.0) -> tuple[float, ...]:
+def _extent(
+    batch: SceneBatch, b: int, result: RolloutResult, margin: float = 15.0
+) -> tuple[float, ...]:
     sim = result.sim_mask[b].cpu()
-    pts = torch.cat((batch.agent_pos[b, sim][batch.agent_valid[b, sim]].float().cpu(),
-                     result.pos[b][:, sim].reshape(-1, 2).float().cpu()))  # [N, 2]
+    pts = torch.cat(
+        (
+            batch.agent_pos[b, sim][batch.agent_valid[b, sim]].float().cpu(),
+            result.pos[b][:, sim].reshape(-1, 2).float().cpu(),
+        )
+    )  # [N, 2]
     lo, hi = pts.amin(0) - margin, pts.amax(0) + margin
     half = float((hi - lo).max()) / 2
     mid = (lo + hi) / 2
     return float(mid[0]) - half, float(mid[0]) + half, float(mid[1]) - half, float(mid[1]) + half
 
 
-def draw_scene(batch: SceneBatch, b: int, result: RolloutResult, title: str = "", upto: int | None = None) -> Figure:
+def draw_scene(
+    batch: SceneBatch, b: int, result: RolloutResult, title: str = "", upto: int | None = None
+) -> Figure:
     """One scene: grey map, black logged trajectories, coloured rollouts (one colour per agent).
 
     Args:
@@ -67,7 +77,9 @@ def draw_scene(batch: SceneBatch, b: int, result: RolloutResult, title: str = ""
         logged = pos[a][valid[a]]
         ax.plot(logged[:, 0], logged[:, 1], color="k", lw=1.0, ls="--", zorder=2)
         for r in range(roll.shape[0]):
-            path = torch.cat((pos[a, CURRENT_STEP : CURRENT_STEP + 1], roll[r, a, :stop]))  # [S + 1, 2]
+            path = torch.cat(
+                (pos[a, CURRENT_STEP : CURRENT_STEP + 1], roll[r, a, :stop])
+            )  # [S + 1, 2]
             ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.8, alpha=0.5, zorder=3)
         ax.scatter(pos[a, CURRENT_STEP, 0], pos[a, CURRENT_STEP, 1], color=colour, s=14, zorder=4)
     x0, x1, y0, y1 = _extent(batch, b, result)
@@ -78,7 +90,9 @@ def draw_scene(batch: SceneBatch, b: int, result: RolloutResult, title: str = ""
     return fig
 
 
-def save_scene(batch: SceneBatch, b: int, result: RolloutResult, path: Path, title: str = "") -> Path:
+def save_scene(
+    batch: SceneBatch, b: int, result: RolloutResult, path: Path, title: str = ""
+) -> Path:
     """Draw scene ``b`` to a PNG at ``path`` and return the path."""
     path.parent.mkdir(parents=True, exist_ok=True)
     draw_scene(batch, b, result, title).savefig(path)
@@ -90,7 +104,9 @@ def rollout_gif(batch: SceneBatch, b: int, result: RolloutResult, path: Path, fp
     path.parent.mkdir(parents=True, exist_ok=True)
     frames = []
     for step in range(1, result.pos.shape[3] + 1):
-        canvas = FigureCanvasAgg(draw_scene(batch, b, result, f"{batch.scenario_id[b]}  t = {step / 2:.1f} s", step))
+        canvas = FigureCanvasAgg(
+            draw_scene(batch, b, result, f"{batch.scenario_id[b]}  t = {step / 2:.1f} s", step)
+        )
         canvas.draw()
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("P"))
     tmp = path.with_suffix(".tmp.gif")

@@ -45,7 +45,9 @@ class RolloutResult:
     def upsample_10hz(self, agent_type: torch.Tensor, space: ActionSpace) -> torch.Tensor:
         """The 80 WOSAC states ``[B, R, A, 5 * S, 4]``: each action held for its 0.5 s."""
         r = self.state.shape[1]
-        accel, yaw_rate = space.decode(self.action, agent_type[:, None, :, None], dtype=self.state.dtype)
+        accel, yaw_rate = space.decode(
+            self.action, agent_type[:, None, :, None], dtype=self.state.dtype
+        )
         state0 = self.state0[:, None].expand(-1, r, -1, -1)  # [B, R, A, 4]
         types = agent_type[:, None].expand(-1, r, -1)  # [B, R, A]
         return upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)
@@ -55,11 +57,18 @@ def current_state(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, 4]`` logged (x, y, heading, speed) at the current step."""
     c = CURRENT_STEP
     return torch.cat(
-        (batch.agent_pos[:, :, c], batch.agent_heading[:, :, c, None], batch.agent_speed[:, :, c, None]), dim=-1
+        (
+            batch.agent_pos[:, :, c],
+            batch.agent_heading[:, :, c, None],
+            batch.agent_speed[:, :, c, None],
+        ),
+        dim=-1,
     )
 
 
-def state_tokens(state: torch.Tensor, action: torch.Tensor, agents: AgentInputs, valid: torch.Tensor) -> AgentInputs:
+def state_tokens(
+    state: torch.Tensor, action: torch.Tensor, agents: AgentInputs, valid: torch.Tensor
+) -> AgentInputs:
     """Agent inputs of one new step from kinematic states.
 
     The kinematic model has no side slip, so the velocity in the agent's own frame is
@@ -69,9 +78,13 @@ def state_tokens(state: torch.Tensor, action: torch.Tensor, agents: AgentInputs,
     """
     speed = state[..., 3:4]  # [N, A, 1]
     return AgentInputs(
-        agent_type=agents.agent_type, size=agents.size, speed=speed,
+        agent_type=agents.agent_type,
+        size=agents.size,
+        speed=speed,
         vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1),  # [N, A, 1, 2]
-        prev_action=action[..., None], pos=state[:, :, None, :2], heading=state[:, :, None, 2],
+        prev_action=action[..., None],
+        pos=state[:, :, None, :2],
+        heading=state[:, :, None, 2],
         valid=valid[..., None],
     )
 
@@ -79,9 +92,13 @@ def state_tokens(state: torch.Tensor, action: torch.Tensor, agents: AgentInputs,
 def _cat_steps(a: AgentInputs, b: AgentInputs) -> AgentInputs:
     """Append the steps of ``b`` to ``a`` (static fields from ``a``)."""
     return AgentInputs(
-        agent_type=a.agent_type, size=a.size, speed=torch.cat((a.speed, b.speed), 2),
-        vel_local=torch.cat((a.vel_local, b.vel_local), 2), prev_action=torch.cat((a.prev_action, b.prev_action), 2),
-        pos=torch.cat((a.pos, b.pos), 2), heading=torch.cat((a.heading, b.heading), 2),
+        agent_type=a.agent_type,
+        size=a.size,
+        speed=torch.cat((a.speed, b.speed), 2),
+        vel_local=torch.cat((a.vel_local, b.vel_local), 2),
+        prev_action=torch.cat((a.prev_action, b.prev_action), 2),
+        pos=torch.cat((a.pos, b.pos), 2),
+        heading=torch.cat((a.heading, b.heading), 2),
         valid=torch.cat((a.valid, b.valid), 2),
     )
 
@@ -127,7 +144,9 @@ def rollout(
         action = sampler(logits.flatten(0, 1), generator).view(b * r, a)  # [B * R, A]
         action = action.masked_fill(~sim, -1)
         accel, yaw_rate = space.decode(action, types, dtype=state.dtype)  # [B * R, A]
-        state = forward_step(state, accel, yaw_rate, space.dt, types, space, space.substeps)  # [B * R, A, 4]
+        state = forward_step(
+            state, accel, yaw_rate, space.dt, types, space, space.substeps
+        )  # [B * R, A, 4]
         states.append(state)
         actions.append(action)
         if step < num_steps - 1:

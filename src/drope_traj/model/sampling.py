@@ -54,7 +54,9 @@ class Sampler:
             logits = logits.masked_fill(drop, float("-inf"))
         return logits
 
-    def __call__(self, logits: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def __call__(
+        self, logits: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         """One action per row. Shapes: logits ``[N, V]`` -> ``[N]`` int64."""
         if self.temperature == 0:
             return logits.argmax(dim=-1)
@@ -62,7 +64,9 @@ class Sampler:
         return sample_categorical(probs, generator)
 
 
-def sample_categorical(probs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+def sample_categorical(
+    probs: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
     """One draw per row of ``probs [N, V]`` by inverting its CDF -> ``[N]`` int64.
 
     One uniform number per row instead of the V exponentials ``torch.multinomial`` draws: with
@@ -72,7 +76,9 @@ def sample_categorical(probs: torch.Tensor, generator: torch.Generator | None = 
     """
     cdf = probs.double().cumsum(dim=-1)  # [N, V]
     u = torch.rand(probs.shape[0], 1, generator=generator, device=probs.device, dtype=torch.float64)
-    index = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(-1)  # [N]: first action with cdf > u
+    index = torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(
+        -1
+    )  # [N]: first action with cdf > u
     # u * total can round up to total itself; the last action with mass takes that draw
     last = probs.shape[-1] - 1 - (probs.flip(-1) > 0).int().argmax(dim=-1)  # [N]
     return torch.minimum(index, last)  # [N]

@@ -31,21 +31,32 @@ class SubmissionWriter(Callback):
         num_rollouts: rollouts per scenario the rules require (WOSAC: 32).
     """
 
-    def __init__(self, output_dir: str | Path, metadata: SubmissionMetadata, num_rollouts: int = 32) -> None:
+    def __init__(
+        self, output_dir: str | Path, metadata: SubmissionMetadata, num_rollouts: int = 32
+    ) -> None:
         super().__init__()
         metadata.check()
         self.output_dir, self.metadata, self.num_rollouts = Path(output_dir), metadata, num_rollouts
         self.pairs: list[tuple[ScenarioArrays, ScenarioRolloutArrays]] = []
         self.archive: Path | None = None
 
-    def on_test_batch_end(self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any,
-                          batch_idx: int, dataloader_idx: int = 0) -> None:
+    def on_test_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         if not isinstance(outputs, dict) or "rollout" not in outputs:
             return
         rollouts = to_scenario_rollouts(batch, outputs["rollout"], pl_module.action_space)
         self.pairs.extend(zip(load_scenarios(batch), rollouts, strict=True))
 
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        shards = write_submission(self.pairs, self.output_dir, self.metadata, num_rollouts=self.num_rollouts)
+        shards = write_submission(
+            self.pairs, self.output_dir, self.metadata, num_rollouts=self.num_rollouts
+        )
         self.archive = package_submission(shards, self.output_dir / "submission.tar.gz")
         log.info("submission of %d scenarios: %s", len(self.pairs), self.archive)

@@ -39,7 +39,10 @@ class AgentInputs:
 
     def repeat_interleave(self, r: int) -> AgentInputs:
         """Each scene ``r`` times in a row along B (``[B, ...] -> [B * r, ...]``), for rollouts."""
-        return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
+        return replace(
+            self,
+            **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)},
+        )
 
 
 @dataclass
@@ -62,7 +65,10 @@ class MapInputs:
 
     def repeat_interleave(self, r: int) -> MapInputs:
         """Each scene ``r`` times in a row along B."""
-        return replace(self, **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)})
+        return replace(
+            self,
+            **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)},
+        )
 
 
 class AgentEncoder(nn.Module):
@@ -92,7 +98,11 @@ class AgentEncoder(nn.Module):
         size = agents.size[:, :, None, :].expand(-1, -1, t, -1)  # [B, A, T, 3]
         feats = torch.cat((agents.speed[..., None], agents.vel_local, size), dim=-1)  # [B, A, T, 6]
         x = self.motion(feats / self.scale)  # [B, A, T, C]
-        x = x + self.type_emb(agents.agent_type)[:, :, None] + self.action_emb(agents.prev_action + 1)
+        x = (
+            x
+            + self.type_emb(agents.agent_type)[:, :, None]
+            + self.action_emb(agents.prev_action + 1)
+        )
         return self.out(x)  # [B, A, T, C]
 
 

@@ -65,7 +65,9 @@ def fold_rollouts(x: torch.Tensor, num_scenes: int) -> torch.Tensor:
     folds them into the query axis (queries are independent in cross-attention) instead of
     repeating the map R times."""
     r = x.shape[0] // num_scenes
-    assert r * num_scenes == x.shape[0], "agent batch must hold a whole number of rollouts per scene"
+    assert r * num_scenes == x.shape[0], (
+        "agent batch must hold a whole number of rollouts per scene"
+    )
     return rearrange(x, "(b r) a t c -> b (r a t) c", r=r)
 
 
@@ -73,7 +75,13 @@ class Block(nn.Module):
     """One layer of factorised attention (agent-agent, map-map, agent->map, time)."""
 
     def __init__(
-        self, attention: AttentionFactory, dim: int, num_heads: int, ff_mult: int, dropout: float, rope_base: float
+        self,
+        attention: AttentionFactory,
+        dim: int,
+        num_heads: int,
+        ff_mult: int,
+        dropout: float,
+        rope_base: float,
     ) -> None:
         super().__init__()
         self.map_norm, self.map_attn = nn.LayerNorm(dim), attention(dim=dim, num_heads=num_heads)
@@ -101,12 +109,21 @@ class Block(nn.Module):
         return self.map_attn.encode_relation(pose, pose, key_padding_mask=nonempty_key_mask(mask))
 
     def forward_map(
-        self, m: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor, relation: object | None = None
+        self,
+        m: torch.Tensor,
+        pose: torch.Tensor,
+        mask: torch.Tensor,
+        relation: object | None = None,
     ) -> torch.Tensor:
         """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``."""
         h = self.map_norm(m)
         m = m + self.map_attn(
-            x_q=h, x_kv=h, pose_q=pose, pose_kv=pose, key_padding_mask=nonempty_key_mask(mask), causal=False,
+            x_q=h,
+            x_kv=h,
+            pose_q=pose,
+            pose_kv=pose,
+            key_padding_mask=nonempty_key_mask(mask),
+            causal=False,
             relation=relation,
         )
         return self.map_ff(m)  # [B, M, C]
@@ -124,7 +141,9 @@ class Block(nn.Module):
         a2a = self.a2a_attn.encode_relation(p, p, key_padding_mask=key_mask)
         map_kv, m_mask = map_ctx
         p_q = fold_rollouts(pose, m_mask.shape[0])
-        a2m = self.a2m_attn.encode_relation(p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask))
+        a2m = self.a2m_attn.encode_relation(
+            p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask)
+        )
         return a2a, a2m
 
     def forward_agents(
@@ -144,7 +163,13 @@ class Block(nn.Module):
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
         p, key_mask = agents_per_step(pose, valid)
         y = self.a2a_attn(
-            x_q=h, x_kv=h, pose_q=p, pose_kv=p, key_padding_mask=key_mask, causal=False, relation=relations[0]
+            x_q=h,
+            x_kv=h,
+            pose_q=p,
+            pose_kv=p,
+            key_padding_mask=key_mask,
+            causal=False,
+            relation=relations[0],
         )
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
@@ -152,8 +177,12 @@ class Block(nn.Module):
         r = b // m_mask.shape[0]
         h = fold_rollouts(self.a2m_norm(x), m_mask.shape[0])
         y = self.a2m_attn(
-            x_q=h, x_kv=map_kv, pose_q=fold_rollouts(pose, m_mask.shape[0]),
-            key_padding_mask=nonempty_key_mask(m_mask), causal=False, relation=relations[1],
+            x_q=h,
+            x_kv=map_kv,
+            pose_q=fold_rollouts(pose, m_mask.shape[0]),
+            key_padding_mask=nonempty_key_mask(m_mask),
+            causal=False,
+            relation=relations[1],
         )
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
 
@@ -204,12 +233,18 @@ class DRoPETraj(nn.Module):
         self.agent_encoder = AgentEncoder(dim, num_actions, num_agent_types)
         self.map_encoder = MapEncoder(dim, num_map_kinds, num_map_subtypes, num_light_states)
         self.blocks = nn.ModuleList(
-            Block(attention, dim, num_heads, ff_mult, dropout, temporal_rope_base) for _ in range(num_layers)
+            Block(attention, dim, num_heads, ff_mult, dropout, temporal_rope_base)
+            for _ in range(num_layers)
         )
         for block in self.blocks[1:]:
             block.share_relations(self.blocks[0])
         self.head = nn.Sequential(nn.LayerNorm(dim), MLP(dim, dim, num_actions))
-        log.info("DRoPETraj: %d layers, dim %d, %s trainable parameters", num_layers, dim, f"{self.num_parameters:,}")
+        log.info(
+            "DRoPETraj: %d layers, dim %d, %s trainable parameters",
+            num_layers,
+            dim,
+            f"{self.num_parameters:,}",
+        )
 
     @property
     def num_parameters(self) -> int:

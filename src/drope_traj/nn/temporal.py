@@ -40,7 +40,9 @@ def step_angles(steps: torch.Tensor, head_dim: int, base: float) -> torch.Tensor
         ``[T, D/2]`` float32 angles (computed in fp32 whatever the autocast dtype).
     """
     assert head_dim % 2 == 0, "rotary head dim must be even"
-    inv_freq = base ** (-torch.arange(0, head_dim, 2, device=steps.device, dtype=torch.float32) / head_dim)
+    inv_freq = base ** (
+        -torch.arange(0, head_dim, 2, device=steps.device, dtype=torch.float32) / head_dim
+    )
     return steps.to(torch.float32)[:, None] * inv_freq[None, :]  # [T, D/2]
 
 
@@ -72,11 +74,16 @@ class KVCache:
         """Write ``T`` new steps. Shapes: k, v ``[N, H, T, D]``; valid ``[N, T]``."""
         if self.k is None:
             n, h, _, d = k.shape
-            self.k, self.v = k.new_zeros(n, h, self.max_steps, d), v.new_zeros(n, h, self.max_steps, d)
+            self.k, self.v = (
+                k.new_zeros(n, h, self.max_steps, d),
+                v.new_zeros(n, h, self.max_steps, d),
+            )
             self.valid = valid.new_zeros(n, self.max_steps)
         end = self.length + k.shape[2]
         if end > self.max_steps:
-            raise ValueError(f"KV cache holds {self.max_steps} steps, cannot append up to step {end}")
+            raise ValueError(
+                f"KV cache holds {self.max_steps} steps, cannot append up to step {end}"
+            )
         self.k[:, :, self.length : end] = k
         self.v[:, :, self.length : end] = v
         self.valid[:, self.length : end] = valid
@@ -93,15 +100,24 @@ class TemporalAttention(nn.Module):
         dropout: attention-probability dropout (training only).
     """
 
-    def __init__(self, dim: int, num_heads: int, rope_base: float = 100.0, dropout: float = 0.0) -> None:
+    def __init__(
+        self, dim: int, num_heads: int, rope_base: float = 100.0, dropout: float = 0.0
+    ) -> None:
         super().__init__()
         if dim % num_heads or (dim // num_heads) % 2:
             raise ValueError(f"dim={dim} must split into num_heads={num_heads} even-sized heads")
-        self.num_heads, self.head_dim, self.rope_base, self.dropout = num_heads, dim // num_heads, rope_base, dropout
+        self.num_heads, self.head_dim, self.rope_base, self.dropout = (
+            num_heads,
+            dim // num_heads,
+            rope_base,
+            dropout,
+        )
         self.qkv = nn.Linear(dim, 3 * dim)
         self.out = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, valid: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+    def forward(
+        self, x: torch.Tensor, valid: torch.Tensor, cache: KVCache | None = None
+    ) -> torch.Tensor:
         """Attend from the new steps to themselves and to every cached earlier step.
 
         Without a cache the sequence starts at step 0. With one, the new steps continue at
@@ -118,13 +134,19 @@ class TemporalAttention(nn.Module):
             ``[N, T, C]``.
         """
         start = cache.length if cache is not None else 0
-        q, k, v = rearrange(self.qkv(x), "n t (s h d) -> s n h t d", s=3, h=self.num_heads)  # [N, H, T, D] each
+        q, k, v = rearrange(
+            self.qkv(x), "n t (s h d) -> s n h t d", s=3, h=self.num_heads
+        )  # [N, H, T, D] each
         steps = torch.arange(start, start + x.shape[1], device=x.device)  # [T]
         angles = step_angles(steps, self.head_dim, self.rope_base)  # [T, D/2]
         q, k = rotate(q, angles), rotate(k, angles)
         if cache is not None:
             cache.append(k, v, valid)
-            k, v, key_valid = cache.k[:, :, : cache.length], cache.v[:, :, : cache.length], cache.valid[:, : cache.length]
+            k, v, key_valid = (
+                cache.k[:, :, : cache.length],
+                cache.v[:, :, : cache.length],
+                cache.valid[:, : cache.length],
+            )
         else:
             key_valid = valid  # [N, L]
         key_steps = torch.arange(k.shape[2], device=x.device)  # [L]
@@ -132,5 +154,7 @@ class TemporalAttention(nn.Module):
         is_self = key_steps[None, :] == steps[:, None]  # [T, L]
         mask = causal & (key_valid[:, None, :] | is_self)  # [N, T, L]
         drop = self.dropout if self.training else 0.0
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask[:, None], dropout_p=drop)  # [N, H, T, D]
+        y = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=mask[:, None], dropout_p=drop
+        )  # [N, H, T, D]
         return self.out(rearrange(y, "n h t d -> n t (h d)"))  # [N, T, C]

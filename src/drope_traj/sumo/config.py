@@ -42,8 +42,9 @@ def _range(key: str, value: Sequence[float], low: float, high: float) -> tuple[f
 
 def _positive(key: str, value: float, strict: bool = True) -> float:
     if value < 0 or (strict and value == 0):
-        raise ConfigError(f"{key}: expected a {'positive' if strict else 'non-negative'} number, "
-                          f"got {value}")
+        raise ConfigError(
+            f"{key}: expected a {'positive' if strict else 'non-negative'} number, got {value}"
+        )
     return float(value)
 
 
@@ -89,16 +90,24 @@ class NetworkConfig:
         fams = tuple(self.families)
         bad = [f for f in fams if f not in FAMILIES]
         if not fams or bad:
-            raise ConfigError(f"network.families: unknown family {bad or '(empty list)'}; "
-                              f"allowed values are {list(FAMILIES)}")
-        if len(self.family_weights) != len(fams) or min(self.family_weights) < 0 or \
-                sum(self.family_weights) <= 0:
-            raise ConfigError(f"network.family_weights: need {len(fams)} non-negative weights "
-                              f"(one per family in {list(fams)}), got {list(self.family_weights)}")
+            raise ConfigError(
+                f"network.families: unknown family {bad or '(empty list)'}; "
+                f"allowed values are {list(FAMILIES)}"
+            )
+        if (
+            len(self.family_weights) != len(fams)
+            or min(self.family_weights) < 0
+            or sum(self.family_weights) <= 0
+        ):
+            raise ConfigError(
+                f"network.family_weights: need {len(fams)} non-negative weights "
+                f"(one per family in {list(fams)}), got {list(self.family_weights)}"
+            )
         object.__setattr__(self, "families", fams)
         object.__setattr__(self, "family_weights", tuple(float(w) for w in self.family_weights))
-        classes = tuple(c if isinstance(c, RoadClass) else RoadClass(**c)
-                        for c in self.road_classes)
+        classes = tuple(
+            c if isinstance(c, RoadClass) else RoadClass(**c) for c in self.road_classes
+        )
         if not classes:
             raise ConfigError("network.road_classes: at least one road class is required")
         for i, c in enumerate(classes):
@@ -111,17 +120,20 @@ class NetworkConfig:
         weights = dict(self.junction_weights)
         bad = [k for k in weights if k not in JUNCTION_TYPES]
         if bad or not weights or sum(weights.values()) <= 0 or min(weights.values()) < 0:
-            raise ConfigError(f"network.junction_weights: keys must be among "
-                              f"{list(JUNCTION_TYPES)} with non-negative weights summing > 0, "
-                              f"got {weights}")
+            raise ConfigError(
+                f"network.junction_weights: keys must be among "
+                f"{list(JUNCTION_TYPES)} with non-negative weights summing > 0, "
+                f"got {weights}"
+            )
         object.__setattr__(self, "junction_weights", weights)
         for key in ("grid_junctions", "spider_arms", "spider_circles", "random_iterations"):
             lo, hi = _range(f"network.{key}", getattr(self, key), 2, 200)
             object.__setattr__(self, key, (int(lo), int(hi)))
         for key in ("grid_block_m", "spider_radius_m"):
             object.__setattr__(self, key, _range(f"network.{key}", getattr(self, key), 30, 500))
-        object.__setattr__(self, "grid_attach_m",
-                           _range("network.grid_attach_m", self.grid_attach_m, 0, 500))
+        object.__setattr__(
+            self, "grid_attach_m", _range("network.grid_attach_m", self.grid_attach_m, 0, 500)
+        )
         _positive("network.max_car_lane_km", self.max_car_lane_km)
 
 
@@ -145,20 +157,34 @@ class DemandConfig:
     lanechange_duration_s: Sequence[float]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "car_density", _range("demand.car_density", self.car_density,
-                                                       1.0, MAX_CAR_DENSITY))
+        object.__setattr__(
+            self,
+            "car_density",
+            _range("demand.car_density", self.car_density, 1.0, MAX_CAR_DENSITY),
+        )
         for key in ("truck_ratio", "bus_ratio", "motorcycle_ratio", "bicycle_ratio"):
             object.__setattr__(self, key, _range(f"demand.{key}", getattr(self, key), 0.0, 1.0))
-        object.__setattr__(self, "pedestrian_ratio",
-                           _range("demand.pedestrian_ratio", self.pedestrian_ratio, 0.0, 5.0))
-        object.__setattr__(self, "parking_occupancy",
-                           _range("demand.parking_occupancy", self.parking_occupancy, 0.0, 1.0))
+        object.__setattr__(
+            self,
+            "pedestrian_ratio",
+            _range("demand.pedestrian_ratio", self.pedestrian_ratio, 0.0, 5.0),
+        )
+        object.__setattr__(
+            self,
+            "parking_occupancy",
+            _range("demand.parking_occupancy", self.parking_occupancy, 0.0, 1.0),
+        )
         object.__setattr__(self, "sigma", _range("demand.sigma", self.sigma, 0.0, 1.0))
-        object.__setattr__(self, "lanechange_duration_s", _range(
-            "demand.lanechange_duration_s", self.lanechange_duration_s, 0.5, 10.0))
+        object.__setattr__(
+            self,
+            "lanechange_duration_s",
+            _range("demand.lanechange_duration_s", self.lanechange_duration_s, 0.5, 10.0),
+        )
         if not 0 < self.random_family_density_scale <= 1:
-            raise ConfigError("demand.random_family_density_scale: allowed (0, 1], got "
-                              f"{self.random_family_density_scale}")
+            raise ConfigError(
+                "demand.random_family_density_scale: allowed (0, 1], got "
+                f"{self.random_family_density_scale}"
+            )
 
 
 @dataclass(frozen=True)
@@ -182,17 +208,23 @@ class SceneConfig:
     def __post_init__(self) -> None:
         window_s = (NUM_STEPS - 1) * STEP_S
         if self.window_stride_s < window_s / 2 - 1e-9:
-            raise ConfigError(f"scenes.window_stride_s: windows may overlap by at most half, so "
-                              f"the stride must be >= {window_s / 2:.2f} s, got "
-                              f"{self.window_stride_s}")
+            raise ConfigError(
+                f"scenes.window_stride_s: windows may overlap by at most half, so "
+                f"the stride must be >= {window_s / 2:.2f} s, got "
+                f"{self.window_stride_s}"
+            )
         _positive("scenes.warmup_s", self.warmup_s, strict=False)
         _positive("scenes.radius_m", self.radius_m)
         if self.map_half_size_m < self.radius_m:
-            raise ConfigError(f"scenes.map_half_size_m: must be >= scenes.radius_m "
-                              f"({self.radius_m}), got {self.map_half_size_m}")
+            raise ConfigError(
+                f"scenes.map_half_size_m: must be >= scenes.radius_m "
+                f"({self.radius_m}), got {self.map_half_size_m}"
+            )
         if not 1 <= self.max_tracks_to_predict <= 8:
-            raise ConfigError(f"scenes.max_tracks_to_predict: allowed 1..8 (WOMD), got "
-                              f"{self.max_tracks_to_predict}")
+            raise ConfigError(
+                f"scenes.max_tracks_to_predict: allowed 1..8 (WOMD), got "
+                f"{self.max_tracks_to_predict}"
+            )
         if self.max_tracks < 2 or self.max_sdcs_per_window < 1:
             raise ConfigError("scenes.max_tracks must be >= 2 and scenes.max_sdcs_per_window >= 1")
 
@@ -241,8 +273,9 @@ class GenerateConfig:
         counts = dict(fixed)
         if free:
             if total_frac <= 0:
-                raise ConfigError("splits.*.fraction: the splits without num_scenes need "
-                                  "positive fractions")
+                raise ConfigError(
+                    "splits.*.fraction: the splits without num_scenes need positive fractions"
+                )
             raw = [self.num_scenes * s.fraction / total_frac for s in free]
             base = [int(r) for r in raw]
             order = sorted(range(len(free)), key=lambda i: (base[i] - raw[i], i))

@@ -51,8 +51,12 @@ MANIFEST_VERSION = 1
 #: 5-7.5 with 120 m SDC separation; ~4 here with 150 m); sets how long a shard's run lasts.
 YIELD_PER_LANE_KM_MIN = 3.0
 MAX_ATTEMPTS = 3
-TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian",
-              ObjectType.CYCLIST: "cyclist", ObjectType.OTHER: "other"}
+TYPE_NAMES = {
+    ObjectType.VEHICLE: "vehicle",
+    ObjectType.PEDESTRIAN: "pedestrian",
+    ObjectType.CYCLIST: "cyclist",
+    ObjectType.OTHER: "other",
+}
 
 
 @dataclass(frozen=True)
@@ -70,8 +74,9 @@ class ShardSpec:
         return f"{self.split}/{self.split}-{self.index:05d}.tfrecord"
 
     def seed_sequence(self, attempt: int) -> np.random.SeedSequence:
-        return np.random.SeedSequence(self.entropy, spawn_key=(self.split_index, self.index,
-                                                               attempt))
+        return np.random.SeedSequence(
+            self.entropy, spawn_key=(self.split_index, self.index, attempt)
+        )
 
 
 @dataclass
@@ -91,11 +96,19 @@ class ShardResult:
     seconds: float = field(default=0.0, compare=False)
 
     def manifest_entry(self) -> dict:
-        return {"file": self.spec.relpath, "status": "done", "num_scenes": self.num_scenes,
-                "sumo_seed": self.sumo_seed, "attempts": self.attempts, "network": self.network,
-                "mean_speed_mps": round(self.mean_speed_mps, 3), "windows": self.windows,
-                "jammed_windows": self.jammed_windows, "objects_by_type": self.objects_by_type,
-                "map_features_by_kind": self.map_features_by_kind}
+        return {
+            "file": self.spec.relpath,
+            "status": "done",
+            "num_scenes": self.num_scenes,
+            "sumo_seed": self.sumo_seed,
+            "attempts": self.attempts,
+            "network": self.network,
+            "mean_speed_mps": round(self.mean_speed_mps, 3),
+            "windows": self.windows,
+            "jammed_windows": self.jammed_windows,
+            "objects_by_type": self.objects_by_type,
+            "map_features_by_kind": self.map_features_by_kind,
+        }
 
 
 def plan_shards(cfg: GenerateConfig) -> list[ShardSpec]:
@@ -103,8 +116,11 @@ def plan_shards(cfg: GenerateConfig) -> list[ShardSpec]:
     shards = []
     for split_index, (name, count) in enumerate(cfg.split_counts().items()):
         for index, start in enumerate(range(0, count, cfg.scenes_per_shard)):
-            shards.append(ShardSpec(name, index, min(cfg.scenes_per_shard, count - start),
-                                    cfg.seed, split_index))
+            shards.append(
+                ShardSpec(
+                    name, index, min(cfg.scenes_per_shard, count - start), cfg.seed, split_index
+                )
+            )
     return shards
 
 
@@ -148,13 +164,28 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     write_vtypes(vtypes, demand)
     end_s = cfg.scenes.warmup_s + record_seconds(spec.num_scenes, net.car_lane_km, attempt)
     trips = write_trips(workdir, net.path, vtypes, demand, net.car_lane_km, end_s, sumo_seed)
-    fcd_path, tls_path = run_sumo(workdir, net.path, trips, vtypes, end_s,
-                                  max(cfg.scenes.warmup_s - 2 * STEP_S, 0.0), sumo_seed,
-                                  demand.lanechange_duration_s)
+    fcd_path, tls_path = run_sumo(
+        workdir,
+        net.path,
+        trips,
+        vtypes,
+        end_s,
+        max(cfg.scenes.warmup_s - 2 * STEP_S, 0.0),
+        sumo_seed,
+        demand.lanechange_duration_s,
+    )
     road = build_road_map(net.path)
     parked = place_parked_cars(road, demand.parking_occupancy, rng)
-    return Simulation(sumo_seed, net, demand, read_fcd(fcd_path), read_signal_switches(tls_path),
-                      road, parked, rng)
+    return Simulation(
+        sumo_seed,
+        net,
+        demand,
+        read_fcd(fcd_path),
+        read_signal_switches(tls_path),
+        road,
+        parked,
+        rng,
+    )
 
 
 def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardResult:
@@ -171,13 +202,25 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
             sim = simulate(spec, cfg, attempt, Path(tmp))
         stats = WindowStats()
         key = f"{spec.entropy}/{spec.split}/{spec.index}/{attempt}"
-        scenes = list(islice(iter_scenes(sim.fcd, sim.signals, sim.road, sim.parked, cfg.scenes,
-                                         sim.rng, key, stats), spec.num_scenes))
+        scenes = list(
+            islice(
+                iter_scenes(
+                    sim.fcd, sim.signals, sim.road, sim.parked, cfg.scenes, sim.rng, key, stats
+                ),
+                spec.num_scenes,
+            )
+        )
         if len(scenes) == spec.num_scenes:
             break
-        log.warning("%s attempt %d gave %d of %d scenes (%d of %d windows jammed)",
-                    spec.relpath, attempt, len(scenes), spec.num_scenes, stats.jammed,
-                    stats.windows)
+        log.warning(
+            "%s attempt %d gave %d of %d scenes (%d of %d windows jammed)",
+            spec.relpath,
+            attempt,
+            len(scenes),
+            spec.num_scenes,
+            stats.jammed,
+            stats.windows,
+        )
     objects: Counter = Counter()
     features: Counter = Counter()
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -187,13 +230,28 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
             objects.update(TYPE_NAMES[int(t)] for t in scene.object_type)
             features.update(MapKind.NAMES[int(k)] for k in scene.map_kind)
     net, demand = sim.network, sim.demand
-    network = {"family": net.family, "car_lane_km": round(net.car_lane_km, 3),
-               "junctions": net.num_junctions, "signals": net.num_signals,
-               "sigma": round(demand.sigma, 3), "car_density": round(demand.car_density, 1),
-               "parked_cars": len(sim.parked.kind)}
-    return ShardResult(spec, len(scenes), sim.sumo_seed, attempt + 1, network, stats.mean_speed,
-                       stats.windows, stats.jammed, dict(sorted(objects.items())),
-                       dict(sorted(features.items())), time.perf_counter() - t0)
+    network = {
+        "family": net.family,
+        "car_lane_km": round(net.car_lane_km, 3),
+        "junctions": net.num_junctions,
+        "signals": net.num_signals,
+        "sigma": round(demand.sigma, 3),
+        "car_density": round(demand.car_density, 1),
+        "parked_cars": len(sim.parked.kind),
+    }
+    return ShardResult(
+        spec,
+        len(scenes),
+        sim.sumo_seed,
+        attempt + 1,
+        network,
+        stats.mean_speed,
+        stats.windows,
+        stats.jammed,
+        dict(sorted(objects.items())),
+        dict(sorted(features.items())),
+        time.perf_counter() - t0,
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -213,30 +271,42 @@ def _load_manifest(path: Path, config: dict) -> dict:
         return {}
     manifest = json.loads(path.read_text())
     if manifest.get("config") != config:
-        raise ValueError(f"{path}: this output_dir holds a dataset generated with a different "
-                         "config; pick another output_dir or delete it to regenerate")
+        raise ValueError(
+            f"{path}: this output_dir holds a dataset generated with a different "
+            "config; pick another output_dir or delete it to regenerate"
+        )
     return {s["file"]: s for split in manifest["splits"].values() for s in split["shards"]}
 
 
 def _manifest(config: dict, shards: list[ShardSpec], done: dict[str, dict]) -> dict:
     splits: dict[str, dict] = {}
     for spec in shards:
-        entry = done.get(spec.relpath, {"file": spec.relpath, "status": "pending",
-                                        "num_scenes": 0})
+        entry = done.get(spec.relpath, {"file": spec.relpath, "status": "pending", "num_scenes": 0})
         split = splits.setdefault(spec.split, {"num_scenes": 0, "shards": []})
         split["shards"].append(entry)
         split["num_scenes"] += entry["num_scenes"] if entry["status"] == "done" else 0
-    return {"version": MANIFEST_VERSION, "format": "waymo.open_dataset.Scenario TFRecord",
-            "num_scenes": sum(s["num_scenes"] for s in splits.values()),
-            "complete": all(spec.relpath in done for spec in shards),
-            "config": config, "splits": splits}
+    return {
+        "version": MANIFEST_VERSION,
+        "format": "waymo.open_dataset.Scenario TFRecord",
+        "num_scenes": sum(s["num_scenes"] for s in splits.values()),
+        "complete": all(spec.relpath in done for spec in shards),
+        "config": config,
+        "splits": splits,
+    }
 
 
 def _log_shard(res: ShardResult) -> None:
-    log.info("%s: %d scenes, %s net %.1f car-lane-km, mean speed %.2f m/s, %d/%d windows "
-             "jammed, %.1f s", res.spec.relpath, res.num_scenes, res.network["family"],
-             res.network["car_lane_km"], res.mean_speed_mps, res.jammed_windows, res.windows,
-             res.seconds)
+    log.info(
+        "%s: %d scenes, %s net %.1f car-lane-km, mean speed %.2f m/s, %d/%d windows jammed, %.1f s",
+        res.spec.relpath,
+        res.num_scenes,
+        res.network["family"],
+        res.network["car_lane_km"],
+        res.mean_speed_mps,
+        res.jammed_windows,
+        res.windows,
+        res.seconds,
+    )
 
 
 @dataclass
@@ -266,8 +336,11 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     config = content_config(cfg)
     shards = plan_shards(cfg)
     manifest_path = out / MANIFEST
-    done = {k: v for k, v in _load_manifest(manifest_path, config).items()
-            if v.get("status") == "done" and (out / k).exists()}
+    done = {
+        k: v
+        for k, v in _load_manifest(manifest_path, config).items()
+        if v.get("status") == "done" and (out / k).exists()
+    }
     todo = [s for s in shards if s.relpath not in done]
     skipped = len(shards) - len(todo)
     if skipped:
@@ -279,12 +352,14 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     t0 = time.perf_counter()
     made = 0
     results: list[ShardResult] = []
-    bar = tqdm(total=sum(s.num_scenes for s in todo), unit="scene", disable=not progress,
-               desc="generate")
+    bar = tqdm(
+        total=sum(s.num_scenes for s in todo), unit="scene", disable=not progress, desc="generate"
+    )
     # Fresh interpreters (spawn): workers inherit no threads or state from the caller.
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(cfg.workers, max(len(todo), 1)),
-                             mp_context=ctx) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(cfg.workers, max(len(todo), 1)), mp_context=ctx
+    ) as pool:
         pending = {pool.submit(make_shard, s, cfg, out / s.relpath) for s in todo}
         try:
             while pending:
@@ -311,9 +386,13 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
         objects.update(entry["objects_by_type"])
         features.update(entry["map_features_by_kind"])
     return GenerateSummary(
-        num_scenes=sum(e["num_scenes"] for e in done.values()), made_scenes=made,
-        skipped_shards=skipped, objects_by_type=dict(sorted(objects.items())),
-        map_features_by_kind=dict(sorted(features.items())), seconds=seconds,
+        num_scenes=sum(e["num_scenes"] for e in done.values()),
+        made_scenes=made,
+        skipped_shards=skipped,
+        objects_by_type=dict(sorted(objects.items())),
+        map_features_by_kind=dict(sorted(features.items())),
+        seconds=seconds,
         mean_speed_per_simulation=[round(r.mean_speed_mps, 2) for r in results],
         jammed_windows=sum(e["jammed_windows"] for e in done.values()),
-        windows=sum(e["windows"] for e in done.values()))
+        windows=sum(e["windows"] for e in done.values()),
+    )

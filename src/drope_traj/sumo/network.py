@@ -54,20 +54,41 @@ def topology_args(cfg: NetworkConfig, family: str, rng: np.random.Generator) -> 
     """netgenerate options for one draw of a family's size and spacing."""
     if family == "grid":
         attach = _draw(rng, cfg.grid_attach_m)
-        return ["--grid", "--grid.x-number", str(_draw_int(rng, cfg.grid_junctions)),
-                "--grid.y-number", str(_draw_int(rng, cfg.grid_junctions)),
-                "--grid.x-length", f"{_draw(rng, cfg.grid_block_m):.1f}",
-                "--grid.y-length", f"{_draw(rng, cfg.grid_block_m):.1f}",
-                "--grid.attach-length", f"{attach if attach >= 30 else 0:.1f}"]
+        return [
+            "--grid",
+            "--grid.x-number",
+            str(_draw_int(rng, cfg.grid_junctions)),
+            "--grid.y-number",
+            str(_draw_int(rng, cfg.grid_junctions)),
+            "--grid.x-length",
+            f"{_draw(rng, cfg.grid_block_m):.1f}",
+            "--grid.y-length",
+            f"{_draw(rng, cfg.grid_block_m):.1f}",
+            "--grid.attach-length",
+            f"{attach if attach >= 30 else 0:.1f}",
+        ]
     if family == "spider":
-        args = ["--spider", "--spider.arm-number", str(_draw_int(rng, cfg.spider_arms)),
-                "--spider.circle-number", str(_draw_int(rng, cfg.spider_circles)),
-                "--spider.space-radius", f"{_draw(rng, cfg.spider_radius_m):.1f}"]
+        args = [
+            "--spider",
+            "--spider.arm-number",
+            str(_draw_int(rng, cfg.spider_arms)),
+            "--spider.circle-number",
+            str(_draw_int(rng, cfg.spider_circles)),
+            "--spider.space-radius",
+            f"{_draw(rng, cfg.spider_radius_m):.1f}",
+        ]
         return args + (["--spider.omit-center"] if rng.random() < 0.3 else [])
-    return ["--rand", "--rand.iterations", str(_draw_int(rng, cfg.random_iterations)),
-            "--rand.min-distance", f"{cfg.random_min_distance_m:.1f}",
-            "--rand.max-distance", f"{cfg.random_max_distance_m:.1f}",
-            "--rand.min-angle", "50"]
+    return [
+        "--rand",
+        "--rand.iterations",
+        str(_draw_int(rng, cfg.random_iterations)),
+        "--rand.min-distance",
+        f"{cfg.random_min_distance_m:.1f}",
+        "--rand.max-distance",
+        f"{cfg.random_max_distance_m:.1f}",
+        "--rand.min-angle",
+        "50",
+    ]
 
 
 def _lanes_xml(edge: ET.Element, road: RoadClass) -> None:
@@ -109,8 +130,11 @@ def randomise_plain(prefix: Path, cfg: NetworkConfig, rng: np.random.Generator) 
     weights = np.array([c.weight for c in classes], dtype=float)
     road_of: dict[tuple[str, str], RoadClass] = {}
     car_lane_km = 0.0
-    coords = {n.get("id"): (float(n.get("x")), float(n.get("y")))
-              for n in nodes_tree.getroot() if n.tag == "node"}
+    coords = {
+        n.get("id"): (float(n.get("x")), float(n.get("y")))
+        for n in nodes_tree.getroot()
+        if n.tag == "node"
+    }
     for e in sorted(edges, key=lambda el: el.get("id")):
         pair = tuple(sorted((e.get("from"), e.get("to"))))
         if pair not in road_of:
@@ -122,12 +146,17 @@ def randomise_plain(prefix: Path, cfg: NetworkConfig, rng: np.random.Generator) 
 
     kinds = sorted(cfg.junction_weights)
     kind_p = np.array([cfg.junction_weights[k] for k in kinds], dtype=float)
-    for n in sorted((n for n in nodes_tree.getroot() if n.tag == "node"),
-                    key=lambda el: el.get("id")):
+    for n in sorted(
+        (n for n in nodes_tree.getroot() if n.tag == "node"), key=lambda el: el.get("id")
+    ):
         n.attrib.pop("tl", None)
         degree = len(neighbours.get(n.get("id"), ()))
-        n.set("type", kinds[int(rng.choice(len(kinds), p=kind_p / kind_p.sum()))]
-              if degree > 2 else "priority")
+        n.set(
+            "type",
+            kinds[int(rng.choice(len(kinds), p=kind_p / kind_p.sum()))]
+            if degree > 2
+            else "priority",
+        )
     nodes_tree.write(f"{prefix}.nod.xml")
     edges_tree.write(f"{prefix}.edg.xml")
     return car_lane_km
@@ -148,8 +177,9 @@ def randomise_signal_offsets(net_path: Path, cycle_s: float, rng: np.random.Gene
     return count
 
 
-def build_network(workdir: Path, cfg: NetworkConfig, rng: np.random.Generator,
-                  seed: int) -> NetworkInfo:
+def build_network(
+    workdir: Path, cfg: NetworkConfig, rng: np.random.Generator, seed: int
+) -> NetworkInfo:
     """Draw and build one net under ``workdir``; redraws while it exceeds the size cap.
 
     Args:
@@ -163,19 +193,49 @@ def build_network(workdir: Path, cfg: NetworkConfig, rng: np.random.Generator,
     family = families[int(rng.choice(len(families), p=p))]
     prefix = workdir / "plain"
     for attempt in range(20):
-        run_tool([binary("netgenerate"), *topology_args(cfg, family, rng), "--seed", str(seed),
-                  "-p", str(prefix), "-o", str(workdir / "raw.net.xml"),
-                  "--no-turnarounds.except-deadend"], cwd=workdir)
+        run_tool(
+            [
+                binary("netgenerate"),
+                *topology_args(cfg, family, rng),
+                "--seed",
+                str(seed),
+                "-p",
+                str(prefix),
+                "-o",
+                str(workdir / "raw.net.xml"),
+                "--no-turnarounds.except-deadend",
+            ],
+            cwd=workdir,
+        )
         car_lane_km = randomise_plain(prefix, cfg, rng)
         if car_lane_km <= cfg.max_car_lane_km:
             break
         log.debug("net attempt %d too large (%.1f car-lane-km), redrawing", attempt, car_lane_km)
     net_path = workdir / "net.net.xml"
-    run_tool([binary("netconvert"), "-n", f"{prefix}.nod.xml", "-e", f"{prefix}.edg.xml",
-              "-o", str(net_path), "--crossings.guess", "--walkingareas",
-              "--no-turnarounds.except-deadend", "--tls.default-type", "actuated",
-              "--tls.cycle.time", f"{cfg.signal_cycle_s:.0f}", "--seed", str(seed),
-              "--junctions.corner-detail", "5", "--no-warnings"], cwd=workdir)
+    run_tool(
+        [
+            binary("netconvert"),
+            "-n",
+            f"{prefix}.nod.xml",
+            "-e",
+            f"{prefix}.edg.xml",
+            "-o",
+            str(net_path),
+            "--crossings.guess",
+            "--walkingareas",
+            "--no-turnarounds.except-deadend",
+            "--tls.default-type",
+            "actuated",
+            "--tls.cycle.time",
+            f"{cfg.signal_cycle_s:.0f}",
+            "--seed",
+            str(seed),
+            "--junctions.corner-detail",
+            "5",
+            "--no-warnings",
+        ],
+        cwd=workdir,
+    )
     num_signals = randomise_signal_offsets(net_path, cfg.signal_cycle_s, rng)
     num_junctions = sum(1 for n in ET.parse(f"{prefix}.nod.xml").getroot() if n.tag == "node")
     return NetworkInfo(net_path, family, car_lane_km, num_junctions, num_signals)

@@ -45,7 +45,8 @@ EDGE_BOUNDARY = 1
 
 #: SUMO signal character -> (round head, own arrow head) WOMD lane state (sumo-scenes.md §6).
 SIGNAL_CHARS = {
-    "G": (SignalState.GO, SignalState.ARROW_GO), "g": (SignalState.GO, SignalState.GO),
+    "G": (SignalState.GO, SignalState.ARROW_GO),
+    "g": (SignalState.GO, SignalState.GO),
     "y": (SignalState.CAUTION, SignalState.ARROW_CAUTION),
     "Y": (SignalState.CAUTION, SignalState.ARROW_CAUTION),
     "r": (SignalState.STOP, SignalState.ARROW_STOP),
@@ -54,8 +55,17 @@ SIGNAL_CHARS = {
     "o": (SignalState.FLASHING_CAUTION, SignalState.FLASHING_CAUTION),
     "O": (SignalState.UNKNOWN, SignalState.UNKNOWN),
 }
-_CLASS_OF = {"G": "go", "g": "go", "y": "caution", "Y": "caution", "r": "stop", "u": "stop",
-             "s": "stop", "o": "off", "O": "off"}
+_CLASS_OF = {
+    "G": "go",
+    "g": "go",
+    "y": "caution",
+    "Y": "caution",
+    "r": "stop",
+    "u": "stop",
+    "s": "stop",
+    "o": "off",
+    "O": "off",
+}
 
 
 def resample(points: np.ndarray, step: float = RESAMPLE_M) -> np.ndarray:
@@ -144,8 +154,12 @@ class _Builder:
         self.stop_lanes.append([])
         return len(self.kind) - 1
 
-    def road_map(self, signals: list[SignalLane], drivable: shapely.Geometry,
-                 parking: list[tuple[np.ndarray, float]]) -> RoadMap:
+    def road_map(
+        self,
+        signals: list[SignalLane],
+        drivable: shapely.Geometry,
+        parking: list[tuple[np.ndarray, float]],
+    ) -> RoadMap:
         """The accumulated features as CSR arrays, links deduplicated and sorted."""
         lengths = np.array([len(p) for p in self.polys], dtype=np.int64)
         return RoadMap(
@@ -158,7 +172,10 @@ class _Builder:
             entry=[np.asarray(sorted(set(e)), dtype=np.int64) for e in self.entry],
             exit=[np.asarray(sorted(set(e)), dtype=np.int64) for e in self.exit],
             stop_lanes=[np.asarray(s, dtype=np.int64) for s in self.stop_lanes],
-            signals=signals, drivable=drivable, parking=parking)
+            signals=signals,
+            drivable=drivable,
+            parking=parking,
+        )
 
 
 def _lane_type(lane: sumolib.net.lane.Lane) -> int:
@@ -191,15 +208,17 @@ def _arrow_links(net: sumolib.net.Net) -> set[tuple[str, int]]:
             for c in from_lane.getOutgoing():
                 if c.getTLLinkIndex() == idx and c.getTLSID() == tls.getID():
                     by_edge.setdefault(from_lane.getEdge().getID(), []).append(
-                        (idx, c.getDirection()))
+                        (idx, c.getDirection())
+                    )
         for links in by_edge.values():
             through = [i for i, d in links if d == "s"]
             for i, d in links:
                 if d not in ("l", "L", "r", "R", "t") or not through:
                     continue
                 for st in phases:
-                    if i < len(st) and all(_CLASS_OF[st[i]] != _CLASS_OF[st[j]]
-                                           for j in through if j < len(st)):
+                    if i < len(st) and all(
+                        _CLASS_OF[st[i]] != _CLASS_OF[st[j]] for j in through if j < len(st)
+                    ):
                         arrows.add((tls.getID(), i))
                         break
     return arrows
@@ -208,8 +227,11 @@ def _arrow_links(net: sumolib.net.Net) -> set[tuple[str, int]]:
 def _drivable_area(net: sumolib.net.Net) -> shapely.Geometry:
     """Union of vehicle/bike/parking lanes and junction areas minus walking areas."""
     pieces = []
-    walking = [Polygon(e.getLanes()[0].getShape()) for e in net.getEdges(withInternal=True)
-               if e.getFunction() == "walkingarea" and len(e.getLanes()[0].getShape()) >= 3]
+    walking = [
+        Polygon(e.getLanes()[0].getShape())
+        for e in net.getEdges(withInternal=True)
+        if e.getFunction() == "walkingarea" and len(e.getLanes()[0].getShape()) >= 3
+    ]
     walk_union = shapely.union_all([w.buffer(0) for w in walking]) if walking else None
     for edge in net.getEdges(withInternal=True):
         if edge.getFunction() not in ("", "internal"):
@@ -234,9 +256,12 @@ def _drivable_area(net: sumolib.net.Net) -> shapely.Geometry:
 
 def _parking_strips(normal: list[sumolib.net.edge.Edge]) -> list[tuple[np.ndarray, float]]:
     """Centre line and width of every parking strip (not a map feature: cars get parked on them)."""
-    return [(np.asarray(lane.getShape()), lane.getWidth())
-            for edge in normal for lane in edge.getLanes()
-            if not (_is_vehicle(lane) or _is_bike(lane)) and _is_parking(lane)]
+    return [
+        (np.asarray(lane.getShape()), lane.getWidth())
+        for edge in normal
+        for lane in edge.getLanes()
+        if not (_is_vehicle(lane) or _is_bike(lane)) and _is_parking(lane)
+    ]
 
 
 def _add_edge_lanes(b: _Builder, normal: list[sumolib.net.edge.Edge]) -> dict[str, int]:
@@ -246,8 +271,11 @@ def _add_edge_lanes(b: _Builder, normal: list[sumolib.net.edge.Edge]) -> dict[st
         for lane in edge.getLanes():
             if _is_vehicle(lane) or _is_bike(lane):
                 lane_feature[lane.getID()] = b.add(
-                    MapKind.LANE, _lane_type(lane), resample(np.asarray(lane.getShape())),
-                    lane.getSpeed() * MPS_TO_MPH)
+                    MapKind.LANE,
+                    _lane_type(lane),
+                    resample(np.asarray(lane.getShape())),
+                    lane.getSpeed() * MPS_TO_MPH,
+                )
     return lane_feature
 
 
@@ -268,8 +296,12 @@ def _links(normal: list[sumolib.net.edge.Edge], lane_feature: dict[str, int]) ->
                     yield edge, src, conn, dst
 
 
-def _add_junction_lanes(b: _Builder, net: sumolib.net.Net, normal: list[sumolib.net.edge.Edge],
-                        lane_feature: dict[str, int]) -> list[SignalLane]:
+def _add_junction_lanes(
+    b: _Builder,
+    net: sumolib.net.Net,
+    normal: list[sumolib.net.edge.Edge],
+    lane_feature: dict[str, int],
+) -> list[SignalLane]:
     """Entry/exit links between edge lanes, and one lane per connection through a junction;
     returns the signal-controlled ones."""
     arrows = _arrow_links(net)
@@ -280,16 +312,26 @@ def _add_junction_lanes(b: _Builder, net: sumolib.net.Net, normal: list[sumolib.
             b.entry[dst].append(src)
             continue
         via_lane = net.getLane(conn.getViaLaneID())
-        m = b.add(MapKind.LANE, b.subtype[src], resample(_connection_shape(net, conn)),
-                  via_lane.getSpeed() * MPS_TO_MPH)
+        m = b.add(
+            MapKind.LANE,
+            b.subtype[src],
+            resample(_connection_shape(net, conn)),
+            via_lane.getSpeed() * MPS_TO_MPH,
+        )
         b.interpolating[m] = True
         b.entry[m].append(src)
         b.exit[m].append(dst)
         b.exit[src].append(m)
         b.entry[dst].append(m)
         if conn.getTLSID():
-            signals.append(SignalLane(m, conn.getTLSID(), conn.getTLLinkIndex(),
-                                      (conn.getTLSID(), conn.getTLLinkIndex()) in arrows))
+            signals.append(
+                SignalLane(
+                    m,
+                    conn.getTLSID(),
+                    conn.getTLLinkIndex(),
+                    (conn.getTLSID(), conn.getTLLinkIndex()) in arrows,
+                )
+            )
     return signals
 
 
@@ -308,14 +350,19 @@ def _add_road_lines(b: _Builder, normal: list[sumolib.net.edge.Edge]) -> None:
             road = [_is_vehicle(x) or _is_bike(x) for x in (lo, hi)]
             if not road[1] or not (road[0] or _is_parking(lo)):
                 continue
-            _add_border(b, lo, LINE_BROKEN_WHITE if _is_vehicle(lo) and _is_vehicle(hi)
-                        else LINE_SOLID_WHITE)
-        opposite = [e for e in edge.getToNode().getOutgoing()
-                    if e.getToNode() == edge.getFromNode()]
+            _add_border(
+                b,
+                lo,
+                LINE_BROKEN_WHITE if _is_vehicle(lo) and _is_vehicle(hi) else LINE_SOLID_WHITE,
+            )
+        opposite = [
+            e for e in edge.getToNode().getOutgoing() if e.getToNode() == edge.getFromNode()
+        ]
         if opposite and edge.getID() < opposite[0].getID() and lanes and _is_vehicle(lanes[-1]):
             n_vehicle = sum(_is_vehicle(x) for x in lanes)
-            _add_border(b, lanes[-1],
-                        LINE_SOLID_DOUBLE_YELLOW if n_vehicle >= 2 else LINE_BROKEN_YELLOW)
+            _add_border(
+                b, lanes[-1], LINE_SOLID_DOUBLE_YELLOW if n_vehicle >= 2 else LINE_BROKEN_YELLOW
+            )
 
 
 def _add_road_edges(b: _Builder, area: shapely.Geometry) -> None:
@@ -343,8 +390,12 @@ def _add_crosswalks(b: _Builder, net: sumolib.net.Net) -> None:
             b.add(MapKind.CROSSWALK, 0, np.stack([p0 - n, p1 - n, p1 + n, p0 + n]))
 
 
-def _add_stop_signs(b: _Builder, net: sumolib.net.Net, normal: list[sumolib.net.edge.Edge],
-                    lane_feature: dict[str, int]) -> None:
+def _add_stop_signs(
+    b: _Builder,
+    net: sumolib.net.Net,
+    normal: list[sumolib.net.edge.Edge],
+    lane_feature: dict[str, int],
+) -> None:
     """One stop sign per approach with stop (``s``) or all-way-stop (``w``) links, at the right
     kerb level with the stop line, controlling the approach's lanes."""
     stop_edges: dict[str, set[int]] = {}
@@ -370,8 +421,9 @@ def build_road_map(net_path: Path) -> RoadMap:
     """
     if not Path(net_path).exists():
         raise FileNotFoundError(f"net file {net_path} does not exist")
-    net = sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True,
-                              withPrograms=True)
+    net = sumolib.net.readNet(
+        str(net_path), withInternal=True, withPedestrianConnections=True, withPrograms=True
+    )
     normal = sorted((e for e in net.getEdges() if e.getFunction() == ""), key=lambda e: e.getID())
     b = _Builder()
     lane_feature = _add_edge_lanes(b, normal)
@@ -399,8 +451,13 @@ def _csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return offsets, values
 
 
-def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, cy: float,
-             signal_radius: float) -> MapCrop:
+def crop_map(
+    road: RoadMap,
+    box: tuple[float, float, float, float],
+    cx: float,
+    cy: float,
+    signal_radius: float,
+) -> MapCrop:
     """Features inside ``box = (x0, y0, x1, y1)``.
 
     Lanes, crosswalks and stop signs with any point inside are kept whole; road lines and road
@@ -411,8 +468,12 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
     like the signals an AV observes (the real WOMD sample lists 12).
     """
     pts = road.points  # [P, 2]
-    inside = ((pts[:, 0] >= box[0]) & (pts[:, 0] <= box[2]) & (pts[:, 1] >= box[1])
-              & (pts[:, 1] <= box[3]))  # [P]
+    inside = (
+        (pts[:, 0] >= box[0])
+        & (pts[:, 0] <= box[2])
+        & (pts[:, 1] >= box[1])
+        & (pts[:, 1] <= box[3])
+    )  # [P]
     feat = np.repeat(np.arange(road.num_features), np.diff(road.offsets))  # [P]
     whole_kind = np.isin(road.kind, (MapKind.LANE, MapKind.CROSSWALK, MapKind.STOP_SIGN))
     whole = np.unique(feat[inside & whole_kind[feat]])
@@ -425,7 +486,7 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
     for m in whole:
         ids.append(int(m))
         sources.append(int(m))
-        polys.append(pts[road.offsets[m]:road.offsets[m + 1]])
+        polys.append(pts[road.offsets[m] : road.offsets[m + 1]])
 
     cut_mask = inside & ~whole_kind[feat]
     idx = np.flatnonzero(cut_mask)
@@ -456,10 +517,14 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
     def kept(v: np.ndarray) -> np.ndarray:
         return v[keep[v]] if len(v) else v
 
-    entry = [kept(road.entry[m]) if lane else np.zeros(0, np.int64)
-             for m, lane in zip(src, is_lane, strict=True)]
-    exit_ = [kept(road.exit[m]) if lane else np.zeros(0, np.int64)
-             for m, lane in zip(src, is_lane, strict=True)]
+    entry = [
+        kept(road.entry[m]) if lane else np.zeros(0, np.int64)
+        for m, lane in zip(src, is_lane, strict=True)
+    ]
+    exit_ = [
+        kept(road.exit[m]) if lane else np.zeros(0, np.int64)
+        for m, lane in zip(src, is_lane, strict=True)
+    ]
     stops = [kept(road.stop_lanes[m]) for m in src]
     lengths = np.array([len(p) for p in polys], dtype=np.int64)
     points = np.zeros((int(lengths.sum()), 3), dtype=np.float64)
@@ -469,20 +534,26 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
     exit_off, exit_val = _csr(exit_)
     stop_off, stop_val = _csr(stops)
     fields = dict(
-        map_id=out_ids, map_kind=road.kind[src].astype(np.int8),
+        map_id=out_ids,
+        map_kind=road.kind[src].astype(np.int8),
         map_subtype=road.subtype[src].astype(np.int8),
         map_point_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         map_points=points,
         lane_speed_limit_mph=np.where(is_lane, road.speed_mph[src], 0.0),
         lane_interpolating=road.interpolating[src] & is_lane,
-        lane_entry_offsets=entry_off, lane_entry=entry_val,
-        lane_exit_offsets=exit_off, lane_exit=exit_val,
-        stop_sign_lane_offsets=stop_off, stop_sign_lane=stop_val,
+        lane_entry_offsets=entry_off,
+        lane_entry=entry_val,
+        lane_exit_offsets=exit_off,
+        lane_exit=exit_val,
+        stop_sign_lane_offsets=stop_off,
+        stop_sign_lane=stop_val,
     )
+
     def near(sig: SignalLane) -> bool:
         p0 = pts[road.offsets[sig.feature]]
         return bool(np.hypot(p0[0] - cx, p0[1] - cy) <= signal_radius)
 
-    signals = sorted((s for s in road.signals if keep[s.feature] and near(s)),
-                     key=lambda s: s.feature)
+    signals = sorted(
+        (s for s in road.signals if keep[s.feature] and near(s)), key=lambda s: s.feature
+    )
     return MapCrop(fields, signals)

@@ -127,18 +127,19 @@ def object_table(fcd: Fcd, parked: Parked) -> Objects:
     )
 
 
-def centres_and_headings(fcd: Fcd, objects: Objects) -> tuple[np.ndarray, np.ndarray,
-                                                                np.ndarray]:
+def centres_and_headings(fcd: Fcd, objects: Objects) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Box centres and headings of every FCD record. Shapes: ``[R]`` each."""
     heading = np.deg2rad(90.0 - fcd.angle)
     heading = np.arctan2(np.sin(heading), np.cos(heading))  # [R]
-    half = np.where(objects.object_type[fcd.obj] == ObjectType.PEDESTRIAN, 0.0,
-                    objects.length[fcd.obj] / 2.0)  # [R]
+    half = np.where(
+        objects.object_type[fcd.obj] == ObjectType.PEDESTRIAN, 0.0, objects.length[fcd.obj] / 2.0
+    )  # [R]
     return fcd.x - half * np.cos(heading), fcd.y - half * np.sin(heading), heading
 
 
-def pedestrians_on_carriageway(fcd: Fcd, objects: Objects, cx: np.ndarray, cy: np.ndarray,
-                               road: RoadMap) -> np.ndarray:
+def pedestrians_on_carriageway(
+    fcd: Fcd, objects: Objects, cx: np.ndarray, cy: np.ndarray, road: RoadMap
+) -> np.ndarray:
     """Pedestrian records on the drivable area away from any crossing. Shape: ``[R]`` bool.
 
     SUMO's striping model walks pedestrians along straight lines across walking areas, which at
@@ -149,8 +150,10 @@ def pedestrians_on_carriageway(fcd: Fcd, objects: Objects, cx: np.ndarray, cy: n
     out = np.zeros(len(fcd.obj), dtype=bool)
     if not ped.any():
         return out
-    crossings = [Polygon(road.points[road.offsets[m]:road.offsets[m + 1]])
-                 .buffer(PED_CROSSING_GROW_M) for m in np.flatnonzero(road.kind == MapKind.CROSSWALK)]
+    crossings = [
+        Polygon(road.points[road.offsets[m] : road.offsets[m + 1]]).buffer(PED_CROSSING_GROW_M)
+        for m in np.flatnonzero(road.kind == MapKind.CROSSWALK)
+    ]
     forbidden = road.drivable.buffer(-PED_KERB_TOLERANCE_M)
     if crossings:
         forbidden = forbidden.difference(shapely.union_all(crossings))
@@ -175,8 +178,16 @@ class Window:
     valid: np.ndarray  # [W, T]
 
 
-def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray,
-                 usable: np.ndarray, first: int, parked: Parked, n_sim: int) -> Window:
+def dense_window(
+    fcd: Fcd,
+    cx: np.ndarray,
+    cy: np.ndarray,
+    heading: np.ndarray,
+    usable: np.ndarray,
+    first: int,
+    parked: Parked,
+    n_sim: int,
+) -> Window:
     """Scatter the records of steps ``first-1 .. first+90`` into dense arrays; records with
     ``usable`` False (``[R]`` bool) stay invalid."""
     t_len = NUM_STEPS + 1
@@ -195,10 +206,10 @@ def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray,
     sp[local, t] = fcd.speed[sl]
     valid[local, t] = usable[sl]
     if n_park:
-        x[len(uniq):] = parked.x[:, None]
-        y[len(uniq):] = parked.y[:, None]
-        h[len(uniq):] = parked.heading[:, None]
-        valid[len(uniq):] = True
+        x[len(uniq) :] = parked.x[:, None]
+        y[len(uniq) :] = parked.y[:, None]
+        h[len(uniq) :] = parked.heading[:, None]
+        valid[len(uniq) :] = True
     idx = np.concatenate([uniq.astype(np.int64), n_sim + np.arange(n_park)])
     return Window(idx, x, y, h, sp, valid)
 
@@ -212,10 +223,10 @@ def smooth_jumps(win: Window) -> int:
     for a, k in jumps:
         t = k + 1
         lo, hi = t - SMOOTH_STEPS - 1, t + SMOOTH_STEPS
-        if lo >= 0 and hi < t_len and win.valid[a, lo:hi + 1].all():
+        if lo >= 0 and hi < t_len and win.valid[a, lo : hi + 1].all():
             frac = np.linspace(0.0, 1.0, hi - lo + 1)
-            win.x[a, lo:hi + 1] = win.x[a, lo] + frac * (win.x[a, hi] - win.x[a, lo])
-            win.y[a, lo:hi + 1] = win.y[a, lo] + frac * (win.y[a, hi] - win.y[a, lo])
+            win.x[a, lo : hi + 1] = win.x[a, lo] + frac * (win.x[a, hi] - win.x[a, lo])
+            win.y[a, lo : hi + 1] = win.y[a, lo] + frac * (win.y[a, hi] - win.y[a, lo])
         else:
             win.valid[a, t] = False
     return len(jumps)
@@ -241,8 +252,9 @@ def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: SceneConfig) -> tu
     return mean < cfg.jam_mean_speed_mps or stopped > cfg.jam_stopped_share, mean
 
 
-def choose_sdcs(win: Window, objects: Objects, cfg: SceneConfig,
-                rng: np.random.Generator) -> list[int]:
+def choose_sdcs(
+    win: Window, objects: Objects, cfg: SceneConfig, rng: np.random.Generator
+) -> list[int]:
     """Window rows of the SDCs: valid cars that travel, with neighbours, spread apart."""
     x, y, v = win.x[:, 1:], win.y[:, 1:], win.valid[:, 1:]
     c = CURRENT_INDEX
@@ -257,8 +269,9 @@ def choose_sdcs(win: Window, objects: Objects, cfg: SceneConfig,
     for i in rng.permutation(cand):
         if len(chosen) >= cfg.max_sdcs_per_window:
             break
-        if all(np.hypot(x[i, c] - x[j, c], y[i, c] - y[j, c]) >= cfg.sdc_separation_m
-               for j in chosen):
+        if all(
+            np.hypot(x[i, c] - x[j, c], y[i, c] - y[j, c]) >= cfg.sdc_separation_m for j in chosen
+        ):
             chosen.append(int(i))
     return chosen
 
@@ -275,20 +288,34 @@ def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> in
     return 2 if np.hypot(ex - x[-1], ey - y[-1]) > 5.0 else 1
 
 
-def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float,
-            cfg: SceneConfig) -> tuple[float, float, float, float]:
+def map_box(
+    x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float, cfg: SceneConfig
+) -> tuple[float, float, float, float]:
     """The map crop: ``±map_half_size_m`` around the SDC, grown to hold every track with a
     margin, so no object ever leaves the mapped area (the off-road sign comes from the nearest
     road edge, which a too-tight crop can flip). Shapes: ``x, y, valid`` are ``[A, T]``."""
     h, m = cfg.map_half_size_m, MAP_MARGIN_M
     xs, ys = x[valid], y[valid]
-    return (min(cx - h, xs.min() - m), min(cy - h, ys.min() - m),
-            max(cx + h, xs.max() + m), max(cy + h, ys.max() + m))
+    return (
+        min(cx - h, xs.min() - m),
+        min(cy - h, ys.min() - m),
+        max(cx + h, xs.max() + m),
+        max(cy + h, ys.max() + m),
+    )
 
 
-def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
-                road: RoadMap, signals: SignalSwitches, first: int, cfg: SceneConfig,
-                scenario_id: str) -> ScenarioArrays:
+def build_scene(
+    win: Window,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    sdc: int,
+    objects: Objects,
+    road: RoadMap,
+    signals: SignalSwitches,
+    first: int,
+    cfg: SceneConfig,
+    scenario_id: str,
+) -> ScenarioArrays:
     """One scenario around window row ``sdc``."""
     x, y, h, valid = win.x[:, 1:], win.y[:, 1:], win.heading[:, 1:], win.valid[:, 1:]
     c = CURRENT_INDEX
@@ -301,15 +328,22 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
     otype = objects.object_type[oidx]
 
     moving = np.hypot(x[rows, -1] - x[rows, 0], y[rows, -1] - y[rows, 0]) > PREDICT_MIN_TRAVEL_M
-    cand = np.flatnonzero(valid[rows].all(axis=1) & moving & (rows != sdc)
-                          & (dist[rows, c] <= PREDICT_RADIUS_M))
+    cand = np.flatnonzero(
+        valid[rows].all(axis=1) & moving & (rows != sdc) & (dist[rows, c] <= PREDICT_RADIUS_M)
+    )
     vru = np.isin(otype[cand], (ObjectType.PEDESTRIAN, ObjectType.CYCLIST))
     cand = cand[np.lexsort((dist[rows[cand], c], ~vru))][: cfg.max_tracks_to_predict]
-    difficulty = [predict_difficulty(x[rows[k]], y[rows[k]], vx[rows[k], c], vy[rows[k], c])
-                  for k in cand]
+    difficulty = [
+        predict_difficulty(x[rows[k]], y[rows[k]], vx[rows[k], c], vy[rows[k], c]) for k in cand
+    ]
 
-    crop = crop_map(road, map_box(x[rows], y[rows], valid[rows], x[sdc, c], y[sdc, c], cfg),
-                    float(x[sdc, c]), float(y[sdc, c]), cfg.signal_radius_m)
+    crop = crop_map(
+        road,
+        map_box(x[rows], y[rows], valid[rows], x[sdc, c], y[sdc, c], cfg),
+        float(x[sdc, c]),
+        float(y[sdc, c]),
+        cfg.signal_radius_m,
+    )
     s = len(crop.signals)
     state = np.zeros((NUM_STEPS, s), dtype=np.int8)
     stop = np.zeros((NUM_STEPS, s, 3))
@@ -329,14 +363,18 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
         sdc_index=int(np.flatnonzero(rows == sdc)[0]),
         object_id=(oidx + 1).astype(np.int64),
         object_type=otype.astype(np.int8),
-        x=np.where(valid[rows], x[rows], 0.0), y=np.where(valid[rows], y[rows], 0.0),
+        x=np.where(valid[rows], x[rows], 0.0),
+        y=np.where(valid[rows], y[rows], 0.0),
         z=np.where(valid[rows], np.repeat(box[2][:, None] / 2.0, NUM_STEPS, axis=1), 0.0),
-        length=np.where(valid[rows], np.repeat(box[0][:, None], NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
-        width=np.where(valid[rows], np.repeat(box[1][:, None], NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
-        height=np.where(valid[rows], np.repeat(box[2][:, None], NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
+        length=np.where(valid[rows], np.repeat(box[0][:, None], NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
+        width=np.where(valid[rows], np.repeat(box[1][:, None], NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
+        height=np.where(valid[rows], np.repeat(box[2][:, None], NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
         heading=np.where(valid[rows], h[rows], 0.0).astype(np.float32),
         vx=np.where(valid[rows], vx[rows], 0.0).astype(np.float32),
         vy=np.where(valid[rows], vy[rows], 0.0).astype(np.float32),
@@ -352,9 +390,16 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
     )
 
 
-def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked,
-                cfg: SceneConfig, rng: np.random.Generator, sim_key: str,
-                stats: WindowStats) -> Iterator[ScenarioArrays]:
+def iter_scenes(
+    fcd: Fcd,
+    signals: SignalSwitches,
+    road: RoadMap,
+    parked: Parked,
+    cfg: SceneConfig,
+    rng: np.random.Generator,
+    sim_key: str,
+    stats: WindowStats,
+) -> Iterator[ScenarioArrays]:
     """Scenes of one simulation in time order (windows every ``window_stride_s``)."""
     objects = object_table(fcd, parked)
     n_sim = len(fcd.names)

@@ -65,24 +65,63 @@ class SignalSwitches:
 def write_signal_additional(path: Path, net_path: Path, out: Path) -> None:
     """An additional file with one ``SaveTLSSwitchStates`` event per signal of the net."""
     ids = sorted(set(re.findall(r'<tlLogic id="([^"]+)"', net_path.read_text())))
-    events = "".join(f'    <timedEvent type="SaveTLSSwitchStates" source="{i}" '
-                     f'dest="{out.name}"/>\n' for i in ids)
+    events = "".join(
+        f'    <timedEvent type="SaveTLSSwitchStates" source="{i}" dest="{out.name}"/>\n'
+        for i in ids
+    )
     path.write_text(f"<additional>\n{events}</additional>\n")
 
 
-def run_sumo(workdir: Path, net: Path, trips: list[Path], vtypes: Path, end_s: float,
-             fcd_begin_s: float, seed: int, lanechange_duration_s: float) -> tuple[Path, Path]:
+def run_sumo(
+    workdir: Path,
+    net: Path,
+    trips: list[Path],
+    vtypes: Path,
+    end_s: float,
+    fcd_begin_s: float,
+    seed: int,
+    lanechange_duration_s: float,
+) -> tuple[Path, Path]:
     """Simulate ``[0, end_s]`` at 10 Hz; returns the FCD CSV and the signal-switch XML."""
     fcd, tls_out, tls_add = workdir / "fcd.csv", workdir / "tls.xml", workdir / "tls.add.xml"
     write_signal_additional(tls_add, net, tls_out)
-    run_tool([binary("sumo"), "-n", str(net), "-r", ",".join(str(t) for t in trips),
-              "-a", f"{vtypes},{tls_add}", "--begin", "0", "--end", f"{end_s:.1f}",
-              "--step-length", f"{STEP_S}", "--seed", str(seed),
-              "--lanechange.duration", f"{lanechange_duration_s:.2f}",
-              "--collision.action", "warn", "--time-to-teleport", "120",
-              "--fcd-output", str(fcd), "--fcd-output.attributes", "x,y,angle,speed,type",
-              "--device.fcd.begin", f"{fcd_begin_s:.1f}", "--output.column-header", "plain",
-              "--no-step-log", "--no-warnings", "--duration-log.disable"], cwd=workdir)
+    run_tool(
+        [
+            binary("sumo"),
+            "-n",
+            str(net),
+            "-r",
+            ",".join(str(t) for t in trips),
+            "-a",
+            f"{vtypes},{tls_add}",
+            "--begin",
+            "0",
+            "--end",
+            f"{end_s:.1f}",
+            "--step-length",
+            f"{STEP_S}",
+            "--seed",
+            str(seed),
+            "--lanechange.duration",
+            f"{lanechange_duration_s:.2f}",
+            "--collision.action",
+            "warn",
+            "--time-to-teleport",
+            "120",
+            "--fcd-output",
+            str(fcd),
+            "--fcd-output.attributes",
+            "x,y,angle,speed,type",
+            "--device.fcd.begin",
+            f"{fcd_begin_s:.1f}",
+            "--output.column-header",
+            "plain",
+            "--no-step-log",
+            "--no-warnings",
+            "--duration-log.disable",
+        ],
+        cwd=workdir,
+    )
     return fcd, tls_out
 
 
@@ -96,8 +135,9 @@ def read_fcd(path: Path) -> Fcd:
         reader = csv.reader(f, delimiter=";")
         header = next(reader)
         col = {name: i for i, name in enumerate(header)}
-        it, iid, ix, iy, ia, ity, isp = (col[k] for k in
-                                         ("time", "id", "x", "y", "angle", "type", "speed"))
+        it, iid, ix, iy, ia, ity, isp = (
+            col[k] for k in ("time", "id", "x", "y", "angle", "type", "speed")
+        )
         for row in reader:
             name = row[iid]
             if not name:
@@ -119,9 +159,16 @@ def read_fcd(path: Path) -> Fcd:
     unknown = sorted(set(types) - set(VTYPES))
     if unknown:
         raise ValueError(f"{path}: FCD types {unknown} have no box size in demand.VTYPES")
-    return Fcd(steps[order], objs[order], np.asarray(x, np.float64)[order],
-               np.asarray(y, np.float64)[order], np.asarray(angle, np.float64)[order],
-               np.asarray(speed, np.float64)[order], names, types)
+    return Fcd(
+        steps[order],
+        objs[order],
+        np.asarray(x, np.float64)[order],
+        np.asarray(y, np.float64)[order],
+        np.asarray(angle, np.float64)[order],
+        np.asarray(speed, np.float64)[order],
+        names,
+        types,
+    )
 
 
 def read_signal_switches(path: Path) -> SignalSwitches:

@@ -14,8 +14,10 @@ from functools import cache
 from importlib import metadata
 from pathlib import Path
 
-INSTALL_HINT = ("SUMO was not found. Install it into this environment with "
-                "`pip install eclipse-sumo sumolib` (or set SUMO_HOME to a SUMO installation).")
+INSTALL_HINT = (
+    "SUMO was not found. Install it into this environment with "
+    "`pip install eclipse-sumo sumolib` (or set SUMO_HOME to a SUMO installation)."
+)
 
 
 class SumoNotFoundError(RuntimeError):
@@ -82,8 +84,10 @@ def run_tool(args: list[str], cwd: Path) -> None:
     """Run one SUMO command in ``cwd``; raise with its stderr when it fails."""
     proc = subprocess.run(args, cwd=cwd, env=tool_env(), capture_output=True, text=True)
     if proc.returncode != 0:
-        raise SumoToolError(f"{' '.join(args)} failed with exit code {proc.returncode} in "
-                            f"{cwd}:\n{proc.stderr[-3000:]}")
+        raise SumoToolError(
+            f"{' '.join(args)} failed with exit code {proc.returncode} in "
+            f"{cwd}:\n{proc.stderr[-3000:]}"
+        )
 
 
 def python_tool(script: str, *args: str) -> list[str]:

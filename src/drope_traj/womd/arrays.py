@@ -37,8 +37,16 @@ class MapKind:
     SPEED_BUMP = 6
     DRIVEWAY = 7
 
-    NAMES = {0: "unset", 1: "lane", 2: "road_line", 3: "road_edge", 4: "stop_sign",
-             5: "crosswalk", 6: "speed_bump", 7: "driveway"}
+    NAMES = {
+        0: "unset",
+        1: "lane",
+        2: "road_line",
+        3: "road_edge",
+        4: "stop_sign",
+        5: "crosswalk",
+        6: "speed_bump",
+        7: "driveway",
+    }
 
 
 class SignalState:

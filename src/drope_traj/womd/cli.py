@@ -44,20 +44,27 @@ def summarize(scenario: Message) -> dict:
         "num_timestamps": len(scenario.timestamps_seconds),
         "current_time_index": current,
         "num_tracks": len(tracks),
-        "tracks_by_type": {name: by_type[name] for name in _OBJECT_TYPE_NAMES.values()
-                           if by_type[name]},
+        "tracks_by_type": {
+            name: by_type[name] for name in _OBJECT_TYPE_NAMES.values() if by_type[name]
+        },
         "valid_at_current": sum(
-            1 for t in tracks if current < len(t.states) and t.states[current].valid),
+            1 for t in tracks if current < len(t.states) and t.states[current].valid
+        ),
         "num_map_features": len(scenario.map_features),
         "map_features_by_kind": {k: by_kind[k] for k in kind_order if by_kind[k]},
         "num_dynamic_map_states": len(scenario.dynamic_map_states),
         "sdc_track_index": scenario.sdc_track_index,
-        "sdc_track_id": (tracks[scenario.sdc_track_index].id
-                         if 0 <= scenario.sdc_track_index < len(tracks) else None),
+        "sdc_track_id": (
+            tracks[scenario.sdc_track_index].id
+            if 0 <= scenario.sdc_track_index < len(tracks)
+            else None
+        ),
         "tracks_to_predict": [
-            {"track_index": p.track_index,
-             "track_id": tracks[p.track_index].id if 0 <= p.track_index < len(tracks) else None,
-             "difficulty": _DIFFICULTY_NAMES.get(p.difficulty, str(p.difficulty))}
+            {
+                "track_index": p.track_index,
+                "track_id": tracks[p.track_index].id if 0 <= p.track_index < len(tracks) else None,
+                "difficulty": _DIFFICULTY_NAMES.get(p.difficulty, str(p.difficulty)),
+            }
             for p in scenario.tracks_to_predict
         ],
         "objects_of_interest": list(scenario.objects_of_interest),
@@ -69,17 +76,25 @@ def _format_counts(counts: dict) -> str:
 
 
 def _print_text(path: str, index: int, offset: int, info: dict) -> None:
-    predict = ", ".join(
-        f"{p['track_index']} (id {p['track_id']}, {p['difficulty']})"
-        for p in info["tracks_to_predict"]) or "none"
+    predict = (
+        ", ".join(
+            f"{p['track_index']} (id {p['track_id']}, {p['difficulty']})"
+            for p in info["tracks_to_predict"]
+        )
+        or "none"
+    )
     print(f"{path} record {index} (offset {offset})")
     print(f"  scenario_id         {info['scenario_id']}")
     print(f"  timestamps          {info['num_timestamps']}")
     print(f"  current_time_index  {info['current_time_index']}")
-    print(f"  tracks              {info['num_tracks']}: {_format_counts(info['tracks_by_type'])}"
-          f" ({info['valid_at_current']} valid at the current step)")
-    print(f"  map_features        {info['num_map_features']}: "
-          f"{_format_counts(info['map_features_by_kind'])}")
+    print(
+        f"  tracks              {info['num_tracks']}: {_format_counts(info['tracks_by_type'])}"
+        f" ({info['valid_at_current']} valid at the current step)"
+    )
+    print(
+        f"  map_features        {info['num_map_features']}: "
+        f"{_format_counts(info['map_features_by_kind'])}"
+    )
     print(f"  dynamic_map_states  {info['num_dynamic_map_states']}")
     print(f"  sdc_track_index     {info['sdc_track_index']} (id {info['sdc_track_id']})")
     print(f"  tracks_to_predict   {len(info['tracks_to_predict'])}: {predict}")
@@ -87,24 +102,39 @@ def _print_text(path: str, index: int, offset: int, info: dict) -> None:
 
 def _report_skipped(stats: ReadStats) -> None:
     if stats.skipped:
-        print(f"drope-womd: skipped {stats.skipped} damaged record(s) "
-              f"({stats.records} good)", file=sys.stderr)
+        print(
+            f"drope-womd: skipped {stats.skipped} damaged record(s) ({stats.records} good)",
+            file=sys.stderr,
+        )
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     stats = ReadStats()
     found = []
-    for located in iter_located_scenarios(args.files, skip_corrupt=args.skip_corrupt,
-                                          stats=stats):
+    for located in iter_located_scenarios(args.files, skip_corrupt=args.skip_corrupt, stats=stats):
         info = summarize(located.scenario)
         if args.json:
-            found.append({"path": located.path, "record_index": located.record_index,
-                          "offset": located.offset, **info})
+            found.append(
+                {
+                    "path": located.path,
+                    "record_index": located.record_index,
+                    "offset": located.offset,
+                    **info,
+                }
+            )
         else:
             _print_text(located.path, located.record_index, located.offset, info)
     if args.json:
-        json.dump({"scenarios": found, "records": stats.records, "skipped": stats.skipped,
-                   "errors": stats.errors}, sys.stdout, indent=2)
+        json.dump(
+            {
+                "scenarios": found,
+                "records": stats.records,
+                "skipped": stats.skipped,
+                "errors": stats.errors,
+            },
+            sys.stdout,
+            indent=2,
+        )
         print()
     _report_skipped(stats)
     return 0
@@ -118,8 +148,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     )
 
     stats = ReadStats()
-    for k, located in enumerate(iter_located_scenarios(args.file, skip_corrupt=args.skip_corrupt,
-                                                       stats=stats)):
+    for k, located in enumerate(
+        iter_located_scenarios(args.file, skip_corrupt=args.skip_corrupt, stats=stats)
+    ):
         if k == args.index:
             arrays = scenario_to_arrays(located.scenario)
             where = f"{located.path} record {located.record_index}"
@@ -129,13 +160,16 @@ def cmd_render(args: argparse.Namespace) -> int:
                 out = render_scenario(arrays, args.output, step=args.step, dpi=args.dpi)
             except RenderError as exc:
                 raise RenderError(f"{where}: {exc}") from None
-            print(f"wrote {out} (scenario {arrays.scenario_id}, {located.path} record "
-                  f"{located.record_index})")
+            print(
+                f"wrote {out} (scenario {arrays.scenario_id}, {located.path} record "
+                f"{located.record_index})"
+            )
             _report_skipped(stats)
             return 0
     _report_skipped(stats)
-    raise ValueError(f"{args.file}: no scenario with index {args.index} "
-                     f"(the file holds {stats.records})")
+    raise ValueError(
+        f"{args.file}: no scenario with index {args.index} (the file holds {stats.records})"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -145,8 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("inspect", help="summarise every scenario in the given files")
     p.add_argument("files", nargs="+", metavar="FILE", help="TFRecord files or glob patterns")
     p.add_argument("--json", action="store_true", help="print one JSON document")
-    p.add_argument("--skip-corrupt", action="store_true",
-                   help="skip damaged records and report how many")
+    p.add_argument(
+        "--skip-corrupt", action="store_true", help="skip damaged records and report how many"
+    )
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("render", help="draw one scenario top-down to a PNG")
@@ -155,8 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=int, default=None, help="time step to draw (default: current)")
     p.add_argument("-o", "--output", required=True, help="output PNG path")
     p.add_argument("--dpi", type=int, default=150)
-    p.add_argument("--skip-corrupt", action="store_true",
-                   help="skip damaged records and report how many")
+    p.add_argument(
+        "--skip-corrupt", action="store_true", help="skip damaged records and report how many"
+    )
     p.set_defaults(func=cmd_render)
     return parser
 

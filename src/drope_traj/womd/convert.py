@@ -77,11 +77,17 @@ _POINTS_FIELD = {
     MapKind.DRIVEWAY: "polygon",
 }
 _STATE_FIELDS = (
-    "center_x", "center_y", "center_z", "length", "width", "height", "heading",
-    "velocity_x", "velocity_y",
+    "center_x",
+    "center_y",
+    "center_z",
+    "length",
+    "width",
+    "height",
+    "heading",
+    "velocity_x",
+    "velocity_y",
 )
-_LANE_TOPOLOGY_FIELDS = ("left_neighbors", "right_neighbors", "left_boundaries",
-                         "right_boundaries")
+_LANE_TOPOLOGY_FIELDS = ("left_neighbors", "right_neighbors", "left_boundaries", "right_boundaries")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -125,8 +131,16 @@ def _tracks_to_arrays(scenario: Message, num_steps: int) -> dict[str, np.ndarray
 # --- wire-level fast paths (drope_traj.womd.wire) with attribute access for the other layouts --
 
 _STATE_GETTER = attrgetter(
-    "center_x", "center_y", "center_z", "length", "width", "height", "heading",
-    "velocity_x", "velocity_y", "valid",
+    "center_x",
+    "center_y",
+    "center_z",
+    "length",
+    "width",
+    "height",
+    "heading",
+    "velocity_x",
+    "velocity_y",
+    "valid",
 )
 _XYZ = attrgetter("x", "y", "z")
 
@@ -160,13 +174,15 @@ def _map_points(
     if decoded is None:
         decoded = np.array(
             [_XYZ(p) for _, k, data in owners for p in getattr(data, _POINTS_FIELD[k])],
-            dtype=np.float64).reshape(-1, 3)
+            dtype=np.float64,
+        ).reshape(-1, 3)
     points[target] = decoded
     return points
 
 
-def _points_wire(owners: list[tuple[int, int, Message]], counts: np.ndarray,
-                 within: np.ndarray) -> np.ndarray | None:
+def _points_wire(
+    owners: list[tuple[int, int, Message]], counts: np.ndarray, within: np.ndarray
+) -> np.ndarray | None:
     """``(feature, kind, member)`` owners' points from their bytes, None for other layouts."""
     return wire.decode_points([(k, data) for _, k, data in owners], counts, within)
 
@@ -250,7 +266,8 @@ def _signals_to_arrays(dynamic_states, num_steps: int, scenario_id: str) -> dict
     ]
     points = [
         (ls.stop_point.x, ls.stop_point.y, ls.stop_point.z)
-        for dms in dynamic_states for ls in dms.lane_states
+        for dms in dynamic_states
+        for ls in dms.lane_states
     ]
     key_table = np.array(keys, dtype=np.int64).reshape(-1, 3)  # [R, 3]: step, lane id, state
     stop_table = np.array(points, dtype=np.float64).reshape(-1, 3)  # [R, 3]
@@ -305,7 +322,8 @@ def scenario_to_arrays(scenario: Message) -> ScenarioArrays:
             frame_camera_tokens=list(scenario.frame_camera_tokens),
         )
         extras["scenario_sensor_bytes"] = np.frombuffer(
-            sensors.SerializeToString(), dtype=np.uint8).copy()
+            sensors.SerializeToString(), dtype=np.uint8
+        ).copy()
     predict = scenario.tracks_to_predict
     return ScenarioArrays(
         scenario_id=scenario.scenario_id,
@@ -341,9 +359,15 @@ def _states(arrays: ScenarioArrays, a: int, columns: list[list]) -> list[Message
 
 def _tracks_from_arrays(arrays: ScenarioArrays) -> list[Message]:
     columns = [
-        arrays.x.tolist(), arrays.y.tolist(), arrays.z.tolist(),
-        arrays.length.tolist(), arrays.width.tolist(), arrays.height.tolist(),
-        arrays.heading.tolist(), arrays.vx.tolist(), arrays.vy.tolist(),
+        arrays.x.tolist(),
+        arrays.y.tolist(),
+        arrays.z.tolist(),
+        arrays.length.tolist(),
+        arrays.width.tolist(),
+        arrays.height.tolist(),
+        arrays.heading.tolist(),
+        arrays.vx.tolist(),
+        arrays.vy.tolist(),
         arrays.valid.tolist(),
     ]
     ids, types = arrays.object_id.tolist(), arrays.object_type.tolist()
@@ -399,7 +423,8 @@ def _features_from_arrays(arrays: ScenarioArrays) -> list[Message]:
             data.polygon.extend(_points(points))
         elif kind != MapKind.UNSET:
             raise ValueError(
-                f"scenario {arrays.scenario_id!r}: map feature {m} has unknown kind {kind}")
+                f"scenario {arrays.scenario_id!r}: map feature {m} has unknown kind {kind}"
+            )
         features.append(feature)
     return features
 
@@ -410,13 +435,17 @@ def _dynamic_from_arrays(arrays: ScenarioArrays) -> list[Message]:
     state = arrays.signal_state.tolist()
     stop = arrays.signal_stop_point.tolist()
     return [
-        protos.DynamicMapState(lane_states=[
-            protos.TrafficSignalLaneState(
-                lane=lane_ids[s], state=state[t][s],
-                stop_point=protos.MapPoint(x=stop[t][s][0], y=stop[t][s][1], z=stop[t][s][2]),
-            )
-            for s in range(len(lane_ids)) if present[t][s]
-        ])
+        protos.DynamicMapState(
+            lane_states=[
+                protos.TrafficSignalLaneState(
+                    lane=lane_ids[s],
+                    state=state[t][s],
+                    stop_point=protos.MapPoint(x=stop[t][s][0], y=stop[t][s][1], z=stop[t][s][2]),
+                )
+                for s in range(len(lane_ids))
+                if present[t][s]
+            ]
+        )
         for t in range(arrays.num_steps)
     ]
 
@@ -443,8 +472,9 @@ def arrays_to_scenario(arrays: ScenarioArrays) -> Message:
         current_time_index=int(arrays.current_index),
         tracks_to_predict=[
             protos.RequiredPrediction(track_index=i, difficulty=d)
-            for i, d in zip(arrays.tracks_to_predict.tolist(),
-                            arrays.predict_difficulty.tolist(), strict=True)
+            for i, d in zip(
+                arrays.tracks_to_predict.tolist(), arrays.predict_difficulty.tolist(), strict=True
+            )
         ],
     )
     sensors = arrays.extras.get("scenario_sensor_bytes")

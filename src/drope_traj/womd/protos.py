@@ -34,15 +34,35 @@ __all__ = [
     "POOL",
     "message_class",
     # scenario.proto
-    "Scenario", "Track", "ObjectState", "RequiredPrediction", "DynamicMapState",
+    "Scenario",
+    "Track",
+    "ObjectState",
+    "RequiredPrediction",
+    "DynamicMapState",
     # map.proto
-    "Map", "DynamicState", "TrafficSignalLaneState", "MapFeature", "MapPoint", "LaneCenter",
-    "BoundarySegment", "LaneNeighbor", "RoadLine", "RoadEdge", "StopSign", "Crosswalk",
-    "SpeedBump", "Driveway",
+    "Map",
+    "DynamicState",
+    "TrafficSignalLaneState",
+    "MapFeature",
+    "MapPoint",
+    "LaneCenter",
+    "BoundarySegment",
+    "LaneNeighbor",
+    "RoadLine",
+    "RoadEdge",
+    "StopSign",
+    "Crosswalk",
+    "SpeedBump",
+    "Driveway",
     # sim_agents_submission.proto
-    "SimulatedTrajectory", "JointScene", "ScenarioRollouts", "SimAgentsChallengeSubmission",
+    "SimulatedTrajectory",
+    "JointScene",
+    "ScenarioRollouts",
+    "SimAgentsChallengeSubmission",
     # sim_agents_metrics.proto
-    "SimAgentMetrics", "SimAgentsBucketedMetrics", "SimAgentMetricsConfig",
+    "SimAgentMetrics",
+    "SimAgentsBucketedMetrics",
+    "SimAgentMetricsConfig",
 ]
 
 PACKAGE = "waymo.open_dataset"
@@ -255,8 +275,7 @@ _MESSAGES: dict[str, list[tuple]] = {
     # Nested messages use dotted names; they are emitted inside their parent.
     "SimAgentMetricsConfig.FeatureConfig": [
         ("histogram", 1, "msg:SimAgentMetricsConfig.HistogramEstimate", "oneof:estimator"),
-        ("kernel_density", 2, "msg:SimAgentMetricsConfig.KernelDensityEstimate",
-         "oneof:estimator"),
+        ("kernel_density", 2, "msg:SimAgentMetricsConfig.KernelDensityEstimate", "oneof:estimator"),
         ("bernoulli", 3, "msg:SimAgentMetricsConfig.BernoulliEstimate", "oneof:estimator"),
         ("independent_timesteps", 4, "bool", _OPT),
         ("metametric_weight", 5, "float", _OPT),
@@ -279,31 +298,49 @@ _MESSAGES: dict[str, list[tuple]] = {
 # Enums nested in messages: (message, enum name) -> [(value name, number)].
 _ENUMS: dict[tuple[str, str], list[tuple[str, int]]] = {
     ("Track", "ObjectType"): [
-        ("TYPE_UNSET", 0), ("TYPE_VEHICLE", 1), ("TYPE_PEDESTRIAN", 2), ("TYPE_CYCLIST", 3),
+        ("TYPE_UNSET", 0),
+        ("TYPE_VEHICLE", 1),
+        ("TYPE_PEDESTRIAN", 2),
+        ("TYPE_CYCLIST", 3),
         ("TYPE_OTHER", 4),
     ],
     ("RequiredPrediction", "DifficultyLevel"): [("NONE", 0), ("LEVEL_1", 1), ("LEVEL_2", 2)],
     ("TrafficSignalLaneState", "State"): [
         ("LANE_STATE_UNKNOWN", 0),
-        ("LANE_STATE_ARROW_STOP", 1), ("LANE_STATE_ARROW_CAUTION", 2), ("LANE_STATE_ARROW_GO", 3),
-        ("LANE_STATE_STOP", 4), ("LANE_STATE_CAUTION", 5), ("LANE_STATE_GO", 6),
-        ("LANE_STATE_FLASHING_STOP", 7), ("LANE_STATE_FLASHING_CAUTION", 8),
+        ("LANE_STATE_ARROW_STOP", 1),
+        ("LANE_STATE_ARROW_CAUTION", 2),
+        ("LANE_STATE_ARROW_GO", 3),
+        ("LANE_STATE_STOP", 4),
+        ("LANE_STATE_CAUTION", 5),
+        ("LANE_STATE_GO", 6),
+        ("LANE_STATE_FLASHING_STOP", 7),
+        ("LANE_STATE_FLASHING_CAUTION", 8),
     ],
     ("LaneCenter", "LaneType"): [
-        ("TYPE_UNDEFINED", 0), ("TYPE_FREEWAY", 1), ("TYPE_SURFACE_STREET", 2),
+        ("TYPE_UNDEFINED", 0),
+        ("TYPE_FREEWAY", 1),
+        ("TYPE_SURFACE_STREET", 2),
         ("TYPE_BIKE_LANE", 3),
     ],
     ("RoadEdge", "RoadEdgeType"): [
-        ("TYPE_UNKNOWN", 0), ("TYPE_ROAD_EDGE_BOUNDARY", 1), ("TYPE_ROAD_EDGE_MEDIAN", 2),
+        ("TYPE_UNKNOWN", 0),
+        ("TYPE_ROAD_EDGE_BOUNDARY", 1),
+        ("TYPE_ROAD_EDGE_MEDIAN", 2),
     ],
     ("RoadLine", "RoadLineType"): [
-        ("TYPE_UNKNOWN", 0), ("TYPE_BROKEN_SINGLE_WHITE", 1), ("TYPE_SOLID_SINGLE_WHITE", 2),
-        ("TYPE_SOLID_DOUBLE_WHITE", 3), ("TYPE_BROKEN_SINGLE_YELLOW", 4),
-        ("TYPE_BROKEN_DOUBLE_YELLOW", 5), ("TYPE_SOLID_SINGLE_YELLOW", 6),
-        ("TYPE_SOLID_DOUBLE_YELLOW", 7), ("TYPE_PASSING_DOUBLE_YELLOW", 8),
+        ("TYPE_UNKNOWN", 0),
+        ("TYPE_BROKEN_SINGLE_WHITE", 1),
+        ("TYPE_SOLID_SINGLE_WHITE", 2),
+        ("TYPE_SOLID_DOUBLE_WHITE", 3),
+        ("TYPE_BROKEN_SINGLE_YELLOW", 4),
+        ("TYPE_BROKEN_DOUBLE_YELLOW", 5),
+        ("TYPE_SOLID_SINGLE_YELLOW", 6),
+        ("TYPE_SOLID_DOUBLE_YELLOW", 7),
+        ("TYPE_PASSING_DOUBLE_YELLOW", 8),
     ],
     ("SimAgentsChallengeSubmission", "SubmissionType"): [
-        ("UNKNOWN", 0), ("SIM_AGENTS_SUBMISSION", 1),
+        ("UNKNOWN", 0),
+        ("SIM_AGENTS_SUBMISSION", 1),
     ],
 }
 

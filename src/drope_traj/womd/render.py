@@ -31,14 +31,18 @@ class RenderError(ValueError):
     """A scenario cannot be drawn (non-finite coordinates); the message names track and step."""
 
 
-def _first_bad(arrays: ScenarioArrays, name: str, values: np.ndarray, mask: np.ndarray) -> str | None:
+def _first_bad(
+    arrays: ScenarioArrays, name: str, values: np.ndarray, mask: np.ndarray
+) -> str | None:
     """``"x is NaN at 3 valid states, first track 2 (id 5) step 10"`` or None when all finite."""
     bad = mask & ~np.isfinite(values)
     if not bad.any():
         return None
     a, t = (int(i) for i in np.argwhere(bad)[0])
-    return (f"{name} is {values[a, t]} at {int(bad.sum())} valid state(s), first track {a} "
-            f"(id {int(arrays.object_id[a])}) step {t}")
+    return (
+        f"{name} is {values[a, t]} at {int(bad.sum())} valid state(s), first track {a} "
+        f"(id {int(arrays.object_id[a])}) step {t}"
+    )
 
 
 def check_drawable(arrays: ScenarioArrays) -> list[str]:
@@ -50,30 +54,45 @@ def check_drawable(arrays: ScenarioArrays) -> list[str]:
     Every message starts with ``scenario <id>:``.
     """
     where = f"scenario {arrays.scenario_id}"
-    errors = [m for m in (_first_bad(arrays, name, getattr(arrays, name), arrays.valid)
-                          for name in ("x", "y", "heading", "length", "width")) if m]
+    errors = [
+        m
+        for m in (
+            _first_bad(arrays, name, getattr(arrays, name), arrays.valid)
+            for name in ("x", "y", "heading", "length", "width")
+        )
+        if m
+    ]
     bad_points = ~np.isfinite(arrays.map_points).all(axis=-1)
     if bad_points.any():
         point = int(np.flatnonzero(bad_points)[0])
         feature = int(np.searchsorted(arrays.map_point_offsets, point, side="right") - 1)
-        errors.append(f"{int(bad_points.sum())} non-finite map point(s), first point {point} of map feature "
-                      f"{feature} (id {int(arrays.map_id[feature])})")
+        errors.append(
+            f"{int(bad_points.sum())} non-finite map point(s), first point {point} of map feature "
+            f"{feature} (id {int(arrays.map_id[feature])})"
+        )
     stops = arrays.signal_present[..., None] & ~np.isfinite(arrays.signal_stop_point)
     if stops.any():
         t, s, _ = (int(i) for i in np.argwhere(stops)[0])
-        errors.append(f"non-finite stop point of signal {s} "
-                      f"(lane id {int(arrays.signal_lane_id[s])}) at step {t}")
+        errors.append(
+            f"non-finite stop point of signal {s} "
+            f"(lane id {int(arrays.signal_lane_id[s])}) at step {t}"
+        )
     if errors:
         raise RenderError(f"{where}: cannot draw: " + "; ".join(errors))
     warnings = []
     n = arrays.num_objects
     if not 0 <= arrays.sdc_index < n:
-        warnings.append(f"{where}: sdc_track_index {arrays.sdc_index} is outside the {n} tracks "
-                        "(0..{}): no object is drawn as the AV".format(n - 1))
+        warnings.append(
+            f"{where}: sdc_track_index {arrays.sdc_index} is outside the {n} tracks "
+            "(0..{}): no object is drawn as the AV".format(n - 1)
+        )
     outside = [int(i) for i in arrays.tracks_to_predict if not 0 <= i < n]
     if outside:
-        warnings.append(f"{where}: tracks_to_predict {outside} outside the {n} tracks: not outlined")
+        warnings.append(
+            f"{where}: tracks_to_predict {outside} outside the {n} tracks: not outlined"
+        )
     return warnings
+
 
 # RoadLine.RoadLineType -> (colour, dashed)
 _ROAD_LINE_STYLE = {
@@ -107,15 +126,21 @@ _SIGNAL_STYLE = {  # SignalState -> (colour, marker)
     SignalState.FLASHING_CAUTION: ("#ffbf00", "s"),
 }
 _SIGNAL_NAMES = {
-    SignalState.UNKNOWN: "unknown", SignalState.ARROW_STOP: "arrow stop",
-    SignalState.ARROW_CAUTION: "arrow caution", SignalState.ARROW_GO: "arrow go",
-    SignalState.STOP: "stop", SignalState.CAUTION: "caution", SignalState.GO: "go",
-    SignalState.FLASHING_STOP: "flashing stop", SignalState.FLASHING_CAUTION: "flashing caution",
+    SignalState.UNKNOWN: "unknown",
+    SignalState.ARROW_STOP: "arrow stop",
+    SignalState.ARROW_CAUTION: "arrow caution",
+    SignalState.ARROW_GO: "arrow go",
+    SignalState.STOP: "stop",
+    SignalState.CAUTION: "caution",
+    SignalState.GO: "go",
+    SignalState.FLASHING_STOP: "flashing stop",
+    SignalState.FLASHING_CAUTION: "flashing caution",
 }
 
 
-def box_corners(x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray,
-                width: np.ndarray) -> np.ndarray:
+def box_corners(
+    x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
+) -> np.ndarray:
     """Corners of oriented boxes, counter-clockwise from front-left.
 
     Shapes: inputs ``[N]``; output ``[N, 4, 2]``.
@@ -151,18 +176,25 @@ def _draw_map(ax: Axes, arrays: ScenarioArrays) -> list:
     ):
         polys = [Polygon(p, closed=True) for p in _segments(arrays, kind == k) if len(p) >= 3]
         if polys:
-            ax.add_collection(PatchCollection(polys, facecolor=face, edgecolor=edge,
-                                              hatch=hatch, linewidth=0.6, zorder=1))
+            ax.add_collection(
+                PatchCollection(
+                    polys, facecolor=face, edgecolor=edge, hatch=hatch, linewidth=0.6, zorder=1
+                )
+            )
             handles.append(Patch(facecolor=face, edgecolor=edge, hatch=hatch, label=label))
     lanes = _segments(arrays, kind == MapKind.LANE)
     if lanes:
-        ax.add_collection(LineCollection(lanes, colors="#c3cbd6", linewidths=0.7,
-                                         linestyles=(0, (4, 3)), zorder=2))
-        handles.append(Line2D([], [], color="#c3cbd6", lw=1, ls=(0, (4, 3)),
-                              label="lane centre"))
+        ax.add_collection(
+            LineCollection(
+                lanes, colors="#c3cbd6", linewidths=0.7, linestyles=(0, (4, 3)), zorder=2
+            )
+        )
+        handles.append(Line2D([], [], color="#c3cbd6", lw=1, ls=(0, (4, 3)), label="lane centre"))
     for (colour, dashed), label in (
-        (("#8a8a8a", False), "white line"), (("#8a8a8a", True), "white line (broken)"),
-        (("#d9a400", False), "yellow line"), (("#d9a400", True), "yellow line (broken)"),
+        (("#8a8a8a", False), "white line"),
+        (("#8a8a8a", True), "white line (broken)"),
+        (("#d9a400", False), "yellow line"),
+        (("#d9a400", True), "yellow line (broken)"),
         (("#9e9e9e", False), None),
     ):
         types = [t for t, style in _ROAD_LINE_STYLE.items() if style == (colour, dashed)]
@@ -170,8 +202,9 @@ def _draw_map(ax: Axes, arrays: ScenarioArrays) -> list:
         lines = _segments(arrays, mask)
         if lines:
             style = (0, (3, 3)) if dashed else "solid"
-            ax.add_collection(LineCollection(lines, colors=colour, linewidths=1.0,
-                                             linestyles=style, zorder=3))
+            ax.add_collection(
+                LineCollection(lines, colors=colour, linewidths=1.0, linestyles=style, zorder=3)
+            )
             if label:
                 handles.append(Line2D([], [], color=colour, lw=1, ls=style, label=label))
     edges = _segments(arrays, kind == MapKind.ROAD_EDGE)
@@ -181,10 +214,28 @@ def _draw_map(ax: Axes, arrays: ScenarioArrays) -> list:
     signs = np.flatnonzero((kind == MapKind.STOP_SIGN) & (np.diff(arrays.map_point_offsets) > 0))
     if len(signs):
         pos = arrays.map_points[arrays.map_point_offsets[signs]]  # [n, 3]
-        ax.scatter(pos[:, 0], pos[:, 1], marker="8", s=55, c="#7a0010", edgecolors="white",
-                   linewidths=1.2, zorder=6)
-        handles.append(Line2D([], [], marker="8", ls="", color="#7a0010", markeredgecolor="white",
-                              markersize=8, label="stop sign"))
+        ax.scatter(
+            pos[:, 0],
+            pos[:, 1],
+            marker="8",
+            s=55,
+            c="#7a0010",
+            edgecolors="white",
+            linewidths=1.2,
+            zorder=6,
+        )
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="8",
+                ls="",
+                color="#7a0010",
+                markeredgecolor="white",
+                markersize=8,
+                label="stop sign",
+            )
+        )
     return handles
 
 
@@ -195,11 +246,29 @@ def _draw_signals(ax: Axes, arrays: ScenarioArrays, step: int) -> list:
         colour, marker = _SIGNAL_STYLE.get(int(state), ("#9e9e9e", "o"))
         sel = present & (arrays.signal_state[step] == state)
         pts = arrays.signal_stop_point[step][sel]  # [n, 3]
-        ax.scatter(pts[:, 0], pts[:, 1], marker=marker, s=60, c=colour, edgecolors="black",
-                   linewidths=0.6, zorder=7)
+        ax.scatter(
+            pts[:, 0],
+            pts[:, 1],
+            marker=marker,
+            s=60,
+            c=colour,
+            edgecolors="black",
+            linewidths=0.6,
+            zorder=7,
+        )
         label = f"signal: {_SIGNAL_NAMES.get(int(state), state)}"
-        handles.append(Line2D([], [], marker=marker, ls="", color=colour, markeredgecolor="black",
-                              markersize=7, label=label))
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker=marker,
+                ls="",
+                color=colour,
+                markeredgecolor="black",
+                markersize=7,
+                label=label,
+            )
+        )
     return handles
 
 
@@ -207,8 +276,10 @@ def _draw_paths(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str])
     history, future = [], []
     hist_colours, fut_colours = [], []
     for a in range(arrays.num_objects):
-        for segs, cols, sl in ((history, hist_colours, slice(0, step + 1)),
-                               (future, fut_colours, slice(step, None))):
+        for segs, cols, sl in (
+            (history, hist_colours, slice(0, step + 1)),
+            (future, fut_colours, slice(step, None)),
+        ):
             valid = arrays.valid[a, sl]
             pts = np.stack([arrays.x[a, sl], arrays.y[a, sl]], -1)  # [t, 2]
             # split at invalid steps so gaps are not bridged by straight lines
@@ -217,31 +288,48 @@ def _draw_paths(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str])
                 if len(run) >= 2 and valid[run[0]]:
                     segs.append(pts[run])
                     cols.append(colours[a])
-    ax.add_collection(LineCollection(history, colors=hist_colours, linewidths=2.4, alpha=0.9,
-                                     zorder=8, capstyle="round"))
-    ax.add_collection(LineCollection(future, colors=fut_colours, linewidths=1.3, alpha=0.75,
-                                     linestyles=(0, (3, 2)), zorder=8))
-    return [Line2D([], [], color="#555555", lw=2.4, label="history"),
-            Line2D([], [], color="#555555", lw=1.3, ls=(0, (3, 2)), label="future")]
+    ax.add_collection(
+        LineCollection(
+            history, colors=hist_colours, linewidths=2.4, alpha=0.9, zorder=8, capstyle="round"
+        )
+    )
+    ax.add_collection(
+        LineCollection(
+            future, colors=fut_colours, linewidths=1.3, alpha=0.75, linestyles=(0, (3, 2)), zorder=8
+        )
+    )
+    return [
+        Line2D([], [], color="#555555", lw=2.4, label="history"),
+        Line2D([], [], color="#555555", lw=1.3, ls=(0, (3, 2)), label="future"),
+    ]
 
 
 def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]) -> list:
     idx = np.flatnonzero(arrays.valid[:, step])  # [N]
-    corners = box_corners(arrays.x[idx, step], arrays.y[idx, step],
-                          arrays.heading[idx, step].astype(np.float64),
-                          arrays.length[idx, step].astype(np.float64),
-                          arrays.width[idx, step].astype(np.float64))  # [N, 4, 2]
+    corners = box_corners(
+        arrays.x[idx, step],
+        arrays.y[idx, step],
+        arrays.heading[idx, step].astype(np.float64),
+        arrays.length[idx, step].astype(np.float64),
+        arrays.width[idx, step].astype(np.float64),
+    )  # [N, 4, 2]
     scored = {int(i) for i in arrays.tracks_to_predict if 0 <= i < arrays.num_objects}
     edge = ["black" if a in scored else "white" for a in idx]
     width = [1.6 if a in scored else 0.6 for a in idx]
-    boxes = PatchCollection([Polygon(c, closed=True) for c in corners],
-                            facecolor=[colours[a] for a in idx], edgecolor=edge,
-                            linewidths=width, alpha=0.95, zorder=10)
+    boxes = PatchCollection(
+        [Polygon(c, closed=True) for c in corners],
+        facecolor=[colours[a] for a in idx],
+        edgecolor=edge,
+        linewidths=width,
+        alpha=0.95,
+        zorder=10,
+    )
     ax.add_collection(boxes)
     front = (corners[:, 0] + corners[:, 3]) / 2.0  # [N, 2] middle of the front edge
     centre = corners.mean(axis=1)  # [N, 2]
-    ax.add_collection(LineCollection(np.stack([centre, front], 1), colors="black",
-                                     linewidths=0.9, zorder=11))
+    ax.add_collection(
+        LineCollection(np.stack([centre, front], 1), colors="black", linewidths=0.9, zorder=11)
+    )
     handles = []
     types_present = set(arrays.object_type[idx].tolist())
     for obj_type, (colour, label) in _OBJECT_STYLE.items():
@@ -249,8 +337,9 @@ def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]
             handles.append(Patch(facecolor=colour, edgecolor="white", label=label))
     handles.append(Patch(facecolor=_SDC_COLOUR, edgecolor="white", label="AV (sdc)"))
     if scored:
-        handles.append(Patch(facecolor="none", edgecolor="black", linewidth=1.6,
-                             label="to predict"))
+        handles.append(
+            Patch(facecolor="none", edgecolor="black", linewidth=1.6, label="to predict")
+        )
     return handles
 
 
@@ -267,8 +356,13 @@ def _extent(arrays: ScenarioArrays, margin: float) -> tuple[float, float, float,
     return cx - half, cx + half, cy - half, cy + half
 
 
-def draw_scenario(ax: Axes, arrays: ScenarioArrays, step: int | None = None,
-                  margin: float = 15.0, legend: bool = True) -> None:
+def draw_scenario(
+    ax: Axes,
+    arrays: ScenarioArrays,
+    step: int | None = None,
+    margin: float = 15.0,
+    legend: bool = True,
+) -> None:
     """Draw ``arrays`` at ``step`` (default: the current step) onto ``ax``.
 
     The view covers every valid object position of the scenario plus ``margin`` metres.
@@ -278,10 +372,13 @@ def draw_scenario(ax: Axes, arrays: ScenarioArrays, step: int | None = None,
     """
     step = arrays.current_index if step is None else step
     if not 0 <= step < arrays.num_steps:
-        raise RenderError(f"scenario {arrays.scenario_id}: step {step} outside 0..{arrays.num_steps - 1}")
+        raise RenderError(
+            f"scenario {arrays.scenario_id}: step {step} outside 0..{arrays.num_steps - 1}"
+        )
     check_drawable(arrays)
-    colours = [_OBJECT_STYLE.get(int(t), _OBJECT_STYLE[ObjectType.UNSET])[0]
-               for t in arrays.object_type]
+    colours = [
+        _OBJECT_STYLE.get(int(t), _OBJECT_STYLE[ObjectType.UNSET])[0] for t in arrays.object_type
+    ]
     if 0 <= arrays.sdc_index < arrays.num_objects:
         colours[arrays.sdc_index] = _SDC_COLOUR
     handles = _draw_map(ax, arrays)
@@ -296,15 +393,24 @@ def draw_scenario(ax: Axes, arrays: ScenarioArrays, step: int | None = None,
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     t = arrays.timestamps[step] if arrays.num_steps else 0.0
-    ax.set_title(f"scenario {arrays.scenario_id}  step {step} (t = {t:.1f} s)  "
-                 f"{int(arrays.valid[:, step].sum())} objects", fontsize=10)
+    ax.set_title(
+        f"scenario {arrays.scenario_id}  step {step} (t = {t:.1f} s)  "
+        f"{int(arrays.valid[:, step].sum())} objects",
+        fontsize=10,
+    )
     if legend:
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
-                  frameon=False)
+        ax.legend(
+            handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False
+        )
 
 
-def render_scenario(arrays: ScenarioArrays, path: str | os.PathLike, step: int | None = None,
-                    size: float = 10.0, dpi: int = 150) -> Path:
+def render_scenario(
+    arrays: ScenarioArrays,
+    path: str | os.PathLike,
+    step: int | None = None,
+    size: float = 10.0,
+    dpi: int = 150,
+) -> Path:
     """Write a top-down PNG of ``arrays`` to ``path`` atomically and return the path."""
     path = Path(path)
     fig = Figure(figsize=(size * 1.3, size), dpi=dpi)  # no pyplot: no global figure state

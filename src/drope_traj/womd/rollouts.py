@@ -43,11 +43,18 @@ class ScenarioRolloutArrays:
             return np.repeat(a, num_rollouts, axis=0)
 
         return ScenarioRolloutArrays(
-            self.scenario_id, self.object_id, rep(self.x), rep(self.y), rep(self.z), rep(self.heading)
+            self.scenario_id,
+            self.object_id,
+            rep(self.x),
+            rep(self.y),
+            rep(self.z),
+            rep(self.heading),
         )
 
 
-def logged_rollouts(scenario: ScenarioArrays, num_rollouts: int = NUM_ROLLOUTS) -> ScenarioRolloutArrays:
+def logged_rollouts(
+    scenario: ScenarioArrays, num_rollouts: int = NUM_ROLLOUTS
+) -> ScenarioRolloutArrays:
     """The logged future of every simulated object as ``num_rollouts`` identical rollouts.
 
     This is the ceiling of the realism metrics: a policy that reproduced the log exactly. A

@@ -121,7 +121,10 @@ def rollouts_to_proto(rollouts: ScenarioRolloutArrays) -> Message:
         scene = msg.joint_scenes.add()
         for a, object_id in enumerate(ids):
             scene.simulated_trajectories.add(
-                object_id=object_id, center_x=x[r, a], center_y=y[r, a], center_z=z[r, a],
+                object_id=object_id,
+                center_x=x[r, a],
+                center_y=y[r, a],
+                center_z=z[r, a],
                 heading=h[r, a],
             )
     return msg
@@ -159,7 +162,10 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
     return ScenarioRolloutArrays(
         scenario_id=sid,
         object_id=np.asarray(ids, dtype=np.int64),
-        x=out[0], y=out[1], z=out[2], heading=out[3],
+        x=out[0],
+        y=out[1],
+        z=out[2],
+        heading=out[3],
     )
 
 
@@ -257,7 +263,9 @@ def write_submission(
                 if handle is not None:
                     handle.write(header)
                     handle.close()
-                tmp = out_dir / f".{basename}.{secrets.token_hex(6)}.partial"  # not mkstemp: umask modes
+                tmp = (
+                    out_dir / f".{basename}.{secrets.token_hex(6)}.partial"
+                )  # not mkstemp: umask modes
                 handle = open(tmp, "xb")  # noqa: SIM115 - closed below
                 partial.append(Path(tmp))
                 sizes.append(len(header))
@@ -306,7 +314,9 @@ def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Pat
     names = [Path(s).name for s in shards]
     for name in names:
         if not SHARD_NAME_RE.match(name):
-            raise ValueError(f"shard name {name!r} does not match '.*\\.binproto(-NNNNN-of-NNNNN)?'")
+            raise ValueError(
+                f"shard name {name!r} does not match '.*\\.binproto(-NNNNN-of-NNNNN)?'"
+            )
     if len(set(names)) != len(names):
         raise ValueError(f"duplicate shard names in {names}")
     archive = Path(archive)
@@ -398,8 +408,10 @@ MAX_MAP_DISTANCE_M = 50.0
 #: A speed between two consecutive 10 Hz positions above this is one no road user reaches (m/s,
 #: 252 km/h); the jump from the logged current state to the first simulated step counts too.
 MAX_SPEED_MPS = 70.0
-_OFFICIAL = ("the official WOSAC metric (and this one, which reproduces it) does not penalise "
-             "this: such rollouts can score a higher meta-metric than plausible ones")
+_OFFICIAL = (
+    "the official WOSAC metric (and this one, which reproduces it) does not penalise "
+    "this: such rollouts can score a higher meta-metric than plausible ones"
+)
 
 
 def implausible_rollouts(
@@ -452,9 +464,13 @@ def implausible_rollouts(
         known = rows >= 0
         steps = np.asarray(scenario.x).shape[1] - cur - 1
         n = max(min(num_t, steps), 0)
-        valid = np.asarray(scenario.valid)[rows[known], cur + 1:cur + 1 + n]
-        log_x[known, :n] = np.where(valid, np.asarray(scenario.x, np.float64)[rows[known], cur + 1:cur + 1 + n], np.nan)
-        log_y[known, :n] = np.where(valid, np.asarray(scenario.y, np.float64)[rows[known], cur + 1:cur + 1 + n], np.nan)
+        valid = np.asarray(scenario.valid)[rows[known], cur + 1 : cur + 1 + n]
+        log_x[known, :n] = np.where(
+            valid, np.asarray(scenario.x, np.float64)[rows[known], cur + 1 : cur + 1 + n], np.nan
+        )
+        log_y[known, :n] = np.where(
+            valid, np.asarray(scenario.y, np.float64)[rows[known], cur + 1 : cur + 1 + n], np.nan
+        )
         log_xy = np.stack([log_x.ravel(), log_y.ravel()], axis=1)
         log_ok = np.isfinite(log_xy).all(axis=1)
         log_near = np.zeros(num_a * num_t, bool)
@@ -476,7 +492,9 @@ def implausible_rollouts(
         px = np.concatenate([np.broadcast_to(start_x[None, :, None], (num_r, num_a, 1)), x], axis=2)
         py = np.concatenate([np.broadcast_to(start_y[None, :, None], (num_r, num_a, 1)), y], axis=2)
         with np.errstate(invalid="ignore", over="ignore"):
-            speed = np.hypot(np.diff(px, axis=2), np.diff(py, axis=2)) / 0.1  # [R, A, 80], step t ends at t
+            speed = (
+                np.hypot(np.diff(px, axis=2), np.diff(py, axis=2)) / 0.1
+            )  # [R, A, 80], step t ends at t
         fast = np.nan_to_num(speed, nan=-1.0, posinf=-1.0) > max_speed_mps
         if fast.any():
             worst = int(np.argmax(np.where(fast, speed, -1.0)))

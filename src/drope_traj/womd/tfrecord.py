@@ -410,8 +410,13 @@ def _iter_open(
     kind = _resolve_compression(raw, compression)
     stats.files += 1
     reader = _RecordReader(
-        _Source(_open_stream(raw, kind)), name, kind != "none", skip_corrupt, strict_trailing,
-        stats, max_record_bytes,
+        _Source(_open_stream(raw, kind)),
+        name,
+        kind != "none",
+        skip_corrupt,
+        strict_trailing,
+        stats,
+        max_record_bytes,
     )
     yield from reader
 
@@ -452,9 +457,13 @@ class _RecordReader:
         self.index += 1
 
     def _lost(self, offset: int, exc: BaseException) -> _StreamLost:
-        return _StreamLost(self._error(
-            offset, f"decompression failed: {exc} (the rest of the file cannot be read; "
-            f"{self.good_here} records before this point were read)"))
+        return _StreamLost(
+            self._error(
+                offset,
+                f"decompression failed: {exc} (the rest of the file cannot be read; "
+                f"{self.good_here} records before this point were read)",
+            )
+        )
 
     def _read(self, n: int, offset: int) -> bytes:
         try:
@@ -484,7 +493,8 @@ class _RecordReader:
             crc_ok = masked_crc32c(header[:8]) == length_crc
             if not crc_ok or length > self.max_bytes:
                 reason = (
-                    f"record length {length} exceeds the bound {self.max_bytes}" if crc_ok
+                    f"record length {length} exceeds the bound {self.max_bytes}"
+                    if crc_ok
                     else "length CRC mismatch (corrupt header, or not a TFRecord file; "
                     "a compressed file read with compression='none' fails here)"
                 )
@@ -497,9 +507,13 @@ class _RecordReader:
             if len(payload) < length or len(crc_bytes) < 4:
                 got = len(payload) + len(crc_bytes)
                 self.stats.stream_bytes += len(header) + got
-                self._skip(self._error(
-                    start, f"truncated record: header says {length} payload bytes + 4 CRC bytes, "
-                    f"only {got} left"))
+                self._skip(
+                    self._error(
+                        start,
+                        f"truncated record: header says {length} payload bytes + 4 CRC bytes, "
+                        f"only {got} left",
+                    )
+                )
                 return
             self.stats.stream_bytes += length + 16
             if masked_crc32c(payload) != _U32.unpack(crc_bytes)[0]:
@@ -612,7 +626,8 @@ class TFRecordWriter:
         self._zlib = zlib.compressobj() if self.compression == "zlib" else None
         self._gzip = (
             gzip.GzipFile(fileobj=self._raw, mode="wb", mtime=0, filename="")
-            if self.compression == "gzip" else None
+            if self.compression == "gzip"
+            else None
         )
         self._closed = False
 

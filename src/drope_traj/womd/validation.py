@@ -112,7 +112,9 @@ def check_rollouts(
         )
     missing = np.setdiff1d(sim_ids, ids)
     if missing.size:
-        raise ValueError(f"scenario {sid}: sim agents {missing.tolist()} are missing from the rollouts")
+        raise ValueError(
+            f"scenario {sid}: sim agents {missing.tolist()} are missing from the rollouts"
+        )
     for name in ("x", "y", "z", "heading"):
         values = np.asarray(getattr(rollouts, name))
         bad = ~np.isfinite(values)

@@ -25,8 +25,18 @@ __all__ = ["decode_points", "decode_states"]
 # ObjectState with all ten fields (numbers 2-11): 3 x (tag + f64), 6 x (tag + f32), tag + bool
 # = 59 bytes.
 _FULL_STATE_BYTES = 59
-_FULL_STATE_TAGS = (0, 0x11), (9, 0x19), (18, 0x21), (27, 0x2D), (32, 0x35), (37, 0x3D), \
-    (42, 0x45), (47, 0x4D), (52, 0x55), (57, 0x58)
+_FULL_STATE_TAGS = (
+    (0, 0x11),
+    (9, 0x19),
+    (18, 0x21),
+    (27, 0x2D),
+    (32, 0x35),
+    (37, 0x3D),
+    (42, 0x45),
+    (47, 0x4D),
+    (52, 0x55),
+    (57, 0x58),
+)
 _F64_COLS = np.r_[1:9, 10:18, 19:27]
 _F32_COLS = np.r_[28:32, 33:37, 38:42, 43:47, 48:52, 53:57]
 # WOMD's empty invalid state: center_z and valid only, 2 x tag + f64 + bool = 11 bytes.
@@ -75,7 +85,8 @@ def _state_entries(tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     for track in tracks:
         blob = track.SerializeToString()
         pos = (1 + _varint_size(track.id) if track.HasField("id") else 0) + (
-            2 if track.HasField("object_type") else 0)
+            2 if track.HasField("object_type") else 0
+        )
         end = len(blob)
         for _ in range(len(track.states)):
             # a state is tag 0x1a, a one-byte length (< 128) and the payload
@@ -129,9 +140,11 @@ def decode_states(tracks) -> tuple[np.ndarray, np.ndarray]:
 def _point_prefix(kind: int, data: Message) -> int:
     """Bytes before the first point entry in ``data``'s serialisation (fields < points)."""
     if kind == MapKind.LANE:
-        return (9 if data.HasField("speed_limit_mph") else 0) + (
-            1 + _varint_size(data.type) if data.HasField("type") else 0) + (
-            2 if data.HasField("interpolating") else 0)
+        return (
+            (9 if data.HasField("speed_limit_mph") else 0)
+            + (1 + _varint_size(data.type) if data.HasField("type") else 0)
+            + (2 if data.HasField("interpolating") else 0)
+        )
     if kind in (MapKind.ROAD_LINE, MapKind.ROAD_EDGE):
         return 1 + _varint_size(data.type) if data.HasField("type") else 0
     return 0

@@ -185,7 +185,10 @@ class PoseAttention(nn.Module):
             if pose_kv is None:
                 raise ValueError("pose_kv is required when x_kv holds tokens rather than KeyValues")
             x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
-            k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
+            k, v = (
+                self.split_heads(self.k_proj(x_kv)),
+                self.split_heads(self.v_proj(x_kv)),
+            )  # [B, H, Nk, D]
             q, k = self.rotate(q, k, pose_q, pose_kv)  # [B, H, Nq, D], [B, H, Nk, D]
             kv = KeyValues(k, v, pose_kv)
         nq, nk = q.shape[2], kv.k.shape[2]
@@ -198,7 +201,10 @@ class PoseAttention(nn.Module):
     def project_kv(self, x_kv: Tensor, pose_kv: Tensor) -> KeyValues:
         """Keys and values of ``x_kv [B, Nk, C]`` at ``pose_kv [B, Nk, 3]`` (reuse as ``x_kv``)."""
         x_kv = self.embed_pose(x_kv, pose_kv)  # [B, Nk, C]
-        k, v = self.split_heads(self.k_proj(x_kv)), self.split_heads(self.v_proj(x_kv))  # [B, H, Nk, D]
+        k, v = (
+            self.split_heads(self.k_proj(x_kv)),
+            self.split_heads(self.v_proj(x_kv)),
+        )  # [B, H, Nk, D]
         return KeyValues(self.rotate_keys(k, pose_kv), v, pose_kv)
 
     def encode_relation(

@@ -50,9 +50,16 @@ class IntraHeadAttention(RotaryAttention):
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
-        super().__init__(dim=dim, num_heads=num_heads, min_wavelength=min_wavelength,
-                         max_wavelength=max_wavelength, harmonics=harmonics,
-                         value_transport=value_transport, dropout=dropout, bias=bias)
+        super().__init__(
+            dim=dim,
+            num_heads=num_heads,
+            min_wavelength=min_wavelength,
+            max_wavelength=max_wavelength,
+            harmonics=harmonics,
+            value_transport=value_transport,
+            dropout=dropout,
+            bias=bias,
+        )
         rope_pairs = round(rope_fraction * self.num_pairs)
         if not 0 < rope_pairs < self.num_pairs or rope_pairs % 2 != 0:
             raise ValueError(

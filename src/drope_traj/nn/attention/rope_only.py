@@ -42,9 +42,16 @@ class RoPEOnlyAttention(RotaryAttention):
         dropout: float = 0.0,
         bias: bool = True,
     ) -> None:
-        super().__init__(dim=dim, num_heads=num_heads, min_wavelength=min_wavelength,
-                         max_wavelength=max_wavelength, harmonics=1,
-                         value_transport=value_transport, dropout=dropout, bias=bias)
+        super().__init__(
+            dim=dim,
+            num_heads=num_heads,
+            min_wavelength=min_wavelength,
+            max_wavelength=max_wavelength,
+            harmonics=1,
+            value_transport=value_transport,
+            dropout=dropout,
+            bias=bias,
+        )
         self.heading_base = heading_base
 
     def angle_weights(self) -> Tensor:

@@ -110,9 +110,7 @@ class FourierEmbedding(nn.Module):
 
 
 @torch.no_grad()
-def nearest_keys(
-    xy_q: Tensor, xy_k: Tensor, allowed: Tensor, k: int
-) -> tuple[Tensor, Tensor]:
+def nearest_keys(xy_q: Tensor, xy_k: Tensor, allowed: Tensor, k: int) -> tuple[Tensor, Tensor]:
     """Indices of the ``k`` nearest allowed keys of each query, scanned in query blocks.
 
     The [Nq, Nk] distance matrix is never held whole: blocks of queries keep the scan's peak at
@@ -184,9 +182,15 @@ class RelativePoseEncoder(nn.Module):
         else:
             allowed = mask[:, 0]  # [B|1, Nq|1, Nk]
         if self.k_neighbours is None:
-            index, valid, pose_sel = None, allowed.expand(b, nq, nk), pose_kv[:, None]  # [B, 1, Nk, 3]
+            index, valid, pose_sel = (
+                None,
+                allowed.expand(b, nq, nk),
+                pose_kv[:, None],
+            )  # [B, 1, Nk, 3]
         else:
-            index, valid = nearest_keys(pose_q[..., :2], pose_kv[..., :2], allowed, min(self.k_neighbours, nk))
+            index, valid = nearest_keys(
+                pose_q[..., :2], pose_kv[..., :2], allowed, min(self.k_neighbours, nk)
+            )
             pose_sel = gather_keys(pose_kv, index)  # [B, Nq, K, 3]
         rel = relative_pose(pose_q[:, :, None], pose_sel)  # [B, Nq, K, 3]
         embedding = None
