@@ -32,9 +32,7 @@ from typing import NamedTuple
 
 import torch
 
-#: Length of one policy step (2 Hz) and of one WOSAC step (10 Hz), seconds.
-STEP_SECONDS = 0.5
-SUBSTEPS = 5
+from drope_traj.layout import TOKEN_DT, TOKEN_STRIDE
 
 _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
 
@@ -114,8 +112,8 @@ class ActionSpace:
     vehicle: TypeDynamics = field(default_factory=TypeDynamics)
     pedestrian: TypeDynamics = field(default_factory=TypeDynamics)
     cyclist: TypeDynamics = field(default_factory=TypeDynamics)
-    dt: float = STEP_SECONDS
-    substeps: int = SUBSTEPS
+    dt: float = TOKEN_DT
+    substeps: int = TOKEN_STRIDE
 
     def __post_init__(self) -> None:
         # Hydra hands over ListConfig / DictConfig; freeze them into tuples / dataclasses.
@@ -142,8 +140,8 @@ class ActionSpace:
         vehicle: TypeDynamics | Mapping | None = None,
         pedestrian: TypeDynamics | Mapping | None = None,
         cyclist: TypeDynamics | Mapping | None = None,
-        dt: float = STEP_SECONDS,
-        substeps: int = SUBSTEPS,
+        dt: float = TOKEN_DT,
+        substeps: int = TOKEN_STRIDE,
     ) -> "ActionSpace":
         """Build the bins with ``power_bins`` (the form the configs use)."""
         return cls(
@@ -249,10 +247,10 @@ def forward_step(
     state: torch.Tensor,
     accel: torch.Tensor,
     yaw_rate: torch.Tensor,
-    dt: float = STEP_SECONDS,
+    dt: float = TOKEN_DT,
     agent_type: torch.Tensor | None = None,
     space: ActionSpace | None = None,
-    substeps: int = SUBSTEPS,
+    substeps: int = TOKEN_STRIDE,
 ) -> torch.Tensor:
     """Advance ``state`` by one action step of ``dt`` seconds.
 
@@ -279,7 +277,7 @@ def rollout(
     state0: torch.Tensor,
     accel: torch.Tensor,
     yaw_rate: torch.Tensor,
-    dt: float = STEP_SECONDS,
+    dt: float = TOKEN_DT,
     agent_type: torch.Tensor | None = None,
     space: ActionSpace | None = None,
 ) -> torch.Tensor:
@@ -287,18 +285,18 @@ def rollout(
 
     The end of every step of ``upsample_10hz`` (the same sub-step integration as ``forward_step``).
     """
-    fine = upsample_10hz(state0, accel, yaw_rate, dt, agent_type, space, SUBSTEPS)  # [..., 5S, 4]
-    return fine[..., SUBSTEPS - 1 :: SUBSTEPS, :]
+    fine = upsample_10hz(state0, accel, yaw_rate, dt, agent_type, space, TOKEN_STRIDE)  # [..., 5S, 4]
+    return fine[..., TOKEN_STRIDE - 1 :: TOKEN_STRIDE, :]
 
 
 def upsample_10hz(
     state0: torch.Tensor,
     accel: torch.Tensor,
     yaw_rate: torch.Tensor,
-    dt: float = STEP_SECONDS,
+    dt: float = TOKEN_DT,
     agent_type: torch.Tensor | None = None,
     space: ActionSpace | None = None,
-    substeps: int = SUBSTEPS,
+    substeps: int = TOKEN_STRIDE,
 ) -> torch.Tensor:
     """10 Hz states of a 2 Hz action sequence, the action held constant within each step.
 
@@ -494,8 +492,6 @@ def replay(
 
 
 __all__ = [
-    "STEP_SECONDS",
-    "SUBSTEPS",
     "ActionSpace",
     "InferredActions",
     "TypeDynamics",

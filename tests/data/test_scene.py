@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
 from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
 from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
@@ -28,7 +28,7 @@ def test_fields_shapes_and_dtypes() -> None:
         assert str(value.dtype).startswith("<U") if dtype == "str" else value.dtype == np.dtype(dtype), name
         assert value.ndim == (len(shape.split(",")) if shape else 0), name
     a = len(scene["agent_id"])
-    assert scene["agent_pos"].shape == (a, NUM_STEPS, 2)
+    assert scene["agent_pos"].shape == (a, TOKEN_NUM_STEPS, 2)
     assert scene["map_points"].shape[1:] == (5, 2)
     assert str(scene["source"]) == "file.tfrecord" and int(scene["record_index"]) == 7
     assert str(scene["scenario_id"]) == sc.scenario_id
@@ -56,7 +56,7 @@ def test_wosac_agent_sets_and_labels() -> None:
     assert (scene["agent_pos"][~scene["agent_valid"]] == 0).all()
     assert (np.abs(scene["agent_heading"]) <= np.pi).all()
     # Origin = sdc at the current step.
-    np.testing.assert_allclose(scene["agent_pos"][0, CURRENT_STEP], 0.0, atol=1e-6)
+    np.testing.assert_allclose(scene["agent_pos"][0, TOKEN_CURRENT_STEP], 0.0, atol=1e-6)
 
 
 def test_agent_cap_keeps_every_sim_agent() -> None:

@@ -27,9 +27,10 @@ import pytest
 import torch
 
 from drope_traj.bench.wosac import generated_rollouts
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import METRIC_FIELDS, score_scenario
 from drope_traj.metrics import features as F
-from drope_traj.metrics.scene import CURRENT_INDEX, DT, build_scenes
+from drope_traj.metrics.scene import build_scenes
 from drope_traj.metrics.scoring import ScenarioMaps
 from drope_traj.womd.convert import load_scenarios
 
@@ -174,7 +175,7 @@ def scene_inputs(generated) -> list:
 
 
 def test_traffic_light_violation_equals_dense_reference(scene_inputs) -> None:
-    c, fired = CURRENT_INDEX, 0
+    c, fired = WOMD_CURRENT_INDEX, 0
     for scenario, scenes, maps in scene_inputs:
         ev = scenes.eval_index
         args = (scenes.x[:, ev, c:], scenes.y[:, ev, c:], scenes.valid[:, ev, c:], maps.traffic_lights, c)
@@ -213,7 +214,7 @@ def _road_edge_brute(road: F.RoadEdgeMap, q: torch.Tensor, chunk: int = 256) -> 
 
 def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> None:
     """Corner groups of simulated boxes (most deep inside the road, some far off it)."""
-    fut = slice(CURRENT_INDEX + 1, None)
+    fut = slice(WOMD_CURRENT_INDEX + 1, None)
     gen = torch.Generator().manual_seed(1)
     for scenario, scenes, maps in scene_inputs:
         ev = scenes.eval_index
@@ -254,7 +255,7 @@ def _distance_to_nearest_object_dense(x, y, heading, length, width, valid, eval_
 
 
 def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None:
-    fut = slice(CURRENT_INDEX + 1, None)
+    fut = slice(WOMD_CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
         x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
         args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut], scenes.valid[..., fut],
@@ -272,11 +273,11 @@ def test_distance_to_nearest_object_equals_dense_reference(scene_inputs) -> None
 
 
 def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
-    fut = slice(CURRENT_INDEX + 1, None)
+    fut = slice(WOMD_CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
         x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
         args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut],
-                F.speed_2d(scenes.x, scenes.y, DT)[..., fut], scenes.valid[..., fut],
+                F.speed_2d(scenes.x, scenes.y, WOMD_DT)[..., fut], scenes.valid[..., fut],
                 scenes.eval_index)
         got, want = F.time_to_collision(*args), _time_to_collision_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id

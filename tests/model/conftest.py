@@ -11,8 +11,9 @@ import math
 import pytest
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 
 
 def tiny_action_space() -> ActionSpace:
@@ -31,7 +32,7 @@ def synthetic_batch(
 ) -> SceneBatch:
     """A random but self-consistent ``SceneBatch`` (last agent of scene 1 is padding)."""
     g = torch.Generator().manual_seed(seed)
-    b, a, t, m, p = batch_size, num_agents, NUM_STEPS, num_map, num_points
+    b, a, t, m, p = batch_size, num_agents, TOKEN_NUM_STEPS, num_map, num_points
     agent_type = torch.randint(1, 4, (b, a), generator=g)
     state0 = torch.cat(
         (torch.rand(b, a, 2, generator=g) * 60 - 30, torch.rand(b, a, 1, generator=g) * 2 * math.pi - math.pi,
@@ -42,7 +43,7 @@ def synthetic_batch(
     agent_mask = torch.ones(b, a, dtype=torch.bool)
     agent_mask[-1, -1] = False
     valid = agent_mask[:, :, None].expand(b, a, t).clone()
-    valid[0, 0, :CURRENT_STEP] = False  # appears at the current step
+    valid[0, 0, :TOKEN_CURRENT_STEP] = False  # appears at the current step
     labels = torch.cat((action, torch.full((b, a, 1), -1)), dim=2)
     labels = labels.masked_fill(~(valid & torch.roll(valid, -1, dims=2)), -1)
     labels[:, :, -1] = -1
@@ -56,8 +57,8 @@ def synthetic_batch(
         agent_size=torch.tensor([4.5, 2.0, 1.6], dtype=dtype).expand(b, a, 3).clone(),
         agent_pos=states[..., :2].contiguous(), agent_heading=states[..., 2].contiguous(), agent_speed=speed,
         agent_vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1), agent_valid=valid,
-        action=labels, prev_action=prev, agent_sim_mask=valid[:, :, CURRENT_STEP].clone(),
-        agent_eval_mask=valid[:, :, CURRENT_STEP].clone(), agent_z=torch.zeros(b, a, dtype=dtype),
+        action=labels, prev_action=prev, agent_sim_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(),
+        agent_eval_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(), agent_z=torch.zeros(b, a, dtype=dtype),
         sdc_index=torch.zeros(b, dtype=torch.long), map_mask=map_mask, map_points=map_points,
         map_pos=(torch.rand(b, m, 2, generator=g) * 60 - 30).to(dtype),
         map_heading=(torch.rand(b, m, generator=g) * 2 * math.pi - math.pi).to(dtype),

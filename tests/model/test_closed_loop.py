@@ -7,10 +7,11 @@ import functools
 import pytest
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError, DataError
 from drope_traj.hydra_utils import init_weights
 from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.inputs import agent_inputs
 from drope_traj.model.module import DRoPETrajModule
@@ -20,16 +21,16 @@ from drope_traj.model.sampling import Sampler
 from .conftest import synthetic_batch
 from .test_network import tiny_net
 
-TOKENS = slice(0, NUM_STEPS - 1)
-FUTURE_TOKENS = slice(CURRENT_STEP + 1, NUM_STEPS - 1)
+TOKENS = slice(0, TOKEN_NUM_STEPS - 1)
+FUTURE_TOKENS = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS - 1)
 
 
 def _late_agent_batch(space: ActionSpace) -> SceneBatch:
     """The synthetic batch with agent 1 of scene 0 appearing only after the current step."""
     batch = synthetic_batch(space, dtype=torch.float64)
-    batch.agent_valid[0, 1, : CURRENT_STEP + 1] = False
-    batch.action[0, 1, : CURRENT_STEP + 1] = -1
-    batch.prev_action[0, 1, : CURRENT_STEP + 2] = -1
+    batch.agent_valid[0, 1, : TOKEN_CURRENT_STEP + 1] = False
+    batch.action[0, 1, : TOKEN_CURRENT_STEP + 1] = -1
+    batch.prev_action[0, 1, : TOKEN_CURRENT_STEP + 2] = -1
     batch.agent_sim_mask[0, 1] = batch.agent_eval_mask[0, 1] = False
     return batch
 
@@ -41,7 +42,7 @@ def test_the_whole_vocabulary_as_candidates_replays_the_log(space: ActionSpace) 
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=space.num_actions))
     logged = agent_inputs(batch, TOKENS)
     rolled = out.rolled
-    assert torch.equal(rolled, batch.agent_valid[:, :, CURRENT_STEP] & batch.agent_mask)
+    assert torch.equal(rolled, batch.agent_valid[:, :, TOKEN_CURRENT_STEP] & batch.agent_mask)
     torch.testing.assert_close(out.agents.pos[rolled], logged.pos[rolled], rtol=0, atol=1e-6)
     torch.testing.assert_close(out.agents.heading[rolled], logged.heading[rolled], rtol=0, atol=1e-6)
     torch.testing.assert_close(out.agents.speed[rolled], logged.speed[rolled], rtol=0, atol=1e-6)
@@ -57,14 +58,14 @@ def test_one_candidate_drives_like_the_greedy_rollout(space: ActionSpace) -> Non
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=1))
     greedy = rollout(net, batch, space, Sampler(top_k=1), 1, torch.Generator().manual_seed(0))
     rolled = out.rolled  # [B, A]
-    sim_pos = greedy.pos[:, 0, :, : NUM_STEPS - CURRENT_STEP - 2]  # states after actions 2..16 -> tokens 3..17
+    sim_pos = greedy.pos[:, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2]  # states after actions 2..16 -> tokens 3..17
     torch.testing.assert_close(out.agents.pos[:, :, FUTURE_TOKENS][rolled], sim_pos[rolled], rtol=0, atol=1e-9)
     assert torch.equal(out.agents.prev_action[:, :, FUTURE_TOKENS][rolled],
-                       greedy.action[:, 0, :, : NUM_STEPS - CURRENT_STEP - 2][rolled])
+                       greedy.action[:, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2][rolled])
     assert bool(out.agents.valid[:, :, FUTURE_TOKENS][rolled].all())
     assert float(out.drift) > 0.1  # an untrained greedy policy leaves the log
     # every simulated step whose logged next state exists has a label (towards the log)
-    log_next = batch.agent_valid[:, :, CURRENT_STEP + 2 : NUM_STEPS]  # [B, A, 15]
+    log_next = batch.agent_valid[:, :, TOKEN_CURRENT_STEP + 2 : TOKEN_NUM_STEPS]  # [B, A, 15]
     assert torch.equal((out.labels[:, :, FUTURE_TOKENS] >= 0)[rolled], log_next[rolled])
 
 
@@ -77,7 +78,7 @@ def test_agents_not_rolled_keep_their_logged_tokens_and_labels(space: ActionSpac
         assert torch.equal(getattr(out.agents, name)[0, 1], getattr(logged, name)[0, 1]), name
     assert torch.equal(out.labels[0, 1], batch.action[0, 1, TOKENS])
     # and the history of every agent stays the log
-    hist = slice(0, CURRENT_STEP + 1)
+    hist = slice(0, TOKEN_CURRENT_STEP + 1)
     assert torch.equal(out.agents.pos[:, :, hist], logged.pos[:, :, hist])
 
 

@@ -7,8 +7,9 @@ import functools
 import pytest
 import torch
 
-from drope_traj.data.batch import NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.network import DRoPETraj
@@ -17,19 +18,19 @@ from .conftest import synthetic_batch
 
 
 def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
-    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=NUM_STEPS - 1)
+    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=TOKEN_NUM_STEPS - 1)
     kwargs.update(overrides)
     torch.manual_seed(0)
     return DRoPETraj(attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions, **kwargs).eval()
 
 
 def logits(net: DRoPETraj, batch: SceneBatch) -> torch.Tensor:
-    return net(agent_inputs(batch, slice(0, NUM_STEPS - 1)), map_inputs(batch))
+    return net(agent_inputs(batch, slice(0, TOKEN_NUM_STEPS - 1)), map_inputs(batch))
 
 
 def test_logits_shape_and_finite(space: ActionSpace, batch: SceneBatch) -> None:
     out = logits(tiny_net(space), batch)
-    assert out.shape == (2, 6, NUM_STEPS - 1, space.num_actions)
+    assert out.shape == (2, 6, TOKEN_NUM_STEPS - 1, space.num_actions)
     assert torch.isfinite(out).all()
 
 
@@ -80,12 +81,12 @@ def test_future_tokens_do_not_influence_past_logits(space: ActionSpace, batch: S
 def test_incremental_decoding_with_kv_cache_matches_full_sequence(space: ActionSpace) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
     net = tiny_net(space).double()
-    agents = agent_inputs(batch, slice(0, NUM_STEPS - 1))
+    agents = agent_inputs(batch, slice(0, TOKEN_NUM_STEPS - 1))
     map_ctx = net.encode_map(map_inputs(batch))
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
     caches = net.empty_caches()
     pieces = [net.decode(agent_inputs(batch, slice(0, 3)), map_ctx, caches)]
-    for t in range(3, NUM_STEPS - 1):
+    for t in range(3, TOKEN_NUM_STEPS - 1):
         pieces.append(net.decode(agent_inputs(batch, slice(t, t + 1)), map_ctx, caches))
     torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)
 

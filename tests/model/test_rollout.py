@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_FUTURE, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE, WOMD_NUM_FUTURE
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
 from drope_traj.model.rollout import current_state, rollout
 from drope_traj.model.sampling import Sampler, sample_categorical
-from drope_traj.womd.rollouts import NUM_SIM_STEPS
 
 from .conftest import synthetic_batch
 from .test_network import tiny_net
@@ -36,7 +36,7 @@ def test_rollout_shapes_masks_and_seeding(space: ActionSpace, batch: SceneBatch)
     net = tiny_net(space)
     a, b = run(net, batch, space, 1, True), run(net, batch, space, 1, True)
     c = run(net, batch, space, 2, True)
-    assert a.state.shape == (2, 3, 6, NUM_FUTURE, 4) and a.action.shape == (2, 3, 6, NUM_FUTURE)
+    assert a.state.shape == (2, 3, 6, TOKEN_NUM_FUTURE, 4) and a.action.shape == (2, 3, 6, TOKEN_NUM_FUTURE)
     assert torch.equal(a.action, b.action) and not torch.equal(a.action, c.action)
     sim = batch.agent_sim_mask & batch.agent_mask
     assert (a.action[~sim[:, None].expand(-1, 3, -1)] == -1).all()
@@ -93,7 +93,7 @@ def test_constant_velocity_keeps_speed_and_heading(space: ActionSpace, batch: Sc
     cv = constant_velocity(batch, space)
     s0 = current_state(batch)
     sim = cv.sim_mask
-    t = torch.arange(1, NUM_FUTURE + 1, dtype=s0.dtype) * space.dt  # [S]
+    t = torch.arange(1, TOKEN_NUM_FUTURE + 1, dtype=s0.dtype) * space.dt  # [S]
     heading, speed = s0[..., 2:3], s0[..., 3:4]
     expected = s0[..., None, :2] + (speed * t)[..., None] * torch.stack((heading.cos(), heading.sin()), -1)
     torch.testing.assert_close(cv.pos[:, 0][sim], expected[sim], atol=1e-4, rtol=1e-5)
@@ -108,7 +108,7 @@ def test_conversion_to_scenario_rollouts(space: ActionSpace) -> None:
     assert [o.scenario_id for o in out] == batch.scenario_id
     for b, o in enumerate(out):
         sim = res.sim_mask[b]
-        assert o.x.shape == (2, int(sim.sum()), NUM_SIM_STEPS) and o.x.dtype == np.float32
+        assert o.x.shape == (2, int(sim.sum()), WOMD_NUM_FUTURE) and o.x.dtype == np.float32
         np.testing.assert_array_equal(o.object_id, batch.agent_id[b, sim].numpy())
         # every fifth 10 Hz step is the 2 Hz state, shifted back into the scenario frame
         np.testing.assert_allclose(o.x[:, :, 4::5], res.state[b][:, sim, :, 0].numpy() + batch.origin[b, 0].item(),
@@ -121,6 +121,6 @@ def test_conversion_to_scenario_rollouts(space: ActionSpace) -> None:
 def test_history_is_ground_truth(space: ActionSpace, batch: SceneBatch) -> None:
     """The rollout starts from the logged current state for every rollout."""
     res = run(tiny_net(space), batch, space, 0, True)
-    c = CURRENT_STEP  # the logged state, read straight from the batch (not through current_state)
+    c = TOKEN_CURRENT_STEP  # the logged state, read straight from the batch (not through current_state)
     assert res.state0[..., :2].equal(batch.agent_pos[:, :, c])
     assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(batch.agent_speed[:, :, c])

@@ -25,8 +25,9 @@ from pathlib import Path
 import torch
 
 from drope_traj.bench.common import machine_line
-from drope_traj.data.batch import NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.model.rollout import rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
@@ -47,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def synthetic_scene(space: ActionSpace, num_agents: int, num_map: int, seed: int = 0) -> SceneBatch:
     """One scene of vehicles on random kinematic paths and random straight map segments."""
     g = torch.Generator().manual_seed(seed)
-    a, t, m, p = num_agents, NUM_STEPS, num_map, 11
+    a, t, m, p = num_agents, TOKEN_NUM_STEPS, num_map, 11
     types = torch.ones(1, a, dtype=torch.long)
     state0 = torch.cat((torch.rand(1, a, 2, generator=g) * 200 - 100, torch.rand(1, a, 1, generator=g) * 6.28 - 3.14,
                         torch.rand(1, a, 1, generator=g) * 12), -1)

@@ -120,17 +120,18 @@ def generated_rollouts(scenario, num_rollouts: int = 32, seed: int = 0):
     """
     import numpy as np
 
-    from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
+    from drope_traj.layout import WOMD_NUM_FUTURE
+    from drope_traj.womd.rollouts import ScenarioRolloutArrays
 
     rng = np.random.default_rng(seed)
     c = scenario.current_index
     sim = np.nonzero(scenario.valid[:, c])[0]
-    steps = np.arange(1, NUM_SIM_STEPS + 1) * 0.1
-    fut = slice(c + 1, c + 1 + NUM_SIM_STEPS)
+    steps = np.arange(1, WOMD_NUM_FUTURE + 1) * 0.1
+    fut = slice(c + 1, c + 1 + WOMD_NUM_FUTURE)
     x0, y0 = scenario.x[sim, c : c + 1], scenario.y[sim, c : c + 1]
     vx = np.asarray(scenario.vx, np.float64)[sim, c : c + 1]
     vy = np.asarray(scenario.vy, np.float64)[sim, c : c + 1]
-    h0 = np.repeat(np.asarray(scenario.heading, np.float64)[sim, c : c + 1], NUM_SIM_STEPS, 1)
+    h0 = np.repeat(np.asarray(scenario.heading, np.float64)[sim, c : c + 1], WOMD_NUM_FUTURE, 1)
     fut_valid = scenario.valid[sim, fut]
     log_x = np.where(fut_valid, scenario.x[sim, fut], x0 + vx * steps)
     log_y = np.where(fut_valid, scenario.y[sim, fut], y0 + vy * steps)
@@ -143,11 +144,11 @@ def generated_rollouts(scenario, num_rollouts: int = 32, seed: int = 0):
             ys.append(y0 + vy * scale * steps)
             hs.append(h0 + rng.normal(0, 0.02, h0.shape))
         else:
-            walk = np.cumsum(rng.normal(0, 0.1 * (1 + r % 5), (2, len(sim), NUM_SIM_STEPS)), -1)
+            walk = np.cumsum(rng.normal(0, 0.1 * (1 + r % 5), (2, len(sim), WOMD_NUM_FUTURE)), -1)
             xs.append(log_x + walk[0])
             ys.append(log_y + walk[1])
             hs.append(log_h + rng.normal(0, 0.05, log_h.shape))
-    z = np.repeat(scenario.z[sim, c : c + 1], NUM_SIM_STEPS, 1)
+    z = np.repeat(scenario.z[sim, c : c + 1], WOMD_NUM_FUTURE, 1)
     return ScenarioRolloutArrays(
         scenario_id=scenario.scenario_id,
         object_id=scenario.object_id[sim].copy(),

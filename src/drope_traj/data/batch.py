@@ -1,7 +1,8 @@
 """``SceneBatch``: the padded, model-ready batch the DataModule yields.
 
-Time axis: 2 Hz steps taken from WOMD's 10 Hz indices 0, 5, ..., 90, so T = 19 with the current
-step at ``CURRENT_STEP = 2`` (3 history steps incl. current, 16 future steps = 8 s).
+Time axis: the 2 Hz token layout of :mod:`drope_traj.layout`: WOMD's 10 Hz indices 0, 5, ..., 90,
+so T = ``TOKEN_NUM_STEPS`` = 19 with the current step at ``TOKEN_CURRENT_STEP`` = 2 (3 history
+steps incl. current, 16 future steps = 8 s).
 
 Positions are in a per-scene frame: the scenario frame translated by ``origin`` (the sdc's
 position at the current step) so that float32 keeps millimetre precision. No rotation is
@@ -18,10 +19,6 @@ from dataclasses import dataclass, fields
 import torch
 
 from drope_traj.womd.arrays import ScenarioArrays
-
-NUM_STEPS = 19
-CURRENT_STEP = 2
-NUM_FUTURE = NUM_STEPS - CURRENT_STEP - 1  # 16
 
 
 @dataclass

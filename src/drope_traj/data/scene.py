@@ -37,16 +37,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS
 from drope_traj.data.schema import SCHEMA
 from drope_traj.kinematics import ActionSpace, infer_actions
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS, TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
 log = logging.getLogger(__name__)
-
-#: WOMD 10 Hz steps per 2 Hz step, and the WOMD current index the 2 Hz grid is aligned to.
-STRIDE = 5
-WOMD_CURRENT = 10
 
 #: Per-scene members written to shards: name -> (dtype stored, shape with symbols); derived from
 #: ``schema.SCHEMA``, which declares them (with groups and finiteness rules) once.
@@ -88,9 +84,11 @@ class SceneError(ValueError):
 
 def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
     """WOMD indices of the 2 Hz grid; raises ``SceneError`` unless it matches ``SceneBatch``."""
-    if current_index != WOMD_CURRENT or num_steps < WOMD_CURRENT + STRIDE * (NUM_STEPS - CURRENT_STEP - 1) + 1:
-        raise SceneError(f"expected >= 91 steps with current index 10, got {num_steps} steps, current {current_index}")
-    return np.arange(0, STRIDE * NUM_STEPS, STRIDE)
+    last = WOMD_CURRENT_INDEX + TOKEN_STRIDE * (TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 1)  # 90
+    if current_index != WOMD_CURRENT_INDEX or num_steps < last + 1:
+        raise SceneError(f"expected >= {last + 1} steps with current index {WOMD_CURRENT_INDEX}, "
+                         f"got {num_steps} steps, current {current_index}")
+    return np.arange(0, TOKEN_STRIDE * TOKEN_NUM_STEPS, TOKEN_STRIDE)
 
 
 # --- agents -------------------------------------------------------------------------------------
@@ -99,7 +97,7 @@ def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
 def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.ndarray, int, int]:
     """Objects to keep, in order: sdc, other sim/eval agents, others; nearest to the sdc first.
 
-    Only the history and the current step decide (2 Hz steps ``0..CURRENT_STEP``): context agents
+    Only the history and the current step decide (tokens ``0..TOKEN_CURRENT_STEP``): context agents
     are the objects seen there, ranked by their closest approach to the sdc there. An object seen
     only in the future is never kept, and nothing of the future changes which objects are kept or
     their order, so the model's inputs carry no trace of the future. Sim and eval agents (seen at
@@ -108,14 +106,14 @@ def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.nda
     Returns:
         ``(kept object indices, context agents dropped by the cap, sim agents over the cap)``.
     """
-    past = idx[: CURRENT_STEP + 1]  # WOMD indices of the history and current 2 Hz steps
+    past = idx[: TOKEN_CURRENT_STEP + 1]  # WOMD indices of the history and current 2 Hz steps
     valid_past = sc.valid[:, past]  # [A, T0]
-    must = sc.valid[:, WOMD_CURRENT].copy()  # sim agents
+    must = sc.valid[:, WOMD_CURRENT_INDEX].copy()  # sim agents
     must[sc.tracks_to_predict] = True
     must[sc.sdc_index] = True
     must &= sc.valid[:, idx].any(-1)
     candidate = must | valid_past.any(-1)
-    sdc_xy = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]])
+    sdc_xy = np.array([sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]])
     dist = np.hypot(sc.x[:, past] - sdc_xy[0], sc.y[:, past] - sdc_xy[1])  # [A, T0]
     dist = np.where(valid_past, dist, np.inf).min(-1)  # [A]
     group = np.where(np.arange(sc.num_objects) == sc.sdc_index, 0, np.where(must, 1, 2))
@@ -142,14 +140,14 @@ def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: 
     x, y, heading, speed = (np.where(zero, 0.0, a) for a in (x, y, heading, speed))
     vel_local = np.where(zero[..., None], 0.0, vel_local)
     # Size and z at the current step, else at the first valid 2 Hz step.
-    ref = np.where(valid[:, CURRENT_STEP], CURRENT_STEP, valid.argmax(-1))
+    ref = np.where(valid[:, TOKEN_CURRENT_STEP], TOKEN_CURRENT_STEP, valid.argmax(-1))
     ref10 = idx[ref]
     size = np.stack((sc.length[keep, ref10], sc.width[keep, ref10], sc.height[keep, ref10]), axis=-1)
     types = sc.object_type[keep].astype(np.int64)
 
     t_valid = torch.from_numpy(valid)
-    reset = torch.zeros(NUM_STEPS, dtype=torch.bool)
-    reset[CURRENT_STEP] = True
+    reset = torch.zeros(TOKEN_NUM_STEPS, dtype=torch.bool)
+    reset[TOKEN_CURRENT_STEP] = True
     labels = infer_actions(
         torch.from_numpy(np.stack((x, y), axis=-1)), torch.from_numpy(heading),
         torch.from_numpy(speed), t_valid, torch.from_numpy(types), space,
@@ -171,8 +169,8 @@ def agent_arrays(sc: ScenarioArrays, keep: np.ndarray, idx: np.ndarray, origin: 
         "agent_valid": valid,
         "action": labels.astype(np.int16),
         "prev_action": prev.astype(np.int16),
-        "agent_sim_mask": sc.valid[keep, WOMD_CURRENT].copy(),
-        "agent_eval_mask": eval_mask[keep] & sc.valid[keep, WOMD_CURRENT],
+        "agent_sim_mask": sc.valid[keep, WOMD_CURRENT_INDEX].copy(),
+        "agent_eval_mask": eval_mask[keep] & sc.valid[keep, WOMD_CURRENT_INDEX],
         "agent_z": sc.z[keep, ref10].astype(np.float32),
     }
 
@@ -281,16 +279,16 @@ def build_scene(sc: ScenarioArrays, space: ActionSpace, config: SceneConfig, sou
         SceneError: if the scenario cannot be used (wrong time axis, invalid sdc at current).
     """
     idx = two_hz_indices(sc.num_steps, sc.current_index)
-    if not (0 <= sc.sdc_index < sc.num_objects) or not sc.valid[sc.sdc_index, WOMD_CURRENT]:
+    if not (0 <= sc.sdc_index < sc.num_objects) or not sc.valid[sc.sdc_index, WOMD_CURRENT_INDEX]:
         raise SceneError(f"sdc (index {sc.sdc_index}) is missing or invalid at the current step")
-    origin = np.array([sc.x[sc.sdc_index, WOMD_CURRENT], sc.y[sc.sdc_index, WOMD_CURRENT]], dtype=np.float64)
+    origin = np.array([sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]], dtype=np.float64)
     keep, dropped, over = select_agents(sc, idx, config.max_agents)
     if over:
         log.warning("scenario %s: %d sim agents exceed max_agents=%d; all are kept",
-                    sc.scenario_id, int(sc.valid[:, WOMD_CURRENT].sum()), config.max_agents)
+                    sc.scenario_id, int(sc.valid[:, WOMD_CURRENT_INDEX].sum()), config.max_agents)
     scene = agent_arrays(sc, keep, idx, origin, space, config)
-    past = scene["agent_valid"][:, : CURRENT_STEP + 1]
-    anchors = scene["agent_pos"][:, : CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
+    past = scene["agent_valid"][:, : TOKEN_CURRENT_STEP + 1]
+    anchors = scene["agent_pos"][:, : TOKEN_CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
     tokens, map_dropped = cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
     scene.update(tokens)
     scene.update(log_payload(sc))

@@ -43,11 +43,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drope_traj.layout import TOKEN_NUM_STEPS
+
 #: Shard layout version; bump on any change to ``SCHEMA`` (a reader refuses other versions).
 FORMAT_VERSION = 2
 
 #: Fixed symbol sizes.
-FIXED_SIZES = {"T": 19}
+FIXED_SIZES = {"T": TOKEN_NUM_STEPS}
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ every feature at once (../shared/docs/wosac-metrics.md §1.3):
 * sim scenes are valid at every future step; the log scene keeps logged validity.
 
 The rollouts are first checked by ``drope_traj.womd.validation.check_rollouts`` (re-exported
-here with the WOMD layout constants the metrics assume).
+here); the WOMD layout the metrics assume is :mod:`drope_traj.layout`'s.
 """
 
 from __future__ import annotations
@@ -21,17 +21,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from drope_traj.layout import WOMD_CURRENT_INDEX
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from drope_traj.womd.validation import (
-    CURRENT_INDEX,
-    DT,
-    NUM_STEPS,
     check_rollouts,
     check_scenario,
     eval_agent_indices,
     sim_agent_indices,
 )
+
 
 @dataclass
 class Scenes:
@@ -60,7 +59,7 @@ class Scenes:
     @property
     def eval_mask(self) -> Tensor:
         """Logged validity of the scored objects at the simulated steps. ``[E, 80]``."""
-        return self.valid[0, self.eval_index, CURRENT_INDEX + 1 :]
+        return self.valid[0, self.eval_index, WOMD_CURRENT_INDEX + 1 :]
 
 
 def build_scenes(
@@ -77,7 +76,7 @@ def build_scenes(
     check_scenario(scenario)
     column = check_rollouts(scenario, rollouts, num_rollouts)
     sim_idx = sim_agent_indices(scenario)
-    c = CURRENT_INDEX
+    c = WOMD_CURRENT_INDEX
 
     def tracks(a: np.ndarray) -> np.ndarray:
         return np.asarray(a, dtype=np.float32)[sim_idx]  # [S, T]
@@ -116,9 +115,6 @@ def build_scenes(
 
 
 __all__ = [
-    "CURRENT_INDEX",
-    "DT",
-    "NUM_STEPS",
     "Scenes",
     "build_scenes",
     "check_rollouts",

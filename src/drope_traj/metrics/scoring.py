@@ -36,7 +36,8 @@ from drope_traj.metrics.estimators import (
     histogram_log_likelihood,
     masked_likelihood,
 )
-from drope_traj.metrics.scene import CURRENT_INDEX, DT, Scenes, build_scenes
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
+from drope_traj.metrics.scene import Scenes, build_scenes
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 from drope_traj.womd.rollouts import NUM_ROLLOUTS, ScenarioRolloutArrays
 
@@ -90,15 +91,15 @@ class SceneFeatures:
 def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     """All per-step features of the log scene and the sim scenes at once (§2)."""
     ev = scenes.eval_index
-    fut = slice(CURRENT_INDEX + 1, None)
+    fut = slice(WOMD_CURRENT_INDEX + 1, None)
     kin = F.kinematic_features(
-        scenes.x[:, ev], scenes.y[:, ev], scenes.z[:, ev], scenes.heading[:, ev], DT
+        scenes.x[:, ev], scenes.y[:, ev], scenes.z[:, ev], scenes.heading[:, ev], WOMD_DT
     )  # [N, E, T]
     x, y, h, valid = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut], scenes.valid[..., fut]
     length, width = scenes.length[:, fut], scenes.width[:, fut]  # [S, 80]
     offsets = F.pair_offsets(x, y, ev)  # [N, E, S, 80] each, shared by the two features
     dist = F.distance_to_nearest_object(x, y, h, length, width, valid, ev, offsets)
-    speed = F.speed_2d(scenes.x, scenes.y, DT)[..., fut]  # [N, S, 80]
+    speed = F.speed_2d(scenes.x, scenes.y, WOMD_DT)[..., fut]  # [N, S, 80]
     ttc = F.time_to_collision(x, y, h, length, width, speed, valid, ev, offsets)
     del offsets
     cx, cy = F.box_corners(x[:, ev], y[:, ev], h[:, ev], length[ev], width[ev])  # [N, E, 80, 4]
@@ -106,7 +107,7 @@ def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     road = F.distance_to_road_edge(
         cx, cy, bottom.unsqueeze(-1).expand_as(cx), valid[:, ev], maps.road_edges
     )
-    c = CURRENT_INDEX
+    c = WOMD_CURRENT_INDEX
     red_light = F.traffic_light_violation(
         scenes.x[:, ev, c:], scenes.y[:, ev, c:], scenes.valid[:, ev, c:], maps.traffic_lights, c
     )

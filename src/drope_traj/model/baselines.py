@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import torch
 
-from drope_traj.data.batch import NUM_FUTURE, SceneBatch
+from drope_traj.data.batch import SceneBatch
+from drope_traj.layout import TOKEN_NUM_FUTURE
 from drope_traj.kinematics import ActionSpace, rollout
 from drope_traj.model.rollout import RolloutResult, current_state
 
 
-def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = NUM_FUTURE) -> RolloutResult:
+def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = TOKEN_NUM_FUTURE) -> RolloutResult:
     """One deterministic rollout (R = 1) at constant speed and heading.
 
     Args:

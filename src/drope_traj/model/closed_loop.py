@@ -24,9 +24,10 @@ from dataclasses import dataclass, replace
 
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace, action_costs, forward_step
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import state_tokens
 from drope_traj.nn.encoders import AgentInputs
@@ -64,7 +65,7 @@ class ClosedLoopTargets:
 
 
 def _logged_states(batch: SceneBatch) -> torch.Tensor:
-    """``[B, A, NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
+    """``[B, A, TOKEN_NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
     return torch.cat((batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1)
 
 
@@ -76,8 +77,8 @@ def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
 
 
 def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor) -> AgentInputs:
-    """Logged tokens with the simulated steps ``CURRENT_STEP + 1 ..`` of the rolled agents."""
-    c = CURRENT_STEP
+    """Logged tokens with the simulated steps ``TOKEN_CURRENT_STEP + 1 ..`` of the rolled agents."""
+    c = TOKEN_CURRENT_STEP
     mask = rolled[:, :, None]  # [B, A, 1]
 
     def merge(name: str) -> torch.Tensor:
@@ -93,11 +94,11 @@ def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch
 def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
                         config: ClosedLoopTraining) -> ClosedLoopTargets:
     """Roll the policy out near the log and relabel its tokens (see the module docstring)."""
-    c, last = CURRENT_STEP, NUM_STEPS - 2  # tokens 0..last; token t's label is the action t -> t + 1
+    c, last = TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS - 2  # tokens 0..last; token t's label is the action t -> t + 1
     logged = agent_inputs(batch, slice(0, last + 1))  # [B, A, T]
     labels = batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()  # [B, A, T]
-    log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, NUM_STEPS]
-    log_state = _logged_states(batch).masked_fill(~log_valid[..., None], 0.0)  # [B, A, NUM_STEPS, 4]
+    log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, TOKEN_NUM_STEPS]
+    log_state = _logged_states(batch).masked_fill(~log_valid[..., None], 0.0)  # [B, A, TOKEN_NUM_STEPS, 4]
     rolled = log_valid[:, :, c]  # [B, A]
     types = batch.agent_type
 

@@ -9,7 +9,8 @@ Shapes: B scenes, A agents, T steps, M map tokens, P points per token.
 
 from __future__ import annotations
 
-from drope_traj.data.batch import CURRENT_STEP, SceneBatch
+from drope_traj.data.batch import SceneBatch
+from drope_traj.layout import TOKEN_CURRENT_STEP
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 
 
@@ -28,7 +29,7 @@ def map_inputs(batch: SceneBatch) -> MapInputs:
     future signal phases (WOSAC gives none), so training must not see them either."""
     return MapInputs(
         points=batch.map_points, kind=batch.map_kind, subtype=batch.map_subtype,
-        light=batch.map_light[:, :, CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
+        light=batch.map_light[:, :, TOKEN_CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
         mask=batch.map_mask,
     )
 

@@ -28,9 +28,10 @@ import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.metrics import MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
@@ -148,13 +149,13 @@ class DRoPETrajModule(LightningModule):
     # --- training ----------------------------------------------------------------------------
     def forward(self, batch: SceneBatch) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
-        steps = slice(0, NUM_STEPS - 1)
+        steps = slice(0, TOKEN_NUM_STEPS - 1)
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of the next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
-        labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
+        labels = batch.action[:, :, : TOKEN_NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
         return self._cross_entropy(logits, labels, batch)
 
     def closed_loop_loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -255,7 +256,7 @@ class DRoPETrajModule(LightningModule):
             return {}
         result = self.simulate(batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx)
         cv = constant_velocity(batch, self.action_space)
-        future = slice(CURRENT_STEP + 1, NUM_STEPS)
+        future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
         target, valid = batch.agent_pos[:, :, future], batch.agent_valid[:, :, future]  # [B, A, S, 2], [B, A, S]
         scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
         for name, res in (("model", result), ("cv", cv)):

@@ -20,7 +20,8 @@ from PIL import Image  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from drope_traj.data.batch import CURRENT_STEP, SceneBatch  # noqa: E402
+from drope_traj.data.batch import SceneBatch  # noqa: E402
+from drope_traj.layout import TOKEN_CURRENT_STEP  # noqa: E402
 from drope_traj.model.rollout import RolloutResult  # noqa: E402
 
 
@@ -67,9 +68,9 @@ def draw_scene(batch: SceneBatch, b: int, result: RolloutResult, title: str = ""
         logged = pos[a][valid[a]]
         ax.plot(logged[:, 0], logged[:, 1], color="k", lw=1.0, ls="--", zorder=2)
         for r in range(roll.shape[0]):
-            path = torch.cat((pos[a, CURRENT_STEP : CURRENT_STEP + 1], roll[r, a, :stop]))  # [S + 1, 2]
+            path = torch.cat((pos[a, TOKEN_CURRENT_STEP : TOKEN_CURRENT_STEP + 1], roll[r, a, :stop]))  # [S + 1, 2]
             ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.8, alpha=0.5, zorder=3)
-        ax.scatter(pos[a, CURRENT_STEP, 0], pos[a, CURRENT_STEP, 1], color=colour, s=14, zorder=4)
+        ax.scatter(pos[a, TOKEN_CURRENT_STEP, 0], pos[a, TOKEN_CURRENT_STEP, 1], color=colour, s=14, zorder=4)
     x0, x1, y0, y1 = _extent(batch, b, result)
     ax.set(xlim=(x0, x1), ylim=(y0, y1), aspect="equal", title=title or batch.scenario_id[b])
     ax.set_xlabel("x [m]")

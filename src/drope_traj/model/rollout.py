@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_FUTURE, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace, forward_step, upsample_10hz
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
 from drope_traj.model.sampling import Sampler
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.encoders import AgentInputs
@@ -53,7 +54,7 @@ class RolloutResult:
 
 def current_state(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, 4]`` logged (x, y, heading, speed) at the current step."""
-    c = CURRENT_STEP
+    c = TOKEN_CURRENT_STEP
     return torch.cat(
         (batch.agent_pos[:, :, c], batch.agent_heading[:, :, c, None], batch.agent_speed[:, :, c, None]), dim=-1
     )
@@ -95,13 +96,13 @@ def rollout(
     num_rollouts: int,
     generator: torch.Generator | None = None,
     use_cache: bool = True,
-    num_steps: int = NUM_FUTURE,
+    num_steps: int = TOKEN_NUM_FUTURE,
 ) -> RolloutResult:
     """Simulate ``num_rollouts`` futures of every scene in ``batch``.
 
     Args:
         net: the policy (put it in eval mode first; dropout would make rollouts noisy).
-        batch: scenes with a logged history up to ``CURRENT_STEP``.
+        batch: scenes with a logged history up to ``TOKEN_CURRENT_STEP``.
         space: action space the policy's logits index.
         sampler: how an action is drawn from the logits.
         num_rollouts: R, futures per scene.
@@ -115,7 +116,7 @@ def rollout(
     b, a = batch.agent_mask.shape
     r = num_rollouts
     sim = (batch.agent_sim_mask & batch.agent_mask).repeat_interleave(r, dim=0)  # [B * R, A]
-    hist = agent_inputs(batch, slice(0, CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
+    hist = agent_inputs(batch, slice(0, TOKEN_CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
     map_ctx = net.encode_map(map_inputs(batch))  # per scene; the network shares it over rollouts
     state0 = current_state(batch)  # [B, A, 4]
     state, types = state0.repeat_interleave(r, dim=0), hist.agent_type  # [B * R, A, 4], [B * R, A]

@@ -13,14 +13,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
+
 #: Network families understood by :mod:`drope_traj.sumo.network`.
 FAMILIES = ("grid", "spider", "random")
 #: Junction control types a node may be given (SUMO node ``type`` values).
 JUNCTION_TYPES = ("traffic_light", "priority", "priority_stop", "allway_stop", "right_before_left")
-#: Steps per scene and the current index: WOMD's 9.1 s at 10 Hz.
-NUM_STEPS = 91
-CURRENT_INDEX = 10
-STEP_S = 0.1
 #: Car departures / h / car-lane-km at which even all-signal nets gridlocked within minutes
 #: (sumo-scenes.md §2.2, §3.3); denser demand cannot give the steady traffic scenes need.
 MAX_CAR_DENSITY = 320.0
@@ -180,7 +178,7 @@ class SceneConfig:
     jam_stopped_share: float
 
     def __post_init__(self) -> None:
-        window_s = (NUM_STEPS - 1) * STEP_S
+        window_s = (WOMD_NUM_STEPS - 1) * WOMD_DT
         if self.window_stride_s < window_s / 2 - 1e-9:
             raise ConfigError(f"scenes.window_stride_s: windows may overlap by at most half, so "
                               f"the stride must be >= {window_s / 2:.2f} s, got "

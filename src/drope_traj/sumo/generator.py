@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from drope_traj.sumo.config import NUM_STEPS, STEP_S, GenerateConfig
+from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
 from drope_traj.sumo.network import NetworkInfo, build_network
 from drope_traj.sumo.roadmap import RoadMap, build_road_map
@@ -135,7 +136,7 @@ class Simulation:
 def record_seconds(num_scenes: int, car_lane_km: float, attempt: int) -> float:
     """Simulated time after the warm-up expected to yield ``num_scenes`` (longer on retries)."""
     minutes = num_scenes / max(YIELD_PER_LANE_KM_MIN * car_lane_km, 1e-6)
-    return min(max(60.0 * minutes, 60.0), 3600.0) * 2.5**attempt + NUM_STEPS * STEP_S
+    return min(max(60.0 * minutes, 60.0), 3600.0) * 2.5**attempt + WOMD_NUM_STEPS * WOMD_DT
 
 
 def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) -> Simulation:
@@ -150,7 +151,7 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     end_s = cfg.scenes.warmup_s + record_seconds(spec.num_scenes, net.car_lane_km, attempt)
     trips = write_trips(workdir, net.path, vtypes, demand, net.car_lane_km, end_s, sumo_seed)
     fcd_path, tls_path = run_sumo(workdir, net.path, trips, vtypes, end_s,
-                                  max(cfg.scenes.warmup_s - 2 * STEP_S, 0.0), sumo_seed,
+                                  max(cfg.scenes.warmup_s - 2 * WOMD_DT, 0.0), sumo_seed,
                                   demand.lanechange_duration_s)
     road = build_road_map(net.path)
     parked = place_parked_cars(road, demand.parking_occupancy, rng)

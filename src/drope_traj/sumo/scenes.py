@@ -32,7 +32,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from drope_traj.sumo.config import CURRENT_INDEX, NUM_STEPS, STEP_S, SceneConfig
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.sumo.config import SceneConfig
 from drope_traj.sumo.demand import SDC_TYPES, VTYPES
 from drope_traj.sumo.roadmap import SIGNAL_CHARS, RoadMap, crop_map
 from drope_traj.sumo.simulate import Fcd, SignalSwitches
@@ -179,8 +180,8 @@ def dense_window(fcd: Fcd, cx: np.ndarray, cy: np.ndarray, heading: np.ndarray,
                  usable: np.ndarray, first: int, parked: Parked, n_sim: int) -> Window:
     """Scatter the records of steps ``first-1 .. first+90`` into dense arrays; records with
     ``usable`` False (``[R]`` bool) stay invalid."""
-    t_len = NUM_STEPS + 1
-    sl = fcd.step_slice(first - 1, first + NUM_STEPS - 1)
+    t_len = WOMD_NUM_STEPS + 1
+    sl = fcd.step_slice(first - 1, first + WOMD_NUM_STEPS - 1)
     obj = fcd.obj[sl]
     uniq, local = np.unique(obj, return_inverse=True)
     t = fcd.step[sl] - (first - 1)
@@ -207,7 +208,7 @@ def smooth_jumps(win: Window) -> int:
     """Spread position jumps (walking-area artefacts) over ±0.5 s; returns how many."""
     step = np.hypot(np.diff(win.x, axis=1), np.diff(win.y, axis=1))  # [W, T-1]
     both = win.valid[:, 1:] & win.valid[:, :-1]
-    jumps = np.argwhere(both & (step > win.speed[:, 1:] * STEP_S + JUMP_SLACK_M))
+    jumps = np.argwhere(both & (step > win.speed[:, 1:] * WOMD_DT + JUMP_SLACK_M))
     t_len = win.x.shape[1]
     for a, k in jumps:
         t = k + 1
@@ -223,8 +224,8 @@ def smooth_jumps(win: Window) -> int:
 
 def velocities(win: Window) -> tuple[np.ndarray, np.ndarray]:
     """Backward-difference velocities of the 91 window steps. Shapes: ``[W, 91]`` each."""
-    vx = np.diff(win.x, axis=1) / STEP_S
-    vy = np.diff(win.y, axis=1) / STEP_S
+    vx = np.diff(win.x, axis=1) / WOMD_DT
+    vy = np.diff(win.y, axis=1) / WOMD_DT
     prev = win.valid[:, :-1] & win.valid[:, 1:]
     h, sp = win.heading[:, 1:], win.speed[:, 1:]
     return np.where(prev, vx, sp * np.cos(h)), np.where(prev, vy, sp * np.sin(h))
@@ -245,7 +246,7 @@ def choose_sdcs(win: Window, objects: Objects, cfg: SceneConfig,
                 rng: np.random.Generator) -> list[int]:
     """Window rows of the SDCs: valid cars that travel, with neighbours, spread apart."""
     x, y, v = win.x[:, 1:], win.y[:, 1:], win.valid[:, 1:]
-    c = CURRENT_INDEX
+    c = WOMD_CURRENT_INDEX
     travel = np.hypot(np.diff(x, axis=1), np.diff(y, axis=1)).sum(axis=1)  # [W]
     cand = np.flatnonzero(objects.sdc_ok[win.obj] & v.all(axis=1) & (travel > cfg.min_sdc_travel_m))
     if not len(cand):
@@ -270,8 +271,8 @@ def scene_id(*parts: object) -> str:
 
 def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> int:
     """LEVEL_2 when constant velocity from the current step misses the end by over 5 m."""
-    horizon = (NUM_STEPS - 1 - CURRENT_INDEX) * STEP_S
-    ex, ey = x[CURRENT_INDEX] + vx * horizon, y[CURRENT_INDEX] + vy * horizon
+    horizon = (WOMD_NUM_STEPS - 1 - WOMD_CURRENT_INDEX) * WOMD_DT
+    ex, ey = x[WOMD_CURRENT_INDEX] + vx * horizon, y[WOMD_CURRENT_INDEX] + vy * horizon
     return 2 if np.hypot(ex - x[-1], ey - y[-1]) > 5.0 else 1
 
 
@@ -291,7 +292,7 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
                 scenario_id: str) -> ScenarioArrays:
     """One scenario around window row ``sdc``."""
     x, y, h, valid = win.x[:, 1:], win.y[:, 1:], win.heading[:, 1:], win.valid[:, 1:]
-    c = CURRENT_INDEX
+    c = WOMD_CURRENT_INDEX
     dist = np.hypot(x - x[sdc], y - y[sdc])  # [W, T]
     min_d = np.where(valid, dist, np.inf).min(axis=1)  # [W]
     near = np.flatnonzero(min_d <= cfg.radius_m)
@@ -311,12 +312,12 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
     crop = crop_map(road, map_box(x[rows], y[rows], valid[rows], x[sdc, c], y[sdc, c], cfg),
                     float(x[sdc, c]), float(y[sdc, c]), cfg.signal_radius_m)
     s = len(crop.signals)
-    state = np.zeros((NUM_STEPS, s), dtype=np.int8)
-    stop = np.zeros((NUM_STEPS, s, 3))
+    state = np.zeros((WOMD_NUM_STEPS, s), dtype=np.int8)
+    stop = np.zeros((WOMD_NUM_STEPS, s, 3))
     for j, sig in enumerate(crop.signals):
         p0 = road.points[road.offsets[sig.feature]]
         stop[:, j, :2] = p0
-        for t in range(NUM_STEPS):
+        for t in range(WOMD_NUM_STEPS):
             st = signals.state_at(sig.tls, first + t)
             if st is not None and sig.link_index < len(st):
                 state[t, j] = SIGNAL_CHARS[st[sig.link_index]][int(sig.arrow)]
@@ -324,18 +325,18 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
     box = (objects.length[oidx], objects.width[oidx], objects.height[oidx])
     return ScenarioArrays(
         scenario_id=scenario_id,
-        timestamps=np.arange(NUM_STEPS, dtype=np.float64) * STEP_S,
+        timestamps=np.arange(WOMD_NUM_STEPS, dtype=np.float64) * WOMD_DT,
         current_index=c,
         sdc_index=int(np.flatnonzero(rows == sdc)[0]),
         object_id=(oidx + 1).astype(np.int64),
         object_type=otype.astype(np.int8),
         x=np.where(valid[rows], x[rows], 0.0), y=np.where(valid[rows], y[rows], 0.0),
-        z=np.where(valid[rows], np.repeat(box[2][:, None] / 2.0, NUM_STEPS, axis=1), 0.0),
-        length=np.where(valid[rows], np.repeat(box[0][:, None], NUM_STEPS, axis=1), 0)
+        z=np.where(valid[rows], np.repeat(box[2][:, None] / 2.0, WOMD_NUM_STEPS, axis=1), 0.0),
+        length=np.where(valid[rows], np.repeat(box[0][:, None], WOMD_NUM_STEPS, axis=1), 0)
         .astype(np.float32),
-        width=np.where(valid[rows], np.repeat(box[1][:, None], NUM_STEPS, axis=1), 0)
+        width=np.where(valid[rows], np.repeat(box[1][:, None], WOMD_NUM_STEPS, axis=1), 0)
         .astype(np.float32),
-        height=np.where(valid[rows], np.repeat(box[2][:, None], NUM_STEPS, axis=1), 0)
+        height=np.where(valid[rows], np.repeat(box[2][:, None], WOMD_NUM_STEPS, axis=1), 0)
         .astype(np.float32),
         heading=np.where(valid[rows], h[rows], 0.0).astype(np.float32),
         vx=np.where(valid[rows], vx[rows], 0.0).astype(np.float32),
@@ -345,7 +346,7 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
         predict_difficulty=np.asarray(difficulty, dtype=np.int8),
         objects_of_interest=np.zeros(0, dtype=np.int64),
         signal_lane_id=np.asarray([sig.feature for sig in crop.signals], dtype=np.int64),
-        signal_present=np.ones((NUM_STEPS, s), dtype=bool),
+        signal_present=np.ones((WOMD_NUM_STEPS, s), dtype=bool),
         signal_state=state,
         signal_stop_point=stop,
         **crop.fields,
@@ -360,10 +361,10 @@ def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked
     n_sim = len(fcd.names)
     cx, cy, heading = centres_and_headings(fcd, objects)
     usable = ~pedestrians_on_carriageway(fcd, objects, cx, cy, road)
-    stride = int(round(cfg.window_stride_s / STEP_S))
-    first = max(int(round(cfg.warmup_s / STEP_S)), int(fcd.step[0]) + 1) if len(fcd.step) else 0
+    stride = int(round(cfg.window_stride_s / WOMD_DT))
+    first = max(int(round(cfg.warmup_s / WOMD_DT)), int(fcd.step[0]) + 1) if len(fcd.step) else 0
     last = int(fcd.step[-1]) if len(fcd.step) else -1
-    while first + NUM_STEPS - 1 <= last:
+    while first + WOMD_NUM_STEPS - 1 <= last:
         win = dense_window(fcd, cx, cy, heading, usable, first, parked, n_sim)
         stats.windows += 1
         jammed, mean_speed = is_jammed(win, objects, n_sim, cfg)

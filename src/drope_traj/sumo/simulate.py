@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drope_traj.sumo.config import STEP_S
+from drope_traj.layout import WOMD_DT
 from drope_traj.sumo.demand import VTYPES
 from drope_traj.sumo.tools import binary, run_tool
 
@@ -77,7 +77,7 @@ def run_sumo(workdir: Path, net: Path, trips: list[Path], vtypes: Path, end_s: f
     write_signal_additional(tls_add, net, tls_out)
     run_tool([binary("sumo"), "-n", str(net), "-r", ",".join(str(t) for t in trips),
               "-a", f"{vtypes},{tls_add}", "--begin", "0", "--end", f"{end_s:.1f}",
-              "--step-length", f"{STEP_S}", "--seed", str(seed),
+              "--step-length", f"{WOMD_DT}", "--seed", str(seed),
               "--lanechange.duration", f"{lanechange_duration_s:.2f}",
               "--collision.action", "warn", "--time-to-teleport", "120",
               "--fcd-output", str(fcd), "--fcd-output.attributes", "x,y,angle,speed,type",
@@ -113,7 +113,7 @@ def read_fcd(path: Path) -> Fcd:
             y.append(row[iy])
             angle.append(row[ia])
             speed.append(row[isp])
-    steps = np.rint(np.asarray(step, dtype=np.float64) / STEP_S).astype(np.int64)
+    steps = np.rint(np.asarray(step, dtype=np.float64) / WOMD_DT).astype(np.int64)
     objs = np.asarray(obj, dtype=np.int32)
     order = np.lexsort((objs, steps))
     unknown = sorted(set(types) - set(VTYPES))
@@ -133,6 +133,6 @@ def read_signal_switches(path: Path) -> SignalSwitches:
             if el.tag != "tlsState":
                 continue
             tls = el.get("id")
-            steps.setdefault(tls, []).append(int(round(float(el.get("time")) / STEP_S)))
+            steps.setdefault(tls, []).append(int(round(float(el.get("time")) / WOMD_DT)))
             states.setdefault(tls, []).append(el.get("state"))
     return SignalSwitches({k: np.asarray(v, dtype=np.int64) for k, v in steps.items()}, states)

@@ -15,7 +15,6 @@ import numpy as np
 
 from drope_traj.womd.arrays import ScenarioArrays
 
-NUM_SIM_STEPS = 80
 NUM_ROLLOUTS = 32
 
 

@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
+from drope_traj.layout import WOMD_NUM_FUTURE
 from drope_traj.womd import protos
 from drope_traj.womd.arrays import ScenarioArrays
-from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
+from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from drope_traj.womd.validation import check_rollouts
 
 log = logging.getLogger(__name__)
@@ -142,7 +143,7 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
     ids = [t.object_id for t in msg.joint_scenes[0].simulated_trajectories]
     column = {object_id: a for a, object_id in enumerate(ids)}
     r, a = len(msg.joint_scenes), len(ids)
-    out = np.zeros((4, r, a, NUM_SIM_STEPS), dtype=np.float32)
+    out = np.zeros((4, r, a, WOMD_NUM_FUTURE), dtype=np.float32)
     for ri, scene in enumerate(msg.joint_scenes):
         trajs = scene.simulated_trajectories
         scene_ids = [t.object_id for t in trajs]
@@ -150,10 +151,10 @@ def rollouts_from_proto(msg: Message) -> ScenarioRolloutArrays:
         for t in trajs:
             for k, name in enumerate(("center_x", "center_y", "center_z", "heading")):
                 values = getattr(t, name)
-                if len(values) != NUM_SIM_STEPS:
+                if len(values) != WOMD_NUM_FUTURE:
                     raise ValueError(
                         f"scenario {sid}: object {t.object_id} in rollout {ri} has "
-                        f"{len(values)} {name} values, expected {NUM_SIM_STEPS}"
+                        f"{len(values)} {name} values, expected {WOMD_NUM_FUTURE}"
                     )
                 out[k, ri, column[t.object_id]] = values
     return ScenarioRolloutArrays(

@@ -11,13 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_NUM_FUTURE, WOMD_NUM_STEPS
 from drope_traj.womd.arrays import ScenarioArrays
-from drope_traj.womd.rollouts import NUM_SIM_STEPS, ScenarioRolloutArrays
-
-#: WOMD layout the metrics assume.
-NUM_STEPS = 91
-CURRENT_INDEX = 10
-DT = 0.1
+from drope_traj.womd.rollouts import ScenarioRolloutArrays
 
 
 def sim_agent_indices(scenario: ScenarioArrays) -> np.ndarray:
@@ -34,10 +30,10 @@ def eval_agent_indices(scenario: ScenarioArrays) -> np.ndarray:
 def check_scenario(scenario: ScenarioArrays) -> None:
     """The scenario must carry the logged future (91 steps, current index 10)."""
     sid = scenario.scenario_id
-    if scenario.num_steps != NUM_STEPS or scenario.current_index != CURRENT_INDEX:
+    if scenario.num_steps != WOMD_NUM_STEPS or scenario.current_index != WOMD_CURRENT_INDEX:
         raise ValueError(
-            f"scenario {sid}: WOSAC metrics need {NUM_STEPS} logged steps with current index "
-            f"{CURRENT_INDEX}, got {scenario.num_steps} steps, current index "
+            f"scenario {sid}: WOSAC metrics need {WOMD_NUM_STEPS} logged steps with current index "
+            f"{WOMD_CURRENT_INDEX}, got {scenario.num_steps} steps, current index "
             f"{scenario.current_index} (test-split scenarios have no logged future)"
         )
     sim = set(sim_agent_indices(scenario).tolist())
@@ -75,17 +71,17 @@ def check_rollouts(
     if ids.ndim != 1:
         raise ValueError(f"scenario {sid}: rollouts.object_id must be 1-D, got shape {ids.shape}")
     r = rollouts.num_rollouts
-    expected = (r, ids.shape[0], NUM_SIM_STEPS)
+    expected = (r, ids.shape[0], WOMD_NUM_FUTURE)
     for name in ("x", "y", "z", "heading"):
         shape = np.shape(getattr(rollouts, name))
         if len(shape) != 3 or shape[0] != r or shape[1] != ids.shape[0]:
             raise ValueError(
-                f"scenario {sid}: rollouts.{name} must have shape [R, A, {NUM_SIM_STEPS}] = "
+                f"scenario {sid}: rollouts.{name} must have shape [R, A, {WOMD_NUM_FUTURE}] = "
                 f"{list(expected)}, got {list(shape)}"
             )
-        if shape[2] != NUM_SIM_STEPS:
+        if shape[2] != WOMD_NUM_FUTURE:
             raise ValueError(
-                f"scenario {sid}: rollouts.{name} has {shape[2]} steps, expected {NUM_SIM_STEPS} "
+                f"scenario {sid}: rollouts.{name} has {shape[2]} steps, expected {WOMD_NUM_FUTURE} "
                 f"(steps 11..90)"
             )
     if num_rollouts is not None and r != num_rollouts:
@@ -119,7 +115,7 @@ def check_rollouts(
             ri, ai, ti = (int(v[0]) for v in np.nonzero(bad))
             raise ValueError(
                 f"scenario {sid}: non-finite rollouts.{name} ({values[ri, ai, ti]}) for object "
-                f"{int(ids[ai])} in rollout {ri} at step {CURRENT_INDEX + 1 + ti} "
+                f"{int(ids[ai])} in rollout {ri} at step {WOMD_CURRENT_INDEX + 1 + ti} "
                 f"({int(bad.sum())} such values)"
             )
     order = np.argsort(ids)
