@@ -20,25 +20,78 @@ def temp_name(path: Path) -> Path:
     return path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
 
 
-def atomic_write_bytes(path: Path | str, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``.
+def temp_glob(name: str = "*") -> str:
+    """The glob of the :func:`temp_name` temporaries of files matching ``name`` (a glob itself).
 
-    The temporary file is created with ``open(..., "xb")`` rather than ``mkstemp`` so that the
-    result gets ordinary permissions (0666 minus the umask, e.g. 0644), not mkstemp's 0600.
+    A write that was killed leaves its temporary; a writer that knows it is the only one removes
+    ``folder.glob(temp_glob(...))`` before it starts again.
     """
+    return f".{name}.*.tmp"
+
+
+class AtomicFile:
+    """A binary file that appears under its name only complete, for writers that stream.
+
+    Bytes go to a :func:`temp_name` temporary next to ``path``, opened with ``open(..., "xb")``
+    rather than ``mkstemp`` so that the result gets ordinary permissions (0666 minus the umask,
+    e.g. 0644), not mkstemp's 0600. :meth:`commit` fsyncs it and moves it over the target with
+    ``os.replace``; :meth:`abort` (or leaving the ``with`` block by an exception) deletes it and
+    leaves any previous file untouched. The folder must exist.
+
+    Example:
+        >>> with AtomicFile("out.tar") as fh:  # doctest: +SKIP
+        ...     fh.write(data)
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.tmp = temp_name(self.path)
+        # a name clash raises here, before anything could unlink the other writer's file
+        self.file = open(self.tmp, "xb")  # noqa: SIM115 - closed by finish() / abort()
+
+    def finish(self) -> None:
+        """Flush, fsync and close the temporary (no rename yet; :meth:`commit` does it)."""
+        if not self.file.closed:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+
+    def commit(self, path: Path | str | None = None) -> Path:
+        """Finish and rename the temporary onto ``path`` (default: the path it was opened for).
+
+        ``path`` must lie in the same folder (a rename, not a copy); a writer whose final names
+        are known only at the end (numbered shards) passes them here.
+        """
+        target = self.path if path is None else Path(path)
+        try:
+            self.finish()
+            os.replace(self.tmp, target)
+        except BaseException:
+            self.abort()
+            raise
+        return target
+
+    def abort(self) -> None:
+        """Drop everything written; the target is left as it was."""
+        self.file.close()
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self):  # -> the binary file object
+        return self.file
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Write ``data`` to ``path`` (its folder created) through an :class:`AtomicFile`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temp_name(path)
-    fh = open(tmp, "xb")  # noqa: SIM115 - outside the try: a name clash must not unlink the other file
-    try:
-        with fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicFile(path) as fh:
+        fh.write(data)
 
 
 def atomic_write_text(path: Path | str, text: str) -> None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import errno
 import functools
-import json
 import logging
 import os
 import pickle
@@ -28,6 +27,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, DataError, UsageError
+from drope_traj.fileio import atomic_write_json
 from drope_traj.paths import CONF_DIR
 
 log = logging.getLogger(__name__)
@@ -321,11 +321,8 @@ def log_hyperparameters(cfg: DictConfig, model: LightningModule, trainer: Traine
 
 @rank_zero_only
 def write_metrics(metrics: dict[str, float], path: Path) -> None:
-    """Write ``metrics`` as JSON atomically (tmp + rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
+    """Write ``metrics`` as JSON atomically (sorted keys, indent 2)."""
+    atomic_write_json(path, metrics, indent=2)
 
 
 def finish_loggers(loggers: list[Logger]) -> None:

@@ -45,7 +45,7 @@ from drope_traj.data.scene import SceneConfig, SceneError, build_scene
 from drope_traj.data.schema import check_scene
 from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, write_shard
 from drope_traj.errors import ConfigValueError, OutputConflictError
-from drope_traj.fileio import atomic_write_json
+from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays
@@ -197,7 +197,7 @@ def _remove_leftovers(task: _Task, num_chunks: int) -> None:
         marker = shard.with_suffix(".json")
         if not marker.exists() or json.loads(marker.read_text()).get("shard") != shard.name:
             shard.unlink()  # an orphan: its marker was removed (stale), never written (a stop) or names none
-    for tmp in out.glob(f".{name}-*.tmp"):
+    for tmp in out.glob(temp_glob(f"{name}-*")):
         tmp.unlink(missing_ok=True)  # a stop during a write
 
 

@@ -16,13 +16,13 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
 import torch
 from torch import Tensor
+
+from drope_traj.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +63,8 @@ def gap_closed_table(
 class ScoreCache:
     """Per-scenario score vectors keyed by a string, in memory and optionally in a JSON file.
 
-    The file is read once at construction and rewritten atomically (temporary file +
-    ``os.replace``) by :meth:`flush`, so a killed job leaves either the old or the new cache,
+    The file is read once at construction and rewritten atomically
+    (:func:`~drope_traj.fileio.atomic_write_json`) by :meth:`flush`, so a killed job leaves either the old or the new cache,
     never a torn one. Values are plain lists of floats (JSON, non-finite as null), never pickles.
 
     Args:
@@ -100,25 +100,9 @@ class ScoreCache:
         """Write the file if anything changed (no-op for an in-memory cache)."""
         if self.path is None or not self._dirty:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         strict = {k: [x if math.isfinite(x) else None for x in v] for k, v in self._scores.items()}
-        text = json.dumps({"scores": strict}, allow_nan=False) + "\n"
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                fh.write(text)
-            os.chmod(tmp, 0o666 & ~_umask())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write_json(self.path, {"scores": strict}, indent=None, sort_keys=False, allow_nan=False)
         self._dirty = False
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 __all__ = ["GAP_FIELDS", "REFERENCES", "ScoreCache", "gap_closed", "gap_closed_table"]

@@ -20,7 +20,7 @@ from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.fileio import atomic_write_json
+from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.model.plotting import draw_scene, rollout_gif
 
 log = logging.getLogger(__name__)
@@ -141,7 +141,7 @@ class StepCheckpoints(Callback):
             wall, cpu = self._totals()
             record = {"step": trainer.global_step, "scenes_seen": self.scenes_seen,
                       "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1)}
-            for stale in self.dirpath.glob(f".{glob.escape(path.stem)}.json.*.tmp"):
+            for stale in self.dirpath.glob(temp_glob(glob.escape(path.stem) + ".json")):
                 stale.unlink(missing_ok=True)  # of a record write that was killed
             atomic_write_json(path.with_suffix(".json"), record)
         log.info("step checkpoint: %s", path)

@@ -23,7 +23,7 @@ import torch
 from lightning.fabric.utilities.cloud_io import get_filesystem
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from drope_traj.fileio import atomic_write_bytes
+from drope_traj.fileio import atomic_write_bytes, temp_glob
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -38,6 +38,6 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         buf = io.BytesIO()
         torch.save(checkpoint, buf)
         target = Path(fs._strip_protocol(os.fspath(path)))
-        for stale in target.parent.glob(f".{glob.escape(target.name)}.*.tmp"):
+        for stale in target.parent.glob(temp_glob(glob.escape(target.name))):
             stale.unlink(missing_ok=True)  # of a write of this checkpoint that was killed
         atomic_write_bytes(target, buf.getvalue())

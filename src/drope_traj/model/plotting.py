@@ -21,6 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from drope_traj.data.batch import SceneBatch  # noqa: E402
+from drope_traj.fileio import AtomicFile  # noqa: E402
 from drope_traj.layout import TOKEN_CURRENT_STEP  # noqa: E402
 from drope_traj.model.rollout import RolloutResult  # noqa: E402
 
@@ -94,7 +95,6 @@ def rollout_gif(batch: SceneBatch, b: int, result: RolloutResult, path: Path, fp
         canvas = FigureCanvasAgg(draw_scene(batch, b, result, f"{batch.scenario_id[b]}  t = {step / 2:.1f} s", step))
         canvas.draw()
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("P"))
-    tmp = path.with_suffix(".tmp.gif")
-    frames[0].save(tmp, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
-    tmp.replace(path)
+    with AtomicFile(path) as fh:
+        frames[0].save(fh, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return path

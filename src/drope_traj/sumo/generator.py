@@ -20,7 +20,6 @@ import dataclasses
 import json
 import logging
 import multiprocessing
-import os
 import tempfile
 import time
 from collections import Counter
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
 from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
@@ -203,12 +203,6 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
 # ------------------------------------------------------------------------------------------------
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-
-
 def _load_manifest(path: Path, config: dict) -> dict:
     """The existing manifest, or a fresh one; refuses a dataset made with other settings."""
     if not path.exists():
@@ -274,9 +268,9 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     skipped = len(shards) - len(todo)
     if skipped:
         log.info("resuming: %d of %d shards already done", skipped, len(shards))
-    for stale in out.glob("*/.*.tfrecord.*.tmp"):  # left by a killed writer
-        stale.unlink()
-    _write_json_atomic(manifest_path, _manifest(config, shards, done))
+    for stale in (*out.glob("*/" + temp_glob("*.tfrecord")), *out.glob(temp_glob(MANIFEST))):
+        stale.unlink()  # left by a killed writer
+    atomic_write_json(manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False)
 
     t0 = time.perf_counter()
     made = 0
@@ -295,7 +289,7 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
                     res = fut.result()
                     results.append(res)
                     done[res.spec.relpath] = res.manifest_entry()
-                    _write_json_atomic(manifest_path, _manifest(config, shards, done))
+                    atomic_write_json(manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False)
                     made += res.num_scenes
                     bar.update(res.spec.num_scenes)
                     _log_shard(res)

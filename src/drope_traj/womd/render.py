@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
+from drope_traj.fileio import AtomicFile
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 
 __all__ = ["RenderError", "box_corners", "check_drawable", "draw_scenario", "render_scenario"]
@@ -311,10 +312,6 @@ def render_scenario(arrays: ScenarioArrays, path: str | os.PathLike, step: int |
     ax = fig.subplots()
     draw_scenario(ax, arrays, step)
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}{path.suffix}")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with AtomicFile(path) as fh:  # a file object: the format comes from path's suffix, not fh's name
+        fig.savefig(fh, dpi=dpi, format=path.suffix.lstrip(".") or None)
     return path

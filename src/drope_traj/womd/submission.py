@@ -15,9 +15,7 @@ Reading accepts a single ``.binproto`` shard, a shard pattern or a ``.tar.gz``, 
 from __future__ import annotations
 
 import logging
-import os
 import re
-import secrets
 import tarfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -26,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
+from drope_traj.fileio import AtomicFile
 from drope_traj.layout import WOMD_NUM_FUTURE
 from drope_traj.womd import protos
 from drope_traj.womd.arrays import ScenarioArrays
@@ -240,7 +239,7 @@ def write_submission(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     header = metadata.to_proto().SerializeToString()
-    partial: list[Path] = []
+    partial: list[AtomicFile] = []
     sizes: list[int] = []
     counts: list[int] = []
     seen: set[str] = set()
@@ -257,10 +256,9 @@ def write_submission(
             if handle is None or (counts[-1] and sizes[-1] + len(record) > shard_bytes):
                 if handle is not None:
                     handle.write(header)
-                    handle.close()
-                tmp = out_dir / f".{basename}.{secrets.token_hex(6)}.partial"  # not mkstemp: umask modes
-                handle = open(tmp, "xb")  # noqa: SIM115 - closed below
-                partial.append(Path(tmp))
+                    partial[-1].finish()
+                partial.append(AtomicFile(out_dir / basename))  # renamed once the shard count is known
+                handle = partial[-1].file
                 sizes.append(len(header))
                 counts.append(0)
             handle.write(record)
@@ -269,18 +267,14 @@ def write_submission(
         if not seen:
             raise ValueError("no scenario to write")
         handle.write(header)
-        handle.close()
-        handle = None
+        partial[-1].finish()
     except BaseException:
-        if handle is not None:
-            handle.close()
-        for tmp in partial:
-            tmp.unlink(missing_ok=True)
+        for shard in partial:
+            shard.abort()
         raise
     paths = []
-    for i, tmp in enumerate(partial):
-        path = out_dir / f"{basename}-{i:05d}-of-{len(partial):05d}"
-        os.replace(tmp, path)
+    for i, shard in enumerate(partial):
+        path = shard.commit(out_dir / f"{basename}-{i:05d}-of-{len(partial):05d}")
         paths.append(path)
         log.info("wrote %s (%d scenarios, %d bytes)", path, counts[i], sizes[i])
     return paths
@@ -312,16 +306,9 @@ def package_submission(shards: Sequence[str | Path], archive: str | Path) -> Pat
         raise ValueError(f"duplicate shard names in {names}")
     archive = Path(archive)
     archive.parent.mkdir(parents=True, exist_ok=True)
-    tmp = archive.parent / f".{archive.name}.{secrets.token_hex(6)}.tmp"  # not mkstemp: umask modes
-    fh = open(tmp, "xb")  # noqa: SIM115 - closed by the with below
-    try:
-        with fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
-            for shard in shards:
-                tar.add(str(shard), arcname=Path(shard).name, recursive=False)
-        os.replace(tmp, archive)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with AtomicFile(archive) as fh, tarfile.open(fileobj=fh, mode="w:gz") as tar:
+        for shard in shards:
+            tar.add(str(shard), arcname=Path(shard).name, recursive=False)
     return archive
 
 

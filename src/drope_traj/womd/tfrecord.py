@@ -33,13 +33,14 @@ import gzip
 import io
 import logging
 import os
-import secrets
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Literal
+
+from drope_traj.fileio import AtomicFile
 
 log = logging.getLogger(__name__)
 
@@ -587,8 +588,8 @@ def _frame(payload: bytes | bytearray | memoryview) -> tuple[bytes, bytes]:
 class TFRecordWriter:
     """Write a TFRecord file atomically: nothing appears under ``path`` unless ``close`` succeeds.
 
-    Records go to a temporary file in the same directory, which ``close`` fsyncs and renames
-    over ``path`` with ``os.replace``. Leaving the ``with`` block by an exception deletes the
+    Records go to an :class:`~drope_traj.fileio.AtomicFile` (a temporary in the same
+    directory), which ``close`` commits. Leaving the ``with`` block by an exception deletes the
     temporary file and leaves any previous ``path`` untouched.
 
     Args:
@@ -606,9 +607,8 @@ class TFRecordWriter:
         self.path = Path(path)
         self.compression = None if compression == "none" else compression
         self.records = 0
-        # open(..., "xb") rather than mkstemp: the file gets the usual umask permissions, not 0600
-        self._tmp = self.path.with_name(f".{self.path.name}.{secrets.token_hex(6)}.tmp")
-        self._raw = open(self._tmp, "xb")  # noqa: SIM115 - closed in close()/abort()
+        self._file = AtomicFile(self.path)
+        self._raw = self._file.file
         self._zlib = zlib.compressobj() if self.compression == "zlib" else None
         self._gzip = (
             gzip.GzipFile(fileobj=self._raw, mode="wb", mtime=0, filename="")
@@ -643,10 +643,7 @@ class TFRecordWriter:
                 self._gzip.close()
             elif self._zlib is not None:
                 self._raw.write(self._zlib.flush())
-            self._raw.flush()
-            os.fsync(self._raw.fileno())
-            self._raw.close()
-            os.replace(self._tmp, self.path)
+            self._file.commit()
         except BaseException:
             self._discard()
             raise
@@ -658,9 +655,7 @@ class TFRecordWriter:
             self._discard()
 
     def _discard(self) -> None:
-        if not self._raw.closed:
-            self._raw.close()
-        self._tmp.unlink(missing_ok=True)
+        self._file.abort()
 
     def __enter__(self) -> TFRecordWriter:
         return self
