@@ -26,7 +26,7 @@ Shapes: ``...`` any batch shape (e.g. ``[B, A]``), T 2 Hz steps, S action steps,
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -37,9 +37,14 @@ from drope_traj.layout import TOKEN_DT, TOKEN_STRIDE
 _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
 
 
-def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
-    """Wrap angles to [-pi, pi)."""
-    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+def wrap_angle(angle: torch.Tensor, pi: float = math.pi) -> torch.Tensor:
+    """Wrap angles to ``[-pi, pi)`` with a floor-mod, as ``(a + pi) % 2pi - pi`` does.
+
+    The one wrap of the project. ``pi`` is a parameter for the WOSAC metrics, which pass float32
+    pi (``metrics.geometry.PI32``, what the official code's ``np.pi`` becomes inside float32
+    arithmetic) so that float64 scenes wrap exactly as float32 ones.
+    """
+    return torch.remainder(angle + pi, 2.0 * pi) - pi
 
 
 @dataclass(frozen=True)

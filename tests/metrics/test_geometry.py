@@ -9,19 +9,20 @@ import pytest
 import torch
 from shapely.geometry import Polygon
 
+from drope_traj.kinematics import wrap_angle
 from drope_traj.metrics.geometry import (
+    PI32,
     SegmentIndex,
     box_corners,
     box_signed_distance,
     central_diff,
     nearest_segment,
-    wrap_angle,
 )
 
 
 def test_wrap_angle_range_and_floor_mod():
     a = torch.tensor([-7.0, -math.pi, 0.0, math.pi, 3.5, 7.83], dtype=torch.float32)
-    w = wrap_angle(a)
+    w = wrap_angle(a, pi=PI32)  # the metrics' wrap (float32 pi)
     assert (w >= -math.pi - 1e-6).all() and (w < math.pi).all()
     assert torch.allclose(torch.cos(w), torch.cos(a), atol=1e-5)
     assert w[3].item() == pytest.approx(-math.pi, abs=1e-6)  # +pi maps to -pi

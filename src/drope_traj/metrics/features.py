@@ -20,13 +20,14 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from drope_traj.kinematics import wrap_angle
 from drope_traj.metrics.geometry import (
+    PI32,
     SegmentIndex,
     box_corners,
     box_signed_distance,
     central_diff,
     nearest_segment,
-    wrap_angle,
 )
 from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState
 
@@ -72,8 +73,8 @@ def kinematic_features(x: Tensor, y: Tensor, z: Tensor, heading: Tensor, dt: flo
     dpos = torch.stack([central_diff(x), central_diff(y), central_diff(z)], dim=0)  # [3, ..., T]
     speed = torch.linalg.vector_norm(dpos, dim=0) / dt
     accel = central_diff(speed) / dt
-    dh_step = wrap_angle(central_diff(heading) * 2) / 2
-    d2h_step = wrap_angle(central_diff(dh_step) * 2) / 2
+    dh_step = wrap_angle(central_diff(heading) * 2, pi=PI32) / 2
+    d2h_step = wrap_angle(central_diff(dh_step) * 2, pi=PI32) / 2
     return Kinematics(speed, accel, dh_step / dt, d2h_step / (dt * dt))
 
 

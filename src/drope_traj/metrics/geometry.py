@@ -1,4 +1,4 @@
-"""Pure tensor geometry for the WOSAC features: angles, boxes, box distances, nearest segments.
+"""Pure tensor geometry for the WOSAC features: float32 pi, boxes, box distances, nearest segments.
 
 Every function broadcasts over leading dimensions and runs on CPU or CUDA. Nothing here knows
 about scenarios; ``features.py`` composes these pieces into the official features.
@@ -31,11 +31,6 @@ from torch import Tensor
 
 #: float32 pi, as the official code's ``np.pi`` becomes inside float32 arithmetic.
 PI32 = float(np.float32(math.pi))
-
-
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Wrap to ``[-pi, pi)`` with a floor-mod, as ``(a + pi) % 2pi - pi`` does."""
-    return torch.remainder(angle + PI32, 2.0 * PI32) - PI32
 
 
 def central_diff(values: Tensor) -> Tensor:
