@@ -16,7 +16,12 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
 from drope_traj import schema  # noqa: F401  (registers the schemas and resolvers)
+from drope_traj.kinematics import ActionSpace
 from drope_traj.paths import CONF_DIR
+
+#: The kinematic model as an unbounded 10 Hz integrator (one 0.1 s sub-step per control), which
+#: turns random controls into the synthetic logs of the tests: ``LOG_10HZ.integrate(s0, a, w)``.
+LOG_10HZ = ActionSpace(accel_bins=(0.0,), yaw_rate_bins=(0.0,), dt=0.1, substeps=1)
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -10,17 +10,16 @@ import torch
 from drope_traj.kinematics import (
     ActionSpace,
     TypeDynamics,
-    forward_step,
     infer_actions,
     power_bins,
-    replay,
-    rollout,
     speed_along_heading,
-    upsample_10hz,
     wrap_angle,
 )
+from tests.conftest import LOG_10HZ
 
 VEHICLE, PEDESTRIAN, CYCLIST = 1, 2, 3
+#: No speed bounds (every type's dynamics default to unbounded), the default 0.5 s / 5 sub-steps.
+UNBOUNDED = ActionSpace(accel_bins=(0.0,), yaw_rate_bins=(0.0,))
 
 
 @pytest.fixture
@@ -64,19 +63,19 @@ def test_decode_per_type_and_mask(space: ActionSpace) -> None:
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_forward_step_closed_forms(dtype: torch.dtype) -> None:
+def test_forward_model_closed_forms(dtype: torch.dtype) -> None:
     state = torch.tensor([[1.0, 2.0, 0.3, 4.0]], dtype=dtype)
     # Constant speed, straight: moves speed * dt along the heading.
-    out = forward_step(state, torch.zeros(1, dtype=dtype), torch.zeros(1, dtype=dtype))
+    out = UNBOUNDED.step(state, torch.zeros(1, dtype=torch.long), torch.tensor([VEHICLE]))
     expected = torch.tensor([[1.0 + 2.0 * math.cos(0.3), 2.0 + 2.0 * math.sin(0.3), 0.3, 4.0]], dtype=dtype)
     torch.testing.assert_close(out, expected)
     # Constant acceleration: distance v*dt + a*dt^2/2 (midpoint rule is exact here).
-    out = forward_step(state, torch.full((1,), 2.0, dtype=dtype), torch.zeros(1, dtype=dtype))
+    out = UNBOUNDED.integrate(state, torch.full((1, 1), 2.0, dtype=dtype), torch.zeros(1, 1, dtype=dtype))[:, -1]
     dist = 4.0 * 0.5 + 0.5 * 2.0 * 0.25
     torch.testing.assert_close(out[0, :2], state[0, :2] + dist * torch.tensor([math.cos(0.3), math.sin(0.3)], dtype=dtype))
     # Constant yaw rate at constant speed stays on the circle of radius v / w (to 1e-3 m).
     w = 0.8
-    out = rollout(state, torch.zeros(1, 8, dtype=dtype), torch.full((1, 8), w, dtype=dtype))
+    out = UNBOUNDED.integrate(state, torch.zeros(1, 8, dtype=dtype), torch.full((1, 8), w, dtype=dtype))[:, 4::5]
     radius = 4.0 / w
     centre = state[0, :2] + radius * torch.tensor([-math.sin(0.3), math.cos(0.3)], dtype=dtype)
     dist = (out[0, :, :2] - centre).norm(dim=-1)
@@ -86,28 +85,33 @@ def test_forward_step_closed_forms(dtype: torch.dtype) -> None:
 def test_pedestrian_turns_in_place_and_does_not_reverse(space: ActionSpace) -> None:
     state = torch.tensor([[5.0, -3.0, 0.0, 0.0]], dtype=torch.float64)
     ped = torch.tensor([PEDESTRIAN])
-    out = forward_step(state, torch.tensor([-1.0], dtype=torch.float64), torch.tensor([2.0], dtype=torch.float64),
-                       agent_type=ped, space=space)
+    out = space.integrate(state, torch.tensor([[-1.0]], dtype=torch.float64), torch.tensor([[2.0]], dtype=torch.float64),
+                          agent_type=ped)[:, -1]
     assert out[0, :2].tolist() == [5.0, -3.0]  # braking at rest keeps it at rest
     assert out[0, 2].item() == pytest.approx(1.0)  # ... while the heading turns
     assert out[0, 3].item() == 0.0
-    veh = forward_step(state, torch.tensor([-1.0], dtype=torch.float64), torch.zeros(1, dtype=torch.float64),
-                       agent_type=torch.tensor([VEHICLE]), space=space)
+    brake = torch.tensor([[-1.0]], dtype=torch.float64), torch.zeros(1, 1, dtype=torch.float64)
+    veh = space.integrate(state, *brake, agent_type=torch.tensor([VEHICLE]))[:, -1]
     assert veh[0, 3].item() == pytest.approx(-0.5)  # vehicles may reverse
-    with pytest.raises(ValueError, match="space"):
-        forward_step(state, torch.zeros(1, dtype=torch.float64), torch.zeros(1, dtype=torch.float64), agent_type=ped)
+    untyped = space.integrate(state, *brake)[:, -1]  # no agent type: the vehicle's bounds
+    assert untyped[0, 3].item() == pytest.approx(-0.5)
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_upsample_matches_forward_step(dtype: torch.dtype) -> None:
+def test_upsample_matches_step_and_replay(space: ActionSpace, dtype: torch.dtype) -> None:
     gen = torch.Generator().manual_seed(0)
     state0 = _random_states(64, dtype, gen).reshape(8, 8, 4)  # arbitrary batch shape
-    accel = torch.randn(8, 8, 16, generator=gen, dtype=dtype) * 2
-    yaw = torch.randn(8, 8, 16, generator=gen, dtype=dtype) * 0.3
-    fine = upsample_10hz(state0, accel, yaw)  # [8, 8, 80, 4]
-    coarse = rollout(state0, accel, yaw)  # [8, 8, 16, 4]
-    assert fine.shape == (8, 8, 80, 4) and fine.dtype == dtype
-    torch.testing.assert_close(fine[..., 4::5, :], coarse)
+    types = torch.randint(1, 4, (8, 8), generator=gen)
+    action = torch.randint(-1, space.num_actions, (8, 8, 16), generator=gen)  # -1: masked
+    fine = space.upsample(state0, action, types)  # [8, 8, 80, 4]
+    coarse = space.replay(state0, action, types)  # [8, 8, 16, 4]
+    assert fine.shape == (8, 8, 80, 4) and fine.dtype == dtype and coarse.shape == (8, 8, 16, 4)
+    torch.testing.assert_close(fine[..., 4::5, :], coarse, rtol=0, atol=0)
+    stepped, state = [], state0
+    for s in range(16):
+        state = space.step(state, action[..., s], types)
+        stepped.append(state)
+    torch.testing.assert_close(torch.stack(stepped, dim=-2), coarse, rtol=0, atol=0)  # the same sub-steps
     # Continuity: 0.1 s steps move at most |v| * 0.1 (+ accel term).
     prev = torch.cat((state0[..., None, :], fine[..., :-1, :]), dim=-2)
     step = (fine[..., :2] - prev[..., :2]).norm(dim=-1)
@@ -123,7 +127,7 @@ def test_inverse_recovers_grid_actions_exactly(space: ActionSpace, dtype: torch.
     types = torch.full((n,), VEHICLE)
     truth = torch.randint(0, space.num_actions, (n, steps), generator=gen)
     state0 = _random_states(n, dtype, gen)
-    states = torch.cat((state0[:, None], replay(state0, truth, types, space)), dim=1)  # [n, 19, 4]
+    states = torch.cat((state0[:, None], space.replay(state0, truth, types)), dim=1)  # [n, 19, 4]
     valid = torch.ones(n, steps + 1, dtype=torch.bool)
     res = infer_actions(states[..., :2], states[..., 2], states[..., 3], valid, types, space)
     assert (res.action[:, :steps] == truth).all()
@@ -139,7 +143,7 @@ def test_closed_loop_error_stays_bounded(space: ActionSpace) -> None:
     state0 = _random_states(n, torch.float64, gen)
     accel = torch.randn(n, 90, generator=gen, dtype=torch.float64)
     yaw = torch.randn(n, 90, generator=gen, dtype=torch.float64) * 0.2
-    fine = torch.cat((state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), dim=1)
+    fine = torch.cat((state0[:, None], LOG_10HZ.integrate(state0, accel, yaw)), dim=1)
     log = fine[:, ::5]  # [n, 19, 4]
     types = torch.full((n,), VEHICLE)
     res = infer_actions(log[..., :2], log[..., 2], log[..., 3], torch.ones(n, 19, dtype=torch.bool), types, space)
@@ -185,7 +189,6 @@ def test_speed_along_heading_and_wrap() -> None:
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
 def test_runs_on_gpu(space: ActionSpace) -> None:
     state = torch.zeros(4, 4, device="cuda")
-    accel, yaw = space.decode(torch.arange(4, device="cuda"), torch.ones(4, dtype=torch.long, device="cuda"))
-    out = upsample_10hz(state, accel[:, None], yaw[:, None], agent_type=torch.ones(4, dtype=torch.long, device="cuda"),
-                        space=space)
+    types = torch.ones(4, dtype=torch.long, device="cuda")
+    out = space.upsample(state, torch.arange(4, device="cuda")[:, None], types)
     assert out.device.type == "cuda" and out.shape == (4, 5, 4)

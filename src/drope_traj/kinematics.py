@@ -10,8 +10,10 @@ and speed signed along the heading (m/s). The motion model is a unicycle: headin
 ``yaw_rate * dt`` whatever the speed, so every type can turn in place (pedestrians do; for
 vehicles the labels of a parked car simply carry yaw rate ~0). Over one 2 Hz step the model is
 integrated exactly on the 10 Hz grid (five 0.1 s sub-steps, midpoint rule per sub-step), so
-``forward_step`` equals every fifth state of ``upsample_10hz`` by construction and the 10 Hz
-trajectory handed to WOSAC is the same motion the policy was trained on.
+``ActionSpace.step`` equals every fifth state of ``ActionSpace.upsample`` by construction and the
+10 Hz trajectory handed to WOSAC is the same motion the policy was trained on. The forward model
+is the space's methods (``integrate`` controls, ``step`` / ``upsample`` / ``replay`` action
+labels): the space owns ``dt``, the sub-steps and the per-type speed bounds they need.
 
 Per-type settings (``TypeDynamics``) scale the shared bins (pedestrians: gentler acceleration,
 faster turning) and bound the speed (pedestrians and cyclists do not reverse).
@@ -26,7 +28,7 @@ Shapes: ``...`` any batch shape (e.g. ``[B, A]``), T 2 Hz steps, S action steps,
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -218,6 +220,49 @@ class ActionSpace:
         idx = torch.arange(self.num_actions, device=agent_type.device)
         return self.decode(idx, agent_type[..., None], dtype=dtype)
 
+    # --- forward model ----------------------------------------------------------------------
+    def integrate(self, state0: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor,
+                  agent_type: torch.Tensor | None = None) -> torch.Tensor:
+        """Sub-step states of controls held constant over each action step.
+
+        Args:
+            state0: ``[..., 4]`` state at the start (e.g. the current step).
+            accel: ``[..., S]`` m/s^2, one per action step.
+            yaw_rate: ``[..., S]`` rad/s.
+            agent_type: ``[...]`` ObjectType selecting the speed bounds (None: the vehicle's).
+
+        Returns:
+            ``[..., substeps * S, 4]``: the states ``dt / substeps``, ``2 dt / substeps``, ...
+            after ``state0`` (itself excluded), heading wrapped to [-pi, pi); with the defaults
+            16 actions give WOSAC's 80 future 10 Hz steps.
+        """
+        v_min, v_max = self.speed_bounds(agent_type, state0[..., 0])
+        h = self.dt / self.substeps
+        return torch.stack(list(_integrate(state0, accel, yaw_rate, h, self.substeps, v_min, v_max)), dim=-2)
+
+    def step(self, state: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+        """The state one action step later: ``state [..., 4]``, ``action [...]`` -> ``[..., 4]``.
+
+        Equal to every ``substeps``-th state of :meth:`upsample` by construction (the same
+        sub-steps), so a closed-loop rollout moves exactly as its 10 Hz trajectory.
+        """
+        accel, yaw_rate = self.decode(action, agent_type, dtype=state.dtype)
+        v_min, v_max = self.speed_bounds(agent_type, state[..., 0])
+        h = self.dt / self.substeps
+        *_, last = _integrate(state, accel[..., None], yaw_rate[..., None], h, self.substeps, v_min, v_max)
+        return last
+
+    def upsample(self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+        """Sub-step (10 Hz) states of action labels: ``state0 [..., 4]``, ``action [..., S]`` ->
+        ``[..., substeps * S, 4]`` (see :meth:`integrate`); masked labels (-1) hold speed and heading."""
+        accel, yaw_rate = self.decode(action, agent_type[..., None], dtype=state0.dtype)
+        return self.integrate(state0, accel, yaw_rate, agent_type)
+
+    def replay(self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+        """Action-step (2 Hz) states of action labels: ``state0 [..., 4]``, ``action [..., S]`` ->
+        ``[..., S, 4]``, the end of every step of :meth:`upsample`."""
+        return self.upsample(state0, action, agent_type)[..., self.substeps - 1 :: self.substeps, :]
+
 
 def _substep(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h: float,
              v_min: torch.Tensor, v_max: torch.Tensor) -> torch.Tensor:
@@ -238,92 +283,13 @@ def _substep(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h
     return torch.stack((x, y, wrap_angle(new_heading), new_speed), dim=-1)
 
 
-def _bounds(agent_type: torch.Tensor | None, state: torch.Tensor,
-            space: ActionSpace | None) -> tuple[torch.Tensor, torch.Tensor]:
-    if space is None:
-        if agent_type is not None:
-            raise ValueError("agent_type selects per-type speed bounds and needs the ActionSpace: pass space=")
-        inf = torch.tensor(math.inf, dtype=state.dtype, device=state.device)
-        return -inf, inf
-    return space.speed_bounds(agent_type, state[..., 0])
-
-
-def forward_step(
-    state: torch.Tensor,
-    accel: torch.Tensor,
-    yaw_rate: torch.Tensor,
-    dt: float = TOKEN_DT,
-    agent_type: torch.Tensor | None = None,
-    space: ActionSpace | None = None,
-    substeps: int = TOKEN_STRIDE,
-) -> torch.Tensor:
-    """Advance ``state`` by one action step of ``dt`` seconds.
-
-    Args:
-        state: ``[..., 4]`` (x, y, heading, speed).
-        accel: ``[...]`` m/s^2, constant over the step.
-        yaw_rate: ``[...]`` rad/s, constant over the step.
-        dt: step length, seconds.
-        agent_type: ``[...]`` ObjectType; with ``space`` it selects the speed bounds.
-        space: the action space whose ``TypeDynamics`` bound the speed (None: unbounded).
-        substeps: integration sub-steps (5 matches ``upsample_10hz`` exactly).
-
-    Returns:
-        ``[..., 4]`` next state, heading wrapped to [-pi, pi).
-    """
-    v_min, v_max = _bounds(agent_type, state, space)
-    h = dt / substeps
-    for _ in range(substeps):
-        state = _substep(state, accel, yaw_rate, h, v_min, v_max)
-    return state
-
-
-def rollout(
-    state0: torch.Tensor,
-    accel: torch.Tensor,
-    yaw_rate: torch.Tensor,
-    dt: float = TOKEN_DT,
-    agent_type: torch.Tensor | None = None,
-    space: ActionSpace | None = None,
-) -> torch.Tensor:
-    """States after each of S action steps: ``state0 [..., 4]``, actions ``[..., S]`` -> ``[..., S, 4]``.
-
-    The end of every step of ``upsample_10hz`` (the same sub-step integration as ``forward_step``).
-    """
-    fine = upsample_10hz(state0, accel, yaw_rate, dt, agent_type, space, TOKEN_STRIDE)  # [..., 5S, 4]
-    return fine[..., TOKEN_STRIDE - 1 :: TOKEN_STRIDE, :]
-
-
-def upsample_10hz(
-    state0: torch.Tensor,
-    accel: torch.Tensor,
-    yaw_rate: torch.Tensor,
-    dt: float = TOKEN_DT,
-    agent_type: torch.Tensor | None = None,
-    space: ActionSpace | None = None,
-    substeps: int = TOKEN_STRIDE,
-) -> torch.Tensor:
-    """10 Hz states of a 2 Hz action sequence, the action held constant within each step.
-
-    Args:
-        state0: ``[..., 4]`` state at the start (e.g. the current step).
-        accel: ``[..., S]`` accelerations, one per 0.5 s step.
-        yaw_rate: ``[..., S]`` yaw rates.
-
-    Returns:
-        ``[..., substeps * S, 4]``: the states 0.1 s, 0.2 s, ... after ``state0`` (``state0``
-        itself excluded), so 16 actions give WOSAC's 80 future steps. Every ``substeps``-th
-        state equals ``rollout``'s.
-    """
-    v_min, v_max = _bounds(agent_type, state0, space)
-    h = dt / substeps
-    states = []
-    state = state0
+def _integrate(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h: float, substeps: int,
+               v_min: torch.Tensor, v_max: torch.Tensor) -> Iterator[torch.Tensor]:
+    """The one integrator: every sub-step state, each control ``[..., S]`` held for ``substeps``."""
     for s in range(accel.shape[-1]):
         for _ in range(substeps):
             state = _substep(state, accel[..., s], yaw_rate[..., s], h, v_min, v_max)
-            states.append(state)
-    return torch.stack(states, dim=-2)
+            yield state
 
 
 def speed_along_heading(vx: torch.Tensor, vy: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
@@ -358,7 +324,7 @@ def _candidate_costs(
 ) -> torch.Tensor:
     """Cost of every (accel, yaw-rate) pair from ``state`` against ``target``: ``[..., Na, Nw]``.
 
-    The same sub-step arithmetic as ``forward_step``, factorised: within a step the speed
+    The same sub-step arithmetic as ``ActionSpace.step``, factorised: within a step the speed
     depends only on the acceleration and the heading only on the yaw rate, so each sub-step's
     displacement is ``mid_speed[a] * chord_dir[w]`` and the end position of all ``Na x Nw``
     candidates is one batched matrix product over the sub-steps instead of ``Na x Nw`` separate
@@ -452,7 +418,6 @@ def infer_actions(
         ``InferredActions(action [..., T], state [..., T, 4])``.
     """
     num_steps = pos.shape[-2]
-    dtype = pos.dtype
     valid = valid.bool()
     log = torch.cat((pos, wrap_angle(heading)[..., None], speed[..., None]), dim=-1)  # [..., T, 4]
     log = torch.where(valid[..., None], log, torch.zeros_like(log))  # invalid steps may hold NaN
@@ -476,24 +441,8 @@ def infer_actions(
         best = cost.flatten(-2).argmin(-1)  # [...], index a * Nw + w
         labelled = valid[..., t] & valid[..., t + 1]
         actions[..., t] = torch.where(labelled, best, torch.full_like(best, -1))
-        accel, yaw_rate = space.decode(best, agent_type, dtype=dtype)
-        state = forward_step(state, accel, yaw_rate, space.dt, agent_type, space, space.substeps)
+        state = space.step(state, best, agent_type)
     return InferredActions(action=actions, state=states)
-
-
-def replay(
-    state0: torch.Tensor,
-    action: torch.Tensor,
-    agent_type: torch.Tensor,
-    space: ActionSpace,
-    dtype: torch.dtype | None = None,
-) -> torch.Tensor:
-    """2 Hz states from ``state0 [..., 4]`` and labels ``action [..., S]`` -> ``[..., S, 4]``.
-
-    Masked labels (-1) decode to zero acceleration and yaw rate.
-    """
-    accel, yaw_rate = space.decode(action, agent_type[..., None], dtype=dtype or state0.dtype)
-    return rollout(state0, accel, yaw_rate, space.dt, agent_type, space)
 
 
 __all__ = [
@@ -501,12 +450,8 @@ __all__ = [
     "InferredActions",
     "TypeDynamics",
     "action_costs",
-    "forward_step",
     "infer_actions",
     "power_bins",
-    "replay",
-    "rollout",
     "speed_along_heading",
-    "upsample_10hz",
     "wrap_angle",
 ]

@@ -16,9 +16,10 @@ import torch
 
 from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
-from drope_traj.kinematics import ActionSpace, upsample_10hz
+from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
 from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState
+from tests.conftest import LOG_10HZ
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_WOMD = (REPO_ROOT / ".." / "shared" / "womd").resolve()
@@ -48,7 +49,7 @@ def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = Non
                                     np.where(types == 2, rng.uniform(0, 2, a), rng.uniform(0, 15, a))], -1))
     accel = torch.tensor(rng.normal(0, 0.8, (a, 90)))
     yaw = torch.tensor(rng.normal(0, 0.1, (a, 90)))
-    traj = torch.cat((state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), 1).numpy()
+    traj = torch.cat((state0[:, None], LOG_10HZ.integrate(state0, accel, yaw)), 1).numpy()
     valid = np.ones((a, t), bool)
     valid[a - 1, :30] = False  # appears late (not a sim agent)
     valid[a - 2, 60:] = False  # leaves

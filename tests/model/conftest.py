@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 
 
@@ -39,7 +39,7 @@ def synthetic_batch(
          torch.rand(b, a, 1, generator=g) * 10), dim=-1,
     ).to(dtype)  # [B, A, 4]
     action = torch.randint(0, space.num_actions, (b, a, t - 1), generator=g)  # [B, A, T - 1]
-    states = torch.cat((state0[:, :, None], replay(state0, action, agent_type, space)), dim=2)  # [B, A, T, 4]
+    states = torch.cat((state0[:, :, None], space.replay(state0, action, agent_type)), dim=2)  # [B, A, T, 4]
     agent_mask = torch.ones(b, a, dtype=torch.bool)
     agent_mask[-1, -1] = False
     valid = agent_mask[:, :, None].expand(b, a, t).clone()

@@ -17,9 +17,10 @@ from lightning import Callback, LightningModule, Trainer
 
 from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
-from drope_traj.kinematics import ActionSpace, upsample_10hz
+from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from tests.conftest import LOG_10HZ
 
 #: Overrides that shrink ``conf/action_space/default.yaml`` to a 5 x 5 grid for fast tests.
 TINY_ACTION_SPACE = ["data.action_space.num_accel=5", "data.action_space.num_yaw_rate=5"]
@@ -33,7 +34,7 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
                                     rng.uniform(3, 12, a)], -1))
     accel = torch.tensor(rng.normal(0, 0.5, (a, t - 1)))
     yaw = torch.tensor(rng.normal(0, 0.02, (a, t - 1)))
-    traj = torch.cat((state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), 1).numpy()
+    traj = torch.cat((state0[:, None], LOG_10HZ.integrate(state0, accel, yaw)), 1).numpy()
     valid = np.ones((a, t), bool)
     valid[-1, :20] = False
     ones = np.ones((a, t), np.float32)

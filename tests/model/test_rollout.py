@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE, WOMD_NUM_FUTURE
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
@@ -47,7 +47,7 @@ def test_rollout_states_follow_the_kinematic_model(space: ActionSpace, batch: Sc
     res = run(tiny_net(space), batch, space, 3, True)
     state0 = current_state(batch)[:, None].expand(-1, 3, -1, -1)  # [B, R, A, 4]
     types = batch.agent_type[:, None].expand(-1, 3, -1)
-    replayed = replay(state0, res.action, types, space)  # [B, R, A, S, 4]
+    replayed = space.replay(state0, res.action, types)  # [B, R, A, S, 4]
     sim = res.sim_mask[:, None].expand(-1, 3, -1)
     torch.testing.assert_close(res.state[sim], replayed[sim])
 

@@ -5,7 +5,7 @@ labels (``infer_actions`` with a reset at the current step, exactly as preproces
 them) are replayed from the logged current state, and the result is compared with the log:
 
 * 2 Hz: ADE over the 16 future steps and FDE at 8 s;
-* 10 Hz: ADE over WOSAC's 80 future steps after ``upsample_10hz`` (constant action per 0.5 s),
+* 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per 0.5 s),
   against the logged 10 Hz positions that are valid.
 
 "Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, replay, speed_along_heading, upsample_10hz
+from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, speed_along_heading
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
@@ -69,10 +69,10 @@ def scenario_errors(
                         reset=reset, heading_weight=heading_weight, speed_weight=speed_weight)
     state0 = torch.cat((pos[:, cur], heading[:, cur, None], speed[:, cur, None]), dim=-1)  # [N, 4]
     labels = res.action[:, c2:-1]  # [N, 16]
-    coarse = replay(state0, labels, types, space)  # [N, 16, 4]
+    coarse = space.replay(state0, labels, types)  # [N, 16, 4]
     err2 = (coarse[..., :2] - pos[:, idx[c2 + 1:]]).norm(dim=-1)  # [N, 16]
     accel, yaw_rate = space.decode(labels, types[:, None], dtype=torch.float64)
-    fine = upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)  # [N, 80, 4]
+    fine = space.integrate(state0, accel, yaw_rate, types)  # [N, 80, 4]
     future = slice(cur + 1, cur + 1 + fine.shape[1])
     err10 = (fine[..., :2] - pos[:, future]).norm(dim=-1)  # [N, 80]
     v10 = valid[:, future].double()

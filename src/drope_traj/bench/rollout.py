@@ -26,7 +26,7 @@ import torch
 
 from drope_traj.bench.common import machine_line
 from drope_traj.data.batch import SceneBatch
-from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.model.rollout import rollout
 from drope_traj.model.sampling import Sampler
@@ -53,7 +53,7 @@ def synthetic_scene(space: ActionSpace, num_agents: int, num_map: int, seed: int
     state0 = torch.cat((torch.rand(1, a, 2, generator=g) * 200 - 100, torch.rand(1, a, 1, generator=g) * 6.28 - 3.14,
                         torch.rand(1, a, 1, generator=g) * 12), -1)
     action = torch.randint(0, space.num_actions, (1, a, t - 1), generator=g)
-    states = torch.cat((state0[:, :, None], replay(state0, action, types, space)), 2)  # [1, A, T, 4]
+    states = torch.cat((state0[:, :, None], space.replay(state0, action, types)), 2)  # [1, A, T, 4]
     ones = torch.ones(1, a, t, dtype=torch.bool)
     speed = states[..., 3]
     line = torch.stack((torch.linspace(-12.5, 12.5, p), torch.zeros(p)), -1)  # [P, 2]

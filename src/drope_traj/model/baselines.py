@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 
 from drope_traj.data.batch import SceneBatch
+from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_NUM_FUTURE
-from drope_traj.kinematics import ActionSpace, rollout
 from drope_traj.model.rollout import RolloutResult, current_state
 
 
@@ -30,11 +30,10 @@ def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = TO
         action is the index of (0 m/s², 0 rad/s) if the vocabulary holds it, else -1.
     """
     state0 = current_state(batch)  # [B, A, 4]
-    zero = torch.zeros(*state0.shape[:2], num_steps, dtype=state0.dtype, device=state0.device)  # [B, A, S]
-    states = rollout(state0, zero, zero, space.dt, batch.agent_type, space)  # [B, A, S, 4]
+    hold = torch.full((*state0.shape[:2], num_steps), -1, device=state0.device)  # [B, A, S], -1 = (0, 0)
+    states = space.replay(state0, hold, batch.agent_type)  # [B, A, S, 4]
     sim = batch.agent_sim_mask & batch.agent_mask
-    idle = _idle_action(space)
-    action = torch.full(zero.shape, idle, dtype=torch.long, device=zero.device).masked_fill(~sim[..., None], -1)
+    action = hold.masked_fill(sim[..., None], _idle_action(space))
     return RolloutResult(state0=state0, state=states[:, None], action=action[:, None], sim_mask=sim)
 
 

@@ -26,7 +26,7 @@ import torch
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
-from drope_traj.kinematics import ActionSpace, action_costs, forward_step
+from drope_traj.kinematics import ActionSpace, action_costs
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import state_tokens
@@ -124,8 +124,7 @@ def closed_loop_targets(net: DRoPETraj, batch: SceneBatch, space: ActionSpace,
         nearest = cost.gather(-1, candidates).argmin(-1, keepdim=True)  # [B, A, 1]
         action = torch.where(has_target, candidates.gather(-1, nearest)[..., 0], candidates[..., 0])  # [B, A]
         action = action.masked_fill(~rolled, -1)
-        accel, yaw_rate = space.decode(action, types, dtype=state.dtype)
-        state = forward_step(state, accel, yaw_rate, space.dt, types, space, space.substeps)  # [B, A, 4]
+        state = space.step(state, action, types)  # [B, A, 4]
         new = state_tokens(state, action.clamp(min=0), logged, rolled)  # token t + 1, T = 1
         sim.append(new)
     agents = _overwrite_future(logged, sim, rolled)

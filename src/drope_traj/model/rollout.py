@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.kinematics import ActionSpace, forward_step, upsample_10hz
+from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
 from drope_traj.model.sampling import Sampler
 from drope_traj.model.inputs import agent_inputs, map_inputs
@@ -46,10 +46,9 @@ class RolloutResult:
     def upsample_10hz(self, agent_type: torch.Tensor, space: ActionSpace) -> torch.Tensor:
         """The 80 WOSAC states ``[B, R, A, 5 * S, 4]``: each action held for its 0.5 s."""
         r = self.state.shape[1]
-        accel, yaw_rate = space.decode(self.action, agent_type[:, None, :, None], dtype=self.state.dtype)
         state0 = self.state0[:, None].expand(-1, r, -1, -1)  # [B, R, A, 4]
         types = agent_type[:, None].expand(-1, r, -1)  # [B, R, A]
-        return upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)
+        return space.upsample(state0, self.action, types)
 
 
 def current_state(batch: SceneBatch) -> torch.Tensor:
@@ -127,8 +126,7 @@ def rollout(
         logits = net.decode(new if use_cache else seq, map_ctx, caches)[:, :, -1]  # [B * R, A, V]
         action = sampler(logits.flatten(0, 1), generator).view(b * r, a)  # [B * R, A]
         action = action.masked_fill(~sim, -1)
-        accel, yaw_rate = space.decode(action, types, dtype=state.dtype)  # [B * R, A]
-        state = forward_step(state, accel, yaw_rate, space.dt, types, space, space.substeps)  # [B * R, A, 4]
+        state = space.step(state, action, types)  # [B * R, A, 4]
         states.append(state)
         actions.append(action)
         if step < num_steps - 1:
