@@ -61,7 +61,7 @@ demand:
   lanechange_duration_s: [2.0, 4.0]
 
 scenes:
-  _target_: drope_traj.sumo.config.SceneConfig
+  _target_: drope_traj.sumo.config.WindowConfig
   warmup_s: 300.0
   window_stride_s: 5.0               # >= 4.55: windows overlap by at most half
   sdc_separation_m: 150.0

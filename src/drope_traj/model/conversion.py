@@ -2,9 +2,10 @@
 
 ``to_scenario_rollouts`` turns a :class:`~drope_traj.model.rollout.RolloutResult` (2 Hz, scene
 frame, padded) into one :class:`~drope_traj.womd.rollouts.ScenarioRolloutArrays` per scene (the
-80 WOSAC steps at 10 Hz, scenario frame, simulated agents only). ``load_scenarios`` returns the
-logged scenarios of a batch (the full 10 Hz log and map the realism metrics need, which the 2 Hz
-batch drops), rebuilt from the shards' log payload: no raw TFRecord is read.
+80 WOSAC steps at 10 Hz, scenario frame, simulated agents only). ``logged_scenarios`` returns
+the logged scenarios of a batch (the full 10 Hz log and map the realism metrics need, which the
+2 Hz batch drops), rebuilt from the shards' log payload: no raw TFRecord is read (unlike
+``womd.load_scenarios``, which reads TFRecord files).
 
 Shapes: B scenes, R rollouts, A agents, S 2 Hz steps.
 """
@@ -44,7 +45,7 @@ def to_scenario_rollouts(batch: SceneBatch, result: RolloutResult, space: Action
     return out
 
 
-def load_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
+def logged_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
     """The logged scenarios of ``batch``: ``batch.scenarios``, rebuilt from the shards' log payload.
 
     No raw input file is read (the shards carry what closed-loop scoring needs).
@@ -64,5 +65,5 @@ def load_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
     return list(batch.scenarios)
 
 
-__all__ = ["load_scenarios", "to_scenario_rollouts"]
+__all__ = ["logged_scenarios", "to_scenario_rollouts"]
 

@@ -36,7 +36,7 @@ from drope_traj.metrics import MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
-from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
@@ -265,7 +265,7 @@ class DRoPETrajModule(LightningModule):
             key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
             self.log(key, metric, batch_size=batch.batch_size)
         if self.realism is not None:
-            scenarios = load_scenarios(batch)
+            scenarios = logged_scenarios(batch)
             r = self.hparams.num_eval_rollouts
             self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
             cv_rollouts = [ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)]

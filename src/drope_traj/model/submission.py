@@ -14,7 +14,7 @@ from typing import Any
 
 from lightning import Callback, LightningModule, Trainer
 
-from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from drope_traj.womd.submission import SubmissionMetadata, package_submission, write_submission
@@ -43,7 +43,7 @@ class SubmissionWriter(Callback):
         if not isinstance(outputs, dict) or "rollout" not in outputs:
             return
         rollouts = to_scenario_rollouts(batch, outputs["rollout"], pl_module.action_space)
-        self.pairs.extend(zip(load_scenarios(batch), rollouts))
+        self.pairs.extend(zip(logged_scenarios(batch), rollouts))
 
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         shards = write_submission(self.pairs, self.output_dir, self.metadata, num_rollouts=self.num_rollouts)

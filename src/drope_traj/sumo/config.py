@@ -160,7 +160,7 @@ class DemandConfig:
 
 
 @dataclass(frozen=True)
-class SceneConfig:
+class WindowConfig:
     """How windows are cut from a simulation and turned into WOMD scenarios."""
 
     warmup_s: float
@@ -216,7 +216,7 @@ class GenerateConfig:
     splits: Sequence[SplitConfig]
     network: NetworkConfig
     demand: DemandConfig
-    scenes: SceneConfig
+    scenes: WindowConfig
 
     def __post_init__(self) -> None:
         if self.scenes_per_shard < 1:

@@ -35,7 +35,7 @@ from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
 from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
-from drope_traj.sumo.network import NetworkInfo, build_network
+from drope_traj.sumo.network import NetworkInfo, build_road_network
 from drope_traj.sumo.roadmap import RoadMap, build_road_map
 from drope_traj.sumo.scenes import Parked, WindowStats, iter_scenes, place_parked_cars
 from drope_traj.sumo.simulate import (Fcd, SignalSwitches, read_fcd, read_signal_switches,
@@ -144,7 +144,7 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     ss = spec.seed_sequence(attempt)
     sumo_seed = int(ss.generate_state(1)[0] % (2**31 - 1))
     rng = np.random.default_rng(ss)
-    net = build_network(workdir, cfg.network, rng, sumo_seed)
+    net = build_road_network(workdir, cfg.network, rng, sumo_seed)
     demand = draw_demand(cfg.demand, net.family, rng)
     vtypes = workdir / "vtypes.add.xml"
     write_vtypes(vtypes, demand)

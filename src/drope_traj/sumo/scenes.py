@@ -33,7 +33,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT, WOMD_NUM_STEPS
-from drope_traj.sumo.config import SceneConfig
+from drope_traj.sumo.config import WindowConfig
 from drope_traj.sumo.demand import SDC_TYPES, VTYPES
 from drope_traj.sumo.roadmap import SIGNAL_CHARS, RoadMap, crop_map
 from drope_traj.sumo.simulate import Fcd, SignalSwitches
@@ -231,7 +231,7 @@ def velocities(win: Window) -> tuple[np.ndarray, np.ndarray]:
     return np.where(prev, vx, sp * np.cos(h)), np.where(prev, vy, sp * np.sin(h))
 
 
-def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: SceneConfig) -> tuple[bool, float]:
+def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: WindowConfig) -> tuple[bool, float]:
     """Jam test on the moving traffic (parked cars excluded); also returns the mean speed."""
     vehicle = (objects.object_type[win.obj] == ObjectType.VEHICLE) & (win.obj < n_sim)
     sp = win.speed[vehicle][win.valid[vehicle]]
@@ -242,7 +242,7 @@ def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: SceneConfig) -> tu
     return mean < cfg.jam_mean_speed_mps or stopped > cfg.jam_stopped_share, mean
 
 
-def choose_sdcs(win: Window, objects: Objects, cfg: SceneConfig,
+def choose_sdcs(win: Window, objects: Objects, cfg: WindowConfig,
                 rng: np.random.Generator) -> list[int]:
     """Window rows of the SDCs: valid cars that travel, with neighbours, spread apart."""
     x, y, v = win.x[:, 1:], win.y[:, 1:], win.valid[:, 1:]
@@ -277,7 +277,7 @@ def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> in
 
 
 def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float,
-            cfg: SceneConfig) -> tuple[float, float, float, float]:
+            cfg: WindowConfig) -> tuple[float, float, float, float]:
     """The map crop: ``±map_half_size_m`` around the SDC, grown to hold every track with a
     margin, so no object ever leaves the mapped area (the off-road sign comes from the nearest
     road edge, which a too-tight crop can flip). Shapes: ``x, y, valid`` are ``[A, T]``."""
@@ -287,9 +287,9 @@ def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: floa
             max(cx + h, xs.max() + m), max(cy + h, ys.max() + m))
 
 
-def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
-                road: RoadMap, signals: SignalSwitches, first: int, cfg: SceneConfig,
-                scenario_id: str) -> ScenarioArrays:
+def window_scenario(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
+                    road: RoadMap, signals: SignalSwitches, first: int, cfg: WindowConfig,
+                    scenario_id: str) -> ScenarioArrays:
     """One scenario around window row ``sdc``."""
     x, y, h, valid = win.x[:, 1:], win.y[:, 1:], win.heading[:, 1:], win.valid[:, 1:]
     c = WOMD_CURRENT_INDEX
@@ -354,7 +354,7 @@ def build_scene(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: 
 
 
 def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked,
-                cfg: SceneConfig, rng: np.random.Generator, sim_key: str,
+                cfg: WindowConfig, rng: np.random.Generator, sim_key: str,
                 stats: WindowStats) -> Iterator[ScenarioArrays]:
     """Scenes of one simulation in time order (windows every ``window_stride_s``)."""
     objects = object_table(fcd, parked)
@@ -378,5 +378,5 @@ def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked
             stats.no_sdc += not sdcs
             for sdc in sdcs:
                 sid = scene_id(sim_key, first, objects.names[win.obj[sdc]])
-                yield build_scene(win, vx, vy, sdc, objects, road, signals, first, cfg, sid)
+                yield window_scenario(win, vx, vy, sdc, objects, road, signals, first, cfg, sid)
         first += stride
