@@ -18,7 +18,7 @@ from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState, csr_offsets
 from tests.conftest import LOG_10HZ
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -32,10 +32,6 @@ def small_space() -> ActionSpace:
 
 def small_config(**overrides) -> SceneConfig:
     return SceneConfig(**{"max_agents": 16, "max_map_tokens": 64, "points_per_token": 5, **overrides})
-
-
-def _csr(lengths: list[int]) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
 
 
 def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = None,
@@ -98,12 +94,12 @@ def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = Non
         tracks_to_predict=np.array([1, 2], np.int64), predict_difficulty=np.array([1, 1], np.int8),
         objects_of_interest=np.zeros(0, np.int64),
         map_id=map_id, map_kind=np.array(kinds, np.int8), map_subtype=np.array(subtypes, np.int8),
-        map_point_offsets=_csr([len(p) for p in polylines]), map_points=np.concatenate(polylines),
+        map_point_offsets=csr_offsets([len(p) for p in polylines]), map_points=np.concatenate(polylines),
         lane_speed_limit_mph=np.where(np.array(kinds) == MapKind.LANE, 25.0, 0.0),
         lane_interpolating=np.zeros(m, bool),
         lane_entry_offsets=np.zeros(m + 1, np.int64), lane_entry=np.zeros(0, np.int64),
         lane_exit_offsets=np.zeros(m + 1, np.int64), lane_exit=np.zeros(0, np.int64),
-        stop_sign_lane_offsets=_csr([1 if k == MapKind.STOP_SIGN else 0 for k in kinds]),
+        stop_sign_lane_offsets=csr_offsets([1 if k == MapKind.STOP_SIGN else 0 for k in kinds]),
         stop_sign_lane=np.array([100], np.int64),
         signal_lane_id=np.array([100], np.int64), signal_present=np.ones((t, 1), bool),
         signal_state=signal_state, signal_stop_point=np.zeros((t, 1, 3)),

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
+from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState, csr_offsets
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from tests.sumo.conftest import shared_root, tiny_dataset  # noqa: F401  (re-exported fixtures)
 
@@ -37,10 +37,6 @@ def womd_arrays(womd_pair):
 
     scenario_file, submission_file, _ = womd_pair
     return next(load_scenarios(scenario_file)), next(read_submission(submission_file))
-
-
-def _csr(lengths: list[int]) -> np.ndarray:
-    return np.r_[0, np.cumsum(lengths)].astype(np.int64)
 
 
 def make_scenario(
@@ -82,7 +78,7 @@ def make_scenario(
     kinds = [MapKind.ROAD_EDGE, MapKind.ROAD_EDGE, MapKind.LANE, MapKind.LANE]
     subtypes = [1, 1, 2, 2]
     m = len(polylines)
-    offsets = _csr([len(p) for p in polylines])
+    offsets = csr_offsets([len(p) for p in polylines])
     zeros_m1 = np.zeros(m + 1, np.int64)
     signal_state = np.where(np.arange(t) >= 40, SignalState.STOP, SignalState.GO).astype(np.int8)
     return ScenarioArrays(

@@ -19,7 +19,7 @@ from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
 from tests.conftest import LOG_10HZ
 
 #: Overrides that shrink ``conf/action_space/default.yaml`` to a 5 x 5 grid for fast tests.
@@ -40,7 +40,6 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
     ones = np.ones((a, t), np.float32)
     lanes = [np.stack([np.linspace(-30, 60, 10), np.full(10, 4.0 * k), np.zeros(10)], -1) for k in range(4)]
     m = len(lanes)
-    off = lambda lengths: np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)  # noqa: E731
     return ScenarioArrays(
         scenario_id=f"tiny{seed:05d}", timestamps=np.arange(t) * 0.1, current_index=10, sdc_index=0,
         object_id=np.arange(a, dtype=np.int64) + 1, object_type=np.ones(a, np.int8),
@@ -51,7 +50,7 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
         tracks_to_predict=np.array([1, 2], np.int64), predict_difficulty=np.array([1, 1], np.int8),
         objects_of_interest=np.zeros(0, np.int64),
         map_id=np.arange(m, dtype=np.int64) + 100, map_kind=np.full(m, MapKind.LANE, np.int8),
-        map_subtype=np.full(m, 2, np.int8), map_point_offsets=off([len(p) for p in lanes]),
+        map_subtype=np.full(m, 2, np.int8), map_point_offsets=csr_offsets([len(p) for p in lanes]),
         map_points=np.concatenate(lanes) + [500.0, -300.0, 0.0], lane_speed_limit_mph=np.full(m, 25.0),
         lane_interpolating=np.zeros(m, bool), lane_entry_offsets=np.zeros(m + 1, np.int64),
         lane_entry=np.zeros(0, np.int64), lane_exit_offsets=np.zeros(m + 1, np.int64),

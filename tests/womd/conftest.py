@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_WOMD = (REPO_ROOT / ".." / "shared" / "womd").resolve()
@@ -47,10 +47,6 @@ def submission_path() -> Path:
 # ------------------------------------------------------------------------------------------------
 
 _SUBTYPE_MAX = {MapKind.LANE: 3, MapKind.ROAD_LINE: 8, MapKind.ROAD_EDGE: 2}
-
-
-def _csr(lengths: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
 
 
 def make_arrays(
@@ -97,15 +93,15 @@ def make_arrays(
         map_id=rng.choice(2**40, m, replace=False).astype(np.int64),
         map_kind=kind,
         map_subtype=subtype,
-        map_point_offsets=_csr(n_points),
+        map_point_offsets=csr_offsets(n_points),
         map_points=rng.normal(0, 100, (int(n_points.sum()), 3)),
         lane_speed_limit_mph=np.where(lane, rng.choice([0.0, 15.0, 45.0], m), 0.0),
         lane_interpolating=lane & (rng.random(m) < 0.3),
-        lane_entry_offsets=_csr(n_entry),
+        lane_entry_offsets=csr_offsets(n_entry),
         lane_entry=rng.integers(0, 2**40, int(n_entry.sum())).astype(np.int64),
-        lane_exit_offsets=_csr(n_exit),
+        lane_exit_offsets=csr_offsets(n_exit),
         lane_exit=rng.integers(0, 2**40, int(n_exit.sum())).astype(np.int64),
-        stop_sign_lane_offsets=_csr(n_stop),
+        stop_sign_lane_offsets=csr_offsets(n_stop),
         stop_sign_lane=rng.integers(0, 2**40, int(n_stop.sum())).astype(np.int64),
         signal_lane_id=rng.choice(2**40, s, replace=False).astype(np.int64),
         signal_present=present,

@@ -30,6 +30,7 @@ from drope_traj.data.batch import SceneBatch
 from drope_traj.data.collate import collate_scenes
 from drope_traj.data.schema import GROUPS, members_of
 from drope_traj.data.shards import ShardError, decode_sample, iter_samples, manifest_sizes, read_manifest
+from drope_traj.womd.arrays import csr_offsets
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +66,7 @@ def split_epoch(counts: list[int], order: np.ndarray, num_slots: int, equalize: 
         bounds = [(s * per, (s + 1) * per) for s in range(num_slots)]
     else:
         bounds = [(s * total // num_slots, (s + 1) * total // num_slots) for s in range(num_slots)]
-    starts = np.concatenate(([0], np.cumsum([counts[i] for i in order])))  # global offset of each shard
+    starts = csr_offsets([counts[i] for i in order])  # global offset of each shard
     slots: list[list[Piece]] = []
     for lo, hi in bounds:
         pieces = []

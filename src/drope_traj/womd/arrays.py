@@ -12,7 +12,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from collections.abc import Sequence
+
 import numpy as np
+
+
+def csr_offsets(lengths: Sequence[int] | np.ndarray) -> np.ndarray:
+    """``[M + 1]`` int64 offsets of M rows of ``lengths``: row m is ``offsets[m]:offsets[m + 1]``.
+
+    The one builder of the CSR layout below (polylines, lane connectivity) and of any other
+    concatenation of variable-length rows.
+    """
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)  # [M + 1]
+    np.cumsum(lengths, out=offsets[1:])
+    return offsets
 
 
 class ObjectType:

@@ -39,7 +39,7 @@ import numpy as np
 from google.protobuf.message import DecodeError, Message
 
 from drope_traj.womd import protos, wire
-from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError, iter_records_with_offsets
 
 log = logging.getLogger(__name__)
@@ -86,12 +86,6 @@ _LANE_TOPOLOGY_FIELDS = ("left_neighbors", "right_neighbors", "left_boundaries",
 # ------------------------------------------------------------------------------------------------
 # Scenario -> arrays
 # ------------------------------------------------------------------------------------------------
-
-
-def _csr_offsets(lengths: list[int]) -> np.ndarray:
-    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)  # [M + 1]
-    np.cumsum(lengths, out=offsets[1:])
-    return offsets
 
 
 def _tracks_to_arrays(scenario: Message, num_steps: int) -> dict[str, np.ndarray]:
@@ -210,7 +204,7 @@ def _map_to_arrays(features) -> dict[str, np.ndarray]:
             exit_.extend(data.exit_lanes)
             n_entry[m], n_exit[m] = len(data.entry_lanes), len(data.exit_lanes)
             topo[m] = _lane_topology_bytes(data)
-    offsets = _csr_offsets(n_points)
+    offsets = csr_offsets(n_points)
     return {
         "map_id": np.fromiter((f.id for f in features), np.int64, num),
         "map_kind": kind,
@@ -219,11 +213,11 @@ def _map_to_arrays(features) -> dict[str, np.ndarray]:
         "map_points": _map_points(offsets, point_owners, single_points),  # [P, 3]
         "lane_speed_limit_mph": speed,
         "lane_interpolating": interp,
-        "lane_entry_offsets": _csr_offsets(n_entry),
+        "lane_entry_offsets": csr_offsets(n_entry),
         "lane_entry": np.array(entry, dtype=np.int64),
-        "lane_exit_offsets": _csr_offsets(n_exit),
+        "lane_exit_offsets": csr_offsets(n_exit),
         "lane_exit": np.array(exit_, dtype=np.int64),
-        "stop_sign_lane_offsets": _csr_offsets(n_stop),
+        "stop_sign_lane_offsets": csr_offsets(n_stop),
         "stop_sign_lane": np.array(stop_lanes, dtype=np.int64),
         "_topology": topo,  # turned into extras by the caller
     }
@@ -275,7 +269,7 @@ def _signals_to_arrays(dynamic_states, num_steps: int, scenario_id: str) -> dict
 
 
 def _pack_bytes(blobs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    offsets = _csr_offsets([len(b) for b in blobs])
+    offsets = csr_offsets([len(b) for b in blobs])
     return np.frombuffer(b"".join(blobs), dtype=np.uint8).copy(), offsets
 
 
