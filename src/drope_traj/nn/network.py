@@ -40,6 +40,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
+from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
@@ -190,7 +191,7 @@ class DRoPETraj(nn.Module):
         num_layers: int = 4,
         ff_mult: int = 4,
         dropout: float = 0.0,
-        max_steps: int = 18,
+        max_steps: int = TOKEN_NUM_STEPS - 1,
         temporal_rope_base: float = 100.0,
         num_agent_types: int = 5,
         num_map_kinds: int = 8,

@@ -502,9 +502,7 @@ def iter_located_scenarios(
                 scenario = protos.Scenario.FromString(payload)
             except DecodeError as exc:
                 err = TFRecordError(name, index, offset, f"payload is not a valid Scenario: {exc}")
-                if not skip_corrupt:
-                    raise err from exc
-                _count_skip(stats, err)
+                _skip_or_raise(err, exc, skip_corrupt, stats)
                 continue
             yield LocatedScenario(name, index, offset, scenario)
 
@@ -534,11 +532,17 @@ def load_scenarios(
             arrays = scenario_to_arrays(scenario)
         except ValueError as exc:
             err = TFRecordError(path, index, offset, f"payload is not a usable Scenario: {exc}")
-            if not skip_corrupt:
-                raise err from exc
-            _count_skip(stats, err)
+            _skip_or_raise(err, exc, skip_corrupt, stats)
             continue
         yield arrays
+
+
+def _skip_or_raise(err: TFRecordError, cause: Exception, skip_corrupt: bool,
+                   stats: ReadStats) -> None:
+    """Raise ``err`` (from ``cause``) unless ``skip_corrupt``; then count the record as skipped."""
+    if not skip_corrupt:
+        raise err from cause
+    _count_skip(stats, err)
 
 
 def _count_skip(stats: ReadStats, err: TFRecordError) -> None:
