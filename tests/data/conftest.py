@@ -16,9 +16,10 @@ import torch
 
 from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
-from drope_traj.kinematics import ActionSpace, upsample_10hz
+from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, SignalState, csr_offsets
+from tests.conftest import LOG_10HZ
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_WOMD = (REPO_ROOT / ".." / "shared" / "womd").resolve()
@@ -35,16 +36,8 @@ def small_config(**overrides) -> SceneConfig:
     )
 
 
-def _csr(lengths: list[int]) -> np.ndarray:
-    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-
-
-def make_scenario(
-    seed: int,
-    num_objects: int = 8,
-    scenario_id: str | None = None,
-    offset: tuple[float, float] = (1000.0, -2000.0),
-) -> ScenarioArrays:
+def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = None,
+                  offset: tuple[float, float] = (1000.0, -2000.0)) -> ScenarioArrays:
     """A synthetic 91-step scenario; object 0 is the sdc, some objects appear late or vanish."""
     rng = np.random.default_rng(seed)
     a, t = num_objects, 91
@@ -63,9 +56,7 @@ def make_scenario(
     )
     accel = torch.tensor(rng.normal(0, 0.8, (a, 90)))
     yaw = torch.tensor(rng.normal(0, 0.1, (a, 90)))
-    traj = torch.cat(
-        (state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), 1
-    ).numpy()
+    traj = torch.cat((state0[:, None], LOG_10HZ.integrate(state0, accel, yaw)), 1).numpy()
     valid = np.ones((a, t), bool)
     valid[a - 1, :30] = False  # appears late (not a sim agent)
     valid[a - 2, 60:] = False  # leaves
@@ -137,18 +128,13 @@ def make_scenario(
         tracks_to_predict=np.array([1, 2], np.int64),
         predict_difficulty=np.array([1, 1], np.int8),
         objects_of_interest=np.zeros(0, np.int64),
-        map_id=map_id,
-        map_kind=np.array(kinds, np.int8),
-        map_subtype=np.array(subtypes, np.int8),
-        map_point_offsets=_csr([len(p) for p in polylines]),
-        map_points=np.concatenate(polylines),
+        map_id=map_id, map_kind=np.array(kinds, np.int8), map_subtype=np.array(subtypes, np.int8),
+        map_point_offsets=csr_offsets([len(p) for p in polylines]), map_points=np.concatenate(polylines),
         lane_speed_limit_mph=np.where(np.array(kinds) == MapKind.LANE, 25.0, 0.0),
         lane_interpolating=np.zeros(m, bool),
-        lane_entry_offsets=np.zeros(m + 1, np.int64),
-        lane_entry=np.zeros(0, np.int64),
-        lane_exit_offsets=np.zeros(m + 1, np.int64),
-        lane_exit=np.zeros(0, np.int64),
-        stop_sign_lane_offsets=_csr([1 if k == MapKind.STOP_SIGN else 0 for k in kinds]),
+        lane_entry_offsets=np.zeros(m + 1, np.int64), lane_entry=np.zeros(0, np.int64),
+        lane_exit_offsets=np.zeros(m + 1, np.int64), lane_exit=np.zeros(0, np.int64),
+        stop_sign_lane_offsets=csr_offsets([1 if k == MapKind.STOP_SIGN else 0 for k in kinds]),
         stop_sign_lane=np.array([100], np.int64),
         signal_lane_id=np.array([100], np.int64),
         signal_present=np.ones((t, 1), bool),

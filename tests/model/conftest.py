@@ -11,8 +11,9 @@ import math
 import pytest
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
-from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.data.batch import SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 
 
 def tiny_action_space() -> ActionSpace:
@@ -31,7 +32,7 @@ def synthetic_batch(
 ) -> SceneBatch:
     """A random but self-consistent ``SceneBatch`` (last agent of scene 1 is padding)."""
     g = torch.Generator().manual_seed(seed)
-    b, a, t, m, p = batch_size, num_agents, NUM_STEPS, num_map, num_points
+    b, a, t, m, p = batch_size, num_agents, TOKEN_NUM_STEPS, num_map, num_points
     agent_type = torch.randint(1, 4, (b, a), generator=g)
     state0 = torch.cat(
         (
@@ -42,13 +43,11 @@ def synthetic_batch(
         dim=-1,
     ).to(dtype)  # [B, A, 4]
     action = torch.randint(0, space.num_actions, (b, a, t - 1), generator=g)  # [B, A, T - 1]
-    states = torch.cat(
-        (state0[:, :, None], replay(state0, action, agent_type, space)), dim=2
-    )  # [B, A, T, 4]
+    states = torch.cat((state0[:, :, None], space.replay(state0, action, agent_type)), dim=2)  # [B, A, T, 4]
     agent_mask = torch.ones(b, a, dtype=torch.bool)
     agent_mask[-1, -1] = False
     valid = agent_mask[:, :, None].expand(b, a, t).clone()
-    valid[0, 0, :CURRENT_STEP] = False  # appears at the current step
+    valid[0, 0, :TOKEN_CURRENT_STEP] = False  # appears at the current step
     labels = torch.cat((action, torch.full((b, a, 1), -1)), dim=2)
     labels = labels.masked_fill(~(valid & torch.roll(valid, -1, dims=2)), -1)
     labels[:, :, -1] = -1
@@ -64,19 +63,11 @@ def synthetic_batch(
         agent_id=torch.arange(a).expand(b, a) + 100,
         agent_type=agent_type,
         agent_size=torch.tensor([4.5, 2.0, 1.6], dtype=dtype).expand(b, a, 3).clone(),
-        agent_pos=states[..., :2].contiguous(),
-        agent_heading=states[..., 2].contiguous(),
-        agent_speed=speed,
-        agent_vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1),
-        agent_valid=valid,
-        action=labels,
-        prev_action=prev,
-        agent_sim_mask=valid[:, :, CURRENT_STEP].clone(),
-        agent_eval_mask=valid[:, :, CURRENT_STEP].clone(),
-        agent_z=torch.zeros(b, a, dtype=dtype),
-        sdc_index=torch.zeros(b, dtype=torch.long),
-        map_mask=map_mask,
-        map_points=map_points,
+        agent_pos=states[..., :2].contiguous(), agent_heading=states[..., 2].contiguous(), agent_speed=speed,
+        agent_vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1), agent_valid=valid,
+        action=labels, prev_action=prev, agent_sim_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(),
+        agent_eval_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(), agent_z=torch.zeros(b, a, dtype=dtype),
+        sdc_index=torch.zeros(b, dtype=torch.long), map_mask=map_mask, map_points=map_points,
         map_pos=(torch.rand(b, m, 2, generator=g) * 60 - 30).to(dtype),
         map_heading=(torch.rand(b, m, generator=g) * 2 * math.pi - math.pi).to(dtype),
         map_kind=torch.randint(1, 4, (b, m), generator=g),

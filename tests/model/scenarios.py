@@ -17,9 +17,10 @@ from lightning import Callback, LightningModule, Trainer
 
 from drope_traj.data.scene import SceneConfig
 from drope_traj.data.writing import preprocess
-from drope_traj.kinematics import ActionSpace, upsample_10hz
+from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
+from tests.conftest import LOG_10HZ
 
 #: Overrides that shrink ``conf/action_space/default.yaml`` to a 5 x 5 grid for fast tests.
 TINY_ACTION_SPACE = ["data.action_space.num_accel=5", "data.action_space.num_yaw_rate=5"]
@@ -42,9 +43,7 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
     )
     accel = torch.tensor(rng.normal(0, 0.5, (a, t - 1)))
     yaw = torch.tensor(rng.normal(0, 0.02, (a, t - 1)))
-    traj = torch.cat(
-        (state0[:, None], upsample_10hz(state0, accel, yaw, dt=0.1, substeps=1)), 1
-    ).numpy()
+    traj = torch.cat((state0[:, None], LOG_10HZ.integrate(state0, accel, yaw)), 1).numpy()
     valid = np.ones((a, t), bool)
     valid[-1, :20] = False
     ones = np.ones((a, t), np.float32)
@@ -53,10 +52,6 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
         for k in range(4)
     ]
     m = len(lanes)
-
-    def off(lengths):
-        return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-
     return ScenarioArrays(
         scenario_id=f"tiny{seed:05d}",
         timestamps=np.arange(t) * 0.1,
@@ -77,22 +72,14 @@ def make_scenario(seed: int, num_objects: int = 5) -> ScenarioArrays:
         tracks_to_predict=np.array([1, 2], np.int64),
         predict_difficulty=np.array([1, 1], np.int8),
         objects_of_interest=np.zeros(0, np.int64),
-        map_id=np.arange(m, dtype=np.int64) + 100,
-        map_kind=np.full(m, MapKind.LANE, np.int8),
-        map_subtype=np.full(m, 2, np.int8),
-        map_point_offsets=off([len(p) for p in lanes]),
-        map_points=np.concatenate(lanes) + [500.0, -300.0, 0.0],
-        lane_speed_limit_mph=np.full(m, 25.0),
-        lane_interpolating=np.zeros(m, bool),
-        lane_entry_offsets=np.zeros(m + 1, np.int64),
-        lane_entry=np.zeros(0, np.int64),
-        lane_exit_offsets=np.zeros(m + 1, np.int64),
-        lane_exit=np.zeros(0, np.int64),
-        stop_sign_lane_offsets=np.zeros(m + 1, np.int64),
-        stop_sign_lane=np.zeros(0, np.int64),
-        signal_lane_id=np.zeros(0, np.int64),
-        signal_present=np.zeros((t, 0), bool),
-        signal_state=np.zeros((t, 0), np.int8),
+        map_id=np.arange(m, dtype=np.int64) + 100, map_kind=np.full(m, MapKind.LANE, np.int8),
+        map_subtype=np.full(m, 2, np.int8), map_point_offsets=csr_offsets([len(p) for p in lanes]),
+        map_points=np.concatenate(lanes) + [500.0, -300.0, 0.0], lane_speed_limit_mph=np.full(m, 25.0),
+        lane_interpolating=np.zeros(m, bool), lane_entry_offsets=np.zeros(m + 1, np.int64),
+        lane_entry=np.zeros(0, np.int64), lane_exit_offsets=np.zeros(m + 1, np.int64),
+        lane_exit=np.zeros(0, np.int64), stop_sign_lane_offsets=np.zeros(m + 1, np.int64),
+        stop_sign_lane=np.zeros(0, np.int64), signal_lane_id=np.zeros(0, np.int64),
+        signal_present=np.zeros((t, 0), bool), signal_state=np.zeros((t, 0), np.int8),
         signal_stop_point=np.zeros((t, 0, 3)),
     )
 

@@ -25,8 +25,9 @@ from pathlib import Path
 import torch
 
 from drope_traj.bench.common import machine_line
-from drope_traj.data.batch import NUM_STEPS, SceneBatch
-from drope_traj.kinematics import ActionSpace, replay
+from drope_traj.data.batch import SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.model.rollout import rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
@@ -57,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def synthetic_scene(space: ActionSpace, num_agents: int, num_map: int, seed: int = 0) -> SceneBatch:
     """One scene of vehicles on random kinematic paths and random straight map segments."""
     g = torch.Generator().manual_seed(seed)
-    a, t, m, p = num_agents, NUM_STEPS, num_map, 11
+    a, t, m, p = num_agents, TOKEN_NUM_STEPS, num_map, 11
     types = torch.ones(1, a, dtype=torch.long)
     state0 = torch.cat(
         (
@@ -68,9 +69,7 @@ def synthetic_scene(space: ActionSpace, num_agents: int, num_map: int, seed: int
         -1,
     )
     action = torch.randint(0, space.num_actions, (1, a, t - 1), generator=g)
-    states = torch.cat(
-        (state0[:, :, None], replay(state0, action, types, space)), 2
-    )  # [1, A, T, 4]
+    states = torch.cat((state0[:, :, None], space.replay(state0, action, types)), 2)  # [1, A, T, 4]
     ones = torch.ones(1, a, t, dtype=torch.bool)
     speed = states[..., 3]
     line = torch.stack((torch.linspace(-12.5, 12.5, p), torch.zeros(p)), -1)  # [P, 2]

@@ -29,14 +29,15 @@ import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_STEPS, SceneBatch
+from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.metrics import MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
-from drope_traj.model.conversion import load_scenarios, to_scenario_rollouts
+from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
@@ -168,15 +169,13 @@ class DRoPETrajModule(LightningModule):
     # --- training ----------------------------------------------------------------------------
     def forward(self, batch: SceneBatch) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
-        steps = slice(0, NUM_STEPS - 1)
+        steps = slice(0, TOKEN_NUM_STEPS - 1)
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
-        labels = batch.action[:, :, : NUM_STEPS - 1].masked_fill(
-            ~batch.agent_mask[:, :, None], -1
-        )  # [B, A, T - 1]
+        labels = batch.action[:, :, : TOKEN_NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
         return self._cross_entropy(logits, labels, batch)
 
     def closed_loop_loss(
@@ -317,11 +316,8 @@ class DRoPETrajModule(LightningModule):
             batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx
         )
         cv = constant_velocity(batch, self.action_space)
-        future = slice(CURRENT_STEP + 1, NUM_STEPS)
-        target, valid = (
-            batch.agent_pos[:, :, future],
-            batch.agent_valid[:, :, future],
-        )  # [B, A, S, 2], [B, A, S]
+        future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
+        target, valid = batch.agent_pos[:, :, future], batch.agent_valid[:, :, future]  # [B, A, S, 2], [B, A, S]
         scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
         for name, res in (("model", result), ("cv", cv)):
             metric = self.min_ade[f"{stage}_{name}"]
@@ -329,7 +325,7 @@ class DRoPETrajModule(LightningModule):
             key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
             self.log(key, metric, batch_size=batch.batch_size)
         if self.realism is not None:
-            scenarios = load_scenarios(batch)
+            scenarios = logged_scenarios(batch)
             r = self.hparams.num_eval_rollouts
             self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
             cv_rollouts = [

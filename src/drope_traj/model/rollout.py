@@ -20,8 +20,10 @@ from dataclasses import dataclass
 
 import torch
 
-from drope_traj.data.batch import CURRENT_STEP, NUM_FUTURE, SceneBatch
-from drope_traj.kinematics import ActionSpace, forward_step, upsample_10hz
+from drope_traj.data.batch import SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
+from drope_traj.model.sampling import Sampler
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.encoders import AgentInputs
@@ -45,17 +47,14 @@ class RolloutResult:
     def upsample_10hz(self, agent_type: torch.Tensor, space: ActionSpace) -> torch.Tensor:
         """The 80 WOSAC states ``[B, R, A, 5 * S, 4]``: each action held for its 0.5 s."""
         r = self.state.shape[1]
-        accel, yaw_rate = space.decode(
-            self.action, agent_type[:, None, :, None], dtype=self.state.dtype
-        )
         state0 = self.state0[:, None].expand(-1, r, -1, -1)  # [B, R, A, 4]
         types = agent_type[:, None].expand(-1, r, -1)  # [B, R, A]
-        return upsample_10hz(state0, accel, yaw_rate, space.dt, types, space, space.substeps)
+        return space.upsample(state0, self.action, types)
 
 
 def current_state(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, 4]`` logged (x, y, heading, speed) at the current step."""
-    c = CURRENT_STEP
+    c = TOKEN_CURRENT_STEP
     return torch.cat(
         (
             batch.agent_pos[:, :, c],
@@ -112,13 +111,13 @@ def rollout(
     num_rollouts: int,
     generator: torch.Generator | None = None,
     use_cache: bool = True,
-    num_steps: int = NUM_FUTURE,
+    num_steps: int = TOKEN_NUM_FUTURE,
 ) -> RolloutResult:
     """Simulate ``num_rollouts`` futures of every scene in ``batch``.
 
     Args:
         net: the policy (put it in eval mode first; dropout would make rollouts noisy).
-        batch: scenes with a logged history up to ``CURRENT_STEP``.
+        batch: scenes with a logged history up to ``TOKEN_CURRENT_STEP``.
         space: action space the policy's logits index.
         sampler: how an action is drawn from the logits.
         num_rollouts: R, futures per scene.
@@ -132,7 +131,7 @@ def rollout(
     b, a = batch.agent_mask.shape
     r = num_rollouts
     sim = (batch.agent_sim_mask & batch.agent_mask).repeat_interleave(r, dim=0)  # [B * R, A]
-    hist = agent_inputs(batch, slice(0, CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
+    hist = agent_inputs(batch, slice(0, TOKEN_CURRENT_STEP + 1)).repeat_interleave(r)  # T = 3
     map_ctx = net.encode_map(map_inputs(batch))  # per scene; the network shares it over rollouts
     state0 = current_state(batch)  # [B, A, 4]
     state, types = state0.repeat_interleave(r, dim=0), hist.agent_type  # [B * R, A, 4], [B * R, A]
@@ -143,10 +142,7 @@ def rollout(
         logits = net.decode(new if use_cache else seq, map_ctx, caches)[:, :, -1]  # [B * R, A, V]
         action = sampler(logits.flatten(0, 1), generator).view(b * r, a)  # [B * R, A]
         action = action.masked_fill(~sim, -1)
-        accel, yaw_rate = space.decode(action, types, dtype=state.dtype)  # [B * R, A]
-        state = forward_step(
-            state, accel, yaw_rate, space.dt, types, space, space.substeps
-        )  # [B * R, A, 4]
+        state = space.step(state, action, types)  # [B * R, A, 4]
         states.append(state)
         actions.append(action)
         if step < num_steps - 1:

@@ -20,7 +20,6 @@ import dataclasses
 import json
 import logging
 import multiprocessing
-import os
 import tempfile
 import time
 from collections import Counter
@@ -32,9 +31,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from drope_traj.sumo.config import NUM_STEPS, STEP_S, GenerateConfig
+from drope_traj.fileio import atomic_write_json, temp_glob
+from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
-from drope_traj.sumo.network import NetworkInfo, build_network
+from drope_traj.sumo.network import NetworkInfo, build_road_network
 from drope_traj.sumo.roadmap import RoadMap, build_road_map
 from drope_traj.sumo.scenes import Parked, WindowStats, iter_scenes, place_parked_cars
 from drope_traj.sumo.simulate import Fcd, SignalSwitches, read_fcd, read_signal_switches, run_sumo
@@ -150,7 +151,7 @@ class Simulation:
 def record_seconds(num_scenes: int, car_lane_km: float, attempt: int) -> float:
     """Simulated time after the warm-up expected to yield ``num_scenes`` (longer on retries)."""
     minutes = num_scenes / max(YIELD_PER_LANE_KM_MIN * car_lane_km, 1e-6)
-    return min(max(60.0 * minutes, 60.0), 3600.0) * 2.5**attempt + NUM_STEPS * STEP_S
+    return min(max(60.0 * minutes, 60.0), 3600.0) * 2.5**attempt + WOMD_NUM_STEPS * WOMD_DT
 
 
 def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) -> Simulation:
@@ -158,22 +159,15 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     ss = spec.seed_sequence(attempt)
     sumo_seed = int(ss.generate_state(1)[0] % (2**31 - 1))
     rng = np.random.default_rng(ss)
-    net = build_network(workdir, cfg.network, rng, sumo_seed)
+    net = build_road_network(workdir, cfg.network, rng, sumo_seed)
     demand = draw_demand(cfg.demand, net.family, rng)
     vtypes = workdir / "vtypes.add.xml"
     write_vtypes(vtypes, demand)
     end_s = cfg.scenes.warmup_s + record_seconds(spec.num_scenes, net.car_lane_km, attempt)
     trips = write_trips(workdir, net.path, vtypes, demand, net.car_lane_km, end_s, sumo_seed)
-    fcd_path, tls_path = run_sumo(
-        workdir,
-        net.path,
-        trips,
-        vtypes,
-        end_s,
-        max(cfg.scenes.warmup_s - 2 * STEP_S, 0.0),
-        sumo_seed,
-        demand.lanechange_duration_s,
-    )
+    fcd_path, tls_path = run_sumo(workdir, net.path, trips, vtypes, end_s,
+                                  max(cfg.scenes.warmup_s - 2 * WOMD_DT, 0.0), sumo_seed,
+                                  demand.lanechange_duration_s)
     road = build_road_map(net.path)
     parked = place_parked_cars(road, demand.parking_occupancy, rng)
     return Simulation(
@@ -259,12 +253,6 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
 # ------------------------------------------------------------------------------------------------
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-
-
 def _load_manifest(path: Path, config: dict) -> dict:
     """The existing manifest, or a fresh one; refuses a dataset made with other settings."""
     if not path.exists():
@@ -345,9 +333,9 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     skipped = len(shards) - len(todo)
     if skipped:
         log.info("resuming: %d of %d shards already done", skipped, len(shards))
-    for stale in out.glob("*/.*.tfrecord.*.tmp"):  # left by a killed writer
-        stale.unlink()
-    _write_json_atomic(manifest_path, _manifest(config, shards, done))
+    for stale in (*out.glob("*/" + temp_glob("*.tfrecord")), *out.glob(temp_glob(MANIFEST))):
+        stale.unlink()  # left by a killed writer
+    atomic_write_json(manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False)
 
     t0 = time.perf_counter()
     made = 0
@@ -368,7 +356,7 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
                     res = fut.result()
                     results.append(res)
                     done[res.spec.relpath] = res.manifest_entry()
-                    _write_json_atomic(manifest_path, _manifest(config, shards, done))
+                    atomic_write_json(manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False)
                     made += res.num_scenes
                     bar.update(res.spec.num_scenes)
                     _log_shard(res)

@@ -40,7 +40,7 @@ import numpy as np
 from google.protobuf.message import DecodeError, Message
 
 from drope_traj.womd import protos, wire
-from drope_traj.womd.arrays import MapKind, ScenarioArrays
+from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError, iter_records_with_offsets
 
 log = logging.getLogger(__name__)
@@ -93,12 +93,6 @@ _LANE_TOPOLOGY_FIELDS = ("left_neighbors", "right_neighbors", "left_boundaries",
 # ------------------------------------------------------------------------------------------------
 # Scenario -> arrays
 # ------------------------------------------------------------------------------------------------
-
-
-def _csr_offsets(lengths: list[int]) -> np.ndarray:
-    offsets = np.zeros(len(lengths) + 1, dtype=np.int64)  # [M + 1]
-    np.cumsum(lengths, out=offsets[1:])
-    return offsets
 
 
 def _tracks_to_arrays(scenario: Message, num_steps: int) -> dict[str, np.ndarray]:
@@ -227,7 +221,7 @@ def _map_to_arrays(features) -> dict[str, np.ndarray]:
             exit_.extend(data.exit_lanes)
             n_entry[m], n_exit[m] = len(data.entry_lanes), len(data.exit_lanes)
             topo[m] = _lane_topology_bytes(data)
-    offsets = _csr_offsets(n_points)
+    offsets = csr_offsets(n_points)
     return {
         "map_id": np.fromiter((f.id for f in features), np.int64, num),
         "map_kind": kind,
@@ -236,11 +230,11 @@ def _map_to_arrays(features) -> dict[str, np.ndarray]:
         "map_points": _map_points(offsets, point_owners, single_points),  # [P, 3]
         "lane_speed_limit_mph": speed,
         "lane_interpolating": interp,
-        "lane_entry_offsets": _csr_offsets(n_entry),
+        "lane_entry_offsets": csr_offsets(n_entry),
         "lane_entry": np.array(entry, dtype=np.int64),
-        "lane_exit_offsets": _csr_offsets(n_exit),
+        "lane_exit_offsets": csr_offsets(n_exit),
         "lane_exit": np.array(exit_, dtype=np.int64),
-        "stop_sign_lane_offsets": _csr_offsets(n_stop),
+        "stop_sign_lane_offsets": csr_offsets(n_stop),
         "stop_sign_lane": np.array(stop_lanes, dtype=np.int64),
         "_topology": topo,  # turned into extras by the caller
     }
@@ -293,7 +287,7 @@ def _signals_to_arrays(dynamic_states, num_steps: int, scenario_id: str) -> dict
 
 
 def _pack_bytes(blobs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    offsets = _csr_offsets([len(b) for b in blobs])
+    offsets = csr_offsets([len(b) for b in blobs])
     return np.frombuffer(b"".join(blobs), dtype=np.uint8).copy(), offsets
 
 
@@ -539,9 +533,7 @@ def iter_located_scenarios(
                 scenario = protos.Scenario.FromString(payload)
             except DecodeError as exc:
                 err = TFRecordError(name, index, offset, f"payload is not a valid Scenario: {exc}")
-                if not skip_corrupt:
-                    raise err from exc
-                _count_skip(stats, err)
+                _skip_or_raise(err, exc, skip_corrupt, stats)
                 continue
             yield LocatedScenario(name, index, offset, scenario)
 
@@ -571,11 +563,17 @@ def load_scenarios(
             arrays = scenario_to_arrays(scenario)
         except ValueError as exc:
             err = TFRecordError(path, index, offset, f"payload is not a usable Scenario: {exc}")
-            if not skip_corrupt:
-                raise err from exc
-            _count_skip(stats, err)
+            _skip_or_raise(err, exc, skip_corrupt, stats)
             continue
         yield arrays
+
+
+def _skip_or_raise(err: TFRecordError, cause: Exception, skip_corrupt: bool,
+                   stats: ReadStats) -> None:
+    """Raise ``err`` (from ``cause``) unless ``skip_corrupt``; then count the record as skipped."""
+    if not skip_corrupt:
+        raise err from cause
+    _count_skip(stats, err)
 
 
 def _count_skip(stats: ReadStats, err: TFRecordError) -> None:
