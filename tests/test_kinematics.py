@@ -70,17 +70,23 @@ def test_forward_model_closed_forms(dtype: torch.dtype) -> None:
     state = torch.tensor([[1.0, 2.0, 0.3, 4.0]], dtype=dtype)
     # Constant speed, straight: moves speed * dt along the heading.
     out = UNBOUNDED.step(state, torch.zeros(1, dtype=torch.long), torch.tensor([VEHICLE]))
-    expected = torch.tensor([[1.0 + 2.0 * math.cos(0.3), 2.0 + 2.0 * math.sin(0.3), 0.3, 4.0]], dtype=dtype)
+    expected = torch.tensor(
+        [[1.0 + 2.0 * math.cos(0.3), 2.0 + 2.0 * math.sin(0.3), 0.3, 4.0]], dtype=dtype
+    )
     torch.testing.assert_close(out, expected)
     # Constant acceleration: distance v*dt + a*dt^2/2 (midpoint rule is exact here).
-    out = UNBOUNDED.integrate(state, torch.full((1, 1), 2.0, dtype=dtype), torch.zeros(1, 1, dtype=dtype))[:, -1]
+    out = UNBOUNDED.integrate(
+        state, torch.full((1, 1), 2.0, dtype=dtype), torch.zeros(1, 1, dtype=dtype)
+    )[:, -1]
     dist = 4.0 * 0.5 + 0.5 * 2.0 * 0.25
     torch.testing.assert_close(
         out[0, :2], state[0, :2] + dist * torch.tensor([math.cos(0.3), math.sin(0.3)], dtype=dtype)
     )
     # Constant yaw rate at constant speed stays on the circle of radius v / w (to 1e-3 m).
     w = 0.8
-    out = UNBOUNDED.integrate(state, torch.zeros(1, 8, dtype=dtype), torch.full((1, 8), w, dtype=dtype))[:, 4::5]
+    out = UNBOUNDED.integrate(
+        state, torch.zeros(1, 8, dtype=dtype), torch.full((1, 8), w, dtype=dtype)
+    )[:, 4::5]
     radius = 4.0 / w
     centre = state[0, :2] + radius * torch.tensor([-math.sin(0.3), math.cos(0.3)], dtype=dtype)
     dist = (out[0, :, :2] - centre).norm(dim=-1)
@@ -90,8 +96,12 @@ def test_forward_model_closed_forms(dtype: torch.dtype) -> None:
 def test_pedestrian_turns_in_place_and_does_not_reverse(space: ActionSpace) -> None:
     state = torch.tensor([[5.0, -3.0, 0.0, 0.0]], dtype=torch.float64)
     ped = torch.tensor([PEDESTRIAN])
-    out = space.integrate(state, torch.tensor([[-1.0]], dtype=torch.float64), torch.tensor([[2.0]], dtype=torch.float64),
-                          agent_type=ped)[:, -1]
+    out = space.integrate(
+        state,
+        torch.tensor([[-1.0]], dtype=torch.float64),
+        torch.tensor([[2.0]], dtype=torch.float64),
+        agent_type=ped,
+    )[:, -1]
     assert out[0, :2].tolist() == [5.0, -3.0]  # braking at rest keeps it at rest
     assert out[0, 2].item() == pytest.approx(1.0)  # ... while the heading turns
     assert out[0, 3].item() == 0.0
@@ -116,7 +126,9 @@ def test_upsample_matches_step_and_replay(space: ActionSpace, dtype: torch.dtype
     for s in range(16):
         state = space.step(state, action[..., s], types)
         stepped.append(state)
-    torch.testing.assert_close(torch.stack(stepped, dim=-2), coarse, rtol=0, atol=0)  # the same sub-steps
+    torch.testing.assert_close(
+        torch.stack(stepped, dim=-2), coarse, rtol=0, atol=0
+    )  # the same sub-steps
     # Continuity: 0.1 s steps move at most |v| * 0.1 (+ accel term).
     prev = torch.cat((state0[..., None, :], fine[..., :-1, :]), dim=-2)
     step = (fine[..., :2] - prev[..., :2]).norm(dim=-1)

@@ -153,7 +153,7 @@ class ActionSpace:
         cyclist: TypeDynamics | Mapping | None = None,
         dt: float = TOKEN_DT,
         substeps: int = TOKEN_STRIDE,
-    ) -> "ActionSpace":
+    ) -> ActionSpace:
         """Build the bins with ``power_bins`` (the form the configs use)."""
         return cls(
             accel_bins=power_bins(num_accel, max_accel, accel_power),
@@ -238,8 +238,13 @@ class ActionSpace:
         return self.decode(idx, agent_type[..., None], dtype=dtype)
 
     # --- forward model ----------------------------------------------------------------------
-    def integrate(self, state0: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor,
-                  agent_type: torch.Tensor | None = None) -> torch.Tensor:
+    def integrate(
+        self,
+        state0: torch.Tensor,
+        accel: torch.Tensor,
+        yaw_rate: torch.Tensor,
+        agent_type: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Sub-step states of controls held constant over each action step.
 
         Args:
@@ -255,9 +260,13 @@ class ActionSpace:
         """
         v_min, v_max = self.speed_bounds(agent_type, state0[..., 0])
         h = self.dt / self.substeps
-        return torch.stack(list(_integrate(state0, accel, yaw_rate, h, self.substeps, v_min, v_max)), dim=-2)
+        return torch.stack(
+            list(_integrate(state0, accel, yaw_rate, h, self.substeps, v_min, v_max)), dim=-2
+        )
 
-    def step(self, state: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+    def step(
+        self, state: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor
+    ) -> torch.Tensor:
         """The state one action step later: ``state [..., 4]``, ``action [...]`` -> ``[..., 4]``.
 
         Equal to every ``substeps``-th state of :meth:`upsample` by construction (the same
@@ -266,16 +275,23 @@ class ActionSpace:
         accel, yaw_rate = self.decode(action, agent_type, dtype=state.dtype)
         v_min, v_max = self.speed_bounds(agent_type, state[..., 0])
         h = self.dt / self.substeps
-        *_, last = _integrate(state, accel[..., None], yaw_rate[..., None], h, self.substeps, v_min, v_max)
+        *_, last = _integrate(
+            state, accel[..., None], yaw_rate[..., None], h, self.substeps, v_min, v_max
+        )
         return last
 
-    def upsample(self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+    def upsample(
+        self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor
+    ) -> torch.Tensor:
         """Sub-step (10 Hz) states of action labels: ``state0 [..., 4]``, ``action [..., S]`` ->
-        ``[..., substeps * S, 4]`` (see :meth:`integrate`); masked labels (-1) hold speed and heading."""
+        ``[..., substeps * S, 4]`` (see :meth:`integrate`); masked labels (-1) hold speed and
+        heading."""
         accel, yaw_rate = self.decode(action, agent_type[..., None], dtype=state0.dtype)
         return self.integrate(state0, accel, yaw_rate, agent_type)
 
-    def replay(self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor) -> torch.Tensor:
+    def replay(
+        self, state0: torch.Tensor, action: torch.Tensor, agent_type: torch.Tensor
+    ) -> torch.Tensor:
         """Action-step (2 Hz) states of action labels: ``state0 [..., 4]``, ``action [..., S]`` ->
         ``[..., S, 4]``, the end of every step of :meth:`upsample`."""
         return self.upsample(state0, action, agent_type)[..., self.substeps - 1 :: self.substeps, :]
@@ -306,8 +322,15 @@ def _substep(
     return torch.stack((x, y, wrap_angle(new_heading), new_speed), dim=-1)
 
 
-def _integrate(state: torch.Tensor, accel: torch.Tensor, yaw_rate: torch.Tensor, h: float, substeps: int,
-               v_min: torch.Tensor, v_max: torch.Tensor) -> Iterator[torch.Tensor]:
+def _integrate(
+    state: torch.Tensor,
+    accel: torch.Tensor,
+    yaw_rate: torch.Tensor,
+    h: float,
+    substeps: int,
+    v_min: torch.Tensor,
+    v_max: torch.Tensor,
+) -> Iterator[torch.Tensor]:
     """The one integrator: every sub-step state, each control ``[..., S]`` held for ``substeps``."""
     for s in range(accel.shape[-1]):
         for _ in range(substeps):

@@ -36,8 +36,12 @@ def small_config(**overrides) -> SceneConfig:
     )
 
 
-def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = None,
-                  offset: tuple[float, float] = (1000.0, -2000.0)) -> ScenarioArrays:
+def make_scenario(
+    seed: int,
+    num_objects: int = 8,
+    scenario_id: str | None = None,
+    offset: tuple[float, float] = (1000.0, -2000.0),
+) -> ScenarioArrays:
     """A synthetic 91-step scenario; object 0 is the sdc, some objects appear late or vanish."""
     rng = np.random.default_rng(seed)
     a, t = num_objects, 91
@@ -128,12 +132,17 @@ def make_scenario(seed: int, num_objects: int = 8, scenario_id: str | None = Non
         tracks_to_predict=np.array([1, 2], np.int64),
         predict_difficulty=np.array([1, 1], np.int8),
         objects_of_interest=np.zeros(0, np.int64),
-        map_id=map_id, map_kind=np.array(kinds, np.int8), map_subtype=np.array(subtypes, np.int8),
-        map_point_offsets=csr_offsets([len(p) for p in polylines]), map_points=np.concatenate(polylines),
+        map_id=map_id,
+        map_kind=np.array(kinds, np.int8),
+        map_subtype=np.array(subtypes, np.int8),
+        map_point_offsets=csr_offsets([len(p) for p in polylines]),
+        map_points=np.concatenate(polylines),
         lane_speed_limit_mph=np.where(np.array(kinds) == MapKind.LANE, 25.0, 0.0),
         lane_interpolating=np.zeros(m, bool),
-        lane_entry_offsets=np.zeros(m + 1, np.int64), lane_entry=np.zeros(0, np.int64),
-        lane_exit_offsets=np.zeros(m + 1, np.int64), lane_exit=np.zeros(0, np.int64),
+        lane_entry_offsets=np.zeros(m + 1, np.int64),
+        lane_entry=np.zeros(0, np.int64),
+        lane_exit_offsets=np.zeros(m + 1, np.int64),
+        lane_exit=np.zeros(0, np.int64),
         stop_sign_lane_offsets=csr_offsets([1 if k == MapKind.STOP_SIGN else 0 for k in kinds]),
         stop_sign_lane=np.array([100], np.int64),
         signal_lane_id=np.array([100], np.int64),

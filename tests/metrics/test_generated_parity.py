@@ -302,9 +302,16 @@ def test_time_to_collision_equals_dense_reference(scene_inputs) -> None:
     fut = slice(WOMD_CURRENT_INDEX + 1, None)
     for scenario, scenes, _ in scene_inputs:
         x, y, h = scenes.x[..., fut], scenes.y[..., fut], scenes.heading[..., fut]
-        args = (x, y, h, scenes.length[:, fut], scenes.width[:, fut],
-                F.speed_2d(scenes.x, scenes.y, WOMD_DT)[..., fut], scenes.valid[..., fut],
-                scenes.eval_index)
+        args = (
+            x,
+            y,
+            h,
+            scenes.length[:, fut],
+            scenes.width[:, fut],
+            F.speed_2d(scenes.x, scenes.y, WOMD_DT)[..., fut],
+            scenes.valid[..., fut],
+            scenes.eval_index,
+        )
         got, want = F.time_to_collision(*args), _time_to_collision_dense(*args)
         assert torch.equal(got, want), scenario.scenario_id
         shared = F.pair_offsets(x, y, scenes.eval_index)

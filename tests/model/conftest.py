@@ -43,7 +43,9 @@ def synthetic_batch(
         dim=-1,
     ).to(dtype)  # [B, A, 4]
     action = torch.randint(0, space.num_actions, (b, a, t - 1), generator=g)  # [B, A, T - 1]
-    states = torch.cat((state0[:, :, None], space.replay(state0, action, agent_type)), dim=2)  # [B, A, T, 4]
+    states = torch.cat(
+        (state0[:, :, None], space.replay(state0, action, agent_type)), dim=2
+    )  # [B, A, T, 4]
     agent_mask = torch.ones(b, a, dtype=torch.bool)
     agent_mask[-1, -1] = False
     valid = agent_mask[:, :, None].expand(b, a, t).clone()
@@ -63,11 +65,19 @@ def synthetic_batch(
         agent_id=torch.arange(a).expand(b, a) + 100,
         agent_type=agent_type,
         agent_size=torch.tensor([4.5, 2.0, 1.6], dtype=dtype).expand(b, a, 3).clone(),
-        agent_pos=states[..., :2].contiguous(), agent_heading=states[..., 2].contiguous(), agent_speed=speed,
-        agent_vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1), agent_valid=valid,
-        action=labels, prev_action=prev, agent_sim_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(),
-        agent_eval_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(), agent_z=torch.zeros(b, a, dtype=dtype),
-        sdc_index=torch.zeros(b, dtype=torch.long), map_mask=map_mask, map_points=map_points,
+        agent_pos=states[..., :2].contiguous(),
+        agent_heading=states[..., 2].contiguous(),
+        agent_speed=speed,
+        agent_vel_local=torch.stack((speed, torch.zeros_like(speed)), dim=-1),
+        agent_valid=valid,
+        action=labels,
+        prev_action=prev,
+        agent_sim_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(),
+        agent_eval_mask=valid[:, :, TOKEN_CURRENT_STEP].clone(),
+        agent_z=torch.zeros(b, a, dtype=dtype),
+        sdc_index=torch.zeros(b, dtype=torch.long),
+        map_mask=map_mask,
+        map_points=map_points,
         map_pos=(torch.rand(b, m, 2, generator=g) * 60 - 30).to(dtype),
         map_heading=(torch.rand(b, m, generator=g) * 2 * math.pi - math.pi).to(dtype),
         map_kind=torch.randint(1, 4, (b, m), generator=g),

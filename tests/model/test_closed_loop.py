@@ -61,10 +61,16 @@ def test_one_candidate_drives_like_the_greedy_rollout(space: ActionSpace) -> Non
     out = closed_loop_targets(net, batch, space, ClosedLoopTraining(top_k=1))
     greedy = rollout(net, batch, space, Sampler(top_k=1), 1, torch.Generator().manual_seed(0))
     rolled = out.rolled  # [B, A]
-    sim_pos = greedy.pos[:, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2]  # states after actions 2..16 -> tokens 3..17
-    torch.testing.assert_close(out.agents.pos[:, :, FUTURE_TOKENS][rolled], sim_pos[rolled], rtol=0, atol=1e-9)
-    assert torch.equal(out.agents.prev_action[:, :, FUTURE_TOKENS][rolled],
-                       greedy.action[:, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2][rolled])
+    sim_pos = greedy.pos[
+        :, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2
+    ]  # states after actions 2..16 -> tokens 3..17
+    torch.testing.assert_close(
+        out.agents.pos[:, :, FUTURE_TOKENS][rolled], sim_pos[rolled], rtol=0, atol=1e-9
+    )
+    assert torch.equal(
+        out.agents.prev_action[:, :, FUTURE_TOKENS][rolled],
+        greedy.action[:, 0, :, : TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 2][rolled],
+    )
     assert bool(out.agents.valid[:, :, FUTURE_TOKENS][rolled].all())
     assert float(out.drift) > 0.1  # an untrained greedy policy leaves the log
     # every simulated step whose logged next state exists has a label (towards the log)

@@ -40,7 +40,12 @@ def test_rollout_shapes_masks_and_seeding(space: ActionSpace, batch: SceneBatch)
     net = tiny_net(space)
     a, b = run(net, batch, space, 1, True), run(net, batch, space, 1, True)
     c = run(net, batch, space, 2, True)
-    assert a.state.shape == (2, 3, 6, TOKEN_NUM_FUTURE, 4) and a.action.shape == (2, 3, 6, TOKEN_NUM_FUTURE)
+    assert a.state.shape == (2, 3, 6, TOKEN_NUM_FUTURE, 4) and a.action.shape == (
+        2,
+        3,
+        6,
+        TOKEN_NUM_FUTURE,
+    )
     assert torch.equal(a.action, b.action) and not torch.equal(a.action, c.action)
     sim = batch.agent_sim_mask & batch.agent_mask
     assert (a.action[~sim[:, None].expand(-1, 3, -1)] == -1).all()
@@ -135,7 +140,7 @@ def test_conversion_to_scenario_rollouts(space: ActionSpace) -> None:
 def test_history_is_ground_truth(space: ActionSpace, batch: SceneBatch) -> None:
     """The rollout starts from the logged current state for every rollout."""
     res = run(tiny_net(space), batch, space, 0, True)
-    c = TOKEN_CURRENT_STEP  # the logged state, read straight from the batch (not through current_state)
+    c = TOKEN_CURRENT_STEP  # the logged state, read straight from the batch (not current_state)
     assert res.state0[..., :2].equal(batch.agent_pos[:, :, c])
     assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(
         batch.agent_speed[:, :, c]

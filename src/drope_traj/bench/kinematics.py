@@ -5,8 +5,8 @@ labels (``infer_actions`` with a reset at the current step, exactly as preproces
 them) are replayed from the logged current state, and the result is compared with the log:
 
 * 2 Hz: ADE over the 16 future steps and FDE at 8 s;
-* 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per 0.5 s),
-  against the logged 10 Hz positions that are valid.
+* 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per
+  0.5 s), against the logged 10 Hz positions that are valid.
 
 "Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
 The table is written as CSV plus a Markdown summary; ``--grid`` also sweeps bin layouts, which is
@@ -92,7 +92,7 @@ def scenario_errors(
     state0 = torch.cat((pos[:, cur], heading[:, cur, None], speed[:, cur, None]), dim=-1)  # [N, 4]
     labels = res.action[:, c2:-1]  # [N, 16]
     coarse = space.replay(state0, labels, types)  # [N, 16, 4]
-    err2 = (coarse[..., :2] - pos[:, idx[c2 + 1:]]).norm(dim=-1)  # [N, 16]
+    err2 = (coarse[..., :2] - pos[:, idx[c2 + 1 :]]).norm(dim=-1)  # [N, 16]
     accel, yaw_rate = space.decode(labels, types[:, None], dtype=torch.float64)
     fine = space.integrate(state0, accel, yaw_rate, types)  # [N, 80, 4]
     future = slice(cur + 1, cur + 1 + fine.shape[1])

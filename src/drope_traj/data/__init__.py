@@ -2,8 +2,10 @@
 
 Modules (import what you need; this package imports nothing heavy itself):
 
-* ``batch``: ``SceneBatch`` (padded, model-ready; its time axis is ``drope_traj.layout``'s 2 Hz tokens).
-* ``schema``: ``SCHEMA``, every shard member (dtype, shape symbols, group, finiteness), ``check_scene``.
+* ``batch``: ``SceneBatch`` (padded, model-ready; its time axis is ``drope_traj.layout``'s 2 Hz
+  tokens).
+* ``schema``: ``SCHEMA``, every shard member (dtype, shape symbols, group, finiteness),
+  ``check_scene``.
 * ``scene``: ``build_scene(ScenarioArrays, ActionSpace, SceneConfig, source, record_index)``,
   ``log_payload`` / ``scenario_from_log`` (the evaluation payload).
 * ``shards``: tar/``.npy`` shard I/O checked against ``SCHEMA``, ``read_manifest``, ``ShardError``.

@@ -29,7 +29,13 @@ from torch.utils.data import IterableDataset, get_worker_info
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.collate import collate_scenes
 from drope_traj.data.schema import GROUPS, members_of
-from drope_traj.data.shards import ShardError, decode_sample, iter_samples, manifest_sizes, read_manifest
+from drope_traj.data.shards import (
+    ShardError,
+    decode_sample,
+    iter_samples,
+    manifest_sizes,
+    read_manifest,
+)
 from drope_traj.womd.arrays import csr_offsets
 
 log = logging.getLogger(__name__)

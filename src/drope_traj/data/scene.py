@@ -89,8 +89,10 @@ def two_hz_indices(num_steps: int, current_index: int) -> np.ndarray:
     """WOMD indices of the 2 Hz grid; raises ``SceneError`` unless it matches ``SceneBatch``."""
     last = WOMD_CURRENT_INDEX + TOKEN_STRIDE * (TOKEN_NUM_STEPS - TOKEN_CURRENT_STEP - 1)  # 90
     if current_index != WOMD_CURRENT_INDEX or num_steps < last + 1:
-        raise SceneError(f"expected >= {last + 1} steps with current index {WOMD_CURRENT_INDEX}, "
-                         f"got {num_steps} steps, current {current_index}")
+        raise SceneError(
+            f"expected >= {last + 1} steps with current index {WOMD_CURRENT_INDEX}, "
+            f"got {num_steps} steps, current {current_index}"
+        )
     return np.arange(0, TOKEN_STRIDE * TOKEN_NUM_STEPS, TOKEN_STRIDE)
 
 
@@ -116,7 +118,9 @@ def select_agents(sc: ScenarioArrays, idx: np.ndarray, cap: int) -> tuple[np.nda
     must[sc.sdc_index] = True
     must &= sc.valid[:, idx].any(-1)
     candidate = must | valid_past.any(-1)
-    sdc_xy = np.array([sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]])
+    sdc_xy = np.array(
+        [sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]]
+    )
     dist = np.hypot(sc.x[:, past] - sdc_xy[0], sc.y[:, past] - sdc_xy[1])  # [A, T0]
     dist = np.where(valid_past, dist, np.inf).min(-1)  # [A]
     group = np.where(np.arange(sc.num_objects) == sc.sdc_index, 0, np.where(must, 1, 2))
@@ -318,15 +322,24 @@ def build_scene(
     idx = two_hz_indices(sc.num_steps, sc.current_index)
     if not (0 <= sc.sdc_index < sc.num_objects) or not sc.valid[sc.sdc_index, WOMD_CURRENT_INDEX]:
         raise SceneError(f"sdc (index {sc.sdc_index}) is missing or invalid at the current step")
-    origin = np.array([sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]], dtype=np.float64)
+    origin = np.array(
+        [sc.x[sc.sdc_index, WOMD_CURRENT_INDEX], sc.y[sc.sdc_index, WOMD_CURRENT_INDEX]],
+        dtype=np.float64,
+    )
     keep, dropped, over = select_agents(sc, idx, config.max_agents)
     if over:
-        log.warning("scenario %s: %d sim agents exceed max_agents=%d; all are kept",
-                    sc.scenario_id, int(sc.valid[:, WOMD_CURRENT_INDEX].sum()), config.max_agents)
+        log.warning(
+            "scenario %s: %d sim agents exceed max_agents=%d; all are kept",
+            sc.scenario_id,
+            int(sc.valid[:, WOMD_CURRENT_INDEX].sum()),
+            config.max_agents,
+        )
     scene = agent_arrays(sc, keep, idx, origin, space, config)
     past = scene["agent_valid"][:, : TOKEN_CURRENT_STEP + 1]
     anchors = scene["agent_pos"][:, : TOKEN_CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
-    tokens, map_dropped = cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
+    tokens, map_dropped = cap_map(
+        map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens
+    )
     scene.update(tokens)
     scene.update(log_payload(sc))
     scene.update(

@@ -235,7 +235,8 @@ def _remove_leftovers(task: _Task, num_chunks: int) -> None:
     for shard in sorted(out.glob(f"{name}-[0-9][0-9][0-9][0-9][0-9].tar")):
         marker = shard.with_suffix(".json")
         if not marker.exists() or json.loads(marker.read_text()).get("shard") != shard.name:
-            shard.unlink()  # an orphan: its marker was removed (stale), never written (a stop) or names none
+            # an orphan: its marker was removed (stale), never written (a stop) or names none
+            shard.unlink()
     for tmp in out.glob(temp_glob(f"{name}-*")):
         tmp.unlink(missing_ok=True)  # a stop during a write
 

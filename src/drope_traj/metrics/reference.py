@@ -64,8 +64,9 @@ class ScoreCache:
     """Per-scenario score vectors keyed by a string, in memory and optionally in a JSON file.
 
     The file is read once at construction and rewritten atomically
-    (:func:`~drope_traj.fileio.atomic_write_json`) by :meth:`flush`, so a killed job leaves either the old or the new cache,
-    never a torn one. Values are plain lists of floats (JSON, non-finite as null), never pickles.
+    (:func:`~drope_traj.fileio.atomic_write_json`) by :meth:`flush`, so a killed job leaves either
+    the old or the new cache, never a torn one. Values are plain lists of floats (JSON, non-finite
+    as null), never pickles.
 
     Args:
         path: the JSON file; None keeps the cache in memory only.
@@ -103,7 +104,9 @@ class ScoreCache:
         if self.path is None or not self._dirty:
             return
         strict = {k: [x if math.isfinite(x) else None for x in v] for k, v in self._scores.items()}
-        atomic_write_json(self.path, {"scores": strict}, indent=None, sort_keys=False, allow_nan=False)
+        atomic_write_json(
+            self.path, {"scores": strict}, indent=None, sort_keys=False, allow_nan=False
+        )
         self._dirty = False
 
 

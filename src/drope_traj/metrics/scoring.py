@@ -29,6 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import features as F
 from drope_traj.metrics.config import BUCKETS, FEATURE_NAMES, MetricsConfig, load_config
 from drope_traj.metrics.estimators import (
@@ -36,7 +37,6 @@ from drope_traj.metrics.estimators import (
     histogram_log_likelihood,
     masked_likelihood,
 )
-from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics.scene import Scenes, build_scenes
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 from drope_traj.womd.rollouts import NUM_ROLLOUTS, ScenarioRolloutArrays

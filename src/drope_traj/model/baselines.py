@@ -17,7 +17,9 @@ from drope_traj.layout import TOKEN_NUM_FUTURE
 from drope_traj.model.rollout import RolloutResult, current_state
 
 
-def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = TOKEN_NUM_FUTURE) -> RolloutResult:
+def constant_velocity(
+    batch: SceneBatch, space: ActionSpace, num_steps: int = TOKEN_NUM_FUTURE
+) -> RolloutResult:
     """One deterministic rollout (R = 1) at constant speed and heading.
 
     Args:
@@ -30,7 +32,9 @@ def constant_velocity(batch: SceneBatch, space: ActionSpace, num_steps: int = TO
         action is the index of (0 m/s², 0 rad/s) if the vocabulary holds it, else -1.
     """
     state0 = current_state(batch)  # [B, A, 4]
-    hold = torch.full((*state0.shape[:2], num_steps), -1, device=state0.device)  # [B, A, S], -1 = (0, 0)
+    hold = torch.full(
+        (*state0.shape[:2], num_steps), -1, device=state0.device
+    )  # [B, A, S], -1 = (0, 0)
     states = space.replay(state0, hold, batch.agent_type)  # [B, A, S, 4]
     sim = batch.agent_sim_mask & batch.agent_mask
     action = hold.masked_fill(sim[..., None], _idle_action(space))

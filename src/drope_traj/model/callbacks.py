@@ -174,8 +174,12 @@ class StepCheckpoints(Callback):
         trainer.save_checkpoint(path)
         if trainer.is_global_zero:
             wall, cpu = self._totals()
-            record = {"step": trainer.global_step, "scenes_seen": self.scenes_seen,
-                      "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1)}
+            record = {
+                "step": trainer.global_step,
+                "scenes_seen": self.scenes_seen,
+                "train_wall_s": round(wall, 1),
+                "train_cpu_s": round(cpu, 1),
+            }
             for stale in self.dirpath.glob(temp_glob(glob.escape(path.stem) + ".json")):
                 stale.unlink(missing_ok=True)  # of a record write that was killed
             atomic_write_json(path.with_suffix(".json"), record)

@@ -69,7 +69,9 @@ class ClosedLoopTargets:
 
 def _logged_states(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, TOKEN_NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
-    return torch.cat((batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1)
+    return torch.cat(
+        (batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1
+    )
 
 
 def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
@@ -85,7 +87,9 @@ def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
     )
 
 
-def _overwrite_future(logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor) -> AgentInputs:
+def _overwrite_future(
+    logged: AgentInputs, sim: list[AgentInputs], rolled: torch.Tensor
+) -> AgentInputs:
     """Logged tokens with the simulated steps ``TOKEN_CURRENT_STEP + 1 ..`` of the rolled agents."""
     c = TOKEN_CURRENT_STEP
     mask = rolled[:, :, None]  # [B, A, 1]
@@ -107,11 +111,18 @@ def closed_loop_targets(
     net: DRoPETraj, batch: SceneBatch, space: ActionSpace, config: ClosedLoopTraining
 ) -> ClosedLoopTargets:
     """Roll the policy out near the log and relabel its tokens (see the module docstring)."""
-    c, last = TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS - 2  # tokens 0..last; token t's label is the action t -> t + 1
+    c, last = (
+        TOKEN_CURRENT_STEP,
+        TOKEN_NUM_STEPS - 2,
+    )  # tokens 0..last; token t's label is the action t -> t + 1
     logged = agent_inputs(batch, slice(0, last + 1))  # [B, A, T]
-    labels = batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()  # [B, A, T]
+    labels = (
+        batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()
+    )  # [B, A, T]
     log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, TOKEN_NUM_STEPS]
-    log_state = _logged_states(batch).masked_fill(~log_valid[..., None], 0.0)  # [B, A, TOKEN_NUM_STEPS, 4]
+    log_state = _logged_states(batch).masked_fill(
+        ~log_valid[..., None], 0.0
+    )  # [B, A, TOKEN_NUM_STEPS, 4]
     rolled = log_valid[:, :, c]  # [B, A]
     types = batch.agent_type
 

@@ -84,4 +84,3 @@ def logged_scenarios(batch: SceneBatch) -> list[ScenarioArrays]:
 
 
 __all__ = ["logged_scenarios", "to_scenario_rollouts"]
-

@@ -33,8 +33,12 @@ def map_inputs(batch: SceneBatch) -> MapInputs:
     """Map of ``batch``. Lights are taken at the current step: a simulator does not know the
     future signal phases (WOSAC gives none), so training must not see them either."""
     return MapInputs(
-        points=batch.map_points, kind=batch.map_kind, subtype=batch.map_subtype,
-        light=batch.map_light[:, :, TOKEN_CURRENT_STEP], pos=batch.map_pos, heading=batch.map_heading,
+        points=batch.map_points,
+        kind=batch.map_kind,
+        subtype=batch.map_subtype,
+        light=batch.map_light[:, :, TOKEN_CURRENT_STEP],
+        pos=batch.map_pos,
+        heading=batch.map_heading,
         mask=batch.map_mask,
     )
 

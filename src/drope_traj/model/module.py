@@ -175,7 +175,9 @@ class DRoPETrajModule(LightningModule):
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
         logits = self(batch)  # [B, A, T - 1, V]
-        labels = batch.action[:, :, : TOKEN_NUM_STEPS - 1].masked_fill(~batch.agent_mask[:, :, None], -1)  # [B, A, T - 1]
+        labels = batch.action[:, :, : TOKEN_NUM_STEPS - 1].masked_fill(
+            ~batch.agent_mask[:, :, None], -1
+        )  # [B, A, T - 1]
         return self._cross_entropy(logits, labels, batch)
 
     def closed_loop_loss(
@@ -317,7 +319,10 @@ class DRoPETrajModule(LightningModule):
         )
         cv = constant_velocity(batch, self.action_space)
         future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
-        target, valid = batch.agent_pos[:, :, future], batch.agent_valid[:, :, future]  # [B, A, S, 2], [B, A, S]
+        target, valid = (
+            batch.agent_pos[:, :, future],
+            batch.agent_valid[:, :, future],
+        )  # [B, A, S, 2], [B, A, S]
         scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
         for name, res in (("model", result), ("cv", cv)):
             metric = self.min_ade[f"{stage}_{name}"]

@@ -79,9 +79,17 @@ def draw_scene(
         logged = pos[a][valid[a]]
         ax.plot(logged[:, 0], logged[:, 1], color="k", lw=1.0, ls="--", zorder=2)
         for r in range(roll.shape[0]):
-            path = torch.cat((pos[a, TOKEN_CURRENT_STEP : TOKEN_CURRENT_STEP + 1], roll[r, a, :stop]))  # [S + 1, 2]
+            path = torch.cat(
+                (pos[a, TOKEN_CURRENT_STEP : TOKEN_CURRENT_STEP + 1], roll[r, a, :stop])
+            )  # [S + 1, 2]
             ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.8, alpha=0.5, zorder=3)
-        ax.scatter(pos[a, TOKEN_CURRENT_STEP, 0], pos[a, TOKEN_CURRENT_STEP, 1], color=colour, s=14, zorder=4)
+        ax.scatter(
+            pos[a, TOKEN_CURRENT_STEP, 0],
+            pos[a, TOKEN_CURRENT_STEP, 1],
+            color=colour,
+            s=14,
+            zorder=4,
+        )
     x0, x1, y0, y1 = _extent(batch, b, result)
     ax.set(xlim=(x0, x1), ylim=(y0, y1), aspect="equal", title=title or batch.scenario_id[b])
     ax.set_xlabel("x [m]")
@@ -110,5 +118,12 @@ def rollout_gif(batch: SceneBatch, b: int, result: RolloutResult, path: Path, fp
         canvas.draw()
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("P"))
     with AtomicFile(path) as fh:
-        frames[0].save(fh, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+        frames[0].save(
+            fh,
+            format="GIF",
+            save_all=True,
+            append_images=frames[1:],
+            duration=int(1000 / fps),
+            loop=0,
+        )
     return path

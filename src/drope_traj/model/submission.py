@@ -52,7 +52,7 @@ class SubmissionWriter(Callback):
         if not isinstance(outputs, dict) or "rollout" not in outputs:
             return
         rollouts = to_scenario_rollouts(batch, outputs["rollout"], pl_module.action_space)
-        self.pairs.extend(zip(logged_scenarios(batch), rollouts))
+        self.pairs.extend(zip(logged_scenarios(batch), rollouts, strict=True))
 
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         shards = write_submission(

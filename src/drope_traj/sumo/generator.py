@@ -165,9 +165,16 @@ def simulate(spec: ShardSpec, cfg: GenerateConfig, attempt: int, workdir: Path) 
     write_vtypes(vtypes, demand)
     end_s = cfg.scenes.warmup_s + record_seconds(spec.num_scenes, net.car_lane_km, attempt)
     trips = write_trips(workdir, net.path, vtypes, demand, net.car_lane_km, end_s, sumo_seed)
-    fcd_path, tls_path = run_sumo(workdir, net.path, trips, vtypes, end_s,
-                                  max(cfg.scenes.warmup_s - 2 * WOMD_DT, 0.0), sumo_seed,
-                                  demand.lanechange_duration_s)
+    fcd_path, tls_path = run_sumo(
+        workdir,
+        net.path,
+        trips,
+        vtypes,
+        end_s,
+        max(cfg.scenes.warmup_s - 2 * WOMD_DT, 0.0),
+        sumo_seed,
+        demand.lanechange_duration_s,
+    )
     road = build_road_map(net.path)
     parked = place_parked_cars(road, demand.parking_occupancy, rng)
     return Simulation(
@@ -356,7 +363,9 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
                     res = fut.result()
                     results.append(res)
                     done[res.spec.relpath] = res.manifest_entry()
-                    atomic_write_json(manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False)
+                    atomic_write_json(
+                        manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False
+                    )
                     made += res.num_scenes
                     bar.update(res.spec.num_scenes)
                     _log_shard(res)

@@ -177,8 +177,9 @@ def randomise_signal_offsets(net_path: Path, cycle_s: float, rng: np.random.Gene
     return count
 
 
-def build_road_network(workdir: Path, cfg: NetworkConfig, rng: np.random.Generator,
-                       seed: int) -> NetworkInfo:
+def build_road_network(
+    workdir: Path, cfg: NetworkConfig, rng: np.random.Generator, seed: int
+) -> NetworkInfo:
     """Draw and build one net under ``workdir``; redraws while it exceeds the size cap.
 
     Args:

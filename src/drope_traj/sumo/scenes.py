@@ -253,8 +253,9 @@ def is_jammed(win: Window, objects: Objects, n_sim: int, cfg: WindowConfig) -> t
     return mean < cfg.jam_mean_speed_mps or stopped > cfg.jam_stopped_share, mean
 
 
-def choose_sdcs(win: Window, objects: Objects, cfg: WindowConfig,
-                rng: np.random.Generator) -> list[int]:
+def choose_sdcs(
+    win: Window, objects: Objects, cfg: WindowConfig, rng: np.random.Generator
+) -> list[int]:
     """Window rows of the SDCs: valid cars that travel, with neighbours, spread apart."""
     x, y, v = win.x[:, 1:], win.y[:, 1:], win.valid[:, 1:]
     c = WOMD_CURRENT_INDEX
@@ -288,8 +289,9 @@ def predict_difficulty(x: np.ndarray, y: np.ndarray, vx: float, vy: float) -> in
     return 2 if np.hypot(ex - x[-1], ey - y[-1]) > 5.0 else 1
 
 
-def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float,
-            cfg: WindowConfig) -> tuple[float, float, float, float]:
+def map_box(
+    x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: float, cfg: WindowConfig
+) -> tuple[float, float, float, float]:
     """The map crop: ``±map_half_size_m`` around the SDC, grown to hold every track with a
     margin, so no object ever leaves the mapped area (the off-road sign comes from the nearest
     road edge, which a too-tight crop can flip). Shapes: ``x, y, valid`` are ``[A, T]``."""
@@ -303,9 +305,18 @@ def map_box(x: np.ndarray, y: np.ndarray, valid: np.ndarray, cx: float, cy: floa
     )
 
 
-def window_scenario(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objects: Objects,
-                    road: RoadMap, signals: SignalSwitches, first: int, cfg: WindowConfig,
-                    scenario_id: str) -> ScenarioArrays:
+def window_scenario(
+    win: Window,
+    vx: np.ndarray,
+    vy: np.ndarray,
+    sdc: int,
+    objects: Objects,
+    road: RoadMap,
+    signals: SignalSwitches,
+    first: int,
+    cfg: WindowConfig,
+    scenario_id: str,
+) -> ScenarioArrays:
     """One scenario around window row ``sdc``."""
     x, y, h, valid = win.x[:, 1:], win.y[:, 1:], win.heading[:, 1:], win.valid[:, 1:]
     c = WOMD_CURRENT_INDEX
@@ -353,14 +364,18 @@ def window_scenario(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objec
         sdc_index=int(np.flatnonzero(rows == sdc)[0]),
         object_id=(oidx + 1).astype(np.int64),
         object_type=otype.astype(np.int8),
-        x=np.where(valid[rows], x[rows], 0.0), y=np.where(valid[rows], y[rows], 0.0),
+        x=np.where(valid[rows], x[rows], 0.0),
+        y=np.where(valid[rows], y[rows], 0.0),
         z=np.where(valid[rows], np.repeat(box[2][:, None] / 2.0, WOMD_NUM_STEPS, axis=1), 0.0),
-        length=np.where(valid[rows], np.repeat(box[0][:, None], WOMD_NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
-        width=np.where(valid[rows], np.repeat(box[1][:, None], WOMD_NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
-        height=np.where(valid[rows], np.repeat(box[2][:, None], WOMD_NUM_STEPS, axis=1), 0)
-        .astype(np.float32),
+        length=np.where(valid[rows], np.repeat(box[0][:, None], WOMD_NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
+        width=np.where(valid[rows], np.repeat(box[1][:, None], WOMD_NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
+        height=np.where(valid[rows], np.repeat(box[2][:, None], WOMD_NUM_STEPS, axis=1), 0).astype(
+            np.float32
+        ),
         heading=np.where(valid[rows], h[rows], 0.0).astype(np.float32),
         vx=np.where(valid[rows], vx[rows], 0.0).astype(np.float32),
         vy=np.where(valid[rows], vy[rows], 0.0).astype(np.float32),
@@ -376,9 +391,16 @@ def window_scenario(win: Window, vx: np.ndarray, vy: np.ndarray, sdc: int, objec
     )
 
 
-def iter_scenes(fcd: Fcd, signals: SignalSwitches, road: RoadMap, parked: Parked,
-                cfg: WindowConfig, rng: np.random.Generator, sim_key: str,
-                stats: WindowStats) -> Iterator[ScenarioArrays]:
+def iter_scenes(
+    fcd: Fcd,
+    signals: SignalSwitches,
+    road: RoadMap,
+    parked: Parked,
+    cfg: WindowConfig,
+    rng: np.random.Generator,
+    sim_key: str,
+    stats: WindowStats,
+) -> Iterator[ScenarioArrays]:
     """Scenes of one simulation in time order (windows every ``window_stride_s``)."""
     objects = object_table(fcd, parked)
     n_sim = len(fcd.names)

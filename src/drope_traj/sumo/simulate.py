@@ -85,14 +85,43 @@ def run_sumo(
     """Simulate ``[0, end_s]`` at 10 Hz; returns the FCD CSV and the signal-switch XML."""
     fcd, tls_out, tls_add = workdir / "fcd.csv", workdir / "tls.xml", workdir / "tls.add.xml"
     write_signal_additional(tls_add, net, tls_out)
-    run_tool([binary("sumo"), "-n", str(net), "-r", ",".join(str(t) for t in trips),
-              "-a", f"{vtypes},{tls_add}", "--begin", "0", "--end", f"{end_s:.1f}",
-              "--step-length", f"{WOMD_DT}", "--seed", str(seed),
-              "--lanechange.duration", f"{lanechange_duration_s:.2f}",
-              "--collision.action", "warn", "--time-to-teleport", "120",
-              "--fcd-output", str(fcd), "--fcd-output.attributes", "x,y,angle,speed,type",
-              "--device.fcd.begin", f"{fcd_begin_s:.1f}", "--output.column-header", "plain",
-              "--no-step-log", "--no-warnings", "--duration-log.disable"], cwd=workdir)
+    run_tool(
+        [
+            binary("sumo"),
+            "-n",
+            str(net),
+            "-r",
+            ",".join(str(t) for t in trips),
+            "-a",
+            f"{vtypes},{tls_add}",
+            "--begin",
+            "0",
+            "--end",
+            f"{end_s:.1f}",
+            "--step-length",
+            f"{WOMD_DT}",
+            "--seed",
+            str(seed),
+            "--lanechange.duration",
+            f"{lanechange_duration_s:.2f}",
+            "--collision.action",
+            "warn",
+            "--time-to-teleport",
+            "120",
+            "--fcd-output",
+            str(fcd),
+            "--fcd-output.attributes",
+            "x,y,angle,speed,type",
+            "--device.fcd.begin",
+            f"{fcd_begin_s:.1f}",
+            "--output.column-header",
+            "plain",
+            "--no-step-log",
+            "--no-warnings",
+            "--duration-log.disable",
+        ],
+        cwd=workdir,
+    )
     return fcd, tls_out
 
 

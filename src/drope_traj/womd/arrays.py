@@ -10,9 +10,8 @@ Shapes: A objects, T timestamps (91), M map features, P map points, S signal-con
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 

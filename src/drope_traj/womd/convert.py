@@ -568,8 +568,9 @@ def load_scenarios(
         yield arrays
 
 
-def _skip_or_raise(err: TFRecordError, cause: Exception, skip_corrupt: bool,
-                   stats: ReadStats) -> None:
+def _skip_or_raise(
+    err: TFRecordError, cause: Exception, skip_corrupt: bool, stats: ReadStats
+) -> None:
     """Raise ``err`` (from ``cause``) unless ``skip_corrupt``; then count the record as skipped."""
     if not skip_corrupt:
         raise err from cause

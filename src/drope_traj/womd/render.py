@@ -419,6 +419,8 @@ def render_scenario(
     ax = fig.subplots()
     draw_scenario(ax, arrays, step)
     fig.tight_layout()
-    with AtomicFile(path) as fh:  # a file object: the format comes from path's suffix, not fh's name
+    with AtomicFile(
+        path
+    ) as fh:  # a file object: the format comes from path's suffix, not fh's name
         fig.savefig(fh, dpi=dpi, format=path.suffix.lstrip(".") or None)
     return path

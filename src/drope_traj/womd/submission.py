@@ -263,7 +263,9 @@ def write_submission(
                 if handle is not None:
                     handle.write(header)
                     partial[-1].finish()
-                partial.append(AtomicFile(out_dir / basename))  # renamed once the shard count is known
+                partial.append(
+                    AtomicFile(out_dir / basename)
+                )  # renamed once the shard count is known
                 handle = partial[-1].file
                 sizes.append(len(header))
                 counts.append(0)
