@@ -29,14 +29,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drope_traj.layout import TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, speed_along_heading
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
 log = logging.getLogger(__name__)
 
-STRIDE = 5
-CURRENT_10HZ = 10
 TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian", ObjectType.CYCLIST: "cyclist"}
 
 
@@ -48,8 +47,8 @@ def scenario_errors(
     Returns:
         dict of ``[N]`` arrays: ``type``, ``moved`` (m), ``ade2``, ``fde2``, ``ade10``.
     """
-    cur = CURRENT_10HZ
-    idx = np.arange(cur % STRIDE, sc.num_steps, STRIDE)  # 2 Hz indices 0, 5, ..., 90
+    cur = WOMD_CURRENT_INDEX
+    idx = np.arange(cur % TOKEN_STRIDE, sc.num_steps, TOKEN_STRIDE)  # 2 Hz indices 0, 5, ..., 90
     c2 = int(np.searchsorted(idx, cur))
     x = torch.from_numpy(sc.x - sc.x[sc.sdc_index, cur])  # [A, 91] float64
     y = torch.from_numpy(sc.y - sc.y[sc.sdc_index, cur])
@@ -93,7 +92,7 @@ def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> li
     acc: dict[int, list] = {k: [] for k in TYPE_NAMES}
     yaw: dict[int, list] = {k: [] for k in TYPE_NAMES}
     for sc in scenarios:
-        idx = np.arange(0, sc.num_steps, STRIDE)
+        idx = np.arange(0, sc.num_steps, TOKEN_STRIDE)
         h = sc.heading[:, idx].astype(np.float64)
         v = (sc.vx[:, idx] * np.cos(h) + sc.vy[:, idx] * np.sin(h)).astype(np.float64)
         ok = sc.valid[:, idx][:, 1:] & sc.valid[:, idx][:, :-1]

@@ -33,7 +33,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
 from drope_traj.sumo.network import PARKING_CLASS
-from drope_traj.womd.arrays import MapKind, SignalState
+from drope_traj.womd.arrays import MapKind, SignalState, csr_offsets
 
 MPS_TO_MPH = 2.2369362920544
 RESAMPLE_M = 0.5
@@ -151,7 +151,7 @@ class _Builder:
         return RoadMap(
             kind=np.asarray(self.kind, dtype=np.int8),
             subtype=np.asarray(self.subtype, dtype=np.int8),
-            offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+            offsets=csr_offsets(lengths),
             points=np.concatenate(self.polys, axis=0),
             speed_mph=np.asarray(self.speed, dtype=np.float64),
             interpolating=np.asarray(self.interpolating, dtype=bool),
@@ -394,7 +394,7 @@ class MapCrop:
 
 def _csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     lengths = np.array([len(v) for v in lists], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    offsets = csr_offsets(lengths)
     values = np.concatenate(lists).astype(np.int64) if lists else np.zeros(0, np.int64)
     return offsets, values
 
@@ -471,7 +471,7 @@ def crop_map(road: RoadMap, box: tuple[float, float, float, float], cx: float, c
     fields = dict(
         map_id=out_ids, map_kind=road.kind[src].astype(np.int8),
         map_subtype=road.subtype[src].astype(np.int8),
-        map_point_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        map_point_offsets=csr_offsets(lengths),
         map_points=points,
         lane_speed_limit_mph=np.where(is_lane, road.speed_mph[src], 0.0),
         lane_interpolating=road.interpolating[src] & is_lane,

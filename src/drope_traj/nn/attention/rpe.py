@@ -30,6 +30,7 @@ import torch
 from einops import rearrange
 from torch import Tensor, nn
 
+from drope_traj.kinematics import wrap_angle
 from drope_traj.nn.attention.base import PoseAttention
 
 __all__ = [
@@ -39,16 +40,10 @@ __all__ = [
     "RelativePoseEncoder",
     "nearest_keys",
     "relative_pose",
-    "wrap_angle",
 ]
 
 #: Entries of the [chunk, Nk] distance block scanned at once when picking neighbours.
 _KNN_BLOCK = 1 << 22
-
-
-def wrap_angle(angle: Tensor) -> Tensor:
-    """Wrap angles to ``[-pi, pi)``."""
-    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
 
 
 def relative_pose(pose_q: Tensor, pose_k: Tensor) -> Tensor:
