@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from drope_traj.bench.model import scene_inputs
+from drope_traj.kinematics import wrap_angle
 from drope_traj.nn.attention import RPEAttention
 from drope_traj.nn.attention import rpe as rpe_module
-from drope_traj.kinematics import wrap_angle
 from drope_traj.nn.attention.rpe import FourierEmbedding, nearest_keys, relative_pose
 from drope_traj.nn.network import Block, DRoPETraj
 

@@ -29,14 +29,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.layout import TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, speed_along_heading
+from drope_traj.layout import TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
 log = logging.getLogger(__name__)
 
-TYPE_NAMES = {ObjectType.VEHICLE: "vehicle", ObjectType.PEDESTRIAN: "pedestrian", ObjectType.CYCLIST: "cyclist"}
+TYPE_NAMES = {
+    ObjectType.VEHICLE: "vehicle",
+    ObjectType.PEDESTRIAN: "pedestrian",
+    ObjectType.CYCLIST: "cyclist",
+}
 
 
 def scenario_errors(
