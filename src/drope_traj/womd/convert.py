@@ -124,18 +124,7 @@ def _tracks_to_arrays(scenario: Message, num_steps: int) -> dict[str, np.ndarray
 
 # --- wire-level fast paths (drope_traj.womd.wire) with attribute access for the other layouts --
 
-_STATE_GETTER = attrgetter(
-    "center_x",
-    "center_y",
-    "center_z",
-    "length",
-    "width",
-    "height",
-    "heading",
-    "velocity_x",
-    "velocity_y",
-    "valid",
-)
+_STATE_GETTER = attrgetter(*_STATE_FIELDS, "valid")
 _XYZ = attrgetter("x", "y", "z")
 
 
