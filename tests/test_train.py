@@ -40,6 +40,19 @@ def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+def two_steps_with_last_checkpoint(root: Path, ckpt_dir: Path) -> list[str]:
+    """Overrides of a 2-step tiny run that leaves ``ckpt_dir/last.ckpt`` (and no validation)."""
+    return [
+        *tiny(root),
+        "trainer.max_steps=2",
+        "trainer.limit_val_batches=0",
+        "callbacks=none",
+        "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
+        f"+callbacks.ckpt.dirpath={ckpt_dir}",
+        "+callbacks.ckpt.save_last=true",
+    ]
+
+
 def tiny(root: Path) -> list[str]:
     return [
         f"data.train_dir={root / 'train'}",
@@ -273,18 +286,7 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(
 ) -> None:
     """drope-eval with a realism metric reports the references on the same scenes, the gap closed
     between them, both minADEs, and caches the references' per-scenario scores."""
-    cfg = compose_cfg(
-        "train",
-        [
-            *tiny(data_root),
-            "trainer.max_steps=2",
-            "trainer.limit_val_batches=0",
-            "callbacks=none",
-            "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-            f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}",
-            "+callbacks.ckpt.save_last=true",
-        ],
-    )
+    cfg = compose_cfg("train", two_steps_with_last_checkpoint(data_root, tmp_path / "ckpt"))
     train(cfg)
     cache = tmp_path / "reference.json"
     realism = [
@@ -372,18 +374,7 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(
     shutil.rmtree(raw.parent)
     assert not raw.exists() and not split.exists()
 
-    cfg = compose_cfg(
-        "train",
-        [
-            *tiny(data_root),
-            "trainer.max_steps=2",
-            "trainer.limit_val_batches=0",
-            "callbacks=none",
-            "+callbacks.ckpt._target_=lightning.pytorch.callbacks.ModelCheckpoint",
-            f"+callbacks.ckpt.dirpath={tmp_path / 'ckpt'}",
-            "+callbacks.ckpt.save_last=true",
-        ],
-    )
+    cfg = compose_cfg("train", two_steps_with_last_checkpoint(data_root, tmp_path / "ckpt"))
     train(cfg)
     calls: list = []  # to_scenario_rollouts per batch: model, then constant velocity
 
