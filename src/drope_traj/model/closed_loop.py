@@ -29,7 +29,7 @@ from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace, action_costs
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
-from drope_traj.model.rollout import state_tokens
+from drope_traj.model.rollout import logged_states, state_tokens
 from drope_traj.nn.encoders import AgentInputs
 from drope_traj.nn.network import DRoPETraj
 
@@ -58,33 +58,14 @@ class ClosedLoopTraining:
 class ClosedLoopTargets:
     """Tokens and labels of one closed-loop training batch."""
 
-    # [B, A, T] network inputs: simulated from the current step on for rolled agents
+    #: ``[B, A, T]`` network inputs, simulated from the current step on for the rolled agents
     agents: AgentInputs
-    labels: torch.Tensor  # [B, A, T] int64 action labels, -1 = none
-    rolled: torch.Tensor  # [B, A] bool, agents whose tokens were simulated
-    drift: (
-        torch.Tensor
-    )  # [] mean distance (m) of simulated to logged positions after the current step
-
-
-def _logged_states(batch: SceneBatch) -> torch.Tensor:
-    """``[B, A, TOKEN_NUM_STEPS, 4]`` logged (x, y, heading, speed)."""
-    return torch.cat(
-        (batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1
-    )
-
-
-def _steps(agents: AgentInputs, steps: slice) -> AgentInputs:
-    """The tokens of ``agents`` at ``steps`` (static fields kept)."""
-    return replace(
-        agents,
-        speed=agents.speed[:, :, steps],
-        vel_local=agents.vel_local[:, :, steps],
-        prev_action=agents.prev_action[:, :, steps],
-        pos=agents.pos[:, :, steps],
-        heading=agents.heading[:, :, steps],
-        valid=agents.valid[:, :, steps],
-    )
+    #: ``[B, A, T]`` int64 action labels, -1 = none
+    labels: torch.Tensor
+    #: ``[B, A]`` bool, agents whose tokens were simulated
+    rolled: torch.Tensor
+    #: ``[]`` mean distance (m) of simulated to logged positions after the current step
+    drift: torch.Tensor
 
 
 def _overwrite_future(
@@ -111,27 +92,24 @@ def closed_loop_targets(
     net: DRoPETraj, batch: SceneBatch, space: ActionSpace, config: ClosedLoopTraining
 ) -> ClosedLoopTargets:
     """Roll the policy out near the log and relabel its tokens (see the module docstring)."""
-    c, last = (
-        TOKEN_CURRENT_STEP,
-        TOKEN_NUM_STEPS - 2,
-    )  # tokens 0..last; token t's label is the action t -> t + 1
+    # tokens 0..last; token t's label is the action t -> t + 1
+    c, last = TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS - 2
     logged = agent_inputs(batch, slice(0, last + 1))  # [B, A, T]
     labels = (
         batch.action[:, :, : last + 1].masked_fill(~batch.agent_mask[:, :, None], -1).clone()
     )  # [B, A, T]
     log_valid = batch.agent_valid & batch.agent_mask[:, :, None]  # [B, A, TOKEN_NUM_STEPS]
-    log_state = _logged_states(batch).masked_fill(
-        ~log_valid[..., None], 0.0
-    )  # [B, A, TOKEN_NUM_STEPS, 4]
+    # [B, A, TOKEN_NUM_STEPS, 4]
+    log_state = logged_states(batch).masked_fill(~log_valid[..., None], 0.0)
     rolled = log_valid[:, :, c]  # [B, A]
     types = batch.agent_type
 
     map_ctx = net.encode_map(map_inputs(batch))
     caches = net.empty_caches()
     state = log_state[:, :, c]  # [B, A, 4]
-    new = _steps(logged, slice(0, c + 1))  # the logged history feeds the first decode
+    new = agent_inputs(batch, slice(0, c + 1))  # the logged history feeds the first decode
     sim: list[AgentInputs] = []
-    drift, counted = state.new_zeros(()), 0
+    drift, counted = state.new_zeros(()), state.new_zeros(())
     for t in range(c, last + 1):
         target = log_state[:, :, t + 1]  # [B, A, 4]
         has_target = rolled & log_valid[:, :, t + 1]  # [B, A]
@@ -144,7 +122,7 @@ def closed_loop_targets(
         if t > c:
             here = rolled & log_valid[:, :, t]
             gap = (state[..., :2] - log_state[:, :, t, :2]).norm(dim=-1)  # [B, A]
-            drift, counted = drift + gap[here].sum(), counted + int(here.sum())
+            drift, counted = drift + gap[here].sum(), counted + here.sum()
         if t == last:
             break
         logits = net.decode(new, map_ctx, caches)[:, :, -1]  # [B, A, V]
@@ -159,7 +137,7 @@ def closed_loop_targets(
         sim.append(new)
     agents = _overwrite_future(logged, sim, rolled)
     return ClosedLoopTargets(
-        agents=agents, labels=labels, rolled=rolled, drift=drift / max(counted, 1)
+        agents=agents, labels=labels, rolled=rolled, drift=drift / counted.clamp(min=1)
     )
 
 

@@ -51,17 +51,16 @@ class RolloutResult:
         return space.upsample(state0, self.action, types)
 
 
+def logged_states(batch: SceneBatch) -> torch.Tensor:
+    """``[B, A, T, 4]`` logged (x, y, heading, speed) at every token step."""
+    return torch.cat(
+        (batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1
+    )
+
+
 def current_state(batch: SceneBatch) -> torch.Tensor:
     """``[B, A, 4]`` logged (x, y, heading, speed) at the current step."""
-    c = TOKEN_CURRENT_STEP
-    return torch.cat(
-        (
-            batch.agent_pos[:, :, c],
-            batch.agent_heading[:, :, c, None],
-            batch.agent_speed[:, :, c, None],
-        ),
-        dim=-1,
-    )
+    return logged_states(batch)[:, :, TOKEN_CURRENT_STEP]
 
 
 def state_tokens(
