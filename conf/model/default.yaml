@@ -22,6 +22,11 @@ net:
   num_map_kinds: 8
   num_map_subtypes: 16
   num_light_states: 9
+  # Attention radius per relation in metres (null: every token, as the paper writes attention);
+  # a distance limit keeps every variant's invariances (QCNet / SMART use radius graphs).
+  a2a_radius: null         # agent-agent, per step
+  a2m_radius: null         # agent->map
+  m2m_radius: null         # map-map
 
 optimizer:
   _target_: pytorch_optimizer.Adan

@@ -61,6 +61,23 @@ def agents_per_step(pose: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tens
     return p, nonempty_key_mask(rearrange(valid, "b a t -> (b t) a"))
 
 
+def within_radius(
+    pos_q: torch.Tensor, pos_kv: torch.Tensor, radius: float | None
+) -> torch.Tensor | None:
+    """Pairwise permission ``[B, Nq, Nk]`` (True = the key lies within ``radius`` metres of the
+    query) of positions ``pos_q [B, Nq, 2]``, ``pos_kv [B, Nk, 2]``; None when ``radius`` is None.
+
+    A distance limit is a function of relative positions only, so it keeps every variant's
+    invariances; it is what QCNet's and SMART's radius graphs impose on their relations."""
+    if radius is None:
+        return None
+    return torch.cdist(pos_q, pos_kv) <= radius
+
+
+#: Pairwise permissions ``(agent-agent [B*T, A, A], agent->map [B', R*A*T, M])`` or None each.
+PairMasks = tuple[torch.Tensor | None, torch.Tensor | None]
+
+
 def fold_rollouts(x: torch.Tensor, num_scenes: int) -> torch.Tensor:
     """``[B*R, A, T, C] -> [B, R*A*T, C]``: the R rollouts of a scene share its map, so agent->map
     folds them into the query axis (queries are independent in cross-attention) instead of
@@ -105,9 +122,14 @@ class Block(nn.Module):
         """The map-map, agent-agent and agent->map attention layers."""
         return self.map_attn, self.a2a_attn, self.a2m_attn
 
-    def map_relation(self, pose: torch.Tensor, mask: torch.Tensor) -> object | None:
-        """Map-map relation, shared by every block. Shapes: pose ``[B, M, 3]``, mask ``[B, M]``."""
-        return self.map_attn.encode_relation(pose, pose, key_padding_mask=nonempty_key_mask(mask))
+    def map_relation(
+        self, pose: torch.Tensor, mask: torch.Tensor, pair_mask: torch.Tensor | None = None
+    ) -> object | None:
+        """Map-map relation, shared by every block. Shapes: pose ``[B, M, 3]``, mask ``[B, M]``,
+        pair_mask ``[B, M, M]`` (True = may attend) or None."""
+        return self.map_attn.encode_relation(
+            pose, pose, key_padding_mask=nonempty_key_mask(mask), attn_mask=pair_mask
+        )
 
     def forward_map(
         self,
@@ -115,8 +137,10 @@ class Block(nn.Module):
         pose: torch.Tensor,
         mask: torch.Tensor,
         relation: object | None = None,
+        pair_mask: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``."""
+        """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``,
+        pair_mask ``[B, M, M]`` or None."""
         h = self.map_norm(m)
         m = m + self.map_attn(
             x_q=h,
@@ -125,6 +149,7 @@ class Block(nn.Module):
             pose_kv=pose,
             key_padding_mask=nonempty_key_mask(mask),
             causal=False,
+            attn_mask=pair_mask,
             relation=relation,
         )
         return self.map_ff(m)  # [B, M, C]
@@ -134,16 +159,22 @@ class Block(nn.Module):
         return self.a2m_attn.project_kv(self.a2m_kv_norm(m), pose)  # k, v: [B, H, M, D]
 
     def agent_relations(
-        self, pose: torch.Tensor, valid: torch.Tensor, map_ctx: MapContext
+        self,
+        pose: torch.Tensor,
+        valid: torch.Tensor,
+        map_ctx: MapContext,
+        pair_masks: PairMasks = (None, None),
     ) -> tuple[object | None, object | None]:
         """Agent-agent and agent->map relations, shared by every block (shapes as
         :meth:`forward_agents`)."""
         p, key_mask = agents_per_step(pose, valid)
-        a2a = self.a2a_attn.encode_relation(p, p, key_padding_mask=key_mask)
+        a2a = self.a2a_attn.encode_relation(
+            p, p, key_padding_mask=key_mask, attn_mask=pair_masks[0]
+        )
         map_kv, m_mask = map_ctx
         p_q = fold_rollouts(pose, m_mask.shape[0])
         a2m = self.a2m_attn.encode_relation(
-            p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask)
+            p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask), attn_mask=pair_masks[1]
         )
         return a2a, a2m
 
@@ -155,11 +186,13 @@ class Block(nn.Module):
         map_ctx: MapContext,
         cache: KVCache | None,
         relations: tuple[object | None, object | None] = (None, None),
+        pair_masks: PairMasks = (None, None),
     ) -> torch.Tensor:
         """Agent sub-layers. Shapes: x ``[B, A, T, C]``, pose ``[B, A, T, 3]``, valid ``[B, A, T]``;
         ``map_ctx`` = this block's map keys/values ``[B', H, M, D]`` (from :meth:`project_map`)
         and mask ``[B', M]``, where ``B = B' * R`` holds R rollouts of each scene in a row;
-        ``relations`` from :meth:`agent_relations` (None: each layer relates its own poses)."""
+        ``relations`` from :meth:`agent_relations` (None: each layer relates its own poses);
+        ``pair_masks`` from :meth:`DRoPETraj.agent_pair_masks` (None: every key)."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
         p, key_mask = agents_per_step(pose, valid)
@@ -170,6 +203,7 @@ class Block(nn.Module):
             pose_kv=p,
             key_padding_mask=key_mask,
             causal=False,
+            attn_mask=pair_masks[0],
             relation=relations[0],
         )
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
@@ -183,6 +217,7 @@ class Block(nn.Module):
             pose_q=fold_rollouts(pose, m_mask.shape[0]),
             key_padding_mask=nonempty_key_mask(m_mask),
             causal=False,
+            attn_mask=pair_masks[1],
             relation=relations[1],
         )
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
@@ -209,6 +244,10 @@ class DRoPETraj(nn.Module):
         num_map_kinds: MapKind vocabulary size.
         num_map_subtypes: subtypes per map kind.
         num_light_states: SignalState vocabulary size.
+        a2a_radius: agents attend to agents within this many metres at the same step
+            (None: to all, as the paper's attention is written).
+        a2m_radius: agents attend to map tokens within this many metres (None: to all).
+        m2m_radius: map tokens attend to map tokens within this many metres (None: to all).
     """
 
     def __init__(
@@ -226,8 +265,15 @@ class DRoPETraj(nn.Module):
         num_map_kinds: int = 8,
         num_map_subtypes: int = 16,
         num_light_states: int = 9,
+        a2a_radius: float | None = None,
+        a2m_radius: float | None = None,
+        m2m_radius: float | None = None,
     ) -> None:
         super().__init__()
+        for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
+            if radius is not None and not radius > 0:
+                raise ValueError(f"Expected {name}_radius > 0 or None, but got {radius}")
+        self.a2a_radius, self.a2m_radius, self.m2m_radius = a2a_radius, a2m_radius, m2m_radius
         if num_actions < 1:
             raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
@@ -262,10 +308,11 @@ class DRoPETraj(nn.Module):
             one ``(KeyValues with k, v [B, H, M, D] and pose [B, M, 3], mask [B, M])`` per block.
         """
         m, pose, mask = self.map_encoder(map_inputs), map_inputs.pose, map_inputs.mask  # [B, M, C]
-        relation = self.blocks[0].map_relation(pose, mask)
+        pair_mask = within_radius(map_inputs.pos, map_inputs.pos, self.m2m_radius)  # [B, M, M]
+        relation = self.blocks[0].map_relation(pose, mask, pair_mask)
         out = []
         for block in self.blocks:
-            m = block.forward_map(m, pose, mask, relation)
+            m = block.forward_map(m, pose, mask, relation, pair_mask)
             out.append((block.project_map(m, pose), mask))
         return out
 
@@ -288,11 +335,22 @@ class DRoPETraj(nn.Module):
             ``[B, A, T, V]`` logits of the action from each step to the next.
         """
         x, pose, valid = self.agent_encoder(agents), agents.pose, agents.valid  # [B, A, T, C]
-        relations = self.blocks[0].agent_relations(pose, valid, map_ctx[0])
+        pair_masks = self.agent_pair_masks(agents.pos, map_ctx[0])
+        relations = self.blocks[0].agent_relations(pose, valid, map_ctx[0], pair_masks)
         for i, block in enumerate(self.blocks):
             cache = None if caches is None else caches[i]
-            x = block.forward_agents(x, pose, valid, map_ctx[i], cache, relations)
+            x = block.forward_agents(x, pose, valid, map_ctx[i], cache, relations, pair_masks)
         return self.head(x)  # [B, A, T, V]
+
+    def agent_pair_masks(self, pos: torch.Tensor, map_ctx: MapContext) -> PairMasks:
+        """The radius limits of agent-agent (per step) and agent->map attention, shared by every
+        block. Shapes: pos ``[B, A, T, 2]``; returns ``[B*T, A, A]`` and ``[B', R*A*T, M]``."""
+        p = rearrange(pos, "b a t s -> (b t) a s")  # [B*T, A, 2]
+        a2a = within_radius(p, p, self.a2a_radius)
+        map_kv, m_mask = map_ctx
+        p_q = fold_rollouts(pos, m_mask.shape[0])  # [B', R*A*T, 2]
+        a2m = within_radius(p_q, map_kv.pose[..., :2], self.a2m_radius)
+        return a2a, a2m
 
     def forward(self, agents: AgentInputs, map_inputs: MapInputs) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T, V]`` for a whole sequence."""
