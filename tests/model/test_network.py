@@ -126,3 +126,67 @@ def test_parameter_count_at_paper_width(space: ActionSpace) -> None:
     net = tiny_net(space, dim=64, num_layers=4)
     assert net.num_parameters == sum(p.numel() for p in net.parameters())
     assert 500_000 < net.num_parameters < 5_000_000
+
+
+RADII = dict(a2a_radius=40.0, a2m_radius=30.0, m2m_radius=40.0)
+
+
+def test_radius_larger_than_the_scene_changes_nothing(
+    space: ActionSpace, batch: SceneBatch
+) -> None:
+    dense = logits(tiny_net(space), batch)
+    limited = logits(tiny_net(space, a2a_radius=1e6, a2m_radius=1e6, m2m_radius=1e6), batch)
+    torch.testing.assert_close(limited, dense)
+
+
+def test_map_token_beyond_the_radii_is_ignored(space: ActionSpace) -> None:
+    """A map token farther than a2m_radius from every agent state and m2m_radius from every other
+    map token cannot reach any logit, whatever it holds; without the radius it does."""
+    batch = synthetic_batch(space)
+    far = batch.agent_pos.abs().amax().item() + 500.0
+    map_pos = batch.map_pos.clone()
+    map_pos[:, 0] = torch.tensor([far, far])
+    batch = SceneBatch(**{**batch.__dict__, "map_pos": map_pos})
+    kind = batch.map_kind.clone()
+    kind[:, 0] = (kind[:, 0] % 3) + 1  # a different kind, same place
+    changed = SceneBatch(**{**batch.__dict__, "map_kind": kind})
+    net = tiny_net(space, **RADII)
+    torch.testing.assert_close(logits(net, changed), logits(net, batch))
+    dense = tiny_net(space)
+    assert not torch.allclose(logits(dense, changed), logits(dense, batch))
+
+
+def test_agent_beyond_the_radius_does_not_influence_others(space: ActionSpace) -> None:
+    batch = synthetic_batch(space)
+    agent_pos = batch.agent_pos.clone()
+    agent_pos[:, 1] += 1000.0  # agent 1 drives its own path, far from everybody at every step
+    batch = SceneBatch(**{**batch.__dict__, "agent_pos": agent_pos})
+    speed = batch.agent_speed.clone()
+    speed[:, 1] += 3.0
+    changed = SceneBatch(**{**batch.__dict__, "agent_speed": speed})
+    net = tiny_net(space, **RADII)
+    others = [i for i in range(batch.agent_pos.shape[1]) if i != 1]
+    torch.testing.assert_close(logits(net, changed)[:, others], logits(net, batch)[:, others])
+    assert not torch.allclose(logits(net, changed)[:, 1], logits(net, batch)[:, 1])
+
+
+def test_radius_keeps_translation_invariance_and_cached_decoding(space: ActionSpace) -> None:
+    batch = synthetic_batch(space, dtype=torch.float64)
+    net = tiny_net(space, **RADII).double()
+    shift = torch.tensor([1234.5, -987.25], dtype=torch.float64)
+    moved = SceneBatch(
+        **{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift}
+    )
+    full = logits(net, batch)
+    torch.testing.assert_close(logits(net, moved), full, rtol=1e-9, atol=1e-9)
+    map_ctx = net.encode_map(map_inputs(batch))
+    caches = net.empty_caches()
+    pieces = [net.decode(agent_inputs(batch, slice(0, 3)), map_ctx, caches)]
+    for t in range(3, TOKEN_NUM_STEPS - 1):
+        pieces.append(net.decode(agent_inputs(batch, slice(t, t + 1)), map_ctx, caches))
+    torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-9, atol=1e-9)
+
+
+def test_radius_must_be_positive(space: ActionSpace) -> None:
+    with pytest.raises(ValueError, match="a2m_radius > 0"):
+        tiny_net(space, a2m_radius=0.0)
