@@ -158,8 +158,12 @@ def test_shared_relation_equals_each_layer_relating_itself(monkeypatch):
     layers' tied encoders relating their own poses the logits are the same."""
     net, (agents, maps) = rpe_net(), net_inputs()
     once = net(agents, maps)
-    monkeypatch.setattr(Block, "map_relation", lambda self, pose, mask: None)
-    monkeypatch.setattr(Block, "agent_relations", lambda self, pose, valid, ctx: (None, None))
+    monkeypatch.setattr(Block, "map_relation", lambda self, pose, mask, pair_mask=None: None)
+    monkeypatch.setattr(
+        Block,
+        "agent_relations",
+        lambda self, pose, valid, ctx, pair_masks=(None, None): (None, None),
+    )
     torch.testing.assert_close(net(agents, maps), once, rtol=0, atol=0)
 
 
