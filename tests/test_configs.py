@@ -104,6 +104,19 @@ def test_misspelt_key_inside_a_component_is_reported_with_full_key(compose_cfg) 
     assert "model.net.dimm" in str(info.value) and "trainer.max_epochs" in str(info.value)
 
 
+@pytest.mark.parametrize("variant", ["intra_head", "rope_only", "scene_centric"])
+def test_attention_keys_passed_on_to_the_base_class_are_still_checked(compose_cfg, variant) -> None:
+    """These variants declare their own options and pass the rest (``**kwargs``) to the base."""
+    cfg = compose_cfg("train", [f"model={variant}"])
+    OmegaConf.set_struct(cfg, False)
+    cfg.model.net.attention.max_wavelenght = 10.0
+    cfg.model.net.attention.dropout = "high"
+    with pytest.raises(ValueError) as info:
+        validate_targets(cfg)
+    assert "model.net.attention.max_wavelenght" in str(info.value)
+    assert "model.net.attention.dropout: expected float" in str(info.value)
+
+
 def test_schema_rejects_unknown_top_level_key_from_a_file(tmp_path: Path) -> None:
     from drope_traj.schema import TrainConfig
 

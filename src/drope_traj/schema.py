@@ -140,21 +140,49 @@ def _signature(target: str) -> inspect.Signature | None:
         return None
 
 
+def _hints(obj: Any) -> dict[str, Any]:
+    """Resolved annotations of ``obj`` (empty where they cannot be resolved)."""
+    try:
+        return typing.get_type_hints(obj)
+    except (TypeError, NameError, AttributeError):
+        return {}
+
+
+def _forwarded(obj: Any, params: dict[str, inspect.Parameter], hints: dict[str, Any]) -> None:
+    """Add to ``params`` / ``hints`` what a project class's ``**kwargs`` passes to its base.
+
+    A ``drope_traj`` class whose ``__init__`` takes ``**kwargs`` hands them to the base's
+    ``__init__`` (the attention variants declare only their own options), so the base's
+    parameters are the class's too. Other ``**kwargs`` (a logger's, say) go anywhere and stay open.
+    """
+    owner = obj
+    while (
+        isinstance(owner, type)
+        and owner.__module__.startswith("drope_traj.")
+        and any(p.kind is p.VAR_KEYWORD for p in params.values())
+    ):
+        defining = next(c for c in owner.__mro__ if "__init__" in vars(c))
+        owner = next(c for c in defining.__mro__[1:] if "__init__" in vars(c))
+        if owner is object:
+            return
+        base = dict(list(inspect.signature(owner.__init__).parameters.items())[1:])  # no self
+        for name in [n for n, p in params.items() if p.kind is p.VAR_KEYWORD]:
+            del params[name]
+        for name, param in base.items():
+            params.setdefault(name, param)
+        for name, hint in _hints(owner.__init__).items():
+            hints.setdefault(name, hint)
+
+
 def _check_node(node: DictConfig, key: str, errors: list[str]) -> None:
     sig = _signature(node["_target_"])
     if sig is None:
         return
-    params = sig.parameters
+    obj = hydra.utils.get_object(node["_target_"])
+    params = dict(sig.parameters)
+    hints = _hints(obj.__init__) or _hints(obj)
+    _forwarded(obj, params, hints)
     has_var_kw = any(p.kind is p.VAR_KEYWORD for p in params.values())
-    try:
-        hints = typing.get_type_hints(hydra.utils.get_object(node["_target_"]).__init__)
-    except (TypeError, NameError, AttributeError):
-        hints = {}
-    if not hints:
-        try:
-            hints = typing.get_type_hints(hydra.utils.get_object(node["_target_"]))
-        except (TypeError, NameError, AttributeError):
-            hints = {}
     for name in node:
         if name in _HYDRA_KEYS:
             continue

@@ -18,6 +18,7 @@ default split the layer holds head-by-head's wavelengths, each in as many pairs 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -32,34 +33,15 @@ class IntraHeadAttention(RotaryAttention):
     """Pairs ``[0, Pr)`` of each head turn by 2-D RoPE, pairs ``[Pr, P)`` by DRoPE.
 
     Args:
-        dim, num_heads, min_wavelength, max_wavelength, harmonics, value_transport, dropout,
-            bias: as in :class:`RotaryAttention`.
+        dim, num_heads: as in :class:`PoseAttention` (from the network).
         rope_fraction: share of each head's pairs rotated by position; ``Pr = round(f * P)`` must
             be even (x and y halves) and leave at least one heading pair.
+        **rotary: the other options of :class:`RotaryAttention` (wavelengths, harmonics, value
+            transport, dropout, bias), passed on unchanged.
     """
 
-    def __init__(
-        self,
-        dim: int,
-        num_heads: int,
-        rope_fraction: float = 0.5,
-        min_wavelength: float = 1.0,
-        max_wavelength: float = 1000.0,
-        harmonics: int = 1,
-        value_transport: bool = False,
-        dropout: float = 0.0,
-        bias: bool = True,
-    ) -> None:
-        super().__init__(
-            dim=dim,
-            num_heads=num_heads,
-            min_wavelength=min_wavelength,
-            max_wavelength=max_wavelength,
-            harmonics=harmonics,
-            value_transport=value_transport,
-            dropout=dropout,
-            bias=bias,
-        )
+    def __init__(self, dim: int, num_heads: int, rope_fraction: float = 0.5, **rotary: Any) -> None:
+        super().__init__(dim, num_heads, **rotary)
         rope_pairs = round(rope_fraction * self.num_pairs)
         if not 0 < rope_pairs < self.num_pairs or rope_pairs % 2 != 0:
             raise ValueError(

@@ -8,7 +8,7 @@ give different attention (Zhao et al. 2025, the pi/2, 0, 3pi/2 example). Kept as
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
@@ -23,35 +23,21 @@ class RoPEOnlyAttention(RotaryAttention):
     """Even heads 2-D RoPE of ``(x, y)``; odd heads 1-D multi-frequency RoPE of the heading.
 
     Args:
-        dim, num_heads, min_wavelength, max_wavelength, value_transport, dropout, bias: as in
-            :class:`RotaryAttention`; ``num_heads`` must be even.
+        dim, num_heads: as in :class:`PoseAttention` (from the network); ``num_heads`` must be even.
         heading_base: frequency base of the heading RoPE (RoFormer: 10000).
+        **rotary: the other options of :class:`RotaryAttention` but ``harmonics`` (there are no
+            DRoPE pairs here), passed on unchanged.
     """
 
     heading_periodic: ClassVar[bool] = False
     alternating_heads: ClassVar[bool] = True
 
     def __init__(
-        self,
-        dim: int,
-        num_heads: int,
-        min_wavelength: float = 1.0,
-        max_wavelength: float = 1000.0,
-        heading_base: float = 10000.0,
-        value_transport: bool = False,
-        dropout: float = 0.0,
-        bias: bool = True,
+        self, dim: int, num_heads: int, heading_base: float = 10000.0, **rotary: Any
     ) -> None:
-        super().__init__(
-            dim=dim,
-            num_heads=num_heads,
-            min_wavelength=min_wavelength,
-            max_wavelength=max_wavelength,
-            harmonics=1,
-            value_transport=value_transport,
-            dropout=dropout,
-            bias=bias,
-        )
+        if "harmonics" in rotary:
+            raise TypeError(f"{type(self).__name__} takes no harmonics (it has no DRoPE pairs)")
+        super().__init__(dim, num_heads, **rotary)
         self.heading_base = heading_base
 
     def angle_weights(self) -> Tensor:

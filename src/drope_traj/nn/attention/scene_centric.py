@@ -7,7 +7,7 @@ invariant; headings enter through ``cos``/``sin`` and stay 2*pi-periodic.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -40,10 +40,10 @@ class SceneCentricAttention(PoseAttention):
     """Adds ``Linear(sinusoidal(pose))`` to every token, then plain multi-head attention.
 
     Args:
-        dim, num_heads, dropout, bias: as in :class:`PoseAttention`.
         num_frequencies: sinusoid frequencies per coordinate.
         min_wavelength: shortest wavelength in metres.
         max_wavelength: longest wavelength in metres.
+        **base: ``dim``, ``num_heads``, ``dropout``, ``bias`` of :class:`PoseAttention`.
     """
 
     translation_invariant: ClassVar[bool] = False
@@ -52,18 +52,15 @@ class SceneCentricAttention(PoseAttention):
 
     def __init__(
         self,
-        dim: int,
-        num_heads: int,
         num_frequencies: int = 16,
         min_wavelength: float = 1.0,
         max_wavelength: float = 1000.0,
-        dropout: float = 0.0,
-        bias: bool = True,
+        **base: Any,
     ) -> None:
-        super().__init__(dim=dim, num_heads=num_heads, dropout=dropout, bias=bias)
+        super().__init__(**base)
         freqs = position_frequencies(num_frequencies, min_wavelength, max_wavelength)  # [F]
         self.register_buffer("frequencies", freqs, persistent=False)
-        self.pose_proj = nn.Linear(4 * num_frequencies + 2, dim)
+        self.pose_proj = nn.Linear(4 * num_frequencies + 2, self.dim)
 
     def embed_pose(self, x: Tensor, pose: Tensor) -> Tensor:
         """``x [B, N, C] + Linear(features(pose [B, N, 3]))``."""
