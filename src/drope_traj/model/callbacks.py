@@ -22,11 +22,13 @@ from lightning.pytorch.utilities import rank_zero_only
 from drope_traj.data.batch import SceneBatch
 from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.model.plotting import draw_scene, rollout_gif
+from drope_traj.model.rollout import RolloutResult
+from drope_traj.model.rollout_callback import RolloutCallback
 
 log = logging.getLogger(__name__)
 
 
-class RolloutPictures(Callback):
+class RolloutPictures(RolloutCallback):
     """Rollout PNGs (and optionally one GIF) of the first evaluated scenes.
 
     Args:
@@ -54,22 +56,20 @@ class RolloutPictures(Callback):
         self.paths: list[Path] = []
         self._drawn = 0
 
-    def _on_batch_end(self, trainer: Trainer, stage: str, outputs: Any, batch: SceneBatch) -> None:
-        if (
-            not isinstance(outputs, dict)
-            or "rollout" not in outputs
-            or self._drawn >= self.num_scenes
-        ):
+    def on_rollout(
+        self, trainer: Trainer, stage: str, batch: SceneBatch, rollout: RolloutResult
+    ) -> None:
+        """Draw the scenes of ``batch`` still wanted this evaluation (on rank zero)."""
+        if self._drawn >= self.num_scenes:
             return
         if trainer.sanity_checking or not trainer.is_global_zero:
             return
-        result = outputs["rollout"]
         for b in range(min(batch.batch_size, self.num_scenes - self._drawn)):
             name = f"{stage}_step{trainer.global_step:06d}_{batch.scenario_id[b]}"
             fig = draw_scene(
                 batch,
                 b,
-                result,
+                rollout,
                 title=f"{batch.scenario_id[b]} ({stage}, step {trainer.global_step})",
             )
             path = self.output_dir / f"{name}.png"
@@ -78,7 +78,7 @@ class RolloutPictures(Callback):
             self.paths.append(path)
             self._log_figure(trainer, f"{stage}/rollout_{self._drawn}", fig, path)
             if self.gif and self._drawn == 0:
-                self.paths.append(rollout_gif(batch, b, result, self.output_dir / f"{name}.gif"))
+                self.paths.append(rollout_gif(batch, b, rollout, self.output_dir / f"{name}.gif"))
             self._drawn += 1
 
     @rank_zero_only
@@ -94,28 +94,6 @@ class RolloutPictures(Callback):
 
     def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
         self._drawn = 0
-
-    def on_validation_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        self._on_batch_end(trainer, "val", outputs, batch)
-
-    def on_test_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        self._on_batch_end(trainer, "test", outputs, batch)
 
 
 class StepCheckpoints(Callback):

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
-from lightning import Callback, LightningModule, Trainer
+from lightning import LightningModule, Trainer
 
+from drope_traj.data.batch import SceneBatch
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
+from drope_traj.model.rollout import RolloutResult
+from drope_traj.model.rollout_callback import RolloutCallback
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from drope_traj.womd.submission import SubmissionMetadata, package_submission, write_submission
@@ -22,7 +24,7 @@ from drope_traj.womd.submission import SubmissionMetadata, package_submission, w
 log = logging.getLogger(__name__)
 
 
-class SubmissionWriter(Callback):
+class SubmissionWriter(RolloutCallback):
     """Write the test rollouts as ``<output_dir>/submission.tar.gz``.
 
     Args:
@@ -40,18 +42,13 @@ class SubmissionWriter(Callback):
         self.pairs: list[tuple[ScenarioArrays, ScenarioRolloutArrays]] = []
         self.archive: Path | None = None
 
-    def on_test_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
+    def on_rollout(
+        self, trainer: Trainer, stage: str, batch: SceneBatch, rollout: RolloutResult
     ) -> None:
-        if not isinstance(outputs, dict) or "rollout" not in outputs:
+        """Keep the test rollouts of ``batch`` with their logged scenarios (validation: none)."""
+        if stage != "test":
             return
-        rollouts = to_scenario_rollouts(batch, outputs["rollout"], pl_module.action_space)
+        rollouts = to_scenario_rollouts(batch, rollout, trainer.lightning_module.action_space)
         self.pairs.extend(zip(logged_scenarios(batch), rollouts, strict=True))
 
     def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
