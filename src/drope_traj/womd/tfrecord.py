@@ -29,6 +29,7 @@ RFC 3720 appendix B.4 (CRC32C, the Castagnoli polynomial).
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import io
 import logging
@@ -38,7 +39,7 @@ import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Literal
+from typing import Any, BinaryIO, Literal
 
 from drope_traj.fileio import AtomicFile
 
@@ -363,40 +364,28 @@ def iter_records_with_offsets(
             stray trailing bytes) says otherwise.
     """
     stats = stats if stats is not None else ReadStats()
+    opened: contextlib.AbstractContextManager[BinaryIO]
     if isinstance(source, (str, os.PathLike)):
         name = os.fspath(source)
-        with open(name, "rb") as raw:
-            yield from _iter_open(
-                raw, name, skip_corrupt, compression, strict_trailing, stats, max_record_bytes
-            )
-    else:
+        opened = open(name, "rb")  # closed here
+    else:  # the caller's file object stays open; peeking needs a buffered reader
         name = str(getattr(source, "name", "<stream>"))
         if not hasattr(source, "peek"):
             source = io.BufferedReader(source)  # type: ignore[arg-type]
+        opened = contextlib.nullcontext(source)
+    with opened as raw:
         yield from _iter_open(
-            source, name, skip_corrupt, compression, strict_trailing, stats, max_record_bytes
+            raw, name, skip_corrupt, compression, strict_trailing, stats, max_record_bytes
         )
 
 
-def iter_records(
-    source: str | os.PathLike | BinaryIO,
-    *,
-    skip_corrupt: bool = False,
-    compression: Compression = "auto",
-    strict_trailing: bool = True,
-    stats: ReadStats | None = None,
-    max_record_bytes: int = MAX_RECORD_BYTES,
-) -> Iterator[bytes]:
-    """Stream the payloads of a TFRecord file; see :func:`iter_records_with_offsets`."""
-    for _, _, payload in iter_records_with_offsets(
-        source,
-        skip_corrupt=skip_corrupt,
-        compression=compression,
-        strict_trailing=strict_trailing,
-        stats=stats,
-        max_record_bytes=max_record_bytes,
-    ):
-        yield payload
+def iter_records(source: str | os.PathLike | BinaryIO, **options: Any) -> Iterator[bytes]:
+    """Stream the payloads of a TFRecord file.
+
+    ``options`` are the keyword arguments of :func:`iter_records_with_offsets` (checked when
+    called, as there).
+    """
+    return (payload for _, _, payload in iter_records_with_offsets(source, **options))
 
 
 def _iter_open(
