@@ -46,7 +46,7 @@ def test_live_bytes_counts_a_known_allocation_once_and_frees_it() -> None:
 def test_saved_bytes_counts_each_saved_storage_once_and_leaves_out_existing_ones() -> None:
     x = torch.randn(1000, requires_grad=True)  # 4000 bytes, exists before the pass
     for keep in (True, False):
-        with common.saved_bytes(common.storage_ids(x), keep=keep) as saved:
+        with common.saved_bytes(x, keep=keep) as saved:
             y = x.exp()  # saves its result y
             z = y * y  # saves y twice: one storage
             w = x.sin()  # saves x: existing

@@ -51,8 +51,7 @@ from drope_traj.bench.common import (
     run_meta,
     save_figure,
     saved_bytes,
-    storage_ids,
-    write_dataclass_csv,
+    write_json_and_csv,
 )
 from drope_traj.bench.flops import flop_counter
 from drope_traj.fileio import atomic_write_text
@@ -191,10 +190,9 @@ def measure_once(
     """
     from torch.distributed._tools.mem_tracker import MemTracker
 
-    existing = storage_ids(*module.parameters(), x, pose)
     tracker, counter = MemTracker(), flop_counter()
     start = time.perf_counter()
-    with tracker, counter, saved_bytes(existing, keep=False) as saved:
+    with tracker, counter, saved_bytes(*module.parameters(), x, pose, keep=False) as saved:
         step(module, x, pose)
     seconds = time.perf_counter() - start
     peak = tracker.get_tracker_snapshot("peak")
@@ -496,11 +494,8 @@ def run(args: argparse.Namespace) -> int:
         meta, rows = saved["meta"], [Row(**r) for r in saved["rows"]]
     else:
         meta, rows = sweep(args)
-    args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / meta["name"]
-    payload = {"meta": meta, "rows": [asdict(r) for r in rows]}
-    atomic_write_text(stem.with_suffix(".json"), json.dumps(payload, indent=1))
-    write_dataclass_csv(stem.with_suffix(".csv"), rows, Row)
+    write_json_and_csv(stem, {"meta": meta, "rows": [asdict(r) for r in rows]}, rows, Row)
     tokens = sorted({r.tokens for r in rows})
     widths = sorted({r.width for r in rows})
     plot(

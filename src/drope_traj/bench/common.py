@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import os
 import platform
 import shlex
@@ -38,6 +39,7 @@ __all__ = [
     "storage_ids",
     "write_csv",
     "write_dataclass_csv",
+    "write_json_and_csv",
 ]
 
 
@@ -106,6 +108,16 @@ def write_dataclass_csv(path: Path, rows: Sequence[Any], row_type: type) -> None
     write_csv(path, (asdict(r) for r in rows), [f.name for f in fields(row_type)])
 
 
+def write_json_and_csv(
+    stem: Path, payload: Mapping[str, Any], rows: Sequence[Any], row_type: type, end: str = ""
+) -> None:
+    """A suite's two tables: ``<stem>.json`` (``payload``, indented, then ``end``) and
+    ``<stem>.csv`` (dataclass ``rows``), creating the folder."""
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(payload, indent=1) + end)
+    write_dataclass_csv(stem.with_suffix(".csv"), rows, row_type)
+
+
 def save_figure(fig: Any, path: Path, **savefig: Any) -> None:
     """Render a matplotlib figure in the format its suffix names and write it atomically."""
     buf = io.BytesIO()
@@ -167,23 +179,25 @@ def storage_ids(*tensors: torch.Tensor) -> set[int]:
 
 
 @contextlib.contextmanager
-def saved_bytes(existing: set[int], keep: bool = True) -> Iterator[dict[int, int]]:
+def saved_bytes(*existing: torch.Tensor, keep: bool = True) -> Iterator[dict[int, int]]:
     """Bytes of distinct storages autograd saves for backward, keyed by storage identity.
 
     Args:
-        existing: ``id`` of storages to ignore (parameters and inputs; see :func:`storage_ids`).
+        existing: tensors whose storages exist before the pass and are left out (parameters,
+            inputs).
         keep: hold every saved storage until the context exits, so that no id is reused while
             counting. That also keeps them alive through backward, which a peak tracker running
             alongside sees: the whole-model suite's figures were measured with it, the attention
             suite's (MemTracker) without.
     """
+    before = storage_ids(*existing)
     saved: dict[int, int] = {}
     kept: list[torch.UntypedStorage] = []
 
     def pack(t: torch.Tensor) -> torch.Tensor:
         storage = t.untyped_storage()
         key = id(storage)
-        if key not in existing and key not in saved:
+        if key not in before and key not in saved:
             saved[key] = storage.nbytes()
             if keep:
                 kept.append(storage)

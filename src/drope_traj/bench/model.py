@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import time
@@ -64,11 +63,9 @@ from drope_traj.bench.common import (
     run_meta,
     save_figure,
     saved_bytes,
-    storage_ids,
-    write_dataclass_csv,
+    write_json_and_csv,
 )
 from drope_traj.bench.flops import flop_counter
-from drope_traj.fileio import atomic_write_text
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.nn.network import DRoPETraj
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
@@ -160,6 +157,38 @@ def scene_inputs(
     return agent_inputs, map_inputs
 
 
+def eval_pass(net: DRoPETraj, agent_inputs: AgentInputs, map_inputs: MapInputs) -> dict[str, int]:
+    """``net(agents, map)`` under ``no_grad``: peak live bytes and FLOPs (``Row``'s ``eval_*``)."""
+    net.eval()
+    live, counter = LiveBytes(), flop_counter()
+    with torch.no_grad(), live, counter:
+        net(agent_inputs, map_inputs)
+    return {"eval_peak_bytes": live.peak, "eval_flops": int(counter.get_total_flops())}
+
+
+def train_pass(
+    net: DRoPETraj,
+    agent_inputs: AgentInputs,
+    map_inputs: MapInputs,
+    existing: tuple[torch.Tensor, ...],
+) -> dict[str, int]:
+    """Forward, then backward of ``logits.sum()``: peak live bytes, bytes saved for backward
+    (``existing`` tensors left out), FLOPs of both and of the forward alone (``Row``'s ``train_*``).
+    """
+    net.train()
+    live, counter = LiveBytes(), flop_counter()
+    with live, counter, saved_bytes(*existing) as saved:
+        logits = net(agent_inputs, map_inputs)  # [1, A, T, V]
+        forward_flops = int(counter.get_total_flops())
+        logits.sum().backward()
+    return {
+        "train_peak_bytes": live.peak,
+        "train_saved_bytes": sum(saved.values()),
+        "train_flops": int(counter.get_total_flops()),
+        "train_forward_flops": forward_flops,
+    }
+
+
 def measure_case(
     variant: str,
     width: int,
@@ -175,44 +204,17 @@ def measure_case(
     with mode:
         net = build_network(net_cfg)
         agent_inputs, map_inputs = scene_inputs(agents, map_tokens, net.num_actions, steps)
-        existing = storage_ids(
+        existing = (  # parameters and inputs: not memory of the passes
             *net.parameters(),
             *net.buffers(),
             *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
             *(getattr(map_inputs, f.name) for f in fields(map_inputs)),
         )
-        net.eval()
-        live, counter = LiveBytes(), flop_counter()
-        with torch.no_grad(), live, counter:
-            net(agent_inputs, map_inputs)
-        eval_peak, eval_flops = live.peak, int(counter.get_total_flops())
-
-        net.train()
-        live, counter = LiveBytes(), flop_counter()
-        with live, counter, saved_bytes(existing) as saved:
-            logits = net(agent_inputs, map_inputs)  # [1, A, T, V]
-            forward_flops = int(counter.get_total_flops())
-            logits.sum().backward()
-        train_peak, train_flops, train_saved = (
-            live.peak,
-            int(counter.get_total_flops()),
-            sum(saved.values()),
-        )
+        measured = eval_pass(net, agent_inputs, map_inputs)
+        measured |= train_pass(net, agent_inputs, map_inputs, existing)
+    # The case in Row's field order, then what the passes measured.
     return Row(
-        sweep=sweep,
-        variant=variant,
-        width=width,
-        agents=agents,
-        map_tokens=map_tokens,
-        steps=steps,
-        parameters=net.num_parameters,
-        eval_peak_bytes=eval_peak,
-        eval_flops=eval_flops,
-        train_peak_bytes=train_peak,
-        train_saved_bytes=train_saved,
-        train_flops=train_flops,
-        train_forward_flops=forward_flops,
-        fake=fake,
+        sweep, variant, width, agents, map_tokens, steps, net.num_parameters, **measured, fake=fake
     )
 
 
@@ -344,11 +346,9 @@ def run(args: argparse.Namespace) -> int:
     todo = [(c, v) for c in cases(args) for v in args.variants]
     for (sweep, width, agents, map_tokens), variant in tqdm(todo, desc="model cases", unit="case"):
         rows.append(measure_case(variant, width, agents, map_tokens, sweep, fake=not args.real))
-    args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
     meta = {**run_meta("model", started, METHOD), "rows": [asdict(r) for r in rows]}
-    atomic_write_text(stem.with_suffix(".json"), json.dumps(meta, indent=1) + "\n")
-    write_dataclass_csv(stem.with_suffix(".csv"), rows, Row)
+    write_json_and_csv(stem, meta, rows, Row, end="\n")
     if not args.no_plot:
         plot(stem.with_suffix(".png"), rows)
     log.info(
