@@ -33,15 +33,14 @@ class IntraHeadAttention(RotaryAttention):
     """Pairs ``[0, Pr)`` of each head turn by 2-D RoPE, pairs ``[Pr, P)`` by DRoPE.
 
     Args:
-        dim, num_heads: as in :class:`PoseAttention` (from the network).
         rope_fraction: share of each head's pairs rotated by position; ``Pr = round(f * P)`` must
             be even (x and y halves) and leave at least one heading pair.
-        **rotary: the other options of :class:`RotaryAttention` (wavelengths, harmonics, value
-            transport, dropout, bias), passed on unchanged.
+        **rotary: the options of :class:`RotaryAttention` and its base (``dim``, ``num_heads``,
+            wavelengths, harmonics, value transport, dropout, bias).
     """
 
-    def __init__(self, dim: int, num_heads: int, rope_fraction: float = 0.5, **rotary: Any) -> None:
-        super().__init__(dim, num_heads, **rotary)
+    def __init__(self, rope_fraction: float = 0.5, **rotary: Any) -> None:
+        super().__init__(**rotary)
         rope_pairs = round(rope_fraction * self.num_pairs)
         if not 0 < rope_pairs < self.num_pairs or rope_pairs % 2 != 0:
             raise ValueError(
@@ -50,7 +49,9 @@ class IntraHeadAttention(RotaryAttention):
             )
         self.rope_fraction = rope_fraction
         self.rope_pairs = rope_pairs
-        self.frequency_groups = frequency_groups(num_heads, self.num_pairs // 2, rope_pairs // 2)
+        self.frequency_groups = frequency_groups(
+            self.num_heads, self.num_pairs // 2, rope_pairs // 2
+        )
 
     def angle_weights(self) -> Tensor:
         """``[G, P, 3]``: per head group its rungs of the shared ladder (position pairs first), then

@@ -23,21 +23,18 @@ class RoPEOnlyAttention(RotaryAttention):
     """Even heads 2-D RoPE of ``(x, y)``; odd heads 1-D multi-frequency RoPE of the heading.
 
     Args:
-        dim, num_heads: as in :class:`PoseAttention` (from the network); ``num_heads`` must be even.
         heading_base: frequency base of the heading RoPE (RoFormer: 10000).
-        **rotary: the other options of :class:`RotaryAttention` but ``harmonics`` (there are no
-            DRoPE pairs here), passed on unchanged.
+        **rotary: the options of :class:`RotaryAttention` and its base but ``harmonics`` (there
+            are no DRoPE pairs here); ``num_heads`` must be even.
     """
 
     heading_periodic: ClassVar[bool] = False
     alternating_heads: ClassVar[bool] = True
 
-    def __init__(
-        self, dim: int, num_heads: int, heading_base: float = 10000.0, **rotary: Any
-    ) -> None:
+    def __init__(self, heading_base: float = 10000.0, **rotary: Any) -> None:
         if "harmonics" in rotary:
             raise TypeError(f"{type(self).__name__} takes no harmonics (it has no DRoPE pairs)")
-        super().__init__(dim, num_heads, **rotary)
+        super().__init__(**rotary)
         self.heading_base = heading_base
 
     def angle_weights(self) -> Tensor:

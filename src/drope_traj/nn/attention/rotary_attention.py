@@ -70,13 +70,13 @@ class RotaryAttention(PoseAttention):
     """Base of the rotary variants: subclasses implement ``angle_weights``.
 
     Args:
-        dim, num_heads, dropout, bias: as in :class:`PoseAttention` (``dim``, ``num_heads`` come
-            from the network).
         min_wavelength: shortest RoPE wavelength in metres.
         max_wavelength: longest RoPE wavelength in metres.
         harmonics: DRoPE integer harmonics ``K`` (1 = the paper; pair ``i`` of the heading part
             turns by ``(i mod K + 1) * theta``); read by the variants with DRoPE pairs.
         value_transport: rotate values by the key pose and outputs back by the query pose.
+        **base: ``dim``, ``num_heads`` (from the network), ``dropout``, ``bias`` of
+            :class:`PoseAttention`.
 
     A variant that lays position heads and heading heads alternately (``alternating_heads``)
     needs an even ``num_heads``, and its position heads split their pairs between x and y, so
@@ -87,16 +87,13 @@ class RotaryAttention(PoseAttention):
 
     def __init__(
         self,
-        dim: int,
-        num_heads: int,
         min_wavelength: float = 1.0,
         max_wavelength: float = 1000.0,
         harmonics: int = 1,
         value_transport: bool = False,
-        dropout: float = 0.0,
-        bias: bool = True,
+        **base: Any,
     ) -> None:
-        super().__init__(dim=dim, num_heads=num_heads, dropout=dropout, bias=bias)
+        super().__init__(**base)
         if harmonics < 1:
             raise ValueError(f"Expected harmonics >= 1, but got {harmonics}")
         self.min_wavelength = min_wavelength

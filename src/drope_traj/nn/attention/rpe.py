@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from einops import rearrange
@@ -198,12 +198,13 @@ class RPEAttention(PoseAttention):
     """Attention with QCNet-style relative-pose embeddings on keys and values.
 
     Args:
-        dim, num_heads, dropout, bias: as in :class:`PoseAttention`.
         k_neighbours: keys per query (nearest allowed ones by distance); ``None`` = every key
             (full mode, O(N^2) memory).
         num_frequencies: learnable Fourier frequencies per relative-pose input (QCNet: 64).
         share_embedding: embed each relation's relative poses once per forward, shared by all its
             layers (QCNet); False = one embedding per layer.
+        **base: ``dim``, ``num_heads`` (from the network), ``dropout``, ``bias`` of
+            :class:`PoseAttention`.
     """
 
     translation_invariant: ClassVar[bool] = True
@@ -212,15 +213,13 @@ class RPEAttention(PoseAttention):
 
     def __init__(
         self,
-        dim: int,
-        num_heads: int,
         k_neighbours: int | None = 50,
         num_frequencies: int = 64,
         share_embedding: bool = True,
-        dropout: float = 0.0,
-        bias: bool = True,
+        **base: Any,
     ) -> None:
-        super().__init__(dim=dim, num_heads=num_heads, dropout=dropout, bias=bias)
+        super().__init__(**base)
+        dim = self.dim
         if k_neighbours is not None and k_neighbours < 1:
             raise ValueError(f"Expected k_neighbours >= 1 or None (full), but got {k_neighbours}")
         self.k_neighbours = k_neighbours
@@ -234,7 +233,7 @@ class RPEAttention(PoseAttention):
             self.relative_embed = FourierEmbedding(3, dim, num_frequencies)
         self.to_k_r = nn.Linear(dim, dim, bias=False)
         self.to_v_r = nn.Linear(dim, dim, bias=False)
-        self.attn_drop = nn.Dropout(dropout)
+        self.attn_drop = nn.Dropout(self.dropout)
 
     def relate(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> Neighbours:
         """Neighbours and relative-pose embedding of the relation (once per forward)."""
