@@ -374,8 +374,12 @@ def iter_records_with_offsets(
             source = io.BufferedReader(source)  # type: ignore[arg-type]
         opened = contextlib.nullcontext(source)
     with opened as raw:
-        yield from _iter_open(
-            raw, name, skip_corrupt, compression, strict_trailing, stats, max_record_bytes
+        kind = _resolve_compression(raw, compression)
+        stats.files += 1
+        stream = _Source(_open_stream(raw, kind))
+        compressed = kind != "none"
+        yield from _RecordReader(
+            stream, name, compressed, skip_corrupt, strict_trailing, stats, max_record_bytes
         )
 
 
@@ -388,51 +392,19 @@ def iter_records(source: str | os.PathLike | BinaryIO, **options: Any) -> Iterat
     return (payload for _, _, payload in iter_records_with_offsets(source, **options))
 
 
-def _iter_open(
-    raw: BinaryIO,
-    name: str,
-    skip_corrupt: bool,
-    compression: Compression,
-    strict_trailing: bool,
-    stats: ReadStats,
-    max_record_bytes: int,
-) -> Iterator[tuple[int, int, bytes]]:
-    kind = _resolve_compression(raw, compression)
-    stats.files += 1
-    reader = _RecordReader(
-        _Source(_open_stream(raw, kind)),
-        name,
-        kind != "none",
-        skip_corrupt,
-        strict_trailing,
-        stats,
-        max_record_bytes,
-    )
-    yield from reader
-
-
+@dataclass
 class _RecordReader:
     """The reading loop of womd-format.md §1.2, with damage handling and re-synchronisation."""
 
-    def __init__(
-        self,
-        src: _Source,
-        name: str,
-        compressed: bool,
-        skip_corrupt: bool,
-        strict_trailing: bool,
-        stats: ReadStats,
-        max_record_bytes: int,
-    ) -> None:
-        self.src = src
-        self.name = name
-        self.compressed = compressed
-        self.skip_corrupt = skip_corrupt
-        self.strict_trailing = strict_trailing
-        self.stats = stats
-        self.max_bytes = max_record_bytes
-        self.index = 0
-        self.good_here = 0  # good records of this file (``stats`` may span several)
+    src: _Source
+    name: str
+    compressed: bool  # offsets refer to the decompressed stream
+    skip_corrupt: bool
+    strict_trailing: bool
+    stats: ReadStats
+    max_bytes: int  # larger length fields are corrupt
+    index: int = 0  # of the next record
+    good_here: int = 0  # good records of this file (``stats`` may span several)
 
     def _error(self, offset: int, reason: str) -> TFRecordError:
         return TFRecordError(self.name, self.index, offset, reason, self.compressed)
