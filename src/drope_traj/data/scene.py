@@ -399,6 +399,20 @@ def log_payload(sc: ScenarioArrays) -> dict[str, np.ndarray]:
     }
 
 
+#: ``ScenarioArrays`` fields that ``log_payload`` stores as ``log_<name>`` and that are read back as
+#: they are (``scenario_from_log``).
+_LOGGED_AS_IS = (
+    "timestamps",
+    "object_id",
+    "object_type",
+    *("x", "y", "z", "length", "width", "height", "heading"),
+    "valid",
+    "tracks_to_predict",
+    *("map_id", "map_kind", "map_subtype", "map_point_offsets", "map_points"),
+    *("signal_lane_id", "signal_present", "signal_state", "signal_stop_point"),
+)
+
+
 def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
     """A ``ScenarioArrays`` from a scene's ``log_*`` members (what metrics and submissions read).
 
@@ -412,29 +426,13 @@ def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
     k = len(scene["log_tracks_to_predict"])
     return ScenarioArrays(
         scenario_id=str(scene["scenario_id"]),
-        timestamps=scene["log_timestamps"],
         current_index=int(scene["log_current_index"]),
         sdc_index=int(scene["log_sdc_index"]),
-        object_id=scene["log_object_id"],
-        object_type=scene["log_object_type"],
-        x=scene["log_x"],
-        y=scene["log_y"],
-        z=scene["log_z"],
-        length=scene["log_length"],
-        width=scene["log_width"],
-        height=scene["log_height"],
-        heading=scene["log_heading"],
+        **{name: scene[f"log_{name}"] for name in _LOGGED_AS_IS},
         vx=np.zeros((n, t), np.float32),
         vy=np.zeros((n, t), np.float32),
-        valid=scene["log_valid"],
-        tracks_to_predict=scene["log_tracks_to_predict"],
         predict_difficulty=np.ones(k, np.int8),
         objects_of_interest=empty,
-        map_id=scene["log_map_id"],
-        map_kind=scene["log_map_kind"],
-        map_subtype=scene["log_map_subtype"],
-        map_point_offsets=scene["log_map_point_offsets"],
-        map_points=scene["log_map_points"],
         lane_speed_limit_mph=np.zeros(f),
         lane_interpolating=np.zeros(f, bool),
         lane_entry_offsets=no_offsets,
@@ -443,8 +441,4 @@ def scenario_from_log(scene: dict[str, np.ndarray]) -> ScenarioArrays:
         lane_exit=empty,
         stop_sign_lane_offsets=no_offsets.copy(),
         stop_sign_lane=empty,
-        signal_lane_id=scene["log_signal_lane_id"],
-        signal_present=scene["log_signal_present"],
-        signal_state=scene["log_signal_state"],
-        signal_stop_point=scene["log_signal_stop_point"],
     )
