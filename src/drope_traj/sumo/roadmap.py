@@ -444,11 +444,11 @@ class MapCrop:
     signals: list[SignalLane]
 
 
-def _csr(lists: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _csr(name: str, lists: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Ragged int lists as the ``ScenarioArrays`` pair ``<name>_offsets [F + 1]``, ``<name>``."""
     lengths = np.array([len(v) for v in lists], dtype=np.int64)
-    offsets = csr_offsets(lengths)
     values = np.concatenate(lists).astype(np.int64) if lists else np.zeros(0, np.int64)
-    return offsets, values
+    return {f"{name}_offsets": csr_offsets(lengths), name: values}
 
 
 def crop_map(
@@ -530,9 +530,6 @@ def crop_map(
     points = np.zeros((int(lengths.sum()), 3), dtype=np.float64)
     if len(polys):
         points[:, :2] = np.concatenate(polys, axis=0)
-    entry_off, entry_val = _csr(entry)
-    exit_off, exit_val = _csr(exit_)
-    stop_off, stop_val = _csr(stops)
     fields = dict(
         map_id=out_ids,
         map_kind=road.kind[src].astype(np.int8),
@@ -541,12 +538,9 @@ def crop_map(
         map_points=points,
         lane_speed_limit_mph=np.where(is_lane, road.speed_mph[src], 0.0),
         lane_interpolating=road.interpolating[src] & is_lane,
-        lane_entry_offsets=entry_off,
-        lane_entry=entry_val,
-        lane_exit_offsets=exit_off,
-        lane_exit=exit_val,
-        stop_sign_lane_offsets=stop_off,
-        stop_sign_lane=stop_val,
+        **_csr("lane_entry", entry),
+        **_csr("lane_exit", exit_),
+        **_csr("stop_sign_lane", stops),
     )
 
     def near(sig: SignalLane) -> bool:
