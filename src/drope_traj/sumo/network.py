@@ -50,45 +50,39 @@ def _draw(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
     return float(rng.uniform(lo_hi[0], lo_hi[1]))
 
 
+def _family_args(family: str, options: dict[str, object]) -> list[str]:
+    """``--<family>`` then ``--<family>.<name> <value>`` for every option, in order."""
+    pairs = ((f"--{family}.{name}", str(value)) for name, value in options.items())
+    return [f"--{family}", *(arg for pair in pairs for arg in pair)]
+
+
 def topology_args(cfg: NetworkConfig, family: str, rng: np.random.Generator) -> list[str]:
     """netgenerate options for one draw of a family's size and spacing."""
     if family == "grid":
         attach = _draw(rng, cfg.grid_attach_m)
-        return [
-            "--grid",
-            "--grid.x-number",
-            str(_draw_int(rng, cfg.grid_junctions)),
-            "--grid.y-number",
-            str(_draw_int(rng, cfg.grid_junctions)),
-            "--grid.x-length",
-            f"{_draw(rng, cfg.grid_block_m):.1f}",
-            "--grid.y-length",
-            f"{_draw(rng, cfg.grid_block_m):.1f}",
-            "--grid.attach-length",
-            f"{attach if attach >= 30 else 0:.1f}",
-        ]
+        grid = {
+            "x-number": _draw_int(rng, cfg.grid_junctions),
+            "y-number": _draw_int(rng, cfg.grid_junctions),
+            "x-length": f"{_draw(rng, cfg.grid_block_m):.1f}",
+            "y-length": f"{_draw(rng, cfg.grid_block_m):.1f}",
+            "attach-length": f"{attach if attach >= 30 else 0:.1f}",
+        }
+        return _family_args("grid", grid)
     if family == "spider":
-        args = [
-            "--spider",
-            "--spider.arm-number",
-            str(_draw_int(rng, cfg.spider_arms)),
-            "--spider.circle-number",
-            str(_draw_int(rng, cfg.spider_circles)),
-            "--spider.space-radius",
-            f"{_draw(rng, cfg.spider_radius_m):.1f}",
-        ]
-        return args + (["--spider.omit-center"] if rng.random() < 0.3 else [])
-    return [
-        "--rand",
-        "--rand.iterations",
-        str(_draw_int(rng, cfg.random_iterations)),
-        "--rand.min-distance",
-        f"{cfg.random_min_distance_m:.1f}",
-        "--rand.max-distance",
-        f"{cfg.random_max_distance_m:.1f}",
-        "--rand.min-angle",
-        "50",
-    ]
+        spider = {
+            "arm-number": _draw_int(rng, cfg.spider_arms),
+            "circle-number": _draw_int(rng, cfg.spider_circles),
+            "space-radius": f"{_draw(rng, cfg.spider_radius_m):.1f}",
+        }
+        omit = ["--spider.omit-center"] if rng.random() < 0.3 else []
+        return _family_args("spider", spider) + omit
+    rand = {
+        "iterations": _draw_int(rng, cfg.random_iterations),
+        "min-distance": f"{cfg.random_min_distance_m:.1f}",
+        "max-distance": f"{cfg.random_max_distance_m:.1f}",
+        "min-angle": "50",
+    }
+    return _family_args("rand", rand)
 
 
 def _lanes_xml(edge: ET.Element, road: RoadClass) -> None:
