@@ -12,15 +12,40 @@ Shapes: B scenes, A agents, T steps, M map tokens, P points per token, C channel
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import TypeVar
 
 import torch
 from torch import nn
 
 from drope_traj.nn.layers import MLP
 
+_Inputs = TypeVar("_Inputs", bound="PosedInputs")
+
+
+class PosedInputs:
+    """What agent and map inputs share: tensors with scenes along dim 0 and a ``pos`` / ``heading``.
+
+    Mixed into the dataclasses below (it adds no fields).
+    """
+
+    pos: torch.Tensor  # [B, ..., 2] float, scene frame
+    heading: torch.Tensor  # [B, ...] float
+
+    @property
+    def pose(self) -> torch.Tensor:
+        """``[B, ..., 3]`` (x, y, heading), what the attention variants rotate by."""
+        return torch.cat((self.pos, self.heading[..., None]), dim=-1)
+
+    def repeat_interleave(self: _Inputs, r: int) -> _Inputs:
+        """Each scene ``r`` times in a row along B (``[B, ...] -> [B * r, ...]``), for rollouts."""
+        return replace(
+            self,
+            **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)},
+        )
+
 
 @dataclass
-class AgentInputs:
+class AgentInputs(PosedInputs):
     """What the network reads about agents over a window of steps (ground truth or simulated)."""
 
     agent_type: torch.Tensor  # [B, A] int64
@@ -32,21 +57,9 @@ class AgentInputs:
     heading: torch.Tensor  # [B, A, T] float
     valid: torch.Tensor  # [B, A, T] bool
 
-    @property
-    def pose(self) -> torch.Tensor:
-        """``[B, A, T, 3]`` (x, y, heading), what the attention variants rotate by."""
-        return torch.cat((self.pos, self.heading[..., None]), dim=-1)
-
-    def repeat_interleave(self, r: int) -> AgentInputs:
-        """Each scene ``r`` times in a row along B (``[B, ...] -> [B * r, ...]``), for rollouts."""
-        return replace(
-            self,
-            **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)},
-        )
-
 
 @dataclass
-class MapInputs:
+class MapInputs(PosedInputs):
     """Map segments: static geometry plus the traffic-light state last observed (built from a batch
     by ``drope_traj.model.inputs.map_inputs``)."""
 
@@ -57,18 +70,6 @@ class MapInputs:
     pos: torch.Tensor  # [B, M, 2] float
     heading: torch.Tensor  # [B, M] float
     mask: torch.Tensor  # [B, M] bool
-
-    @property
-    def pose(self) -> torch.Tensor:
-        """``[B, M, 3]`` (x, y, heading)."""
-        return torch.cat((self.pos, self.heading[..., None]), dim=-1)
-
-    def repeat_interleave(self, r: int) -> MapInputs:
-        """Each scene ``r`` times in a row along B."""
-        return replace(
-            self,
-            **{f.name: getattr(self, f.name).repeat_interleave(r, dim=0) for f in fields(self)},
-        )
 
 
 class AgentEncoder(nn.Module):
