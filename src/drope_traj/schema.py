@@ -156,14 +156,10 @@ def _forwarded(obj: Any, params: dict[str, inspect.Parameter], hints: dict[str, 
     parameters are the class's too. Other ``**kwargs`` (a logger's, say) go anywhere and stay open.
     """
     owner = obj
-    while (
-        isinstance(owner, type)
-        and owner.__module__.startswith("drope_traj.")
-        and any(p.kind is p.VAR_KEYWORD for p in params.values())
-    ):
-        defining = next(c for c in owner.__mro__ if "__init__" in vars(c))
+    while isinstance(owner, type) and any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        defining = next(c for c in owner.__mro__ if "__init__" in vars(c))  # has the **kwargs
         owner = next(c for c in defining.__mro__[1:] if "__init__" in vars(c))
-        if owner is object:
+        if not defining.__module__.startswith("drope_traj.") or owner is object:
             return
         base = dict(list(inspect.signature(owner.__init__).parameters.items())[1:])  # no self
         for name in [n for n, p in params.items() if p.kind is p.VAR_KEYWORD]:
