@@ -101,6 +101,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     out = Path(cfg.paths.output_dir)
     datamodule = hydra.utils.instantiate(cfg.data)
     model = hydra.utils.instantiate(cfg.model)
+    model.check_checkpoint_settings(checkpoint, f"ckpt_path={cfg.ckpt_path}")
     try:
         model.load_state_dict(checkpoint["state_dict"])
     except RuntimeError as exc:

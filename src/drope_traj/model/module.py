@@ -285,9 +285,29 @@ class DRoPETrajModule(LightningModule):
                 + " is not finite"
             )
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
+        checkpoint["attention_radii"] = self.net.attention_radii
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.check_checkpoint_settings(checkpoint, "ckpt_path")
         self.skipped_steps = int(checkpoint.get("nonfinite_skipped_steps", 0))
+
+    def check_checkpoint_settings(self, checkpoint: dict[str, Any], key: str) -> None:
+        """Refuse weights trained with other attention radii than the configured network's.
+
+        The radii are in no weight, so a state dict loads either way and would silently compute
+        something else. Checkpoints from before the radii existed were trained without any.
+
+        Raises:
+            ConfigValueError: naming the ``model.net`` key, both values and the override to pass.
+        """
+        trained = checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii))
+        for name, value in self.net.attention_radii.items():
+            if trained.get(name) != value:
+                was = "null" if trained.get(name) is None else trained.get(name)
+                raise ConfigValueError(
+                    f"{key}: the checkpoint was trained with model.net.{name}={was} but the config "
+                    f"has {value}; pass model.net.{name}={was}"
+                )
 
     # --- evaluation --------------------------------------------------------------------------
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:

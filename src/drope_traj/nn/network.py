@@ -273,7 +273,9 @@ class DRoPETraj(nn.Module):
         for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
             if radius is not None and not radius > 0:
                 raise ValueError(f"Expected {name}_radius > 0 or None, but got {radius}")
-        self.a2a_radius, self.a2m_radius, self.m2m_radius = a2a_radius, a2m_radius, m2m_radius
+        self.a2a_radius, self.a2m_radius, self.m2m_radius = (
+            None if r is None else float(r) for r in (a2a_radius, a2m_radius, m2m_radius)
+        )
         if num_actions < 1:
             raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
@@ -292,6 +294,16 @@ class DRoPETraj(nn.Module):
             dim,
             f"{self.num_parameters:,}",
         )
+
+    @property
+    def attention_radii(self) -> dict[str, float | None]:
+        """The radius settings (``a2a_radius`` ...): they change what the network computes but
+        live in no weight, so checkpoints record them beside the state dict."""
+        return {
+            "a2a_radius": self.a2a_radius,
+            "a2m_radius": self.a2m_radius,
+            "m2m_radius": self.m2m_radius,
+        }
 
     @property
     def num_parameters(self) -> int:
