@@ -22,11 +22,13 @@ net:
   num_map_kinds: 8
   num_map_subtypes: 16
   num_light_states: 9
-  # Attention radius per relation in metres (null: every token, as the paper writes attention);
-  # a distance limit keeps every variant's invariances (QCNet / SMART use radius graphs).
-  a2a_radius: null         # agent-agent, per step
-  a2m_radius: null         # agent->map
-  m2m_radius: null         # map-map
+  # Attention radius per relation in metres (null: every token, as the paper writes attention).
+  # A distance limit keeps every variant's invariances (QCNet / SMART use radius graphs); with it
+  # the learning curve closes 0.43-0.46 of the realism gap where dense attention plateaus at
+  # 0.34-0.41 (results/learning_curve.md, "Attention radius"). Checkpoints record the radii.
+  a2a_radius: 50.0         # agent-agent, per step
+  a2m_radius: 30.0         # agent->map
+  m2m_radius: 50.0         # map-map
 
 optimizer:
   _target_: pytorch_optimizer.Adan
