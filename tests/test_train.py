@@ -524,13 +524,13 @@ def test_checkpoint_records_attention_radii_and_refuses_other_ones(
     """Radii live in no weight: a checkpoint states them and eval / resume refuse a config that
     differs instead of silently computing something else."""
     ckpt_dir = tmp_path / "ck"
-    radius = ["model.net.a2a_radius=40", "model.net.a2m_radius=30"]
+    radius = ["model.net.a2a_radius=40", "model.net.a2m_radius=30", "model.net.m2m_radius=null"]
     train(compose_cfg("train", [*two_steps_with_last_checkpoint(data_root, ckpt_dir), *radius]))
     last = ckpt_dir / "last.ckpt"
     saved = torch.load(last, weights_only=True)["attention_radii"]
     assert saved == {"a2a_radius": 40.0, "a2m_radius": 30.0, "m2m_radius": None}
     eval_args = [*tiny(data_root), f"ckpt_path={last}", "num_pictures=0", "gif=false"]
-    with pytest.raises(UsageError, match=r"model\.net\.a2a_radius=40.0 but the config has None"):
+    with pytest.raises(UsageError, match=r"model\.net\.a2a_radius=40.0 but the config has 50\.0"):
         evaluate(compose_cfg("eval", eval_args))
     scores = evaluate(compose_cfg("eval", [*eval_args, *radius, "trainer.limit_test_batches=1"]))
     assert math.isfinite(scores["test/agent_minADE"])

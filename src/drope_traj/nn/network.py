@@ -71,7 +71,9 @@ def within_radius(
     invariances; it is what QCNet's and SMART's radius graphs impose on their relations."""
     if radius is None:
         return None
-    return torch.cdist(pos_q, pos_kv) <= radius
+    # ``not >`` rather than ``<=``: a NaN position keeps its keys, so bad input still shows up as
+    # a non-finite loss instead of an empty (zeroed) attention row.
+    return ~(torch.cdist(pos_q, pos_kv) > radius)
 
 
 #: Pairwise permissions ``(agent-agent [B*T, A, A], agent->map [B', R*A*T, M])`` or None each.
