@@ -13,6 +13,12 @@ built from one ``attention`` partial (the config choice ``model/net/attention``)
 temporal attention encodes the step index with a 1-D rotary embedding and keeps a KV cache for
 rollout (:mod:`drope_traj.nn.temporal`). An MLP head gives logits over the action vocabulary.
 
+Each spatial relation may be limited to a radius in metres (``a2a_radius``, ``a2m_radius``,
+``m2m_radius``): keys farther than that from the query are masked (:func:`within_radius`), once
+per forward for all blocks. With every key in reach, an agent's few relevant map tokens are a small
+share of a softmax over a whole scene, and the trained policy barely read its map and neighbours
+(``results/learning_curve.md``).
+
 The map does not change over a rollout (lights are the last observed ones), so its tokens, and
 the agent->map keys and values projected from them, are computed once per scene
 (:meth:`DRoPETraj.encode_map`) and reused at every rollout step.
