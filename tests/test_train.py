@@ -539,6 +539,25 @@ def test_checkpoint_records_attention_radii_and_refuses_other_ones(
         train(compose_cfg("train", [*resume, f"ckpt_path={last}"]))
 
 
+def test_checkpoint_records_map_anchor_and_refuses_the_other_setting(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
+    ckpt_dir = tmp_path / "ck"
+    train(
+        compose_cfg(
+            "train",
+            [*two_steps_with_last_checkpoint(data_root, ckpt_dir), "model.net.map_anchor=true"],
+        )
+    )
+    last = ckpt_dir / "last.ckpt"
+    assert torch.load(last, weights_only=True)["map_anchor"] is True
+    eval_args = [*tiny(data_root), f"ckpt_path={last}", "num_pictures=0", "gif=false"]
+    with pytest.raises(UsageError, match=r"pass model\.net\.map_anchor=true"):
+        evaluate(compose_cfg("eval", eval_args))
+    args = [*eval_args, "model.net.map_anchor=true", "trainer.limit_test_batches=1"]
+    assert math.isfinite(evaluate(compose_cfg("eval", args))["test/agent_minADE"])
+
+
 def _with_callback(callback):
     """A ``Trainer.__init__`` that appends ``callback`` to the configured ones."""
     init = L.Trainer.__init__

@@ -29,6 +29,9 @@ net:
   a2a_radius: 50.0         # agent-agent, per step
   a2m_radius: 30.0         # agent->map
   m2m_radius: 50.0         # map-map
+  # Where the nearest lane and road edge lie in each agent's own frame, added to its token at
+  # every step (drope_traj.nn.map_anchor); false: the map reaches agents only through attention.
+  map_anchor: false
 
 optimizer:
   _target_: pytorch_optimizer.Adan

@@ -43,11 +43,12 @@ def test_gradients_are_finite_with_padding(space: ActionSpace, batch: SceneBatch
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
 
 
+@pytest.mark.parametrize("map_anchor", [False, True])
 def test_translation_of_whole_scene_leaves_head_by_head_logits_unchanged(
-    space: ActionSpace,
+    space: ActionSpace, map_anchor: bool
 ) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
-    net = tiny_net(space).double()
+    net = tiny_net(space, map_anchor=map_anchor).double()
     shift = torch.tensor([1234.5, -987.25], dtype=torch.float64)
     moved = SceneBatch(
         **{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift}
@@ -100,9 +101,12 @@ def test_future_tokens_do_not_influence_past_logits(space: ActionSpace, batch: S
     torch.testing.assert_close(logits(net, changed)[:, :, :10], logits(net, batch)[:, :, :10])
 
 
-def test_incremental_decoding_with_kv_cache_matches_full_sequence(space: ActionSpace) -> None:
+@pytest.mark.parametrize("map_anchor", [False, True])
+def test_incremental_decoding_with_kv_cache_matches_full_sequence(
+    space: ActionSpace, map_anchor: bool
+) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
-    net = tiny_net(space).double()
+    net = tiny_net(space, map_anchor=map_anchor).double()
     agents = agent_inputs(batch, slice(0, TOKEN_NUM_STEPS - 1))
     map_ctx = net.encode_map(map_inputs(batch))
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
@@ -190,3 +194,17 @@ def test_radius_keeps_translation_invariance_and_cached_decoding(space: ActionSp
 def test_radius_must_be_positive(space: ActionSpace) -> None:
     with pytest.raises(ValueError, match="a2m_radius > 0"):
         tiny_net(space, a2m_radius=0.0)
+
+
+def test_map_anchor_reads_the_lane_under_each_agent(space: ActionSpace) -> None:
+    """With map-anchor features, moving one lane segment (the map tokens' attention cannot see
+    this: its radius is tiny) changes the logits; without them it does not."""
+    batch = synthetic_batch(space, dtype=torch.float64)
+    batch.map_kind[:] = 1  # every token a lane
+    moved_pos = batch.map_pos.clone()
+    moved_pos[:, 0] += torch.tensor([3.0, -2.0], dtype=torch.float64)
+    moved = SceneBatch(**{**batch.__dict__, "map_pos": moved_pos})
+    for anchor in (False, True):
+        net = tiny_net(space, map_anchor=anchor, a2m_radius=1e-3, m2m_radius=1e-3).double()
+        same = torch.allclose(logits(net, moved), logits(net, batch), atol=1e-9)
+        assert same != anchor

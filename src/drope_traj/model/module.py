@@ -286,24 +286,31 @@ class DRoPETrajModule(LightningModule):
             )
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
         checkpoint["attention_radii"] = self.net.attention_radii
+        checkpoint["map_anchor"] = self.net.map_anchor
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.check_checkpoint_settings(checkpoint, "ckpt_path")
         self.skipped_steps = int(checkpoint.get("nonfinite_skipped_steps", 0))
 
     def check_checkpoint_settings(self, checkpoint: dict[str, Any], key: str) -> None:
-        """Refuse weights trained with other attention radii than the configured network's.
+        """Refuse weights trained with another network setting than the configured one.
 
-        The radii are in no weight, so a state dict loads either way and would silently compute
-        something else. Checkpoints from before the radii existed were trained without any.
+        The attention radii are in no weight, so a state dict loads either way and would silently
+        compute something else; the map-anchor switch adds weights, and a mismatch would fail with
+        a list of missing keys instead of its cause. Checkpoints from before a setting existed
+        were trained without it (no radii, no map anchor).
 
         Raises:
             ConfigValueError: naming the ``model.net`` key, both values and the override to pass.
         """
-        trained = checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii))
-        for name, value in self.net.attention_radii.items():
+        trained = {
+            **checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii)),
+            "map_anchor": checkpoint.get("map_anchor", False),
+        }
+        for name, value in {**self.net.attention_radii, "map_anchor": self.net.map_anchor}.items():
             if trained.get(name) != value:
                 was = "null" if trained.get(name) is None else trained.get(name)
+                was = str(was).lower() if isinstance(was, bool) else was
                 raise ConfigValueError(
                     f"{key}: the checkpoint was trained with model.net.{name}={was} but the config "
                     f"has {value}; pass model.net.{name}={was}"

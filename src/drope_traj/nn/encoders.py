@@ -79,22 +79,30 @@ class AgentEncoder(nn.Module):
         dim: token channels C.
         num_actions: size of the action vocabulary (previous-action embedding; -1 = unknown).
         num_agent_types: size of the ObjectType vocabulary.
+        num_map_features: channels of the per-step map-anchor features added to the token
+            (:mod:`drope_traj.nn.map_anchor`; 0: none).
     """
 
     #: Rough unit scales (speed, vx, vy in m/s; length, width, height in m) so that the first
     #: linear layer starts well conditioned.
     FEATURE_SCALE = (10.0, 10.0, 2.0, 5.0, 2.0, 2.0)
 
-    def __init__(self, dim: int, num_actions: int, num_agent_types: int = 5) -> None:
+    def __init__(
+        self, dim: int, num_actions: int, num_agent_types: int = 5, num_map_features: int = 0
+    ) -> None:
         super().__init__()
         self.register_buffer("scale", torch.tensor(self.FEATURE_SCALE), persistent=False)
         self.motion = MLP(len(self.FEATURE_SCALE), dim, dim)
         self.type_emb = nn.Embedding(num_agent_types, dim)
         self.action_emb = nn.Embedding(num_actions + 1, dim)
+        self.anchor = MLP(num_map_features, dim, dim) if num_map_features else None
         self.out = MLP(dim, dim, dim)
 
-    def forward(self, agents: AgentInputs) -> torch.Tensor:
-        """Shapes: returns ``[B, A, T, C]``."""
+    def forward(
+        self, agents: AgentInputs, map_features: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Shapes: ``map_features [B, A, T, F]`` (with ``num_map_features``); returns
+        ``[B, A, T, C]``."""
         t = agents.speed.shape[-1]
         size = agents.size[:, :, None, :].expand(-1, -1, t, -1)  # [B, A, T, 3]
         feats = torch.cat((agents.speed[..., None], agents.vel_local, size), dim=-1)  # [B, A, T, 6]
@@ -104,6 +112,10 @@ class AgentEncoder(nn.Module):
             + self.type_emb(agents.agent_type)[:, :, None]
             + self.action_emb(agents.prev_action + 1)
         )
+        if self.anchor is not None:
+            if map_features is None:
+                raise ValueError("this AgentEncoder adds map features: pass map_features")
+            x = x + self.anchor(map_features)
         return self.out(x)  # [B, A, T, C]
 
 

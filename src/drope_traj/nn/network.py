@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from einops import rearrange
@@ -50,6 +51,7 @@ from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
+from drope_traj.nn.map_anchor import NUM_MAP_ANCHOR_FEATURES, MapPoints, map_anchor_features
 from drope_traj.nn.temporal import KVCache, TemporalAttention
 
 log = logging.getLogger(__name__)
@@ -58,6 +60,14 @@ log = logging.getLogger(__name__)
 AttentionFactory = Callable[..., nn.Module]
 #: One block's agent->map context: the map's projected keys/values and its mask ``[B, M]``.
 MapContext = tuple[KeyValues, torch.Tensor]
+
+
+@dataclass
+class EncodedMap:
+    """What :meth:`DRoPETraj.encode_map` computes once per scene for every rollout step."""
+
+    blocks: list[MapContext]  # one per block
+    points: MapPoints | None = None  # scene-frame map points, for the map-anchor features
 
 
 def agents_per_step(pose: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -256,6 +266,9 @@ class DRoPETraj(nn.Module):
             (None: to all, as the paper's attention is written).
         a2m_radius: agents attend to map tokens within this many metres (None: to all).
         m2m_radius: map tokens attend to map tokens within this many metres (None: to all).
+        map_anchor: add to every agent token where its nearest lane and road edge lie in its own
+            frame (:mod:`drope_traj.nn.map_anchor`; False: the map reaches agents only through
+            agent->map attention, as in the paper).
     """
 
     def __init__(
@@ -276,6 +289,7 @@ class DRoPETraj(nn.Module):
         a2a_radius: float | None = None,
         a2m_radius: float | None = None,
         m2m_radius: float | None = None,
+        map_anchor: bool = False,
     ) -> None:
         super().__init__()
         for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
@@ -287,7 +301,10 @@ class DRoPETraj(nn.Module):
         if num_actions < 1:
             raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
-        self.agent_encoder = AgentEncoder(dim, num_actions, num_agent_types)
+        self.map_anchor = bool(map_anchor)
+        self.agent_encoder = AgentEncoder(
+            dim, num_actions, num_agent_types, NUM_MAP_ANCHOR_FEATURES if map_anchor else 0
+        )
         self.map_encoder = MapEncoder(dim, num_map_kinds, num_map_subtypes, num_light_states)
         self.blocks = nn.ModuleList(
             Block(attention, dim, num_heads, ff_mult, dropout, temporal_rope_base)
@@ -318,14 +335,15 @@ class DRoPETraj(nn.Module):
         """Trainable parameter count."""
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
-    def encode_map(self, map_inputs: MapInputs) -> list[MapContext]:
+    def encode_map(self, map_inputs: MapInputs) -> EncodedMap:
         """Each block's agent->map keys and values, from its map tokens after map-map attention.
 
         Computed once per scene: a rollout reuses them at every step, so a rollout step projects
         and rotates no map key.
 
         Returns:
-            one ``(KeyValues with k, v [B, H, M, D] and pose [B, M, 3], mask [B, M])`` per block.
+            one ``(KeyValues with k, v [B, H, M, D] and pose [B, M, 3], mask [B, M])`` per block,
+            and the map points in the scene frame when the network adds map-anchor features.
         """
         m, pose, mask = self.map_encoder(map_inputs), map_inputs.pose, map_inputs.mask  # [B, M, C]
         pair_mask = within_radius(map_inputs.pos, map_inputs.pos, self.m2m_radius)  # [B, M, M]
@@ -334,12 +352,13 @@ class DRoPETraj(nn.Module):
         for block in self.blocks:
             m = block.forward_map(m, pose, mask, relation, pair_mask)
             out.append((block.project_map(m, pose), mask))
-        return out
+        points = MapPoints.from_map_inputs(map_inputs) if self.map_anchor else None
+        return EncodedMap(out, points)
 
     def decode(
         self,
         agents: AgentInputs,
-        map_ctx: list[MapContext],
+        map_ctx: EncodedMap,
         caches: list[KVCache] | None = None,
     ) -> torch.Tensor:
         """Action logits for agent tokens, given the encoded map.
@@ -354,13 +373,25 @@ class DRoPETraj(nn.Module):
         Returns:
             ``[B, A, T, V]`` logits of the action from each step to the next.
         """
-        x, pose, valid = self.agent_encoder(agents), agents.pose, agents.valid  # [B, A, T, C]
-        pair_masks = self.agent_pair_masks(agents.pos, map_ctx[0])
-        relations = self.blocks[0].agent_relations(pose, valid, map_ctx[0], pair_masks)
+        anchor = None if map_ctx.points is None else self.anchor_features(agents, map_ctx.points)
+        x, pose, valid = self.agent_encoder(agents, anchor), agents.pose, agents.valid
+        ctx = map_ctx.blocks
+        pair_masks = self.agent_pair_masks(agents.pos, ctx[0])
+        relations = self.blocks[0].agent_relations(pose, valid, ctx[0], pair_masks)
         for i, block in enumerate(self.blocks):
             cache = None if caches is None else caches[i]
-            x = block.forward_agents(x, pose, valid, map_ctx[i], cache, relations, pair_masks)
+            x = block.forward_agents(x, pose, valid, ctx[i], cache, relations, pair_masks)
         return self.head(x)  # [B, A, T, V]
+
+    @staticmethod
+    def anchor_features(agents: AgentInputs, points: MapPoints) -> torch.Tensor:
+        """Map-anchor features ``[B, A, T, F]`` of every agent step (R rollouts per scene share
+        its map points, as in agent->map attention)."""
+        b, a = agents.pos.shape[:2]
+        pos = fold_rollouts(agents.pos, points.centre.shape[0])  # [B', R*A*T, 2]
+        heading = fold_rollouts(agents.heading[..., None], points.centre.shape[0])[..., 0]
+        feats = map_anchor_features(pos, heading, points)  # [B', R*A*T, F]
+        return rearrange(feats, "b (r a t) f -> (b r) a t f", r=b // points.centre.shape[0], a=a)
 
     def agent_pair_masks(self, pos: torch.Tensor, map_ctx: MapContext) -> PairMasks:
         """The radius limits of agent-agent (per step) and agent->map attention, shared by every

@@ -1,0 +1,164 @@
+"""Where the road is, in the agent's own frame: the nearest lane and road edge of every agent step.
+
+Pose-aware attention tells an agent token *which* map tokens are near (through the attention
+scores), but the values it averages describe each segment in the segment's own frame, so the
+token never learns how the lane it drives on is turned or offset relative to itself. The learning
+curve shows the consequence: closed loop, hiding the whole map costs the policy 0.05 of the
+realism gap, and simulated vehicles leave the road in turns as constant velocity does
+(``results/learning_curve.md``). These features hand the agent that relation directly, as a lane
+controller would read it:
+
+- the nearest lane point (offset in the agent frame) and the lane's direction there, where
+  "nearest" adds a heading penalty so that the lane the agent drives along wins over a crossing
+  or oncoming one at a junction;
+- the end point of that lane segment (up to one segment length ahead: the bend to come);
+- the nearest road-edge point.
+
+Everything is a relative pose, so the features keep every attention variant's invariance to a
+rigid motion of the whole scene. They are computed from the current (simulated) pose at every
+rollout step, like the rest of an agent token.
+
+Shapes: B scenes, Q query poses, M map tokens, P points per token, K candidate tokens.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from drope_traj.nn.encoders import MapInputs
+from drope_traj.womd.arrays import MapKind
+
+#: Channels of :func:`map_anchor_features`.
+NUM_MAP_ANCHOR_FEATURES = 10
+
+
+@dataclass
+class MapPoints:
+    """The map's points in the scene frame, split by what the anchor features look for."""
+
+    points: torch.Tensor  # [B, M, P, 2] scene frame
+    tangent: torch.Tensor  # [B, M, P, 2] unit direction of travel along the segment
+    centre: torch.Tensor  # [B, M, 2]
+    is_lane: torch.Tensor  # [B, M] bool
+    is_edge: torch.Tensor  # [B, M] bool
+
+    @classmethod
+    def from_map_inputs(cls, m: MapInputs) -> MapPoints:
+        """Segment points (segment frame) -> scene frame."""
+        cos, sin = torch.cos(m.heading)[..., None], torch.sin(m.heading)[..., None]  # [B, M, 1]
+        x, y = m.points[..., 0], m.points[..., 1]  # [B, M, P]
+        pts = torch.stack((cos * x - sin * y, sin * x + cos * y), dim=-1) + m.pos[:, :, None]
+        step = torch.diff(pts, dim=2)  # [B, M, P-1, 2]
+        step = torch.cat((step, step[:, :, -1:]), dim=2)  # the last point keeps the last direction
+        tangent = step / step.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+        return cls(
+            points=pts,
+            tangent=tangent,
+            centre=m.pos,
+            is_lane=m.mask & (m.kind == MapKind.LANE),
+            is_edge=m.mask & (m.kind == MapKind.ROAD_EDGE),
+        )
+
+
+def _candidates(
+    pos: torch.Tensor, centre: torch.Tensor, allowed: torch.Tensor, k: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``k`` tokens of ``allowed`` whose centre is nearest to each query.
+
+    Shapes: pos ``[B, Q, 2]``, centre ``[B, M, 2]``, allowed ``[B, M]``; returns indices
+    ``[B, Q, K]`` and whether each candidate exists ``[B, Q, K]``."""
+    d = torch.cdist(pos, centre).masked_fill(~allowed[:, None, :], float("inf"))  # [B, Q, M]
+    d, idx = d.topk(min(k, d.shape[-1]), dim=-1, largest=False)
+    return idx, torch.isfinite(d)
+
+
+def _gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x [B, M, P, 2]`` at token indices ``idx [B, Q, K]`` -> ``[B, Q, K, P, 2]``."""
+    b, q, k = idx.shape
+    _, _, p, c = x.shape
+    flat = x.reshape(b, -1, p * c).gather(1, idx.reshape(b, q * k, 1).expand(-1, -1, p * c))
+    return flat.reshape(b, q, k, p, c)
+
+
+def _to_agent_frame(v: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
+    """Scene-frame vectors ``v [B, Q, 2]`` in the agent frame (heading cos, sin ``[B, Q]``)."""
+    return torch.stack((cos * v[..., 0] + sin * v[..., 1], -sin * v[..., 0] + cos * v[..., 1]), -1)
+
+
+def map_anchor_features(
+    pos: torch.Tensor,
+    heading: torch.Tensor,
+    mp: MapPoints,
+    num_candidates: int = 4,
+    heading_weight: float = 4.0,
+    reach: float = 20.0,
+) -> torch.Tensor:
+    """Nearest lane and road edge of each query pose, in its own frame, scaled to ~unit range.
+
+    Args:
+        pos: query positions ``[B, Q, 2]`` (scene frame).
+        heading: query headings ``[B, Q]``.
+        mp: the scenes' map points (:meth:`MapPoints.from_map_inputs`).
+        num_candidates: tokens (nearest by centre) searched point by point.
+        heading_weight: metres added to a lane point's distance for a lane pointing the opposite
+            way, scaled by ``(1 - cos) / 2`` (a crossing lane: half of it), so that the agent's
+            own lane wins over a crossing one at a junction.
+        reach: offsets are clipped to this many metres ("no road in sight").
+
+    Returns:
+        ``[B, Q, 10]``: lane point offset (2), lane direction (cos, sin), lane segment end offset
+        (2), road-edge offset (2), lane found, edge found; offsets in units of 10 m.
+    """
+    cos, sin = torch.cos(heading), torch.sin(heading)  # [B, Q]
+    own = torch.stack((cos, sin), dim=-1)  # [B, Q, 2]
+
+    idx, ok = _candidates(pos, mp.centre, mp.is_lane, num_candidates)  # [B, Q, K]
+    pts = _gather_points(mp.points, idx)  # [B, Q, K, P, 2]
+    tan = _gather_points(mp.tangent, idx)
+    dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
+    misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
+    cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
+    best = cost.flatten(2).argmin(-1)  # [B, Q] over K * P
+    p = pts.shape[3]
+    lane_found = torch.isfinite(cost.flatten(2).amin(-1))  # [B, Q]
+
+    def pick(x: torch.Tensor) -> torch.Tensor:  # [B, Q, K, P, 2] -> [B, Q, 2] at ``best``
+        return x.flatten(2, 3).gather(2, best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+
+    lane_pt, lane_dir = pick(pts), pick(tan)
+    seg_end = pick(pts[:, :, :, -1:].expand(-1, -1, -1, p, -1))  # the chosen segment's last point
+
+    e_idx, e_ok = _candidates(pos, mp.centre, mp.is_edge, num_candidates)
+    e_pts = _gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
+    e_dist = (
+        (e_pts - pos[:, :, None, None]).norm(dim=-1).masked_fill(~e_ok[..., None], float("inf"))
+    )
+    e_best = e_dist.flatten(2).argmin(-1)
+    edge_pt = e_pts.flatten(2, 3).gather(2, e_best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
+    edge_found = torch.isfinite(e_dist.flatten(2).amin(-1))
+
+    def offset(target: torch.Tensor, found: torch.Tensor) -> torch.Tensor:
+        v = _to_agent_frame(target - pos, cos, sin)  # [B, Q, 2]
+        n = v.norm(dim=-1, keepdim=True)
+        v = v * (reach / n.clamp_min(reach)) / 10.0  # clipped to ``reach``, units of 10 m
+        return torch.where(found[..., None], v, torch.zeros_like(v))
+
+    direction = torch.where(
+        lane_found[..., None], _to_agent_frame(lane_dir, cos, sin), torch.zeros_like(lane_dir)
+    )
+    return torch.cat(
+        (
+            offset(lane_pt, lane_found),
+            direction,
+            offset(seg_end, lane_found),
+            offset(edge_pt, edge_found),
+            lane_found[..., None].to(pos.dtype),
+            edge_found[..., None].to(pos.dtype),
+        ),
+        dim=-1,
+    )  # [B, Q, 10]
+
+
+__all__ = ["NUM_MAP_ANCHOR_FEATURES", "MapPoints", "map_anchor_features"]
