@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -13,8 +14,10 @@ from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE, WOMD_NUM_FUTURE
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
-from drope_traj.model.rollout import current_state, rollout
+from drope_traj.model.module import DRoPETrajModule
+from drope_traj.model.rollout import RolloutResult, current_state, logged_states, rollout
 from drope_traj.model.sampling import Sampler, sample_categorical
+from drope_traj.nn.network import DRoPETraj
 
 from .conftest import synthetic_batch
 from .test_network import tiny_net
@@ -145,3 +148,61 @@ def test_history_is_ground_truth(space: ActionSpace, batch: SceneBatch) -> None:
     assert res.state0[..., 2].equal(batch.agent_heading[:, :, c]) and res.state0[..., 3].equal(
         batch.agent_speed[:, :, c]
     )
+
+
+def _frame_module(space: ActionSpace, attention, shift: float | None) -> DRoPETrajModule:
+    import pytorch_optimizer
+
+    torch.manual_seed(0)
+    net = DRoPETraj(
+        attention=functools.partial(attention),
+        num_actions=space.num_actions,
+        dim=16,
+        num_heads=2,
+        num_layers=1,
+        map_anchor=True,
+    )
+    return DRoPETrajModule(
+        net.double().eval(),
+        space,
+        functools.partial(pytorch_optimizer.Adan, lr=1e-3),
+        random_frame_shift=shift,
+    )
+
+
+def test_moving_a_batch_and_its_rollouts_back_is_the_identity(space: ActionSpace) -> None:
+    batch = synthetic_batch(space, dtype=torch.float64)
+    angle = torch.tensor([2.5, -1.0], dtype=torch.float64)
+    shift = torch.tensor([[300.0, -20.0], [-5.0, 800.0]], dtype=torch.float64)
+    moved = batch.moved(angle, shift)
+    d = moved.agent_pos[:, :, None] - moved.agent_pos[:, None]  # pairwise distances are kept
+    torch.testing.assert_close(
+        d.norm(dim=-1), (batch.agent_pos[:, :, None] - batch.agent_pos[:, None]).norm(dim=-1)
+    )
+    torch.testing.assert_close(moved.agent_vel_local, batch.agent_vel_local)
+    res = RolloutResult(
+        state0=logged_states(batch)[:, :, 2],
+        state=logged_states(batch)[:, None, :, 3:].expand(-1, 3, -1, -1, -1),
+        action=batch.action[:, None, :, 3:].expand(-1, 3, -1, -1),
+        sim_mask=batch.agent_sim_mask,
+    )
+    back = res.moved(angle, shift).moved(angle, shift, inverse=True)
+    torch.testing.assert_close(back.state[..., :2], res.state[..., :2])
+    torch.testing.assert_close(torch.cos(back.state[..., 2]), torch.cos(res.state[..., 2]))
+
+
+def test_a_random_frame_leaves_a_frame_free_policy_unchanged_and_moves_a_scene_centric_one(
+    space: ActionSpace,
+) -> None:
+    """The frame test of ``model.random_frame_shift``: plain attention reads no pose, so its
+    rollouts (moved back) do not change; scene-centric attention reads absolute poses."""
+    from drope_traj.nn.attention.plain import PlainAttention
+    from drope_traj.nn.attention.scene_centric import SceneCentricAttention
+
+    batch = synthetic_batch(space, dtype=torch.float64)
+    for attention, invariant in ((PlainAttention, True), (SceneCentricAttention, False)):
+        runs = [
+            _frame_module(space, attention, s).simulate(batch, 2, seed=3) for s in (None, 500.0)
+        ]
+        same = torch.allclose(runs[0].state, runs[1].state, atol=1e-6)
+        assert same == invariant, attention.__name__

@@ -14,11 +14,32 @@ Shapes: B scenes, A agents (padded), T 2 Hz steps, M map tokens (padded), P poin
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import torch
 
+from drope_traj.kinematics import wrap_angle
 from drope_traj.womd.arrays import ScenarioArrays
+
+
+def rigid_motion(
+    pos: torch.Tensor,
+    heading: torch.Tensor,
+    angle: torch.Tensor,
+    shift: torch.Tensor,
+    inverse: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Turn poses by ``angle [B]`` about the frame origin, then move them by ``shift [B, 2]``
+    (``inverse``: undo that). Shapes: pos ``[B, ..., 2]``, heading ``[B, ...]``."""
+    view = (-1,) + (1,) * (heading.dim() - 1)
+    a = (-angle if inverse else angle).to(pos.dtype).reshape(view)  # [B, 1, ...]
+    t = shift.to(pos.dtype).reshape(view + (2,))  # [B, 1, ..., 2]
+    if inverse:
+        pos = pos - t
+    cos, sin = torch.cos(a), torch.sin(a)
+    x, y = pos[..., 0], pos[..., 1]
+    out = torch.stack((cos * x - sin * y, sin * x + cos * y), dim=-1)
+    return (out if inverse else out + t), wrap_angle(heading + a)
 
 
 @dataclass
@@ -72,6 +93,24 @@ class SceneBatch:
             v = getattr(self, f.name)
             out[f.name] = v.pin_memory() if isinstance(v, torch.Tensor) else v
         return SceneBatch(**out)
+
+    def moved(self, angle: torch.Tensor, shift: torch.Tensor) -> SceneBatch:
+        """The same scenes in another frame: agents and map turned by ``angle [B]`` about the
+        frame origin and moved by ``shift [B, 2]`` (traffic lights travel with their lanes).
+
+        Quantities in an agent's or a segment's own frame (velocities, segment points) do not
+        change. ``origin`` and ``scenarios`` are kept as they are: the moved batch is for asking
+        whether a policy's rollouts depend on the frame, whose results are moved back
+        (``RolloutResult.moved(..., inverse=True)``) before they are scored."""
+        agent_pos, agent_heading = rigid_motion(self.agent_pos, self.agent_heading, angle, shift)
+        map_pos, map_heading = rigid_motion(self.map_pos, self.map_heading, angle, shift)
+        return replace(
+            self,
+            agent_pos=agent_pos,
+            agent_heading=agent_heading,
+            map_pos=map_pos,
+            map_heading=map_heading,
+        )
 
     @property
     def batch_size(self) -> int:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -119,6 +120,7 @@ class DRoPETrajModule(LightningModule):
         reference_cache: str | None = None,
         on_nonfinite: str = "fail",
         closed_loop: ClosedLoopTraining | None = None,
+        random_frame_shift: float | None = None,
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -130,6 +132,10 @@ class DRoPETrajModule(LightningModule):
             raise ConfigValueError(
                 f"Expected num_eval_rollouts >= 1 and val_rollout_batches >= 0, "
                 f"but got {num_eval_rollouts}, {val_rollout_batches}"
+            )
+        if random_frame_shift is not None and not random_frame_shift >= 0:
+            raise ConfigValueError(
+                f"model.random_frame_shift must be >= 0 metres or null, got {random_frame_shift}"
             )
         if on_nonfinite not in NONFINITE_POLICIES:
             raise ConfigValueError(
@@ -318,9 +324,22 @@ class DRoPETrajModule(LightningModule):
 
     # --- evaluation --------------------------------------------------------------------------
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
-        """Closed-loop rollouts of ``batch`` with a generator seeded by ``seed``."""
+        """Closed-loop rollouts of ``batch`` with a generator seeded by ``seed``.
+
+        With ``random_frame_shift`` (metres) each scene is first turned by a uniform random angle
+        and moved by up to that far in x and y (:meth:`SceneBatch.moved`), and the rollouts are
+        moved back before anything scores them: what a policy loses there is what it reads from
+        the global frame. The frames come from their own generator, so the sampler draws the same
+        numbers as without them and the comparison is paired."""
         generator = torch.Generator(device=self.device).manual_seed(seed)
-        return rollout(
+        shift_max = self.hparams.get("random_frame_shift")
+        if shift_max is not None:
+            frames = torch.Generator().manual_seed(seed + 104_729)
+            angle = (torch.rand(batch.batch_size, generator=frames) * 2 - 1) * math.pi
+            shift = (torch.rand(batch.batch_size, 2, generator=frames) * 2 - 1) * shift_max
+            angle, shift = angle.to(self.device), shift.to(self.device)
+            batch = batch.moved(angle, shift)
+        result = rollout(
             self.net,
             batch,
             self.action_space,
@@ -329,6 +348,7 @@ class DRoPETrajModule(LightningModule):
             generator,
             use_cache=self.hparams.use_kv_cache,
         )
+        return result if shift_max is None else result.moved(angle, shift, inverse=True)
 
     def _evaluate(
         self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool

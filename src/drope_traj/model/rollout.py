@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from drope_traj.data.batch import SceneBatch
+from drope_traj.data.batch import SceneBatch, rigid_motion
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
 from drope_traj.model.inputs import agent_inputs, map_inputs
@@ -42,6 +42,17 @@ class RolloutResult:
     def pos(self) -> torch.Tensor:
         """``[B, R, A, S, 2]`` positions at the 2 Hz future steps."""
         return self.state[..., :2]
+
+    def moved(
+        self, angle: torch.Tensor, shift: torch.Tensor, inverse: bool = False
+    ) -> RolloutResult:
+        """Every state in the frame of :meth:`SceneBatch.moved` (``inverse``: back from it)."""
+
+        def move(state: torch.Tensor) -> torch.Tensor:  # [B, ..., 4]
+            pos, heading = rigid_motion(state[..., :2], state[..., 2], angle, shift, inverse)
+            return torch.cat((pos, heading[..., None], state[..., 3:]), dim=-1)
+
+        return RolloutResult(move(self.state0), move(self.state), self.action, self.sim_mask)
 
     def upsample_10hz(self, agent_type: torch.Tensor, space: ActionSpace) -> torch.Tensor:
         """The 80 WOSAC states ``[B, R, A, 5 * S, 4]``: each action held for its 0.5 s."""
