@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -319,6 +320,12 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(
     assert m["test/log/metametric"] > m["test/cv/metametric"]
     table = (Path(ecfg.paths.output_dir) / "metrics.md").read_text()
     assert "const. velocity" in table and "gap closed" in table
+    with open(Path(ecfg.paths.output_dir) / "per_scenario.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 4 and len({r["scenario_id"] for r in rows}) == 4  # 4 test scenes
+    for key in ("metametric", "cv_metametric", "log_metametric", "min_average_displacement_error"):
+        mean = sum(float(r[key]) for r in rows) / len(rows)
+        assert mean == pytest.approx(m[f"test/{key.replace('_metametric', '/metametric')}"])
     stored = json.loads(cache.read_text())["scores"]
     assert len(stored) == 2 * 4 and {k.split("|")[0][:3] for k in stored} == {
         "cv-",

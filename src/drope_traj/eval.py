@@ -22,6 +22,7 @@ from omegaconf import DictConfig
 
 from drope_traj import schema
 from drope_traj.errors import UsageError
+from drope_traj.fileio import write_csv
 from drope_traj.hydra_utils import (
     apply_extras,
     finish_loggers,
@@ -140,6 +141,9 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
         (out / "metrics.md").write_text(table + "\n")
         log.info("rollout pictures: %s", [str(p) for p in callbacks[0].paths])
     write_metrics(metrics, out / "metrics.json")
+    rows = model.per_scenario.get("test", [])  # the model's, CV's and the log's per scenario
+    if rows and trainer.is_global_zero:
+        write_csv(out / "per_scenario.csv", rows, list(rows[0]))
     return metrics
 
 

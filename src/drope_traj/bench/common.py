@@ -8,7 +8,6 @@ trackers live here so that the attention and whole-model suites count bytes the 
 from __future__ import annotations
 
 import contextlib
-import csv
 import io
 import json
 import os
@@ -17,7 +16,7 @@ import shlex
 import sys
 import time
 import weakref
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 
-from drope_traj.fileio import atomic_write_bytes, atomic_write_text
+from drope_traj.fileio import atomic_write_bytes, atomic_write_text, write_csv
 
 __all__ = [
     "LiveBytes",
@@ -92,15 +91,6 @@ def run_meta(suite: str, started: float, method: str) -> dict[str, Any]:
 
 
 # --- tables and figures -------------------------------------------------------------------------
-
-
-def write_csv(path: Path, rows: Iterable[Mapping[str, Any]], fieldnames: Sequence[str]) -> None:
-    """Rows as CSV with a header (the ``csv`` module's dialect), written atomically."""
-    buf = io.StringIO(newline="")
-    writer = csv.DictWriter(buf, fieldnames=list(fieldnames))
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, buf.getvalue())
 
 
 def write_dataclass_csv(path: Path, rows: Sequence[Any], row_type: type) -> None:

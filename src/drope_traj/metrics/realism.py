@@ -61,6 +61,7 @@ class SimAgentsRealism(Metric):
 
     metric_sum: Tensor
     num_scenarios: Tensor
+    scenario_scores: list[Tensor]
 
     def __init__(self, config: str | Path = "2025", num_rollouts: int = NUM_ROLLOUTS) -> None:
         super().__init__()
@@ -77,6 +78,9 @@ class SimAgentsRealism(Metric):
         self.add_state(
             "num_scenarios", default=torch.tensor(0, dtype=torch.int64), dist_reduce_fx="sum"
         )
+        # Every scenario's fields, for spreads and paired tests (:meth:`per_scenario`).
+        self.add_state("scenario_scores", default=[], dist_reduce_fx="cat")
+        self.scenario_ids: list[str] = []
 
     def score(self, scenario: ScenarioArrays, rollouts: ScenarioRolloutArrays) -> Tensor:
         """Score one scenario on this metric's device without updating the states. ``[F]``."""
@@ -132,8 +136,23 @@ class SimAgentsRealism(Metric):
                     cache.put(key, value)
             scores.append(value.to(self.metric_sum))
         if scores:
-            self.metric_sum += torch.stack(scores).sum(dim=0)
+            stacked = torch.stack(scores)  # [N, F]
+            self.metric_sum += stacked.sum(dim=0)
             self.num_scenarios += len(scores)
+            self.scenario_scores.append(stacked)
+            self.scenario_ids.extend(sc.scenario_id for sc in scenarios)
+
+    def per_scenario(self) -> tuple[list[str], Tensor]:
+        """The ids and ``[N, F]`` fields (``METRIC_FIELDS`` order) of the scenarios this process
+        has added since the last reset, in update order (ids are not gathered across processes)."""
+        if not self.scenario_scores:
+            return [], torch.zeros(0, len(METRIC_FIELDS), dtype=torch.float64)
+        scores = self.scenario_scores
+        return list(self.scenario_ids), torch.cat(scores) if isinstance(scores, list) else scores
+
+    def reset(self) -> None:
+        super().reset()
+        self.scenario_ids = []
 
     def compute(self) -> dict[str, Tensor]:
         """Dataset means of every ``SimAgentMetrics`` field plus the three bucket scores."""

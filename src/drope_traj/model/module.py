@@ -34,7 +34,7 @@ from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
-from drope_traj.metrics import MinADE
+from drope_traj.metrics import METRIC_FIELDS, MinADE
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
@@ -46,6 +46,14 @@ from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.rollouts import logged_rollouts
 
 log = logging.getLogger(__name__)
+
+#: WOSAC fields of the per-scenario table that ``drope-eval`` writes (``per_scenario.csv``).
+PER_SCENARIO_FIELDS = (
+    "metametric",
+    "min_average_displacement_error",
+    "simulated_collision_rate",
+    "simulated_offroad_rate",
+)
 
 #: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
@@ -170,6 +178,8 @@ class DRoPETrajModule(LightningModule):
             0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
         )
         self._step_ids: list[str] = []  # scenario ids of the current training batch
+        #: Per-scenario scores of the last realism epoch of each stage (``_per_scenario_rows``).
+        self.per_scenario: dict[str, list[dict[str, Any]]] = {}
         self._loss_finite = True
 
     # --- training ----------------------------------------------------------------------------
@@ -408,10 +418,27 @@ class DRoPETrajModule(LightningModule):
             {f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()}
         )
         self.log_dict(values, sync_dist=False)
+        self.per_scenario[stage] = self._per_scenario_rows()
         for metric in (self.realism, self.realism_cv, self.realism_log):
             metric.reset()
         if self.trainer.is_global_zero:
             self.reference_cache.flush()
+
+    def _per_scenario_rows(self) -> list[dict[str, Any]]:
+        """One row per scored scenario: the model's, constant velocity's and the log's scores
+        (meta-metric, WOSAC minADE, collision / off-road rates), for spreads and paired tests."""
+        ids, model = self.realism.per_scenario()
+        columns = {name: i for i, name in enumerate(METRIC_FIELDS)}
+        tables = {"": model, "cv_": self.realism_cv.per_scenario()[1]}
+        tables["log_"] = self.realism_log.per_scenario()[1]
+        rows = []
+        for n, scenario_id in enumerate(ids):
+            row: dict[str, Any] = {"scenario_id": scenario_id}
+            for prefix, scores in tables.items():
+                for name in PER_SCENARIO_FIELDS:
+                    row[prefix + name] = float(scores[n, columns[name]])
+            rows.append(row)
+        return rows
 
     def on_validation_epoch_end(self) -> None:
         self._log_realism("val")
