@@ -323,7 +323,13 @@ def test_eval_places_realism_between_constant_velocity_and_the_log(
     with open(Path(ecfg.paths.output_dir) / "per_scenario.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 4 and len({r["scenario_id"] for r in rows}) == 4  # 4 test scenes
-    for key in ("metametric", "cv_metametric", "log_metametric", "min_average_displacement_error"):
+    for key in (
+        "metametric",
+        "cv_metametric",
+        "log_metametric",
+        "kinematic_metrics",
+        "min_average_displacement_error",
+    ):
         mean = sum(float(r[key]) for r in rows) / len(rows)
         assert mean == pytest.approx(m[f"test/{key.replace('_metametric', '/metametric')}"])
     stored = json.loads(cache.read_text())["scores"]

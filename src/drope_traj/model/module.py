@@ -34,7 +34,7 @@ from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
-from drope_traj.metrics import METRIC_FIELDS, MinADE
+from drope_traj.metrics import METRIC_FIELDS, MinADE, bucket_scores
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
@@ -426,17 +426,26 @@ class DRoPETrajModule(LightningModule):
 
     def _per_scenario_rows(self) -> list[dict[str, Any]]:
         """One row per scored scenario: the model's, constant velocity's and the log's scores
-        (meta-metric, WOSAC minADE, collision / off-road rates), for spreads and paired tests."""
+        (meta-metric, WOSAC minADE, collision / off-road rates, the three buckets), for spreads
+        and paired tests."""
         ids, model = self.realism.per_scenario()
         columns = {name: i for i, name in enumerate(METRIC_FIELDS)}
         tables = {"": model, "cv_": self.realism_cv.per_scenario()[1]}
         tables["log_"] = self.realism_log.per_scenario()[1]
+        columns_of = {
+            prefix: {
+                **{name: scores[:, columns[name]] for name in PER_SCENARIO_FIELDS},
+                **bucket_scores(
+                    {name: scores[:, i] for name, i in columns.items()}, self.realism.config
+                ),
+            }
+            for prefix, scores in tables.items()
+        }
         rows = []
         for n, scenario_id in enumerate(ids):
             row: dict[str, Any] = {"scenario_id": scenario_id}
-            for prefix, scores in tables.items():
-                for name in PER_SCENARIO_FIELDS:
-                    row[prefix + name] = float(scores[n, columns[name]])
+            for prefix, values in columns_of.items():
+                row.update({prefix + name: float(v[n]) for name, v in values.items()})
             rows.append(row)
         return rows
 
