@@ -555,19 +555,17 @@ def test_checkpoint_records_attention_radii_and_refuses_other_ones(
 def test_checkpoint_records_map_anchor_and_refuses_the_other_setting(
     compose_cfg, data_root: Path, tmp_path: Path
 ) -> None:
+    """A checkpoint trained without the map-anchor features (the paper's network, and every
+    checkpoint from before they existed) is refused by the default config, naming the override."""
     ckpt_dir = tmp_path / "ck"
-    train(
-        compose_cfg(
-            "train",
-            [*two_steps_with_last_checkpoint(data_root, ckpt_dir), "model.net.map_anchor=true"],
-        )
-    )
+    without = "model.net.map_anchor=false"
+    train(compose_cfg("train", [*two_steps_with_last_checkpoint(data_root, ckpt_dir), without]))
     last = ckpt_dir / "last.ckpt"
-    assert torch.load(last, weights_only=True)["map_anchor"] is True
+    assert torch.load(last, weights_only=True)["map_anchor"] is False
     eval_args = [*tiny(data_root), f"ckpt_path={last}", "num_pictures=0", "gif=false"]
-    with pytest.raises(UsageError, match=r"pass model\.net\.map_anchor=true"):
+    with pytest.raises(UsageError, match=r"pass model\.net\.map_anchor=false"):
         evaluate(compose_cfg("eval", eval_args))
-    args = [*eval_args, "model.net.map_anchor=true", "trainer.limit_test_batches=1"]
+    args = [*eval_args, without, "trainer.limit_test_batches=1"]
     assert math.isfinite(evaluate(compose_cfg("eval", args))["test/agent_minADE"])
 
 

@@ -30,8 +30,11 @@ net:
   a2m_radius: 30.0         # agent->map
   m2m_radius: 50.0         # map-map
   # Where the nearest lane and road edge lie in each agent's own frame, added to its token at
-  # every step (drope_traj.nn.map_anchor); false: the map reaches agents only through attention.
-  map_anchor: false
+  # every step (drope_traj.nn.map_anchor); false: the map reaches agents only through attention,
+  # as in the paper. Relative poses only, so every variant keeps its invariances. With it the
+  # learning curve closes 0.51 of the realism gap at steps 1000-1200 where the radii alone give
+  # 0.43-0.45 (results/learning_curve.md, "Map anchor"). Checkpoints record it.
+  map_anchor: true
 
 optimizer:
   _target_: pytorch_optimizer.Adan
