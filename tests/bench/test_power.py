@@ -12,7 +12,9 @@ from drope_traj.bench import power
 
 def _write(path: Path, values: dict[str, float]) -> Path:
     with open(path, "w", newline="") as fh:
-        cols = [c for c, _, _ in power.METRICS]
+        from drope_traj.bench.paired import COLUMNS
+
+        cols = sorted({c for c, _, _ in power.METRICS} | {c for c, _ in COLUMNS})
         w = csv.DictWriter(fh, fieldnames=["scenario_id", *cols])
         w.writeheader()
         for sid, v in values.items():
@@ -51,3 +53,16 @@ def test_cli_writes_a_table(tmp_path: Path) -> None:
     text = (tmp_path / "p.md").read_text()
     assert "head-by-head vs" in text and "rpe" in text and "intra_head" in text
     assert (tmp_path / "p.json").is_file()
+
+
+def test_paired_differences_on_shared_scenes(tmp_path: Path) -> None:
+    from drope_traj.bench import paired
+
+    a = _write(tmp_path / "a.csv", {f"s{i}": float(i) for i in range(10)})
+    b = _write(tmp_path / "b.csv", {f"s{i}": float(i) + 0.5 + 0.01 * (i % 2) for i in range(1, 12)})
+    n, rows = paired.paired_rows(power.read_per_scenario(a), power.read_per_scenario(b))
+    assert n == 9  # s1..s9
+    row = rows[0]
+    assert abs(row["delta"] - (0.5 + 0.01 * 5 / 9)) < 1e-9 and row["resolved"]
+    assert paired.main([str(a), str(b), "--out", str(tmp_path / "p")]) == 0
+    assert "B − A" in (tmp_path / "p.md").read_text()
