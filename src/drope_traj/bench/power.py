@@ -96,6 +96,15 @@ def scenes_needed(delta: float, sigma_seed: float, sigma_scene: float, seeds: in
     return math.ceil(sigma_scene**2 / (seeds * budget))
 
 
+def seeds_needed(delta: float, sigma_seed: float) -> float:
+    """Fewest seeds per variant that resolve ``delta`` even with unlimited scenes (the seed term
+    alone); 1 when there is no measurable seed spread."""
+    if sigma_seed == 0:
+        return 1
+    n = 2 * sigma_seed**2 * ((Z_95 + Z_POWER) / abs(delta)) ** 2
+    return math.floor(n) + 1
+
+
 def paper_gaps(column_key: str, level: float) -> dict[str, float]:
     """The paper's head-by-head gaps to the other two variants, in this setting's units."""
     ref = PAPER_TABLE2[REFERENCE_VARIANT][column_key]
@@ -114,7 +123,16 @@ def analyse(runs: Sequence[dict[str, dict[str, float]]]) -> list[dict]:
             need = {
                 n: scenes_needed(delta, s["sigma_seed"], s["sigma_scene"], n) for n in SEED_COUNTS
             }
-            rows.append({"metric": label, "vs": variant, "gap": delta, **s, "scenes_needed": need})
+            rows.append(
+                {
+                    "metric": label,
+                    "vs": variant,
+                    "gap": delta,
+                    **s,
+                    "scenes_needed": need,
+                    "seeds_needed": seeds_needed(delta, s["sigma_seed"]),
+                }
+            )
     return rows
 
 
@@ -136,14 +154,14 @@ def markdown(rows: list[dict], sources: Sequence[Path], command: str) -> str:
         "",
         "| metric | head-by-head vs | gap (here) | mean | σ scene | σ seed | "
         + " | ".join(f"{n} seed{'s' if n > 1 else ''}" for n in SEED_COUNTS)
-        + " |",
-        "|---|---|---|---|---|---|" + "---|" * len(SEED_COUNTS),
+        + " | seeds needed with unlimited scenes |",
+        "|---|---|---|---|---|---|" + "---|" * len(SEED_COUNTS) + "---|",
     ]
     for r in rows:
         need = " | ".join(_n(r["scenes_needed"][n]) for n in SEED_COUNTS)
         lines.append(
             f"| {r['metric']} | {r['vs']} | {r['gap']:+.4f} | {r['mean']:.4f} | "
-            f"{r['sigma_scene']:.4f} | {r['sigma_seed']:.4f} | {need} |"
+            f"{r['sigma_scene']:.4f} | {r['sigma_seed']:.4f} | {need} | {_n(r['seeds_needed'])} |"
         )
     seeds = rows[0]["seeds"] if rows else 0
     scenes = rows[0]["scenes"] if rows else 0
