@@ -117,6 +117,19 @@ def test_attention_keys_passed_on_to_the_base_class_are_still_checked(compose_cf
     assert "model.net.attention.dropout: expected float" in str(info.value)
 
 
+def test_an_option_a_variant_withholds_from_its_base_fails_validation(compose_cfg) -> None:
+    """RoPE-only passes the rotary options on but has no DRoPE pairs, hence no ``harmonics``."""
+    cfg = compose_cfg("train", ["model=rope_only"])
+    OmegaConf.set_struct(cfg, False)
+    cfg.model.net.attention.harmonics = [1, 2]
+    with pytest.raises(ValueError, match=r"model\.net\.attention\.harmonics: .* no argument"):
+        validate_targets(cfg)
+    hbh = compose_cfg("train", ["model=head_by_head"])
+    OmegaConf.set_struct(hbh, False)
+    hbh.model.net.attention.harmonics = [1, 2]
+    validate_targets(hbh)  # head-by-head takes it
+
+
 def test_schema_rejects_unknown_top_level_key_from_a_file(tmp_path: Path) -> None:
     from drope_traj.schema import TrainConfig
 

@@ -153,8 +153,10 @@ def _forwarded(obj: Any, params: dict[str, inspect.Parameter], hints: dict[str, 
 
     A ``drope_traj`` class whose ``__init__`` takes ``**kwargs`` hands them to the base's
     ``__init__`` (the attention variants declare only their own options), so the base's
-    parameters are the class's too. Other ``**kwargs`` (a logger's, say) go anywhere and stay open.
+    parameters are the class's too, except the ones it names in ``withheld_options``. Other
+    ``**kwargs`` (a logger's, say) go anywhere and stay open.
     """
+    withheld = set(getattr(obj, "withheld_options", ())) if isinstance(obj, type) else set()
     owner = obj
     while isinstance(owner, type) and any(p.kind is p.VAR_KEYWORD for p in params.values()):
         defining = next(c for c in owner.__mro__ if "__init__" in vars(c))  # has the **kwargs
@@ -165,7 +167,8 @@ def _forwarded(obj: Any, params: dict[str, inspect.Parameter], hints: dict[str, 
         for name in [n for n, p in params.items() if p.kind is p.VAR_KEYWORD]:
             del params[name]
         for name, param in base.items():
-            params.setdefault(name, param)
+            if name not in withheld:
+                params.setdefault(name, param)
         for name, hint in _hints(owner.__init__).items():
             hints.setdefault(name, hint)
 

@@ -30,6 +30,8 @@ class RoPEOnlyAttention(RotaryAttention):
 
     heading_periodic: ClassVar[bool] = False
     alternating_heads: ClassVar[bool] = True
+    #: Options of the base that this variant does not take (config validation reads it too).
+    withheld_options: ClassVar[tuple[str, ...]] = ("harmonics",)
 
     def __init__(self, heading_base: float = 10000.0, **rotary: Any) -> None:
         if "harmonics" in rotary:
