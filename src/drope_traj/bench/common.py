@@ -30,6 +30,7 @@ from drope_traj.fileio import atomic_write_bytes, atomic_write_text, write_csv
 __all__ = [
     "LiveBytes",
     "cpu_models",
+    "emit_report",
     "machine",
     "machine_line",
     "run_meta",
@@ -91,6 +92,13 @@ def run_meta(suite: str, started: float, method: str) -> dict[str, Any]:
 
 
 # --- tables and figures -------------------------------------------------------------------------
+
+
+def emit_report(text: str, out: Path | None) -> None:
+    """Print a Markdown report and, with ``out``, write it to ``<out>.md`` atomically."""
+    print(text)
+    if out is not None:
+        atomic_write_text(out.with_suffix(".md"), text)
 
 
 def write_dataclass_csv(path: Path, rows: Sequence[Any], row_type: type) -> None:

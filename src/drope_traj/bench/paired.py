@@ -18,8 +18,8 @@ import statistics
 import sys
 from pathlib import Path
 
-from drope_traj.bench.power import read_per_scenario
-from drope_traj.fileio import atomic_write_text
+from drope_traj.bench.common import emit_report
+from drope_traj.bench.power import Z_95, read_per_scenario
 
 #: ``(per_scenario.csv column, label)`` in table order.
 COLUMNS = (
@@ -31,7 +31,6 @@ COLUMNS = (
     ("simulated_collision_rate", "collision rate ↓"),
     ("simulated_offroad_rate", "off-road rate ↓"),
 )
-Z_95 = 1.959964
 
 
 def paired_rows(
@@ -93,10 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     command = f"python -m drope_traj.bench.paired {args.a} {args.b}"
     if args.out is not None:
         command += f" --out {args.out}"
-    text = markdown(n, rows, args.a, args.b, command)
-    print(text)
-    if args.out is not None:
-        atomic_write_text(args.out.with_suffix(".md"), text)
+    emit_report(markdown(n, rows, args.a, args.b, command), args.out)
     return 0
 
 

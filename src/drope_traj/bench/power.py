@@ -37,6 +37,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from drope_traj.bench.common import emit_report
 from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT
 from drope_traj.fileio import atomic_write_text
 
@@ -192,10 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     command = "python -m drope_traj.bench.power " + " ".join(str(p) for p in args.per_scenario)
     if args.out is not None:
         command += f" --out {args.out}"
-    text = markdown(rows, args.per_scenario, command)
-    print(text)
+    emit_report(markdown(rows, args.per_scenario, command), args.out)
     if args.out is not None:
-        atomic_write_text(args.out.with_suffix(".md"), text)
         atomic_write_text(
             args.out.with_suffix(".json"), json.dumps(rows, indent=1, default=str) + "\n"
         )

@@ -430,8 +430,11 @@ class DRoPETrajModule(LightningModule):
         and paired tests."""
         ids, model = self.realism.per_scenario()
         columns = {name: i for i, name in enumerate(METRIC_FIELDS)}
-        tables = {"": model, "cv_": self.realism_cv.per_scenario()[1]}
-        tables["log_"] = self.realism_log.per_scenario()[1]
+        tables = {
+            "": model,
+            "cv_": self.realism_cv.per_scenario()[1],
+            "log_": self.realism_log.per_scenario()[1],
+        }
         columns_of = {
             prefix: {
                 **{name: scores[:, columns[name]] for name in PER_SCENARIO_FIELDS},

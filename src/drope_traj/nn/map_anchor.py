@@ -82,6 +82,18 @@ def _gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return flat.reshape(b, q, k, p, c)
 
 
+def _nearest(cost: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cheapest candidate point ``[B, Q]`` of ``cost [B, Q, K, P]`` (index into K * P) and whether
+    there is one at all (a finite cost)."""
+    flat = cost.flatten(2)  # [B, Q, K * P]
+    return flat.argmin(-1), torch.isfinite(flat.amin(-1))
+
+
+def _at(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x [B, Q, N, 2]`` at ``index [B, Q]`` along N -> ``[B, Q, 2]``."""
+    return x.gather(2, index[..., None, None].expand(-1, -1, 1, x.shape[-1]))[:, :, 0]
+
+
 def _to_agent_frame(v: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
     """Scene-frame vectors ``v [B, Q, 2]`` in the agent frame (heading cos, sin ``[B, Q]``)."""
     return torch.stack((cos * v[..., 0] + sin * v[..., 1], -sin * v[..., 0] + cos * v[..., 1]), -1)
@@ -120,24 +132,17 @@ def map_anchor_features(
     dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
     misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
     cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
-    best = cost.flatten(2).argmin(-1)  # [B, Q] over K * P
-    p = pts.shape[3]
-    lane_found = torch.isfinite(cost.flatten(2).amin(-1))  # [B, Q]
-
-    def pick(x: torch.Tensor) -> torch.Tensor:  # [B, Q, K, P, 2] -> [B, Q, 2] at ``best``
-        return x.flatten(2, 3).gather(2, best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
-
-    lane_pt, lane_dir = pick(pts), pick(tan)
-    seg_end = pick(pts[:, :, :, -1:].expand(-1, -1, -1, p, -1))  # the chosen segment's last point
+    best, lane_found = _nearest(cost)  # [B, Q] over K * P
+    lane_pt, lane_dir = _at(pts.flatten(2, 3), best), _at(tan.flatten(2, 3), best)
+    seg_end = _at(pts[:, :, :, -1], best // pts.shape[3])  # the chosen segment's last point
 
     e_idx, e_ok = _candidates(pos, mp.centre, mp.is_edge, num_candidates)
     e_pts = _gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
     e_dist = (
         (e_pts - pos[:, :, None, None]).norm(dim=-1).masked_fill(~e_ok[..., None], float("inf"))
     )
-    e_best = e_dist.flatten(2).argmin(-1)
-    edge_pt = e_pts.flatten(2, 3).gather(2, e_best[..., None, None].expand(-1, -1, 1, 2))[:, :, 0]
-    edge_found = torch.isfinite(e_dist.flatten(2).amin(-1))
+    e_best, edge_found = _nearest(e_dist)
+    edge_pt = _at(e_pts.flatten(2, 3), e_best)
 
     def offset(target: torch.Tensor, found: torch.Tensor) -> torch.Tensor:
         v = _to_agent_frame(target - pos, cos, sin)  # [B, Q, 2]
