@@ -77,3 +77,7 @@ reference_cache: ${paths.data_dir}/cache/realism_reference.json
 # Closed-loop (CAT-K) training instead of teacher forcing; usually a fine-tuning stage started with
 # init_from=<teacher-forced checkpoint> (conf/experiment/converge_closed_loop.yaml, results/learning_curve.md).
 closed_loop: null          # e.g. {_target_: drope_traj.model.closed_loop.ClosedLoopTraining, top_k: 5}
+# Shift some moving agents of each teacher-forced training batch sideways and relabel them back
+# onto the log, so that training shows recoveries the lane-centred SUMO logs never do
+# (drope_traj.model.recovery, results/learning_curve.md "Recovery").
+recovery: null             # e.g. {_target_: drope_traj.model.recovery.LateralRecovery, probability: 0.25}

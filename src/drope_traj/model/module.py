@@ -39,6 +39,7 @@ from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
+from drope_traj.model.recovery import LateralRecovery, perturb_lateral
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
@@ -106,6 +107,9 @@ class DRoPETrajModule(LightningModule):
             it (CAT-K, :mod:`drope_traj.model.closed_loop`) instead of teacher forcing; validation
             and test losses stay teacher-forced so that curves remain comparable. None = teacher
             forcing. Usually a fine-tuning stage from a teacher-forced checkpoint (``init_from``).
+        recovery: shift some moving agents of each teacher-forced training batch sideways and
+            relabel them back onto the log (:mod:`drope_traj.model.recovery`); None = the logs
+            as they are. Validation and test never see it.
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
     step-based schedule for the new total and continues it at the restored step, i.e. the run
@@ -128,6 +132,7 @@ class DRoPETrajModule(LightningModule):
         reference_cache: str | None = None,
         on_nonfinite: str = "fail",
         closed_loop: ClosedLoopTraining | None = None,
+        recovery: LateralRecovery | None = None,
         random_frame_shift: float | None = None,
     ) -> None:
         super().__init__()
@@ -158,6 +163,7 @@ class DRoPETrajModule(LightningModule):
                 "sampler",
                 "realism",
                 "closed_loop",
+                "recovery",
             ]
         )
         self.net, self.action_space = net, action_space
@@ -165,6 +171,7 @@ class DRoPETrajModule(LightningModule):
         self.sampler = sampler if sampler is not None else Sampler()
         self.realism = realism
         self.closed_loop = closed_loop
+        self.recovery = recovery
         # Floor and ceiling on the same scenes; their scores depend on no weight.
         self.realism_cv = copy.deepcopy(realism) if realism is not None else None
         self.realism_log = copy.deepcopy(realism) if realism is not None else None
@@ -218,6 +225,9 @@ class DRoPETrajModule(LightningModule):
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         extra = {}
         if self.closed_loop is None:
+            if self.recovery is not None:
+                batch, shifted = self._perturbed(batch)
+                extra["train/recovery_agents"] = float(shifted)
             loss, acc = self.loss(batch)
         else:
             loss, acc, drift = self.closed_loop_loss(batch)
@@ -235,6 +245,12 @@ class DRoPETrajModule(LightningModule):
         # a non-finite loss is still back-propagated in "skip" mode: its gradients are non-finite on
         # every rank after the DDP all-reduce, so all ranks skip the same step (no hang).
         return loss
+
+    def _perturbed(self, batch: SceneBatch) -> tuple[SceneBatch, int]:
+        """The batch with recovery perturbations; the draws depend on step and rank only (resumes)."""
+        seed = self.recovery.seed + self.global_step + 1_000_003 * self.global_rank
+        generator = torch.Generator().manual_seed(seed)
+        return perturb_lateral(batch, self.action_space, self.recovery, generator)
 
     # --- non-finite guard --------------------------------------------------------------------
     def _describe(self, what: str) -> str:
