@@ -39,8 +39,8 @@ from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
-from drope_traj.model.recovery import LateralRecovery, perturb_lateral
 from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.model.recovery import LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.network import DRoPETraj
@@ -247,7 +247,7 @@ class DRoPETrajModule(LightningModule):
         return loss
 
     def _perturbed(self, batch: SceneBatch) -> tuple[SceneBatch, int]:
-        """The batch with recovery perturbations; the draws depend on step and rank only (resumes)."""
+        """The batch with recovery perturbations, drawn from step and rank only (resumable)."""
         seed = self.recovery.seed + self.global_step + 1_000_003 * self.global_rank
         generator = torch.Generator().manual_seed(seed)
         return perturb_lateral(batch, self.action_space, self.recovery, generator)
