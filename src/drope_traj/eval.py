@@ -49,6 +49,9 @@ HEADLINE = (
     ("simulated_offroad_rate", "off-road rate ↓"),
     ("simulated_traffic_light_violation_rate", "red-light rate ↓"),
     ("min_average_displacement_error", "minADE, WOSAC (10 Hz, best rollout) ↓"),
+    ("lane_offset_1s", "lane offset after 1 s, m (moving scored vehicles) ↓"),
+    ("lane_offset_4s", "lane offset after 4 s, m ↓"),
+    ("lane_offset_8s", "lane offset after 8 s, m ↓"),
 )
 
 

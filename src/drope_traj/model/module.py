@@ -40,6 +40,7 @@ from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.model.lane_offset import LaneOffset, drifting_candidates
 from drope_traj.model.recovery import LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
@@ -180,6 +181,10 @@ class DRoPETrajModule(LightningModule):
         self._cv_tag = f"cv-{space_id}"
         self.min_ade = nn.ModuleDict(
             {f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")}
+        )
+        #: Lateral drift from the lane of moving scored vehicles: the model, CV and the log.
+        self.lane_offset = nn.ModuleDict(
+            {f"{s}_{k}": LaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
         )
         self.skipped_steps = (
             0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
@@ -402,6 +407,14 @@ class DRoPETrajModule(LightningModule):
             metric.update(res.pos, target, valid, scored)
             key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
             self.log(key, metric, batch_size=batch.batch_size)
+        drifting = drifting_candidates(batch) & result.sim_mask  # [B, A]
+        for name, res in (("model", result), ("cv", cv)):
+            self.lane_offset[f"{stage}_{name}"].update(
+                res.state[..., :2], res.state[..., 2], drifting, batch
+            )
+        self.lane_offset[f"{stage}_log"].update(
+            target[:, None], batch.agent_heading[:, None, :, future], drifting, batch, valid
+        )
         if self.realism is not None:
             scenarios = logged_scenarios(batch)
             r = self.hparams.num_eval_rollouts
@@ -468,11 +481,26 @@ class DRoPETrajModule(LightningModule):
             rows.append(row)
         return rows
 
+    def _log_lane_offset(self, stage: str) -> None:
+        """``<stage>/lane_offset_<h>s`` for the model, ``/cv/`` and ``/log/`` (metres)."""
+        values = {}
+        for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
+            metric = self.lane_offset[f"{stage}_{name}"]
+            if metric.update_count and float(metric.count.sum()) > 0:
+                curve = metric.compute()
+                for h, v in LaneOffset.at_horizons(curve).items():
+                    values[f"{stage}/{prefix}lane_offset_{h}"] = v
+            metric.reset()
+        if values:
+            self.log_dict(values, sync_dist=False)
+
     def on_validation_epoch_end(self) -> None:
         self._log_realism("val")
+        self._log_lane_offset("val")
 
     def on_test_epoch_end(self) -> None:
         self._log_realism("test")
+        self._log_lane_offset("test")
 
     # --- optimisation ------------------------------------------------------------------------
     def configure_optimizers(self) -> dict[str, Any]:

@@ -1,0 +1,90 @@
+"""How far simulated vehicles drift from their lane: mean lateral offset per future step.
+
+The WOSAC buckets say *that* a policy leaves the road (off-road rate, distance to road edge);
+this says *how*: the sideways distance of each moving scored vehicle to the nearest lane point
+that runs its way (the map anchor's choice, :func:`drope_traj.nn.map_anchor.map_anchor_features`),
+in its own frame, averaged per 2 Hz future step. The SUMO logs sit on the lane centre (0.00 m at
+the median), so the log's curve is the floor and a policy's rise over it is its drift
+(``results/learning_curve.md``, "Map anchor" and "Recovery").
+
+Shapes: B scenes, R rollouts, A agents, S future steps.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchmetrics import Metric
+
+from drope_traj.data.batch import SceneBatch
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
+from drope_traj.model.inputs import map_inputs
+from drope_traj.nn.map_anchor import MapPoints, map_anchor_features
+from drope_traj.womd.arrays import ObjectType
+
+__all__ = ["LANE_OFFSET_HORIZONS_S", "LaneOffset", "drifting_candidates"]
+
+#: Horizons (seconds after the current step) that evaluation logs.
+LANE_OFFSET_HORIZONS_S = (1.0, 4.0, 8.0)
+#: ``map_anchor_features`` clips offsets to this many metres (its default ``reach``).
+_REACH_M = 20.0
+
+
+def drifting_candidates(batch: SceneBatch, min_speed_mps: float = 2.0) -> torch.Tensor:
+    """``[B, A]`` scored vehicles moving at least ``min_speed_mps`` at the current step."""
+    speed = batch.agent_speed[:, :, TOKEN_CURRENT_STEP]
+    return (
+        batch.agent_mask
+        & batch.agent_eval_mask
+        & batch.agent_valid[:, :, TOKEN_CURRENT_STEP]
+        & (batch.agent_type == ObjectType.VEHICLE)
+        & (speed >= min_speed_mps)
+    )
+
+
+class LaneOffset(Metric):
+    """Mean |lateral offset| (m) to the nearest lane running the agent's way, per future step.
+
+    ``update(pos [B, R, A, S, 2], heading [B, R, A, S], selected [B, A], batch, valid=None)``
+    (``valid [B, A, S]``: steps that count, e.g. the log's valid steps); ``compute()`` returns
+    ``[S]``, NaN at a step no agent reached. Steps with no lane within the anchor's reach (20 m)
+    do not count.
+    """
+
+    full_state_update = False
+    higher_is_better = False
+
+    def __init__(self, num_steps: int = TOKEN_NUM_FUTURE, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(
+        self,
+        pos: torch.Tensor,
+        heading: torch.Tensor,
+        selected: torch.Tensor,
+        batch: SceneBatch,
+        valid: torch.Tensor | None = None,
+    ) -> None:
+        b, r, a, s, _ = pos.shape
+        features = map_anchor_features(
+            pos.reshape(b, -1, 2),
+            heading.reshape(b, -1),
+            MapPoints.from_map_inputs(map_inputs(batch)),
+        ).reshape(b, r, a, s, -1)  # [B, R, A, S, 10]
+        lateral = (10.0 * features[..., 1]).abs()  # [B, R, A, S] m, the offset's sideways part
+        distance = 10.0 * features[..., 0:2].norm(dim=-1)  # [B, R, A, S], clipped at the reach
+        found = (features[..., 8] > 0) & (distance < _REACH_M - 1e-3)  # a lane within reach
+        keep = selected[:, None, :, None] & found  # [B, R, A, S]
+        if valid is not None:
+            keep = keep & valid[:, None]
+        self.total += (lateral * keep).sum((0, 1, 2)).to(self.total.dtype)
+        self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
+
+    def compute(self) -> torch.Tensor:
+        return self.total / self.count  # [S], NaN where nothing counted
+
+    @staticmethod
+    def at_horizons(curve: torch.Tensor) -> dict[str, float]:
+        """The curve at ``LANE_OFFSET_HORIZONS_S``: ``{"1s": ..., "4s": ..., "8s": ...}``."""
+        return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in LANE_OFFSET_HORIZONS_S}

@@ -1,0 +1,67 @@
+"""Lateral drift from the lane (``drope_traj.model.lane_offset``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import torch
+
+from drope_traj.data.batch import SceneBatch
+from drope_traj.kinematics import ActionSpace
+from drope_traj.layout import TOKEN_NUM_FUTURE
+from drope_traj.model.lane_offset import LaneOffset
+from drope_traj.womd.arrays import MapKind
+
+from .conftest import synthetic_batch
+
+
+def _straight_road(space: ActionSpace) -> SceneBatch:
+    """Two scenes whose map is one lane along the x axis (y = 0), x from -45 to 55 m."""
+    batch = synthetic_batch(space, num_map=10)
+    b, m = batch.map_mask.shape
+    pos = torch.stack((10.0 * torch.arange(m) - 40.0, torch.zeros(m)), dim=-1)  # [M, 2]
+    return replace(
+        batch,
+        map_mask=torch.ones(b, m, dtype=torch.bool),
+        map_pos=pos.expand(b, m, 2).clone(),
+        map_heading=torch.zeros(b, m),
+        map_kind=torch.full((b, m), MapKind.LANE),
+    )
+
+
+def test_the_offset_is_the_sideways_distance_to_the_lane_either_way_along_it(
+    space: ActionSpace,
+) -> None:
+    batch = _straight_road(space)
+    b, a, s = 2, batch.agent_mask.shape[1], TOKEN_NUM_FUTURE
+    x = torch.linspace(-20.0, 20.0, s).expand(b, 1, a, s)
+    y = 0.1 * torch.arange(1, s + 1, dtype=torch.float32).expand(b, 1, a, s)  # drifts 0.1 m/step
+    heading = torch.zeros(b, 1, a, s)
+    heading[:, :, 1] = math.pi  # the second agent drives the other way
+    selected = torch.zeros(b, a, dtype=torch.bool)
+    selected[:, :2] = True
+    metric = LaneOffset()
+    metric.update(torch.stack((x, y), dim=-1), heading, selected, batch)
+    curve = metric.compute()  # [S]
+    torch.testing.assert_close(curve, 0.1 * torch.arange(1, s + 1, dtype=torch.float64))
+    assert LaneOffset.at_horizons(curve) == {
+        "1s": float(curve[1]),
+        "4s": float(curve[7]),
+        "8s": float(curve[15]),
+    }
+
+
+def test_steps_that_are_not_valid_or_see_no_lane_do_not_count(space: ActionSpace) -> None:
+    batch = _straight_road(space)
+    b, a, s = 2, batch.agent_mask.shape[1], TOKEN_NUM_FUTURE
+    pos = torch.zeros(b, 1, a, s, 2)
+    pos[..., 1] = 1.0
+    pos[:, :, :, 0, 1] = 500.0  # far off the map at the first step: no lane in reach
+    valid = torch.ones(b, a, s, dtype=torch.bool)
+    valid[:, :, -1] = False
+    metric = LaneOffset()
+    metric.update(pos, torch.zeros(b, 1, a, s), torch.ones(b, a, dtype=torch.bool), batch, valid)
+    curve = metric.compute()
+    assert math.isnan(float(curve[0])) and math.isnan(float(curve[-1]))
+    torch.testing.assert_close(curve[1:-1], torch.ones(s - 2, dtype=torch.float64))
