@@ -54,6 +54,9 @@ COLUMNS = (
     ("offroad_rate", "simulated_offroad_rate"),
     ("cv_offroad_rate", "cv/simulated_offroad_rate"),
     ("log_offroad_rate", "log/simulated_offroad_rate"),
+    ("lane_offset_8s", "lane_offset_8s"),
+    ("cv_lane_offset_8s", "cv/lane_offset_8s"),
+    ("log_lane_offset_8s", "log/lane_offset_8s"),
     ("loss", "loss"),
 )
 
@@ -133,8 +136,8 @@ def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, 
     head = [
         "| step | scenes seen | train CPU-h | realism | gap closed | kin. / inter. / map gap | "
         "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | "
-        "val loss |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "lane offset 8 s, m (CV / log) | val loss |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         head.append(
@@ -149,6 +152,8 @@ def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, 
             f"({_fmt(r['cv_collision_rate'])} / {_fmt(r['log_collision_rate'])}) "
             f"| {_fmt(r['offroad_rate'])} "
             f"({_fmt(r['cv_offroad_rate'])} / {_fmt(r['log_offroad_rate'])}) "
+            f"| {_fmt(r['lane_offset_8s'], 2)} "
+            f"({_fmt(r['cv_lane_offset_8s'], 2)} / {_fmt(r['log_lane_offset_8s'], 2)}) "
             f"| {_fmt(r['loss'])} |"
         )
     ref = rows[-1] if rows else {}
