@@ -1,0 +1,378 @@
+"""Table 2 from converged models, assembled from one folder per trained variant and seed.
+
+A converged model of the ``converge`` setting costs ~35 minutes of this machine per rotary variant
+(RPE: ~18x that), so the sweep spans several working sessions. Each job therefore leaves a small,
+committed folder under ``results/table2/runs/<variant>_s<seed>/``:
+
+- ``job.json``: ``variant``, ``seed``, ``step`` and the exact ``train`` / ``eval`` / ``frame``
+  commands (plus anything else worth keeping, e.g. wall times);
+- ``per_scenario.csv``: ``drope-eval``'s per-scene scores on the test scenes;
+- ``frame_per_scenario.csv`` (optional): the same checkpoint and scenes with
+  ``model.random_frame_shift`` (item 6 of the issue: what reading the global frame costs).
+
+From those this builds, against the reference variant (head-by-head):
+
+- per variant: realism and gap closed between constant velocity and the log (per seed, then
+  averaged), the buckets, WOSAC minADE, collision and off-road rates;
+- paired differences over the shared scenes, with a 95 % interval
+  ``1.96 * sqrt(var_scene / N + sigma_seed^2 (1 / n_v + 1 / n_ref))``: ``var_scene`` from the
+  per-scene differences of the seed-averaged scores, ``sigma_seed`` the reference's seed spread
+  (:func:`drope_traj.bench.power.spreads`, needs >= 2 reference seeds; with one the interval holds
+  scene noise only and the table says so); the paper's gap, scaled as in ``power``, is marked
+  inside or outside it;
+- the frame test per variant: frame-shifted minus plain, paired over scenes (same weights, so no
+  seed term).
+
+Usage::
+
+    python -m drope_traj.bench.table2 results/table2/runs --out results/table2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from drope_traj.bench.common import emit_report, save_figure
+from drope_traj.bench.paired import COLUMNS
+from drope_traj.bench.power import Z_95, read_per_scenario, spreads
+from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
+from drope_traj.fileio import atomic_write_json, write_csv
+
+JOB_FILE = "job.json"
+SCORES_FILE = "per_scenario.csv"
+FRAME_FILE = "frame_per_scenario.csv"
+#: Buckets whose gap closed the variant table shows, beside the meta-metric's.
+GAP_COLUMNS = ("metametric", "kinematic_metrics", "interactive_metrics", "map_based_metrics")
+#: ``per_scenario.csv`` column -> paper Table-2 key, for the paper's gaps.
+PAPER_KEYS = {
+    "min_average_displacement_error": "minADE",
+    "kinematic_metrics": "kinematic_metrics",
+    "interactive_metrics": "interactive_metrics",
+    "map_based_metrics": "map_based_metrics",
+}
+
+Scores = dict[str, dict[str, float]]  # scenario id -> column -> value
+
+
+@dataclass
+class Job:
+    """One trained variant and seed, scored on the test scenes."""
+
+    name: str
+    variant: str
+    seed: int
+    scores: Scores
+    frame: Scores | None
+    meta: dict
+
+
+def load_jobs(root: Path) -> list[Job]:
+    """Every ``<root>/*/job.json`` with its scores; a malformed folder is an error naming it."""
+    jobs = []
+    for job_file in sorted(root.glob(f"*/{JOB_FILE}")):
+        folder = job_file.parent
+        meta = json.loads(job_file.read_text())
+        missing = [k for k in ("variant", "seed") if k not in meta]
+        if missing:
+            raise SystemExit(f"table2: {job_file} lacks {missing}")
+        if not (folder / SCORES_FILE).is_file():
+            raise SystemExit(f"table2: {folder} has {JOB_FILE} but no {SCORES_FILE}")
+        frame = folder / FRAME_FILE
+        jobs.append(
+            Job(
+                folder.name,
+                str(meta["variant"]),
+                int(meta["seed"]),
+                read_per_scenario(folder / SCORES_FILE),
+                read_per_scenario(frame) if frame.is_file() else None,
+                meta,
+            )
+        )
+    if not jobs:
+        raise SystemExit(f"table2: no {JOB_FILE} under {root}")
+    return jobs
+
+
+def variants_of(jobs: Sequence[Job]) -> list[str]:
+    seen = list(dict.fromkeys(j.variant for j in jobs))
+    return [v for v in VARIANT_ORDER if v in seen] + [v for v in seen if v not in VARIANT_ORDER]
+
+
+def _mean(scores: Scores, column: str) -> float:
+    values = [row[column] for row in scores.values() if math.isfinite(row[column])]
+    return statistics.fmean(values) if values else math.nan
+
+
+def gap_closed(scores: Scores, column: str) -> float:
+    """(model - CV) / (log - CV) of the scene means of ``column``."""
+    model, cv, log = (_mean(scores, p + column) for p in ("", "cv_", "log_"))
+    return (model - cv) / (log - cv) if log != cv else math.nan
+
+
+def variant_rows(jobs: Sequence[Job]) -> list[dict]:
+    """Per variant: seed-averaged scores and gaps closed."""
+    rows = []
+    for variant in variants_of(jobs):
+        mine = [j for j in jobs if j.variant == variant]
+        row: dict = {"variant": variant, "seeds": len(mine), "scenes": len(mine[0].scores)}
+        for column, _ in COLUMNS:
+            row[column] = statistics.fmean(_mean(j.scores, column) for j in mine)
+        for prefix in ("cv_", "log_"):
+            row[prefix + "metametric"] = statistics.fmean(
+                _mean(j.scores, prefix + "metametric") for j in mine
+            )
+        for column in GAP_COLUMNS:
+            row["gap_" + column] = statistics.fmean(gap_closed(j.scores, column) for j in mine)
+        rows.append(row)
+    return rows
+
+
+def _seed_averaged(jobs: Sequence[Job], column: str, scenes: Sequence[str]) -> list[float]:
+    return [statistics.fmean(j.scores[s][column] for j in jobs) for s in scenes]
+
+
+def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list[dict]:
+    """Every other variant minus ``reference``, paired over the scenes all their jobs scored."""
+    ref = [j for j in jobs if j.variant == reference]
+    if not ref:
+        return []
+    rows = []
+    for variant in variants_of(jobs):
+        if variant == reference:
+            continue
+        mine = [j for j in jobs if j.variant == variant]
+        scenes = sorted(set.intersection(*(set(j.scores) for j in (*ref, *mine))))
+        if len(scenes) < 2:
+            raise SystemExit(f"table2: {variant} and {reference} share fewer than 2 scenes")
+        for column, label in COLUMNS:
+            d = [
+                a - b
+                for a, b in zip(
+                    _seed_averaged(mine, column, scenes),
+                    _seed_averaged(ref, column, scenes),
+                    strict=True,
+                )
+                if math.isfinite(a - b)
+            ]
+            sigma_seed = (
+                spreads([j.scores for j in ref], column)["sigma_seed"] if len(ref) > 1 else 0.0
+            )
+            var = statistics.variance(d) / len(d) + sigma_seed**2 * (1 / len(mine) + 1 / len(ref))
+            delta, half = statistics.fmean(d), Z_95 * math.sqrt(var)
+            paper = _paper_gap(variant, reference, column, _mean_of(ref, column))
+            rows.append(
+                {
+                    "variant": variant,
+                    "metric": label,
+                    "column": column,
+                    "seeds": len(mine),
+                    "reference_seeds": len(ref),
+                    "scenes": len(d),
+                    "delta": delta,
+                    "half_width": half,
+                    "sigma_seed": sigma_seed,
+                    "resolved": abs(delta) > half,
+                    "paper_gap": paper,
+                    "paper_inside": abs(paper - delta) <= half if math.isfinite(paper) else None,
+                }
+            )
+    return rows
+
+
+def _mean_of(jobs: Sequence[Job], column: str) -> float:
+    return statistics.fmean(_mean(j.scores, column) for j in jobs)
+
+
+def _paper_gap(variant: str, reference: str, column: str, level: float) -> float:
+    """The paper's ``variant - reference`` in this setting's units (minADE relative to the
+    reference's level, buckets as they are); NaN where the paper has no such row."""
+    key = PAPER_KEYS.get(column)
+    if key is None or variant not in PAPER_TABLE2 or reference not in PAPER_TABLE2:
+        return math.nan
+    gap = PAPER_TABLE2[variant][key] - PAPER_TABLE2[reference][key]
+    return gap / PAPER_TABLE2[reference][key] * level if key == "minADE" else gap
+
+
+def frame_rows(jobs: Sequence[Job]) -> list[dict]:
+    """Per variant with frame-test scores: frame-shifted minus plain, paired over scenes."""
+    rows = []
+    for variant in variants_of(jobs):
+        mine = [j for j in jobs if j.variant == variant and j.frame is not None]
+        if not mine:
+            continue
+        scenes = sorted(set.intersection(*(set(j.scores) & set(j.frame) for j in mine)))
+        for column, label in COLUMNS:
+            d = [
+                statistics.fmean(j.frame[s][column] - j.scores[s][column] for j in mine)
+                for s in scenes
+            ]
+            d = [x for x in d if math.isfinite(x)]
+            delta = statistics.fmean(d)
+            half = Z_95 * statistics.stdev(d) / math.sqrt(len(d)) if len(d) > 1 else math.nan
+            rows.append(
+                {
+                    "variant": variant,
+                    "metric": label,
+                    "column": column,
+                    "seeds": len(mine),
+                    "scenes": len(d),
+                    "delta": delta,
+                    "half_width": half,
+                    "resolved": abs(delta) > half,
+                }
+            )
+    return rows
+
+
+def _f(v: float, digits: int = 4) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def markdown(
+    jobs: Sequence[Job], variants: list[dict], paired: list[dict], frame: list[dict], command: str
+) -> str:
+    lines = [
+        "# Table 2 from converged models",
+        "",
+        f"Command: `{command}`  ",
+        "Jobs: " + ", ".join(f"`{j.name}` (step {j.meta.get('step', '?')})" for j in jobs),
+        "",
+        "## Variants (test scenes; realism between constant velocity and the log)",
+        "",
+        "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map gap "
+        "| WOSAC minADE (m) | collision | off-road |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in variants:
+        lines.append(
+            f"| `{r['variant']}` | {r['seeds']} | {r['scenes']} | {_f(r['metametric'])} "
+            f"({_f(r['cv_metametric'], 3)} / {_f(r['log_metametric'], 3)}) "
+            f"| {_f(r['gap_metametric'], 3)} | {_f(r['gap_kinematic_metrics'], 2)} / "
+            f"{_f(r['gap_interactive_metrics'], 2)} / {_f(r['gap_map_based_metrics'], 2)} "
+            f"| {_f(r['min_average_displacement_error'], 3)} "
+            f"| {_f(r['simulated_collision_rate'], 3)} | {_f(r['simulated_offroad_rate'], 3)} |"
+        )
+    if paired:
+        lines += [
+            "",
+            f"## Paired against `{REFERENCE_VARIANT}`: variant − reference, 95 % interval",
+            "",
+            "Interval: scene noise of the seed-averaged per-scene differences plus the "
+            "reference's seed spread for both sides (σ seed; 0 = one reference seed, scene "
+            "noise only). Paper: the paper's gap in this setting's units (minADE scaled to "
+            "this level), inside or outside the interval.",
+            "",
+            "| variant | metric | seeds (ref) | Δ ± 95 % | σ seed | resolved | paper Δ | paper "
+            "inside |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for r in paired:
+            inside = {None: "—", True: "yes", False: "no"}[r["paper_inside"]]
+            lines.append(
+                f"| `{r['variant']}` | {r['metric']} | {r['seeds']} ({r['reference_seeds']}) "
+                f"| {r['delta']:+.4f} ± {r['half_width']:.4f} | {_f(r['sigma_seed'])} "
+                f"| {'yes' if r['resolved'] else 'no'} | {_f(r['paper_gap'])} | {inside} |"
+            )
+    if frame:
+        lines += [
+            "",
+            "## Frame test: random global rotation + translation minus the data's frame",
+            "",
+            "| variant | metric | seeds | scenes | Δ ± 95 % | resolved |",
+            "|---|---|---|---|---|---|",
+        ]
+        for r in frame:
+            lines.append(
+                f"| `{r['variant']}` | {r['metric']} | {r['seeds']} | {r['scenes']} "
+                f"| {r['delta']:+.4f} ± {_f(r['half_width'])} "
+                f"| {'yes' if r['resolved'] else 'no'} |"
+            )
+    lines += [
+        "",
+        "## Jobs",
+        "",
+        "| job | variant | seed | step | commands |",
+        "|---|---|---|---|---|",
+    ]
+    for j in jobs:
+        cmds = "<br>".join(f"{k}: `{j.meta[k]}`" for k in ("train", "eval", "frame") if k in j.meta)
+        lines.append(
+            f"| `{j.name}` | `{j.variant}` | {j.seed} | {j.meta.get('step', '?')} | {cmds} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(variants: list[dict], paired: list[dict], frame: list[dict], path: Path) -> None:
+    """Gap closed per variant; realism difference to the reference; the frame test's cost."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
+    names = [r["variant"] for r in variants]
+    axes[0].bar(names, [r["gap_metametric"] for r in variants], color="C0")
+    axes[0].axhline(0.0, color="C3", ls="--", label="constant velocity")
+    axes[0].axhline(1.0, color="C2", ls=":", label="logged future")
+    axes[0].set_title("gap closed (realism) ↑")
+    axes[0].legend(fontsize=7)
+    for ax, rows, title in (
+        (axes[1], paired, f"realism − {REFERENCE_VARIANT}, 95 %"),
+        (axes[2], frame, "realism, random frame − data frame, 95 %"),
+    ):
+        mine = [r for r in rows if r["column"] == "metametric"]
+        ax.errorbar(
+            [r["variant"] for r in mine],
+            [r["delta"] for r in mine],
+            yerr=[r["half_width"] for r in mine],
+            fmt="o",
+            capsize=4,
+        )
+        ax.axhline(0.0, color="0.5", lw=0.8)
+        ax.set_title(title)
+    for ax in axes:
+        ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m drope_traj.bench.table2",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("runs", type=Path, help="folder of <variant>_s<seed>/ job folders")
+    parser.add_argument("--out", type=Path, default=None, help="write <out>.md, .csv, .png")
+    args = parser.parse_args(argv)
+    jobs = load_jobs(args.runs)
+    variants, paired, frame = variant_rows(jobs), paired_rows(jobs), frame_rows(jobs)
+    command = f"python -m drope_traj.bench.table2 {args.runs}"
+    if args.out is not None:
+        command += f" --out {args.out}"
+    text = markdown(jobs, variants, paired, frame, command)
+    emit_report(text, args.out)
+    if args.out is not None:
+        tables = [
+            *({"table": "variant", **r} for r in variants),
+            *({"table": "paired", **r} for r in paired),
+            *({"table": "frame", **r} for r in frame),
+        ]
+        columns = list(dict.fromkeys(k for r in tables for k in r))
+        write_csv(args.out.with_suffix(".csv"), tables, columns)
+        atomic_write_json(
+            args.out.with_suffix(".json"), {"variants": variants, "paired": paired, "frame": frame}
+        )
+        plot(variants, paired, frame, args.out.with_suffix(".png"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,124 @@
+"""Table 2 assembled from per-job folders: gaps closed, paired intervals, the frame test."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+from pathlib import Path
+
+import pytest
+
+from drope_traj.bench import table2
+from drope_traj.bench.paired import COLUMNS
+
+SCENES = [f"scene{i:03d}" for i in range(40)]
+
+
+def _job(
+    root: Path,
+    name: str,
+    variant: str,
+    seed: int,
+    model: dict[str, float],
+    frame_shift: float | None = None,
+    noise: float = 0.01,
+) -> None:
+    """A job folder whose every column is ``base + noise``; CV sits at 0.5, the log at 0.9."""
+    rng = random.Random(f"{name}")
+    folder = root / name
+    folder.mkdir(parents=True)
+    (folder / "job.json").write_text(json.dumps({"variant": variant, "seed": seed, "step": 1200}))
+    cols = [c for c, _ in COLUMNS]
+
+    def write(path: Path, shift: float) -> None:
+        with open(path, "w", newline="") as fh:
+            fields = ["scenario_id", *cols, *(f"{p}{c}" for p in ("cv_", "log_") for c in cols)]
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            for i, sid in enumerate(SCENES):
+                hard = 0.05 * math.sin(i)  # scene difficulty, shared by every job
+                row = {"scenario_id": sid}
+                for c in cols:
+                    row[c] = model.get(c, 0.7) + hard + shift + rng.gauss(0.0, noise)
+                    row["cv_" + c] = 0.5 + hard
+                    row["log_" + c] = 0.9 + hard
+                w.writerow(row)
+
+    write(folder / "per_scenario.csv", 0.0)
+    if frame_shift is not None:
+        write(folder / "frame_per_scenario.csv", frame_shift)
+
+
+def test_variants_get_gaps_closed_and_paired_differences_with_the_seed_term(
+    tmp_path: Path,
+) -> None:
+    _job(tmp_path, "head_by_head_s0", "head_by_head", 0, {"metametric": 0.70})
+    _job(tmp_path, "head_by_head_s1", "head_by_head", 1, {"metametric": 0.72})
+    _job(tmp_path, "intra_head_s0", "intra_head", 0, {"metametric": 0.60})
+    jobs = table2.load_jobs(tmp_path)
+    rows = {r["variant"]: r for r in table2.variant_rows(jobs)}
+    assert list(rows) == ["intra_head", "head_by_head"]  # paper order
+    assert rows["head_by_head"]["seeds"] == 2
+    # (0.71 - 0.5) / (0.9 - 0.5) averaged over the two seeds; the scene term cancels
+    assert math.isclose(rows["head_by_head"]["gap_metametric"], 0.525, abs_tol=0.02)
+    assert math.isclose(rows["intra_head"]["gap_metametric"], 0.25, abs_tol=0.02)
+
+    paired = [r for r in table2.paired_rows(jobs) if r["column"] == "metametric"]
+    (row,) = paired
+    assert math.isclose(row["delta"], -0.11, abs_tol=0.01)
+    # the two reference seeds differ by 0.02: a seed term is measured and widens the interval
+    assert row["sigma_seed"] > 0.005 and row["half_width"] > 1.96 * row["sigma_seed"]
+    assert row["resolved"] and row["reference_seeds"] == 2
+    # the paper's gap is taken as it is for the buckets and marked against the interval
+    from drope_traj.bench.sweeps import PAPER_TABLE2
+
+    kin = next(r for r in table2.paired_rows(jobs) if r["column"] == "kinematic_metrics")
+    paper = PAPER_TABLE2["intra_head"]["kinematic_metrics"]
+    paper -= PAPER_TABLE2["head_by_head"]["kinematic_metrics"]
+    assert math.isclose(kin["paper_gap"], paper)
+    assert kin["paper_inside"] is (abs(paper - kin["delta"]) <= kin["half_width"])
+    # minADE: the paper's relative gap applied to this setting's level
+    ade = next(
+        r for r in table2.paired_rows(jobs) if r["column"] == "min_average_displacement_error"
+    )
+    relative = PAPER_TABLE2["intra_head"]["minADE"] / PAPER_TABLE2["head_by_head"]["minADE"] - 1
+    assert math.isclose(ade["paper_gap"], relative * 0.7, rel_tol=0.05)
+
+
+def test_the_frame_test_is_paired_over_scenes_without_a_seed_term(tmp_path: Path) -> None:
+    _job(tmp_path, "head_by_head_s0", "head_by_head", 0, {}, frame_shift=-0.002, noise=0.0)
+    _job(tmp_path, "scene_centric_s0", "scene_centric", 0, {}, frame_shift=-0.08, noise=0.01)
+    rows = {
+        r["variant"]: r
+        for r in table2.frame_rows(table2.load_jobs(tmp_path))
+        if r["column"] == "metametric"
+    }
+    assert math.isclose(rows["scene_centric"]["delta"], -0.08, abs_tol=0.01)
+    assert rows["scene_centric"]["resolved"] and rows["scene_centric"]["scenes"] == len(SCENES)
+    assert math.isclose(rows["head_by_head"]["delta"], -0.002, abs_tol=1e-9)
+
+
+def test_the_report_files_are_written(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    _job(runs, "head_by_head_s0", "head_by_head", 0, {}, frame_shift=0.0)
+    _job(runs, "rope_only_s0", "rope_only", 0, {"metametric": 0.69})
+    out = tmp_path / "table2"
+    assert table2.main([str(runs), "--out", str(out)]) == 0
+    text = out.with_suffix(".md").read_text()
+    assert "`rope_only`" in text and "scene noise only" in text
+    assert out.with_suffix(".png").stat().st_size > 0
+    with open(out.with_suffix(".csv"), newline="") as fh:
+        tables = {r["table"] for r in csv.DictReader(fh)}
+    assert tables == {"variant", "paired", "frame"}
+
+
+def test_a_job_folder_without_scores_is_named(tmp_path: Path) -> None:
+    folder = tmp_path / "rpe_s0"
+    folder.mkdir()
+    (folder / "job.json").write_text(json.dumps({"variant": "rpe", "seed": 0}))
+    with pytest.raises(SystemExit, match="rpe_s0"):
+        table2.load_jobs(tmp_path)
+    with pytest.raises(SystemExit, match="no job.json"):
+        table2.load_jobs(tmp_path / "missing")
