@@ -170,7 +170,16 @@ def test_03_sweeps_tables_and_curves_from_a_multirun(
         [0, 1],
         wandb_runs=(3,),
     )
-    book = execute("03_sweeps.ipynb", {"DROPE_NB_LOG_ROOT": str(tmp_path / "logs")}, monkeypatch)
+    from tests.bench.test_table2 import _job
+
+    runs = tmp_path / "table2"
+    _job(runs, "head_by_head_s0", "head_by_head", 0, {}, frame_shift=-0.01)
+    _job(runs, "scene_centric_s0", "scene_centric", 0, {"metametric": 0.6}, frame_shift=-0.1)
+    book = execute(
+        "03_sweeps.ipynb",
+        {"DROPE_NB_LOG_ROOT": str(tmp_path / "logs"), "DROPE_NB_TABLE2": str(runs)},
+        monkeypatch,
+    )
     out = text_output(book)
     assert (
         "4 jobs in" in out and "table from the test split" in out and "W&B offline runs: 1" in out
@@ -183,5 +192,6 @@ def test_03_sweeps_tables_and_curves_from_a_multirun(
         if "text/markdown" in o.get("data", {})
     ]
     assert markdown and "| `rpe` | 0,1 |" in markdown[0]
-    assert images(book) == 2
+    assert any("`scene_centric`" in m and "Frame test" in m for m in markdown[1:])
+    assert images(book) == 3
     assert str(sweep) in out
