@@ -105,9 +105,12 @@ def test_the_report_files_are_written(tmp_path: Path) -> None:
     _job(runs, "head_by_head_s0", "head_by_head", 0, {}, frame_shift=0.0)
     _job(runs, "rope_only_s0", "rope_only", 0, {"metametric": 0.69})
     out = tmp_path / "table2"
-    assert table2.main([str(runs), "--out", str(out)]) == 0
+    notes = tmp_path / "notes.md"
+    notes.write_text("## Reading\nby hand\n")
+    assert table2.main([str(runs), "--out", str(out), "--notes", str(notes)]) == 0
     text = out.with_suffix(".md").read_text()
     assert "`rope_only`" in text and "scene noise only" in text
+    assert text.endswith("## Reading\nby hand\n") and f"--notes {notes}" in text
     assert out.with_suffix(".png").stat().st_size > 0
     with open(out.with_suffix(".csv"), newline="") as fh:
         tables = {r["table"] for r in csv.DictReader(fh)}

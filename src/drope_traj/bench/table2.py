@@ -25,7 +25,8 @@ From those this builds, against the reference variant (head-by-head):
 
 Usage::
 
-    python -m drope_traj.bench.table2 results/table2/runs --out results/table2
+    python -m drope_traj.bench.table2 results/table2/runs --out results/table2 \\
+        --notes results/table2/notes.md
 """
 
 from __future__ import annotations
@@ -351,13 +352,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("runs", type=Path, help="folder of <variant>_s<seed>/ job folders")
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md, .csv, .png")
+    parser.add_argument(
+        "--notes", type=Path, default=None, help="Markdown appended to the report (the reading)"
+    )
     args = parser.parse_args(argv)
     jobs = load_jobs(args.runs)
     variants, paired, frame = variant_rows(jobs), paired_rows(jobs), frame_rows(jobs)
     command = f"python -m drope_traj.bench.table2 {args.runs}"
     if args.out is not None:
         command += f" --out {args.out}"
+    if args.notes is not None:
+        command += f" --notes {args.notes}"
     text = markdown(jobs, variants, paired, frame, command)
+    if args.notes is not None:
+        text += "\n" + args.notes.read_text()
     emit_report(text, args.out)
     if args.out is not None:
         tables = [
