@@ -486,10 +486,11 @@ class DRoPETrajModule(LightningModule):
         values = {}
         for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
             metric = self.lane_offset[f"{stage}_{name}"]
-            if metric.update_count and float(metric.count.sum()) > 0:
-                curve = metric.compute()
+            if metric.update_count:  # as for realism: only epochs with rollouts
+                curve = metric.compute()  # synced; NaN at a step no agent reached
                 for h, v in LaneOffset.at_horizons(curve).items():
-                    values[f"{stage}/{prefix}lane_offset_{h}"] = v
+                    if math.isfinite(v):
+                        values[f"{stage}/{prefix}lane_offset_{h}"] = v
             metric.reset()
         if values:
             self.log_dict(values, sync_dist=False)
