@@ -42,9 +42,11 @@ from pathlib import Path
 
 from drope_traj.bench.common import emit_report, save_figure
 from drope_traj.bench.paired import COLUMNS
+from drope_traj.bench.paired import paired_rows as scene_paired
 from drope_traj.bench.power import Z_95, read_per_scenario, spreads
 from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
 from drope_traj.fileio import atomic_write_json, write_csv
+from drope_traj.metrics.reference import gap_closed as place_between
 
 JOB_FILE = "job.json"
 SCORES_FILE = "per_scenario.csv"
@@ -113,8 +115,7 @@ def _mean(scores: Scores, column: str) -> float:
 
 def gap_closed(scores: Scores, column: str) -> float:
     """(model - CV) / (log - CV) of the scene means of ``column``."""
-    model, cv, log = (_mean(scores, p + column) for p in ("", "cv_", "log_"))
-    return (model - cv) / (log - cv) if log != cv else math.nan
+    return place_between(*(_mean(scores, p + column) for p in ("", "cv_", "log_")))
 
 
 def variant_rows(jobs: Sequence[Job]) -> list[dict]:
@@ -124,19 +125,19 @@ def variant_rows(jobs: Sequence[Job]) -> list[dict]:
         mine = [j for j in jobs if j.variant == variant]
         row: dict = {"variant": variant, "seeds": len(mine), "scenes": len(mine[0].scores)}
         for column, _ in COLUMNS:
-            row[column] = statistics.fmean(_mean(j.scores, column) for j in mine)
+            row[column] = _mean_of(mine, column)
         for prefix in ("cv_", "log_"):
-            row[prefix + "metametric"] = statistics.fmean(
-                _mean(j.scores, prefix + "metametric") for j in mine
-            )
+            row[prefix + "metametric"] = _mean_of(mine, prefix + "metametric")
         for column in GAP_COLUMNS:
             row["gap_" + column] = statistics.fmean(gap_closed(j.scores, column) for j in mine)
         rows.append(row)
     return rows
 
 
-def _seed_averaged(jobs: Sequence[Job], column: str, scenes: Sequence[str]) -> list[float]:
-    return [statistics.fmean(j.scores[s][column] for j in jobs) for s in scenes]
+def _seed_averaged(tables: Sequence[Scores], scenes: Sequence[str]) -> Scores:
+    """Per scene, every :data:`COLUMNS` score averaged over the seeds' tables."""
+    columns = [c for c, _ in COLUMNS]
+    return {s: {c: statistics.fmean(t[s][c] for t in tables) for c in columns} for s in scenes}
 
 
 def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list[dict]:
@@ -152,21 +153,17 @@ def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list
         scenes = sorted(set.intersection(*(set(j.scores) for j in (*ref, *mine))))
         if len(scenes) < 2:
             raise SystemExit(f"table2: {variant} and {reference} share fewer than 2 scenes")
-        for column, label in COLUMNS:
-            d = [
-                a - b
-                for a, b in zip(
-                    _seed_averaged(mine, column, scenes),
-                    _seed_averaged(ref, column, scenes),
-                    strict=True,
-                )
-                if math.isfinite(a - b)
-            ]
+        n, by_scene = scene_paired(
+            _seed_averaged([j.scores for j in ref], scenes),
+            _seed_averaged([j.scores for j in mine], scenes),
+        )  # variant - reference, scene noise only
+        for (column, label), r in zip(COLUMNS, by_scene, strict=True):
             sigma_seed = (
                 spreads([j.scores for j in ref], column)["sigma_seed"] if len(ref) > 1 else 0.0
             )
-            var = statistics.variance(d) / len(d) + sigma_seed**2 * (1 / len(mine) + 1 / len(ref))
-            delta, half = statistics.fmean(d), Z_95 * math.sqrt(var)
+            seed_var = sigma_seed**2 * (1 / len(mine) + 1 / len(ref))
+            delta = r["delta"]
+            half = Z_95 * math.sqrt((r["half_width"] / Z_95) ** 2 + seed_var)
             paper = _paper_gap(variant, reference, column, _mean_of(ref, column))
             rows.append(
                 {
@@ -175,7 +172,7 @@ def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list
                     "column": column,
                     "seeds": len(mine),
                     "reference_seeds": len(ref),
-                    "scenes": len(d),
+                    "scenes": n,
                     "delta": delta,
                     "half_width": half,
                     "sigma_seed": sigma_seed,
@@ -209,24 +206,21 @@ def frame_rows(jobs: Sequence[Job]) -> list[dict]:
         if not mine:
             continue
         scenes = sorted(set.intersection(*(set(j.scores) & set(j.frame) for j in mine)))
-        for column, label in COLUMNS:
-            d = [
-                statistics.fmean(j.frame[s][column] - j.scores[s][column] for j in mine)
-                for s in scenes
-            ]
-            d = [x for x in d if math.isfinite(x)]
-            delta = statistics.fmean(d)
-            half = Z_95 * statistics.stdev(d) / math.sqrt(len(d)) if len(d) > 1 else math.nan
+        n, by_scene = scene_paired(
+            _seed_averaged([j.scores for j in mine], scenes),
+            _seed_averaged([j.frame for j in mine], scenes),
+        )  # frame-shifted - plain
+        for (column, label), r in zip(COLUMNS, by_scene, strict=True):
             rows.append(
                 {
                     "variant": variant,
                     "metric": label,
                     "column": column,
                     "seeds": len(mine),
-                    "scenes": len(d),
-                    "delta": delta,
-                    "half_width": half,
-                    "resolved": abs(delta) > half,
+                    "scenes": n,
+                    "delta": r["delta"],
+                    "half_width": r["half_width"],
+                    "resolved": r["resolved"],
                 }
             )
     return rows
