@@ -10,7 +10,9 @@ import torch
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_NUM_FUTURE
+from drope_traj.model.inputs import map_inputs
 from drope_traj.model.lane_offset import LaneOffset
+from drope_traj.nn.map_anchor import MapPoints
 from drope_traj.womd.arrays import MapKind
 
 from .conftest import synthetic_batch
@@ -30,6 +32,10 @@ def _straight_road(space: ActionSpace) -> SceneBatch:
     )
 
 
+def _lanes(batch: SceneBatch) -> MapPoints:
+    return MapPoints.from_map_inputs(map_inputs(batch))
+
+
 def test_the_offset_is_the_sideways_distance_to_the_lane_either_way_along_it(
     space: ActionSpace,
 ) -> None:
@@ -42,7 +48,7 @@ def test_the_offset_is_the_sideways_distance_to_the_lane_either_way_along_it(
     selected = torch.zeros(b, a, dtype=torch.bool)
     selected[:, :2] = True
     metric = LaneOffset()
-    metric.update(torch.stack((x, y), dim=-1), heading, selected, batch)
+    metric.update(torch.stack((x, y), dim=-1), heading, selected, _lanes(batch))
     curve = metric.compute()  # [S]
     torch.testing.assert_close(curve, 0.1 * torch.arange(1, s + 1, dtype=torch.float64))
     assert LaneOffset.at_horizons(curve) == {
@@ -61,7 +67,9 @@ def test_steps_that_are_not_valid_or_see_no_lane_do_not_count(space: ActionSpace
     valid = torch.ones(b, a, s, dtype=torch.bool)
     valid[:, :, -1] = False
     metric = LaneOffset()
-    metric.update(pos, torch.zeros(b, 1, a, s), torch.ones(b, a, dtype=torch.bool), batch, valid)
+    metric.update(
+        pos, torch.zeros(b, 1, a, s), torch.ones(b, a, dtype=torch.bool), _lanes(batch), valid
+    )
     curve = metric.compute()
     assert math.isnan(float(curve[0])) and math.isnan(float(curve[-1]))
     torch.testing.assert_close(curve[1:-1], torch.ones(s - 2, dtype=torch.float64))

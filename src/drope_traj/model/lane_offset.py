@@ -17,7 +17,6 @@ from torchmetrics import Metric
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
-from drope_traj.model.inputs import map_inputs
 from drope_traj.nn.map_anchor import MapPoints, map_anchor_features
 from drope_traj.womd.arrays import ObjectType
 
@@ -44,7 +43,9 @@ def drifting_candidates(batch: SceneBatch, min_speed_mps: float = 2.0) -> torch.
 class LaneOffset(Metric):
     """Mean |lateral offset| (m) to the nearest lane running the agent's way, per future step.
 
-    ``update(pos [B, R, A, S, 2], heading [B, R, A, S], selected [B, A], batch, valid=None)``
+    ``update(pos [B, R, A, S, 2], heading [B, R, A, S], selected [B, A], map_points,
+    valid=None)`` (``map_points``: :meth:`MapPoints.from_map_inputs` of the batch, built once
+    for the model's, CV's and the log's update)
     (``valid [B, A, S]``: steps that count, e.g. the log's valid steps); ``compute()`` returns
     ``[S]``, NaN at a step no agent reached. Steps with no lane within the anchor's reach (20 m)
     do not count.
@@ -63,14 +64,12 @@ class LaneOffset(Metric):
         pos: torch.Tensor,
         heading: torch.Tensor,
         selected: torch.Tensor,
-        batch: SceneBatch,
+        map_points: MapPoints,
         valid: torch.Tensor | None = None,
     ) -> None:
         b, r, a, s, _ = pos.shape
         features = map_anchor_features(
-            pos.reshape(b, -1, 2),
-            heading.reshape(b, -1),
-            MapPoints.from_map_inputs(map_inputs(batch)),
+            pos.reshape(b, -1, 2), heading.reshape(b, -1), map_points
         ).reshape(b, r, a, s, -1)  # [B, R, A, S, 10]
         lateral = (10.0 * features[..., 1]).abs()  # [B, R, A, S] m, the offset's sideways part
         distance = 10.0 * features[..., 0:2].norm(dim=-1)  # [B, R, A, S], clipped at the reach

@@ -44,6 +44,7 @@ from drope_traj.model.lane_offset import LaneOffset, drifting_candidates
 from drope_traj.model.recovery import LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
+from drope_traj.nn.map_anchor import MapPoints
 from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.rollouts import logged_rollouts
 
@@ -408,12 +409,13 @@ class DRoPETrajModule(LightningModule):
             key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
             self.log(key, metric, batch_size=batch.batch_size)
         drifting = drifting_candidates(batch) & result.sim_mask  # [B, A]
+        lanes = MapPoints.from_map_inputs(map_inputs(batch))
         for name, res in (("model", result), ("cv", cv)):
             self.lane_offset[f"{stage}_{name}"].update(
-                res.state[..., :2], res.state[..., 2], drifting, batch
+                res.state[..., :2], res.state[..., 2], drifting, lanes
             )
         self.lane_offset[f"{stage}_log"].update(
-            target[:, None], batch.agent_heading[:, None, :, future], drifting, batch, valid
+            target[:, None], batch.agent_heading[:, None, :, future], drifting, lanes, valid
         )
         if self.realism is not None:
             scenarios = logged_scenarios(batch)
