@@ -16,6 +16,7 @@ import hydra
 import lightning as L
 import pytest
 import torch
+from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from drope_traj.errors import UsageError
@@ -280,6 +281,32 @@ def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_
         r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"]
     )
     assert "| `rpe` |" in (out / "train_step.md").read_text()
+
+
+def test_collision_bench_counts_model_cv_and_log_on_the_same_pairs(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
+    from drope_traj.bench.cli import main as bench_main
+
+    ckpt_dir = tmp_path / "ckpt"
+    train(compose_cfg("train", two_steps_with_last_checkpoint(data_root, ckpt_dir)))
+    GlobalHydra.instance().clear()  # the suite composes its own config, as from the shell
+    out = tmp_path / "bench"
+    overrides = [o for o in tiny(data_root) if not o.startswith(("logger", "trainer", "extras"))]
+    argv = ["collisions", "--ckpt", str(ckpt_dir / "last.ckpt"), "--split", "test"]
+    argv += ["--batches", "2", "--rollouts", "2", "--out", str(out), "--overrides", *overrides]
+    assert bench_main(argv) == 0
+    report = json.loads((out / "collisions.json").read_text())
+    counts = report["counts"]
+    assert counts["model"]["pairs"] == counts["cv"]["pairs"] == 2 * counts["log"]["pairs"] > 0
+    first = report["rows"][0]
+    assert first["kind"] == "all" and 0.0 <= first["model_rate"] <= 1.0
+    # the kinds split the collisions without a remainder
+    for src in ("model", "cv", "log"):
+        kinds = sum(r[f"{src}_rate"] for r in report["rows"][1:])
+        assert kinds == pytest.approx(first[f"{src}_rate"])
+    assert "| rear end |" in (out / "collisions.md").read_text()
+    assert (out / "collisions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_eval_places_realism_between_constant_velocity_and_the_log(

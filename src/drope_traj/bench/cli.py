@@ -21,6 +21,7 @@ SUITES = {
     "rollout": "closed-loop rollout time and KV-cache speed-up",
     "wosac": "WOSAC metric speed per scenario",
     "train-step": "training step wall time per attention variant on real shards",
+    "collisions": "collision kinds of a checkpoint's rollouts (vs CV and the log)",
     "learning-curve": "closed-loop learning curve of a run's step checkpoints (vs CV and the log)",
 }
 
