@@ -111,7 +111,7 @@ def test_the_report_files_are_written(tmp_path: Path) -> None:
     text = out.with_suffix(".md").read_text()
     assert "`rope_only`" in text and "scene noise only" in text
     assert text.endswith("## Reading\nby hand\n") and f"--notes {notes}" in text
-    assert out.with_suffix(".png").stat().st_size > 0
+    assert out.with_suffix(".png").stat().st_size > 0 and "](table2.png)" in text
     with open(out.with_suffix(".csv"), newline="") as fh:
         tables = {r["table"] for r in csv.DictReader(fh)}
     assert tables == {"variant", "paired", "frame"}

@@ -11,11 +11,11 @@ source is listed as failed or still running.
 
 The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
-    python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation
+    python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation_400
 
-which writes ``ablation.md`` (mean ± std over seeds per variant, differences to a reference
-variant paired by seed, the commands and seeds), ``ablation.csv`` (one row per job) and
-``ablation.png`` (every seed's minADE and realism meta-metric per variant). Only standard-library
+which writes ``<out>.md`` (mean ± std over seeds per variant, differences to a reference
+variant paired by seed, the commands and seeds), ``<out>.csv`` (one row per job) and
+``<out>.png`` (every seed's minADE and realism meta-metric per variant). Only standard-library
 types are used, so a notebook can turn the rows into whatever frame library it likes.
 """
 

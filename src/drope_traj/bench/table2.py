@@ -25,7 +25,7 @@ From those this builds, against the reference variant (head-by-head):
 
 Usage::
 
-    python -m drope_traj.bench.table2 results/table2/runs --out results/table2 \\
+    python -m drope_traj.bench.table2 results/table2/runs --out results/ablation \\
         --notes results/table2/notes.md
 """
 
@@ -231,7 +231,12 @@ def _f(v: float, digits: int = 4) -> str:
 
 
 def markdown(
-    jobs: Sequence[Job], variants: list[dict], paired: list[dict], frame: list[dict], command: str
+    jobs: Sequence[Job],
+    variants: list[dict],
+    paired: list[dict],
+    frame: list[dict],
+    command: str,
+    figure: str | None = None,
 ) -> str:
     lines = [
         "# Table 2 from converged models",
@@ -239,6 +244,7 @@ def markdown(
         f"Command: `{command}`  ",
         "Jobs: " + ", ".join(f"`{j.name}` (step {j.meta.get('step', '?')})" for j in jobs),
         "",
+        *([f"![gap closed per variant and the frame test]({figure})", ""] if figure else []),
         "## Variants (test scenes; realism between constant velocity and the log)",
         "",
         "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map gap "
@@ -357,7 +363,8 @@ def main(argv: list[str] | None = None) -> int:
         command += f" --out {args.out}"
     if args.notes is not None:
         command += f" --notes {args.notes}"
-    text = markdown(jobs, variants, paired, frame, command)
+    figure = None if args.out is None else args.out.with_suffix(".png").name
+    text = markdown(jobs, variants, paired, frame, command, figure)
     if args.notes is not None:
         text += "\n" + args.notes.read_text()
     emit_report(text, args.out)
