@@ -117,6 +117,22 @@ def test_the_report_files_are_written(tmp_path: Path) -> None:
     assert tables == {"variant", "paired", "frame"}
 
 
+def test_summary_numbers_are_seed_averaged_and_missing_ones_stay_empty(tmp_path: Path) -> None:
+    for seed, ade in ((0, 1.0), (1, 1.2)):
+        _job(tmp_path, f"head_by_head_s{seed}", "head_by_head", seed, {})
+        meta_file = tmp_path / f"head_by_head_s{seed}" / "job.json"
+        meta = json.loads(meta_file.read_text())
+        meta["summary"] = {"agent_minADE": ade, "lane_offset_8s": 2.0}
+        meta_file.write_text(json.dumps(meta))
+    _job(tmp_path, "rope_only_s0", "rope_only", 0, {})  # evaluated before the summary existed
+    jobs = table2.load_jobs(tmp_path)
+    rows = {r["variant"]: r for r in table2.variant_rows(jobs)}
+    assert math.isclose(rows["head_by_head"]["agent_minADE"], 1.1)
+    assert math.isnan(rows["rope_only"]["agent_minADE"])
+    text = table2.markdown(jobs, list(rows.values()), [], [], "cmd")
+    assert "| 1.100 |" in text and "| 2.00 |" in text and "| — |" in text
+
+
 def test_a_job_folder_without_scores_is_named(tmp_path: Path) -> None:
     folder = tmp_path / "rpe_s0"
     folder.mkdir()

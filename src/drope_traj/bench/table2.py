@@ -5,7 +5,9 @@ A converged model of the ``converge`` setting costs ~35 minutes of this machine 
 committed folder under ``results/table2/runs/<variant>_s<seed>/``:
 
 - ``job.json``: ``variant``, ``seed``, ``step`` and the exact ``train`` / ``eval`` / ``frame``
-  commands (plus anything else worth keeping, e.g. wall times);
+  commands (plus anything else worth keeping, e.g. wall times), and optionally ``summary``:
+  whole-split numbers of the evaluation's ``metrics.json`` (:data:`SUMMARY_KEYS`: the per-agent
+  2 Hz minADE, the lane offset after 8 s);
 - ``per_scenario.csv``: ``drope-eval``'s per-scene scores on the test scenes;
 - ``frame_per_scenario.csv`` (optional): the same checkpoint and scenes with
   ``model.random_frame_shift`` (item 6 of the issue: what reading the global frame costs).
@@ -13,7 +15,8 @@ committed folder under ``results/table2/runs/<variant>_s<seed>/``:
 From those this builds, against the reference variant (head-by-head):
 
 - per variant: realism and gap closed between constant velocity and the log (per seed, then
-  averaged), the buckets, WOSAC minADE, collision and off-road rates;
+  averaged), the buckets, WOSAC minADE (the headline, scene-level at 10 Hz) and the per-agent
+  2 Hz one, collision and off-road rates, the lane offset;
 - paired differences over the shared scenes, with a 95 % interval
   ``1.96 * sqrt(var_scene / N + sigma_seed^2 (1 / n_v + 1 / n_ref))``: ``var_scene`` from the
   per-scene differences of the seed-averaged scores, ``sigma_seed`` the reference's seed spread
@@ -59,6 +62,14 @@ PAPER_KEYS = {
     "kinematic_metrics": "kinematic_metrics",
     "interactive_metrics": "interactive_metrics",
     "map_based_metrics": "map_based_metrics",
+}
+
+#: Whole-split numbers a job folder may carry in ``job.json["summary"]`` (copied from the
+#: evaluation's ``metrics.json``, which has no per-scene rows for them): seed-averaged only.
+SUMMARY_KEYS = {
+    "agent_minADE": "test/agent_minADE",  # per-agent 2 Hz minimum, the second minADE column
+    "cv_agent_minADE": "test/cv_agent_minADE",
+    "lane_offset_8s": "test/lane_offset_8s",  # drift off the lane after 8 s (model.lane_offset)
 }
 
 Scores = dict[str, dict[str, float]]  # scenario id -> column -> value
@@ -130,6 +141,8 @@ def variant_rows(jobs: Sequence[Job]) -> list[dict]:
             row[prefix + "metametric"] = _mean_of(mine, prefix + "metametric")
         for column in GAP_COLUMNS:
             row["gap_" + column] = statistics.fmean(gap_closed(j.scores, column) for j in mine)
+        for key in SUMMARY_KEYS:
+            row[key] = _summary(mine, key)
         rows.append(row)
     return rows
 
@@ -182,6 +195,12 @@ def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list
                 }
             )
     return rows
+
+
+def _summary(jobs: Sequence[Job], key: str) -> float:
+    """Seed mean of ``job.json["summary"][key]``; NaN if any job lacks it."""
+    values = [float(j.meta.get("summary", {}).get(key, math.nan)) for j in jobs]
+    return statistics.fmean(values) if all(math.isfinite(v) for v in values) else math.nan
 
 
 def _mean_of(jobs: Sequence[Job], column: str) -> float:
@@ -248,8 +267,8 @@ def markdown(
         "## Variants (test scenes; realism between constant velocity and the log)",
         "",
         "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map gap "
-        "| WOSAC minADE (m) | collision | off-road |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| WOSAC minADE (m) | 2 Hz minADE (m) | collision | off-road | lane offset 8 s (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in variants:
         lines.append(
@@ -257,8 +276,9 @@ def markdown(
             f"({_f(r['cv_metametric'], 3)} / {_f(r['log_metametric'], 3)}) "
             f"| {_f(r['gap_metametric'], 3)} | {_f(r['gap_kinematic_metrics'], 2)} / "
             f"{_f(r['gap_interactive_metrics'], 2)} / {_f(r['gap_map_based_metrics'], 2)} "
-            f"| {_f(r['min_average_displacement_error'], 3)} "
-            f"| {_f(r['simulated_collision_rate'], 3)} | {_f(r['simulated_offroad_rate'], 3)} |"
+            f"| {_f(r['min_average_displacement_error'], 3)} | {_f(r['agent_minADE'], 3)} "
+            f"| {_f(r['simulated_collision_rate'], 3)} | {_f(r['simulated_offroad_rate'], 3)} "
+            f"| {_f(r['lane_offset_8s'], 2)} |"
         )
     if paired:
         lines += [
