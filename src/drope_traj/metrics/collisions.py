@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from drope_traj.kinematics import wrap_angle
-from drope_traj.layout import WOMD_CURRENT_INDEX
+from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics.features import CORNER_ROUNDING_FACTOR, distance_to_nearest_object
 from drope_traj.metrics.geometry import box_signed_distance
 from drope_traj.metrics.scene import Scenes
@@ -34,7 +34,6 @@ drives into it; side by side, same way; opposite headings; headings 30-150° apa
 SAME_DIRECTION_DEG = 30.0
 MOVING_SPEED = 0.5  # m/s: slower counts as stationary
 TURNING_DEG = 20.0  # heading change since the current step that counts as turning
-_DT = 0.1
 
 
 @dataclass(frozen=True)
@@ -86,7 +85,7 @@ def first_collisions(scenes: Scenes) -> CollisionEvents:
     r, e = collided.nonzero(as_tuple=True)  # [P]
     t = hit[r, e].int().argmax(dim=-1) + c + 1  # [P], first overlap, full 10 Hz index
     a = ev[e]  # [P] scored object's column
-    # The nearest box at that step is the one it overlaps (the first overlap is with it).
+    # The other object: the deepest overlap at that step (a crowd can overlap several boxes).
     radius = CORNER_ROUNDING_FACTOR / 2 * torch.minimum(length, width)  # [S, T]
     half_l, half_w = length / 2 - radius, width / 2 - radius  # [S, T]
     dx = x[r, :, t] - x[r, a, t][:, None]  # [P, S]
@@ -108,7 +107,7 @@ def first_collisions(scenes: Scenes) -> CollisionEvents:
     fwd = dx[p, o] * cos + dy[p, o] * sin  # [P]
     lat = -dx[p, o] * sin + dy[p, o] * cos
     dpsi = wrap_angle(h[r, o, t] - h[r, a, t])
-    speed_o = torch.hypot(x[r, o, t] - x[r, o, t - 1], y[r, o, t] - y[r, o, t - 1]) / _DT
+    speed_o = torch.hypot(x[r, o, t] - x[r, o, t - 1], y[r, o, t] - y[r, o, t - 1]) / WOMD_DT
     turned = wrap_angle(h[r, a, t] - h[r, a, c]).abs() > math.radians(TURNING_DEG)
     return CollisionEvents(
         num_pairs=int(collided.numel()),
