@@ -75,7 +75,9 @@ def rows(counts: dict[str, Counter]) -> list[dict[str, float]]:
     return out
 
 
-def markdown(table: list[dict[str, float]], counts: dict[str, Counter], command: str) -> str:
+def markdown(
+    table: list[dict[str, float]], counts: dict[str, Counter], command: str, figure: str
+) -> str:
     lines = [
         "# Collision kinds: model, constant velocity and the logged future",
         "",
@@ -101,7 +103,7 @@ def markdown(table: list[dict[str, float]], counts: dict[str, Counter], command:
             f"| {r['kind'].replace('_', ' ')} | {r['model_rate']:.3f} | {r['cv_rate']:.3f} "
             f"| {r['log_rate']:.3f} | {extra[0]} | {extra[1]} |"
         )
-    lines += ["", "![collision kinds](collisions.png)", ""]
+    lines += ["", f"![collision kinds]({figure})", ""]
     return "\n".join(lines)
 
 
@@ -127,24 +129,23 @@ def plot(table: list[dict[str, float]], path: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import hydra
-    from hydra import compose, initialize_config_dir
     from tqdm import tqdm
 
-    from drope_traj import schema  # noqa: F401  (registers the schemas and resolvers)
+    from drope_traj.bench.train_step import compose_train
     from drope_traj.hydra_utils import load_checkpoint
     from drope_traj.metrics.collisions import first_collisions
     from drope_traj.metrics.scene import build_scenes
     from drope_traj.model.baselines import constant_velocity
     from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
-    from drope_traj.paths import CONF_DIR
     from drope_traj.womd.rollouts import logged_rollouts
 
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("eval", overrides=[*args.overrides, "data.num_workers=0"])
+    cfg = compose_train([*args.overrides, "data.num_workers=0"], config_name="eval")
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.setup("validate" if args.split == "val" else "test")
     model = hydra.utils.instantiate(cfg.model)
-    model.load_state_dict(load_checkpoint(args.ckpt)["state_dict"])
+    checkpoint = load_checkpoint(args.ckpt, "--ckpt")
+    model.check_checkpoint_settings(checkpoint, f"--ckpt {args.ckpt}")  # radii, map anchor
+    model.load_state_dict(checkpoint["state_dict"])
     model.eval()
     loader = datamodule.val_dataloader() if args.split == "val" else datamodule.test_dataloader()
     counts = {src: Counter() for src in SOURCES}
@@ -182,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     }
     atomic_write_text(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     plot(table, stem.with_suffix(".png"))
-    text = markdown(table, counts, command).replace("collisions.png", f"{args.name}.png")
+    text = markdown(table, counts, command, stem.with_suffix(".png").name)
     atomic_write_text(stem.with_suffix(".md"), text)
     print(text)
     return 0

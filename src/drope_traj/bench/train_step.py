@@ -47,15 +47,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--name", default="train_step", help="output file stem")
 
 
-def compose_train(overrides: list[str]):
-    """The ``drope-train`` config for ``overrides`` (no run directory is made)."""
+def compose_train(overrides: list[str], config_name: str = "train"):
+    """The ``drope-train`` config (or ``conf/<config_name>.yaml``) for ``overrides`` (no run
+    directory is made)."""
     from hydra import compose, initialize_config_dir
 
     from drope_traj import schema  # noqa: F401  (registers the schemas and resolvers)
     from drope_traj.paths import CONF_DIR
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=overrides)
+        return compose(config_name, overrides=overrides)
 
 
 def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
