@@ -12,7 +12,13 @@ from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_STEPS
-from drope_traj.model.recovery import LateralRecovery, perturb_lateral, recovery_profile
+from drope_traj.model.recovery import (
+    HeadingRecovery,
+    LateralRecovery,
+    drift_profile,
+    perturb_lateral,
+    recovery_profile,
+)
 from drope_traj.womd.arrays import ObjectType
 
 from .conftest import synthetic_batch
@@ -114,6 +120,57 @@ def test_no_draw_leaves_the_batch_as_it_is_and_equal_seeds_draw_alike(space: Act
     a, n = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(5))
     b, m = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(5))
     assert n == m and torch.equal(a.agent_pos, b.agent_pos) and torch.equal(a.action, b.action)
+
+
+def test_the_drift_grows_into_t0_with_the_given_rate_then_returns_with_its_derivative_as_rate():
+    start, duration = torch.tensor([6, 3]), torch.tensor([6, 4])
+    slope = torch.tensor([1.0, -0.6], dtype=torch.float64)
+    shift, rate = drift_profile(start, slope, 4, duration, TOKEN_NUM_STEPS)
+    assert torch.all(shift[0, :3] == 0) and torch.all(shift[0, 12:] == 0)  # before t0 - R, after D
+    assert float(shift[0, 6]) == pytest.approx(1.0 * 4 * TOKEN_DT / 2)  # delta = slope R dt / 2
+    torch.testing.assert_close(rate[:, [6, 3]].diagonal(), slope)  # the heading error at t0
+    assert float(shift[0, 7]) > float(shift[0, 6])  # it drifts on a little while steering back
+    assert float(shift[1, 0]) < 0  # t0 < R: the drift had begun before the first step
+    central = (shift[:, 2:] - shift[:, :-2]) / (2 * TOKEN_DT)
+    inside = (rate[:, 1:-1] != 0) & (rate[:, :-2] != 0) & (rate[:, 2:] != 0)
+    torch.testing.assert_close(rate[:, 1:-1][inside], central[inside], atol=0.2, rtol=0.3)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])  # draws whose return ends before the last step
+def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(seed: int) -> None:
+    space = ActionSpace.from_grid()
+    batch = _straight_batch(space, [ObjectType.VEHICLE], [10.0])
+    cfg = HeadingRecovery(probability=1.0, min_heading_error_deg=6.0, max_heading_error_deg=6.0)
+    out, count = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(seed))
+    assert count == 1
+    t0 = int((out.action[0, 0] >= 0).float().argmax())  # first labelled step
+    assert torch.all(out.action[0, 0, :t0] == -1)  # the drift itself is never a label
+    y, heading = out.agent_pos[0, 0, :, 1], out.agent_heading[0, 0]  # [T]
+    side = math.copysign(1.0, float(heading[t0]))
+    assert float(heading[t0]) * side == pytest.approx(math.radians(6.0), rel=1e-6)
+    assert float(y[t0]) * side > 0  # off the line on the side it is turned to
+    torch.testing.assert_close(out.agent_pos[0, 0, :, 0], batch.agent_pos[0, 0, :, 0])
+    _, yaw_rate = space.decode(out.action[0, 0, t0], out.agent_type[0, 0], dtype=torch.float64)
+    assert float(yaw_rate) * side < 0  # the first recovery action turns back
+    state = torch.cat((out.agent_pos[0, 0, t0], heading[t0, None], out.agent_speed[0, 0, t0, None]))
+    path = space.replay(state, out.action[0, 0, t0:-1], out.agent_type[0, 0])  # [T - t0 - 1, 4]
+    # the labels chain from the reconstructed state at the current step, not from t0's own state,
+    # so a replay from t0 carries that chain's error as well
+    assert float((path[:, :2] - out.agent_pos[0, 0, t0 + 1 :]).norm(dim=-1).max()) < 0.5
+    assert float(y[-1]) == 0.0 and abs(float(path[-1, 1])) < 0.3  # back on y = 0 by the end
+
+
+@pytest.mark.parametrize(
+    ("cls", "kwargs", "key"),
+    [
+        (HeadingRecovery, {"max_heading_error_deg": 50.0}, "max_heading_error_deg"),
+        (HeadingRecovery, {"drift_steps": 0}, "drift_steps"),
+        (HeadingRecovery, {"probability": -0.1}, "probability"),
+    ],
+)
+def test_bad_drift_settings_name_their_key(cls: type, kwargs: dict, key: str) -> None:
+    with pytest.raises(ConfigValueError, match=f"model.recovery.*{key}"):
+        cls(**kwargs)
 
 
 @pytest.mark.parametrize(

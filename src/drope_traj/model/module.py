@@ -41,7 +41,7 @@ from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.lane_offset import LaneOffset, drifting_candidates
-from drope_traj.model.recovery import LateralRecovery, perturb_lateral
+from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.map_anchor import MapPoints
@@ -109,9 +109,11 @@ class DRoPETrajModule(LightningModule):
             it (CAT-K, :mod:`drope_traj.model.closed_loop`) instead of teacher forcing; validation
             and test losses stay teacher-forced so that curves remain comparable. None = teacher
             forcing. Usually a fine-tuning stage from a teacher-forced checkpoint (``init_from``).
-        recovery: shift some moving agents of each teacher-forced training batch sideways and
-            relabel them back onto the log (:mod:`drope_traj.model.recovery`); None = the logs
-            as they are. Validation and test never see it.
+        recovery: shift some moving agents of each teacher-forced training batch sideways (a
+            parallel shift, :class:`LateralRecovery`, or a drift with a heading error,
+            :class:`HeadingRecovery`) and relabel them back onto the log
+            (:mod:`drope_traj.model.recovery`); None = the logs as they are. Validation and test
+            never see it.
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
     step-based schedule for the new total and continues it at the restored step, i.e. the run
@@ -134,7 +136,7 @@ class DRoPETrajModule(LightningModule):
         reference_cache: str | None = None,
         on_nonfinite: str = "fail",
         closed_loop: ClosedLoopTraining | None = None,
-        recovery: LateralRecovery | None = None,
+        recovery: LateralRecovery | HeadingRecovery | None = None,
         random_frame_shift: float | None = None,
     ) -> None:
         super().__init__()
@@ -203,29 +205,36 @@ class DRoPETrajModule(LightningModule):
 
     def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
-        logits = self(batch)  # [B, A, T - 1, V]
-        labels = batch.action[:, :, : TOKEN_NUM_STEPS - 1].masked_fill(
-            ~batch.agent_mask[:, :, None], -1
-        )  # [B, A, T - 1]
-        return self._cross_entropy(logits, labels, batch)
+        steps = slice(0, TOKEN_NUM_STEPS - 1)
+        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
+        known = self._labelled(labels, batch)  # [B, A, T - 1]
+        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
+        return self._cross_entropy(logits, labels[known])
 
     def closed_loop_loss(
         self, batch: SceneBatch
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift."""
         targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
-        logits = self.net(targets.agents, map_inputs(batch))  # [B, A, T - 1, V]
-        return (*self._cross_entropy(logits, targets.labels, batch), targets.drift)
+        known = self._labelled(targets.labels, batch)  # [B, A, T - 1]
+        logits = self.net(targets.agents, map_inputs(batch), select=known)  # [N, V]
+        return (*self._cross_entropy(logits, targets.labels[known]), targets.drift)
+
+    @staticmethod
+    def _labelled(labels: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
+        """Tokens with an action label (``labels >= 0``); a batch without any is an error."""
+        known = labels >= 0
+        if not bool(known.any()):
+            raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
+        return known
 
     @staticmethod
     def _cross_entropy(
-        logits: torch.Tensor, labels: torch.Tensor, batch: SceneBatch
+        logits: torch.Tensor, labels: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        if not bool((labels >= 0).any()):
-            raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
-        loss = F.cross_entropy(logits.flatten(0, 2).float(), labels.flatten(), ignore_index=-1)
-        known = labels >= 0
-        acc = (logits.argmax(-1) == labels)[known].float().mean()
+        """Mean cross-entropy and top-1 accuracy of ``logits [N, V]`` against ``labels [N]``."""
+        loss = F.cross_entropy(logits.float(), labels)
+        acc = (logits.detach().argmax(-1) == labels).float().mean()
         return loss, acc
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:

@@ -360,6 +360,7 @@ class DRoPETraj(nn.Module):
         agents: AgentInputs,
         map_ctx: EncodedMap,
         caches: list[KVCache] | None = None,
+        select: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Action logits for agent tokens, given the encoded map.
 
@@ -369,9 +370,13 @@ class DRoPETraj(nn.Module):
                 batch holds R rollouts of each scene in a row (the map is then shared).
             caches: one :class:`KVCache` per block (rollout), extended in place; None = the
                 sequence starts at step 0 and nothing is kept.
+            select: bool ``[B, A, T]``: return only these tokens' logits. The head is as wide as
+                the vocabulary (~1 000 actions) and 30-40 % of a training batch's tokens are
+                padding or unlabelled, so the loss asks for the labelled ones only.
 
         Returns:
-            ``[B, A, T, V]`` logits of the action from each step to the next.
+            ``[B, A, T, V]`` logits of the action from each step to the next; ``[N, V]`` for the
+            ``N`` selected tokens (in ``x[select]`` order) with ``select``.
         """
         anchor = None if map_ctx.points is None else self.anchor_features(agents, map_ctx.points)
         x, pose, valid = self.agent_encoder(agents, anchor), agents.pose, agents.valid
@@ -381,7 +386,9 @@ class DRoPETraj(nn.Module):
         for i, block in enumerate(self.blocks):
             cache = None if caches is None else caches[i]
             x = block.forward_agents(x, pose, valid, ctx[i], cache, relations, pair_masks)
-        return self.head(x)  # [B, A, T, V]
+        if select is not None:
+            x = x[select]  # [N, C]
+        return self.head(x)  # [B, A, T, V] or [N, V]
 
     @staticmethod
     def anchor_features(agents: AgentInputs, points: MapPoints) -> torch.Tensor:
@@ -403,9 +410,12 @@ class DRoPETraj(nn.Module):
         a2m = within_radius(p_q, map_kv.pose[..., :2], self.a2m_radius)
         return a2a, a2m
 
-    def forward(self, agents: AgentInputs, map_inputs: MapInputs) -> torch.Tensor:
-        """Teacher-forced logits ``[B, A, T, V]`` for a whole sequence."""
-        return self.decode(agents, self.encode_map(map_inputs))
+    def forward(
+        self, agents: AgentInputs, map_inputs: MapInputs, select: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Teacher-forced logits ``[B, A, T, V]`` for a whole sequence (``[N, V]`` of the
+        ``select``-ed tokens, see :meth:`decode`)."""
+        return self.decode(agents, self.encode_map(map_inputs), select=select)
 
     def empty_caches(self) -> list[KVCache]:
         """Fresh temporal KV caches, one per block, for sequences of up to ``max_steps``."""
