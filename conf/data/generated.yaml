@@ -13,6 +13,7 @@ eval_batch_size: 8
 num_workers: 2
 seed: ${oc.select:seed,0}
 shuffle_window: 4          # shard pieces shuffled together (the deterministic shuffle buffer)
+size_batches: false        # true: training batches of scenes with similar agent counts (less padding)
 drop_last: true
 val_subset: null           # e.g. 64: closed-loop validation on the first 64 val scenes only
 pin_memory: false

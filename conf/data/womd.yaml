@@ -15,6 +15,7 @@ eval_batch_size: 16
 num_workers: 8
 seed: ${oc.select:seed,0}
 shuffle_window: 8
+size_batches: false        # true: training batches of scenes with similar agent counts (less padding)
 drop_last: true
 val_subset: 512            # fast closed-loop validation; null = the whole validation split
 pin_memory: true

@@ -14,7 +14,7 @@ from hydra.utils import instantiate
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.datamodule import EpochLoader, SceneDataModule
-from drope_traj.data.dataset import SceneStream, split_epoch
+from drope_traj.data.dataset import SceneStream, batches_by_size, split_epoch
 from drope_traj.data.shards import read_manifest
 from drope_traj.kinematics import ActionSpace
 from drope_traj.paths import CONF_DIR
@@ -87,15 +87,34 @@ def test_shuffle_is_deterministic_per_seed_and_epoch(shard_dir: Path) -> None:
     assert plain == _ids(EpochLoader(_stream(shard_dir), 0))  # eval order is fixed
 
 
-@pytest.mark.parametrize("workers", [0, 2])
-def test_mid_epoch_resume_sees_exactly_the_rest(shard_dir: Path, workers: int) -> None:
-    loader = EpochLoader(_stream(shard_dir, workers=workers, shuffle=True, seed=5), workers)
-    full = _ids(EpochLoader(_stream(shard_dir, workers=workers, shuffle=True, seed=5), workers))
+def test_batches_by_size_keeps_the_scenes_and_groups_similar_agent_counts() -> None:
+    counts = np.random.default_rng(0).integers(10, 129, size=64)
+    scenes = [{"agent_id": np.zeros(n), "name": i} for i, n in enumerate(counts)]
+    out = batches_by_size(scenes, 8, np.random.default_rng(1))
+    assert sorted(s["name"] for s in out) == list(range(64))
+    assert out == batches_by_size(scenes, 8, np.random.default_rng(1))  # deterministic
+    runs = [[len(s["agent_id"]) for s in out[i : i + 8]] for i in range(0, 64, 8)]
+    assert all(r == sorted(r) for r in runs)  # each batch is one run of the sorted counts
+    ordered = sorted(runs)
+    assert all(a[-1] <= b[0] for a, b in zip(ordered, ordered[1:], strict=False))  # disjoint
+    assert [r[0] for r in runs] != sorted(r[0] for r in runs)  # the batches' order is shuffled
+    padded = sum(max(r) for r in runs) * 8
+    random_padded = sum(max(counts[i : i + 8]) for i in range(0, 64, 8)) * 8
+    assert counts.sum() / padded > 0.9 > counts.sum() / random_padded
+
+
+@pytest.mark.parametrize(("workers", "size_batches"), [(0, False), (2, False), (2, True)])
+def test_mid_epoch_resume_sees_exactly_the_rest(
+    shard_dir: Path, workers: int, size_batches: bool
+) -> None:
+    kw = {"workers": workers, "shuffle": True, "seed": 5, "size_batches": size_batches}
+    loader = EpochLoader(_stream(shard_dir, **kw), workers)
+    full = _ids(EpochLoader(_stream(shard_dir, **kw), workers))
     it = iter(loader)
     seen = [sid for _ in range(5) for sid in next(it).scenario_id]
     state = loader.state_dict()
     del it, loader
-    fresh = EpochLoader(_stream(shard_dir, workers=workers, shuffle=True, seed=5), workers)
+    fresh = EpochLoader(_stream(shard_dir, **kw), workers)
     fresh.load_state_dict(state)
     rest = _ids(fresh)
     assert Counter(seen + rest) == Counter(ALL)

@@ -93,6 +93,8 @@ class SceneDataModule(L.LightningDataModule):
         seed: base seed of the per-epoch shuffle.
         shuffle_window: shard pieces shuffled together (the shuffle buffer).
         drop_last: drop each worker's last partial training batch.
+        size_batches: training batches of scenes with similar agent counts (``SceneStream``):
+            30 % of a random batch's agent slots are padding on the generated data.
         val_subset: use only the first ``val_subset`` validation scenes (None = all).
         pin_memory: pin batches for faster host-to-GPU copies.
         prefetch_factor: batches prefetched per worker.
@@ -113,6 +115,7 @@ class SceneDataModule(L.LightningDataModule):
         seed: int = 0,
         shuffle_window: int = 4,
         drop_last: bool = True,
+        size_batches: bool = False,
         val_subset: int | None = None,
         pin_memory: bool = False,
         prefetch_factor: int = 2,
@@ -137,6 +140,7 @@ class SceneDataModule(L.LightningDataModule):
         self.eval_batch_size = eval_batch_size or batch_size
         self.num_workers, self.seed, self.shuffle_window = num_workers, seed, shuffle_window
         self.drop_last, self.val_subset = drop_last, val_subset
+        self.size_batches = size_batches
         self.pin_memory, self.prefetch_factor = pin_memory, prefetch_factor
         self._manifests: dict[str, dict] = {}
 
@@ -197,6 +201,7 @@ class SceneDataModule(L.LightningDataModule):
             drop_last=shuffle and self.drop_last,
             max_scenes=max_scenes,
             groups=groups,
+            size_batches=shuffle and self.size_batches,
         )
         rank, world = self._placement()
         dataset.set_distributed(rank, world, self.num_workers)
@@ -228,6 +233,7 @@ class SceneDataModule(L.LightningDataModule):
             "world_size": world,
             "num_workers": self.num_workers,
             "batch_size": self.batch_size,
+            "size_batches": self.size_batches,
             "train_config_hash": train["config_hash"] if train else None,
             "train_shards": [s["name"] for s in train["shards"]] if train else None,
         }

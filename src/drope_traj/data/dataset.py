@@ -9,7 +9,10 @@ reads about N / S scenes. With ``equalize`` (training under DDP) every slot take
 yields the same number of batches, so no rank waits at a collective.
 
 Shuffling: within a slot, ``shuffle_window`` consecutive pieces are loaded and permuted by a
-generator seeded with ``(seed, epoch, slot, window)``: a deterministic shuffle buffer.
+generator seeded with ``(seed, epoch, slot, window)``: a deterministic shuffle buffer. With
+``size_batches`` the permuted window is then cut into batches of scenes with similar agent counts
+(:func:`batches_by_size`), whose order is permuted again: a batch pads its agents to its largest
+scene, and on the generated data random batches are 30 % padding (4 % grouped by size).
 
 Batching happens here (``batch_size`` scenes per ``SceneBatch``, in the worker), which makes the
 number of batches exact, so ``len()`` is right for Lightning and the resume state is simple:
@@ -103,6 +106,8 @@ class SceneStream(IterableDataset):
         max_scenes: only the first ``max_scenes`` scenes in manifest order (``val_subset``).
         groups: shard member groups to decode (``schema.GROUPS``); training takes ``("model",)``
             and skips the evaluation payload, evaluation also ``"log"`` (``SceneBatch.scenarios``).
+        size_batches: with ``shuffle``, batch scenes of similar agent counts together
+            (:func:`batches_by_size`); less padding, the same scenes per epoch.
     """
 
     def __init__(
@@ -116,6 +121,7 @@ class SceneStream(IterableDataset):
         drop_last: bool = False,
         max_scenes: int | None = None,
         groups: tuple[str, ...] = GROUPS,
+        size_batches: bool = False,
     ) -> None:
         super().__init__()
         self.groups = tuple(groups)
@@ -131,7 +137,7 @@ class SceneStream(IterableDataset):
         self.sizes = manifest_sizes(self.manifest)
         self.batch_size, self.shuffle, self.seed = batch_size, shuffle, seed
         self.shuffle_window, self.equalize, self.drop_last = shuffle_window, equalize, drop_last
-        self.max_scenes = max_scenes
+        self.max_scenes, self.size_batches = max_scenes, size_batches
         self.rank, self.world_size, self.num_workers, self.epoch = 0, 1, 0, 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -222,6 +228,8 @@ class SceneIterator:
         if self.ds.shuffle:
             rng = np.random.default_rng([self.ds.seed, self.epoch, self.slot, self.window])
             scenes = [scenes[j] for j in rng.permutation(len(scenes))]
+            if self.ds.size_batches:
+                scenes = batches_by_size(scenes, self.ds.batch_size, rng)
         return scenes
 
     def __iter__(self) -> SceneIterator:
@@ -266,6 +274,18 @@ class SceneIterator:
             int(state["pos"]),
             int(state["batches_left"]),
         )
+
+
+def batches_by_size(scenes: list[dict], batch_size: int, rng: np.random.Generator) -> list[dict]:
+    """``scenes`` reordered so that each run of ``batch_size`` holds similar agent counts.
+
+    A stable sort by agent count (ties keep the shuffled order), cut into runs of
+    ``batch_size``, the runs permuted by ``rng``. The scenes are the same; only the company each
+    one keeps in its batch and the order change. Deterministic for a given ``rng`` state.
+    """
+    order = sorted(range(len(scenes)), key=lambda i: len(scenes[i]["agent_id"]))
+    runs = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
+    return [scenes[i] for r in rng.permutation(len(runs)) for i in runs[r]]
 
 
 def as_is(batch: SceneBatch) -> SceneBatch:
