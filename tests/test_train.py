@@ -281,6 +281,13 @@ def test_train_step_bench_times_each_variant_on_the_shards(data_root: Path, tmp_
         r["step_s"] > 0 and r["batch_scenes"] == 2 and r["parameters"] > 0 for r in report["rows"]
     )
     assert "| `rpe` |" in (out / "train_step.md").read_text()
+    # --batches: one step on each of the first batches, with the padding they carry
+    argv = [*argv[:1], "--variants", "head_by_head", "--batches", "2", *argv[6:]]
+    assert bench_main([*argv, "--name", "spread"]) == 0
+    row = json.loads((out / "spread.json").read_text())["rows"][0]
+    assert row["batches"] == 2 and len(row["times_s"]) == 2 and 0 < row["agent_fill"] <= 1
+    assert row["scene_s"] == pytest.approx(sum(row["times_s"]) / 4)
+    assert "agent slots filled" in (out / "spread.md").read_text()
 
 
 def test_collision_bench_counts_model_cv_and_log_on_the_same_pairs(

@@ -79,5 +79,6 @@ reference_cache: ${paths.data_dir}/cache/realism_reference.json
 closed_loop: null          # e.g. {_target_: drope_traj.model.closed_loop.ClosedLoopTraining, top_k: 5}
 # Shift some moving agents of each teacher-forced training batch sideways and relabel them back
 # onto the log, so that training shows recoveries the lane-centred SUMO logs never do
-# (drope_traj.model.recovery, results/learning_curve.md "Recovery").
-recovery: null             # e.g. {_target_: drope_traj.model.recovery.LateralRecovery, probability: 0.25}
+# (drope_traj.model.recovery, results/learning_curve.md "Recovery"): LateralRecovery holds a
+# parallel offset, HeadingRecovery drifts into it with a heading error first.
+recovery: null             # e.g. {_target_: drope_traj.model.recovery.HeadingRecovery, probability: 0.25}

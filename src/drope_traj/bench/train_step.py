@@ -6,6 +6,10 @@ builds take, per variant, on the batches the training app loads? The train confi
 with ``--overrides`` (e.g. ``experiment=paper_ablation``) plus ``model/net/attention=<variant>``,
 the data module and model are instantiated as ``drope-train`` does, and the forward + backward +
 optimiser step on the first training batch is timed (median of ``--repeats`` after a warm-up).
+With ``--batches N`` the step is timed once on each of the first ``N`` training batches instead
+(after a warm-up on the first), so what the loader's batching does to padding shows in the mean
+(e.g. ``--overrides ... data.size_batches=true``); the report then also gives the time per scene
+and the share of agent slots that hold an agent.
 Peak resident memory of the process is not reported: it only grows, so one process cannot tell
 the variants apart; ``drope-bench model`` has the per-variant memory.
 
@@ -43,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--repeats", type=int, default=3, help="timed steps per variant (median reported)"
     )
+    parser.add_argument(
+        "--batches",
+        type=int,
+        default=1,
+        help="time one step on each of the first N training batches (mean reported)",
+    )
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
     parser.add_argument("--name", default="train_step", help="output file stem")
 
@@ -59,8 +69,9 @@ def compose_train(overrides: list[str], config_name: str = "train"):
         return compose(config_name, overrides=overrides)
 
 
-def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
-    """Build data and model as the train app does and time ``repeats`` optimiser steps."""
+def time_variant(overrides: list[str], variant: str, repeats: int, batches: int = 1) -> dict:
+    """Build data and model as the train app does and time optimiser steps: ``repeats`` on the
+    first batch, or (``batches > 1``) one on each of the first ``batches`` batches."""
     import hydra
 
     cfg = compose_train([*overrides, f"model/net/attention={variant}", "data.num_workers=0"])
@@ -69,22 +80,33 @@ def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
     model = hydra.utils.instantiate(cfg.model)
     model.train()
     optimizer = model.optimizer_factory(params=model.parameters())
-    batch = next(iter(datamodule.train_dataloader()))
+    loader = iter(datamodule.train_dataloader())
+    batch = next(loader)
 
-    def step() -> float:
+    def step(b) -> float:
         start = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
-        loss, _ = model.loss(batch)
+        loss, _ = model.loss(b)
         loss.backward()
         optimizer.step()
         return time.perf_counter() - start
 
-    step()  # warm-up
-    times = [step() for _ in range(repeats)]
+    step(batch)  # warm-up
+    if batches > 1:
+        timed = [batch, *(next(loader) for _ in range(batches - 1))]
+        times = [step(b) for b in timed]
+    else:
+        timed, times = [batch], [step(batch) for _ in range(repeats)]
+    scenes = sum(int(b.batch_size) for b in timed)
+    agents = sum(int(b.agent_mask.sum()) for b in timed)
+    slots = sum(b.agent_mask.numel() for b in timed)
     return {
         "variant": variant,
-        "step_s": statistics.median(times),
+        "step_s": statistics.median(times) if batches == 1 else statistics.fmean(times),
         "times_s": times,
+        "batches": len(timed),
+        "scene_s": sum(times) / scenes,
+        "agent_fill": agents / slots,
         "batch_scenes": int(batch.batch_size),
         "agents": int(batch.agent_mask.sum()),
         "agent_slots": int(batch.agent_mask.shape[1]),
@@ -97,7 +119,7 @@ def time_variant(overrides: list[str], variant: str, repeats: int) -> dict:
 def run(args: argparse.Namespace) -> int:
     rows = []
     for variant in args.variants:
-        row = time_variant(args.overrides, variant, args.repeats)
+        row = time_variant(args.overrides, variant, args.repeats, args.batches)
         rows.append(row)
         print(
             f"{variant}: {row['step_s']:.3f} s per step "
@@ -120,24 +142,46 @@ def run(args: argparse.Namespace) -> int:
     stem = args.out / args.name
     atomic_write_text(stem.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     first = rows[0]
+    if args.batches > 1:
+        timing = (
+            f"forward + backward + optimiser step once on each of the first {args.batches} "
+            f"training batches after a warm-up, mean; the first batch: "
+        )
+        header = [
+            "| variant | parameters | step (s) | per scene (s) | agent slots filled | vs fastest |"
+        ]
+        header.append("|---|---|---|---|---|---|")
+        body = [
+            f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} | {r['scene_s']:.3f} "
+            f"| {r['agent_fill']:.0%} | {r['step_s'] / fastest:.1f}x |"
+            for r in rows
+        ]
+    else:
+        timing = "the first training batch of "
+        header = ["| variant | parameters | step (s) | vs fastest |", "|---|---|---|---|"]
+        body = [
+            f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
+            f"| {r['step_s'] / fastest:.1f}x |"
+            for r in rows
+        ]
     lines = [
         "# Training step wall time per attention variant",
         "",
         f"Command: `{command}`  ",
         f"Machine: {report['machine']}  ",
-        f"Batch: the first training batch of `{' '.join(args.overrides)}` — "
+        f"Batch: {timing}`{' '.join(args.overrides)}` — "
         f"{first['batch_scenes']} scenes, "
         f"{first['agents']} agents in {first['agent_slots']} slots, "
-        f"{first['map_tokens']} map tokens in {first['map_slots']} slots; "
-        f"forward + backward + optimiser step, median of {args.repeats} after a warm-up.",
+        f"{first['map_tokens']} map tokens in {first['map_slots']} slots"
+        + (
+            ""
+            if args.batches > 1
+            else f"; forward + backward + optimiser step, median of {args.repeats} after a warm-up"
+        )
+        + ".",
         "",
-        "| variant | parameters | step (s) | vs fastest |",
-        "|---|---|---|---|",
-    ]
-    lines += [
-        f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
-        f"| {r['step_s'] / fastest:.1f}x |"
-        for r in rows
+        *header,
+        *body,
     ]
     atomic_write_text(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     return 0
