@@ -18,6 +18,7 @@ data:
   eval_batch_size: 8
   num_workers: 1
   val_subset: 16           # closed-loop validation on 16 held-out scenes
+  size_batches: true       # batches of similar agent counts: 28 % less training time (results/train_step_size_batches.md)
 
 model:
   net:                     # the network of experiment=converge (results/learning_curve.md), 2 blocks
@@ -32,8 +33,8 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 250          # 2 000 scenes seen, ~6.5 min on 2 CPU cores (the curve: ~30 % of the gap there)
-  val_check_interval: 250  # closed-loop validation once, at the end
+  max_steps: 350          # 2 800 scenes seen, ~6.5 min on 2 CPU cores (250 steps took as long before size_batches)
+  val_check_interval: 350  # closed-loop validation once, at the end
   check_val_every_n_epoch: null
   log_every_n_steps: 10
   limit_test_batches: 4    # drope-eval scores 4 x 8 = 32 held-out test scenes

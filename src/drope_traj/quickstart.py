@@ -32,14 +32,27 @@ def _run(step: str, module: str, overrides: list[str]) -> None:
     print(f"=== {step}: done in {time.perf_counter() - start:.0f} s", flush=True)
 
 
+def _in_project(path: Path) -> Path:
+    """``path`` as an absolute path, relative ones taken from the project root."""
+    return path if path.is_absolute() else (PROJECT_ROOT / path).resolve()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m drope_traj.quickstart", description=__doc__)
-    p.add_argument("--data-dir", default="data", help="root of generated/ and processed/")
+    p.add_argument(
+        "--data-dir",
+        default="data",
+        help="root of generated/ and processed/ (relative: to the project root)",
+    )
     p.add_argument("--train-scenes", type=int, default=512)
     p.add_argument("--val-scenes", type=int, default=64)
     p.add_argument("--test-scenes", type=int, default=64)
     p.add_argument("--seed", type=int, default=0, help="generation seed")
-    p.add_argument("--out", default="logs/quickstart", help="run directory for train and eval")
+    p.add_argument(
+        "--out",
+        default="logs/quickstart",
+        help="run directory for train and eval (relative: to the project root)",
+    )
     p.add_argument("--skip-train", action="store_true", help="evaluate the existing checkpoint")
     p.add_argument(
         "overrides", nargs="*", help="extra Hydra overrides for train and eval (e.g. model=rpe)"
@@ -49,8 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    data = Path(args.data_dir)
-    out = Path(args.out)
+    # The steps run in the project root; relative paths mean the same folders for every step
+    # (and for the summary read here) wherever this is started from.
+    data, out = (_in_project(Path(p)) for p in (args.data_dir, args.out))
     _run(
         "generate",
         "drope_traj.generate",
@@ -72,14 +86,14 @@ def main(argv: list[str] | None = None) -> int:
                 f"num_workers={min(2, os.cpu_count() or 1)}",
             ],
         )
-    common = ["experiment=quickstart", f"paths.data_dir={data.resolve()}", *args.overrides]
+    common = ["experiment=quickstart", f"paths.data_dir={data}", *args.overrides]
     if not args.skip_train:
         _run("train", "drope_traj.train", [*common, f"hydra.run.dir={out / 'train'}"])
     ckpt = out / "train" / "checkpoints" / "last.ckpt"
     _run(
         "closed-loop eval",
         "drope_traj.eval",
-        [*common, f"ckpt_path={ckpt.resolve()}", f"hydra.run.dir={out / 'eval'}"],
+        [*common, f"ckpt_path={ckpt}", f"hydra.run.dir={out / 'eval'}"],
     )
     print(summary(out / "eval" / "metrics.json"))
     print(f"\nquickstart: metrics table and pictures in {out / 'eval'}")

@@ -1,0 +1,35 @@
+"""The quickstart chain (``python -m drope_traj.quickstart``): what each step is handed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from drope_traj import quickstart
+from drope_traj.paths import PROJECT_ROOT
+
+
+def test_every_step_reads_and_writes_the_same_folders_wherever_it_is_started(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Steps run in the project root: relative folders must not resolve against the caller's
+    directory for some steps and the root for others (generated there, trained from here)."""
+    calls: list[tuple[str, list[str]]] = []
+    monkeypatch.setattr(quickstart, "_run", lambda step, module, ov: calls.append((step, ov)))
+    read: list[Path] = []
+    monkeypatch.setattr(quickstart, "summary", lambda path: read.append(path) or "")
+    monkeypatch.chdir(tmp_path)  # not the project root
+    assert quickstart.main(["--data-dir", "some/data", "--out", "some/run", "model=rpe"]) == 0
+
+    data, run = PROJECT_ROOT / "some" / "data", PROJECT_ROOT / "some" / "run"
+    values = {step: dict(o.split("=", 1) for o in ov if "=" in o) for step, ov in calls}
+    assert values["generate"]["output_dir"] == str(data / "generated")
+    assert values["preprocess train"]["input"] == f"{data / 'generated' / 'train'}/*.tfrecord*"
+    assert values["preprocess test"]["output_dir"] == str(data / "processed" / "test")
+    for step in ("train", "closed-loop eval"):
+        assert values[step]["paths.data_dir"] == str(data) and values[step]["model"] == "rpe"
+    assert values["train"]["hydra.run.dir"] == str(run / "train")
+    assert values["closed-loop eval"]["ckpt_path"] == str(run / "train/checkpoints/last.ckpt")
+    assert values["closed-loop eval"]["hydra.run.dir"] == str(run / "eval")
+    assert read == [run / "eval" / "metrics.json"]
