@@ -166,6 +166,7 @@ def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(
         (HeadingRecovery, {"max_heading_error_deg": 50.0}, "max_heading_error_deg"),
         (HeadingRecovery, {"drift_steps": 0}, "drift_steps"),
         (HeadingRecovery, {"probability": -0.1}, "probability"),
+        (LateralRecovery, {"label_weight": 0.0}, "label_weight"),
     ],
 )
 def test_bad_drift_settings_name_their_key(cls: type, kwargs: dict, key: str) -> None:
@@ -210,3 +211,45 @@ def test_a_module_with_recovery_perturbs_by_step_and_trains_on_the_shifted_batch
     assert n == m > 0 and torch.equal(first.agent_pos, again.agent_pos)  # same step, same draw
     loss, _ = module.loss(first)
     assert torch.isfinite(loss) and not torch.equal(loss, module.loss(batch)[0])
+
+
+def test_label_weight_weighs_the_relabelled_tokens_in_the_training_loss(
+    space: ActionSpace, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import functools
+
+    import pytorch_optimizer
+    import torch.nn.functional as F
+
+    from drope_traj.model.module import DRoPETrajModule
+
+    from .test_network import tiny_net
+
+    cfg = HeadingRecovery(probability=1.0, min_speed_mps=0.1, label_weight=5.0)
+    module = DRoPETrajModule(
+        tiny_net(space).train(),
+        space,
+        functools.partial(pytorch_optimizer.Adan, lr=1e-3),
+        recovery=cfg,
+    )
+    batch = synthetic_batch(space)
+    perturbed, _ = module._perturbed(batch)
+    relabelled = (perturbed.action != batch.action) & (perturbed.action >= 0)  # [B, A, T]
+    assert relabelled.any()
+    weight = 1.0 + 4.0 * relabelled.float()
+    weighted, _ = module.loss(perturbed, weight)
+    steps = slice(0, TOKEN_NUM_STEPS - 1)
+    labels = perturbed.action[:, :, steps].masked_fill(~perturbed.agent_mask[:, :, None], -1)
+    ce = F.cross_entropy(
+        module(perturbed).flatten(0, 2), labels.flatten(), ignore_index=-1, reduction="none"
+    )
+    w = weight[:, :, steps].flatten() * (labels.flatten() >= 0)
+    torch.testing.assert_close(weighted, (ce * w).sum() / w.sum())
+    assert not torch.allclose(weighted, module.loss(perturbed)[0])
+    # training_step hands exactly that weight to the loss
+    seen: list[torch.Tensor | None] = []
+    loss_fn = module.loss
+    monkeypatch.setattr(module, "loss", lambda b, w=None: seen.append(w) or loss_fn(b, w))
+    monkeypatch.setattr(module, "log_dict", lambda *a, **k: None)
+    module.training_step(batch, 0)
+    assert seen and torch.equal(seen[0], weight)

@@ -203,13 +203,17 @@ class DRoPETrajModule(LightningModule):
         steps = slice(0, TOKEN_NUM_STEPS - 1)
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
-    def loss(self, batch: SceneBatch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing)."""
+    def loss(
+        self, batch: SceneBatch, weight: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing);
+        ``weight [B, A, T]`` (optional) weighs each token's cross-entropy in the mean."""
         steps = slice(0, TOKEN_NUM_STEPS - 1)
         labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
         known = self._labelled(labels, batch)  # [B, A, T - 1]
         logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
-        return self._cross_entropy(logits, labels[known])
+        w = None if weight is None else weight[:, :, steps][known]  # [N]
+        return self._cross_entropy(logits, labels[known], w)
 
     def closed_loop_loss(
         self, batch: SceneBatch
@@ -230,20 +234,30 @@ class DRoPETrajModule(LightningModule):
 
     @staticmethod
     def _cross_entropy(
-        logits: torch.Tensor, labels: torch.Tensor
+        logits: torch.Tensor, labels: torch.Tensor, weight: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean cross-entropy and top-1 accuracy of ``logits [N, V]`` against ``labels [N]``."""
-        loss = F.cross_entropy(logits.float(), labels)
+        """Mean (``weight [N]``-weighted) cross-entropy and top-1 accuracy of ``logits [N, V]``
+        against ``labels [N]``."""
+        if weight is None:
+            loss = F.cross_entropy(logits.float(), labels)
+        else:
+            ce = F.cross_entropy(logits.float(), labels, reduction="none")  # [N]
+            loss = (ce * weight).sum() / weight.sum()
         acc = (logits.detach().argmax(-1) == labels).float().mean()
         return loss, acc
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         extra = {}
         if self.closed_loop is None:
+            weight = None
             if self.recovery is not None:
+                clean = batch
                 batch, shifted = self._perturbed(batch)
                 extra["train/recovery_agents"] = float(shifted)
-            loss, acc = self.loss(batch)
+                if self.recovery.label_weight != 1.0:
+                    relabelled = (batch.action != clean.action) & (batch.action >= 0)
+                    weight = 1.0 + (self.recovery.label_weight - 1.0) * relabelled.float()
+            loss, acc = self.loss(batch, weight)
         else:
             loss, acc, drift = self.closed_loop_loss(batch)
             extra["train/closed_loop_drift"] = drift

@@ -53,6 +53,9 @@ class _Recovery(ABC):
         min_speed_mps: slower agents are left alone (a sideways shift of a queued car is not a
             drift).
         heading_weight, speed_weight: weights of the label cost (as in preprocessing).
+        label_weight: weight in the loss of the relabelled tokens (those whose label now differs
+            from the log's); 1 = every token alike. They are ~2 % of a batch's labels at
+            probability 0.25.
         seed: seed of the draws; the draw of training step ``s`` uses ``seed + s``, so a
             resumed run perturbs exactly as an uninterrupted one.
     """
@@ -63,9 +66,14 @@ class _Recovery(ABC):
     min_speed_mps: float = 2.0
     heading_weight: float = 1.0
     speed_weight: float = 0.01
+    label_weight: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
+        if self.label_weight <= 0.0:
+            raise ConfigValueError(
+                f"model.recovery.label_weight must be > 0, got {self.label_weight}"
+            )
         if not 0.0 <= self.probability <= 1.0:
             raise ConfigValueError(
                 f"model.recovery.probability must be in [0, 1], got {self.probability}"
