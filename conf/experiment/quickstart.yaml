@@ -33,7 +33,7 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 350          # 2 800 scenes seen, ~6.5 min on 2 CPU cores (250 steps took as long before size_batches)
+  max_steps: 350          # 2 800 scenes seen, 9 min on 2 CPU cores (fresh clone, README)
   val_check_interval: 350  # closed-loop validation once, at the end
   check_val_every_n_epoch: null
   log_every_n_steps: 10
