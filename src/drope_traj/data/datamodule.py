@@ -94,7 +94,7 @@ class SceneDataModule(L.LightningDataModule):
         shuffle_window: shard pieces shuffled together (the shuffle buffer).
         drop_last: drop each worker's last partial training batch.
         size_batches: training batches of scenes with similar agent counts (``SceneStream``):
-            30 % of a random batch's agent slots are padding on the generated data.
+            31 % of a random batch's agent slots are padding on the generated data (2 % grouped).
         val_subset: use only the first ``val_subset`` validation scenes (None = all).
         pin_memory: pin batches for faster host-to-GPU copies.
         prefetch_factor: batches prefetched per worker.

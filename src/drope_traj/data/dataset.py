@@ -12,7 +12,7 @@ Shuffling: within a slot, ``shuffle_window`` consecutive pieces are loaded and p
 generator seeded with ``(seed, epoch, slot, window)``: a deterministic shuffle buffer. With
 ``size_batches`` the permuted window is then cut into batches of scenes with similar agent counts
 (:func:`batches_by_size`), whose order is permuted again: a batch pads its agents to its largest
-scene, and on the generated data random batches are 30 % padding (4 % grouped by size).
+scene, and on the generated data random batches are 31 % padding (2 % grouped by size).
 
 Batching happens here (``batch_size`` scenes per ``SceneBatch``, in the worker), which makes the
 number of batches exact, so ``len()`` is right for Lightning and the resume state is simple:

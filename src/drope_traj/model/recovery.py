@@ -8,12 +8,15 @@ from the lane centre on average, twice as far as constant velocity (``results/le
 0.5 s, with actions the log's kinematics never show.
 
 This synthesises the missing examples instead. A moving vehicle's or cyclist's logged path is
-shifted sideways by ``delta`` up to step ``t0`` and eased back onto the log over ``D`` steps
-(a raised cosine), its heading turned to follow the new path; its action labels are inferred
-again from the shifted states with the preprocessing's labeller
-(:func:`drope_traj.kinematics.infer_actions`). The labels of the steps before ``t0`` are masked:
-there the agent only holds its offset, which the network should not learn to do; their tokens
-stay as context. From ``t0`` on the labels steer back, smoothly, to the logged path.
+shifted sideways up to step ``t0`` and eased back onto the log over ``D`` steps, its heading
+turned to follow the new path; its action labels are inferred again from the shifted states with
+the preprocessing's labeller (:func:`drope_traj.kinematics.infer_actions`). How the offset arises
+is the config's choice: :class:`LateralRecovery` holds a parallel offset ``delta`` (raised-cosine
+return), :class:`HeadingRecovery` drifts into it with a heading error (cubic return from the
+drift's rate). The labels of the steps before ``t0`` are masked: there the agent only holds or
+builds its offset, which the network should not learn to do; their tokens stay as context. From
+``t0`` on the labels steer back, smoothly, to the logged path; ``label_weight`` can weigh those
+relabelled tokens up in the loss.
 
 Shapes: B scenes, A agents, T token steps (2 Hz), N perturbed agents.
 """
