@@ -52,6 +52,15 @@ def _straight_batch(space: ActionSpace, agent_type: list[int], speed: list[float
     )
 
 
+def _perturb_one(
+    batch: SceneBatch, space: ActionSpace, cfg: LateralRecovery | HeadingRecovery, seed: int
+) -> tuple[SceneBatch, int]:
+    """The one-driver batch perturbed by ``cfg``, and its ``t0`` (the first labelled step)."""
+    out, count = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(seed))
+    assert count == 1
+    return out, int((out.action[0, 0] >= 0).float().argmax())
+
+
 def test_the_profile_holds_the_offset_then_eases_it_back_with_its_derivative_as_rate() -> None:
     start, duration = torch.tensor([3, 0]), torch.tensor([4, 6])
     shift, rate = recovery_profile(
@@ -73,11 +82,9 @@ def test_a_shifted_straight_driver_is_labelled_back_onto_its_logged_line(seed: i
     space = ActionSpace.from_grid()
     batch = _straight_batch(space, [ObjectType.VEHICLE], [10.0])
     cfg = LateralRecovery(probability=1.0, min_offset_m=1.0, max_offset_m=1.0)
-    out, count = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(seed))
-    assert count == 1
+    out, t0 = _perturb_one(batch, space, cfg, seed)
     y = out.agent_pos[0, 0, :, 1]  # [T]
     side = math.copysign(1.0, float(y[0]))
-    t0 = int((out.action[0, 0] >= 0).float().argmax())  # first labelled step
     torch.testing.assert_close(y[: t0 + 1], torch.full((t0 + 1,), side, dtype=y.dtype))
     torch.testing.assert_close(out.agent_pos[0, 0, :, 0], batch.agent_pos[0, 0, :, 0])
     assert torch.all(out.action[0, 0, :t0] == -1)  # holding the offset is never a label
@@ -141,9 +148,7 @@ def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(
     space = ActionSpace.from_grid()
     batch = _straight_batch(space, [ObjectType.VEHICLE], [10.0])
     cfg = HeadingRecovery(probability=1.0, min_heading_error_deg=6.0, max_heading_error_deg=6.0)
-    out, count = perturb_lateral(batch, space, cfg, torch.Generator().manual_seed(seed))
-    assert count == 1
-    t0 = int((out.action[0, 0] >= 0).float().argmax())  # first labelled step
+    out, t0 = _perturb_one(batch, space, cfg, seed)
     assert torch.all(out.action[0, 0, :t0] == -1)  # the drift itself is never a label
     y, heading = out.agent_pos[0, 0, :, 1], out.agent_heading[0, 0]  # [T]
     side = math.copysign(1.0, float(heading[t0]))
