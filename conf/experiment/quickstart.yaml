@@ -14,8 +14,8 @@ tags: [quickstart, head_by_head]
 seed: 0
 
 data:
-  batch_size: 8
-  eval_batch_size: 8
+  batch_size: 2            # short of steps, not data: batch 8 / 4 / 2 closed 33 / 44 / 47 % of the test gap
+  eval_batch_size: 8       #   for the same 2 800 scenes seen (results/quickstart_batch.md)
   num_workers: 1
   val_subset: 16           # closed-loop validation on 16 held-out scenes
   size_batches: true       # batches of similar agent counts: 28 % less training time (results/train_step_size_batches.md)
@@ -33,8 +33,8 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 350          # 2 800 scenes seen, 9 min on 2 CPU cores (fresh clone, README)
-  val_check_interval: 350  # closed-loop validation once, at the end
+  max_steps: 1400         # 2 800 scenes seen, ~8 min on 2 CPU cores (fresh clone, README)
+  val_check_interval: 1400 # closed-loop validation once, at the end
   check_val_every_n_epoch: null
-  log_every_n_steps: 10
+  log_every_n_steps: 20
   limit_test_batches: 4    # drope-eval scores 4 x 8 = 32 held-out test scenes
