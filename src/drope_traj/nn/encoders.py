@@ -81,6 +81,9 @@ class AgentEncoder(nn.Module):
         num_agent_types: size of the ObjectType vocabulary.
         num_map_features: channels of the per-step map-anchor features added to the token
             (:mod:`drope_traj.nn.map_anchor`; 0: none).
+        prev_action_dropout: in training, the share of tokens whose previous action is replaced
+            by "unknown", so that the policy must read its state from pose and motion instead of
+            copying the last action (it copies it closely: results/learning_curve.md).
     """
 
     #: Rough unit scales (speed, vx, vy in m/s; length, width, height in m) so that the first
@@ -88,9 +91,17 @@ class AgentEncoder(nn.Module):
     FEATURE_SCALE = (10.0, 10.0, 2.0, 5.0, 2.0, 2.0)
 
     def __init__(
-        self, dim: int, num_actions: int, num_agent_types: int = 5, num_map_features: int = 0
+        self,
+        dim: int,
+        num_actions: int,
+        num_agent_types: int = 5,
+        num_map_features: int = 0,
+        prev_action_dropout: float = 0.0,
     ) -> None:
         super().__init__()
+        if not 0.0 <= prev_action_dropout < 1.0:
+            raise ValueError(f"prev_action_dropout must be in [0, 1), got {prev_action_dropout}")
+        self.prev_action_dropout = prev_action_dropout
         self.register_buffer("scale", torch.tensor(self.FEATURE_SCALE), persistent=False)
         self.motion = MLP(len(self.FEATURE_SCALE), dim, dim)
         self.type_emb = nn.Embedding(num_agent_types, dim)
@@ -107,11 +118,11 @@ class AgentEncoder(nn.Module):
         size = agents.size[:, :, None, :].expand(-1, -1, t, -1)  # [B, A, T, 3]
         feats = torch.cat((agents.speed[..., None], agents.vel_local, size), dim=-1)  # [B, A, T, 6]
         x = self.motion(feats / self.scale)  # [B, A, T, C]
-        x = (
-            x
-            + self.type_emb(agents.agent_type)[:, :, None]
-            + self.action_emb(agents.prev_action + 1)
-        )
+        prev = agents.prev_action  # [B, A, T]
+        if self.training and self.prev_action_dropout > 0.0:
+            drop = torch.rand(prev.shape, device=prev.device) < self.prev_action_dropout
+            prev = prev.masked_fill(drop, -1)
+        x = x + self.type_emb(agents.agent_type)[:, :, None] + self.action_emb(prev + 1)
         if self.anchor is not None:
             if map_features is None:
                 raise ValueError("this AgentEncoder adds map features: pass map_features")

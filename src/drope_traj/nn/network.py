@@ -269,6 +269,8 @@ class DRoPETraj(nn.Module):
         map_anchor: add to every agent token where its nearest lane and road edge lie in its own
             frame (:mod:`drope_traj.nn.map_anchor`; False: the map reaches agents only through
             agent->map attention, as in the paper).
+        prev_action_dropout: in training, the share of agent tokens whose previous action is
+            hidden (:class:`~drope_traj.nn.encoders.AgentEncoder`; 0: none, as in the paper).
     """
 
     def __init__(
@@ -290,6 +292,7 @@ class DRoPETraj(nn.Module):
         a2m_radius: float | None = None,
         m2m_radius: float | None = None,
         map_anchor: bool = False,
+        prev_action_dropout: float = 0.0,
     ) -> None:
         super().__init__()
         for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
@@ -303,7 +306,11 @@ class DRoPETraj(nn.Module):
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
         self.map_anchor = bool(map_anchor)
         self.agent_encoder = AgentEncoder(
-            dim, num_actions, num_agent_types, NUM_MAP_ANCHOR_FEATURES if map_anchor else 0
+            dim,
+            num_actions,
+            num_agent_types,
+            NUM_MAP_ANCHOR_FEATURES if map_anchor else 0,
+            prev_action_dropout,
         )
         self.map_encoder = MapEncoder(dim, num_map_kinds, num_map_subtypes, num_light_states)
         self.blocks = nn.ModuleList(
