@@ -35,6 +35,9 @@ net:
   # learning curve closes 0.51 of the realism gap at steps 1000-1200 where the radii alone give
   # 0.43-0.45 (results/learning_curve.md, "Map anchor"). Checkpoints record it.
   map_anchor: true
+  # In training, the share of agent tokens whose previous action is hidden as "unknown", so that
+  # the policy reads its state from pose and motion rather than copying its last action.
+  prev_action_dropout: 0.0
 
 optimizer:
   _target_: pytorch_optimizer.Adan
