@@ -36,7 +36,8 @@ net:
   # 0.43-0.45 (results/learning_curve.md, "Map anchor"). Checkpoints record it.
   map_anchor: true
   # In training, the share of agent tokens whose previous action is hidden as "unknown", so that
-  # the policy reads its state from pose and motion rather than copying its last action.
+  # the policy reads its state from pose and motion rather than copying its last action. 0.5
+  # closed 0.45 of the gap where 0 closes 0.51, drift unchanged (results/learning_curve.md).
   prev_action_dropout: 0.0
 
 optimizer:
