@@ -72,6 +72,9 @@ rollout_seed: 0
 # Frame test (drope-eval): roll every scene out turned by a random angle and moved by up to this
 # many metres in x and y, then move the rollouts back before scoring (null: the data's frame).
 random_frame_shift: null
+# Training targets smoothed uniformly over the vocabulary (0 = plain cross-entropy; val/test
+# losses stay plain).
+label_smoothing: 0.0
 use_kv_cache: true
 on_nonfinite: fail         # a NaN/inf loss or gradient: fail (naming the scenarios) or skip (counted in train/skipped_steps)
 realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism, config: "2025", num_rollouts: 32}

@@ -80,3 +80,33 @@ def test_mismatched_action_space_fails_at_construction(compose_cfg) -> None:
     )
     with pytest.raises(Exception, match="num_actions"):
         hydra.utils.instantiate(cfg.model)
+
+
+def test_label_smoothing_smooths_the_training_loss_only(compose_cfg, monkeypatch) -> None:
+    import torch.nn.functional as F
+
+    from drope_traj.layout import TOKEN_NUM_STEPS
+
+    module = tiny_module(compose_cfg, "model.label_smoothing=0.2")
+    module.net.eval()  # no dropout: the same logits for every call below
+    batch = synthetic_batch(tiny_action_space())
+    steps = slice(0, TOKEN_NUM_STEPS - 1)
+    labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
+    logits = module(batch).flatten(0, 2)  # [B * A * (T - 1), V]
+    smoothed = F.cross_entropy(logits, labels.flatten(), ignore_index=-1, label_smoothing=0.2)
+    plain = F.cross_entropy(logits, labels.flatten(), ignore_index=-1)
+    torch.testing.assert_close(module.loss(batch, smoothing=0.2)[0], smoothed)
+    torch.testing.assert_close(module.loss(batch)[0], plain)  # what validation and test report
+    assert smoothed > plain
+    seen: list[float] = []
+    loss_fn = module.loss
+    monkeypatch.setattr(module, "loss", lambda b, w=None, s=0.0: seen.append(s) or loss_fn(b, w, s))
+    monkeypatch.setattr(module, "log_dict", lambda *a, **k: None)
+    module.training_step(batch, 0)
+    assert seen == [0.2]
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0])
+def test_bad_label_smoothing_names_its_key(compose_cfg, value: float) -> None:
+    with pytest.raises(Exception, match="model.label_smoothing"):
+        tiny_module(compose_cfg, f"model.label_smoothing={value}")

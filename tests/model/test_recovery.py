@@ -254,7 +254,7 @@ def test_label_weight_weighs_the_relabelled_tokens_in_the_training_loss(
     # training_step hands exactly that weight to the loss
     seen: list[torch.Tensor | None] = []
     loss_fn = module.loss
-    monkeypatch.setattr(module, "loss", lambda b, w=None: seen.append(w) or loss_fn(b, w))
+    monkeypatch.setattr(module, "loss", lambda b, w=None, s=0.0: seen.append(w) or loss_fn(b, w, s))
     monkeypatch.setattr(module, "log_dict", lambda *a, **k: None)
     module.training_step(batch, 0)
     assert seen and torch.equal(seen[0], weight)

@@ -114,6 +114,10 @@ class DRoPETrajModule(LightningModule):
             :class:`HeadingRecovery`) and relabel them back onto the log
             (:mod:`drope_traj.model.recovery`); None = the logs as they are. Validation and test
             never see it.
+        label_smoothing: share of each training token's target spread uniformly over the
+            vocabulary (``F.cross_entropy``'s ``label_smoothing``), so that the policy is not pushed
+            to certainty on one of 1 089 neighbouring bins; 0 = plain cross-entropy. Validation and
+            test losses stay plain so that curves remain comparable.
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
     step-based schedule for the new total and continues it at the restored step, i.e. the run
@@ -138,6 +142,7 @@ class DRoPETrajModule(LightningModule):
         closed_loop: ClosedLoopTraining | None = None,
         recovery: LateralRecovery | HeadingRecovery | None = None,
         random_frame_shift: float | None = None,
+        label_smoothing: float = 0.0,
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -153,6 +158,10 @@ class DRoPETrajModule(LightningModule):
         if random_frame_shift is not None and not random_frame_shift >= 0:
             raise ConfigValueError(
                 f"model.random_frame_shift must be >= 0 metres or null, got {random_frame_shift}"
+            )
+        if not 0.0 <= label_smoothing < 1.0:
+            raise ConfigValueError(
+                f"model.label_smoothing must be in [0, 1), got {label_smoothing}"
             )
         if on_nonfinite not in NONFINITE_POLICIES:
             raise ConfigValueError(
@@ -204,16 +213,17 @@ class DRoPETrajModule(LightningModule):
         return self.net(agent_inputs(batch, steps), map_inputs(batch))
 
     def loss(
-        self, batch: SceneBatch, weight: torch.Tensor | None = None
+        self, batch: SceneBatch, weight: torch.Tensor | None = None, smoothing: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing);
-        ``weight [B, A, T]`` (optional) weighs each token's cross-entropy in the mean."""
+        ``weight [B, A, T]`` (optional) weighs each token's cross-entropy in the mean,
+        ``smoothing`` is the label smoothing of the targets."""
         steps = slice(0, TOKEN_NUM_STEPS - 1)
         labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
         known = self._labelled(labels, batch)  # [B, A, T - 1]
         logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
         w = None if weight is None else weight[:, :, steps][known]  # [N]
-        return self._cross_entropy(logits, labels[known], w)
+        return self._cross_entropy(logits, labels[known], w, smoothing)
 
     def closed_loop_loss(
         self, batch: SceneBatch
@@ -222,7 +232,9 @@ class DRoPETrajModule(LightningModule):
         targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
         known = self._labelled(targets.labels, batch)  # [B, A, T - 1]
         logits = self.net(targets.agents, map_inputs(batch), select=known)  # [N, V]
-        return (*self._cross_entropy(logits, targets.labels[known]), targets.drift)
+        smoothing = self.hparams.label_smoothing
+        ce, acc = self._cross_entropy(logits, targets.labels[known], None, smoothing)
+        return ce, acc, targets.drift
 
     @staticmethod
     def _labelled(labels: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
@@ -234,14 +246,19 @@ class DRoPETrajModule(LightningModule):
 
     @staticmethod
     def _cross_entropy(
-        logits: torch.Tensor, labels: torch.Tensor, weight: torch.Tensor | None = None
+        logits: torch.Tensor,
+        labels: torch.Tensor,
+        weight: torch.Tensor | None = None,
+        smoothing: float = 0.0,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean (``weight [N]``-weighted) cross-entropy and top-1 accuracy of ``logits [N, V]``
-        against ``labels [N]``."""
+        """Mean (``weight [N]``-weighted, ``smoothing``-smoothed) cross-entropy and top-1
+        accuracy of ``logits [N, V]`` against ``labels [N]``."""
         if weight is None:
-            loss = F.cross_entropy(logits.float(), labels)
+            loss = F.cross_entropy(logits.float(), labels, label_smoothing=smoothing)
         else:
-            ce = F.cross_entropy(logits.float(), labels, reduction="none")  # [N]
+            ce = F.cross_entropy(
+                logits.float(), labels, reduction="none", label_smoothing=smoothing
+            )  # [N]
             loss = (ce * weight).sum() / weight.sum()
         acc = (logits.detach().argmax(-1) == labels).float().mean()
         return loss, acc
@@ -257,7 +274,7 @@ class DRoPETrajModule(LightningModule):
                 if self.recovery.label_weight != 1.0:
                     relabelled = (batch.action != clean.action) & (batch.action >= 0)
                     weight = 1.0 + (self.recovery.label_weight - 1.0) * relabelled.float()
-            loss, acc = self.loss(batch, weight)
+            loss, acc = self.loss(batch, weight, self.hparams.label_smoothing)
         else:
             loss, acc, drift = self.closed_loop_loss(batch)
             extra["train/closed_loop_drift"] = drift
