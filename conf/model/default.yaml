@@ -73,7 +73,8 @@ rollout_seed: 0
 # many metres in x and y, then move the rollouts back before scoring (null: the data's frame).
 random_frame_shift: null
 # Training targets smoothed uniformly over the vocabulary (0 = plain cross-entropy; val/test
-# losses stay plain).
+# losses stay plain). 0.1 on the quickstart: 30 % of the test gap instead of 47 %, more collisions
+# and off-road (results/quickstart_batch.md).
 label_smoothing: 0.0
 use_kv_cache: true
 on_nonfinite: fail         # a NaN/inf loss or gradient: fail (naming the scenarios) or skip (counted in train/skipped_steps)

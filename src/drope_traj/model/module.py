@@ -116,7 +116,7 @@ class DRoPETrajModule(LightningModule):
             never see it.
         label_smoothing: share of each training token's target spread uniformly over the
             vocabulary (``F.cross_entropy``'s ``label_smoothing``), so that the policy is not pushed
-            to certainty on one of 1 089 neighbouring bins; 0 = plain cross-entropy. Validation and
+            to certainty on one of many neighbouring bins; 0 = plain cross-entropy. Validation and
             test losses stay plain so that curves remain comparable.
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
