@@ -226,13 +226,13 @@ class DRoPETrajModule(LightningModule):
         return self._cross_entropy(logits, labels[known], w, smoothing)
 
     def closed_loop_loss(
-        self, batch: SceneBatch
+        self, batch: SceneBatch, smoothing: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift."""
+        """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift;
+        ``smoothing`` as in :meth:`loss`."""
         targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
         known = self._labelled(targets.labels, batch)  # [B, A, T - 1]
         logits = self.net(targets.agents, map_inputs(batch), select=known)  # [N, V]
-        smoothing = self.hparams.label_smoothing
         ce, acc = self._cross_entropy(logits, targets.labels[known], None, smoothing)
         return ce, acc, targets.drift
 
@@ -265,6 +265,7 @@ class DRoPETrajModule(LightningModule):
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         extra = {}
+        smoothing = self.hparams.label_smoothing  # training losses only; val / test stay plain
         if self.closed_loop is None:
             weight = None
             if self.recovery is not None:
@@ -274,9 +275,9 @@ class DRoPETrajModule(LightningModule):
                 if self.recovery.label_weight != 1.0:
                     relabelled = (batch.action != clean.action) & (batch.action >= 0)
                     weight = 1.0 + (self.recovery.label_weight - 1.0) * relabelled.float()
-            loss, acc = self.loss(batch, weight, self.hparams.label_smoothing)
+            loss, acc = self.loss(batch, weight, smoothing)
         else:
-            loss, acc, drift = self.closed_loop_loss(batch)
+            loss, acc, drift = self.closed_loop_loss(batch, smoothing)
             extra["train/closed_loop_drift"] = drift
         self._step_ids = list(batch.scenario_id)
         self._loss_finite = bool(torch.isfinite(loss))
