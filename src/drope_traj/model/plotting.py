@@ -17,6 +17,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from PIL import Image  # noqa: E402
 
@@ -53,6 +54,46 @@ def _extent(
     return float(mid[0]) - half, float(mid[0]) + half, float(mid[1]) - half, float(mid[1]) + half
 
 
+def _draw(
+    batch: SceneBatch, b: int, result: RolloutResult, title: str
+) -> tuple[Figure, LineCollection, np.ndarray]:
+    """Scene ``b``'s figure, its rollouts' collection and their paths ``[A_sim * R, S + 1, 2]``.
+
+    Every group of lines is one ``LineCollection`` (map, logs, rollouts): one artist instead of
+    hundreds, so that a frame of the GIF redraws in milliseconds.
+    """
+    fig = Figure(figsize=(6, 6), dpi=100)
+    ax = fig.add_subplot()
+    ax.add_collection(
+        LineCollection(map_polylines(batch, b), colors="0.75", linewidths=0.8, zorder=1)
+    )
+    sim = result.sim_mask[b].nonzero().squeeze(-1).cpu()  # [A_sim]
+    colours = matplotlib.colormaps["tab10"](np.arange(len(sim)) % 10)  # [A_sim, 4]
+    pos, valid = batch.agent_pos[b].float().cpu(), batch.agent_valid[b].cpu()  # [A, T, 2], [A, T]
+    logged = [pos[a][valid[a]].numpy() for a in sim.tolist()]
+    ax.add_collection(LineCollection(logged, colors="k", linewidths=1.0, linestyles="--", zorder=2))
+    roll = result.pos[b][:, sim].float().cpu()  # [R, A_sim, S, 2]
+    num_rollouts = roll.shape[0]
+    start = pos[sim, TOKEN_CURRENT_STEP]  # [A_sim, 2]
+    paths = torch.cat((start[None, :, None].expand(num_rollouts, -1, 1, 2), roll), dim=2)
+    paths = paths.transpose(0, 1).reshape(-1, roll.shape[2] + 1, 2).numpy()  # agent-major
+    rollouts = LineCollection(
+        list(paths),
+        colors=np.repeat(colours, num_rollouts, axis=0),
+        linewidths=0.8,
+        alpha=0.5,
+        zorder=3,
+    )
+    ax.add_collection(rollouts)
+    ax.scatter(start[:, 0], start[:, 1], color=colours, s=14, zorder=4)
+    x0, x1, y0, y1 = _extent(batch, b, result)
+    ax.set(xlim=(x0, x1), ylim=(y0, y1), aspect="equal", title=title or batch.scenario_id[b])
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
+    return fig, rollouts, paths
+
+
 def draw_scene(
     batch: SceneBatch, b: int, result: RolloutResult, title: str = "", upto: int | None = None
 ) -> Figure:
@@ -65,36 +106,9 @@ def draw_scene(
         title: figure title.
         upto: draw rollouts only up to this simulated step (for animation); None = all.
     """
-    fig = Figure(figsize=(6, 6), dpi=100)
-    ax = fig.add_subplot()
-    for line in map_polylines(batch, b):
-        ax.plot(line[:, 0], line[:, 1], color="0.75", lw=0.8, zorder=1)
-    sim = result.sim_mask[b].nonzero().squeeze(-1).cpu()
-    colours = matplotlib.colormaps["tab10"]
-    pos, valid = batch.agent_pos[b].float().cpu(), batch.agent_valid[b].cpu()  # [A, T, 2], [A, T]
-    roll = result.pos[b].float().cpu()  # [R, A, S, 2]
-    stop = roll.shape[2] if upto is None else upto
-    for i, a in enumerate(sim.tolist()):
-        colour = colours(i % 10)
-        logged = pos[a][valid[a]]
-        ax.plot(logged[:, 0], logged[:, 1], color="k", lw=1.0, ls="--", zorder=2)
-        for r in range(roll.shape[0]):
-            path = torch.cat(
-                (pos[a, TOKEN_CURRENT_STEP : TOKEN_CURRENT_STEP + 1], roll[r, a, :stop])
-            )  # [S + 1, 2]
-            ax.plot(path[:, 0], path[:, 1], color=colour, lw=0.8, alpha=0.5, zorder=3)
-        ax.scatter(
-            pos[a, TOKEN_CURRENT_STEP, 0],
-            pos[a, TOKEN_CURRENT_STEP, 1],
-            color=colour,
-            s=14,
-            zorder=4,
-        )
-    x0, x1, y0, y1 = _extent(batch, b, result)
-    ax.set(xlim=(x0, x1), ylim=(y0, y1), aspect="equal", title=title or batch.scenario_id[b])
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    fig.tight_layout()
+    fig, rollouts, paths = _draw(batch, b, result, title)
+    if upto is not None:
+        rollouts.set_segments(list(paths[:, : upto + 1]))
     return fig
 
 
@@ -108,13 +122,17 @@ def save_scene(
 
 
 def rollout_gif(batch: SceneBatch, b: int, result: RolloutResult, path: Path, fps: int = 4) -> Path:
-    """Animate scene ``b``'s rollouts growing step by step into a GIF (Pillow writes it)."""
+    """Animate scene ``b``'s rollouts growing step by step into a GIF (Pillow writes it).
+
+    The figure is drawn once; each frame only shortens the rollouts' paths and retitles it.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig, rollouts, paths = _draw(batch, b, result, batch.scenario_id[b])
+    canvas = FigureCanvasAgg(fig)
     frames = []
-    for step in range(1, result.pos.shape[3] + 1):
-        canvas = FigureCanvasAgg(
-            draw_scene(batch, b, result, f"{batch.scenario_id[b]}  t = {step / 2:.1f} s", step)
-        )
+    for step in range(1, paths.shape[1]):
+        rollouts.set_segments(list(paths[:, : step + 1]))
+        fig.axes[0].set_title(f"{batch.scenario_id[b]}  t = {step / 2:.1f} s")
         canvas.draw()
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("P"))
     with AtomicFile(path) as fh:
