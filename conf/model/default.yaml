@@ -39,6 +39,11 @@ net:
   # the policy reads its state from pose and motion rather than copying its last action. 0.5
   # closed 0.45 of the gap where 0 closes 0.51, drift unchanged (results/learning_curve.md).
   prev_action_dropout: 0.0
+  # Where each agent's leader (the nearest agent ahead in its corridor) and its nearest neighbour
+  # lie in its own frame, and their relative velocities, added to its token at every step
+  # (drope_traj.nn.neighbour_anchor); false: other agents reach it only through attention, as in
+  # the paper. Relative poses only. Checkpoints record it.
+  neighbour_anchor: false
 
 optimizer:
   _target_: pytorch_optimizer.Adan

@@ -365,7 +365,7 @@ class DRoPETrajModule(LightningModule):
             )
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
         checkpoint["attention_radii"] = self.net.attention_radii
-        checkpoint["map_anchor"] = self.net.map_anchor
+        checkpoint.update(self.net.anchors)  # map_anchor, neighbour_anchor
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.check_checkpoint_settings(checkpoint, "ckpt_path")
@@ -375,18 +375,18 @@ class DRoPETrajModule(LightningModule):
         """Refuse weights trained with another network setting than the configured one.
 
         The attention radii are in no weight, so a state dict loads either way and would silently
-        compute something else; the map-anchor switch adds weights, and a mismatch would fail with
+        compute something else; the anchor switches add weights, and a mismatch would fail with
         a list of missing keys instead of its cause. Checkpoints from before a setting existed
-        were trained without it (no radii, no map anchor).
+        were trained without it (no radii, no anchors).
 
         Raises:
             ConfigValueError: naming the ``model.net`` key, both values and the override to pass.
         """
         trained = {
             **checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii)),
-            "map_anchor": checkpoint.get("map_anchor", False),
+            **{name: checkpoint.get(name, False) for name in self.net.anchors},
         }
-        for name, value in {**self.net.attention_radii, "map_anchor": self.net.map_anchor}.items():
+        for name, value in {**self.net.attention_radii, **self.net.anchors}.items():
             if trained.get(name) != value:
                 was = "null" if trained.get(name) is None else trained.get(name)
                 was = str(was).lower() if isinstance(was, bool) else was

@@ -84,6 +84,8 @@ class AgentEncoder(nn.Module):
         prev_action_dropout: in training, the share of tokens whose previous action is replaced
             by "unknown", so that the policy must read its state from pose and motion instead of
             copying the last action (it copies it closely: results/learning_curve.md).
+        num_neighbour_features: channels of the per-step leader / nearest-agent features added
+            to the token (:mod:`drope_traj.nn.neighbour_anchor`; 0: none).
     """
 
     #: Rough unit scales (speed, vx, vy in m/s; length, width, height in m) so that the first
@@ -97,6 +99,7 @@ class AgentEncoder(nn.Module):
         num_agent_types: int = 5,
         num_map_features: int = 0,
         prev_action_dropout: float = 0.0,
+        num_neighbour_features: int = 0,
     ) -> None:
         super().__init__()
         if not 0.0 <= prev_action_dropout < 1.0:
@@ -107,12 +110,17 @@ class AgentEncoder(nn.Module):
         self.type_emb = nn.Embedding(num_agent_types, dim)
         self.action_emb = nn.Embedding(num_actions + 1, dim)
         self.anchor = MLP(num_map_features, dim, dim) if num_map_features else None
+        self.neighbours = MLP(num_neighbour_features, dim, dim) if num_neighbour_features else None
         self.out = MLP(dim, dim, dim)
 
     def forward(
-        self, agents: AgentInputs, map_features: torch.Tensor | None = None
+        self,
+        agents: AgentInputs,
+        map_features: torch.Tensor | None = None,
+        neighbour_features: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Shapes: ``map_features [B, A, T, F]`` (with ``num_map_features``); returns
+        """Shapes: ``map_features [B, A, T, F]`` (with ``num_map_features``),
+        ``neighbour_features [B, A, T, F']`` (with ``num_neighbour_features``); returns
         ``[B, A, T, C]``."""
         t = agents.speed.shape[-1]
         size = agents.size[:, :, None, :].expand(-1, -1, t, -1)  # [B, A, T, 3]
@@ -127,6 +135,10 @@ class AgentEncoder(nn.Module):
             if map_features is None:
                 raise ValueError("this AgentEncoder adds map features: pass map_features")
             x = x + self.anchor(map_features)
+        if self.neighbours is not None:
+            if neighbour_features is None:
+                raise ValueError("this AgentEncoder adds neighbour features: pass them")
+            x = x + self.neighbours(neighbour_features)
         return self.out(x)  # [B, A, T, C]
 
 

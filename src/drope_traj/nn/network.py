@@ -52,6 +52,7 @@ from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
 from drope_traj.nn.map_anchor import NUM_MAP_ANCHOR_FEATURES, MapPoints, map_anchor_features
+from drope_traj.nn.neighbour_anchor import NUM_NEIGHBOUR_FEATURES, neighbour_features
 from drope_traj.nn.temporal import KVCache, TemporalAttention
 
 log = logging.getLogger(__name__)
@@ -271,6 +272,9 @@ class DRoPETraj(nn.Module):
             agent->map attention, as in the paper).
         prev_action_dropout: in training, the share of agent tokens whose previous action is
             hidden (:class:`~drope_traj.nn.encoders.AgentEncoder`; 0: none, as in the paper).
+        neighbour_anchor: add to every agent token where its leader and its nearest neighbour
+            lie in its own frame and how fast they close (:mod:`drope_traj.nn.neighbour_anchor`;
+            False: other agents reach it only through attention, as in the paper).
     """
 
     def __init__(
@@ -293,6 +297,7 @@ class DRoPETraj(nn.Module):
         m2m_radius: float | None = None,
         map_anchor: bool = False,
         prev_action_dropout: float = 0.0,
+        neighbour_anchor: bool = False,
     ) -> None:
         super().__init__()
         for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
@@ -304,13 +309,14 @@ class DRoPETraj(nn.Module):
         if num_actions < 1:
             raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
-        self.map_anchor = bool(map_anchor)
+        self.map_anchor, self.neighbour_anchor = bool(map_anchor), bool(neighbour_anchor)
         self.agent_encoder = AgentEncoder(
             dim,
             num_actions,
             num_agent_types,
             NUM_MAP_ANCHOR_FEATURES if map_anchor else 0,
             prev_action_dropout,
+            NUM_NEIGHBOUR_FEATURES if neighbour_anchor else 0,
         )
         self.map_encoder = MapEncoder(dim, num_map_kinds, num_map_subtypes, num_light_states)
         self.blocks = nn.ModuleList(
@@ -326,6 +332,12 @@ class DRoPETraj(nn.Module):
             dim,
             f"{self.num_parameters:,}",
         )
+
+    @property
+    def anchors(self) -> dict[str, bool]:
+        """Which anchor features the network adds (``map_anchor``, ``neighbour_anchor``):
+        checkpoints record them, so that a mismatch names its cause, not missing weights."""
+        return {"map_anchor": self.map_anchor, "neighbour_anchor": self.neighbour_anchor}
 
     @property
     def attention_radii(self) -> dict[str, float | None]:
@@ -386,7 +398,12 @@ class DRoPETraj(nn.Module):
             ``N`` selected tokens (in ``x[select]`` order) with ``select``.
         """
         anchor = None if map_ctx.points is None else self.anchor_features(agents, map_ctx.points)
-        x, pose, valid = self.agent_encoder(agents, anchor), agents.pose, agents.valid
+        neighbours = (
+            neighbour_features(agents.pos, agents.heading, agents.speed, agents.size, agents.valid)
+            if self.neighbour_anchor
+            else None
+        )
+        x, pose, valid = self.agent_encoder(agents, anchor, neighbours), agents.pose, agents.valid
         ctx = map_ctx.blocks
         pair_masks = self.agent_pair_masks(agents.pos, ctx[0])
         relations = self.blocks[0].agent_relations(pose, valid, ctx[0], pair_masks)
