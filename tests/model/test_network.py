@@ -43,12 +43,15 @@ def test_gradients_are_finite_with_padding(space: ActionSpace, batch: SceneBatch
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
 
 
-@pytest.mark.parametrize("map_anchor", [False, True])
+ANCHORS = [{}, {"map_anchor": True}, {"map_anchor": True, "neighbour_anchor": True}]
+
+
+@pytest.mark.parametrize("anchors", ANCHORS)
 def test_translation_of_whole_scene_leaves_head_by_head_logits_unchanged(
-    space: ActionSpace, map_anchor: bool
+    space: ActionSpace, anchors: dict
 ) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
-    net = tiny_net(space, map_anchor=map_anchor).double()
+    net = tiny_net(space, **anchors).double()
     shift = torch.tensor([1234.5, -987.25], dtype=torch.float64)
     moved = SceneBatch(
         **{**batch.__dict__, "agent_pos": batch.agent_pos + shift, "map_pos": batch.map_pos + shift}
@@ -101,12 +104,12 @@ def test_future_tokens_do_not_influence_past_logits(space: ActionSpace, batch: S
     torch.testing.assert_close(logits(net, changed)[:, :, :10], logits(net, batch)[:, :, :10])
 
 
-@pytest.mark.parametrize("map_anchor", [False, True])
+@pytest.mark.parametrize("anchors", ANCHORS)
 def test_incremental_decoding_with_kv_cache_matches_full_sequence(
-    space: ActionSpace, map_anchor: bool
+    space: ActionSpace, anchors: dict
 ) -> None:
     batch = synthetic_batch(space, dtype=torch.float64)
-    net = tiny_net(space, map_anchor=map_anchor).double()
+    net = tiny_net(space, **anchors).double()
     agents = agent_inputs(batch, slice(0, TOKEN_NUM_STEPS - 1))
     map_ctx = net.encode_map(map_inputs(batch))
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
@@ -207,4 +210,20 @@ def test_map_anchor_reads_the_lane_under_each_agent(space: ActionSpace) -> None:
     for anchor in (False, True):
         net = tiny_net(space, map_anchor=anchor, a2m_radius=1e-3, m2m_radius=1e-3).double()
         same = torch.allclose(logits(net, moved), logits(net, batch), atol=1e-9)
+        assert same != anchor
+
+
+def test_neighbour_anchor_reads_the_agent_ahead(space: ActionSpace) -> None:
+    """With neighbour features, moving one agent changes the others' logits even when
+    agent-agent attention cannot see it (a tiny radius); without them it does not."""
+    batch = synthetic_batch(space, dtype=torch.float64)
+    moved_pos = batch.agent_pos.clone()
+    moved_pos[:, 1] += torch.tensor([3.0, -2.0], dtype=torch.float64)
+    moved = SceneBatch(**{**batch.__dict__, "agent_pos": moved_pos})
+    others = torch.arange(batch.agent_pos.shape[1]) != 1
+    for anchor in (False, True):
+        net = tiny_net(space, neighbour_anchor=anchor, a2a_radius=1e-3).double()
+        same = torch.allclose(
+            logits(net, moved)[:, others], logits(net, batch)[:, others], atol=1e-9
+        )
         assert same != anchor
