@@ -24,6 +24,8 @@ model:
   net:                     # the network of experiment=converge (results/learning_curve.md), 2 blocks
     dim: 64                # paper width
     num_layers: 2
+    neighbour_anchor: true # leader and nearest agent in each token: val gap 0.485 vs 0.460, collisions
+                           #   on test 26 vs 29 % (within noise; results/quickstart_batch.md)
   num_eval_rollouts: 8
   realism:                 # WOSAC 2025 realism metrics in validation and eval (~0.4 s per scene)
     _target_: drope_traj.metrics.SimAgentsRealism
