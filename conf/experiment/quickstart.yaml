@@ -35,7 +35,7 @@ model:
 
 trainer:
   max_epochs: -1
-  max_steps: 1400         # 2 800 scenes seen, ~8 min on 2 CPU cores (fresh clone, README)
+  max_steps: 1400         # 2 800 scenes seen, 9-11 min on 2 CPU cores (fresh clones, README)
   val_check_interval: 1400 # closed-loop validation once, at the end
   check_val_every_n_epoch: null
   log_every_n_steps: 20
