@@ -42,9 +42,10 @@ net:
   # Where each agent's leader (the nearest agent ahead in its corridor) and its nearest neighbour
   # lie in its own frame, and their relative velocities, added to its token at every step
   # (drope_traj.nn.neighbour_anchor); false: other agents reach it only through attention, as in
-  # the paper. Relative poses only. Checkpoints record it. At the converge setting: test collisions
-  # 0.158 vs 0.193 and interactive +0.025 (resolved), map-based -0.020, realism +0.006 +- 0.009;
-  # val at step 1 200 0.43 vs 0.51 of the gap: not shown better (results/learning_curve.md).
+  # the paper. Relative poses only. Checkpoints record it. At the converge setting, two seeds on
+  # test: realism +0.006 / +0.019, interactive +0.025 / +0.024, collisions -0.035 / -0.016 (each
+  # resolved but seed 0's realism); off while Table 2's rows are trained without it
+  # (results/learning_curve.md).
   neighbour_anchor: false
 
 optimizer:
