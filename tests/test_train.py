@@ -603,17 +603,18 @@ def test_checkpoint_records_map_anchor_and_refuses_the_other_setting(
     assert math.isfinite(evaluate(compose_cfg("eval", args))["test/agent_minADE"])
 
 
-def test_checkpoint_records_neighbour_anchor_and_refuses_the_other_setting(
-    compose_cfg, data_root: Path, tmp_path: Path
+@pytest.mark.parametrize("switch", ["neighbour_anchor", "lane_error"])
+def test_checkpoint_records_an_anchor_switch_and_refuses_the_other_setting(
+    compose_cfg, data_root: Path, tmp_path: Path, switch: str
 ) -> None:
     ckpt_dir = tmp_path / "ck"
-    on = "model.net.neighbour_anchor=true"
+    on = f"model.net.{switch}=true"
     train(compose_cfg("train", [*two_steps_with_last_checkpoint(data_root, ckpt_dir), on]))
     last = ckpt_dir / "last.ckpt"
     saved = torch.load(last, weights_only=True)
-    assert saved["neighbour_anchor"] is True and saved["map_anchor"] is True
+    assert saved[switch] is True and saved["map_anchor"] is True
     eval_args = [*tiny(data_root), f"ckpt_path={last}", "num_pictures=0", "gif=false"]
-    with pytest.raises(UsageError, match=r"pass model\.net\.neighbour_anchor=true"):
+    with pytest.raises(UsageError, match=rf"pass model\.net\.{switch}=true"):
         evaluate(compose_cfg("eval", eval_args))
     args = [*eval_args, on, "trainer.limit_test_batches=1"]
     assert math.isfinite(evaluate(compose_cfg("eval", args))["test/agent_minADE"])

@@ -47,6 +47,11 @@ net:
   # resolved but seed 0's realism); off while Table 2's rows are trained without it
   # (results/learning_curve.md).
   neighbour_anchor: false
+  # With map_anchor: also the agent's lateral offset from its lane and its heading error against
+  # it, at lane-keeping scale (tanh of offset / 1 m and of error / 0.1 rad), where the anchor's
+  # offsets in units of 10 m move by ~0.03 for a 0.3 m drift (drope_traj.nn.map_anchor).
+  # Checkpoints record it.
+  lane_error: false
 
 optimizer:
   _target_: pytorch_optimizer.Adan

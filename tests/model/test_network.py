@@ -43,7 +43,18 @@ def test_gradients_are_finite_with_padding(space: ActionSpace, batch: SceneBatch
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
 
 
-ANCHORS = [{}, {"map_anchor": True}, {"map_anchor": True, "neighbour_anchor": True}]
+ANCHORS = [
+    {},
+    {"map_anchor": True},
+    {"map_anchor": True, "neighbour_anchor": True},
+    {"map_anchor": True, "lane_error": True},
+]
+
+
+def test_lane_error_needs_the_map_anchor(space: ActionSpace) -> None:
+    with pytest.raises(ValueError, match="lane_error=True needs map_anchor=True"):
+        tiny_net(space, lane_error=True)
+    assert tiny_net(space, map_anchor=True, lane_error=True).anchors["lane_error"] is True
 
 
 @pytest.mark.parametrize("anchors", ANCHORS)

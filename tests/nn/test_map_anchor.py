@@ -7,7 +7,14 @@ import math
 import torch
 
 from drope_traj.nn.encoders import MapInputs
-from drope_traj.nn.map_anchor import NUM_MAP_ANCHOR_FEATURES, MapPoints, map_anchor_features
+from drope_traj.nn.map_anchor import (
+    LANE_HEADING_SCALE_RAD,
+    LANE_OFFSET_SCALE_M,
+    NUM_LANE_ERROR_FEATURES,
+    NUM_MAP_ANCHOR_FEATURES,
+    MapPoints,
+    map_anchor_features,
+)
 from drope_traj.womd.arrays import MapKind
 
 
@@ -30,10 +37,12 @@ def straight_map(
     )
 
 
-def features(m: MapInputs, pos: list[float], heading: float) -> torch.Tensor:
+def features(
+    m: MapInputs, pos: list[float], heading: float, lane_error: bool = False
+) -> torch.Tensor:
     p = torch.tensor([[pos]], dtype=torch.float64)
     h = torch.tensor([[heading]], dtype=torch.float64)
-    return map_anchor_features(p, h, MapPoints.from_map_inputs(m))[0, 0]  # [F]
+    return map_anchor_features(p, h, MapPoints.from_map_inputs(m), lane_error=lane_error)[0, 0]
 
 
 def test_lane_and_edge_in_the_agent_frame() -> None:
@@ -76,3 +85,52 @@ def test_no_road_in_sight() -> None:
     assert far[8] == 1.0 and far[9] == 0.0  # a lane, no edge
     none = features(straight_map([(0.0, 0.0, 0.0, MapKind.CROSSWALK)]), [0.0, 0.0], 0.0)
     assert torch.count_nonzero(none) == 0
+
+
+def test_lane_error_is_the_offset_across_the_lane_and_the_heading_error() -> None:
+    """A driver 0.3 m left of a lane running at 30 degrees, turned 2 degrees further left."""
+    lane = math.radians(30.0)
+    m = straight_map([(0.0, 0.0, lane, MapKind.LANE), (0.0, -5.0, lane, MapKind.ROAD_EDGE)])
+    along, across = 3.3, 0.3  # between two lane points (2 m apart), so no point is abeam
+    pos = [
+        along * math.cos(lane) - across * math.sin(lane),
+        along * math.sin(lane) + across * math.cos(lane),
+    ]
+    f = features(m, pos, lane + math.radians(2.0), lane_error=True)
+    assert f.shape == (NUM_MAP_ANCHOR_FEATURES + NUM_LANE_ERROR_FEATURES,)
+    expected = [
+        math.tanh(0.3 / LANE_OFFSET_SCALE_M),
+        math.tanh(math.radians(2) / LANE_HEADING_SCALE_RAD),
+    ]
+    torch.testing.assert_close(f[-2:], torch.tensor(expected, dtype=torch.float64))
+    # the first channels are the plain anchor's, and a 0.3 m / 2 degree error barely moves them
+    plain = features(m, pos, lane + math.radians(2.0))
+    torch.testing.assert_close(f[:NUM_MAP_ANCHOR_FEATURES], plain)
+    centred = features(m, [along * math.cos(lane), along * math.sin(lane)], lane)
+    assert (plain - centred).abs().max() < 0.06 and f[-2:].abs().min() > 0.25
+    # mirrored: right of the lane and turned right read negative
+    mirrored = [
+        along * math.cos(lane) + across * math.sin(lane),
+        along * math.sin(lane) - across * math.cos(lane),
+    ]
+    g = features(m, mirrored, lane - math.radians(2.0), lane_error=True)
+    torch.testing.assert_close(g[-2:], -f[-2:])
+
+
+def test_lane_error_is_zero_without_a_lane_and_keeps_the_rigid_motion_invariance() -> None:
+    none = features(straight_map([(0.0, 0.0, 0.0, MapKind.ROAD_EDGE)]), [0.0, 1.0], 0.4, True)
+    assert torch.count_nonzero(none[-2:]) == 0
+    segs = [(0.0, 0.0, 0.3, MapKind.LANE), (12.0, 5.0, 1.2, MapKind.LANE)]
+    base = features(straight_map(segs), [5.0, 2.0], 0.7, lane_error=True)
+    a, t = -1.3, torch.tensor([-80.0, 410.0], dtype=torch.float64)
+    rot = torch.tensor(
+        [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], dtype=torch.float64
+    )
+    moved = [
+        (*(rot @ torch.tensor(s[:2], dtype=torch.float64) + t).tolist(), s[2] + a, s[3])
+        for s in segs
+    ]
+    pos = (rot @ torch.tensor([5.0, 2.0], dtype=torch.float64) + t).tolist()
+    moved_f = features(straight_map(moved), pos, 0.7 + a, lane_error=True)
+    torch.testing.assert_close(moved_f, base)
+    assert base[-2:].abs().min() > 0.1

@@ -365,7 +365,7 @@ class DRoPETrajModule(LightningModule):
             )
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
         checkpoint["attention_radii"] = self.net.attention_radii
-        checkpoint.update(self.net.anchors)  # map_anchor, neighbour_anchor
+        checkpoint.update(self.net.anchors)  # map_anchor, neighbour_anchor, lane_error
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         self.check_checkpoint_settings(checkpoint, "ckpt_path")

@@ -14,6 +14,11 @@ controller would read it:
 - the end point of that lane segment (up to one segment length ahead: the bend to come);
 - the nearest road-edge point.
 
+With ``lane_error`` two more channels say how far the agent sits beside that lane and how far its
+heading is turned from it, at the scale of lane keeping: the offsets above come in units of 10 m
+and a direction, so a 0.3 m drift or a 2 degree heading error moves them by ~0.03, which a policy
+trained on lane-centred logs never learnt to act on (``results/learning_curve.md``, "Recovery").
+
 Everything is a relative pose, so the features keep every attention variant's invariance to a
 rigid motion of the whole scene. They are computed from the current (simulated) pose at every
 rollout step, like the rest of an agent token.
@@ -32,6 +37,12 @@ from drope_traj.womd.arrays import MapKind
 
 #: Channels of :func:`map_anchor_features`.
 NUM_MAP_ANCHOR_FEATURES = 10
+#: Channels ``lane_error`` adds: the lateral offset from the lane and the heading error.
+NUM_LANE_ERROR_FEATURES = 2
+#: Lane-error scales: 1 m beside the lane and 0.1 rad (~6 degrees) off its direction give
+#: tanh(1) ~ 0.76; the features saturate, so an agent far from any lane reads +-1.
+LANE_OFFSET_SCALE_M = 1.0
+LANE_HEADING_SCALE_RAD = 0.1
 
 
 @dataclass
@@ -106,6 +117,7 @@ def map_anchor_features(
     num_candidates: int = 4,
     heading_weight: float = 4.0,
     reach: float = 20.0,
+    lane_error: bool = False,
 ) -> torch.Tensor:
     """Nearest lane and road edge of each query pose, in its own frame, scaled to ~unit range.
 
@@ -118,10 +130,14 @@ def map_anchor_features(
             way, scaled by ``(1 - cos) / 2`` (a crossing lane: half of it), so that the agent's
             own lane wins over a crossing one at a junction.
         reach: offsets are clipped to this many metres ("no road in sight").
+        lane_error: append the agent's signed lateral offset from the chosen lane (left of it
+            positive) and its heading error against the lane's direction (turned left of it
+            positive), each through ``tanh`` at the lane-keeping scales above (zero: no lane).
 
     Returns:
         ``[B, Q, 10]``: lane point offset (2), lane direction (cos, sin), lane segment end offset
         (2), road-edge offset (2), lane found, edge found; offsets in units of 10 m.
+        ``[B, Q, 12]`` with ``lane_error``: then lateral offset and heading error.
     """
     cos, sin = torch.cos(heading), torch.sin(heading)  # [B, Q]
     own = torch.stack((cos, sin), dim=-1)  # [B, Q, 2]
@@ -153,17 +169,47 @@ def map_anchor_features(
     direction = torch.where(
         lane_found[..., None], _to_agent_frame(lane_dir, cos, sin), torch.zeros_like(lane_dir)
     )
-    return torch.cat(
-        (
-            offset(lane_pt, lane_found),
-            direction,
-            offset(seg_end, lane_found),
-            offset(edge_pt, edge_found),
-            lane_found[..., None].to(pos.dtype),
-            edge_found[..., None].to(pos.dtype),
-        ),
+    feats = [
+        offset(lane_pt, lane_found),
+        direction,
+        offset(seg_end, lane_found),
+        offset(edge_pt, edge_found),
+        lane_found[..., None].to(pos.dtype),
+        edge_found[..., None].to(pos.dtype),
+    ]
+    if lane_error:
+        feats.append(_lane_error(pos, own, lane_pt, lane_dir, lane_found))
+    return torch.cat(feats, dim=-1)  # [B, Q, 10 (+2)]
+
+
+def _cross(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """z of the 2-D cross product ``u x v`` (``[..., 2]`` -> ``[...]``): v's side of u."""
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _lane_error(
+    pos: torch.Tensor,
+    own: torch.Tensor,
+    lane_pt: torch.Tensor,
+    lane_dir: torch.Tensor,
+    found: torch.Tensor,
+) -> torch.Tensor:
+    """Signed lateral offset and heading error of each query against its lane, ``[B, Q, 2]``.
+
+    The offset is measured across the lane's direction at the chosen point, so along a straight
+    lane it is the distance to the lane line whichever of its points is nearest."""
+    lateral = _cross(lane_dir, pos - lane_pt)  # [B, Q] metres, + left of the lane
+    turned = torch.atan2(_cross(lane_dir, own), (lane_dir * own).sum(-1))  # [B, Q] rad
+    err = torch.stack(
+        (torch.tanh(lateral / LANE_OFFSET_SCALE_M), torch.tanh(turned / LANE_HEADING_SCALE_RAD)),
         dim=-1,
-    )  # [B, Q, 10]
+    )
+    return torch.where(found[..., None], err, torch.zeros_like(err))
 
 
-__all__ = ["NUM_MAP_ANCHOR_FEATURES", "MapPoints", "map_anchor_features"]
+__all__ = [
+    "NUM_LANE_ERROR_FEATURES",
+    "NUM_MAP_ANCHOR_FEATURES",
+    "MapPoints",
+    "map_anchor_features",
+]

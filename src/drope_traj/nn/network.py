@@ -51,7 +51,12 @@ from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
-from drope_traj.nn.map_anchor import NUM_MAP_ANCHOR_FEATURES, MapPoints, map_anchor_features
+from drope_traj.nn.map_anchor import (
+    NUM_LANE_ERROR_FEATURES,
+    NUM_MAP_ANCHOR_FEATURES,
+    MapPoints,
+    map_anchor_features,
+)
 from drope_traj.nn.neighbour_anchor import NUM_NEIGHBOUR_FEATURES, neighbour_features
 from drope_traj.nn.temporal import KVCache, TemporalAttention
 
@@ -275,6 +280,9 @@ class DRoPETraj(nn.Module):
         neighbour_anchor: add to every agent token where its leader and its nearest neighbour
             lie in its own frame and how fast they close (:mod:`drope_traj.nn.neighbour_anchor`;
             False: other agents reach it only through attention, as in the paper).
+        lane_error: with ``map_anchor``, also add the agent's lateral offset from its lane and
+            its heading error against it at lane-keeping scale (centimetres and degrees count;
+            :mod:`drope_traj.nn.map_anchor`).
     """
 
     def __init__(
@@ -298,8 +306,13 @@ class DRoPETraj(nn.Module):
         map_anchor: bool = False,
         prev_action_dropout: float = 0.0,
         neighbour_anchor: bool = False,
+        lane_error: bool = False,
     ) -> None:
         super().__init__()
+        if lane_error and not map_anchor:
+            raise ValueError(
+                "lane_error=True needs map_anchor=True (it measures the anchor's lane)"
+            )
         for name, radius in (("a2a", a2a_radius), ("a2m", a2m_radius), ("m2m", m2m_radius)):
             if radius is not None and not radius > 0:
                 raise ValueError(f"Expected {name}_radius > 0 or None, but got {radius}")
@@ -310,11 +323,14 @@ class DRoPETraj(nn.Module):
             raise ValueError(f"Expected num_actions >= 1, but got {num_actions}")
         self.num_actions, self.num_heads, self.max_steps = num_actions, num_heads, max_steps
         self.map_anchor, self.neighbour_anchor = bool(map_anchor), bool(neighbour_anchor)
+        self.lane_error = bool(lane_error)
         self.agent_encoder = AgentEncoder(
             dim,
             num_actions,
             num_agent_types,
-            NUM_MAP_ANCHOR_FEATURES if map_anchor else 0,
+            (NUM_MAP_ANCHOR_FEATURES + NUM_LANE_ERROR_FEATURES * self.lane_error)
+            if map_anchor
+            else 0,
             prev_action_dropout,
             NUM_NEIGHBOUR_FEATURES if neighbour_anchor else 0,
         )
@@ -335,9 +351,14 @@ class DRoPETraj(nn.Module):
 
     @property
     def anchors(self) -> dict[str, bool]:
-        """Which anchor features the network adds (``map_anchor``, ``neighbour_anchor``):
-        checkpoints record them, so that a mismatch names its cause, not missing weights."""
-        return {"map_anchor": self.map_anchor, "neighbour_anchor": self.neighbour_anchor}
+        """Which anchor features the network adds (``map_anchor``, ``neighbour_anchor``,
+        ``lane_error``): checkpoints record them, so that a mismatch names its cause, not
+        missing weights or a wrong input width."""
+        return {
+            "map_anchor": self.map_anchor,
+            "neighbour_anchor": self.neighbour_anchor,
+            "lane_error": self.lane_error,
+        }
 
     @property
     def attention_radii(self) -> dict[str, float | None]:
@@ -414,14 +435,15 @@ class DRoPETraj(nn.Module):
             x = x[select]  # [N, C]
         return self.head(x)  # [B, A, T, V] or [N, V]
 
-    @staticmethod
-    def anchor_features(agents: AgentInputs, points: MapPoints) -> torch.Tensor:
+    def anchor_features(self, agents: AgentInputs, points: MapPoints) -> torch.Tensor:
         """Map-anchor features ``[B, A, T, F]`` of every agent step (R rollouts per scene share
         its map points, as in agent->map attention)."""
         b, a = agents.pos.shape[:2]
         pos = fold_rollouts(agents.pos, points.centre.shape[0])  # [B', R*A*T, 2]
         heading = fold_rollouts(agents.heading[..., None], points.centre.shape[0])[..., 0]
-        feats = map_anchor_features(pos, heading, points)  # [B', R*A*T, F]
+        feats = map_anchor_features(
+            pos, heading, points, lane_error=self.lane_error
+        )  # [B', R*A*T, F]
         return rearrange(feats, "b (r a t) f -> (b r) a t f", r=b // points.centre.shape[0], a=a)
 
     def agent_pair_masks(self, pos: torch.Tensor, map_ctx: MapContext) -> PairMasks:
