@@ -27,6 +27,21 @@ def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:
     assert {r["control"] for r in quantiles} == {"accel", "yaw_rate"}
 
 
+def test_a_heavier_heading_weight_trades_position_error_for_quieter_yaw_labels() -> None:
+    """The labeller fixes centimetres of position with the yaw rate when heading errors are
+    cheap; weighting them 10x keeps the labels close to the logged yaw rate."""
+    scenarios = [make_scenario(s) for s in range(3)]
+
+    def moving_vehicles(heading_weight: float) -> dict:
+        errors = bench_kinematics.collect(scenarios, ActionSpace.from_grid(), heading_weight, 0.01)
+        rows = bench_kinematics.summarise(errors, 2.0)
+        return next(r for r in rows if r["type"] == "vehicle" and r["subset"] == "moving")
+
+    light, heavy = moving_vehicles(1.0), moving_vehicles(10.0)
+    assert 0.0 < heavy["yaw_noise_mean"] < 0.5 * light["yaw_noise_mean"]
+    assert light["ade2_mean"] < heavy["ade2_mean"] < 0.05
+
+
 def test_preprocess_bench_writes_tables(tmp_path: Path) -> None:
     write_tfrecord(
         tmp_path / "g.tfrecord", [make_scenario(s, scenario_id=f"g{s}") for s in range(4)]

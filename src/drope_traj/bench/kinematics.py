@@ -6,7 +6,11 @@ them) are replayed from the logged current state, and the result is compared wit
 
 * 2 Hz: ADE over the 16 future steps and FDE at 8 s;
 * 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per
-  0.5 s), against the logged 10 Hz positions that are valid.
+  0.5 s), against the logged 10 Hz positions that are valid;
+* the yaw-rate label noise: the RMS over the 16 steps of each label's yaw rate minus the logged
+  one (heading change over the step / 0.5 s). A policy cannot see why a label turns to correct
+  the reconstruction's centimetres, so to it this is noise, and sampled step by step in closed
+  loop it becomes a random walk of the heading (``results/kinematics.md``).
 
 "Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
 The table is written as CSV plus a Markdown summary; ``--grid`` also sweeps bin layouts, which is
@@ -29,12 +33,22 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.kinematics import ActionSpace, TypeDynamics, infer_actions, speed_along_heading
+from drope_traj.data.scene import SceneConfig
+from drope_traj.kinematics import (
+    ActionSpace,
+    TypeDynamics,
+    infer_actions,
+    speed_along_heading,
+    wrap_angle,
+)
 from drope_traj.layout import TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
 log = logging.getLogger(__name__)
+
+#: Per-object figures of :func:`scenario_errors`, each summarised as a mean and a p95.
+ERROR_KEYS = ("ade2", "fde2", "ade10", "yaw_noise")
 
 TYPE_NAMES = {
     ObjectType.VEHICLE: "vehicle",
@@ -49,7 +63,8 @@ def scenario_errors(
     """Per-object reconstruction errors of one scenario (objects with a fully valid future).
 
     Returns:
-        dict of ``[N]`` arrays: ``type``, ``moved`` (m), ``ade2``, ``fde2``, ``ade10``.
+        dict of ``[N]`` arrays: ``type``, ``moved`` (m), ``ade2``, ``fde2``, ``ade10``,
+        ``yaw_noise`` (rad/s).
     """
     cur = WOMD_CURRENT_INDEX
     idx = np.arange(cur % TOKEN_STRIDE, sc.num_steps, TOKEN_STRIDE)  # 2 Hz indices 0, 5, ..., 90
@@ -67,7 +82,7 @@ def scenario_errors(
     pos = torch.stack((x, y), dim=-1)  # [A, 91, 2]
     keep = valid[:, idx[c2:]].all(-1)  # current + all 16 future 2 Hz steps
     if not keep.any():
-        return {k: np.zeros(0) for k in ("type", "moved", "ade2", "fde2", "ade10")}
+        return {k: np.zeros(0) for k in ("type", "moved", *ERROR_KEYS)}
     pos, heading, speed, valid, types = (
         pos[keep],
         heading[keep],
@@ -98,12 +113,15 @@ def scenario_errors(
     err10 = (fine[..., :2] - pos[:, future]).norm(dim=-1)  # [N, 80]
     v10 = valid[:, future].double()
     moved = (pos[:, idx[-1]] - pos[:, cur]).norm(dim=-1)
+    logged_yaw_rate = wrap_angle(torch.diff(heading[:, idx[c2:]], dim=-1)) / space.dt  # [N, 16]
+    yaw_noise = (yaw_rate - logged_yaw_rate).square().mean(-1).sqrt()  # [N]
     return {
         "type": types.numpy(),
         "moved": moved.numpy(),
         "ade2": err2.mean(-1).numpy(),
         "fde2": err2[:, -1].numpy(),
         "ade10": ((err10 * v10).sum(-1) / v10.sum(-1).clamp(min=1)).numpy(),
+        "yaw_noise": yaw_noise.numpy(),
     }
 
 
@@ -163,7 +181,7 @@ def summarise(errors: dict[str, np.ndarray], moving_min_distance: float) -> list
                 sel &= errors["moved"] >= moving_min_distance
             n = int(sel.sum())
             row = {"type": name, "subset": subset, "objects": n}
-            for key in ("ade2", "fde2", "ade10"):
+            for key in ERROR_KEYS:
                 row[f"{key}_mean"] = float(errors[key][sel].mean()) if n else float("nan")
                 row[f"{key}_p95"] = (
                     float(np.quantile(errors[key][sel], 0.95)) if n else float("nan")
@@ -229,8 +247,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--label", default="womd", help="name of this data in the output files")
     parser.add_argument("--max-scenarios", type=int, default=200)
-    parser.add_argument("--heading-weight", type=float, default=1.0)
-    parser.add_argument("--speed-weight", type=float, default=0.01)
+    labeller = SceneConfig()  # preprocessing's defaults
+    parser.add_argument("--heading-weight", type=float, default=labeller.heading_weight)
+    parser.add_argument("--speed-weight", type=float, default=labeller.speed_weight)
     parser.add_argument(
         "--moving-min-distance",
         type=float,
@@ -291,6 +310,8 @@ def run(args: argparse.Namespace) -> int:
         "num_actions": space.num_actions,
         "input": args.input,
         "scenarios": len(scenarios),
+        "heading_weight": args.heading_weight,
+        "speed_weight": args.speed_weight,
         "seconds_default_space": elapsed,
         "machine": platform.platform(),
         "torch": torch.__version__,
@@ -298,13 +319,15 @@ def run(args: argparse.Namespace) -> int:
     with open(out.with_name(f"{out.name}_{args.label}{suffix}.json"), "w") as fh:
         json.dump(meta, fh, indent=1, default=str)
     header = (
-        f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7}"
+        f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7} "
+        f"{'yaw noise':>9}"
     )
     print(header)
     for row in rows:
         print(
             f"{row['space']:<40} {row['type']:<11} {row['subset']:<7} {row['objects']:>5} "
-            f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f}"
+            f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f} "
+            f"{row['yaw_noise_mean']:9.4f}"
         )
     print(f"wrote {csv_path}")
     return 0
