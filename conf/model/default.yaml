@@ -50,7 +50,8 @@ net:
   # With map_anchor: also the agent's lateral offset from its lane and its heading error against
   # it, at lane-keeping scale (tanh of offset / 1 m and of error / 0.1 rad), where the anchor's
   # offsets in units of 10 m move by ~0.03 for a 0.3 m drift (drope_traj.nn.map_anchor).
-  # Checkpoints record it.
+  # Checkpoints record it. On the quickstart: val gap 0.483 vs 0.485, drift unchanged, since
+  # SUMO's lane-centred logs hold both channels at ~0 (results/quickstart_batch.md).
   lane_error: false
 
 optimizer:
