@@ -603,6 +603,20 @@ def test_checkpoint_records_map_anchor_and_refuses_the_other_setting(
     assert math.isfinite(evaluate(compose_cfg("eval", args))["test/agent_minADE"])
 
 
+def test_training_labels_must_weigh_errors_as_the_shards_labeller_did(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
+    """Recovery relabels with its own copy of the labeller's weights: a copy that differs from
+    the shards' manifest is refused before training, naming the override."""
+    recovery = (
+        "model.recovery={_target_: drope_traj.model.recovery.HeadingRecovery,"
+        "probability: 0.25,heading_weight: 10.0}"
+    )
+    args = [*two_steps_with_last_checkpoint(data_root, tmp_path / "ck"), recovery]
+    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=1\.0"):
+        train(compose_cfg("train", args))
+
+
 @pytest.mark.parametrize("switch", ["neighbour_anchor", "lane_error"])
 def test_checkpoint_records_an_anchor_switch_and_refuses_the_other_setting(
     compose_cfg, data_root: Path, tmp_path: Path, switch: str

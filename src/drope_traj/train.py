@@ -22,7 +22,7 @@ import lightning as L
 from omegaconf import DictConfig
 
 from drope_traj import schema
-from drope_traj.errors import UsageError
+from drope_traj.errors import ConfigValueError, UsageError
 from drope_traj.hydra_utils import (
     apply_extras,
     check_ckpt_path,
@@ -58,6 +58,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     model = hydra.utils.instantiate(cfg.model)
     if cfg.get("init_from"):
         init_weights(model, cfg.init_from)
+    if cfg.train:
+        check_label_weights(model, datamodule)
     loggers = instantiate_group(cfg.get("logger"), "logger")
     trainer = hydra.utils.instantiate(
         cfg.trainer,
@@ -80,6 +82,31 @@ def train(cfg: DictConfig) -> dict[str, float]:
     write_metrics(metrics, Path(cfg.paths.output_dir) / "metrics.json")
     log.info("final metrics: %s", metrics)
     return metrics
+
+
+def check_label_weights(model: L.LightningModule, datamodule: L.LightningDataModule) -> None:
+    """Labels made in training (``model.recovery``, ``model.closed_loop``) must weigh heading and
+    speed errors as the labeller of the training shards did (``scene.heading_weight``,
+    ``scene.speed_weight`` in their manifest), or one action would have two definitions.
+
+    Raises:
+        ConfigValueError: naming the ``model`` key, both values and the override to pass.
+    """
+    manifest = getattr(datamodule, "manifest", None)
+    parts = [(n, getattr(model, n, None)) for n in ("recovery", "closed_loop")]
+    parts = [(n, part) for n, part in parts if part is not None]
+    if manifest is None or not parts:
+        return
+    scene = manifest("train")["config"].get("scene", {})
+    for name, part in parts:
+        for key in ("heading_weight", "speed_weight"):
+            made, used = scene.get(key), getattr(part, key, None)
+            if made is not None and used is not None and float(made) != float(used):
+                raise ConfigValueError(
+                    f"model.{name}.{key}={used}, but the training shards in "
+                    f"{datamodule.dirs['train']} were labelled with scene.{key}={made}; "
+                    f"pass model.{name}.{key}={made}"
+                )
 
 
 @hydra_app("train", "drope-train")

@@ -13,7 +13,7 @@ Agents simulated in a rollout (valid at the current step) get simulated tokens f
 step on, valid at every step as in :func:`drope_traj.model.rollout.rollout`; every other agent
 keeps its logged tokens and labels (teacher forcing). The label cost is the preprocessing's
 (``drope_traj.kinematics.action_costs``; its weights here must match ``scene.heading_weight`` /
-``scene.speed_weight`` of the shards, the defaults do).
+``scene.speed_weight`` of the shards, and ``drope-train`` refuses a mismatch).
 
 Shapes: B scenes, A agents, T tokens (steps 0..17), V actions, K candidate actions.
 """
@@ -42,7 +42,8 @@ class ClosedLoopTraining:
         top_k: candidates per agent and step: the executed action is the one of the policy's
             ``top_k`` most likely whose result is nearest to the log (1: the policy's argmax,
             i.e. free-running; the full vocabulary: the log replayed, i.e. teacher forcing).
-        heading_weight, speed_weight: weights of the label cost (as in preprocessing).
+        heading_weight, speed_weight: weights of the label cost, those the shards were labelled
+            with (``drope-train`` checks them against the training manifest).
     """
 
     top_k: int = 5
