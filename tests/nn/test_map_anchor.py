@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from drope_traj.nn.encoders import MapInputs
@@ -57,9 +58,10 @@ def test_lane_and_edge_in_the_agent_frame() -> None:
     torch.testing.assert_close(f[0:2], torch.tensor([-0.1, 0.0], dtype=torch.float64))
 
 
-def test_rigid_motion_of_scene_and_agent_changes_nothing() -> None:
+@pytest.mark.parametrize("lane_error", [False, True])
+def test_rigid_motion_of_scene_and_agent_changes_nothing(lane_error: bool) -> None:
     segs = [(0.0, 0.0, 0.3, MapKind.LANE), (12.0, 5.0, 1.2, MapKind.LANE), (3.0, -6.0, 0.3, 3)]
-    base = features(straight_map(segs), [5.0, 2.0], 0.7)
+    base = features(straight_map(segs), [5.0, 2.0], 0.7, lane_error)
     a, t = 2.1, torch.tensor([250.0, -40.0], dtype=torch.float64)
     rot = torch.tensor(
         [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], dtype=torch.float64
@@ -69,7 +71,9 @@ def test_rigid_motion_of_scene_and_agent_changes_nothing() -> None:
         for s in segs
     ]
     pos = (rot @ torch.tensor([5.0, 2.0], dtype=torch.float64) + t).tolist()
-    torch.testing.assert_close(features(straight_map(moved), pos, 0.7 + a), base)
+    torch.testing.assert_close(features(straight_map(moved), pos, 0.7 + a, lane_error), base)
+    if lane_error:  # the agent sits 0.3-1 m off its lane and turned from it: not a trivial zero
+        assert base[-2:].abs().min() > 0.1
 
 
 def test_own_lane_wins_over_a_nearer_crossing_one() -> None:
@@ -117,20 +121,7 @@ def test_lane_error_is_the_offset_across_the_lane_and_the_heading_error() -> Non
     torch.testing.assert_close(g[-2:], -f[-2:])
 
 
-def test_lane_error_is_zero_without_a_lane_and_keeps_the_rigid_motion_invariance() -> None:
+def test_lane_error_is_zero_without_a_lane() -> None:
     none = features(straight_map([(0.0, 0.0, 0.0, MapKind.ROAD_EDGE)]), [0.0, 1.0], 0.4, True)
+    assert none.shape == (NUM_MAP_ANCHOR_FEATURES + NUM_LANE_ERROR_FEATURES,)
     assert torch.count_nonzero(none[-2:]) == 0
-    segs = [(0.0, 0.0, 0.3, MapKind.LANE), (12.0, 5.0, 1.2, MapKind.LANE)]
-    base = features(straight_map(segs), [5.0, 2.0], 0.7, lane_error=True)
-    a, t = -1.3, torch.tensor([-80.0, 410.0], dtype=torch.float64)
-    rot = torch.tensor(
-        [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]], dtype=torch.float64
-    )
-    moved = [
-        (*(rot @ torch.tensor(s[:2], dtype=torch.float64) + t).tolist(), s[2] + a, s[3])
-        for s in segs
-    ]
-    pos = (rot @ torch.tensor([5.0, 2.0], dtype=torch.float64) + t).tolist()
-    moved_f = features(straight_map(moved), pos, 0.7 + a, lane_error=True)
-    torch.testing.assert_close(moved_f, base)
-    assert base[-2:].abs().min() > 0.1
