@@ -8,9 +8,9 @@ them) are replayed from the logged current state, and the result is compared wit
 * 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per
   0.5 s), against the logged 10 Hz positions that are valid;
 * the yaw-rate label noise: the RMS over the 16 steps of each label's yaw rate minus the logged
-  one (heading change over the step / 0.5 s). A policy cannot see why a label turns to correct
-  the reconstruction's centimetres, so to it this is noise, and sampled step by step in closed
-  loop it becomes a random walk of the heading (``results/kinematics.md``).
+  one (heading change over the step / 0.5 s). A policy reads logged states, not the labeller's
+  reconstruction, so it cannot see why a label turns to mend the reconstruction's centimetres
+  (``results/kinematics.md``).
 
 "Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
 The table is written as CSV plus a Markdown summary; ``--grid`` also sweeps bin layouts, which is

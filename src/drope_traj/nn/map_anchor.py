@@ -16,8 +16,9 @@ controller would read it:
 
 With ``lane_error`` two more channels say how far the agent sits beside that lane and how far its
 heading is turned from it, at the scale of lane keeping: the offsets above come in units of 10 m
-and a direction, so a 0.3 m drift or a 2 degree heading error moves them by ~0.03, which a policy
-trained on lane-centred logs never learnt to act on (``results/learning_curve.md``, "Recovery").
+and a direction, so a 0.3 m drift or a 2 degree heading error moves them by ~0.03. Measured on
+SUMO's lane-centred logs they change nothing, since both sit at ~0 in training whatever the next
+action (``results/quickstart_batch.md``); they are for data that holds deviations.
 
 Everything is a relative pose, so the features keep every attention variant's invariance to a
 rigid motion of the whole scene. They are computed from the current (simulated) pose at every
