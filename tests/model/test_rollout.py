@@ -16,7 +16,7 @@ from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
 from drope_traj.model.module import DRoPETrajModule
 from drope_traj.model.rollout import RolloutResult, current_state, logged_states, rollout
-from drope_traj.model.sampling import Sampler, sample_categorical
+from drope_traj.model.sampling import Sampler, outside_nucleus, sample_categorical
 from drope_traj.nn.network import DRoPETraj
 
 from .conftest import synthetic_batch
@@ -93,6 +93,38 @@ def test_inverse_cdf_draws_follow_the_distribution_and_skip_zero_mass() -> None:
     one_hot = torch.zeros(3, 5)
     one_hot[torch.arange(3), torch.tensor([4, 0, 2])] = 1.0
     assert sample_categorical(one_hot, g).tolist() == [4, 0, 2]
+
+
+def _nucleus_by_full_sort(probs: torch.Tensor, top_p: float) -> torch.Tensor:
+    """The definition: sort every row, drop an action once the mass before it reaches top_p."""
+    p, order = probs.sort(dim=-1, descending=True)
+    drop = p.cumsum(dim=-1) - p >= top_p
+    return drop.scatter(-1, order, drop)
+
+
+@pytest.mark.parametrize("candidates", [1, 8, 64, 2000])
+@pytest.mark.parametrize("top_p", [0.5, 0.95, 0.999])
+def test_nucleus_from_candidates_equals_the_full_sort(candidates: int, top_p: float) -> None:
+    g = torch.Generator().manual_seed(3)
+    # peaked rows (nucleus of a few actions) and flat ones (wider than the candidates)
+    scale = torch.tensor([0.1, 1.0, 4.0, 12.0]).repeat_interleave(64)[:, None]  # [256, 1]
+    probs = torch.softmax(torch.randn(256, 1089, generator=g) * scale, dim=-1)
+    probs[:8, 500:] = 0.0  # rows with impossible actions, renormalised below
+    probs = probs / probs.sum(-1, keepdim=True)
+    drop = outside_nucleus(probs, top_p, candidates)
+    assert torch.equal(drop, _nucleus_by_full_sort(probs, top_p))
+    assert not drop.all(dim=-1).any()  # every row keeps its most likely action
+
+
+def test_sampler_draws_only_the_rows_asked_for_and_leaves_the_others_unchanged() -> None:
+    g = torch.Generator().manual_seed(5)
+    logits = torch.randn(300, 1089, generator=g) * 3
+    rows = torch.rand(300, generator=g) < 0.6
+    for sampler in (Sampler(), Sampler(top_p=0.9), Sampler(top_k=5), Sampler(temperature=0)):
+        everything = sampler(logits, torch.Generator().manual_seed(0))
+        some = sampler(logits, torch.Generator().manual_seed(0), rows=rows)
+        assert torch.equal(some[rows], everything[rows])  # the same draw for each asked row
+        assert (some[~rows] == -1).all()
 
 
 @pytest.mark.parametrize(

@@ -149,8 +149,7 @@ def rollout(
     states, actions = [], []
     for step in range(num_steps):
         logits = net.decode(new if use_cache else seq, map_ctx, caches)[:, :, -1]  # [B * R, A, V]
-        action = sampler(logits.flatten(0, 1), generator).view(b * r, a)  # [B * R, A]
-        action = action.masked_fill(~sim, -1)
+        action = sampler(logits.flatten(0, 1), generator, rows=sim.flatten()).view(b * r, a)
         state = space.step(state, action, types)  # [B * R, A, 4]
         states.append(state)
         actions.append(action)
