@@ -26,6 +26,7 @@ from lightning.pytorch.loggers import Logger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from drope_traj.allocator import keep_large_blocks_in_heap
 from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, DataError, UsageError
 from drope_traj.fileio import atomic_write_json
 from drope_traj.paths import CONF_DIR
@@ -192,6 +193,7 @@ def hydra_app(
 
         @functools.wraps(task)
         def entry(cfg: DictConfig | None = None) -> Any:
+            keep_large_blocks_in_heap()  # before the first large tensor (drope_traj.allocator)
             if cfg is not None:
                 return hydra_main(cfg)
             if os.environ.get("HYDRA_FULL_ERROR") == "1":

@@ -73,3 +73,24 @@ def test_steps_that_are_not_valid_or_see_no_lane_do_not_count(space: ActionSpace
     curve = metric.compute()
     assert math.isnan(float(curve[0])) and math.isnan(float(curve[-1]))
     torch.testing.assert_close(curve[1:-1], torch.ones(s - 2, dtype=torch.float64))
+
+
+def test_only_selected_agents_count_wherever_they_sit_in_the_scene(space: ActionSpace) -> None:
+    batch = _straight_road(space)
+    b, a, s, r = 2, batch.agent_mask.shape[1], TOKEN_NUM_FUTURE, 2
+    offset = 0.1 * torch.arange(1, a + 1, dtype=torch.float32)  # agent i sits (i + 1) / 10 m off
+    pos = torch.zeros(b, r, a, s, 2)
+    pos[..., 1] = offset[None, None, :, None]
+    selected = torch.zeros(b, a, dtype=torch.bool)
+    selected[0, [1, 3]] = True  # 0.2 and 0.4 m; every other agent would pull the mean up
+    selected[1, 0] = True  # 0.1 m
+    valid = torch.ones(b, a, s, dtype=torch.bool)
+    valid[0, 3, -1] = False  # the 0.4 m agent leaves before the last step
+    metric = LaneOffset()
+    metric.update(pos, torch.zeros(b, r, a, s), selected, _lanes(batch), valid)
+    curve = metric.compute()
+    torch.testing.assert_close(curve[:-1], torch.full((s - 1,), 0.7 / 3, dtype=torch.float64))
+    torch.testing.assert_close(curve[-1], torch.tensor(0.3 / 2, dtype=torch.float64))
+    nothing = LaneOffset()
+    nothing.update(pos, torch.zeros(b, r, a, s), torch.zeros_like(selected), _lanes(batch), valid)
+    assert nothing.compute().isnan().all()

@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from drope_traj.allocator import keep_large_blocks_in_heap
+
 SUITES = {
     "attention": "attention variants: time, memory, FLOPs vs tokens and width",
     "model": "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
@@ -41,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         if name == chosen:
             importlib.import_module(module_name(name)).add_arguments(p)
     args = parser.parse_args(argv)
+    keep_large_blocks_in_heap()  # as the apps do: timings of what a user runs
     module = importlib.import_module(module_name(args.suite))
     return int(module.run(args) or 0)
 

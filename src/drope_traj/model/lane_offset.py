@@ -40,6 +40,25 @@ def drifting_candidates(batch: SceneBatch, min_speed_mps: float = 2.0) -> torch.
     )
 
 
+def _selected_first(
+    pos: torch.Tensor, heading: torch.Tensor, selected: torch.Tensor, valid: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Only the selected agents, first in each scene, padded to the most any scene has.
+
+    The map search is the metric's cost and moving scored vehicles are a few of a scene's agents.
+    Shapes: ``[B, R, A, S, 2]``, ``[B, R, A, S]``, ``[B, A]``, ``[B, A, S]`` -> the same with A'.
+    """
+    keep = int(selected.sum(-1).max())
+    order = selected.int().argsort(dim=-1, descending=True, stable=True)[:, :keep]  # [B, A']
+    b, r, _, s = heading.shape
+    along_agents = order[:, None, :, None].expand(b, r, keep, s)  # [B, R, A', S]
+    pos = pos.gather(2, along_agents[..., None].expand(-1, -1, -1, -1, 2))
+    heading = heading.gather(2, along_agents)
+    if valid is not None:
+        valid = valid.gather(1, order[..., None].expand(-1, -1, valid.shape[-1]))
+    return pos, heading, selected.gather(1, order), valid
+
+
 class LaneOffset(Metric):
     """Mean |lateral offset| (m) to the nearest lane running the agent's way, per future step.
 
@@ -67,7 +86,10 @@ class LaneOffset(Metric):
         map_points: MapPoints,
         valid: torch.Tensor | None = None,
     ) -> None:
-        b, r, a, s, _ = pos.shape
+        pos, heading, selected, valid = _selected_first(pos, heading, selected, valid)
+        b, r, a, s, _ = pos.shape  # a: the most agents any scene has selected
+        if a == 0:
+            return  # no moving scored vehicle in these scenes
         features = map_anchor_features(
             pos.reshape(b, -1, 2), heading.reshape(b, -1), map_points
         ).reshape(b, r, a, s, -1)  # [B, R, A, S, 10]

@@ -75,13 +75,13 @@ class MapPoints:
 
 
 def _candidates(
-    pos: torch.Tensor, centre: torch.Tensor, allowed: torch.Tensor, k: int
+    dist: torch.Tensor, allowed: torch.Tensor, k: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``k`` tokens of ``allowed`` whose centre is nearest to each query.
 
-    Shapes: pos ``[B, Q, 2]``, centre ``[B, M, 2]``, allowed ``[B, M]``; returns indices
+    Shapes: dist (query to token centre) ``[B, Q, M]``, allowed ``[B, M]``; returns indices
     ``[B, Q, K]`` and whether each candidate exists ``[B, Q, K]``."""
-    d = torch.cdist(pos, centre).masked_fill(~allowed[:, None, :], float("inf"))  # [B, Q, M]
+    d = dist.masked_fill(~allowed[:, None, :], float("inf"))  # [B, Q, M]
     d, idx = d.topk(min(k, d.shape[-1]), dim=-1, largest=False)
     return idx, torch.isfinite(d)
 
@@ -143,7 +143,8 @@ def map_anchor_features(
     cos, sin = torch.cos(heading), torch.sin(heading)  # [B, Q]
     own = torch.stack((cos, sin), dim=-1)  # [B, Q, 2]
 
-    idx, ok = _candidates(pos, mp.centre, mp.is_lane, num_candidates)  # [B, Q, K]
+    centre_dist = torch.cdist(pos, mp.centre)  # [B, Q, M], shared by the lane and edge searches
+    idx, ok = _candidates(centre_dist, mp.is_lane, num_candidates)  # [B, Q, K]
     pts = _gather_points(mp.points, idx)  # [B, Q, K, P, 2]
     tan = _gather_points(mp.tangent, idx)
     dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
@@ -153,7 +154,7 @@ def map_anchor_features(
     lane_pt, lane_dir = _at(pts.flatten(2, 3), best), _at(tan.flatten(2, 3), best)
     seg_end = _at(pts[:, :, :, -1], best // pts.shape[3])  # the chosen segment's last point
 
-    e_idx, e_ok = _candidates(pos, mp.centre, mp.is_edge, num_candidates)
+    e_idx, e_ok = _candidates(centre_dist, mp.is_edge, num_candidates)
     e_pts = _gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
     e_dist = (
         (e_pts - pos[:, :, None, None]).norm(dim=-1).masked_fill(~e_ok[..., None], float("inf"))

@@ -1,0 +1,51 @@
+"""Keep large CPU tensors in malloc's heap instead of a fresh ``mmap`` per allocation.
+
+glibc's malloc serves every block above its mmap threshold (at most 32 MiB, adapted at run time)
+with its own ``mmap`` and returns it to the kernel on free. A closed-loop rollout of 8 scenes x 32
+rollouts allocates logits, distance matrices and attention scores of tens to hundreds of MiB at
+every step, so each step paid the kernel's page faults again: on 2 cores, a quarter of a
+32-rollout evaluation's CPU time was spent in the kernel (``results/eval_time.md``). PyTorch's
+CPU tuning guide points at jemalloc or tcmalloc for this; they need a system package and
+``LD_PRELOAD``, whereas two ``mallopt`` calls give the same reuse with glibc alone. Freed memory
+is kept for reuse rather than returned: a 32-rollout evaluation peaked 2 % higher (2.61 against
+2.55 GB).
+
+Nothing happens off glibc, when ``DROPE_TRAJ_MALLOC=system`` is set, or when the user already
+tunes malloc through its own ``MALLOC_*_`` environment variables.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+#: ``mallopt`` parameters (glibc's ``malloc.h``).
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+#: The largest value ``mallopt`` takes (a C int): blocks up to 2 GiB come from the heap.
+_HEAP_UP_TO = 2**31 - 1
+
+_USER_SETTINGS = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_TOP_PAD_")
+
+
+def keep_large_blocks_in_heap() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process (and the workers it forks).
+
+    Returns whether malloc was tuned. Call it once at start-up, before large tensors exist; it
+    is safe to call again.
+    """
+    if not sys.platform.startswith("linux") or os.environ.get("DROPE_TRAJ_MALLOC") == "system":
+        return False
+    if any(name in os.environ for name in _USER_SETTINGS):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # musl and other C libraries have no mallopt
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(M_MMAP_THRESHOLD, _HEAP_UP_TO)) and bool(
+        mallopt(M_TRIM_THRESHOLD, _HEAP_UP_TO)
+    )

@@ -1,0 +1,54 @@
+"""drope_traj.allocator: large tensors reuse malloc's heap instead of a fresh mmap each time."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from drope_traj.allocator import keep_large_blocks_in_heap
+
+GLIBC = sys.platform.startswith("linux") and os.confstr("CS_GNU_LIBC_VERSION") is not None
+
+# Allocates, touches and frees a 64 MiB tensor 20 times after 10 of warm-up (the heap grows over
+# the first few); prints the minor page faults those 20 cost.
+_FAULTS = """
+import resource, sys, torch
+from drope_traj.allocator import keep_large_blocks_in_heap
+print(keep_large_blocks_in_heap(), file=sys.stderr)
+for _ in range(10):
+    torch.ones(16 * 2**20)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    torch.ones(16 * 2**20)
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _faults(**env: str) -> tuple[int, str]:
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    clean.pop("DROPE_TRAJ_MALLOC", None)
+    out = subprocess.run(
+        [sys.executable, "-c", _FAULTS], env=clean | env, capture_output=True, text=True, check=True
+    )
+    return int(out.stdout), out.stderr.strip()
+
+
+@pytest.mark.skipif(not GLIBC, reason="mallopt is glibc's")
+def test_large_blocks_are_reused_instead_of_faulted_in_again() -> None:
+    tuned, was_tuned = _faults()
+    untuned, was_not = _faults(DROPE_TRAJ_MALLOC="system")
+    assert (was_tuned, was_not) == ("True", "False")
+    pages = 20 * 64 * 2**20 // os.sysconf("SC_PAGE_SIZE")  # every page of every block
+    assert untuned > pages // 2  # each fresh mmap faults its pages in again
+    assert tuned < pages // 20  # the heap block is reused
+
+
+def test_the_users_own_malloc_settings_win(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "65536")
+    assert keep_large_blocks_in_heap() is False
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
+    monkeypatch.setenv("DROPE_TRAJ_MALLOC", "system")
+    assert keep_large_blocks_in_heap() is False
