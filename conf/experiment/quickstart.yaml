@@ -26,8 +26,9 @@ model:
     num_layers: 2
     neighbour_anchor: true # leader and nearest agent in each token: val gap 0.485 vs 0.460, collisions
                            #   on test 26 vs 29 % (within noise; results/quickstart_batch.md)
-  num_eval_rollouts: 8
-  realism:                 # WOSAC 2025 realism metrics in validation and eval (~0.4 s per scene)
+  num_eval_rollouts: 32    # WOSAC's count (8 closed 47 % of the test gap, 32 scores 51 %;
+                           #   results/quickstart_batch.md); 119 s for 32 test scenes
+  realism:                 # WOSAC 2025 realism metrics in validation and eval
     _target_: drope_traj.metrics.SimAgentsRealism
     config: "2025"
     num_rollouts: ${model.num_eval_rollouts}
