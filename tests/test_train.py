@@ -22,7 +22,7 @@ from omegaconf import OmegaConf
 from drope_traj.errors import UsageError
 from drope_traj.eval import evaluate
 from drope_traj.paths import CONF_DIR, PROJECT_ROOT
-from drope_traj.train import train
+from drope_traj.train import label_weights_from_shards, train
 from tests.model.scenarios import TINY_ACTION_SPACE, make_split, read_record
 
 VARIANTS = ["head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"]
@@ -615,6 +615,32 @@ def test_training_labels_must_weigh_errors_as_the_shards_labeller_did(
     args = [*two_steps_with_last_checkpoint(data_root, tmp_path / "ck"), recovery]
     with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=1\.0"):
         train(compose_cfg("train", args))
+
+
+def test_training_labels_take_the_shards_labeller_weights_when_left_out(
+    compose_cfg, data_root: Path, tmp_path: Path
+) -> None:
+    """The labeller's weights have one home, the preprocessing config in the manifest: recovery
+    and closed-loop training that leave them out get the manifest's values."""
+    root = tmp_path / "data"
+    for split in ("train", "val", "test"):
+        shutil.copytree(data_root / split, root / split)
+    manifest_path = root / "train" / "manifest.json"
+    manifest = json.loads(manifest_path.read_text())
+    manifest["config"]["scene"]["heading_weight"] = 10.0  # as `scene.heading_weight=10` writes it
+    manifest_path.write_text(json.dumps(manifest))
+    parts = [
+        "model.recovery={_target_: drope_traj.model.recovery.HeadingRecovery,probability: 0.25}",
+        "model.closed_loop={_target_: drope_traj.model.closed_loop.ClosedLoopTraining,top_k: 3}",
+    ]
+    cfg = compose_cfg("train", [*two_steps_with_last_checkpoint(root, tmp_path / "ck"), *parts])
+    label_weights_from_shards(cfg, hydra.utils.instantiate(cfg.data))
+    for part in ("recovery", "closed_loop"):
+        built = hydra.utils.instantiate(cfg.model[part])
+        assert (built.heading_weight, built.speed_weight) == (10.0, 0.01)
+    cfg.model.recovery.heading_weight = 1.0  # set by hand, against the manifest
+    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=10\.0 or leave"):
+        label_weights_from_shards(cfg, hydra.utils.instantiate(cfg.data))
 
 
 @pytest.mark.parametrize("switch", ["neighbour_anchor", "lane_error"])

@@ -104,3 +104,5 @@ closed_loop: null          # e.g. {_target_: drope_traj.model.closed_loop.Closed
 # (drope_traj.model.recovery, results/learning_curve.md "Recovery"): LateralRecovery holds a
 # parallel offset, HeadingRecovery drifts into it with a heading error first.
 recovery: null             # e.g. {_target_: drope_traj.model.recovery.HeadingRecovery, probability: 0.25}
+# Both relabel with the labeller's cost weights: drope-train takes heading_weight / speed_weight
+# from the training shards' manifest (scene.* of drope-preprocess) and refuses others.

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import hydra
 import lightning as L
-from omegaconf import DictConfig
+from omegaconf import DictConfig, open_dict
 
 from drope_traj import schema
 from drope_traj.errors import ConfigValueError, UsageError
@@ -55,11 +55,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if cfg.seed is not None:
         L.seed_everything(cfg.seed, workers=True)
     datamodule = hydra.utils.instantiate(cfg.data)
+    if cfg.train:
+        label_weights_from_shards(cfg, datamodule)  # before the model copies them
     model = hydra.utils.instantiate(cfg.model)
     if cfg.get("init_from"):
         init_weights(model, cfg.init_from)
-    if cfg.train:
-        check_label_weights(model, datamodule)
     loggers = instantiate_group(cfg.get("logger"), "logger")
     trainer = hydra.utils.instantiate(
         cfg.trainer,
@@ -84,28 +84,35 @@ def train(cfg: DictConfig) -> dict[str, float]:
     return metrics
 
 
-def check_label_weights(model: L.LightningModule, datamodule: L.LightningDataModule) -> None:
-    """Labels made in training (``model.recovery``, ``model.closed_loop``) must weigh heading and
-    speed errors as the labeller of the training shards did (``scene.heading_weight``,
-    ``scene.speed_weight`` in their manifest), or one action would have two definitions.
+def label_weights_from_shards(cfg: DictConfig, datamodule: L.LightningDataModule) -> None:
+    """Labels made in training (``model.recovery``, ``model.closed_loop``) weigh heading and
+    speed errors as the labeller of the training shards did, so that one action has one
+    definition: the weights' home is the preprocessing config (``scene.heading_weight``,
+    ``scene.speed_weight``), recorded in the training manifest. A part that leaves them out
+    gets the manifest's values; one that sets them must agree.
 
     Raises:
         ConfigValueError: naming the ``model`` key, both values and the override to pass.
     """
     manifest = getattr(datamodule, "manifest", None)
-    parts = [(n, getattr(model, n, None)) for n in ("recovery", "closed_loop")]
-    parts = [(n, part) for n, part in parts if part is not None]
+    parts = [name for name in ("recovery", "closed_loop") if cfg.model.get(name) is not None]
     if manifest is None or not parts:
         return
     scene = manifest("train")["config"].get("scene", {})
-    for name, part in parts:
+    for name in parts:
+        node = cfg.model[name]
         for key in ("heading_weight", "speed_weight"):
-            made, used = scene.get(key), getattr(part, key, None)
-            if made is not None and used is not None and float(made) != float(used):
+            made, used = scene.get(key), node.get(key)
+            if made is None:
+                continue
+            if used is None:
+                with open_dict(node):
+                    node[key] = float(made)
+            elif float(made) != float(used):
                 raise ConfigValueError(
                     f"model.{name}.{key}={used}, but the training shards in "
                     f"{datamodule.dirs['train']} were labelled with scene.{key}={made}; "
-                    f"pass model.{name}.{key}={made}"
+                    f"pass model.{name}.{key}={made} or leave it out"
                 )
 
 

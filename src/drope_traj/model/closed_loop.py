@@ -12,8 +12,9 @@ to recover from its own errors while the rollout never leaves the logged scene f
 Agents simulated in a rollout (valid at the current step) get simulated tokens from the current
 step on, valid at every step as in :func:`drope_traj.model.rollout.rollout`; every other agent
 keeps its logged tokens and labels (teacher forcing). The label cost is the preprocessing's
-(``drope_traj.kinematics.action_costs``; its weights here must match ``scene.heading_weight`` /
-``scene.speed_weight`` of the shards, and ``drope-train`` refuses a mismatch).
+(``drope_traj.kinematics.action_costs``; its weights are ``scene.heading_weight`` /
+``scene.speed_weight`` of the shards: ``drope-train`` fills them in from the training manifest
+and refuses a config that sets others).
 
 Shapes: B scenes, A agents, T tokens (steps 0..17), V actions, K candidate actions.
 """
@@ -43,7 +44,8 @@ class ClosedLoopTraining:
             ``top_k`` most likely whose result is nearest to the log (1: the policy's argmax,
             i.e. free-running; the full vocabulary: the log replayed, i.e. teacher forcing).
         heading_weight, speed_weight: weights of the label cost, those the shards were labelled
-            with (``drope-train`` checks them against the training manifest).
+            with (``drope-train`` takes them from the training manifest when the config leaves
+            them out, and refuses values that differ from it).
     """
 
     top_k: int = 5

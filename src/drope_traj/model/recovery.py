@@ -56,7 +56,8 @@ class _Recovery(ABC):
         min_speed_mps: slower agents are left alone (a sideways shift of a queued car is not a
             drift).
         heading_weight, speed_weight: weights of the label cost, those the shards were labelled
-            with (``drope-train`` checks them against the training manifest).
+            with (``drope-train`` takes them from the training manifest when the config leaves
+            them out, and refuses values that differ from it).
         label_weight: weight in the loss of the relabelled tokens (those whose label now differs
             from the log's); 1 = every token alike. They are ~2 % of a batch's labels at
             probability 0.25.
