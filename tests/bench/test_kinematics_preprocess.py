@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+import pytest
+
 from drope_traj.bench import kinematics as bench_kinematics
 from drope_traj.bench import preprocess as bench_preprocess
 from drope_traj.kinematics import ActionSpace
@@ -27,19 +29,25 @@ def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:
     assert {r["control"] for r in quantiles} == {"accel", "yaw_rate"}
 
 
-def test_a_heavier_heading_weight_trades_position_error_for_quieter_yaw_labels() -> None:
-    """The labeller fixes centimetres of position with the yaw rate when heading errors are
-    cheap; weighting them 10x keeps the labels close to the logged yaw rate."""
+@pytest.mark.parametrize(
+    ("light", "heavy", "noise"),
+    [((1.0, 0.01), (10.0, 0.01), "yaw_noise"), ((10.0, 0.01), (10.0, 0.1), "accel_noise")],
+)
+def test_a_heavier_weight_trades_position_error_for_quieter_labels(
+    light: tuple[float, float], heavy: tuple[float, float], noise: str
+) -> None:
+    """The labeller fixes centimetres of position with the yaw rate (the acceleration) when
+    heading (speed) errors are cheap; weighting them more keeps the labels close to the log's."""
     scenarios = [make_scenario(s) for s in range(3)]
 
-    def moving_vehicles(heading_weight: float) -> dict:
-        errors = bench_kinematics.collect(scenarios, ActionSpace.from_grid(), heading_weight, 0.01)
+    def moving_vehicles(weights: tuple[float, float]) -> dict:
+        errors = bench_kinematics.collect(scenarios, ActionSpace.from_grid(), *weights)
         rows = bench_kinematics.summarise(errors, 2.0)
         return next(r for r in rows if r["type"] == "vehicle" and r["subset"] == "moving")
 
-    light, heavy = moving_vehicles(1.0), moving_vehicles(10.0)
-    assert 0.0 < heavy["yaw_noise_mean"] < 0.5 * light["yaw_noise_mean"]
-    assert light["ade2_mean"] < heavy["ade2_mean"] < 0.05
+    quiet, loud = moving_vehicles(heavy), moving_vehicles(light)
+    assert 0.0 < quiet[f"{noise}_mean"] < 0.5 * loud[f"{noise}_mean"]
+    assert loud["ade2_mean"] < quiet["ade2_mean"] < 0.05
 
 
 def test_preprocess_bench_writes_tables(tmp_path: Path) -> None:

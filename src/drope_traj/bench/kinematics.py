@@ -7,9 +7,10 @@ them) are replayed from the logged current state, and the result is compared wit
 * 2 Hz: ADE over the 16 future steps and FDE at 8 s;
 * 10 Hz: ADE over WOSAC's 80 future steps after ``ActionSpace.integrate`` (constant action per
   0.5 s), against the logged 10 Hz positions that are valid;
-* the yaw-rate label noise: the RMS over the 16 steps of each label's yaw rate minus the logged
-  one (heading change over the step / 0.5 s). A policy reads logged states, not the labeller's
-  reconstruction, so it cannot see why a label turns to mend the reconstruction's centimetres
+* the label noise: the RMS over the 16 steps of each label's yaw rate minus the logged one
+  (heading change over the step / 0.5 s), and of its acceleration minus the logged one (speed
+  change / 0.5 s). A policy reads logged states, not the labeller's reconstruction, so it cannot
+  see why a label turns or brakes to mend the reconstruction's centimetres
   (``results/kinematics.md``).
 
 "Moving" means the object travels at least ``--moving-min-distance`` metres over the 8 s future.
@@ -48,7 +49,7 @@ from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 log = logging.getLogger(__name__)
 
 #: Per-object figures of :func:`scenario_errors`, each summarised as a mean and a p95.
-ERROR_KEYS = ("ade2", "fde2", "ade10", "yaw_noise")
+ERROR_KEYS = ("ade2", "fde2", "ade10", "yaw_noise", "accel_noise")
 
 TYPE_NAMES = {
     ObjectType.VEHICLE: "vehicle",
@@ -64,7 +65,7 @@ def scenario_errors(
 
     Returns:
         dict of ``[N]`` arrays: ``type``, ``moved`` (m), ``ade2``, ``fde2``, ``ade10``,
-        ``yaw_noise`` (rad/s).
+        ``yaw_noise`` (rad/s), ``accel_noise`` (m/s^2).
     """
     cur = WOMD_CURRENT_INDEX
     idx = np.arange(cur % TOKEN_STRIDE, sc.num_steps, TOKEN_STRIDE)  # 2 Hz indices 0, 5, ..., 90
@@ -115,6 +116,8 @@ def scenario_errors(
     moved = (pos[:, idx[-1]] - pos[:, cur]).norm(dim=-1)
     logged_yaw_rate = wrap_angle(torch.diff(heading[:, idx[c2:]], dim=-1)) / space.dt  # [N, 16]
     yaw_noise = (yaw_rate - logged_yaw_rate).square().mean(-1).sqrt()  # [N]
+    logged_accel = torch.diff(speed[:, idx[c2:]], dim=-1) / space.dt  # [N, 16]
+    accel_noise = (accel - logged_accel).square().mean(-1).sqrt()  # [N]
     return {
         "type": types.numpy(),
         "moved": moved.numpy(),
@@ -122,6 +125,7 @@ def scenario_errors(
         "fde2": err2[:, -1].numpy(),
         "ade10": ((err10 * v10).sum(-1) / v10.sum(-1).clamp(min=1)).numpy(),
         "yaw_noise": yaw_noise.numpy(),
+        "accel_noise": accel_noise.numpy(),
     }
 
 
@@ -320,14 +324,14 @@ def run(args: argparse.Namespace) -> int:
         json.dump(meta, fh, indent=1, default=str)
     header = (
         f"{'space':<40} {'type':<11} {'subset':<7} {'n':>5} {'ADE2':>7} {'FDE2':>7} {'ADE10':>7} "
-        f"{'yaw noise':>9}"
+        f"{'yaw noise':>9} {'acc noise':>9}"
     )
     print(header)
     for row in rows:
         print(
             f"{row['space']:<40} {row['type']:<11} {row['subset']:<7} {row['objects']:>5} "
             f"{row['ade2_mean']:7.4f} {row['fde2_mean']:7.4f} {row['ade10_mean']:7.4f} "
-            f"{row['yaw_noise_mean']:9.4f}"
+            f"{row['yaw_noise_mean']:9.4f} {row['accel_noise_mean']:9.4f}"
         )
     print(f"wrote {csv_path}")
     return 0
