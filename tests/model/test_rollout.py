@@ -16,7 +16,7 @@ from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
 from drope_traj.model.module import DRoPETrajModule
 from drope_traj.model.rollout import RolloutResult, current_state, logged_states, rollout
-from drope_traj.model.sampling import Sampler, outside_nucleus, sample_categorical
+from drope_traj.model.sampling import Sampler, invert_cdf, outside_nucleus
 from drope_traj.nn.network import DRoPETraj
 
 from .conftest import synthetic_batch
@@ -82,7 +82,7 @@ def test_inverse_cdf_draws_follow_the_distribution_and_skip_zero_mass() -> None:
     probs = torch.softmax(torch.randn(1, 1089, generator=g) * 3, -1)
     probs[0, ::2] = 0.0  # every even action impossible
     probs = (probs / probs.sum()).expand(200_000, -1)
-    draws = sample_categorical(probs, g)
+    draws = invert_cdf(probs, torch.rand(len(probs), 1, generator=g, dtype=torch.float64))
     assert draws.dtype == torch.int64 and draws.shape == (200_000,)
     assert (draws % 2 == 1).all()
     freq = torch.bincount(draws, minlength=1089).double() / draws.numel()
@@ -92,7 +92,8 @@ def test_inverse_cdf_draws_follow_the_distribution_and_skip_zero_mass() -> None:
     assert ((freq - expected).abs() <= 5 * sigma + 5 / draws.numel()).all()
     one_hot = torch.zeros(3, 5)
     one_hot[torch.arange(3), torch.tensor([4, 0, 2])] = 1.0
-    assert sample_categorical(one_hot, g).tolist() == [4, 0, 2]
+    u = torch.rand(3, 1, generator=g, dtype=torch.float64)
+    assert invert_cdf(one_hot, u).tolist() == [4, 0, 2]
 
 
 def _nucleus_by_full_sort(probs: torch.Tensor, top_p: float) -> torch.Tensor:

@@ -67,10 +67,11 @@ class Sampler:
         if self.temperature == 0:
             action = logits.argmax(dim=-1)  # [N]
             return action if rows is None else action.masked_fill(~rows, -1)
-        u = uniform(logits.shape[0], generator, logits.device)  # [N, 1]
+        n = logits.shape[0]
+        u = torch.rand(n, 1, generator=generator, device=logits.device, dtype=torch.float64)
         if rows is None:
             return invert_cdf(self.filter_logits(logits).softmax(dim=-1), u)
-        action = torch.full((logits.shape[0],), -1, dtype=torch.long, device=logits.device)  # [N]
+        action = torch.full((n,), -1, dtype=torch.long, device=logits.device)  # [N]
         action[rows] = invert_cdf(self.filter_logits(logits[rows]).softmax(dim=-1), u[rows])
         return action
 
@@ -94,18 +95,6 @@ def outside_nucleus(probs: torch.Tensor, top_p: float, candidates: int = 64) -> 
         drop_sorted = sorted_probs.cumsum(dim=-1) - sorted_probs >= top_p  # mass before it
         drop[wide] = drop_sorted.scatter(-1, full_order, drop_sorted)
     return drop
-
-
-def sample_categorical(
-    probs: torch.Tensor, generator: torch.Generator | None = None
-) -> torch.Tensor:
-    """One draw per row of ``probs [N, V]`` -> ``[N]`` int64 (see :func:`invert_cdf`)."""
-    return invert_cdf(probs, uniform(probs.shape[0], generator, probs.device))
-
-
-def uniform(n: int, generator: torch.Generator | None, device: torch.device) -> torch.Tensor:
-    """``[n, 1]`` float64 numbers in [0, 1): the one random draw behind each sampled action."""
-    return torch.rand(n, 1, generator=generator, device=device, dtype=torch.float64)
 
 
 def invert_cdf(probs: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
