@@ -11,8 +11,12 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q "$(TORCH_SPEC)"
-	$(PY) -m pip install -q -e ".[dev]"
+	$(PY) -m pip install -q --no-compile "$(TORCH_SPEC)"
+	$(PY) -m pip install -q --no-compile -e ".[dev]"
+	@# pip compiles the bytecode of its ~30 000 files one by one; compileall uses every core
+	@# (set-up 70 -> 59 s on 2 cores, results/quickstart_time.md). The few files that are not
+	@# Python 3.11 (torch's py312 test helpers) fail to compile, as under pip: hence "|| true".
+	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $@
 
 # Main job: generate -> preprocess -> train -> closed-loop eval -> metrics table + pictures.

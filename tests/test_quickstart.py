@@ -17,6 +17,13 @@ def test_every_step_reads_and_writes_the_same_folders_wherever_it_is_started(
     directory for some steps and the root for others (generated there, trained from here)."""
     calls: list[tuple[str, list[str]]] = []
     monkeypatch.setattr(quickstart, "_run", lambda step, module, ov: calls.append((step, ov)))
+    together: list[Path] = []
+
+    def run_together(steps: list[quickstart.Step], log_dir: Path) -> None:
+        calls.extend((step, ov) for step, _, ov in steps)
+        together.append(log_dir)
+
+    monkeypatch.setattr(quickstart, "_run_together", run_together)
     read: list[Path] = []
     monkeypatch.setattr(quickstart, "summary", lambda path: read.append(path) or "")
     monkeypatch.chdir(tmp_path)  # not the project root
@@ -33,3 +40,19 @@ def test_every_step_reads_and_writes_the_same_folders_wherever_it_is_started(
     assert values["closed-loop eval"]["ckpt_path"] == str(run / "train/checkpoints/last.ckpt")
     assert values["closed-loop eval"]["hydra.run.dir"] == str(run / "eval")
     assert read == [run / "eval" / "metrics.json"]
+    assert together == [run / "preprocess"]  # the three splits at once, logs beside the run
+
+
+def test_steps_run_together_report_each_outcome_and_fail_naming_the_failed_step(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Side-by-side steps write their own logs; a failure names the step and shows its log's end."""
+    ok = ("ok step", "json.tool", ["--help"])  # any module that exits 0 and prints
+    bad = ("bad step", "drope_traj.no_such_module", [])
+    quickstart._run_together([ok], tmp_path)
+    assert (tmp_path / "ok_step.log").read_text().strip()
+    with pytest.raises(SystemExit, match="'bad step'"):
+        quickstart._run_together([ok, bad], tmp_path)
+    out = capsys.readouterr().out
+    assert "=== bad step: failed with exit code 1" in out
+    assert "No module named drope_traj.no_such_module" in out

@@ -18,18 +18,19 @@ import warnings
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import hydra
-from lightning import LightningModule, Trainer
-from lightning.pytorch.loggers import Logger
-from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.allocator import keep_large_blocks_in_heap
 from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, DataError, UsageError
 from drope_traj.fileio import atomic_write_json
 from drope_traj.paths import CONF_DIR
+
+if TYPE_CHECKING:
+    from lightning import LightningModule, Trainer
+    from lightning.pytorch.loggers import Logger
 
 log = logging.getLogger(__name__)
 
@@ -326,6 +327,22 @@ def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
     return out
 
 
+def rank_zero(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Lightning's ``rank_zero_only`` around ``fn``, imported at the first call.
+
+    ``drope-generate`` and ``drope-preprocess`` share this module but never touch Lightning, whose
+    import costs each of them ~2.7 s; so nothing here imports it before a training app needs it.
+    """
+
+    @functools.wraps(fn)
+    def wrapped(*args: Any, **kwargs: Any) -> Any:
+        from lightning.pytorch.utilities import rank_zero_only
+
+        return rank_zero_only(fn)(*args, **kwargs)
+
+    return wrapped
+
+
 def apply_extras(cfg: DictConfig) -> None:
     """Optional start-up utilities from ``cfg.extras`` (silence warnings, print the config)."""
     if cfg.extras.ignore_warnings:
@@ -334,7 +351,7 @@ def apply_extras(cfg: DictConfig) -> None:
         print_config(cfg)
 
 
-@rank_zero_only
+@rank_zero
 def print_config(cfg: DictConfig) -> None:
     """Print the resolved config as YAML (rich) and save it beside the run's outputs."""
     from rich.console import Console
@@ -347,7 +364,7 @@ def print_config(cfg: DictConfig) -> None:
     (out / "config_tree.yaml").write_text(text)
 
 
-@rank_zero_only
+@rank_zero
 def log_hyperparameters(cfg: DictConfig, model: LightningModule, trainer: Trainer) -> None:
     """Send the resolved config and the parameter counts to every logger of ``trainer``.
 
@@ -368,7 +385,7 @@ def log_hyperparameters(cfg: DictConfig, model: LightningModule, trainer: Traine
         logger.log_hyperparams(hparams)
 
 
-@rank_zero_only
+@rank_zero
 def write_metrics(metrics: dict[str, float], path: Path) -> None:
     """Write ``metrics`` as JSON atomically (sorted keys, indent 2)."""
     atomic_write_json(path, metrics, indent=2)

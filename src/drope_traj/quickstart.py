@@ -22,14 +22,57 @@ from drope_traj.paths import PROJECT_ROOT
 SPLITS = ("train", "val", "test")
 
 
+Step = tuple[str, str, list[str]]  # (name, module, Hydra overrides)
+
+
+def _command(module: str, overrides: list[str]) -> str:
+    return shlex.join(["python", "-m", module, *overrides])
+
+
 def _run(step: str, module: str, overrides: list[str]) -> None:
-    cmd = [sys.executable, "-m", module, *overrides]
-    print(f"\n=== {step}: {shlex.join(['python', '-m', module, *overrides])}", flush=True)
+    """Run one step in the foreground, its output (progress bars too) straight to the terminal."""
+    print(f"\n=== {step}: {_command(module, overrides)}", flush=True)
     start = time.perf_counter()
-    result = subprocess.run(cmd, cwd=PROJECT_ROOT)
+    result = subprocess.run([sys.executable, "-m", module, *overrides], cwd=PROJECT_ROOT)
     if result.returncode != 0:
         raise SystemExit(f"quickstart: step '{step}' failed with exit code {result.returncode}")
     print(f"=== {step}: done in {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def _run_together(steps: list[Step], log_dir: Path) -> None:
+    """Run independent steps at once, each writing to ``<log_dir>/<step>.log``.
+
+    The preprocessing of the three splits: one file per worker process leaves a core idle on
+    the one-file val and test splits, and each app start imports torch (~3 s); run side by side
+    they share the cores instead (78 -> 46 s on 2 cores, README).
+    """
+    log_dir.mkdir(parents=True, exist_ok=True)
+    running = []
+    start = time.perf_counter()
+    for step, module, overrides in steps:
+        log = log_dir / f"{step.replace(' ', '_')}.log"
+        print(f"\n=== {step}: {_command(module, overrides)}  (output: {log})", flush=True)
+        with log.open("w") as out:
+            proc = subprocess.Popen(
+                [sys.executable, "-m", module, *overrides],
+                cwd=PROJECT_ROOT,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+        running.append((step, proc, log))
+    failed = []
+    for step, proc, log in running:
+        code = proc.wait()
+        lines = log.read_text(errors="replace").splitlines()
+        if code != 0:
+            failed.append(step)
+            print(f"=== {step}: failed with exit code {code}; the end of {log}:", flush=True)
+            print("\n".join(lines[-15:]), flush=True)
+        else:
+            print(f"=== {step}: {lines[-1] if lines else 'done'}", flush=True)
+    if failed:
+        raise SystemExit(f"quickstart: step(s) {', '.join(repr(f) for f in failed)} failed")
+    print(f"=== {len(steps)} steps done in {time.perf_counter() - start:.0f} s", flush=True)
 
 
 def _in_project(path: Path) -> Path:
@@ -76,16 +119,21 @@ def main(argv: list[str] | None = None) -> int:
             f"splits.test.num_scenes={args.test_scenes}",
         ],
     )
-    for split in SPLITS:
-        _run(
-            f"preprocess {split}",
-            "drope_traj.preprocess",
-            [
-                f"input={data / 'generated' / split}/*.tfrecord*",
-                f"output_dir={data / 'processed' / split}",
-                f"num_workers={min(2, os.cpu_count() or 1)}",
-            ],
-        )
+    _run_together(
+        [
+            (
+                f"preprocess {split}",
+                "drope_traj.preprocess",
+                [
+                    f"input={data / 'generated' / split}/*.tfrecord*",
+                    f"output_dir={data / 'processed' / split}",
+                    f"num_workers={min(2, os.cpu_count() or 1) if split == 'train' else 1}",
+                ],
+            )
+            for split in SPLITS
+        ],
+        out / "preprocess",
+    )
     common = ["experiment=quickstart", f"paths.data_dir={data}", *args.overrides]
     if not args.skip_train:
         _run("train", "drope_traj.train", [*common, f"hydra.run.dir={out / 'train'}"])
