@@ -43,9 +43,9 @@ def _run_together(steps: list[Step], log_dir: Path) -> None:
     """Run independent steps at once, each writing to ``<log_dir>/<step>.log``.
 
     The preprocessing of the three splits: one file per worker process leaves a core idle on
-    the one-file val and test splits, and each app start imports torch (~3 s); run side by side
-    they share the cores instead (78 -> 46 s on 2 cores, README).
-    """
+    the one-file val and test splits, and each app start imports torch (~2 s); side by side
+    they share the cores (the quickstart's 640 scenes: 58 -> 49 s on 2 cores,
+    ``results/quickstart_time.md``)."""
     log_dir.mkdir(parents=True, exist_ok=True)
     running = []
     start = time.perf_counter()
