@@ -16,8 +16,8 @@ seed: 0
 data:
   batch_size: 2            # short of steps, not data: batch 8 / 4 / 2 closed 33 / 44 / 47 % of the test gap
   eval_batch_size: 8       #   for the same 2 800 scenes seen (results/quickstart_batch.md)
-  num_workers: 0           # on 2 cores a loader process only competes with the 2 compute threads:
-                           #   the same batches, 151 vs 158 s for 400 steps (results/quickstart_time.md)
+  num_workers: 0           # batch 2 loads little: the same batches in 151 vs 158 s for 400 steps
+                           #   without a loader process on 2 cores (results/quickstart_time.md)
   val_subset: 16           # validation on 16 held-out scenes
   size_batches: true       # batches of similar agent counts: 28 % less training time (results/train_step_size_batches.md)
 
