@@ -331,7 +331,8 @@ def rank_zero(fn: Callable[..., Any]) -> Callable[..., Any]:
     """Lightning's ``rank_zero_only`` around ``fn``, imported at the first call.
 
     ``drope-generate`` and ``drope-preprocess`` share this module but never touch Lightning, whose
-    import costs each of them ~2.7 s; so nothing here imports it before a training app needs it.
+    import cost each of them 3-5 s (``results/quickstart_time.md``); so nothing here imports it
+    before a training app needs it.
     """
 
     @functools.wraps(fn)
