@@ -42,7 +42,7 @@ callbacks:
 
 trainer:
   max_epochs: -1
-  max_steps: 1400         # 2 800 scenes seen, 9-11 min on 2 CPU cores (fresh clones, README)
+  max_steps: 1400         # 2 800 scenes seen, 8.5-11 min on 2 CPU cores (fresh clones, README)
   val_check_interval: 1400 # validation (loss, accuracy) once, at the end
   check_val_every_n_epoch: null
   log_every_n_steps: 20
