@@ -221,3 +221,61 @@ def test_real_womd_scenario_preprocesses(real_scenario_path) -> None:
         MapKind.STOP_SIGN,
     }
     assert (scene["map_light"] > 0).any()
+
+
+def _token_transitions(scene: dict[str, np.ndarray], space: ActionSpace) -> tuple:
+    """Every labelled token whose next token continues the chain (not the current-step reset):
+    its state, its label and the next token's state, as float64 tensors."""
+    import torch
+
+    state = np.concatenate(
+        (scene["agent_pos"], scene["agent_heading"][..., None], scene["agent_speed"][..., None]),
+        axis=-1,
+    ).astype(np.float64)  # [A, T, 4]
+    label = scene["action"].astype(np.int64)  # [A, T]
+    chained = label >= 0
+    chained[:, TOKEN_CURRENT_STEP - 1] = (
+        False  # the chain restarts from the log at the current step
+    )
+    a, t = np.nonzero(chained)
+    types = np.broadcast_to(scene["agent_type"][:, None], label.shape)[a, t].astype(np.int64)
+    nxt = space.step(
+        torch.from_numpy(state[a, t]), torch.from_numpy(label[a, t]), torch.from_numpy(types)
+    ).numpy()
+    return nxt, state[a, t + 1], a
+
+
+def _assert_tokens_follow_labels(scene: dict[str, np.ndarray], space: ActionSpace) -> None:
+    stepped, following, _ = _token_transitions(scene, space)
+    assert len(stepped) > 0
+    # float32 storage of positions up to ~100 m from the origin: ~1e-5 m
+    np.testing.assert_allclose(stepped[:, :2], following[:, :2], atol=2e-4, rtol=0)
+    dh = np.angle(np.exp(1j * (stepped[:, 2] - following[:, 2])))
+    np.testing.assert_allclose(dh, 0.0, atol=2e-5)
+    np.testing.assert_allclose(stepped[:, 3], following[:, 3], atol=2e-5)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_stepping_a_token_with_its_label_gives_the_next_token(seed: int) -> None:
+    """The contract rollout relies on: a training token is the state its action acts on."""
+    space = small_space()
+    scene = build_scene(make_scenario(seed, num_objects=10), space, small_config(), "f", 0)
+    _assert_tokens_follow_labels(scene, space)
+    speed = scene["agent_speed"]
+    np.testing.assert_array_equal(scene["agent_vel_local"][..., 0], speed)
+    assert (scene["agent_vel_local"][..., 1] == 0).all()  # no side slip, as rollout feeds it
+    # The current step is the log (the reset), and the log stays in the shard for the targets.
+    c = TOKEN_CURRENT_STEP
+    np.testing.assert_array_equal(scene["agent_pos"][:, c], scene["agent_log_pos"][:, c])
+    np.testing.assert_array_equal(scene["agent_heading"][:, c], scene["agent_log_heading"][:, c])
+    valid = scene["agent_valid"]
+    off = np.linalg.norm(scene["agent_pos"] - scene["agent_log_pos"], axis=-1)[valid]
+    assert off.max() < 1.0  # the reconstruction tracks the log (9 x 9 bins here) ...
+    assert (off > 1e-4).any()  # ... but is not the log (labels are quantised)
+
+
+def test_real_womd_tokens_follow_labels(real_scenario_path) -> None:
+    space = ActionSpace.from_grid()
+    sc = next(load_scenarios(real_scenario_path))
+    config = small_config(max_agents=128, max_map_tokens=1024, points_per_token=11)
+    _assert_tokens_follow_labels(build_scene(sc, space, config, "f", 0), space)

@@ -23,7 +23,14 @@ from drope_traj.womd.arrays import ObjectType
 
 from .conftest import synthetic_batch
 
-CHANGED = {"agent_pos", "agent_heading", "action", "prev_action"}
+CHANGED = {
+    "agent_pos",
+    "agent_heading",
+    "agent_speed",
+    "agent_vel_local",
+    "action",
+    "prev_action",
+}
 
 
 def _straight_batch(space: ActionSpace, agent_type: list[int], speed: list[float]) -> SceneBatch:
@@ -45,6 +52,9 @@ def _straight_batch(space: ActionSpace, agent_type: list[int], speed: list[float
             "agent_heading": torch.zeros(1, a, t, dtype=torch.float64),
             "agent_speed": v[None].clone(),
             "agent_vel_local": torch.stack((v, torch.zeros_like(v)), dim=-1)[None],
+            "agent_log_pos": torch.stack((x, y), dim=-1)[None],
+            "agent_log_heading": torch.zeros(1, a, t, dtype=torch.float64),
+            "agent_log_speed": v[None].clone(),
             "agent_valid": torch.ones(1, a, t, dtype=torch.bool),
             "action": labels,
             "prev_action": torch.cat((torch.full((1, a, 1), -1), labels[..., :-1]), dim=-1),
@@ -85,8 +95,14 @@ def test_a_shifted_straight_driver_is_labelled_back_onto_its_logged_line(seed: i
     out, t0 = _perturb_one(batch, space, cfg, seed)
     y = out.agent_pos[0, 0, :, 1]  # [T]
     side = math.copysign(1.0, float(y[0]))
-    torch.testing.assert_close(y[: t0 + 1], torch.full((t0 + 1,), side, dtype=y.dtype))
-    torch.testing.assert_close(out.agent_pos[0, 0, :, 0], batch.agent_pos[0, 0, :, 0])
+    # the tokens are the new labels' reconstruction of the shifted path: within quantisation
+    torch.testing.assert_close(
+        y[: t0 + 1], torch.full((t0 + 1,), side, dtype=y.dtype), atol=0.05, rtol=0
+    )
+    torch.testing.assert_close(
+        out.agent_pos[0, 0, :, 0], batch.agent_log_pos[0, 0, :, 0], atol=0.05, rtol=0
+    )
+    assert torch.equal(out.agent_log_pos, batch.agent_log_pos)  # the log is kept
     assert torch.all(out.action[0, 0, :t0] == -1)  # holding the offset is never a label
     assert torch.all(out.action[0, 0, t0:-1] >= 0)
     # the first recovery action turns towards the line
@@ -152,9 +168,12 @@ def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(
     assert torch.all(out.action[0, 0, :t0] == -1)  # the drift itself is never a label
     y, heading = out.agent_pos[0, 0, :, 1], out.agent_heading[0, 0]  # [T]
     side = math.copysign(1.0, float(heading[t0]))
-    assert float(heading[t0]) * side == pytest.approx(math.radians(6.0), rel=1e-6)
+    # tokens are the labels' reconstruction of the drifted path: 6 degrees up to quantisation
+    assert float(heading[t0]) * side == pytest.approx(math.radians(6.0), rel=0.02)
     assert float(y[t0]) * side > 0  # off the line on the side it is turned to
-    torch.testing.assert_close(out.agent_pos[0, 0, :, 0], batch.agent_pos[0, 0, :, 0])
+    torch.testing.assert_close(
+        out.agent_pos[0, 0, :, 0], batch.agent_log_pos[0, 0, :, 0], atol=0.05, rtol=0
+    )
     _, yaw_rate = space.decode(out.action[0, 0, t0], out.agent_type[0, 0], dtype=torch.float64)
     assert float(yaw_rate) * side < 0  # the first recovery action turns back
     state = torch.cat((out.agent_pos[0, 0, t0], heading[t0, None], out.agent_speed[0, 0, t0, None]))
@@ -162,7 +181,7 @@ def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(
     # the labels chain from the reconstructed state at the current step, not from t0's own state,
     # so a replay from t0 carries that chain's error as well
     assert float((path[:, :2] - out.agent_pos[0, 0, t0 + 1 :]).norm(dim=-1).max()) < 0.5
-    assert float(y[-1]) == 0.0 and abs(float(path[-1, 1])) < 0.3  # back on y = 0 by the end
+    assert abs(float(y[-1])) < 0.05 and abs(float(path[-1, 1])) < 0.3  # back on y = 0 by the end
 
 
 @pytest.mark.parametrize(

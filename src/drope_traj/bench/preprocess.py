@@ -54,7 +54,7 @@ def _stage_times(
         keep, _, _ = select_agents(sc, idx, config.max_agents)
         scene = agent_arrays(sc, keep, idx, origin, space, config)
         t2 = time.perf_counter()
-        anchors = scene["agent_pos"][:, :3][scene["agent_valid"][:, :3]].astype(np.float64)
+        anchors = scene["agent_log_pos"][:, :3][scene["agent_valid"][:, :3]].astype(np.float64)
         cap_map(map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens)
         t3 = time.perf_counter()
         parse, agents, tokens = parse + t1 - t0, agents + t2 - t1, tokens + t3 - t2

@@ -49,10 +49,15 @@ class SceneBatch:
     agent_id: torch.Tensor  # [B, A] int64, WOMD Track.id
     agent_type: torch.Tensor  # [B, A] int64, ObjectType (1 vehicle, 2 pedestrian, 3 cyclist)
     agent_size: torch.Tensor  # [B, A, 3] float, length / width / height at the current step
+    # tokens: the labels' kinematic reconstruction (what the network reads, as in rollout)
     agent_pos: torch.Tensor  # [B, A, T, 2] float, scene frame (relative to origin)
     agent_heading: torch.Tensor  # [B, A, T] float, rad in [-pi, pi)
     agent_speed: torch.Tensor  # [B, A, T] float, m/s (signed along heading)
     agent_vel_local: torch.Tensor  # [B, A, T, 2] float, velocity in the agent's own frame
+    # the log at 2 Hz (targets, minADE, lane offsets); equal to the tokens at the current step
+    agent_log_pos: torch.Tensor  # [B, A, T, 2] float, scene frame
+    agent_log_heading: torch.Tensor  # [B, A, T] float, rad in [-pi, pi)
+    agent_log_speed: torch.Tensor  # [B, A, T] float, m/s (signed along heading)
     agent_valid: torch.Tensor  # [B, A, T] bool
     action: torch.Tensor  # [B, A, T] int64, action taken from step t to t+1; -1 = masked
     prev_action: torch.Tensor  # [B, A, T] int64, action from t-1 to t (feature); -1 = unknown
@@ -68,6 +73,7 @@ class SceneBatch:
     map_kind: torch.Tensor  # [B, M] int64, MapKind
     map_subtype: torch.Tensor  # [B, M] int64
     map_light: torch.Tensor  # [B, M, T] int64, SignalState per 2 Hz step (0 = none / unknown)
+    map_feature: torch.Tensor  # [B, M] int64, map feature (polyline) the token was cut from
     # --- provenance -----------------------------------------------------------------------------
     origin: torch.Tensor  # [B, 2] float64, scene-frame origin in scenario coordinates
     scenario_id: list[str]
@@ -103,11 +109,16 @@ class SceneBatch:
         whether a policy's rollouts depend on the frame, whose results are moved back
         (``RolloutResult.moved(..., inverse=True)``) before they are scored."""
         agent_pos, agent_heading = rigid_motion(self.agent_pos, self.agent_heading, angle, shift)
+        log_pos, log_heading = rigid_motion(
+            self.agent_log_pos, self.agent_log_heading, angle, shift
+        )
         map_pos, map_heading = rigid_motion(self.map_pos, self.map_heading, angle, shift)
         return replace(
             self,
             agent_pos=agent_pos,
             agent_heading=agent_heading,
+            agent_log_pos=log_pos,
+            agent_log_heading=log_heading,
             map_pos=map_pos,
             map_heading=map_heading,
         )

@@ -23,6 +23,9 @@ _AGENT_FIELDS = (
     "agent_heading",
     "agent_speed",
     "agent_vel_local",
+    "agent_log_pos",
+    "agent_log_heading",
+    "agent_log_speed",
     "agent_valid",
     "action",
     "prev_action",
@@ -30,7 +33,15 @@ _AGENT_FIELDS = (
     "agent_eval_mask",
     "agent_z",
 )
-_MAP_FIELDS = ("map_points", "map_pos", "map_heading", "map_kind", "map_subtype", "map_light")
+_MAP_FIELDS = (
+    "map_points",
+    "map_pos",
+    "map_heading",
+    "map_kind",
+    "map_subtype",
+    "map_light",
+    "map_feature",
+)
 _FILL = {"action": -1, "prev_action": -1}
 
 

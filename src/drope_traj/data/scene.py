@@ -23,6 +23,14 @@ scenes into a ``SceneBatch`` with the same names. The choices, in short:
 * Traffic lights: for lane tokens, the raw signal state at each 2 Hz step (0 = unknown/absent).
 * Labels: closed-loop ``infer_actions`` with a reset at the current step, so that a rollout
   from the logged current state replays the future labels exactly.
+* Tokens (the network's agent inputs ``agent_pos`` / ``agent_heading`` / ``agent_speed`` /
+  ``agent_vel_local``) are the labeller's reconstruction, not the log: the state each label acts
+  on, as in rollout, where the token is the integrated state (SMART, Trajeglish and CAT-K feed
+  their networks the trajectory rebuilt from its tokens for the same reason). Stepping token t
+  with label t gives token t + 1 wherever the chain does not restart from the log (first
+  appearance, after a gap, and the current step). The velocity is ``(speed, 0)``: the kinematic
+  model has no side slip. The logged 2 Hz states stay as ``agent_log_pos`` / ``_heading`` /
+  ``_speed`` for targets, minADE and the lane-offset metric.
 * Log payload (``log_*`` members, ``log_payload``): the 10 Hz logged scenario that closed-loop
   scoring reads, in the scenario frame; ``scenario_from_log`` rebuilds a ``ScenarioArrays`` from
   it, so evaluation needs no raw TFRecord (see ``schema``).
@@ -148,12 +156,9 @@ def agent_arrays(
     )
     vx = sc.vx[keep][:, idx].astype(np.float64)
     vy = sc.vy[keep][:, idx].astype(np.float64)
-    cos, sin = np.cos(heading), np.sin(heading)
-    vel_local = np.stack((vx * cos + vy * sin, -vx * sin + vy * cos), axis=-1)  # [A, T, 2]
-    speed = vel_local[..., 0]
+    speed = vx * np.cos(heading) + vy * np.sin(heading)  # signed, along the logged heading
     zero = ~valid
     x, y, heading, speed = (np.where(zero, 0.0, a) for a in (x, y, heading, speed))
-    vel_local = np.where(zero[..., None], 0.0, vel_local)
     # Size and z at the current step, else at the first valid 2 Hz step.
     ref = np.where(valid[:, TOKEN_CURRENT_STEP], TOKEN_CURRENT_STEP, valid.argmax(-1))
     ref10 = idx[ref]
@@ -165,7 +170,7 @@ def agent_arrays(
     t_valid = torch.from_numpy(valid)
     reset = torch.zeros(TOKEN_NUM_STEPS, dtype=torch.bool)
     reset[TOKEN_CURRENT_STEP] = True
-    labels = infer_actions(
+    inferred = infer_actions(
         torch.from_numpy(np.stack((x, y), axis=-1)),
         torch.from_numpy(heading),
         torch.from_numpy(speed),
@@ -175,8 +180,17 @@ def agent_arrays(
         reset=reset,
         heading_weight=config.heading_weight,
         speed_weight=config.speed_weight,
-    ).action.numpy()  # [A, T]
+    )
+    labels = inferred.action.numpy()  # [A, T]
     prev = np.concatenate((np.full((len(keep), 1), -1), labels[:, :-1]), axis=1)
+    # The network's tokens are the reconstruction the labels drive (the state a rollout would be
+    # in), not the log: stepping token t with label t gives token t + 1 exactly, except where the
+    # chain restarts from the log (first appearance, after a gap, the current step).
+    token = inferred.state.numpy()  # [A, T, 4] float64, zeros where invalid
+    token_speed = token[..., 3]
+    # No side slip in the kinematic model, so the velocity in the agent frame is (speed, 0), as
+    # rollout feeds it.
+    token_vel = np.stack((token_speed, np.zeros_like(token_speed)), axis=-1)  # [A, T, 2]
 
     eval_mask = np.zeros(sc.num_objects, dtype=bool)
     eval_mask[sc.tracks_to_predict] = True
@@ -185,10 +199,13 @@ def agent_arrays(
         "agent_id": sc.object_id[keep].astype(np.int64),
         "agent_type": types.astype(np.int8),
         "agent_size": size.astype(np.float32),
-        "agent_pos": np.stack((x, y), axis=-1).astype(np.float32),
-        "agent_heading": heading.astype(np.float32),
-        "agent_speed": speed.astype(np.float32),
-        "agent_vel_local": vel_local.astype(np.float32),
+        "agent_pos": token[..., :2].astype(np.float32),
+        "agent_heading": token[..., 2].astype(np.float32),
+        "agent_speed": token_speed.astype(np.float32),
+        "agent_vel_local": token_vel.astype(np.float32),
+        "agent_log_pos": np.stack((x, y), axis=-1).astype(np.float32),
+        "agent_log_heading": heading.astype(np.float32),
+        "agent_log_speed": speed.astype(np.float32),
         "agent_valid": valid,
         "action": labels.astype(np.int16),
         "prev_action": prev.astype(np.int16),
@@ -247,7 +264,7 @@ def map_tokens(
     lights = (
         sc.signal_state[idx] if sc.signal_state.size else np.zeros((len(idx), 0), np.int8)
     )  # [T, S]
-    mids, headings, points, kinds, subtypes, light_rows = [], [], [], [], [], []
+    mids, headings, points, kinds, subtypes, light_rows, features = [], [], [], [], [], [], []
     no_light = np.zeros(len(idx), dtype=np.int8)
     for m in range(len(sc.map_id)):
         poly = sc.polyline(m)[:, :2] - origin  # [n, 2]
@@ -271,6 +288,7 @@ def map_tokens(
         kinds.append(np.full(n, kind, np.int8))
         subtypes.append(np.full(n, sc.map_subtype[m], np.int8))
         light_rows.append(np.broadcast_to(light, (n, len(idx))))
+        features.append(np.full(n, m, np.int32))
     if not mids:
         P = config.points_per_token
         return {
@@ -280,6 +298,7 @@ def map_tokens(
             "map_kind": np.zeros(0, np.int8),
             "map_subtype": np.zeros(0, np.int8),
             "map_light": np.zeros((0, len(idx)), np.int8),
+            "map_feature": np.zeros(0, np.int32),
         }
     return {
         "map_points": np.concatenate(points).astype(np.float32),
@@ -288,6 +307,7 @@ def map_tokens(
         "map_kind": np.concatenate(kinds),
         "map_subtype": np.concatenate(subtypes),
         "map_light": np.concatenate(light_rows).astype(np.int8),
+        "map_feature": np.concatenate(features),
     }
 
 
@@ -336,7 +356,7 @@ def build_scene(
         )
     scene = agent_arrays(sc, keep, idx, origin, space, config)
     past = scene["agent_valid"][:, : TOKEN_CURRENT_STEP + 1]
-    anchors = scene["agent_pos"][:, : TOKEN_CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
+    anchors = scene["agent_log_pos"][:, : TOKEN_CURRENT_STEP + 1][past].astype(np.float64)  # [Q, 2]
     tokens, map_dropped = cap_map(
         map_tokens(sc, idx, origin, config), anchors, config.max_map_tokens
     )

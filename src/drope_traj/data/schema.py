@@ -46,7 +46,7 @@ import numpy as np
 from drope_traj.layout import TOKEN_NUM_STEPS
 
 #: Shard layout version; bump on any change to ``SCHEMA`` (a reader refuses other versions).
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 #: Fixed symbol sizes.
 FIXED_SIZES = {"T": TOKEN_NUM_STEPS}
@@ -88,10 +88,15 @@ SCHEMA: dict[str, Member] = {
     "agent_id": _M("int64", "A", doc="WOMD Track.id"),
     "agent_type": _M("int8", "A", values=(0, 5), doc="ObjectType"),
     "agent_size": _M("float32", "A,3", finite="all", doc="length, width, height"),
-    "agent_pos": _M("float32", "A,T,2", finite="all", doc="relative to origin; 0 where invalid"),
-    "agent_heading": _M("float32", "A,T", finite="all", doc="rad, wrapped"),
-    "agent_speed": _M("float32", "A,T", finite="all", doc="m/s along heading"),
-    "agent_vel_local": _M("float32", "A,T,2", finite="all", doc="velocity in the agent frame"),
+    "agent_pos": _M(
+        "float32", "A,T,2", finite="all", doc="token: labels' reconstruction, 0 where invalid"
+    ),
+    "agent_heading": _M("float32", "A,T", finite="all", doc="token: rad, wrapped"),
+    "agent_speed": _M("float32", "A,T", finite="all", doc="token: m/s along heading"),
+    "agent_vel_local": _M("float32", "A,T,2", finite="all", doc="token: (speed, 0)"),
+    "agent_log_pos": _M("float32", "A,T,2", finite="all", doc="logged, relative to origin"),
+    "agent_log_heading": _M("float32", "A,T", finite="all", doc="logged, rad, wrapped"),
+    "agent_log_speed": _M("float32", "A,T", finite="all", doc="logged, m/s along heading"),
     "agent_valid": _M("bool", "A,T"),
     "action": _M("int16", "A,T", values=(-1, "V"), doc="action label, -1 = masked"),
     "prev_action": _M("int16", "A,T", values=(-1, "V"), doc="previous action, -1 = unknown"),
@@ -106,6 +111,7 @@ SCHEMA: dict[str, Member] = {
     "map_kind": _M("int8", "M", values=(0, 8), doc="MapKind"),
     "map_subtype": _M("int8", "M"),
     "map_light": _M("int8", "M,T", values=(0, 9), doc="SignalState per 2 Hz step"),
+    "map_feature": _M("int32", "M", doc="map feature (polyline) the token was cut from"),
     # --- model: provenance and counts -----------------------------------------------------------
     "origin": _M("float64", "2", finite="all", doc="scene-frame origin in scenario coordinates"),
     "scenario_id": _M("str", ""),

@@ -440,7 +440,7 @@ class DRoPETrajModule(LightningModule):
         cv = constant_velocity(batch, self.action_space)
         future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
         target, valid = (
-            batch.agent_pos[:, :, future],
+            batch.agent_log_pos[:, :, future],
             batch.agent_valid[:, :, future],
         )  # [B, A, S, 2], [B, A, S]
         scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
@@ -456,7 +456,7 @@ class DRoPETrajModule(LightningModule):
                 res.state[..., :2], res.state[..., 2], drifting, lanes
             )
         self.lane_offset[f"{stage}_log"].update(
-            target[:, None], batch.agent_heading[:, None, :, future], drifting, lanes, valid
+            target[:, None], batch.agent_log_heading[:, None, :, future], drifting, lanes, valid
         )
         if self.realism is not None:
             scenarios = logged_scenarios(batch)

@@ -44,7 +44,7 @@ def _extent(
     sim = result.sim_mask[b].cpu()
     pts = torch.cat(
         (
-            batch.agent_pos[b, sim][batch.agent_valid[b, sim]].float().cpu(),
+            batch.agent_log_pos[b, sim][batch.agent_valid[b, sim]].float().cpu(),
             result.pos[b][:, sim].reshape(-1, 2).float().cpu(),
         )
     )  # [N, 2]
@@ -69,7 +69,10 @@ def _draw(
     )
     sim = result.sim_mask[b].nonzero().squeeze(-1).cpu()  # [A_sim]
     colours = matplotlib.colormaps["tab10"](np.arange(len(sim)) % 10)  # [A_sim, 4]
-    pos, valid = batch.agent_pos[b].float().cpu(), batch.agent_valid[b].cpu()  # [A, T, 2], [A, T]
+    pos, valid = (
+        batch.agent_log_pos[b].float().cpu(),
+        batch.agent_valid[b].cpu(),
+    )  # [A, T, 2], [A, T]
     logged = [pos[a][valid[a]].numpy() for a in sim.tolist()]
     ax.add_collection(LineCollection(logged, colors="k", linewidths=1.0, linestyles="--", zorder=2))
     roll = result.pos[b][:, sim].float().cpu()  # [R, A_sim, S, 2]

@@ -261,7 +261,7 @@ def _eligible(batch: SceneBatch, start: torch.Tensor, cfg: _Recovery) -> torch.T
     kind = batch.agent_type
     moving_kind = (kind == ObjectType.VEHICLE) | (kind == ObjectType.CYCLIST)  # [B, A]
     always = batch.agent_valid.all(-1)  # [B, A]
-    speed_t0 = batch.agent_speed.gather(-1, start[..., None])[..., 0]  # [B, A]
+    speed_t0 = batch.agent_log_speed.gather(-1, start[..., None])[..., 0]  # [B, A]
     return batch.agent_mask & moving_kind & always & (speed_t0 >= cfg.min_speed_mps)
 
 
@@ -270,9 +270,9 @@ def perturb_lateral(
 ) -> tuple[SceneBatch, int]:
     """``batch`` with some agents shifted sideways and relabelled towards the log.
 
-    Only ``agent_pos``, ``agent_heading``, ``action`` and ``prev_action`` of the perturbed
-    agents change; speeds and velocities in the agent's frame are kept (the shift turns the path
-    by a few degrees at most, and the velocity turns with the heading).
+    The logged path is shifted and relabelled; the perturbed agents' tokens (pose, speed,
+    velocity) become the new labels' reconstruction, as preprocessing writes them, and their
+    ``action`` / ``prev_action`` the new labels. Their logged states stay as they are.
 
     Returns:
         ``(batch, N)``: the perturbed batch and how many agents were perturbed.
@@ -286,19 +286,19 @@ def perturb_lateral(
     if count == 0:
         return batch, 0
     t0 = start[pick]  # [N]
-    speed = batch.agent_speed[pick]  # [N, T]
+    speed = batch.agent_log_speed[pick]  # [N, T]
     speed_t0 = speed.gather(-1, t0[:, None])[:, 0]  # [N]
     shift, rate = cfg.profile(t0, speed_t0, t, draw)  # [N, T]
 
-    heading = batch.agent_heading[pick]  # [N, T]
+    heading = batch.agent_log_heading[pick]  # [N, T]
     normal = torch.stack((-torch.sin(heading), torch.cos(heading)), dim=-1)  # [N, T, 2]
-    pos = batch.agent_pos[pick] + shift[..., None] * normal  # [N, T, 2]
+    pos = batch.agent_log_pos[pick] + shift[..., None] * normal  # [N, T, 2]
     forward = speed.clamp_min(cfg.min_speed_mps)  # [N, T]
     heading = wrap_angle(heading + torch.atan2(rate, forward))  # [N, T]
 
     reset = torch.zeros(t, dtype=torch.bool, device=device)
     reset[TOKEN_CURRENT_STEP] = True  # as preprocessing labels: a rollout restarts there
-    labels = infer_actions(
+    inferred = infer_actions(
         pos,
         heading,
         speed,
@@ -308,7 +308,9 @@ def perturb_lateral(
         reset=reset,
         heading_weight=cfg.heading_weight,
         speed_weight=cfg.speed_weight,
-    ).action  # [N, T]
+    )
+    labels = inferred.action  # [N, T]
+    token = inferred.state  # [N, T, 4]: the tokens are the labels' reconstruction, as in shards
     prev = torch.cat((torch.full_like(labels[:, :1], -1), labels[:, :-1]), dim=1)  # [N, T]
     steps = torch.arange(t, device=device)
     holding = steps[None, :] < t0[:, None]  # [N, T], the offset is only held there
@@ -321,8 +323,13 @@ def perturb_lateral(
     return (
         replace(
             batch,
-            agent_pos=put(batch.agent_pos, pos),
-            agent_heading=put(batch.agent_heading, heading),
+            agent_pos=put(batch.agent_pos, token[..., :2]),
+            agent_heading=put(batch.agent_heading, token[..., 2]),
+            agent_speed=put(batch.agent_speed, token[..., 3]),
+            agent_vel_local=put(
+                batch.agent_vel_local,
+                torch.stack((token[..., 3], torch.zeros_like(token[..., 3])), -1),
+            ),
             action=put(batch.action, labels.masked_fill(holding, -1)),
             prev_action=put(batch.prev_action, prev),
         ),

@@ -63,15 +63,24 @@ class RolloutResult:
 
 
 def logged_states(batch: SceneBatch) -> torch.Tensor:
-    """``[B, A, T, 4]`` logged (x, y, heading, speed) at every token step."""
+    """``[B, A, T, 4]`` logged (x, y, heading, speed) at every token step (the targets)."""
+    return torch.cat(
+        (batch.agent_log_pos, batch.agent_log_heading[..., None], batch.agent_log_speed[..., None]),
+        dim=-1,
+    )
+
+
+def token_states(batch: SceneBatch) -> torch.Tensor:
+    """``[B, A, T, 4]`` (x, y, heading, speed) of the tokens: the labels' reconstruction."""
     return torch.cat(
         (batch.agent_pos, batch.agent_heading[..., None], batch.agent_speed[..., None]), dim=-1
     )
 
 
 def current_state(batch: SceneBatch) -> torch.Tensor:
-    """``[B, A, 4]`` logged (x, y, heading, speed) at the current step."""
-    return logged_states(batch)[:, :, TOKEN_CURRENT_STEP]
+    """``[B, A, 4]`` (x, y, heading, speed) at the current step, where the rollout starts: the
+    token state, which preprocessing resets to the log there."""
+    return token_states(batch)[:, :, TOKEN_CURRENT_STEP]
 
 
 def state_tokens(
