@@ -90,6 +90,10 @@ random_frame_shift: null
 # losses stay plain). 0.1 on the quickstart: 30 % of the test gap instead of 47 %, more collisions
 # and off-road (results/quickstart_batch.md).
 label_smoothing: 0.0
+# Training-loss weight of the tokens of agents that never move in their logged window (parked
+# cars: ~65 % of labelled tokens on the generated data); 1 = all tokens alike, 0 = dropped.
+# val/moving_loss is the teacher-forced loss of moving vehicles alone, whatever this is.
+static_weight: 1.0
 use_kv_cache: true
 on_nonfinite: fail         # a NaN/inf loss or gradient: fail (naming the scenarios) or skip (counted in train/skipped_steps)
 realism: null              # e.g. {_target_: drope_traj.metrics.SimAgentsRealism, config: "2025", num_rollouts: 32}

@@ -39,7 +39,7 @@ from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
-from drope_traj.model.inputs import agent_inputs, map_inputs
+from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents, moving_vehicles
 from drope_traj.model.lane_offset import LaneOffset, drifting_candidates
 from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
@@ -118,6 +118,11 @@ class DRoPETrajModule(LightningModule):
             vocabulary (``F.cross_entropy``'s ``label_smoothing``), so that the policy is not pushed
             to certainty on one of many neighbouring bins; 0 = plain cross-entropy. Validation and
             test losses stay plain so that curves remain comparable.
+        static_weight: weight in the training loss of the tokens of agents that never move in
+            their logged window (:func:`~drope_traj.model.inputs.moving_agents`; ~65 % of the
+            labelled tokens on the generated data); 1 = every token alike, 0 = drop them.
+            Validation and test losses stay unweighted; ``val/moving_loss`` is the loss of moving
+            vehicles alone.
 
     Resuming with a larger ``trainer.max_steps`` (training a finished run longer) rebuilds the
     step-based schedule for the new total and continues it at the restored step, i.e. the run
@@ -143,6 +148,7 @@ class DRoPETrajModule(LightningModule):
         recovery: LateralRecovery | HeadingRecovery | None = None,
         random_frame_shift: float | None = None,
         label_smoothing: float = 0.0,
+        static_weight: float = 1.0,
     ) -> None:
         super().__init__()
         if net.num_actions != action_space.num_actions:
@@ -163,6 +169,8 @@ class DRoPETrajModule(LightningModule):
             raise ConfigValueError(
                 f"model.label_smoothing must be in [0, 1), got {label_smoothing}"
             )
+        if not 0.0 <= static_weight:
+            raise ConfigValueError(f"model.static_weight must be >= 0, got {static_weight}")
         if on_nonfinite not in NONFINITE_POLICIES:
             raise ConfigValueError(
                 f"on_nonfinite must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}"
@@ -236,6 +244,22 @@ class DRoPETrajModule(LightningModule):
         ce, acc = self._cross_entropy(logits, targets.labels[known], None, smoothing)
         return ce, acc, targets.drift
 
+    def _evaluation_loss(
+        self, batch: SceneBatch
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, int] | None]:
+        """Teacher-forced loss and accuracy over every labelled token, and ``(loss, tokens)`` over
+        the tokens of moving vehicles alone (None when the batch holds none): model selection
+        should not be blind to the few tokens that drive."""
+        steps = slice(0, TOKEN_NUM_STEPS - 1)
+        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
+        known = self._labelled(labels, batch)  # [B, A, T - 1]
+        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
+        ce = F.cross_entropy(logits.float(), labels[known], reduction="none")  # [N]
+        acc = (logits.argmax(-1) == labels[known]).float().mean()
+        moving = moving_vehicles(batch)[:, :, None].expand_as(known)[known]  # [N]
+        count = int(moving.sum())
+        return ce.mean(), acc, ((ce * moving).sum() / count, count) if count else None
+
     @staticmethod
     def _labelled(labels: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
         """Tokens with an action label (``labels >= 0``); a batch without any is an error."""
@@ -275,6 +299,8 @@ class DRoPETrajModule(LightningModule):
                 if self.recovery.label_weight != 1.0:
                     relabelled = (batch.action != clean.action) & (batch.action >= 0)
                     weight = 1.0 + (self.recovery.label_weight - 1.0) * relabelled.float()
+            if self.hparams.static_weight != 1.0:
+                weight = self._static_weighted(batch, weight)
             loss, acc = self.loss(batch, weight, smoothing)
         else:
             loss, acc, drift = self.closed_loop_loss(batch, smoothing)
@@ -292,6 +318,12 @@ class DRoPETrajModule(LightningModule):
         # a non-finite loss is still back-propagated in "skip" mode: its gradients are non-finite on
         # every rank after the DDP all-reduce, so all ranks skip the same step (no hang).
         return loss
+
+    def _static_weighted(self, batch: SceneBatch, weight: torch.Tensor | None) -> torch.Tensor:
+        """``weight [B, A, T]`` times ``static_weight`` on the tokens of agents that never move."""
+        static = ~moving_agents(batch)[:, :, None].expand_as(batch.action)  # [B, A, T]
+        scale = torch.where(static, self.hparams.static_weight, 1.0)
+        return scale if weight is None else weight * scale
 
     def _perturbed(self, batch: SceneBatch) -> tuple[SceneBatch, int]:
         """The batch with recovery perturbations, drawn from step and rank only (resumable)."""
@@ -426,12 +458,14 @@ class DRoPETrajModule(LightningModule):
     def _evaluate(
         self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool
     ) -> dict[str, Any]:
-        loss, acc = self.loss(batch)
+        loss, acc, moving = self._evaluation_loss(batch)
         self.log_dict(
             {f"{stage}/loss": loss, f"{stage}/acc": acc},
             batch_size=batch.batch_size,
             sync_dist=True,
         )
+        if moving is not None:  # weighted by their token count, not by the batch's scenes
+            self.log(f"{stage}/moving_loss", moving[0], batch_size=int(moving[1]), sync_dist=True)
         if not with_rollout:
             return {}
         result = self.simulate(
