@@ -75,9 +75,17 @@ class AtomicFile:
         return target
 
     def abort(self) -> None:
-        """Drop everything written; the target is left as it was."""
-        self.file.close()
-        self.tmp.unlink(missing_ok=True)
+        """Drop everything written; the target is left as it was.
+
+        The temporary is unlinked even when closing fails: closing flushes the buffer, and on a
+        full disk that flush fails again, which must not leave the temporary behind.
+        """
+        try:
+            self.file.close()
+        except OSError:
+            pass  # the write already failed; its error is the one the caller reports
+        finally:
+            self.tmp.unlink(missing_ok=True)
 
     def __enter__(self):  # -> the binary file object
         return self.file

@@ -8,7 +8,6 @@ what drope-traj's apps use. Exit codes: :mod:`drope_traj.errors`.
 
 from __future__ import annotations
 
-import errno
 import functools
 import logging
 import os
@@ -24,9 +23,18 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.allocator import keep_large_blocks_in_heap
-from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, DataError, UsageError
+from drope_traj.errors import (
+    EXIT_DATA,
+    EXIT_IO,
+    EXIT_USAGE,
+    IO_ERRNOS,
+    ConfigValueError,
+    DataError,
+    UsageError,
+)
 from drope_traj.fileio import atomic_write_json
 from drope_traj.paths import CONF_DIR
+from drope_traj.quiet import quiet_third_party
 
 if TYPE_CHECKING:
     from lightning import LightningModule, Trainer
@@ -38,7 +46,7 @@ log = logging.getLogger(__name__)
 _OUTPUTS: list[str] = []
 #: Longest error line printed (a state-dict mismatch can list hundreds of keys).
 MAX_LINE = 800
-_IO_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG}
+_IO_ERRNOS = IO_ERRNOS
 
 
 def one_line(message: str) -> str:
@@ -95,12 +103,11 @@ def classify(exc: BaseException) -> tuple[int, str] | None:
         exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)
     ):
         return EXIT_USAGE, one_line(exc)
-    if isinstance(exc, ShardError) and isinstance(
-        exc.__cause__, (FileNotFoundError, NotADirectoryError)
-    ):
-        return EXIT_USAGE, one_line(
-            exc
-        )  # a shard folder that does not exist (or was never preprocessed)
+    cause = exc.__cause__
+    if isinstance(exc, ShardError) and isinstance(cause, OSError) and cause.errno is not None:
+        # a shard folder that does not exist (never preprocessed), an unreadable manifest or
+        # shard (usage, as in every app), or a failed read (I/O)
+        return (EXIT_IO if cause.errno in _IO_ERRNOS else EXIT_USAGE), one_line(exc)
     if isinstance(
         exc,
         (
@@ -173,6 +180,7 @@ def hydra_app(
     def decorate(task: Callable[[DictConfig], Any]) -> Callable[..., Any]:
         @functools.wraps(task)
         def task_with_outputs(cfg: DictConfig) -> Any:
+            quiet_third_party()  # after Hydra set up logging, before anything warns
             _OUTPUTS.clear()
             for key in ("output_dir", "paths.output_dir"):
                 value = OmegaConf.select(cfg, key, throw_on_missing=False, default=None)
@@ -233,6 +241,13 @@ def check_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> Path:
         raise UsageError(
             f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)"
         )
+    try:
+        with open(p, "rb") as fh:  # zipfile.is_zipfile swallows an unreadable file's error
+            fh.read(4)
+    except PermissionError:
+        raise UsageError(
+            f"{key}={path}: permission denied (the file cannot be read by this user)"
+        ) from None
     size = p.stat().st_size
     if size == 0:
         raise DataError(f"{key}={path}: empty file (0 bytes), expected a PyTorch checkpoint")
@@ -258,18 +273,33 @@ def check_ckpt_path(cfg: DictConfig, key: str = "ckpt_path") -> None:
         check_checkpoint(str(value), key)
 
 
-def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
-    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (nothing less safe).
+def check_resume(cfg: DictConfig) -> None:
+    """``drope-train``'s start-up check of ``ckpt_path`` (resume): :func:`check_ckpt_path`, and
+    for a file :func:`check_resumable` against ``trainer.max_steps`` when the run trains."""
+    check_ckpt_path(cfg)
+    value = cfg.get("ckpt_path")
+    if value is not None and str(value) not in _LIGHTNING_SPECIAL and cfg.get("train", True):
+        trainer = cfg.get("trainer") or {}
+        check_resumable(str(value), trainer.get("max_steps"))
+
+
+def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path", mmap: bool = False) -> dict:
+    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (nothing less safe),
+    then :func:`check_finite_weights`.
+
+    Args:
+        mmap: map the tensors instead of reading them (a look at a checkpoint Lightning loads
+            again afterwards costs no second copy of the weights).
 
     Raises:
         UsageError, DataError: as :func:`check_checkpoint`; DataError also when the archive
-            does not unpickle as plain weights or holds no ``state_dict``.
+            does not unpickle as plain weights, holds no ``state_dict`` or a non-finite weight.
     """
     import torch
 
     check_checkpoint(path, key)
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, KeyError) as exc:
         lines = [ln for ln in str(exc).splitlines() if "WeightsUnpickler error" in ln] or [str(exc)]
         raise DataError(
@@ -279,7 +309,66 @@ def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> dict:
         raise DataError(
             f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)"
         )
+    check_finite_weights(checkpoint, f"{key}={path}")
     return checkpoint
+
+
+def check_finite_weights(checkpoint: dict, where: str) -> None:
+    """Refuse a checkpoint whose ``state_dict`` holds a NaN / inf weight: scoring it would give
+    a full, silently wrong metrics table (a training run never writes one; a copied or damaged
+    file can hold one).
+
+    Raises:
+        DataError: naming ``where``, the first such parameter and how many there are.
+    """
+    import torch
+
+    state = checkpoint.get("state_dict")
+    if not isinstance(state, dict):
+        raise DataError(f"{where}: 'state_dict' is a {type(state).__name__}, expected a dict")
+    bad = [
+        name
+        for name, value in state.items()
+        if torch.is_tensor(value)
+        and value.is_floating_point()
+        and not bool(torch.isfinite(value).all())
+    ]
+    if bad:
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise DataError(f"{where}: parameter {bad[0]}{more} holds NaN or inf values")
+
+
+#: What Lightning's ``Trainer.fit(ckpt_path=...)`` reads from a checkpoint to resume a run.
+_RESUME_KEYS = ("pytorch-lightning_version", "global_step", "epoch", "optimizer_states")
+
+
+def check_resumable(path: str | os.PathLike, max_steps: int | None, key: str = "ckpt_path") -> int:
+    """Check that ``path`` is a Lightning training checkpoint that ``trainer.max_steps`` can
+    resume, before Lightning loads it (its own errors are tracebacks: ``KeyError:
+    'pytorch-lightning_version'`` for plain weights, a silent exit 0 for a finished run asked to
+    stop earlier). Returns the checkpoint's step.
+
+    Raises:
+        UsageError, DataError: as :func:`load_checkpoint`; DataError also when a key Lightning
+            resumes from is missing.
+        ConfigValueError: ``max_steps`` (>= 0) is below the checkpoint's step.
+    """
+    checkpoint = load_checkpoint(path, key, mmap=True)
+    missing = [k for k in _RESUME_KEYS if k not in checkpoint]
+    if missing:
+        raise DataError(
+            f"{key}={path}: not a Lightning training checkpoint (no {missing[0]!r}); resume only "
+            "from drope-train's checkpoints, or start a new run from plain weights with init_from="
+        )
+    step = checkpoint["global_step"]
+    if not isinstance(step, int) or isinstance(step, bool) or step < 0:
+        raise DataError(f"{key}={path}: global_step is {step!r}, expected an integer >= 0")
+    if max_steps is not None and 0 <= int(max_steps) < step:
+        raise ConfigValueError(
+            f"trainer.max_steps={max_steps} is below the step of {key}={path} ({step}): the run "
+            f"would end at once without training; pass trainer.max_steps >= {step}"
+        )
+    return step
 
 
 def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "init_from") -> None:
@@ -287,15 +376,16 @@ def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "in
     optimizer, schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
 
     Raises:
-        UsageError, DataError: as :func:`load_checkpoint`; DataError also when the weights do not
-            fit the model (another width, depth or attention variant), naming ``key=path``.
+        UsageError, DataError: as :func:`load_checkpoint`; ConfigValueError (a usage error, as
+            for ``ckpt_path=``) when the weights do not fit the model (another width, depth or
+            attention variant), naming ``key=path``.
     """
     checkpoint = load_checkpoint(path, key)
     try:
         model.load_state_dict(checkpoint["state_dict"], strict=True)
     except RuntimeError as exc:
         detail = one_line(str(exc).split("\n\t", 1)[-1])[:300]
-        raise DataError(
+        raise ConfigValueError(
             f"{key}={path}: its weights do not fit this model ({detail}); "
             "train with the same model.net settings"
         ) from None
@@ -412,6 +502,9 @@ __all__ = [
     "apply_extras",
     "check_checkpoint",
     "check_ckpt_path",
+    "check_resume",
+    "check_finite_weights",
+    "check_resumable",
     "init_weights",
     "classify",
     "hydra_app",

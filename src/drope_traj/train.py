@@ -25,7 +25,7 @@ from drope_traj import schema
 from drope_traj.errors import ConfigValueError, UsageError
 from drope_traj.hydra_utils import (
     apply_extras,
-    check_ckpt_path,
+    check_resume,
     finish_loggers,
     hydra_app,
     init_weights,
@@ -45,7 +45,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
         the trainer's final logged metrics (also written to ``<output_dir>/metrics.json``).
     """
     schema.validate_targets(cfg)
-    check_ckpt_path(cfg)
+    check_resume(cfg)  # a Lightning checkpoint, finite, not past trainer.max_steps
     if cfg.get("init_from") and cfg.ckpt_path:
         raise UsageError(
             "set either ckpt_path (resume a run) or init_from (start a new run from its "

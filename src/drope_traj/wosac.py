@@ -9,8 +9,16 @@ in the top-level ``non_finite`` field, e.g. ``"scenarios[0].min_average_displace
     drope-wosac --scenario validation.tfrecord-00000-of-00150 \\
         --rollouts submission.tar.gz --json
 
-Exit status: 0 on success, 2 when an input is bad (the message names the file, scenario or
-object).
+Exit status (``drope_traj.errors``, the README's table): 0 done; 64 a bad option
+(``--num-rollouts 0``, ``--device nope``), a missing or unreadable input, a submission glob that
+matches nothing; 65 a damaged or inconsistent input (a truncated ``.tar.gz``, rollouts that do
+not fit their scenario or lie beyond ``MAX_EXTENT_M``, a NaN in a logged valid state); 74 the
+output could not be written (stdout on a full disk); 2 argparse's command-line syntax errors.
+Every error is one line ``drope-wosac: error: ...`` naming the file, scenario, object or option.
+
+Cost guard. Before a scenario is scored, its rollouts must lie within ``MAX_EXTENT_M`` = 100 km
+of the box around the scenario's logged positions and map (the metric's time and memory grow
+with absurd coordinates: every y at 1e30 took minutes and 6.5 GB); farther ones are refused.
 
 Plausibility warnings. The realism meta-metric, Waymo's official one included, rewards some
 rollouts no road user could drive: the public submission with every y shifted by 10 km scores
@@ -26,7 +34,7 @@ and in the JSON field ``warnings`` (always present, ``[]`` when none), when
 - an agent moves faster than ``MAX_SPEED_MPS`` = 70 m/s (252 km/h) between two consecutive 10 Hz
   positions, the jump from the logged current state to the first simulated step included.
 
-A warning does not change a score or the exit status.
+The check runs before scoring. A warning does not change a score or the exit status.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -42,12 +51,16 @@ import torch
 from google.protobuf import text_format
 from tqdm import tqdm
 
-from drope_traj.errors import EXIT_USAGE, exit_code_of
+from drope_traj.errors import EXIT_IO, EXIT_USAGE, ConfigValueError, exit_code_of
 from drope_traj.metrics.config import load_config
 from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
 from drope_traj.womd import protos
 from drope_traj.womd.convert import load_scenarios
-from drope_traj.womd.submission import implausible_rollouts, read_submission
+from drope_traj.womd.submission import (
+    check_rollout_extent,
+    implausible_rollouts,
+    read_submission,
+)
 from drope_traj.womd.tfrecord import TFRecordError
 
 log = logging.getLogger(__name__)
@@ -94,10 +107,17 @@ def score_submission(
         warnings: when given, the plausibility warnings of every scenario are appended to it
             (see ``implausible_rollouts``; the scores do not change).
 
+    Each scenario's rollouts are checked before they are scored: within the extent
+    (``check_rollout_extent``), then the plausibility warnings, then the metric.
+
     Raises:
+        ConfigValueError: ``num_rollouts`` < 1, or an unknown ``device``.
         ValueError: unreadable inputs, a submitted scenario missing from the scenario files, or
             rollouts that do not fit their scenario.
     """
+    if num_rollouts < 1:
+        raise ConfigValueError(f"--num-rollouts must be >= 1, got {num_rollouts}")
+    check_device(device)
     cfg = load_config(config)
     wanted = {r.scenario_id: r for r in read_submission(rollouts_path)}
     if not wanted:
@@ -110,10 +130,11 @@ def score_submission(
         ro = wanted.get(scenario.scenario_id)
         if ro is None:
             continue
-        values = score_scenario(scenario, ro, cfg, num_rollouts=num_rollouts, device=device)
-        rows[scenario.scenario_id] = {"scenario_id": scenario.scenario_id, **values}
+        check_rollout_extent(scenario, ro)  # before anything costly: bounded time and memory
         if warnings is not None:
             warnings.extend(implausible_rollouts(scenario, ro))
+        values = score_scenario(scenario, ro, cfg, num_rollouts=num_rollouts, device=device)
+        rows[scenario.scenario_id] = {"scenario_id": scenario.scenario_id, **values}
     missing = sorted(set(wanted) - set(rows))
     if missing:
         raise ValueError(
@@ -124,6 +145,36 @@ def score_submission(
     buckets = bucket_scores(means, cfg)
     means.update({k: float(v) for k, v in buckets.items()})
     return ordered, means
+
+
+def check_device(device: str) -> None:
+    """Refuse a device torch does not know or this machine lacks, before any work.
+
+    Raises:
+        ConfigValueError: naming ``--device`` and what was expected.
+    """
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError, ValueError):
+        raise ConfigValueError(
+            f"--device {device!r} is not a torch device (expected e.g. cpu, cuda, cuda:1)"
+        ) from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigValueError(f"--device {device!r}: CUDA is not available on this machine")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ConfigValueError(
+            f"--device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+        )
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigValueError(f"--device {device!r}: expected cpu or cuda")
+
+
+def _stdout_name() -> str:
+    """Where stdout goes (``/dev/full``, a file), for an error line that names it."""
+    try:
+        return os.readlink(f"/proc/self/fd/{sys.stdout.fileno()}")
+    except (OSError, ValueError, AttributeError):
+        return "stdout"
 
 
 def _metrics_proto(values: dict) -> object:
@@ -177,9 +228,33 @@ def main(argv: list[str] | None = None) -> int:
         rows, means = score_submission(
             args.scenario, args.rollouts, args.config, args.num_rollouts, args.device, warnings
         )
-    except (ValueError, TFRecordError, OSError) as err:
-        print(f"drope-wosac: error: {err}", file=sys.stderr)
+    except (ValueError, TFRecordError, OSError, EOFError) as err:
+        print(f"drope-wosac: error: {_one_line(err)}", file=sys.stderr)
         return exit_code_of(err)
+    try:
+        _print_results(args, rows, means, warnings)
+        sys.stdout.flush()
+    except OSError as err:  # stdout on a full disk (> /dev/full), a closed pipe
+        where = _stdout_name()
+        try:  # nothing more goes to the broken stdout, not even at interpreter exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        what = err.strerror or str(err)
+        print(
+            f"drope-wosac: error: writing the scores to {where} failed: {what}"
+            + (f" (errno {err.errno})" if err.errno else ""),
+            file=sys.stderr,
+        )
+        return EXIT_IO
+    return 0
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def _print_results(args: argparse.Namespace, rows: list[dict], means: dict, warnings: list) -> None:
     for line in warnings[:MAX_WARNING_LINES]:
         print(f"drope-wosac: warning: implausible rollouts: {line}", file=sys.stderr)
     if len(warnings) > MAX_WARNING_LINES:
@@ -204,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                 allow_nan=False,
             )
         )
-        return 0
+        return
     for row in rows:
         print("# SimAgentMetrics")
         print(text_format.MessageToString(_metrics_proto(row)), end="")
@@ -216,7 +291,6 @@ def main(argv: list[str] | None = None) -> int:
     print(text_format.MessageToString(_bucketed_proto(means)), end="")
     for name in BUCKET_FIELDS:
         log.debug("%s = %s", name, means[name])
-    return 0
 
 
 if __name__ == "__main__":

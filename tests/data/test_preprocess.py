@@ -143,7 +143,7 @@ def test_npy_members_load_without_pickle(shard_dir: Path) -> None:
     name = read_manifest(str(shard_dir))["shards"][0]["name"]
     with tarfile.open(shard_dir / name) as tar:
         members = tar.getmembers()
-        assert all(m.name.endswith(".npy") or m.name.endswith(".log.npz") for m in members)
+        assert all(m.name.endswith((".npy", ".log.npz", ".sums.json")) for m in members)
         arr = np.load(io.BytesIO(tar.extractfile(members[0]).read()), allow_pickle=False)
         assert arr.dtype != object
         npz = next(m for m in members if m.name.endswith(".log.npz"))

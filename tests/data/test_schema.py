@@ -16,7 +16,15 @@ import pytest
 from drope_traj.data.dataset import SceneStream
 from drope_traj.data.scene import build_scene, log_payload, scenario_from_log
 from drope_traj.data.schema import LOG_MEMBERS, MODEL_MEMBERS, SCHEMA, check_scene
-from drope_traj.data.shards import ShardError, iter_samples, read_manifest, read_shard, write_shard
+from drope_traj.data.shards import (
+    SUMS,
+    ShardError,
+    _crc,
+    iter_samples,
+    read_manifest,
+    read_shard,
+    write_shard,
+)
 from drope_traj.metrics.scene import eval_agent_indices, sim_agent_indices
 
 from .conftest import make_scenario, small_config, small_space
@@ -37,9 +45,12 @@ def _edit_member(
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w", format=tarfile.USTAR_FORMAT) as tar:
         for i, sample in enumerate(samples):
+            edited: dict[str, bytes] = {}
             for suffix, data in sample.items():
                 if suffix == "__key__":
                     continue
+                if suffix == SUMS:  # re-signed: the schema checks, not the checksums, must speak
+                    data = json.dumps({k: _crc(v) for k, v in edited.items()}).encode()
                 if i == scene and suffix == f"{member}.npy":
                     out = io.BytesIO()
                     np.save(out, fn(np.load(io.BytesIO(data))), allow_pickle=False)
@@ -51,6 +62,7 @@ def _edit_member(
                     out = io.BytesIO()
                     np.savez(out, **arrays)
                     data = out.getvalue()
+                edited[suffix] = data
                 info = tarfile.TarInfo(f"{sample['__key__']}.{suffix}")
                 info.size = len(data)
                 tar.addfile(info, io.BytesIO(data))

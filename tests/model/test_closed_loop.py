@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from drope_traj.data.batch import SceneBatch
-from drope_traj.errors import ConfigValueError, DataError
+from drope_traj.errors import ConfigValueError
 from drope_traj.hydra_utils import init_weights
 from drope_traj.kinematics import ActionSpace
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
@@ -137,5 +137,5 @@ def test_init_from_loads_weights_only_and_refuses_another_model(
     for (name, p), q in zip(source.state_dict().items(), target.state_dict().values(), strict=True):
         assert torch.equal(p, q), name
     wider = _module(space, None, dim=48)
-    with pytest.raises(DataError, match="init_from=.*do not fit this model"):
+    with pytest.raises(ConfigValueError, match="init_from=.*do not fit this model"):  # exit 64
         init_weights(wider, path)

@@ -29,34 +29,26 @@ def test_finite_json_nulls_and_lists_non_finite_numbers() -> None:
     assert where == ["a[1]", "b.c"]
 
 
-def test_json_is_valid_when_a_rollout_is_1e30_away(
+def test_a_rollout_1e30_away_is_refused_before_it_is_scored(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
+    """Issue 34 item 9: such a submission used to be scored (minutes, 6.5 GB, inf minADE written
+    as null); now it is refused in one line before any scoring (``MAX_EXTENT_M``)."""
     scenario = make_scenario(scenario_id="far", seed=0)
     rollouts = make_rollouts(scenario, num_rollouts=4, seed=1)
-    rollouts.x[:] += 1e30  # every rollout: minADE is inf
+    rollouts.x[:] += 1e30
     record = tmp_path / "scenarios.tfrecord"
     with TFRecordWriter(record) as writer:
         writer.write(arrays_to_scenario(scenario).SerializeToString())
     [shard] = write_submission([(scenario, rollouts)], tmp_path / "sub", META, num_rollouts=4)
-    assert (
-        main(["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"])
-        == 0
+    code = main(
+        ["--scenario", str(record), "--rollouts", str(shard), "--num-rollouts", "4", "--json"]
     )
     captured = capsys.readouterr()
-    doc = _strict(captured.out)
-    assert {
-        "scenarios[0].min_average_displacement_error",
-        "dataset.min_average_displacement_error",
-        "scenarios[0].average_displacement_error",
-    } <= set(doc["non_finite"]), doc["non_finite"]
-    for where in doc["non_finite"]:
-        assert where.startswith(("scenarios[0].", "dataset.")), where
-        head, _, field = where.rpartition(".")
-        node = doc["scenarios"][0] if head == "scenarios[0]" else doc["dataset"]
-        assert node[field] is None
-    assert doc["dataset"]["metametric"] == pytest.approx(doc["scenarios"][0]["metametric"])
-    assert "non-finite" in captured.err
+    assert (code, captured.out) == (65, "")
+    [line] = captured.err.splitlines()
+    assert line.startswith("drope-wosac: error: scenario far: rollout 0, object ")
+    assert "x = 1e+30" in line and "MAX_EXTENT_M" in line
 
 
 def test_a_duplicated_agent_in_one_rollout_names_scenario_rollout_and_object() -> None:

@@ -14,11 +14,15 @@ opening a shard. Shards and markers are written to a temporary name and ``os.rep
 marker is written last, so a shard counts as finished only once it is complete.
 
 What a scene holds is ``schema.SCHEMA`` (model members plus the ``log_*`` evaluation payload).
-``write_shard`` refuses a scene that breaks it; ``read_shard`` checks every member it decodes
-(dtype, rank, the shared sizes, finite values, index ranges) and raises ``ShardError`` naming
-shard, scene and member. A reader decodes only the member groups it asks for (training: ``model``)
-but always checks that every member is present and no other. ``read_manifest`` checks the format
-version, that every shard name is a plain file name inside the folder, and the counts.
+``write_shard`` refuses a scene that breaks it and writes, per scene, ``{key}.sums.json``: the
+CRC-32 of every other member's bytes. ``read_shard`` verifies those checksums for every member,
+decoded or not (a flipped bit in a position array, or in the ``log.npz`` that training never
+decodes, fails the read that meets it), checks each ``.npy`` header against the member's size
+before anything is allocated, and checks every member it decodes (dtype, rank, the shared sizes,
+finite values, index ranges); each raises ``ShardError`` naming shard, scene and member. A
+reader decodes only the member groups it asks for (training: ``model``) but always checks that
+every member is present and no other. ``read_manifest`` checks the format version, that every
+shard name is a plain file name inside the folder, and the counts.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import io
 import json
 import tarfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -72,17 +77,89 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     return buf.getvalue()
 
 
+#: Per-scene member holding the CRC-32 of each other member's bytes (written last).
+SUMS = "sums.json"
+#: Largest ``sums.json`` a reader parses (a scene has a few dozen members).
+_MAX_SUMS_BYTES = 1 << 16
+
+
+def _crc(data: bytes) -> str:
+    return f"{zlib.crc32(data) & 0xFFFFFFFF:08x}"
+
+
 def _tar_members(scene: dict[str, np.ndarray]) -> Iterator[tuple[str, bytes]]:
-    """``(suffix, bytes)`` of one scene's tar members, in schema order (packed groups last)."""
+    """``(suffix, bytes)`` of one scene's tar members, in schema order (packed groups, then the
+    checksums last)."""
+    sums: dict[str, str] = {}
     for name, member in SCHEMA.items():
         if member.group not in PACKED:
-            yield f"{name}.npy", _npy_bytes(scene[name])
+            data = _npy_bytes(scene[name])
+            sums[f"{name}.npy"] = _crc(data)
+            yield f"{name}.npy", data
     for group, suffix in PACKED.items():
-        yield suffix, _npz_bytes({name: scene[name] for name in members_of((group,))})
+        data = _npz_bytes({name: scene[name] for name in members_of((group,))})
+        sums[suffix] = _crc(data)
+        yield suffix, data
+    yield SUMS, json.dumps(sums, sort_keys=True).encode()
 
 
 def _tar_suffixes() -> set[str]:
-    return {f"{n}.npy" for n, m in SCHEMA.items() if m.group not in PACKED} | set(PACKED.values())
+    return (
+        {f"{n}.npy" for n, m in SCHEMA.items() if m.group not in PACKED}
+        | set(PACKED.values())
+        | {SUMS}
+    )
+
+
+def _verify_sums(sample: dict, url: str, label: str) -> None:
+    """Every member's CRC-32 against the scene's ``sums.json`` (the members are all present)."""
+    raw = sample[SUMS]
+    try:
+        if len(raw) > _MAX_SUMS_BYTES:
+            raise ValueError(f"{len(raw)} bytes")
+        sums = json.loads(bytes(raw).decode())
+        if not isinstance(sums, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ShardError(f"corrupt shard {url}: {label} member {SUMS!r}: {exc}") from None
+    for suffix in sorted(_tar_suffixes() - {SUMS}):
+        want, got = sums.get(suffix), _crc(sample[suffix])
+        if want != got:
+            raise ShardError(
+                f"corrupt shard {url}: {label} member {suffix!r} fails its checksum (crc32 {got}, "
+                f"{SUMS} says {want}): its bytes changed after drope-preprocess wrote them; "
+                f"{_REWRITE}"
+            )
+
+
+def _load_npy(data: bytes, url: str, label: str, name: str) -> np.ndarray:
+    """``np.load`` of one ``.npy`` member, its header checked against its size first: numpy
+    allocates the shape a header claims before it reads, so a damaged or hostile header would
+    otherwise end in a ``MemoryError`` instead of naming the member."""
+    fh = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ValueError(f"unsupported .npy version {version}")
+        if dtype.hasobject:
+            raise ValueError("object arrays are not allowed (no pickle)")
+        count = 1
+        for dim in shape:
+            count *= int(dim)
+        need, have = count * dtype.itemsize, len(data) - fh.tell()
+        if need != have:
+            raise ValueError(
+                f"its header claims shape {tuple(shape)} of {dtype} ({need} bytes), the member "
+                f"holds {have} bytes"
+            )
+        fh.seek(0)
+        return np.load(fh, allow_pickle=False)
+    except ValueError as exc:
+        raise ShardError(f"corrupt shard {url}: {label} member {name!r}: {exc}") from None
 
 
 def write_shard(path: Path, scenes: list[dict[str, np.ndarray]]) -> None:
@@ -164,9 +241,9 @@ def decode_sample(
     key = sample.get("__key__")
     present = set(sample) - {"__key__"}
     expected = _tar_suffixes()
-    missing = sorted(expected - present, key=lambda x: (x in PACKED.values(), x))
+    missing = sorted(expected - present, key=lambda x: (x == SUMS, x in PACKED.values(), x))
     if missing:
-        old = set(missing) <= set(PACKED.values())
+        old = set(missing) <= set(PACKED.values()) | {SUMS}
         hint = f" (written by an older drope-preprocess? {_REWRITE})" if old else ""
         raise ShardError(
             f"corrupt shard {url}: scene {key!r} lacks member {missing[0]!r}"
@@ -176,15 +253,13 @@ def decode_sample(
     extra = sorted(present - expected)
     if extra:
         raise ShardError(f"corrupt shard {url}: scene {key!r} has unknown member {extra[0]!r}")
+    _verify_sums(sample, url, f"scene {key!r}")
     wanted = members_of(groups)
     scene: dict[str, np.ndarray] = {}
     for name in wanted:
         if SCHEMA[name].group in PACKED:
             continue
-        try:
-            scene[name] = np.load(io.BytesIO(sample[f"{name}.npy"]), allow_pickle=False)
-        except ValueError as exc:
-            raise ShardError(f"corrupt shard {url}: scene {key!r} member {name!r}: {exc}") from exc
+        scene[name] = _load_npy(sample[f"{name}.npy"], url, f"scene {key!r}", name)
     for group, suffix in PACKED.items():
         if group in groups:
             scene.update(_load_packed(sample[suffix], members_of((group,)), url, key, suffix))
@@ -211,22 +286,29 @@ def _load_packed(
     try:
         with zipfile.ZipFile(io.BytesIO(data)) as archive:
             inflated = sum(info.file_size for info in archive.infolist())
-        if inflated > MAX_PACKED_BYTES:
-            raise ShardError(
-                f"corrupt shard {url}: scene {key!r} {suffix} would inflate to {inflated} bytes "
-                f"(more than {MAX_PACKED_BYTES}); refusing to decompress it"
-            )
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ValueError("not an .npz archive")
-        with npz:
-            files = set(npz.files)
-            if files != set(names):
-                gone, extra = sorted(set(names) - files), sorted(files - set(names))
-                what = f"lacks member {gone[0]!r}" if gone else f"has unknown member {extra[0]!r}"
+            if inflated > MAX_PACKED_BYTES:
+                raise ShardError(
+                    f"corrupt shard {url}: scene {key!r} {suffix} would inflate to {inflated} "
+                    f"bytes (more than {MAX_PACKED_BYTES}); refusing to decompress it"
+                )
+            files = {
+                info.filename.removesuffix(".npy"): info.filename for info in archive.infolist()
+            }
+            if set(files) != set(names) or len(files) != len(archive.infolist()):
+                gone, extra = sorted(set(names) - set(files)), sorted(set(files) - set(names))
+                what = (
+                    f"lacks member {gone[0]!r}"
+                    if gone
+                    else f"has unknown member {extra[0]!r}"
+                    if extra
+                    else "holds a member twice"
+                )
                 raise ShardError(f"corrupt shard {url}: scene {key!r} {suffix} {what}")
-            return {name: npz[name] for name in names}
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError) as exc:
+            return {
+                name: _load_npy(archive.read(files[name]), url, f"scene {key!r} {suffix}", name)
+                for name in names
+            }
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError, zlib.error) as exc:
         raise ShardError(f"corrupt shard {url}: scene {key!r} member {suffix!r}: {exc}") from exc
 
 

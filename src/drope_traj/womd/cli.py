@@ -6,8 +6,14 @@ Commands::
     drope-womd render FILE [--index K] [--step T] -o scene.png [--skip-corrupt]
 
 FILE may be a glob pattern (quote it). A damaged file ends the command with a one-line error
-naming the file, record index and byte offset (exit code 1); ``--skip-corrupt`` skips damaged
-records instead and reports how many were skipped.
+naming the file, record index and byte offset; ``--skip-corrupt`` skips damaged records instead
+and reports how many were skipped.
+
+Exit status (``drope_traj.errors``, the README's table): 0 done; 64 a missing or unreadable
+input, a glob that matches nothing, an output that cannot be written (read-only file system, a
+file where a folder belongs); 65 a damaged record, a scenario that cannot be drawn, an index out
+of range; 74 the disk is full or a device failed (the line names the output); 2 argparse's
+command-line syntax errors. Every error is one line ``drope-womd: error: ...``.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ from collections import Counter
 
 from google.protobuf.message import Message
 
-from drope_traj.errors import EXIT_IO, exit_code_of
+from drope_traj.errors import EXIT_IO, IO_ERRNOS, exit_code_of
 from drope_traj.womd.arrays import MapKind
 from drope_traj.womd.convert import iter_located_scenarios, scenario_to_arrays
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError
@@ -208,7 +214,15 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_IO
     except (TFRecordError, OSError, ValueError) as exc:
-        print(f"drope-womd: error: {exc}", file=sys.stderr)
+        message = str(exc)
+        output = getattr(args, "output", None)
+        if isinstance(exc, OSError) and exc.errno in IO_ERRNOS and output:
+            # a write() on a full disk names no file: say what was being written, and where
+            message = (
+                f"{exc.strerror or exc} (errno {exc.errno}) while writing {output} "
+                f"(under {os.path.dirname(os.path.abspath(output))})"
+            )
+        print(f"drope-womd: error: {' '.join(message.split())}", file=sys.stderr)
         return exit_code_of(exc)
 
 

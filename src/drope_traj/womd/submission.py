@@ -14,9 +14,11 @@ Reading accepts a single ``.binproto`` shard, a shard pattern or a ``.tar.gz``, 
 
 from __future__ import annotations
 
+import gzip
 import logging
 import re
 import tarfile
+import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
+from drope_traj.errors import ConfigValueError
 from drope_traj.fileio import AtomicFile
 from drope_traj.layout import WOMD_NUM_FUTURE
 from drope_traj.womd import protos
@@ -351,12 +354,16 @@ def read_submission_protos(path: str | Path) -> Iterator[tuple[str, Message]]:
                     fh = tar.extractfile(member)
                     assert fh is not None
                     yield f"{path}:{member.name}", _parse_shard(fh.read(), f"{path}:{member.name}")
-        except tarfile.TarError as err:
-            raise ValueError(f"{path}: not a readable tar archive: {err}") from err
+        except (tarfile.TarError, EOFError, zlib.error, gzip.BadGzipFile) as err:
+            # a truncated or damaged .tar.gz: gzip's and zlib's errors are not TarErrors
+            raise ValueError(
+                f"{path}: not a readable tar archive (truncated or damaged): "
+                f"{err or type(err).__name__}"
+            ) from None
         return
     matches = sorted(path.parent.glob(path.name)) if any(c in path.name for c in "*?[") else [path]
     if not matches:
-        raise ValueError(f"no submission shard matches {path}")
+        raise ConfigValueError(f"no submission shard matches {path}")
     for shard in matches:
         try:
             data = shard.read_bytes()
@@ -402,6 +409,143 @@ _OFFICIAL = (
 )
 
 
+#: Rollout positions must lie within this distance (m) of the box around the scenario's valid
+#: logged positions and map points (and z within it of their z range): no road user leaves a
+#: scene by 100 km in 8 s, and the metric's cost grows with absurd coordinates (a submission with
+#: every y at 1e30 took minutes and 6.5 GB to score). ``drope-wosac`` refuses such rollouts
+#: before scoring (:func:`check_rollout_extent`).
+MAX_EXTENT_M = 100_000.0
+#: Most cells of the map-distance grid; a wider map (a stray point far away) is left to the tree.
+_MAX_CELLS = 1 << 22
+
+
+def _scene_box(scenario: ScenarioArrays) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(lo, hi)``, each ``[3]``, of the finite valid logged positions and map points."""
+    valid = np.asarray(scenario.valid, bool)
+    parts = [
+        np.stack([np.asarray(getattr(scenario, k), np.float64)[valid] for k in "xyz"], axis=1),
+        np.asarray(scenario.map_points, np.float64).reshape(-1, 3),
+    ]
+    xyz = np.concatenate(parts)
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    if not len(xyz):
+        return None
+    return xyz.min(axis=0), xyz.max(axis=0)
+
+
+def check_rollout_extent(
+    scenario: ScenarioArrays, rollouts: ScenarioRolloutArrays, max_extent_m: float = MAX_EXTENT_M
+) -> None:
+    """Refuse rollouts with a position more than ``max_extent_m`` outside the scenario's box
+    (:data:`MAX_EXTENT_M`), before anything costly runs. Non-finite values are left to the
+    validation (``check_rollouts``), which refuses them.
+
+    Raises:
+        ValueError: naming scenario, rollout, object, simulated step and the coordinate.
+    """
+    box = _scene_box(scenario)
+    if box is None:
+        return
+    lo, hi = box[0] - max_extent_m, box[1] + max_extent_m
+    for k, name in enumerate("xyz"):
+        values = np.asarray(getattr(rollouts, name))
+        with np.errstate(invalid="ignore"):
+            out = (values < lo[k]) | (values > hi[k])
+        if out.any():
+            r, a, t = (int(i) for i in np.argwhere(out)[0])
+            raise ValueError(
+                f"scenario {rollouts.scenario_id}: rollout {r}, object "
+                f"{int(np.asarray(rollouts.object_id)[a])}, simulated step {t}: {name} = "
+                f"{float(values[r, a, t]):.6g} lies more than {max_extent_m:g} m outside the "
+                f"scenario's logged positions and map ({name} in [{box[0][k]:.6g}, "
+                f"{box[1][k]:.6g}]); {int(out.sum())} such values; refusing to score them "
+                f"(drope_traj.womd.submission.MAX_EXTENT_M)"
+            )
+
+
+class _MapDistance:
+    """Which query points lie farther than ``limit`` from every map point, and how far.
+
+    A grid of ``limit / 8`` cells over the map points (6.25 m for 50 m) decides most points in
+    one look-up: a point with an occupied cell within ``NEAR`` cells (Chebyshev) is within
+    ``(NEAR + 1) * cell * sqrt(2) <= limit`` of a map point, so near; one with no occupied cell
+    within ``floor(limit / cell) + 1`` cells (or outside the grid) is farther than ``limit``.
+    Only the band between gets an exact KD-tree query, as do the far points whose distance a
+    message reports: exactly the KD tree's answer, at a fraction of its cost. A map wider than
+    :data:`_MAX_CELLS` cells is left to the tree alone.
+    """
+
+    NEAR = 4  # (4 + 1) * 6.25 * sqrt(2) = 44.2 m <= 50 m
+    SPLIT = 8  # cells per limit
+
+    def __init__(self, points: np.ndarray, limit: float) -> None:
+        self.points, self.limit = points, float(limit)
+        self.cell = self.limit / self.SPLIT
+        self._tree = None
+        self.grid = self.limit > 0 and bool(
+            np.prod(np.ptp(points, axis=0) / max(self.cell, 1e-9) + 2 * self.SPLIT + 6)
+            <= _MAX_CELLS
+        )
+        if not self.grid:
+            return
+        reach = int(np.floor(self.limit / self.cell)) + 1  # cells beyond: > limit away
+        pad = reach + 1
+        self.origin = points.min(axis=0) - pad * self.cell
+        ij = np.floor((points - self.origin) / self.cell).astype(np.int64)
+        self.shape = tuple(int(v) for v in ij.max(axis=0) + pad + 1)
+        occupied = np.zeros(self.shape, bool)
+        occupied[ij[:, 0], ij[:, 1]] = True
+        # occupied cells within k cells, by a box filter of 2-D cumulative sums
+        c = np.zeros((self.shape[0] + 1, self.shape[1] + 1), np.int64)
+        c[1:, 1:] = occupied.cumsum(0).cumsum(1)
+        i, j = np.arange(self.shape[0]), np.arange(self.shape[1])
+
+        def within(k: int) -> np.ndarray:
+            i0, i1 = np.clip(i - k, 0, None), np.clip(i + k + 1, None, self.shape[0])
+            j0, j1 = np.clip(j - k, 0, None), np.clip(j + k + 1, None, self.shape[1])
+            return (c[i1][:, j1] - c[i0][:, j1] - c[i1][:, j0] + c[i0][:, j0]) > 0
+
+        # 0 far for sure, 1 ask the tree, 2 near for sure
+        self.state = within(reach).astype(np.int8) + within(self.NEAR)
+
+    def _query(self, xy: np.ndarray) -> np.ndarray:
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.points)
+        return self._tree.query(xy, k=1)[0]
+
+    def far(self, xy: np.ndarray) -> np.ndarray:
+        """``[N]`` bool: farther than ``limit`` from every map point (False where non-finite)."""
+        finite = np.isfinite(xy).all(axis=1)
+        if not self.grid:
+            far = np.zeros(len(xy), bool)
+            if finite.any():
+                far[finite] = self._query(xy[finite]) > self.limit
+            return far
+        with np.errstate(invalid="ignore"):
+            f = (xy - self.origin) / self.cell
+            inside = (
+                finite
+                & (f >= 0).all(axis=1)
+                & (f[:, 0] < self.shape[0])
+                & (f[:, 1] < self.shape[1])
+            )
+        far = finite & ~inside
+        idx = np.flatnonzero(inside)
+        ij = f[idx].astype(np.int64)
+        state = self.state[ij[:, 0], ij[:, 1]]
+        far[idx[state == 0]] = True
+        check = idx[state == 1]
+        if len(check):
+            far[check] = self._query(xy[check]) > self.limit
+        return far
+
+    def distance(self, xy: np.ndarray) -> np.ndarray:
+        """Exact distances to the nearest map point."""
+        return self._query(xy)
+
+
 def implausible_rollouts(
     scenario: ScenarioArrays,
     rollouts: ScenarioRolloutArrays,
@@ -417,72 +561,66 @@ def implausible_rollouts(
     left the area the map covers) may drive on beyond the map, as may one logged off the map.
     Objects of ``rollouts`` missing from ``scenario`` are left to the validation; non-finite
     positions are left to it too (ignored here). A scenario without map points gets no
-    map-distance check.
+    map-distance check. Vectorised (:class:`_MapDistance`): it costs a few per cent of scoring.
     """
-    from scipy.spatial import cKDTree
-
     sid = rollouts.scenario_id
     x = np.asarray(rollouts.x, np.float64)
     y = np.asarray(rollouts.y, np.float64)
     num_r, num_a, num_t = x.shape
     out: list[str] = []
-    index = {int(o): i for i, o in enumerate(np.asarray(scenario.object_id))}
-    rows = np.array([index.get(int(o), -1) for o in np.asarray(rollouts.object_id)], np.int64)
+    scenario_ids = np.asarray(scenario.object_id)
     object_id = np.asarray(rollouts.object_id)
+    order = np.argsort(scenario_ids, kind="stable")
+    pos = np.clip(np.searchsorted(scenario_ids[order], object_id), 0, max(len(order) - 1, 0))
+    rows = np.full(len(object_id), -1, np.int64)
+    if len(order):
+        hit = scenario_ids[order][pos] == object_id
+        rows[hit] = order[pos[hit]]
 
     def where(flat: int) -> tuple[int, int, int]:
         r, a, t = np.unravel_index(flat, (num_r, num_a, num_t))
         return int(r), int(a), int(t)
 
+    cur = int(scenario.current_index)
+    sx = np.asarray(scenario.x, np.float64)
+    sy = np.asarray(scenario.y, np.float64)
     points = np.asarray(scenario.map_points, np.float64).reshape(-1, 3)[:, :2]
     points = points[np.isfinite(points).all(axis=1)]
     if len(points) and x.size:
-        xy = np.stack([x.ravel(), y.ravel()], axis=1)
-        finite = np.isfinite(xy).all(axis=1)
-        dist = np.full(len(xy), np.nan)
-        if finite.any():
-            dist[finite] = cKDTree(points).query(xy[finite], k=1)[0]
-        far = np.nan_to_num(dist, nan=-1.0) > max_map_distance_m
+        grid = _MapDistance(points, max_map_distance_m)
         # Only where the log has the agent, near the map itself: an agent whose log ends (it left
         # the covered area) may drive on off the map, one logged off the map (a parking lot the
         # map lacks) may stay there.
-        cur = int(scenario.current_index)
-        log_x = np.full((num_a, num_t), np.nan)
-        log_y = np.full((num_a, num_t), np.nan)
         known = rows >= 0
-        steps = np.asarray(scenario.x).shape[1] - cur - 1
-        n = max(min(num_t, steps), 0)
+        n = max(min(num_t, sx.shape[1] - cur - 1), 0)
+        log_xy = np.full((num_a, num_t, 2), np.nan)
         valid = np.asarray(scenario.valid)[rows[known], cur + 1 : cur + 1 + n]
-        log_x[known, :n] = np.where(
-            valid, np.asarray(scenario.x, np.float64)[rows[known], cur + 1 : cur + 1 + n], np.nan
-        )
-        log_y[known, :n] = np.where(
-            valid, np.asarray(scenario.y, np.float64)[rows[known], cur + 1 : cur + 1 + n], np.nan
-        )
-        log_xy = np.stack([log_x.ravel(), log_y.ravel()], axis=1)
-        log_ok = np.isfinite(log_xy).all(axis=1)
-        log_near = np.zeros(num_a * num_t, bool)
-        if log_ok.any():
-            log_near[log_ok] = cKDTree(points).query(log_xy[log_ok], k=1)[0] <= max_map_distance_m
-        far &= np.broadcast_to(log_near.reshape(1, num_a, num_t), (num_r, num_a, num_t)).ravel()
-        if far.any():
-            worst = int(np.nanargmax(np.where(far, dist, np.nan)))
-            r, a, t = where(worst)
+        log_xy[known, :n, 0] = np.where(valid, sx[rows[known], cur + 1 : cur + 1 + n], np.nan)
+        log_xy[known, :n, 1] = np.where(valid, sy[rows[known], cur + 1 : cur + 1 + n], np.nan)
+        log_flat = log_xy.reshape(-1, 2)
+        log_near = np.isfinite(log_flat).all(axis=1) & ~grid.far(log_flat)
+        checked = np.flatnonzero(np.broadcast_to(log_near, (num_r, num_a * num_t)).ravel())
+        xy = np.stack([x.ravel()[checked], y.ravel()[checked]], axis=1)
+        far_idx = checked[grid.far(xy)]
+        if len(far_idx):
+            dist = grid.distance(np.stack([x.ravel()[far_idx], y.ravel()[far_idx]], axis=1))
+            k = int(np.argmax(dist))
+            r, a, t = where(int(far_idx[k]))
             out.append(
-                f"scenario {sid}: {int(far.sum())} of {far.size} agent-steps are more than "
+                f"scenario {sid}: {len(far_idx)} of {x.size} agent-steps are more than "
                 f"{max_map_distance_m:g} m from every map point (worst: rollout {r}, object "
-                f"{int(object_id[a])}, simulated step {t}, {dist[worst]:.5g} m); {_OFFICIAL}"
+                f"{int(object_id[a])}, simulated step {t}, {dist[k]:.5g} m); {_OFFICIAL}"
             )
     if x.size:
-        cur = int(scenario.current_index)
-        start_x = np.where(rows >= 0, np.asarray(scenario.x, np.float64)[rows, cur], np.nan)
-        start_y = np.where(rows >= 0, np.asarray(scenario.y, np.float64)[rows, cur], np.nan)
-        px = np.concatenate([np.broadcast_to(start_x[None, :, None], (num_r, num_a, 1)), x], axis=2)
-        py = np.concatenate([np.broadcast_to(start_y[None, :, None], (num_r, num_a, 1)), y], axis=2)
+        safe = np.clip(rows, 0, None)
+        start_x = np.where(rows >= 0, sx[safe, cur] if sx.size else np.nan, np.nan)
+        start_y = np.where(rows >= 0, sy[safe, cur] if sy.size else np.nan, np.nan)
         with np.errstate(invalid="ignore", over="ignore"):
-            speed = (
-                np.hypot(np.diff(px, axis=2), np.diff(py, axis=2)) / 0.1
-            )  # [R, A, 80], step t ends at t
+            dx = np.empty_like(x)
+            dy = np.empty_like(y)
+            dx[:, :, 0], dy[:, :, 0] = x[:, :, 0] - start_x, y[:, :, 0] - start_y
+            dx[:, :, 1:], dy[:, :, 1:] = np.diff(x, axis=2), np.diff(y, axis=2)
+            speed = np.hypot(dx, dy) / 0.1  # [R, A, T], step t ends at t
         fast = np.nan_to_num(speed, nan=-1.0, posinf=-1.0) > max_speed_mps
         if fast.any():
             worst = int(np.argmax(np.where(fast, speed, -1.0)))

@@ -27,8 +27,13 @@ def eval_agent_indices(scenario: ScenarioArrays) -> np.ndarray:
     return idx[np.argsort(scenario.object_id[idx], kind="stable")]
 
 
+#: Logged state fields the metrics read; each must be finite wherever the state is valid.
+LOGGED_STATE = ("x", "y", "z", "heading", "length", "width", "height")
+
+
 def check_scenario(scenario: ScenarioArrays) -> None:
-    """The scenario must carry the logged future (91 steps, current index 10)."""
+    """The scenario must carry the logged future (91 steps, current index 10) and a finite
+    state wherever its log is valid (a NaN would be scored silently, naming nothing)."""
     sid = scenario.scenario_id
     if scenario.num_steps != WOMD_NUM_STEPS or scenario.current_index != WOMD_CURRENT_INDEX:
         raise ValueError(
@@ -36,6 +41,17 @@ def check_scenario(scenario: ScenarioArrays) -> None:
             f"{WOMD_CURRENT_INDEX}, got {scenario.num_steps} steps, current index "
             f"{scenario.current_index} (test-split scenarios have no logged future)"
         )
+    valid = np.asarray(scenario.valid, bool)
+    for name in LOGGED_STATE:
+        values = np.asarray(getattr(scenario, name))
+        bad = valid & ~np.isfinite(values)
+        if bad.any():
+            a, t = (int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"scenario {sid}: logged {name} is {values[a, t]} at {int(bad.sum())} valid "
+                f"state(s), first track {a} (id {int(scenario.object_id[a])}) step {t}; the "
+                "scores would be NaN or wrong"
+            )
     sim = set(sim_agent_indices(scenario).tolist())
     for i in eval_agent_indices(scenario):
         if int(i) not in sim:
