@@ -173,6 +173,17 @@ def _forwarded(obj: Any, params: dict[str, inspect.Parameter], hints: dict[str, 
             hints.setdefault(name, hint)
 
 
+#: Lower bounds of optimiser settings, whatever the optimiser (name -> (bound, strict)): a
+#: negative learning rate is caught here, naming the key, not by a traceback from the optimiser's
+#: constructor when Lightning builds it.
+_LOWER_BOUNDS = {
+    "lr": (0.0, True),
+    "max_lr": (0.0, True),
+    "weight_decay": (0.0, False),
+    "eps": (0.0, False),
+}
+
+
 def _check_node(node: DictConfig, key: str, errors: list[str]) -> None:
     sig = _signature(node["_target_"])
     if sig is None:
@@ -201,6 +212,14 @@ def _check_node(node: DictConfig, key: str, errors: list[str]) -> None:
             if not ok:
                 names = ", ".join(t.__name__ for t in allowed)
                 errors.append(f"{full}: expected {names}, got {type(value).__name__} {value!r}")
+                continue
+        bound = _LOWER_BOUNDS.get(name)
+        if bound is not None and isinstance(value, int | float) and not isinstance(value, bool):
+            low, strict = bound
+            if value < low or (strict and value == low):
+                errors.append(
+                    f"{full}: expected a number {'>' if strict else '>='} {low:g}, got {value!r}"
+                )
 
 
 def validate_targets(cfg: DictConfig, prefix: str = "") -> None:

@@ -35,7 +35,7 @@ from torchdata.stateful_dataloader import StatefulDataLoader
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.dataset import SceneStream, as_is
 from drope_traj.data.schema import GROUPS
-from drope_traj.data.shards import read_manifest
+from drope_traj.data.shards import check_first_scene, manifest_sizes, read_manifest
 from drope_traj.data.writing import space_hash
 from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
@@ -160,6 +160,7 @@ class SceneDataModule(L.LightningDataModule):
                     f"(hash {manifest['action_space_hash']}), the model uses hash {expected}; "
                     "re-run drope-preprocess with the same action_space"
                 )
+            check_first_scene(root, manifest, manifest_sizes(manifest))  # the payload too
             self._manifests[split] = manifest
         return self._manifests[split]
 

@@ -225,6 +225,7 @@ class SceneIterator:
                     f"corrupt shard {url}: manifest lists {self.ds.counts[piece.shard]} scenes, "
                     f"the file holds {seen}"
                 )
+            warn_if_absurd(url, scenes[len(scenes) - (piece.stop - piece.start) :])
         if self.ds.shuffle:
             rng = np.random.default_rng([self.ds.seed, self.epoch, self.slot, self.window])
             scenes = [scenes[j] for j in rng.permutation(len(scenes))]
@@ -274,6 +275,48 @@ class SceneIterator:
             int(state["pos"]),
             int(state["batches_left"]),
         )
+
+
+#: A scene whose every valid agent position lies farther than this outside the box of its map
+#: tokens is absurd (m): agents drive on the map, a few km off means a broken frame or values.
+ABSURD_OFFSET_M = 1_000.0
+_WARNED: set[str] = set()
+
+
+def absurd_reason(scenes: list[dict]) -> str | None:
+    """Why ``scenes`` (of one shard) could train nothing sensible, or None: no scene has a
+    valid agent, or in every scene every valid agent position lies more than
+    :data:`ABSURD_OFFSET_M` outside its map tokens. Such a shard trains with a finite loss."""
+    if not scenes or any("agent_valid" not in s for s in scenes):
+        return None
+    if not any(bool(np.any(s["agent_valid"])) for s in scenes):
+        return f"none of its {len(scenes)} scenes read here has a valid agent (agent_valid)"
+    offsets = []
+    for s in scenes:
+        valid, pos, maps = s["agent_valid"], s.get("agent_pos"), s.get("map_pos")
+        if pos is None or maps is None or not len(maps) or not np.any(valid):
+            return None
+        lo, hi = maps.min(axis=0), maps.max(axis=0)
+        p = pos[valid].astype(np.float64)
+        gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        offsets.append(float(np.hypot(gap[:, 0], gap[:, 1]).min()))
+    if min(offsets) > ABSURD_OFFSET_M:
+        return (
+            f"in each of its {len(scenes)} scenes read here every valid agent position lies more "
+            f"than {ABSURD_OFFSET_M:g} m outside the scene's map tokens (nearest: "
+            f"{min(offsets):.4g} m)"
+        )
+    return None
+
+
+def warn_if_absurd(url: str, scenes: list[dict]) -> None:
+    """Log :func:`absurd_reason` once per shard and process (training goes on)."""
+    if url in _WARNED:
+        return
+    reason = absurd_reason(scenes)
+    if reason is not None:
+        _WARNED.add(url)
+        log.warning("shard %s: %s; it trains with a finite loss and teaches nothing", url, reason)
 
 
 def batches_by_size(scenes: list[dict], batch_size: int, rng: np.random.Generator) -> list[dict]:

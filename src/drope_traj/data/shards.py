@@ -329,6 +329,28 @@ def read_shard(
         yield decode_sample(sample, url, groups, sizes)
 
 
+def check_first_scene(root: str, manifest: dict, sizes: dict[str, int] | None = None) -> None:
+    """Decode the first scene of a split whole, the ``log.npz`` scoring payload included, when
+    the split is opened: training decodes only the model members, so a payload written wrong
+    would otherwise surface first at evaluation. (Damage after writing is caught on every read
+    by the member checksums.)
+
+    Raises:
+        ShardError: naming shard, scene and member.
+    """
+    shards = manifest.get("shards") or []
+    if not shards:
+        return
+    url = f"{str(root).rstrip('/')}/{shards[0]['name']}"
+    samples = iter_samples(url)
+    try:
+        for sample in samples:
+            decode_sample(sample, url, GROUPS, sizes)
+            break
+    finally:
+        samples.close()
+
+
 def _plain_name(name: object) -> bool:
     """A file name without any directory part ('x.tar', not '../x.tar', '/x.tar', 'a/x.tar')."""
     return (

@@ -241,6 +241,19 @@ def _remove_leftovers(task: _Task, num_chunks: int) -> None:
         tmp.unlink(missing_ok=True)  # a stop during a write
 
 
+def _check_integers(**values: object) -> None:
+    """Each option an integer (a Hydra override ``scenes_per_shard=abc`` arrives as a string).
+
+    Raises:
+        ConfigValueError: naming the key and the value.
+    """
+    for key, value in values.items():
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigValueError(
+                f"{key}: expected an integer, got {type(value).__name__} {value!r}"
+            )
+
+
 def build_manifest(
     output_dir: Path,
     space: ActionSpace,
@@ -254,6 +267,7 @@ def build_manifest(
         ignore_stale: leave out markers of another config (an ``overwrite`` fan-out whose other
             jobs have not converted their files yet) instead of refusing.
     """
+    _check_integers(scenes_per_shard=scenes_per_shard)
     digest = config_hash(space, scene, scenes_per_shard)
     shards, skipped, seconds = [], [], 0.0
     drops = {"num_agents_dropped": 0, "num_sim_over_cap": 0, "num_map_dropped": 0}
@@ -345,6 +359,12 @@ def preprocess(
     Raises:
         NoScenesError: the input holds records but not one became a scene (reasons counted).
     """
+    _check_integers(
+        scenes_per_shard=scenes_per_shard,
+        num_workers=num_workers,
+        num_jobs=num_jobs,
+        job_index=job_index,
+    )
     if scenes_per_shard < 1 or num_workers < 1 or not 0 <= job_index < num_jobs:
         raise ConfigValueError(
             f"need scenes_per_shard >= 1, num_workers >= 1, 0 <= job_index < num_jobs; got "
