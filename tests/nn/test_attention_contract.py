@@ -127,6 +127,27 @@ def test_queries_without_keys_are_finite_and_differentiable(name):
 
 
 @pytest.mark.parametrize("name", VARIANTS)
+def test_query_mask_zeroes_padded_queries_only(name):
+    """``query_mask``: real queries' outputs are unchanged, padded ones are zero before the output
+    projection (a variant may skip their work)."""
+    module = build(name, torch.float64)
+    x_q, x_kv, p_q, p_kv = inputs(2, 6, 9, torch.float64)
+    kpm = torch.ones(2, 9, dtype=torch.bool)
+    kpm[1, 5:] = False
+    query_mask = torch.ones(2, 6, dtype=torch.bool)
+    query_mask[0, 4:] = False
+    query_mask[1, ::2] = False
+    out = module(x_q, x_kv, p_q, p_kv, key_padding_mask=kpm)
+    masked = module(x_q, x_kv, p_q, p_kv, key_padding_mask=kpm, query_mask=query_mask)
+    torch.testing.assert_close(masked[query_mask], out[query_mask])
+    bias = module.out_proj.bias.expand(int((~query_mask).sum()), DIM)
+    torch.testing.assert_close(masked[~query_mask], bias)
+    relation = module.encode_relation(p_q, p_kv, key_padding_mask=kpm, query_mask=query_mask)
+    shared = module(x_q, x_kv, p_q, p_kv, kpm, relation=relation, query_mask=query_mask)
+    torch.testing.assert_close(shared, masked)
+
+
+@pytest.mark.parametrize("name", VARIANTS)
 def test_gradients_finite(name):
     module = build(name).train()
     x_q, x_kv, p_q, p_kv = inputs(2, 7, 7)

@@ -10,8 +10,15 @@ With ``--batches N`` the step is timed once on each of the first ``N`` training 
 (after a warm-up on the first), so what the loader's batching does to padding shows in the mean
 (e.g. ``--overrides ... data.size_batches=true``); the report then also gives the time per scene
 and the share of agent slots that hold an agent.
-Peak resident memory of the process is not reported: it only grows, so one process cannot tell
-the variants apart; ``drope-bench model`` has the per-variant memory.
+Peak resident memory of the process only grows, so one process cannot tell the variants apart by
+it; ``--memory`` instead runs one more step under :class:`~drope_traj.bench.common.LiveBytes`
+and reports the peak of live tensor bytes that step creates (activations, saved tensors,
+gradients; parameters and optimiser state existed before it), on real tensors.
+
+A variant is a ``model/net/attention`` choice, or ``LABEL=CHOICE;OVERRIDE;...`` for a labelled
+row with extra train-config overrides of its own, e.g. a reference implementation beside the
+production one: ``rpe_padded=rpe;model.net.attention._target_=test_rpe.PaddedRPEAttention``
+(with ``tests/nn`` on ``PYTHONPATH``).
 
 Writes ``<out>/train_step.json`` and ``<out>/train_step.md`` with the command and the machine.
 """
@@ -53,6 +60,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1,
         help="time one step on each of the first N training batches (mean reported)",
     )
+    parser.add_argument(
+        "--memory",
+        action="store_true",
+        help="also report the peak live tensor bytes of one more step (LiveBytes)",
+    )
     parser.add_argument("--out", type=Path, default=Path("results"), help="output folder")
     parser.add_argument("--name", default="train_step", help="output file stem")
 
@@ -69,12 +81,26 @@ def compose_train(overrides: list[str], config_name: str = "train"):
         return compose(config_name, overrides=overrides)
 
 
-def time_variant(overrides: list[str], variant: str, repeats: int, batches: int = 1) -> dict:
+def parse_variant(variant: str) -> tuple[str, list[str]]:
+    """``rpe`` -> ``("rpe", ["model/net/attention=rpe"])``; ``LABEL=CHOICE;OVERRIDE;...`` ->
+    ``(LABEL, ["model/net/attention=CHOICE", OVERRIDE, ...])``."""
+    if "=" not in variant:
+        return variant, [f"model/net/attention={variant}"]
+    label, spec = variant.split("=", 1)
+    choice, *extra = spec.split(";")
+    return label, [f"model/net/attention={choice}", *extra]
+
+
+def time_variant(
+    overrides: list[str], variant: str, repeats: int, batches: int = 1, memory: bool = False
+) -> dict:
     """Build data and model as the train app does and time optimiser steps: ``repeats`` on the
-    first batch, or (``batches > 1``) one on each of the first ``batches`` batches."""
+    first batch, or (``batches > 1``) one on each of the first ``batches`` batches; with
+    ``memory``, the peak live tensor bytes of one more step on the first batch."""
     import hydra
 
-    cfg = compose_train([*overrides, f"model/net/attention={variant}", "data.num_workers=0"])
+    label, choice = parse_variant(variant)
+    cfg = compose_train([*overrides, *choice, "data.num_workers=0"])
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.setup("fit")
     model = hydra.utils.instantiate(cfg.model)
@@ -97,11 +123,20 @@ def time_variant(overrides: list[str], variant: str, repeats: int, batches: int 
         times = [step(b) for b in timed]
     else:
         timed, times = [batch], [step(batch) for _ in range(repeats)]
+    peak = None
+    if memory:
+        from drope_traj.bench.common import LiveBytes
+
+        live = LiveBytes()
+        with live:
+            step(batch)
+        peak = live.peak
     scenes = sum(int(b.batch_size) for b in timed)
     agents = sum(int(b.agent_mask.sum()) for b in timed)
     slots = sum(b.agent_mask.numel() for b in timed)
     return {
-        "variant": variant,
+        "variant": label,
+        "peak_bytes": peak,
         "step_s": statistics.median(times) if batches == 1 else statistics.fmean(times),
         "times_s": times,
         "batches": len(timed),
@@ -119,10 +154,10 @@ def time_variant(overrides: list[str], variant: str, repeats: int, batches: int 
 def run(args: argparse.Namespace) -> int:
     rows = []
     for variant in args.variants:
-        row = time_variant(args.overrides, variant, args.repeats, args.batches)
+        row = time_variant(args.overrides, variant, args.repeats, args.batches, args.memory)
         rows.append(row)
         print(
-            f"{variant}: {row['step_s']:.3f} s per step "
+            f"{row['variant']}: {row['step_s']:.3f} s per step "
             f"({row['batch_scenes']} scenes, {row['agents']} agents, "
             f"{row['map_tokens']} map tokens)",
             flush=True,
@@ -154,6 +189,17 @@ def run(args: argparse.Namespace) -> int:
         body = [
             f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} | {r['scene_s']:.3f} "
             f"| {r['agent_fill']:.0%} | {r['step_s'] / fastest:.1f}x |"
+            for r in rows
+        ]
+    elif args.memory:
+        timing = "the first training batch of "
+        header = [
+            "| variant | parameters | step (s) | vs fastest | peak step memory (MiB) |",
+            "|---|---|---|---|---|",
+        ]
+        body = [
+            f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
+            f"| {r['step_s'] / fastest:.1f}x | {r['peak_bytes'] / 2**20:,.0f} |"
             for r in rows
         ]
     else:

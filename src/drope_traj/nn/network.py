@@ -29,6 +29,10 @@ for each of the three relations, by its first block's layer (``encode_relation``
 the layers of every block, whose relation parameters are tied to the first's (``share_relation``).
 The other variants relate nothing and are unaffected.
 
+Every spatial attention is told which of its queries are real (``query_mask``): agent tokens
+where the agent is valid, map tokens that are not padding. Nothing real reads a padded token (the
+key masks hide them), so their outputs are zeroed, and RPE skips their edges altogether.
+
 References:
     Zhao et al., "DRoPE: Directional Rotary Position Embedding for Efficient Agent Interaction
     Modeling", 2025. Zhou et al., "Query-Centric Trajectory Prediction" (QCNet), CVPR 2023, for the
@@ -151,8 +155,9 @@ class Block(nn.Module):
     ) -> object | None:
         """Map-map relation, shared by every block. Shapes: pose ``[B, M, 3]``, mask ``[B, M]``,
         pair_mask ``[B, M, M]`` (True = may attend) or None."""
+        readable = nonempty_key_mask(mask)  # [B, M]
         return self.map_attn.encode_relation(
-            pose, pose, key_padding_mask=nonempty_key_mask(mask), attn_mask=pair_mask
+            pose, pose, key_padding_mask=readable, attn_mask=pair_mask, query_mask=readable
         )
 
     def forward_map(
@@ -165,16 +170,17 @@ class Block(nn.Module):
     ) -> torch.Tensor:
         """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``,
         pair_mask ``[B, M, M]`` or None."""
-        h = self.map_norm(m)
+        h, readable = self.map_norm(m), nonempty_key_mask(mask)  # [B, M, C], [B, M]
         m = m + self.map_attn(
             x_q=h,
             x_kv=h,
             pose_q=pose,
             pose_kv=pose,
-            key_padding_mask=nonempty_key_mask(mask),
+            key_padding_mask=readable,
             causal=False,
             attn_mask=pair_mask,
             relation=relation,
+            query_mask=readable,
         )
         return self.map_ff(m)  # [B, M, C]
 
@@ -193,12 +199,20 @@ class Block(nn.Module):
         :meth:`forward_agents`)."""
         p, key_mask = agents_per_step(pose, valid)
         a2a = self.a2a_attn.encode_relation(
-            p, p, key_padding_mask=key_mask, attn_mask=pair_masks[0]
+            p,
+            p,
+            key_padding_mask=key_mask,
+            attn_mask=pair_masks[0],
+            query_mask=rearrange(valid, "b a t -> (b t) a"),
         )
         map_kv, m_mask = map_ctx
         p_q = fold_rollouts(pose, m_mask.shape[0])
         a2m = self.a2m_attn.encode_relation(
-            p_q, map_kv.pose, key_padding_mask=nonempty_key_mask(m_mask), attn_mask=pair_masks[1]
+            p_q,
+            map_kv.pose,
+            key_padding_mask=nonempty_key_mask(m_mask),
+            attn_mask=pair_masks[1],
+            query_mask=fold_rollouts(valid[..., None], m_mask.shape[0])[..., 0],
         )
         return a2a, a2m
 
@@ -229,6 +243,7 @@ class Block(nn.Module):
             causal=False,
             attn_mask=pair_masks[0],
             relation=relations[0],
+            query_mask=rearrange(valid, "b a t -> (b t) a"),  # [B*T, A]
         )
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
@@ -243,6 +258,7 @@ class Block(nn.Module):
             causal=False,
             attn_mask=pair_masks[1],
             relation=relations[1],
+            query_mask=fold_rollouts(valid[..., None], m_mask.shape[0])[..., 0],  # [B', R*A*T]
         )
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
 

@@ -25,6 +25,11 @@ Mask conventions (all boolean, **True = may attend**, as in SDPA):
 
 * ``key_padding_mask [B, Nk]``: True marks a real key, False a padded one.
 * ``attn_mask [B|1, Nq, Nk]``: extra per-pair permission, True = allowed.
+* ``query_mask [B, Nq]``: True marks a query whose output is read; False a padded one, whose
+  output row is zero. A variant may skip the work of padded queries (RPE embeds and scores only
+  the pairs of real queries); for the others it only zeroes those rows. The network marks the
+  tokens that no real token ever reads (padded agents, padded map segments of a scene that has
+  some), so the outputs of real tokens do not change.
 * ``causal``: queries are the **last** ``Nq`` of the ``Nk`` key positions, so query ``i`` may see
   keys ``j <= i + (Nk - Nq)`` (bottom-right alignment). With ``Nq == Nk`` this is the usual lower
   triangle; with ``Nq < Nk`` it is what incremental decoding with a KV cache needs: the cache holds
@@ -134,7 +139,7 @@ class PoseAttention(nn.Module):
         forward: ``x_q [B, Nq, C]``, ``x_kv [B, Nk, C]`` (or a :class:`KeyValues`, whose poses
         replace ``pose_kv``), ``pose_q [B, Nq, 3]``, ``pose_kv [B, Nk, 3]``,
         ``key_padding_mask [B, Nk]`` (True = real key), ``attn_mask [B|1, Nq, Nk]``
-        (True = allowed) -> ``[B, Nq, C]``.
+        (True = allowed), ``query_mask [B, Nq]`` (True = real query) -> ``[B, Nq, C]``.
     """
 
     translation_invariant: ClassVar[bool] = True
@@ -172,6 +177,7 @@ class PoseAttention(nn.Module):
         causal: bool = False,
         attn_mask: Tensor | None = None,
         relation: object | None = None,
+        query_mask: Tensor | None = None,
     ) -> Tensor:
         """Attend from ``x_q`` to ``x_kv``; see the class docstring for shapes and masks.
 
@@ -194,8 +200,10 @@ class PoseAttention(nn.Module):
         nq, nk = q.shape[2], kv.k.shape[2]
         mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, x_q.device)
         if relation is None:
-            relation = self.relate(pose_q, kv.pose, mask)
+            relation = self.relate(pose_q, kv.pose, mask, query_mask)
         out = self.attend(q, kv.k, kv.v, pose_q, kv.pose, mask, relation)  # [B, H, Nq, D]
+        if query_mask is not None:
+            out = out.masked_fill(~query_mask[:, None, :, None], 0.0)  # [B, H, Nq, D]
         return self.out_proj(rearrange(out, "b h n d -> b n (h d)"))  # [B, Nq, C]
 
     def project_kv(self, x_kv: Tensor, pose_kv: Tensor) -> KeyValues:
@@ -214,6 +222,7 @@ class PoseAttention(nn.Module):
         key_padding_mask: Tensor | None = None,
         causal: bool = False,
         attn_mask: Tensor | None = None,
+        query_mask: Tensor | None = None,
     ) -> object | None:
         """What every layer of a relation shares about its poses (``relate``), once per forward.
 
@@ -221,13 +230,16 @@ class PoseAttention(nn.Module):
         """
         nq, nk = pose_q.shape[1], pose_kv.shape[1]
         mask = build_attention_mask(key_padding_mask, causal, attn_mask, nq, nk, pose_q.device)
-        return self.relate(pose_q, pose_kv, mask)
+        return self.relate(pose_q, pose_kv, mask, query_mask)
 
     def share_relation(self, owner: PoseAttention) -> None:
         """Hook: use ``owner``'s (the relation's first layer) parameters for ``relate``. No-op."""
 
-    def relate(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> object | None:
-        """Hook: what the layers of a relation share, from poses ``[B, Nq|Nk, 3]`` and the mask.
+    def relate(
+        self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None, query_mask: Tensor | None
+    ) -> object | None:
+        """Hook: what the layers of a relation share, from poses ``[B, Nq|Nk, 3]``, the mask and
+        which queries are real (``query_mask [B, Nq]`` or None = all).
 
         None by default (nothing to share).
         """

@@ -7,13 +7,23 @@ and an MLP turn it into ``r_ij [C]``; the score is ``q_i . (k_j + W_k r_ij)`` an
 full mode. As in the paper, ``k_neighbours`` (default 50) limits each query to its K nearest
 allowed keys, which makes it O(N.K). This is the only variant that leaves SDPA.
 
+Only **real edges** are computed: a real query (``query_mask``), an allowed key (key padding,
+radius, causality) and, with ``k_neighbours``, one of its K nearest. They form a flat edge list
+(:class:`Edges`, sorted by query) on which the embedding, the scores and a segment softmax run,
+as QCNet's radius graph does; a padded ``[B, Nq, K]`` layout would embed and attend over every
+slot (on a converge batch about a third of the slots are real edges). Each layer's ``LayerNorm``
+of ``r`` is folded into its key / value weights: the relation normalises ``r`` once (no affine),
+and ``W [LN(r)] = (W diag(gamma)) n + W beta`` gives the layer's key and value terms in one
+matmul. Same function and parameters as the padded form (``tests/nn/test_rpe.py`` keeps that one
+as the reference).
+
 As QCNet builds it, ``r_ij`` belongs to the *relation* (agent-agent, map-map, agent->map), not to
-a layer: the neighbours, the relative poses and their embedding are computed once per forward
+a layer: the edges, the relative poses and their embedding are computed once per forward
 (:class:`RelativePoseEncoder`, the ``relate`` hook) and every layer of the relation reads them
 (``share_relation``: the network hands the first layer's encoder to the others). Each layer keeps
 its own ``LayerNorm`` of ``r`` and its ``W_k`` / ``W_v`` (QCNet's ``attn_prenorm_r``, ``to_k_r``,
 ``to_v_r``). ``share_embedding=False`` is the earlier variant: one embedding per layer (the
-neighbours are still found once per relation; they depend on the poses only).
+edges are still found once per relation; they depend on the poses only).
 
 Reference: ZikangZhou/QCNet ``layers/attention_layer.py`` (``to_k_r`` / ``to_v_r``),
 ``layers/fourier_embedding.py`` and ``modules/qcnet_agent_encoder.py`` (``r_a2a_emb`` etc.,
@@ -27,6 +37,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
 
@@ -34,12 +45,14 @@ from drope_traj.kinematics import wrap_angle
 from drope_traj.nn.attention.base import PoseAttention
 
 __all__ = [
+    "Edges",
     "FourierEmbedding",
-    "Neighbours",
     "RPEAttention",
     "RelativePoseEncoder",
     "nearest_keys",
+    "real_edges",
     "relative_pose",
+    "segment_softmax",
 ]
 
 #: Entries of the [chunk, Nk] distance block scanned at once when picking neighbours.
@@ -134,27 +147,69 @@ def nearest_keys(xy_q: Tensor, xy_k: Tensor, allowed: Tensor, k: int) -> tuple[T
     return torch.cat(indices, dim=1), torch.cat(valids, dim=1)  # [B, Nq, K]
 
 
-def gather_keys(x: Tensor, index: Tensor) -> Tensor:
-    """Per-query gather: ``x [B, Nk, ...]`` with ``index [B, Nq, K]`` -> ``[B, Nq, K, ...]``."""
-    batch = torch.arange(x.shape[0], device=x.device)[:, None, None]  # [B, 1, 1]
-    return x[batch, index]  # [B, Nq, K, ...]
+def real_edges(
+    xy_q: Tensor, xy_k: Tensor, allowed: Tensor, query_mask: Tensor | None, k: int | None
+) -> tuple[Tensor, Tensor]:
+    """The real (query, key) pairs of a relation as flat indices, sorted by query.
+
+    A pair is real when its query is (``query_mask``), its key is allowed for it (``allowed``:
+    key padding, radius, causality) and, with ``k``, the key is one of the query's ``k`` nearest
+    allowed keys (:func:`nearest_keys`, nearest first).
+
+    Args:
+        xy_q: ``[B, Nq, 2]``; xy_k: ``[B, Nk, 2]``.
+        allowed: bool, broadcastable to ``[B, Nq, Nk]`` (True = may attend).
+        query_mask: bool ``[B, Nq]`` (True = real query) or None (all real).
+        k: keys per query, or None for every allowed key.
+
+    Returns:
+        ``(query [E], key [E])`` long: ``b * Nq + i`` and ``b * Nk + j``.
+    """
+    b, nq, nk = xy_q.shape[0], xy_q.shape[1], xy_k.shape[1]
+    real_q = torch.ones(b, nq, 1, dtype=torch.bool, device=xy_q.device)  # [B, Nq, 1]
+    if query_mask is not None:
+        real_q = query_mask[..., None]  # [B, Nq, 1]
+    if k is None:
+        bi, qi, kj = (allowed & real_q).expand(b, nq, nk).nonzero(as_tuple=True)  # [E] each
+    else:
+        index, valid = nearest_keys(xy_q, xy_k, allowed, min(k, nk))  # [B, Nq, K]
+        bi, qi, slot = (valid & real_q).nonzero(as_tuple=True)  # [E] each
+        kj = index[bi, qi, slot]  # [E]
+    return bi * nq + qi, bi * nk + kj  # [E], [E]
+
+
+def segment_softmax(scores: Tensor, segment: Tensor, num_segments: int) -> Tensor:
+    """Softmax of ``scores [E, H]`` over the edges of each segment (``segment [E]`` in
+    ``[0, num_segments)``), per head. A segment without edges simply has no output.
+
+    The per-segment maximum is subtracted for stability and carries no gradient (a softmax does
+    not depend on it).
+    """
+    h = scores.shape[1]
+    seg = segment[:, None].expand(-1, h)  # [E, H]
+    top = scores.new_full((num_segments, h), -math.inf)  # [S, H]
+    top = top.scatter_reduce(0, seg, scores.detach(), "amax", include_self=True)  # [S, H]
+    exp = torch.exp(scores - top[segment])  # [E, H]
+    total = exp.new_zeros(num_segments, h).index_add(0, segment, exp)  # [S, H]
+    return exp / total[segment]  # [E, H]
 
 
 @dataclass
-class Neighbours:
-    """What RPE derives from one relation's poses, shared by the relation's layers.
+class Edges:
+    """What RPE derives from one relation's poses, shared by the relation's layers: its real
+    edges, flat and sorted by query."""
 
-    ``K = Nk`` and ``index = None`` in full mode (every key).
-    """
-
-    index: Tensor | None  # [B, Nq, K] long, which keys each query scores
-    valid: Tensor  # [B, Nq, K] bool, False = a slot without an allowed key
-    pose: Tensor  # [B, Nq, K, 3] relative pose of each key seen from its query
-    embedding: Tensor | None  # [B, Nq, K, C] r_ij, or None when each layer embeds ``pose`` itself
+    query: Tensor  # [E] long, b * Nq + i
+    key: Tensor  # [E] long, b * Nk + j
+    num_queries: int  # B * Nq, the segments of the softmax
+    pose: Tensor  # [E, 3] relative pose of each key seen from its query
+    embedding: Tensor | None  # [E, C] r_ij layer-normalised without affine; None = each layer
+    # embeds ``pose`` itself
 
 
 class RelativePoseEncoder(nn.Module):
-    """Neighbours, relative poses and (optionally) their Fourier embedding, for one relation.
+    """Real edges, relative poses and (optionally) their normalised Fourier embedding, for one
+    relation.
 
     Args:
         dim: embedding width ``C``.
@@ -163,39 +218,36 @@ class RelativePoseEncoder(nn.Module):
             (the layers embed the relative poses themselves).
     """
 
+    #: ``eps`` of the normalisation of ``r``, shared by every layer's ``norm_r``.
+    norm_eps: ClassVar[float] = 1e-5
+
     def __init__(self, dim: int, k_neighbours: int | None, num_frequencies: int | None) -> None:
         super().__init__()
         self.k_neighbours = k_neighbours
         self.embed = None if num_frequencies is None else FourierEmbedding(3, dim, num_frequencies)
 
-    def forward(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> Neighbours:
+    def forward(
+        self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None, query_mask: Tensor | None
+    ) -> Edges:
         """Shapes: pose_q ``[B, Nq, 3]``, pose_kv ``[B, Nk, 3]``, mask broadcastable to
-        ``[B, 1, Nq, Nk]`` (True = may attend) or None."""
-        b, nq, nk = pose_q.shape[0], pose_q.shape[1], pose_kv.shape[1]
+        ``[B, 1, Nq, Nk]`` (True = may attend) or None, query_mask ``[B, Nq]`` or None."""
         if mask is None:
             allowed = torch.ones(1, 1, 1, dtype=torch.bool, device=pose_q.device)  # [1, 1, 1]
         else:
             allowed = mask[:, 0]  # [B|1, Nq|1, Nk]
-        if self.k_neighbours is None:
-            index, valid, pose_sel = (
-                None,
-                allowed.expand(b, nq, nk),
-                pose_kv[:, None],
-            )  # [B, 1, Nk, 3]
-        else:
-            index, valid = nearest_keys(
-                pose_q[..., :2], pose_kv[..., :2], allowed, min(self.k_neighbours, nk)
-            )
-            pose_sel = gather_keys(pose_kv, index)  # [B, Nq, K, 3]
-        rel = relative_pose(pose_q[:, :, None], pose_sel)  # [B, Nq, K, 3]
+        query, key = real_edges(
+            pose_q[..., :2], pose_kv[..., :2], allowed, query_mask, self.k_neighbours
+        )  # [E], [E]
+        rel = relative_pose(pose_q.flatten(0, 1)[query], pose_kv.flatten(0, 1)[key])  # [E, 3]
         embedding = None
         if self.embed is not None:
-            embedding = self.embed(rel.to(self.embed.frequencies.dtype))  # [B, Nq, K, C]
-        return Neighbours(index, valid, rel, embedding)
+            r = self.embed(rel.to(self.embed.frequencies.dtype))  # [E, C]
+            embedding = F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)  # [E, C]
+        return Edges(query, key, pose_q.shape[0] * pose_q.shape[1], rel, embedding)
 
 
 class RPEAttention(PoseAttention):
-    """Attention with QCNet-style relative-pose embeddings on keys and values.
+    """Attention with QCNet-style relative-pose embeddings on keys and values, over real edges.
 
     Args:
         k_neighbours: keys per query (nearest allowed ones by distance); ``None`` = every key
@@ -227,7 +279,7 @@ class RPEAttention(PoseAttention):
         self.memory = "O(N²)" if k_neighbours is None else "O(N·K)"  # full mode is quadratic
         if share_embedding:
             self.relation = RelativePoseEncoder(dim, k_neighbours, num_frequencies)
-            self.norm_r = nn.LayerNorm(dim)
+            self.norm_r = nn.LayerNorm(dim, eps=RelativePoseEncoder.norm_eps)
         else:
             self.relation = RelativePoseEncoder(dim, k_neighbours, None)
             self.relative_embed = FourierEmbedding(3, dim, num_frequencies)
@@ -235,14 +287,29 @@ class RPEAttention(PoseAttention):
         self.to_v_r = nn.Linear(dim, dim, bias=False)
         self.attn_drop = nn.Dropout(self.dropout)
 
-    def relate(self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None) -> Neighbours:
-        """Neighbours and relative-pose embedding of the relation (once per forward)."""
-        return self.relation(pose_q, pose_kv, mask)
+    def relate(
+        self, pose_q: Tensor, pose_kv: Tensor, mask: Tensor | None, query_mask: Tensor | None
+    ) -> Edges:
+        """Real edges and relative-pose embedding of the relation (once per forward)."""
+        return self.relation(pose_q, pose_kv, mask, query_mask)
 
     def share_relation(self, owner: PoseAttention) -> None:
         """Read ``owner``'s relative-pose encoder (its parameters are tied, not copied)."""
         assert isinstance(owner, RPEAttention) and owner.share_embedding == self.share_embedding
         self.relation = owner.relation
+
+    def relative_kv(self, edges: Edges, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """This layer's key and value terms ``W_k r'``, ``W_v r'`` of every edge, ``[E, C]`` each,
+        in one matmul: ``r' = LN(r)`` with the LayerNorm's scale and shift folded into the weights
+        (shared embedding), or ``r' = r`` embedded by this layer."""
+        weight = torch.cat((self.to_k_r.weight, self.to_v_r.weight))  # [2C, C]
+        if edges.embedding is None:
+            r, bias = self.relative_embed(edges.pose.to(dtype)), None  # [E, C]
+        else:
+            r = edges.embedding  # [E, C], normalised without affine
+            bias = weight @ self.norm_r.bias  # [2C]
+            weight = weight * self.norm_r.weight  # [2C, C]
+        return F.linear(r, weight, bias).chunk(2, dim=-1)  # [E, C] each
 
     def attend(
         self,
@@ -252,30 +319,25 @@ class RPEAttention(PoseAttention):
         pose_q: Tensor,
         pose_kv: Tensor,
         mask: Tensor | None,
-        relation: Neighbours | None = None,
+        relation: Edges | None = None,
     ) -> Tensor:
-        """Score each query against its neighbour keys plus their relative-pose embeddings.
+        """Score each real edge's query against its key plus the relative-pose term, softmax over
+        each query's edges, sum their values plus the relative-pose term.
 
         Shapes: q ``[B, H, Nq, D]``, k/v ``[B, H, Nk, D]``, mask broadcastable to
         ``[B, 1, Nq, Nk]`` -> ``[B, H, Nq, D]``.
         """
-        h, d = q.shape[1], q.shape[3]
-        nb = self.relate(pose_q, pose_kv, mask) if relation is None else relation  # direct calls
-        k = rearrange(k, "b h n d -> b n h d")  # [B, Nk, H, D]
-        v = rearrange(v, "b h n d -> b n h d")  # [B, Nk, H, D]
-        if nb.index is None:
-            k_sel, v_sel = k[:, None], v[:, None]  # [B, 1, Nk, H, D]
-        else:
-            k_sel, v_sel = gather_keys(k, nb.index), gather_keys(v, nb.index)  # [B, Nq, K, H, D]
-        if nb.embedding is None:
-            r = self.relative_embed(nb.pose.to(q.dtype))  # [B, Nq, K, C]
-        else:
-            r = self.norm_r(nb.embedding)  # [B, Nq, K, C]
-        k_r = rearrange(self.to_k_r(r), "b q k (h d) -> b q k h d", h=h)  # [B, Nq, K, H, D]
-        v_r = rearrange(self.to_v_r(r), "b q k (h d) -> b q k h d", h=h)  # [B, Nq, K, H, D]
-        scores = torch.einsum("bhqd,bqkhd->bhqk", q, k_sel + k_r) / math.sqrt(d)  # [B, H, Nq, K]
-        scores = scores.masked_fill(~nb.valid[:, None], -math.inf)  # [B, H, Nq, K]
-        row_ok = nb.valid.any(-1)[:, None, :, None]  # [B, 1, Nq, 1]
-        attn = torch.softmax(scores.masked_fill(~row_ok, 0.0), dim=-1) * row_ok  # [B, H, Nq, K]
-        attn = self.attn_drop(attn)  # [B, H, Nq, K]
-        return torch.einsum("bhqk,bqkhd->bhqd", attn, v_sel + v_r)  # [B, H, Nq, D]
+        b, h, nq, d = q.shape
+        edges = self.relate(pose_q, pose_kv, mask, None) if relation is None else relation
+        q = rearrange(q, "b h n d -> (b n) (h d)")  # [B*Nq, C]
+        k = rearrange(k, "b h n d -> (b n) (h d)")  # [B*Nk, C]
+        v = rearrange(v, "b h n d -> (b n) (h d)")  # [B*Nk, C]
+        k_r, v_r = self.relative_kv(edges, q.dtype)  # [E, C] each
+        keys = rearrange(k[edges.key] + k_r, "e (h d) -> e h d", h=h)  # [E, H, D]
+        queries = rearrange(q[edges.query], "e (h d) -> e h d", h=h)  # [E, H, D]
+        scores = (queries * keys).sum(-1) / math.sqrt(d)  # [E, H]
+        attn = self.attn_drop(segment_softmax(scores, edges.query, edges.num_queries))  # [E, H]
+        values = rearrange(v[edges.key] + v_r, "e (h d) -> e h d", h=h)  # [E, H, D]
+        out = q.new_zeros(edges.num_queries, h, d)  # [B*Nq, H, D]
+        out = out.index_add(0, edges.query, attn[..., None] * values)  # [B*Nq, H, D]
+        return rearrange(out, "(b n) h d -> b h n d", b=b)  # [B, H, Nq, D]
