@@ -22,6 +22,10 @@ split: test            # test | val
 seed: 42
 num_pictures: 4        # scenes drawn to <output_dir>/rollouts/*.png (+ one GIF)
 gif: true
+# Plain progress lines (scenes done / total, rate, ETA) when stdout is no terminal; null: none.
+progress:
+  _target_: drope_traj.model.callbacks.ProgressLog
+  every_s: 30
 # Rollouts per scene: model.num_eval_rollouts (WOSAC submissions: 32); how many batches:
 # trainer.limit_test_batches.
 submission: null       # a drope_traj.womd.submission.SubmissionMetadata node to write one, e.g.

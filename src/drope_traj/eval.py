@@ -114,6 +114,8 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
             f"overrides it was trained with): {one_line(exc)}"
         ) from None
     callbacks = [RolloutPictures(str(out / "rollouts"), num_scenes=cfg.num_pictures, gif=cfg.gif)]
+    if cfg.get("progress") is not None:
+        callbacks.append(hydra.utils.instantiate(cfg.progress))
     if cfg.submission is not None:
         metadata = hydra.utils.instantiate(cfg.submission)
         callbacks.append(

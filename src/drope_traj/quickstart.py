@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from drope_traj.paths import PROJECT_ROOT
+from drope_traj.progress import clock
 
 SPLITS = ("train", "val", "test")
 
@@ -29,14 +30,20 @@ def _command(module: str, overrides: list[str]) -> str:
     return shlex.join(["python", "-m", module, *overrides])
 
 
+#: (stage, wall seconds) of the stages run so far, for the times printed at the end.
+TIMES: list[tuple[str, float]] = []
+
+
 def _run(step: str, module: str, overrides: list[str]) -> None:
     """Run one step in the foreground, its output (progress bars too) straight to the terminal."""
     print(f"\n=== {step}: {_command(module, overrides)}", flush=True)
     start = time.perf_counter()
     result = subprocess.run([sys.executable, "-m", module, *overrides], cwd=PROJECT_ROOT)
+    seconds = time.perf_counter() - start
+    TIMES.append((step, seconds))
     if result.returncode != 0:
         raise SystemExit(f"quickstart: step '{step}' failed with exit code {result.returncode}")
-    print(f"=== {step}: done in {time.perf_counter() - start:.0f} s", flush=True)
+    print(f"=== {step}: done in {clock(seconds)}", flush=True)
 
 
 def _run_together(steps: list[Step], log_dir: Path) -> None:
@@ -70,9 +77,20 @@ def _run_together(steps: list[Step], log_dir: Path) -> None:
             print("\n".join(lines[-15:]), flush=True)
         else:
             print(f"=== {step}: {lines[-1] if lines else 'done'}", flush=True)
+    seconds = time.perf_counter() - start
+    words = {step.split()[0] for step, _, _ in steps}
+    name = f"{words.pop()} ({len(steps)} side by side)" if len(words) == 1 else "side by side"
+    TIMES.append((name, seconds))
     if failed:
         raise SystemExit(f"quickstart: step(s) {', '.join(repr(f) for f in failed)} failed")
-    print(f"=== {len(steps)} steps done in {time.perf_counter() - start:.0f} s", flush=True)
+    print(f"=== {len(steps)} steps done in {clock(seconds)}", flush=True)
+
+
+def stage_times(times: list[tuple[str, float]], total: float) -> str:
+    """One line per stage with its wall time, then the total (what the README's timing counts)."""
+    width = max([len(name) for name, _ in times] + [5])
+    lines = [f"quickstart: {name:<{width}}  {clock(sec)}" for name, sec in times]
+    return "\n".join(["", *lines, f"quickstart: {'total':<{width}}  {clock(total)}"])
 
 
 def _in_project(path: Path) -> Path:
@@ -105,6 +123,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    TIMES.clear()
+    start = time.perf_counter()
+    try:
+        _main(args)
+    finally:  # after a failed stage too: what ran, and how long
+        print(stage_times(TIMES, time.perf_counter() - start), flush=True)
+    return 0
+
+
+def _main(args: argparse.Namespace) -> None:
     # The steps run in the project root; relative paths mean the same folders for every step
     # (and for the summary read here) wherever this is started from.
     data, out = (_in_project(Path(p)) for p in (args.data_dir, args.out))
@@ -145,7 +173,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(summary(out / "eval" / "metrics.json"))
     print(f"\nquickstart: metrics table and pictures in {out / 'eval'}")
-    return 0
 
 
 def summary(metrics_json: Path, split: str = "test") -> str:

@@ -81,6 +81,7 @@ class EvalConfig:
     seed: int | None = None
     num_pictures: int = 4
     gif: bool = True
+    progress: Any = None
     submission: Any = None
     data: Any = None
     model: Any = None

@@ -39,7 +39,6 @@ from pathlib import Path
 
 import torch
 from google.protobuf.message import DecodeError
-from tqdm import tqdm
 
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
 from drope_traj.data.schema import check_scene
@@ -47,6 +46,7 @@ from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, write_shard
 from drope_traj.errors import ConfigValueError, OutputConflictError
 from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.kinematics import ActionSpace
+from drope_traj.progress import Progress
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays
 
@@ -397,7 +397,7 @@ def preprocess(
         out,
         num_workers,
     )
-    bar = tqdm(total=len(tasks), desc="files", unit="file")
+    bar = Progress(len(tasks), f"preprocess {out.name}", "file", log=log)
     try:  # closed on an error too, so that an error line starts a line of its own
         if num_workers == 1 or len(tasks) <= 1:
             results = []

@@ -1,4 +1,6 @@
-"""``RolloutPictures``: draw the first scenes' closed-loop rollouts after each evaluation.
+"""Training / evaluation callbacks: rollout pictures, step checkpoints, plain progress lines.
+
+``RolloutPictures`` draws the first scenes' closed-loop rollouts after each evaluation.
 
 The module's validation / test step returns its :class:`~drope_traj.model.rollout.RolloutResult`
 for the batches it rolls out; this callback draws the first ``num_scenes`` scenes of the first
@@ -10,8 +12,11 @@ from __future__ import annotations
 
 import glob
 import logging
+import math
 import resource
+import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +29,7 @@ from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.model.plotting import draw_scene, rollout_gif
 from drope_traj.model.rollout import RolloutResult
 from drope_traj.model.rollout_callback import RolloutCallback
+from drope_traj.progress import EVERY_S, is_tty, progress_line
 
 log = logging.getLogger(__name__)
 
@@ -172,3 +178,189 @@ class StepCheckpoints(Callback):
 
     def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         self._save(trainer)
+
+
+@dataclass
+class _Count:
+    """What one stage (training, or one evaluation) has done since it started."""
+
+    start_step: int = 0
+    start: float = 0.0
+    rate_step: int | None = None  # where the rate starts (after training's first step)
+    rate_time: float = 0.0
+    last_step: int = 0  # step (training) or scenes (evaluation) at the last line
+    last_time: float = 0.0
+    lines: int = 0
+    total: int | None = None
+    done: int = 0  # scenes evaluated
+    losses: list[float] = field(default_factory=list)
+
+
+class ProgressLog(Callback):
+    """Plain progress lines of training and evaluation, for output that is no terminal.
+
+    ``make quickstart > log 2>&1`` has no terminal: the rich bar draws nothing there until the
+    end, so this callback writes ``train: 20/1400 steps (1 %), loss 2.31, 1.02 steps/s, elapsed
+    00:25, ETA 22:30`` (and ``test: 16/32 scenes ...`` in ``drope-eval``, ``val: ...`` during
+    training) to the app's log, on rank zero: training's first line after ``first_after`` steps
+    (an early ETA), then one every ``every_n_steps`` steps or ``every_s`` seconds, whichever
+    comes first, and one at the end. Training's rate leaves out its first step (data start-up);
+    its loss is the mean since the previous line.
+
+    Args:
+        every_n_steps: a training line every this many optimiser steps (None: by time only).
+        every_s: a line every this many seconds (None: by steps only).
+        first_after: steps before the first training line.
+        on_tty: on a terminal, where the rich bar shows progress: ``"none"``, ``"first"`` (only
+            training's first line, for its ETA: the bar counts one epoch, not the run) or
+            ``"all"``.
+    """
+
+    def __init__(
+        self,
+        every_n_steps: int | None = None,
+        every_s: float | None = EVERY_S,
+        first_after: int = 10,
+        on_tty: str = "first",
+    ) -> None:
+        super().__init__()
+        if every_n_steps is not None and every_n_steps < 1:
+            raise ValueError(f"Expected every_n_steps >= 1 or null, got {every_n_steps}")
+        if every_s is not None and every_s <= 0:
+            raise ValueError(f"Expected every_s > 0 or null, got {every_s}")
+        if first_after < 1:
+            raise ValueError(f"Expected first_after >= 1, got {first_after}")
+        if on_tty not in ("none", "first", "all"):
+            raise ValueError(f"Expected on_tty 'none', 'first' or 'all', got {on_tty!r}")
+        self.every_n_steps, self.every_s, self.first_after = every_n_steps, every_s, first_after
+        self.on_tty = on_tty
+        self._train = _Count()
+        self._eval = _Count()
+
+    def _active(self, trainer: Trainer, first_line: bool = False) -> bool:
+        """Whether this rank writes lines now (``first_line``: training's first is due)."""
+        if not trainer.is_global_zero or trainer.sanity_checking:
+            return False
+        tty = is_tty(sys.stdout)
+        return not tty or self.on_tty == "all" or (first_line and self.on_tty == "first")
+
+    def _due(self, c: _Count, step: int | None, now: float) -> bool:
+        """Whether a line is due: ``every_n_steps`` since the last (training) or ``every_s``."""
+        if step is not None and self.every_n_steps is not None:
+            if step - c.last_step >= self.every_n_steps:
+                return True
+        return self.every_s is not None and now - c.last_time >= self.every_s
+
+    @staticmethod
+    def _write(c: _Count, line: str, count: int, now: float) -> None:
+        log.info("%s", line)
+        c.last_step, c.last_time, c.lines = count, now, c.lines + 1
+
+    # -- training ---------------------------------------------------------------------------
+
+    def on_train_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        step = trainer.global_step  # > 0 when resumed
+        self._train = _Count(start_step=step, start=time.perf_counter(), last_step=step)
+        total = trainer.estimated_stepping_batches  # max_steps, else epochs x batches per epoch
+        self._train.total = int(total) if total is not None and math.isfinite(total) else None
+
+    def _train_line(self, step: int, now: float) -> str:
+        c = self._train
+        loss = f"loss {sum(c.losses) / len(c.losses):.4g}" if c.losses else ""
+        c.losses = []
+        rate_of = None if c.rate_step is None else (step - c.rate_step, now - c.rate_time)
+        return progress_line(
+            "train", step, c.total, now - c.start, "step", rate_of=rate_of, extra=loss
+        )
+
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        c = self._train
+        if not self._active(trainer, first_line=c.lines == 0):
+            return
+        loss = outputs.get("loss") if isinstance(outputs, dict) else outputs
+        if loss is not None and math.isfinite(value := float(loss)):
+            c.losses.append(value)
+        step, now = trainer.global_step, time.perf_counter()
+        if c.rate_step is None:
+            if step > c.start_step:  # the first optimiser step is done: the rate starts here
+                c.rate_step, c.rate_time, c.last_time = step, now, now
+            return
+        if (c.lines == 0 and step - c.start_step >= self.first_after) or (
+            c.lines > 0 and self._due(c, step, now)
+        ):
+            self._write(c, self._train_line(step, now), step, now)
+
+    def on_train_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        step = trainer.global_step
+        if self._active(trainer) and step != self._train.last_step:
+            now = time.perf_counter()
+            self._write(self._train, self._train_line(step, now), step, now)
+
+    # -- evaluation (drope-eval's test split, and validation during training) ----------------
+
+    def _eval_start(self, batches: list[int] | int | float, loaders: Any) -> None:
+        now = time.perf_counter()
+        self._eval = _Count(start=now, last_time=now)
+        num = sum(batches) if isinstance(batches, list) else batches
+        loaders = list(loaders) if isinstance(loaders, (list, tuple)) else [loaders]
+        first = loaders[0] if loaders else None
+        # the shard stream batches itself (a loader with batch_size=None)
+        size = getattr(first, "batch_size", None) or getattr(
+            getattr(first, "dataset", None), "batch_size", None
+        )
+        if size and math.isfinite(num):
+            self._eval.total = int(num) * int(size)  # at most: the last batch may be short
+
+    def _eval_batch(self, stage: str, batch: Any) -> None:
+        c, now = self._eval, time.perf_counter()
+        c.done += int(getattr(batch, "batch_size", 1))
+        if c.lines == 0 or self._due(c, None, now) or c.done == c.total:
+            line = progress_line(stage, c.done, c.total, now - c.start, "scene")
+            self._write(c, line, c.done, now)
+
+    def _eval_end(self, stage: str) -> None:
+        c, now = self._eval, time.perf_counter()
+        if c.done and c.last_step != c.done:  # a short last batch: what is done is the total
+            self._write(
+                c, progress_line(stage, c.done, c.done, now - c.start, "scene"), c.done, now
+            )
+
+    def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._eval_start(trainer.num_test_batches, trainer.test_dataloaders)
+
+    def on_test_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        if self._active(trainer):
+            self._eval_batch("test", batch)
+
+    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._active(trainer):
+            self._eval_end("test")
+
+    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._eval_start(trainer.num_val_batches, trainer.val_dataloaders)
+
+    def on_validation_batch_end(
+        self,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        if self._active(trainer):
+            self._eval_batch("val", batch)
+
+    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        if self._active(trainer):
+            self._eval_end("val")

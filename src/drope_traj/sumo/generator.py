@@ -29,10 +29,10 @@ from itertools import islice
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.progress import Progress
 from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
 from drope_traj.sumo.network import NetworkInfo, build_road_network
@@ -347,8 +347,8 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
     t0 = time.perf_counter()
     made = 0
     results: list[ShardResult] = []
-    bar = tqdm(
-        total=sum(s.num_scenes for s in todo), unit="scene", disable=not progress, desc="generate"
+    bar = Progress(
+        sum(s.num_scenes for s in todo), "generate", "scene", log=log, disable=not progress
     )
     # Fresh interpreters (spawn): workers inherit no threads or state from the caller.
     ctx = multiprocessing.get_context("spawn")
@@ -367,8 +367,8 @@ def generate_dataset(cfg: GenerateConfig, progress: bool = True) -> GenerateSumm
                         manifest_path, _manifest(config, shards, done), indent=2, sort_keys=False
                     )
                     made += res.num_scenes
-                    bar.update(res.spec.num_scenes)
                     _log_shard(res)
+                    bar.update(res.spec.num_scenes)
         except BaseException:
             # A failed shard (or Ctrl-C) stops the run: queued shards are not started; the
             # finished ones are in the manifest and are skipped by the next run.

@@ -1,0 +1,115 @@
+"""Quiet by default: the third-party noise is filtered, precisely; the user's own warnings stay."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import hydra
+from omegaconf import OmegaConf
+
+from drope_traj.paths import CONF_DIR
+from drope_traj.quiet import ADVERT_LOGGERS, WARNINGS, quiet_third_party
+from tests.model.scenarios import TINY_ACTION_SPACE, make_split
+
+#: Each filtered warning as its library raises it: (text, category, module it is attributed to).
+RAISED = [
+    (
+        "'set_vital' is deprecated, please do not call",
+        UserWarning,
+        "torchdata.stateful_dataloader.stateful_dataloader",
+    ),
+    (
+        "`isinstance(treespec, LeafSpec)` is deprecated, use `isinstance(treespec, TreeSpec) "
+        "and treespec.is_leaf()` instead.",
+        FutureWarning,
+        "lightning.pytorch.utilities._pytree",
+    ),
+    (
+        "Your `IterableDataset` has `__len__` defined. In combination with multi-process data "
+        "loading (when num_workers > 1), `__len__` could be inaccurate",
+        UserWarning,
+        "lightning.pytorch.utilities.data",
+    ),
+]
+
+
+def _shown(text: str, category: type[Warning], module: str) -> bool:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        quiet_third_party()
+        warnings.warn_explicit(text, category, f"{module.replace('.', '/')}.py", 1, module=module)
+    return bool(caught)
+
+
+def test_each_filter_names_message_category_and_module() -> None:
+    assert len(WARNINGS) == len(RAISED)
+    for text, category, module in RAISED:
+        assert not _shown(text, category, module), text
+        assert _shown(text, category, "drope_traj.data.dataset"), "the same text elsewhere shows"
+        assert _shown("'set_vital' is the user's own", category, module), "another message shows"
+    assert _shown(RAISED[0][0], DeprecationWarning, RAISED[0][2]), "another category shows"
+
+
+def test_lightnings_logger_advert_is_dropped_and_its_other_lines_kept(caplog) -> None:
+    quiet_third_party()
+    quiet_third_party()  # idempotent
+    log = logging.getLogger(ADVERT_LOGGERS[0])
+    assert len(log.filters) == 1
+    with caplog.at_level(logging.INFO, logger=ADVERT_LOGGERS[0]):
+        log.info("💡 Tip: For seamless cloud logging, try installing [litlogger](https://...)")
+        log.info("GPU available: False, used: False")
+    assert [r.getMessage() for r in caplog.records] == ["GPU available: False, used: False"]
+
+
+def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
+    tmp_path: Path,
+) -> None:
+    """``drope-train experiment=quickstart`` cut to tiny, output to a pipe as in ``> log 2>&1``:
+    progress lines with an ETA, no filtered warning or advert, and Lightning's warning about
+    the user's own settings (fewer batches than the logging interval) still there."""
+    node = OmegaConf.merge(
+        OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
+        OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
+    )
+    space = hydra.utils.instantiate(node)
+    for split, n in (("train", 12), ("val", 4), ("test", 4)):
+        make_split(tmp_path, split, n, space)
+    cmd = [
+        sys.executable,
+        "-m",
+        "drope_traj.train",
+        "experiment=quickstart",
+        f"paths.data_dir={tmp_path}",
+        f"data.train_dir={tmp_path / 'train'}",
+        f"data.val_dir={tmp_path / 'val'}",
+        f"data.test_dir={tmp_path / 'test'}",
+        "data.eval_batch_size=2",
+        *TINY_ACTION_SPACE,
+        "model.net.dim=32",
+        "model.net.num_layers=1",
+        "model.num_eval_rollouts=2",
+        "trainer.max_steps=4",
+        "trainer.val_check_interval=4",
+        "test=true",
+        "callbacks.progress_log.first_after=1",
+        "extras.print_config=false",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    ]
+    env = {**os.environ, "PROJECT_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    for message, _, _ in WARNINGS:
+        assert not re.search(message, out), message
+    assert "litlogger" not in out
+    assert "smaller than the logging interval" in out  # the user's concern (log_every_n_steps)
+    assert re.search(r"train: 2/4 steps \(50 %\), loss [\d.]+, .*ETA \d\d:\d\d", out), out[-3000:]
+    assert re.search(r"train: 4/4 steps \(100 %\)", out)
+    assert re.search(r"test: 2/4 scenes \(50 %\), .*ETA", out)
+    assert re.search(r"test: 4/4 scenes \(100 %\)", out)
