@@ -354,6 +354,10 @@ def read_submission_protos(path: str | Path) -> Iterator[tuple[str, Message]]:
                     fh = tar.extractfile(member)
                     assert fh is not None
                     yield f"{path}:{member.name}", _parse_shard(fh.read(), f"{path}:{member.name}")
+                # to the end: gzip checks its CRC and length only there, and tarfile stops at the
+                # end-of-archive block, so a cut trailer would otherwise pass unnoticed
+                while tar.fileobj.read(1 << 20):
+                    pass
         except (tarfile.TarError, EOFError, zlib.error, gzip.BadGzipFile) as err:
             # a truncated or damaged .tar.gz: gzip's and zlib's errors are not TarErrors
             raise ValueError(
