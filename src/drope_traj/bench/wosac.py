@@ -110,6 +110,69 @@ def _cli_timing(scenario: Path, rollouts: Path, threads: int) -> dict[str, float
     }
 
 
+def _plausibility_timing(scenario, rollouts, repeats: int) -> dict[str, float]:
+    """Seconds of the checks ``drope-wosac`` runs before scoring a scenario: the extent guard
+    and the plausibility warnings (``implausible_rollouts``), cold (first call) and warm."""
+    from drope_traj.womd.submission import check_rollout_extent, implausible_rollouts
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        check_rollout_extent(scenario, rollouts)
+        implausible_rollouts(scenario, rollouts)
+        return time.perf_counter() - t0
+
+    cold = once()
+    return {
+        "plausibility_cold_s": cold,
+        "plausibility_warm_median_s": statistics.median(once() for _ in range(max(repeats, 1))),
+    }
+
+
+def _absurd_timing(path: Path, scenario, rollouts, threads: int) -> dict[str, float]:
+    """``drope-wosac`` on the submission with every y at 1e30 (scored in 2 min 26 s and 6.5 GB
+    before the extent guard): wall seconds, exit status and the child's peak RSS."""
+    import tempfile
+
+    import numpy as np
+
+    from drope_traj.womd.submission import SubmissionMetadata, write_submission
+
+    far = replace(rollouts, y=np.full_like(rollouts.y, np.float32(1e30)))
+    meta = SubmissionMetadata(
+        account_name="bench@example.com",
+        unique_method_name="absurd",
+        authors=("bench",),
+        affiliation="bench",
+        description="every y at 1e30",
+        method_link="https://example.com",
+        uses_lidar_data=False,
+        uses_camera_data=False,
+        uses_public_model_pretraining=False,
+        num_model_parameters="1",
+        acknowledge_complies_with_closed_loop_requirement=True,
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        [shard] = write_submission([(scenario, far)], tmp, meta, num_rollouts=rollouts.num_rollouts)
+        cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(path)]
+        cmd += ["--rollouts", str(shard), "--threads", str(threads)]
+        # a fresh child for the peak RSS: RUSAGE_CHILDREN's maximum is over every child so far
+        probe = (
+            "import resource, subprocess, sys, time; t = time.perf_counter(); "
+            "rc = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, "
+            "stderr=subprocess.DEVNULL).returncode; "
+            "print(time.perf_counter() - t, rc, "
+            "resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", probe, *cmd], capture_output=True, text=True, check=True
+        ).stdout.split()
+    return {
+        "absurd_s": float(out[0]),
+        "absurd_exit": int(out[1]),
+        "absurd_peak_rss_mb": int(out[2]) / 1024,
+    }
+
+
 def _perturbed(scenario, rollouts, count: int, seed: int = 0) -> tuple[list, list]:
     """``count`` copies of the pair with new ids and noisy rollouts (different feature values)."""
     import numpy as np
@@ -276,6 +339,13 @@ def run(args: argparse.Namespace) -> int:
         warm.append(time.perf_counter() - t0)
         warm_cpu.append(time.process_time() - c0)
 
+    plausibility = _plausibility_timing(scenario, rollouts, args.repeats)
+    absurd = (
+        {}
+        if args.no_cli
+        else _absurd_timing(args.scenario, scenario, rollouts, torch.get_num_threads())
+    )
+
     from drope_traj.metrics.realism import SimAgentsRealism
 
     scenarios, rollout_sets = _perturbed(scenario, rollouts, args.batch)
@@ -315,6 +385,9 @@ def run(args: argparse.Namespace) -> int:
         "batch_cpu_s": t_batch_cpu,
         "batch_scenarios_per_s": args.batch / t_batch,
         "batch_rollout_scenes_per_s": args.batch * rollouts.num_rollouts / t_batch,
+        **plausibility,
+        "plausibility_share_of_warm": plausibility["plausibility_warm_median_s"] / warm_median,
+        **absurd,
         **cli,
         **generated,
         "official_s_per_scenario": OFFICIAL_SECONDS,
@@ -352,6 +425,20 @@ def _markdown(r: dict) -> str:
         f"| warm: median of {len(r['warm_s'])} | {r['warm_median_s']:.3f} | "
         f"{r['warm_cpu_median_s']:.3f} |",
     ]
+    if "plausibility_warm_median_s" in r:
+        lines += [
+            f"| checks before scoring (extent + plausibility), cold | "
+            f"{r['plausibility_cold_s']:.3f} | |",
+            f"| checks before scoring, warm median: "
+            f"{100 * r['plausibility_share_of_warm']:.0f} % of the metric's warm median | "
+            f"{r['plausibility_warm_median_s']:.3f} | |",
+        ]
+    if "absurd_s" in r:
+        lines += [
+            f"| `drope-wosac` on the submission with every y at 1e30 (refused, exit "
+            f"{r['absurd_exit']}; peak RSS {r['absurd_peak_rss_mb']:.0f} MB) | "
+            f"{r['absurd_s']:.3f} | |",
+        ]
     if "cli_total_s" in r:
         lines += [
             f"| `drope-wosac` whole command | {r['cli_total_s']:.3f} "
