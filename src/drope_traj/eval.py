@@ -49,9 +49,13 @@ HEADLINE = (
     ("simulated_offroad_rate", "off-road rate ↓"),
     ("simulated_traffic_light_violation_rate", "red-light rate ↓"),
     ("min_average_displacement_error", "minADE, WOSAC (10 Hz, best rollout) ↓"),
-    ("lane_offset_1s", "lane offset after 1 s, m (moving scored vehicles) ↓"),
-    ("lane_offset_4s", "lane offset after 4 s, m ↓"),
-    ("lane_offset_8s", "lane offset after 8 s, m ↓"),
+    ("own_lane_offset_1s", "offset from the log's lane after 1 s, m (moving scored vehicles) ↓"),
+    ("own_lane_offset_2s", "offset from the log's lane after 2 s, m ↓"),
+    ("own_lane_offset_4s", "offset from the log's lane after 4 s, m ↓"),
+    ("own_lane_offset_8s", "offset from the log's lane after 8 s, m ↓"),
+    ("lane_offset_1s", "offset from the nearest lane after 1 s, m (saturates) ↓"),
+    ("lane_offset_4s", "offset from the nearest lane after 4 s, m ↓"),
+    ("lane_offset_8s", "offset from the nearest lane after 8 s, m ↓"),
 )
 
 

@@ -94,3 +94,52 @@ def test_only_selected_agents_count_wherever_they_sit_in_the_scene(space: Action
     nothing = LaneOffset()
     nothing.update(pos, torch.zeros(b, r, a, s), torch.zeros_like(selected), _lanes(batch), valid)
     assert nothing.compute().isnan().all()
+
+
+def _two_lanes(space: ActionSpace) -> SceneBatch:
+    """One lane along y = 0 (feature 0) and its neighbour along y = 3.5 (feature 1), x from -45
+    to 55 m, both running +x; 10 m tokens."""
+    batch = synthetic_batch(space, num_map=20)
+    b, m = batch.map_mask.shape
+    x = 10.0 * torch.arange(m // 2) - 40.0
+    pos = torch.cat(
+        (torch.stack((x, torch.zeros_like(x)), -1), torch.stack((x, torch.full_like(x, 3.5)), -1))
+    )  # [M, 2]
+    return replace(
+        batch,
+        map_mask=torch.ones(b, m, dtype=torch.bool),
+        map_pos=pos.expand(b, m, 2).clone(),
+        map_heading=torch.zeros(b, m),
+        map_kind=torch.full((b, m), MapKind.LANE),
+        map_feature=(torch.arange(m) >= m // 2).long().expand(b, m).clone(),
+    )
+
+
+def test_own_lane_offset_counts_a_lane_change_in_full_where_the_nearest_lane_saturates(
+    space: ActionSpace,
+) -> None:
+    from drope_traj.model.lane_offset import OwnLaneOffset
+
+    batch = _two_lanes(space)
+    b, a, s = 2, batch.agent_mask.shape[1], TOKEN_NUM_FUTURE
+    x = torch.linspace(-20.0, 20.0, s).expand(b, a, s)
+    log_pos = torch.stack((x, torch.zeros_like(x)), -1)  # the log keeps lane 0
+    drift = 0.25 * torch.arange(1, s + 1, dtype=torch.float32)  # 0.25 m a step, 4 m at the end
+    pos = torch.stack((x, drift.expand(b, a, s)), -1)[:, None]  # [B, 1, A, S, 2]
+    selected = torch.zeros(b, a, dtype=torch.bool)
+    selected[:, 0] = True
+    own = OwnLaneOffset()
+    own.update(
+        pos,
+        selected,
+        _lanes(batch),
+        batch.map_feature,
+        log_pos,
+        torch.zeros(b, a, s),
+        torch.ones(b, a, s, dtype=torch.bool),
+    )
+    torch.testing.assert_close(own.compute(), drift.double(), atol=1e-5, rtol=0)
+    nearest = LaneOffset()
+    nearest.update(pos, torch.zeros(b, 1, a, s), selected, _lanes(batch))
+    assert float(nearest.compute()[-1]) < 1.0  # 4 m off its lane, 0.5 m from the next one
+    assert set(OwnLaneOffset.at_horizons(own.compute())) == {"1s", "2s", "4s", "8s"}

@@ -57,6 +57,10 @@ COLUMNS = (
     ("lane_offset_8s", "lane_offset_8s"),
     ("cv_lane_offset_8s", "cv/lane_offset_8s"),
     ("log_lane_offset_8s", "log/lane_offset_8s"),
+    ("own_lane_offset_4s", "own_lane_offset_4s"),
+    ("cv_own_lane_offset_4s", "cv/own_lane_offset_4s"),
+    ("log_own_lane_offset_4s", "log/own_lane_offset_4s"),
+    ("moving_loss", "moving_loss"),
     ("loss", "loss"),
 )
 
@@ -136,8 +140,8 @@ def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, 
     head = [
         "| step | scenes seen | train CPU-h | realism | gap closed | kin. / inter. / map gap | "
         "WOSAC minADE (CV) | agent minADE (CV) | collision (CV / log) | off-road (CV / log) | "
-        "lane offset 8 s, m (CV / log) | val loss |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "lane offset 8 s, m (CV / log) | log's lane 4 s, m (CV / log) | val loss (moving) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         head.append(
@@ -154,7 +158,9 @@ def markdown(rows: list[dict[str, float]], command: str, run: Path, split: str, 
             f"({_fmt(r['cv_offroad_rate'])} / {_fmt(r['log_offroad_rate'])}) "
             f"| {_fmt(r['lane_offset_8s'], 2)} "
             f"({_fmt(r['cv_lane_offset_8s'], 2)} / {_fmt(r['log_lane_offset_8s'], 2)}) "
-            f"| {_fmt(r['loss'])} |"
+            f"| {_fmt(r['own_lane_offset_4s'], 2)} ({_fmt(r['cv_own_lane_offset_4s'], 2)} / "
+            f"{_fmt(r['log_own_lane_offset_4s'], 2)}) "
+            f"| {_fmt(r['loss'])} ({_fmt(r['moving_loss'])}) |"
         )
     ref = rows[-1] if rows else {}
     levels = (

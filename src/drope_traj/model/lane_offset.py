@@ -1,5 +1,16 @@
 """How far simulated vehicles drift from their lane: mean lateral offset per future step.
 
+Two measures:
+
+* :class:`OwnLaneOffset` (``<stage>/own_lane_offset_<h>s``): the distance of each moving scored
+  vehicle, at every future step, to the lane its *logged* future position drives along at that
+  step (the whole lane polyline of that map feature, point-to-segment). The lane is fixed by the
+  log, so drifting into the neighbouring lane, a bike lane or the oncoming one counts in full, and
+  nothing is clipped: it does not saturate.
+* :class:`LaneOffset` (``<stage>/lane_offset_<h>s``): the sideways distance to the nearest lane
+  running the agent's own way, whichever lane that is. It saturates near half a lane width (a
+  car two lanes over sits on a lane again), so it is kept for the earlier results only.
+
 The WOSAC buckets say *that* a policy leaves the road (off-road rate, distance to road edge);
 this says *how*: the sideways distance of each moving scored vehicle to the nearest lane point
 that runs its way (the map anchor's choice, :func:`drope_traj.nn.map_anchor.map_anchor_features`),
@@ -17,13 +28,21 @@ from torchmetrics import Metric
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
-from drope_traj.nn.map_anchor import MapPoints, map_anchor_features
+from drope_traj.nn.map_anchor import MapPoints, map_anchor_features, nearest_lane
 from drope_traj.womd.arrays import ObjectType
 
-__all__ = ["LANE_OFFSET_HORIZONS_S", "LaneOffset", "drifting_candidates"]
+__all__ = [
+    "LANE_OFFSET_HORIZONS_S",
+    "OWN_LANE_HORIZONS_S",
+    "LaneOffset",
+    "OwnLaneOffset",
+    "drifting_candidates",
+    "distance_to_feature",
+]
 
 #: Horizons (seconds after the current step) that evaluation logs.
 LANE_OFFSET_HORIZONS_S = (1.0, 4.0, 8.0)
+OWN_LANE_HORIZONS_S = (1.0, 2.0, 4.0, 8.0)
 #: ``map_anchor_features`` clips offsets to this many metres (its default ``reach``).
 _REACH_M = 20.0
 
@@ -109,3 +128,102 @@ class LaneOffset(Metric):
     def at_horizons(curve: torch.Tensor) -> dict[str, float]:
         """The curve at ``LANE_OFFSET_HORIZONS_S``: ``{"1s": ..., "4s": ..., "8s": ...}``."""
         return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in LANE_OFFSET_HORIZONS_S}
+
+
+def _point_to_polyline(query: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Distance of ``query [..., 2]`` to the polylines ``pts [..., K, P, 2]`` (nearest over K)."""
+    a, b = pts[..., :-1, :], pts[..., 1:, :]  # [..., K, P-1, 2]
+    ab = b - a
+    q = query[..., None, None, :]  # [..., 1, 1, 2]
+    u = ((q - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)  # [..., K, P-1]
+    foot = a + u.clamp(0.0, 1.0)[..., None] * ab
+    return (q - foot).norm(dim=-1).flatten(-2).amin(-1)  # [...]
+
+
+def distance_to_feature(
+    pos: torch.Tensor,
+    feature: torch.Tensor,
+    mp: MapPoints,
+    map_feature: torch.Tensor,
+    num_candidates: int = 3,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Distance of ``pos [B, Q, 2]`` to the lane polyline of map feature ``feature [B, Q]``.
+
+    Searched over the ``num_candidates`` tokens of that feature nearest by centre (tokens are at
+    most one segment long, so the nearest piece of the lane is among them).
+
+    Returns:
+        ``(distance [B, Q] m, found [B, Q])``, found where the map holds a token of the feature.
+    """
+    allowed = mp.is_lane[:, None, :] & (map_feature[:, None, :] == feature[..., None])  # [B, Q, M]
+    d = torch.cdist(pos, mp.centre).masked_fill(~allowed, float("inf"))  # [B, Q, M]
+    d, idx = d.topk(min(num_candidates, d.shape[-1]), dim=-1, largest=False)  # [B, Q, K]
+    b, q, k = idx.shape
+    p = mp.points.shape[2]
+    pts = mp.points.reshape(b, -1, p * 2).gather(1, idx.reshape(b, q * k, 1).expand(-1, -1, p * 2))
+    pts = pts.reshape(b, q, k, p, 2)
+    far = ~torch.isfinite(d)  # [B, Q, K], candidates that are not the feature's
+    pts = torch.where(far[..., None, None], torch.full_like(pts, 1e9), pts)
+    return _point_to_polyline(pos, pts), ~far[..., 0]
+
+
+class OwnLaneOffset(Metric):
+    """Mean distance (m) to the lane of the agent's own logged position, per future step.
+
+    ``update(pos [B, R, A, S, 2], selected [B, A], map_points, map_feature [B, M],
+    log_pos [B, A, S, 2], log_heading [B, A, S], log_valid [B, A, S])``: at each step the lane the
+    log drives along (:func:`~drope_traj.nn.map_anchor.nearest_lane` of the logged pose) names a
+    map feature, and each rollout's position is measured against that feature's whole polyline
+    (:func:`distance_to_feature`). Steps where the log is invalid or on no lane do not count.
+    ``compute()`` returns ``[S]``, NaN where nothing counted.
+    """
+
+    full_state_update = False
+    higher_is_better = False
+
+    def __init__(self, num_steps: int = TOKEN_NUM_FUTURE, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(
+        self,
+        pos: torch.Tensor,
+        selected: torch.Tensor,
+        map_points: MapPoints,
+        map_feature: torch.Tensor,
+        log_pos: torch.Tensor,
+        log_heading: torch.Tensor,
+        log_valid: torch.Tensor,
+    ) -> None:
+        pos, _, _, _ = _selected_first(pos, pos[..., 0], selected, None)  # [B, R, A', S, 2]
+        log_pos, log_heading, selected, log_valid = _selected_first(
+            log_pos[:, None], log_heading[:, None], selected, log_valid
+        )  # [B, 1, A', S, 2], [B, 1, A', S], [B, A'], [B, A', S]
+        b, r, a, s, _ = pos.shape
+        if a == 0:
+            return  # no moving scored vehicle in these scenes
+        lane = nearest_lane(log_pos.reshape(b, -1, 2), log_heading.reshape(b, -1), map_points)
+        feature = map_feature.gather(1, lane.token).reshape(b, 1, a, s)  # [B, 1, A', S]
+        dist, found = distance_to_feature(
+            pos.reshape(b, -1, 2),
+            feature.expand(b, r, a, s).reshape(b, -1),
+            map_points,
+            map_feature,
+        )  # [B, R * A' * S]
+        keep = (
+            selected[:, None, :, None]
+            & lane.found.reshape(b, 1, a, s)
+            & log_valid[:, None]
+            & found.reshape(b, r, a, s)
+        )  # [B, R, A', S]
+        self.total += (dist.reshape(b, r, a, s) * keep).sum((0, 1, 2)).to(self.total.dtype)
+        self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
+
+    def compute(self) -> torch.Tensor:
+        return self.total / self.count  # [S], NaN where nothing counted
+
+    @staticmethod
+    def at_horizons(curve: torch.Tensor) -> dict[str, float]:
+        """The curve at ``OWN_LANE_HORIZONS_S`` (``{"1s": ..., "8s": ...}``)."""
+        return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in OWN_LANE_HORIZONS_S}

@@ -40,7 +40,7 @@ from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
 from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents, moving_vehicles
-from drope_traj.model.lane_offset import LaneOffset, drifting_candidates
+from drope_traj.model.lane_offset import LaneOffset, OwnLaneOffset, drifting_candidates
 from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
@@ -205,6 +205,10 @@ class DRoPETrajModule(LightningModule):
         #: Lateral drift from the lane of moving scored vehicles: the model, CV and the log.
         self.lane_offset = nn.ModuleDict(
             {f"{s}_{k}": LaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
+        )
+        #: Distance from the lane of the agent's own logged position: does not saturate.
+        self.own_lane_offset = nn.ModuleDict(
+            {f"{s}_{k}": OwnLaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
         )
         self.skipped_steps = (
             0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
@@ -489,9 +493,14 @@ class DRoPETrajModule(LightningModule):
             self.lane_offset[f"{stage}_{name}"].update(
                 res.state[..., :2], res.state[..., 2], drifting, lanes
             )
+        log_heading = batch.agent_log_heading[:, :, future]  # [B, A, S]
         self.lane_offset[f"{stage}_log"].update(
-            target[:, None], batch.agent_log_heading[:, None, :, future], drifting, lanes, valid
+            target[:, None], log_heading[:, None], drifting, lanes, valid
         )
+        for name, pos in (("model", result.pos), ("cv", cv.pos), ("log", target[:, None])):
+            self.own_lane_offset[f"{stage}_{name}"].update(
+                pos, drifting, lanes, batch.map_feature, target, log_heading, valid
+            )
         if self.realism is not None:
             scenarios = logged_scenarios(batch)
             r = self.hparams.num_eval_rollouts
@@ -559,16 +568,21 @@ class DRoPETrajModule(LightningModule):
         return rows
 
     def _log_lane_offset(self, stage: str) -> None:
-        """``<stage>/lane_offset_<h>s`` for the model, ``/cv/`` and ``/log/`` (metres)."""
+        """``<stage>/lane_offset_<h>s`` and ``<stage>/own_lane_offset_<h>s`` for the model,
+        ``/cv/`` and ``/log/`` (metres)."""
         values = {}
-        for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
-            metric = self.lane_offset[f"{stage}_{name}"]
-            if metric.update_count:  # as for realism: only epochs with rollouts
-                curve = metric.compute()  # synced; NaN at a step no agent reached
-                for h, v in LaneOffset.at_horizons(curve).items():
-                    if math.isfinite(v):
-                        values[f"{stage}/{prefix}lane_offset_{h}"] = v
-            metric.reset()
+        for key, metrics in (
+            ("lane_offset", self.lane_offset),
+            ("own_lane_offset", self.own_lane_offset),
+        ):
+            for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
+                metric = metrics[f"{stage}_{name}"]
+                if metric.update_count:  # as for realism: only epochs with rollouts
+                    curve = metric.compute()  # synced; NaN at a step no agent reached
+                    for h, v in metric.at_horizons(curve).items():
+                        if math.isfinite(v):
+                            values[f"{stage}/{prefix}{key}_{h}"] = v
+                metric.reset()
         if values:
             self.log_dict(values, sync_dist=False)
 

@@ -111,6 +111,59 @@ def _to_agent_frame(v: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> to
     return torch.stack((cos * v[..., 0] + sin * v[..., 1], -sin * v[..., 0] + cos * v[..., 1]), -1)
 
 
+@dataclass
+class NearestLane:
+    """The lane point each query pose drives along (:func:`nearest_lane`)."""
+
+    token: torch.Tensor  # [B, Q] int64, map token holding it
+    point: torch.Tensor  # [B, Q, 2] scene frame
+    direction: torch.Tensor  # [B, Q, 2] unit direction of travel there
+    segment_end: torch.Tensor  # [B, Q, 2] last point of that token
+    found: torch.Tensor  # [B, Q] bool, a lane among the candidates
+
+
+def _nearest_lane(
+    pos: torch.Tensor,
+    own: torch.Tensor,
+    mp: MapPoints,
+    centre_dist: torch.Tensor,
+    num_candidates: int,
+    heading_weight: float,
+) -> NearestLane:
+    """:func:`nearest_lane` with the unit headings ``own [B, Q, 2]`` and the query-to-centre
+    distances ``[B, Q, M]`` already at hand."""
+    idx, ok = _candidates(centre_dist, mp.is_lane, num_candidates)  # [B, Q, K]
+    pts = _gather_points(mp.points, idx)  # [B, Q, K, P, 2]
+    tan = _gather_points(mp.tangent, idx)
+    dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
+    misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
+    cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
+    best, found = _nearest(cost)  # [B, Q] over K * P
+    k = best // pts.shape[3]  # [B, Q], the chosen candidate
+    return NearestLane(
+        token=idx.gather(-1, k[..., None])[..., 0],
+        point=_at(pts.flatten(2, 3), best),
+        direction=_at(tan.flatten(2, 3), best),
+        segment_end=_at(pts[:, :, :, -1], k),
+        found=found,
+    )
+
+
+def nearest_lane(
+    pos: torch.Tensor,
+    heading: torch.Tensor,
+    mp: MapPoints,
+    num_candidates: int = 4,
+    heading_weight: float = 4.0,
+) -> NearestLane:
+    """The lane point that poses ``pos [B, Q, 2]``, ``heading [B, Q]`` drive along: the nearest
+    point of the ``num_candidates`` lane tokens nearest by centre, a point on a lane pointing the
+    other way costing ``heading_weight`` metres more (a crossing one half of it). The map anchor's
+    choice (:func:`map_anchor_features`)."""
+    own = torch.stack((torch.cos(heading), torch.sin(heading)), dim=-1)  # [B, Q, 2]
+    return _nearest_lane(pos, own, mp, torch.cdist(pos, mp.centre), num_candidates, heading_weight)
+
+
 def map_anchor_features(
     pos: torch.Tensor,
     heading: torch.Tensor,
@@ -144,15 +197,13 @@ def map_anchor_features(
     own = torch.stack((cos, sin), dim=-1)  # [B, Q, 2]
 
     centre_dist = torch.cdist(pos, mp.centre)  # [B, Q, M], shared by the lane and edge searches
-    idx, ok = _candidates(centre_dist, mp.is_lane, num_candidates)  # [B, Q, K]
-    pts = _gather_points(mp.points, idx)  # [B, Q, K, P, 2]
-    tan = _gather_points(mp.tangent, idx)
-    dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
-    misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
-    cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
-    best, lane_found = _nearest(cost)  # [B, Q] over K * P
-    lane_pt, lane_dir = _at(pts.flatten(2, 3), best), _at(tan.flatten(2, 3), best)
-    seg_end = _at(pts[:, :, :, -1], best // pts.shape[3])  # the chosen segment's last point
+    lane = _nearest_lane(pos, own, mp, centre_dist, num_candidates, heading_weight)
+    lane_pt, lane_dir, seg_end, lane_found = (
+        lane.point,
+        lane.direction,
+        lane.segment_end,
+        lane.found,
+    )
 
     e_idx, e_ok = _candidates(centre_dist, mp.is_edge, num_candidates)
     e_pts = _gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
@@ -213,5 +264,7 @@ __all__ = [
     "NUM_LANE_ERROR_FEATURES",
     "NUM_MAP_ANCHOR_FEATURES",
     "MapPoints",
+    "NearestLane",
     "map_anchor_features",
+    "nearest_lane",
 ]
