@@ -46,7 +46,7 @@ import numpy as np
 from drope_traj.layout import TOKEN_NUM_STEPS
 
 #: Shard layout version; bump on any change to ``SCHEMA`` (a reader refuses other versions).
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 #: Fixed symbol sizes.
 FIXED_SIZES = {"T": TOKEN_NUM_STEPS}
