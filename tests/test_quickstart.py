@@ -56,3 +56,35 @@ def test_steps_run_together_report_each_outcome_and_fail_naming_the_failed_step(
     out = capsys.readouterr().out
     assert "=== bad step: failed with exit code 1" in out
     assert "No module named drope_traj.no_such_module" in out
+
+
+def test_stage_times_are_printed_at_the_end_after_a_failed_stage_too(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each stage's wall time and the total close the output, also when a stage fails."""
+
+    def fake_run(step: str, module: str, overrides: list[str]) -> None:
+        quickstart.TIMES.append((step, 61.0))
+        if step == "train":
+            raise SystemExit("quickstart: step 'train' failed with exit code 1")
+
+    monkeypatch.setattr(quickstart, "_run", fake_run)
+    monkeypatch.setattr(
+        quickstart, "_run_together", lambda steps, log_dir: quickstart.TIMES.append(("pre", 5.0))
+    )
+    with pytest.raises(SystemExit, match="'train' failed"):
+        quickstart.main([])
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[-4:-1] == [
+        "quickstart: generate  01:01",
+        "quickstart: pre       00:05",
+        "quickstart: train     01:01",
+    ]
+    assert lines[-1].startswith("quickstart: total     00:")
+    assert quickstart.stage_times([("generate", 58.0), ("train", 510.0)], 600.0).splitlines()[
+        1:
+    ] == [
+        "quickstart: generate  00:58",
+        "quickstart: train     08:30",
+        "quickstart: total     10:00",
+    ]
