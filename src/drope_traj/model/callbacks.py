@@ -16,7 +16,7 @@ import math
 import resource
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -193,7 +193,8 @@ class _Count:
     lines: int = 0
     total: int | None = None
     done: int = 0  # scenes evaluated
-    losses: list[float] = field(default_factory=list)
+    loss_sum: Any = 0.0  # training losses since the last line (a tensor: no device sync per step)
+    loss_count: int = 0
 
 
 class ProgressLog(Callback):
@@ -205,7 +206,7 @@ class ProgressLog(Callback):
     training) to the app's log, on rank zero: training's first line after ``first_after`` steps
     (an early ETA), then one every ``every_n_steps`` steps or ``every_s`` seconds, whichever
     comes first, and one at the end. Training's rate leaves out its first step (data start-up);
-    its loss is the mean since the previous line.
+    its loss is the mean since the previous line (``nan`` if a step's loss was not finite).
 
     Args:
         every_n_steps: a training line every this many optimiser steps (None: by time only).
@@ -266,8 +267,8 @@ class ProgressLog(Callback):
 
     def _train_line(self, step: int, now: float) -> str:
         c = self._train
-        loss = f"loss {sum(c.losses) / len(c.losses):.4g}" if c.losses else ""
-        c.losses = []
+        loss = f"loss {float(c.loss_sum) / c.loss_count:.4g}" if c.loss_count else ""
+        c.loss_sum, c.loss_count = 0.0, 0
         rate_of = None if c.rate_step is None else (step - c.rate_step, now - c.rate_time)
         return progress_line(
             "train", step, c.total, now - c.start, "step", rate_of=rate_of, extra=loss
@@ -280,8 +281,9 @@ class ProgressLog(Callback):
         if not self._active(trainer, first_line=c.lines == 0):
             return
         loss = outputs.get("loss") if isinstance(outputs, dict) else outputs
-        if loss is not None and math.isfinite(value := float(loss)):
-            c.losses.append(value)
+        if loss is not None:
+            c.loss_sum = c.loss_sum + (loss.detach() if hasattr(loss, "detach") else loss)
+            c.loss_count += 1
         step, now = trainer.global_step, time.perf_counter()
         if c.rate_step is None:
             if step > c.start_step:  # the first optimiser step is done: the rate starts here
