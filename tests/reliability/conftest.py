@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import hydra
@@ -10,6 +11,18 @@ from omegaconf import OmegaConf
 
 from drope_traj.paths import CONF_DIR
 from tests.model.scenarios import TINY_ACTION_SPACE, make_split
+
+
+@pytest.fixture(autouse=True)
+def _no_stale_log_handlers():
+    """Drop root log handlers bound to a closed stream: an app run in-process earlier (Hydra's
+    job logging) leaves one on the captured stderr of its test, and a later log record would
+    print a "Logging error" traceback into another test's stderr."""
+    root = logging.getLogger()
+    root.handlers = [
+        h for h in root.handlers if not getattr(getattr(h, "stream", None), "closed", False)
+    ]
+    yield
 
 
 @pytest.fixture(scope="session")
