@@ -105,3 +105,10 @@ def test_evaluation_lines_count_scenes_and_end_with_the_true_total(
         cb.on_test_epoch_end(trainer, None)
     counts = [r.getMessage().split(" (")[0] for r in caplog.records]
     assert counts == ["test: 8/24 scenes", "test: 21/21 scenes"]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="drope_traj.model.callbacks"):
+        cb.on_test_epoch_start(trainer, None)  # one short batch: its first line is its last
+        cb.on_test_batch_end(trainer, None, None, SimpleNamespace(batch_size=4), 0)
+        cb.on_test_epoch_end(trainer, None)
+    counts = [r.getMessage().split(" (")[0] for r in caplog.records]
+    assert counts == ["test: 4/24 scenes", "test: 4/4 scenes"]

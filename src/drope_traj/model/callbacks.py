@@ -324,7 +324,7 @@ class ProgressLog(Callback):
 
     def _eval_end(self, stage: str) -> None:
         c, now = self._eval, time.perf_counter()
-        if c.done and c.last_step != c.done:  # a short last batch: what is done is the total
+        if c.done and (c.last_step != c.done or c.total != c.done):  # a short last batch
             self._write(
                 c, progress_line(stage, c.done, c.done, now - c.start, "scene"), c.done, now
             )
