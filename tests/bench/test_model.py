@@ -14,7 +14,7 @@ from drope_traj.bench import model as bench
 from drope_traj.bench.common import LiveBytes
 
 
-@pytest.mark.parametrize("variant", ["head_by_head", "rpe", "rpe_full"])
+@pytest.mark.parametrize("variant", ["head_by_head", "scene_centric"])
 def test_fake_tensors_give_the_real_bytes_and_flops(variant: str) -> None:
     fake = bench.measure_case(variant, width=16, agents=4, map_tokens=8, sweep="width", fake=True)
     real = bench.measure_case(variant, width=16, agents=4, map_tokens=8, sweep="width", fake=False)
@@ -30,6 +30,12 @@ def test_fake_tensors_give_the_real_bytes_and_flops(variant: str) -> None:
     ):
         assert getattr(fake, key) == getattr(real, key) > 0, key
     assert real.train_flops > real.eval_flops  # backward adds about twice the forward
+
+
+@pytest.mark.parametrize("variant", ["rpe", "rpe_full"])
+def test_rpe_runs_on_real_tensors_since_its_edge_count_depends_on_the_data(variant: str) -> None:
+    row = bench.measure_case(variant, width=16, agents=4, map_tokens=8, sweep="width", fake=True)
+    assert not row.fake and row.train_flops > row.eval_flops > 0 and row.train_peak_bytes > 0
 
 
 def test_live_bytes_matches_torch_mem_tracker_on_a_forward_pass() -> None:

@@ -40,6 +40,16 @@ def gather_keys(x: Tensor, index: Tensor) -> Tensor:
     return x[batch, index]  # [B, Nq, K, ...]
 
 
+def padded_fourier(embed: FourierEmbedding, x: Tensor) -> Tensor:
+    """``FourierEmbedding`` as it was computed: ``[..., I] -> [..., C]`` with einsums."""
+    phase = 2.0 * math.pi * x[..., None] * embed.frequencies  # [..., I, F]
+    feats = torch.cat((phase.cos(), phase.sin(), x[..., None]), dim=-1)  # [..., I, 2F+1]
+    h = torch.einsum("...if,ifc->...ic", feats, embed.w1) + embed.b1  # [..., I, C]
+    h = torch.relu(embed.norm1(h))  # [..., I, C]
+    h = torch.einsum("...ic,icd->...d", h, embed.w2) + embed.b2.sum(0)  # [..., C]
+    return embed.out(h)  # [..., C]
+
+
 @dataclass
 class Neighbours:
     """Padded relation: ``K = Nk`` and ``index = None`` in full mode."""
@@ -72,8 +82,8 @@ class PaddedRPEAttention(RPEAttention):
         rel = relative_pose(pose_q[:, :, None], pose_sel)  # [B, Nq, K, 3]
         embedding = None
         if enc.embed is not None:
-            embedding = enc.embed(rel.to(enc.embed.frequencies.dtype))  # [B, Nq, K, C]
-        return Neighbours(index, valid, rel, embedding)
+            embedding = padded_fourier(enc.embed, rel.to(enc.embed.frequencies.dtype))
+        return Neighbours(index, valid, rel, embedding)  # embedding: [B, Nq, K, C]
 
     def attend(self, q, k, v, pose_q, pose_kv, mask, relation=None):
         h, d = q.shape[1], q.shape[3]
@@ -85,7 +95,7 @@ class PaddedRPEAttention(RPEAttention):
         else:
             k_sel, v_sel = gather_keys(k, nb.index), gather_keys(v, nb.index)  # [B, Nq, K, H, D]
         if nb.embedding is None:
-            r = self.relative_embed(nb.pose.to(q.dtype))  # [B, Nq, K, C]
+            r = padded_fourier(self.relative_embed, nb.pose.to(q.dtype))  # [B, Nq, K, C]
         else:
             r = self.norm_r(nb.embedding)  # [B, Nq, K, C]
         k_r = rearrange(self.to_k_r(r), "b q k (h d) -> b q k h d", h=h)  # [B, Nq, K, H, D]
@@ -444,3 +454,16 @@ def test_the_parity_batch_has_padding_radius_cuts_and_a_binding_cap(monkeypatch)
     assert not radius[maps.mask].all()  # the m2m radius cuts
     reach = (radius & maps.mask[:, None]).sum(-1)[maps.mask]  # [real M]
     assert (reach > 5).any()  # the cap of 5 binds
+
+
+def test_fourier_embedding_equals_its_einsum_form_with_gradients():
+    torch.manual_seed(0)
+    embed = FourierEmbedding(3, 16, 8).double()
+    x = (torch.randn(5, 4, 3, dtype=torch.float64) * 3).requires_grad_(True)
+    out = embed(x)
+    torch.testing.assert_close(out, padded_fourier(embed, x))
+    assert torch.autograd.gradcheck(lambda x, *p: embed(x), (x, embed.frequencies))
+    grads = torch.autograd.grad(out.square().sum(), [x, *embed.parameters()])
+    ref = torch.autograd.grad(padded_fourier(embed, x).square().sum(), [x, *embed.parameters()])
+    for g, r in zip(grads, ref, strict=True):
+        torch.testing.assert_close(g, r)

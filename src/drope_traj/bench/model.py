@@ -22,7 +22,8 @@ Method (CPU, no allocator statistics):
   computed. Byte counts are therefore exact for the op sequence the model runs, and cases that
   would not fit in this machine's RAM (full RPE at large width needs hundreds of GB) are
   measured too. ``--real`` runs the same passes on real tensors; ``tests/bench`` checks that both
-  give identical numbers.
+  give identical numbers. RPE only computes its real edges, a data-dependent count that fake
+  tensors cannot know, so its cases always run on real tensors (``fake`` False in the rows).
 * *Peak live bytes*: :class:`~drope_traj.bench.common.LiveBytes`, a ``TorchDispatchMode`` that
   adds the storage bytes of every tensor an op creates, subtracts them when the storage is freed
   (weakref finaliser) and keeps the maximum -- the CPU analogue of
@@ -54,7 +55,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-from torch._subclasses.fake_tensor import FakeTensorMode
+from torch._subclasses.fake_tensor import DynamicOutputShapeException, FakeTensorMode
 from tqdm import tqdm
 
 from drope_traj import schema  # noqa: F401  (registers the config resolvers)
@@ -198,7 +199,29 @@ def measure_case(
     fake: bool,
     steps: int = TOKENS_PER_AGENT,
 ) -> Row:
-    """Eval and train passes of one variant at one shape (method: see the module docstring)."""
+    """Eval and train passes of one variant at one shape (method: see the module docstring).
+
+    A variant whose tensor sizes depend on the data (RPE's edge list holds as many rows as there
+    are real edges) cannot run on fake tensors; its case runs on real ones (``Row.fake`` False).
+    """
+    if fake:
+        try:
+            return _measure_case(variant, width, agents, map_tokens, sweep, True, steps)
+        except DynamicOutputShapeException:
+            log.info("%s: data-dependent shapes, measured on real tensors", variant)
+    return _measure_case(variant, width, agents, map_tokens, sweep, False, steps)
+
+
+def _measure_case(
+    variant: str,
+    width: int,
+    agents: int,
+    map_tokens: int,
+    sweep: str,
+    fake: bool,
+    steps: int = TOKENS_PER_AGENT,
+) -> Row:
+    """:func:`measure_case` on fake or real tensors as asked."""
     net_cfg = network_config(variant, width)
     mode = FakeTensorMode() if fake else contextlib.nullcontext()
     with mode:

@@ -47,6 +47,7 @@ from drope_traj.nn.attention.base import PoseAttention
 __all__ = [
     "Edges",
     "FourierEmbedding",
+    "FourierFeatures",
     "RPEAttention",
     "RelativePoseEncoder",
     "nearest_keys",
@@ -83,6 +84,36 @@ def relative_pose(pose_q: Tensor, pose_k: Tensor) -> Tensor:
     return torch.stack((dist, direction, heading), dim=-1)  # [..., 3]
 
 
+class FourierFeatures(torch.autograd.Function):
+    """``[cos 2 pi x f, sin 2 pi x f, x]`` of inputs ``x [I, E]`` and frequencies ``f [I, F]``
+    -> ``[I, E, 2F+1]``, input-major so that the per-input matmuls need no transposed copy.
+
+    Backward reads the cosines and sines back from the output (which the next matmul keeps for
+    its own backward anyway) instead of saving the phases and recomputing them.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, frequencies: Tensor) -> Tensor:
+        phase = 2.0 * math.pi * x[..., None] * frequencies[:, None, :]  # [I, E, F]
+        out = torch.cat((phase.cos(), phase.sin(), x[..., None]), dim=-1)  # [I, E, 2F+1]
+        ctx.save_for_backward(x, frequencies, out)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        x, frequencies, out = ctx.saved_tensors
+        f = frequencies.shape[-1]
+        cos, sin = out[..., :f], out[..., f : 2 * f]  # [I, E, F] each
+        grad_phase = grad[..., f : 2 * f] * cos - grad[..., :f] * sin  # [I, E, F]
+        grad_x = grad_f = None
+        if ctx.needs_input_grad[0]:
+            grad_x = 2.0 * math.pi * torch.einsum("ief,if->ie", grad_phase, frequencies)
+            grad_x = grad_x + grad[..., -1]  # [I, E]
+        if ctx.needs_input_grad[1]:
+            grad_f = 2.0 * math.pi * torch.einsum("ief,ie->if", grad_phase, x)  # [I, F]
+        return grad_x, grad_f
+
+
 class FourierEmbedding(nn.Module):
     """QCNet's continuous-feature embedding: learnable Fourier features, one MLP per input, summed.
 
@@ -108,13 +139,21 @@ class FourierEmbedding(nn.Module):
         self.out = nn.Sequential(nn.LayerNorm(dim), nn.ReLU(), nn.Linear(dim, dim))
 
     def forward(self, x: Tensor) -> Tensor:
-        """Embed ``x [..., I]`` into ``[..., C]``."""
-        phase = 2.0 * math.pi * x[..., None] * self.frequencies  # [..., I, F]
-        feats = torch.cat((phase.cos(), phase.sin(), x[..., None]), dim=-1)  # [..., I, 2F+1]
-        h = torch.einsum("...if,ifc->...ic", feats, self.w1) + self.b1  # [..., I, C]
-        h = torch.relu(self.norm1(h))  # [..., I, C]
-        h = torch.einsum("...ic,icd->...d", h, self.w2) + self.b2.sum(0)  # [..., C]
-        return self.out(h)  # [..., C]
+        """Embed ``x [..., I]`` into ``[..., C]``.
+
+        Computed input-major (``[I, E, ...]``, E = the leading elements): one batched matmul for
+        the first layer of every input and one accumulating matmul per input for the second, so
+        nothing is transposed and copied on the way.
+        """
+        lead = x.shape[:-1]
+        x = x.reshape(-1, x.shape[-1]).t()  # [I, E]
+        feats = FourierFeatures.apply(x, self.frequencies)  # [I, E, 2F+1]
+        h = torch.baddbmm(self.b1[:, None, :], feats, self.w1)  # [I, E, C]
+        h = torch.relu(self.norm1(h))  # [I, E, C]
+        y = self.b2.sum(0).expand(h.shape[1], -1)  # [E, C]
+        for h_i, w2_i in zip(h.unbind(0), self.w2.unbind(0), strict=True):
+            y = torch.addmm(y, h_i, w2_i)  # [E, C]
+        return self.out(y).reshape(*lead, -1)  # [..., C]
 
 
 @torch.no_grad()
