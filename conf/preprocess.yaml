@@ -34,5 +34,6 @@ scene:
   max_map_tokens: 1024     # paper: 1024 map tokens
   segment_length: 25.0     # metres, paper: <= 25 m per map token
   points_per_token: 11
-  heading_weight: 1.0      # inverse kinematics cost: |dp|^2 + w_h dh^2 + w_v dv^2
+  heading_weight: 10.0     # inverse kinematics cost: |dp|^2 + w_h dh^2 + w_v dv^2; 10 keeps the
+                           #   yaw labels from oscillating (kinematics.DEFAULT_HEADING_WEIGHT)
   speed_weight: 0.01

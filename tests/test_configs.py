@@ -139,3 +139,22 @@ def test_schema_rejects_unknown_top_level_key_from_a_file(tmp_path: Path) -> Non
     assert "tsk_name" in str(info.value)
     with pytest.raises(ValidationError):
         OmegaConf.merge(schema, {"train": "maybe"})
+
+
+def test_the_labellers_yaml_defaults_are_the_codes(compose_cfg) -> None:
+    """One home for the labeller's weights: conf/preprocess.yaml states kinematics' defaults."""
+    from drope_traj.data.scene import SceneConfig
+    from drope_traj.kinematics import DEFAULT_HEADING_WEIGHT, DEFAULT_SPEED_WEIGHT
+    from drope_traj.model.closed_loop import ClosedLoopTraining
+    from drope_traj.model.recovery import LateralRecovery
+
+    scene = compose_cfg("preprocess").scene
+    assert (scene.heading_weight, scene.speed_weight) == (
+        DEFAULT_HEADING_WEIGHT,
+        DEFAULT_SPEED_WEIGHT,
+    )
+    for made in (SceneConfig(), ClosedLoopTraining(), LateralRecovery()):
+        assert (made.heading_weight, made.speed_weight) == (
+            scene.heading_weight,
+            scene.speed_weight,
+        )

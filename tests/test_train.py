@@ -610,10 +610,10 @@ def test_training_labels_must_weigh_errors_as_the_shards_labeller_did(
     the shards' manifest is refused before training, naming the override."""
     recovery = (
         "model.recovery={_target_: drope_traj.model.recovery.HeadingRecovery,"
-        "probability: 0.25,heading_weight: 10.0}"
+        "probability: 0.25,heading_weight: 1.0}"
     )
     args = [*two_steps_with_last_checkpoint(data_root, tmp_path / "ck"), recovery]
-    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=1\.0"):
+    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=10\.0"):
         train(compose_cfg("train", args))
 
 
@@ -627,7 +627,7 @@ def test_training_labels_take_the_shards_labeller_weights_when_left_out(
         shutil.copytree(data_root / split, root / split)
     manifest_path = root / "train" / "manifest.json"
     manifest = json.loads(manifest_path.read_text())
-    manifest["config"]["scene"]["heading_weight"] = 10.0  # as `scene.heading_weight=10` writes it
+    manifest["config"]["scene"]["heading_weight"] = 1.0  # as `scene.heading_weight=1` writes it
     manifest_path.write_text(json.dumps(manifest))
     parts = [
         "model.recovery={_target_: drope_traj.model.recovery.HeadingRecovery,probability: 0.25}",
@@ -637,9 +637,9 @@ def test_training_labels_take_the_shards_labeller_weights_when_left_out(
     label_weights_from_shards(cfg, hydra.utils.instantiate(cfg.data))
     for part in ("recovery", "closed_loop"):
         built = hydra.utils.instantiate(cfg.model[part])
-        assert (built.heading_weight, built.speed_weight) == (10.0, 0.01)
-    cfg.model.recovery.heading_weight = 1.0  # set by hand, against the manifest
-    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=10\.0 or leave"):
+        assert (built.heading_weight, built.speed_weight) == (1.0, 0.01)
+    cfg.model.recovery.heading_weight = 10.0  # set by hand, against the manifest
+    with pytest.raises(UsageError, match=r"pass model\.recovery\.heading_weight=1\.0 or leave"):
         label_weights_from_shards(cfg, hydra.utils.instantiate(cfg.data))
 
 

@@ -38,6 +38,15 @@ from drope_traj.layout import TOKEN_DT, TOKEN_STRIDE
 
 _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
 
+#: The labeller's cost weights, one home for every default (preprocessing's ``SceneConfig``,
+#: recovery and closed-loop relabelling, ``conf/preprocess.yaml``): ``|dp|^2 + w_h dh^2 +
+#: w_v dv^2`` in m^2, with w_h in m^2/rad^2 and w_v in m^2/(m/s)^2. At w_h = 1 the one-step
+#: labeller mends centimetres of position with yaw-rate swings (lag-1 autocorrelation of the
+#: yaw residual -0.54 on generated and real scenes, a limit cycle it never leaves); at 10 it is
+#: -0.11 / -0.05 for 0.035 / 0.080 m replay error at 8 s (results/kinematics.md, "Tokens").
+DEFAULT_HEADING_WEIGHT = 10.0
+DEFAULT_SPEED_WEIGHT = 0.01
+
 
 def wrap_angle(angle: torch.Tensor, pi: float = math.pi) -> torch.Tensor:
     """Wrap angles to ``[-pi, pi)`` with a floor-mod, as ``(a + pi) % 2pi - pi`` does.
@@ -427,8 +436,8 @@ def action_costs(
     target: torch.Tensor,
     agent_type: torch.Tensor,
     space: ActionSpace,
-    heading_weight: float = 1.0,
-    speed_weight: float = 0.01,
+    heading_weight: float = DEFAULT_HEADING_WEIGHT,
+    speed_weight: float = DEFAULT_SPEED_WEIGHT,
 ) -> torch.Tensor:
     """Cost of every action from ``state [..., 4]`` towards ``target [..., 4]``: ``[..., V]``.
 
@@ -452,8 +461,8 @@ def infer_actions(
     agent_type: torch.Tensor,
     space: ActionSpace,
     reset: torch.Tensor | None = None,
-    heading_weight: float = 1.0,
-    speed_weight: float = 0.01,
+    heading_weight: float = DEFAULT_HEADING_WEIGHT,
+    speed_weight: float = DEFAULT_SPEED_WEIGHT,
 ) -> InferredActions:
     """Closed-loop action labels from logged 2 Hz states.
 
@@ -510,6 +519,8 @@ def infer_actions(
 
 
 __all__ = [
+    "DEFAULT_HEADING_WEIGHT",
+    "DEFAULT_SPEED_WEIGHT",
     "ActionSpace",
     "InferredActions",
     "TypeDynamics",

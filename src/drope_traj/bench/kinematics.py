@@ -27,6 +27,7 @@ import json
 import logging
 import math
 import platform
+import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -34,15 +35,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drope_traj.data.scene import SceneConfig
+from drope_traj.data.scene import SceneConfig, build_scene
+from drope_traj.fileio import atomic_write_text
 from drope_traj.kinematics import (
     ActionSpace,
     TypeDynamics,
+    action_costs,
     infer_actions,
     speed_along_heading,
     wrap_angle,
 )
-from drope_traj.layout import TOKEN_STRIDE, WOMD_CURRENT_INDEX
+from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
@@ -267,6 +270,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pedestrian-grid", action="store_true", help="also sweep pedestrian scalings"
     )
+    parser.add_argument(
+        "--tokens",
+        action="store_true",
+        help="instead: labels against the network's tokens (log vs reconstruction), per weight",
+    )
+    parser.add_argument(
+        "--heading-weights", type=float, nargs="+", default=[1.0, 10.0], help="with --tokens"
+    )
     parser.add_argument("--out", default="results/kinematics", help="output path stem")
 
 
@@ -277,6 +288,8 @@ def run(args: argparse.Namespace) -> int:
         scenarios.append(sc)
         if len(scenarios) >= args.max_scenarios:
             break
+    if args.tokens:
+        return run_tokens(args, scenarios)
     t0 = time.perf_counter()
     rows = summarise(
         collect(scenarios, space, args.heading_weight, args.speed_weight), args.moving_min_distance
@@ -335,3 +348,257 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {csv_path}")
     return 0
+
+
+# --- tokens against labels (issue: train on the states the policy will drive) ------------------
+
+#: Logged yaw rates (rad/s) below this are "straight", above ``_TURN`` a turn.
+_STRAIGHT, _TURN = 0.02, 0.1
+
+
+def _lag1(x: np.ndarray, pair: np.ndarray) -> float:
+    """Correlation of ``x[:, t]`` with ``x[:, t + 1]`` over the pairs where ``pair [N, T-1]``."""
+    a, b = x[:, :-1][pair], x[:, 1:][pair]
+    if len(a) < 3 or a.std() == 0 or b.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def token_diagnostics(
+    scenarios: list[ScenarioArrays],
+    space: ActionSpace,
+    heading_weight: float,
+    speed_weight: float,
+    seed: int = 0,
+) -> dict[str, float]:
+    """What the network's tokens say about its labels, on moving vehicles, for both contracts.
+
+    Scenes are built by preprocessing itself (``build_scene``). For the tokens of shard format 2
+    (the logged states) and of format 3 (the labels' reconstruction, ``agent_pos`` & co):
+
+    * ``best_<tokens>_{straight,turn}``: share of labels that are the best action (the labeller's
+      cost) from the token's own state towards the next logged state;
+    * ``chained_<tokens>``: share of chained transitions where stepping the token with its label
+      lands within 1 cm and 1 mrad of the next token.
+
+    Of the labels themselves (the same under both contracts): the lag-1 autocorrelation of the
+    yaw-rate label minus the logged yaw rate, and the drift of replaying a moving vehicle's future
+    labels from the current step at 4 / 8 s, as labelled (the feedback visible: what a policy that
+    reads the reconstruction can reproduce) and with each agent's yaw residuals in a random order
+    (the feedback hidden: what a policy that cannot see why a label turns samples).
+    """
+    config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
+    rng = np.random.default_rng(seed)
+    counts: dict[str, list[float]] = {}
+
+    def add(key: str, values: np.ndarray) -> None:
+        counts.setdefault(key, []).extend(np.asarray(values, dtype=np.float64).ravel().tolist())
+
+    residuals, pairs, visible, hidden = [], [], [], []
+    c = TOKEN_CURRENT_STEP
+    for sc in scenarios:
+        s = build_scene(sc, space, config, "", 0)
+        valid, label = s["agent_valid"], s["action"].astype(np.int64)  # [A, T]
+        log_pos = s["agent_log_pos"].astype(np.float64)
+        log_heading = s["agent_log_heading"].astype(np.float64)
+        first = valid.argmax(-1)
+        last = valid.shape[1] - 1 - valid[:, ::-1].argmax(-1)
+        rows = np.arange(len(valid))
+        moved = np.linalg.norm(log_pos[rows, last] - log_pos[rows, first], axis=-1)
+        moving = (s["agent_type"] == ObjectType.VEHICLE) & (moved >= 2.0) & valid.any(-1)
+        types = torch.from_numpy(
+            np.broadcast_to(s["agent_type"][:, None], label.shape).astype(np.int64)
+        )
+        log_yaw = np.angle(np.exp(1j * np.diff(log_heading, axis=1))) / space.dt  # [A, T - 1]
+        labelled = (label[:, :-1] >= 0) & moving[:, None]  # [A, T - 1]
+        accel, yaw = space.decode(torch.from_numpy(label[:, :-1]), types[:, :-1], torch.float64)
+        log_state = np.concatenate(
+            (log_pos, log_heading[..., None], s["agent_log_speed"][..., None]), axis=-1
+        ).astype(np.float64)
+        token_state = np.concatenate(
+            (s["agent_pos"], s["agent_heading"][..., None], s["agent_speed"][..., None]), axis=-1
+        ).astype(np.float64)
+        a_idx, t_idx = np.nonzero(labelled)
+        if len(a_idx) == 0:
+            continue
+        straight = np.abs(log_yaw[a_idx, t_idx]) < _STRAIGHT
+        turn = np.abs(log_yaw[a_idx, t_idx]) > _TURN
+        chained = t_idx + 1 != c
+        target = torch.from_numpy(log_state[a_idx, t_idx + 1])
+        kinds = types[a_idx, t_idx]
+        for name, states in (("log", log_state), ("reconstruction", token_state)):
+            here = torch.from_numpy(states[a_idx, t_idx])
+            cost = action_costs(here, target, kinds, space, heading_weight, speed_weight)
+            best = cost.argmin(-1).numpy() == label[a_idx, t_idx]
+            add(f"best_{name}_straight", best[straight])
+            add(f"best_{name}_turn", best[turn])
+            stepped = space.step(here, torch.from_numpy(label[a_idx, t_idx]), kinds).numpy()
+            nxt = states[a_idx, t_idx + 1]
+            close = (np.linalg.norm(stepped[:, :2] - nxt[:, :2], axis=-1) < 0.01) & (
+                np.abs(np.angle(np.exp(1j * (stepped[:, 2] - nxt[:, 2])))) < 1e-3
+            )
+            add(f"chained_{name}", close[chained])
+        residual = np.where(labelled, yaw.numpy() - log_yaw, 0.0)  # [A, T - 1]
+        residuals.append(residual)
+        pairs.append(labelled[:, :-1] & labelled[:, 1:])
+        # replay of the future labels from the current step
+        full = moving & valid[:, c:].all(-1)
+        for a in np.nonzero(full)[0]:
+            state0 = torch.from_numpy(log_state[a, c])
+            future = torch.from_numpy(label[a, c:-1])
+            kind = types[a, 0]
+            acc_f, yaw_f = space.decode(future, kind, torch.float64)
+            truth = log_pos[a, c + 1 :]
+            path = space.integrate(state0, acc_f[None], yaw_f[None], kind[None])[0]
+            path = path[space.substeps - 1 :: space.substeps, :2].numpy()
+            visible.append(np.linalg.norm(path - truth, axis=-1))
+            shuffled = torch.from_numpy(
+                log_yaw[a, c:] + rng.permutation(residual[a, c:])
+            )  # hidden feedback
+            path = space.integrate(state0, acc_f[None], shuffled[None], kind[None])[0]
+            path = path[space.substeps - 1 :: space.substeps, :2].numpy()
+            hidden.append(np.linalg.norm(path - truth, axis=-1))
+    out = {key: float(np.mean(v)) if v else float("nan") for key, v in counts.items()}
+    out.update({f"n_{key}": len(v) for key, v in counts.items()})
+    if residuals:
+        res = np.concatenate(residuals)
+        out["yaw_residual_lag1"] = _lag1(res, np.concatenate(pairs))
+    for name, drift in (("visible", visible), ("hidden", hidden)):
+        d = np.stack(drift) if drift else np.full((1, 16), np.nan)  # [N, 16]
+        out[f"drift_{name}_4s"] = float(d[:, 7].mean())
+        out[f"drift_{name}_8s"] = float(d[:, 15].mean())
+    out["n_replayed"] = len(visible)
+    return out
+
+
+def run_tokens(args: argparse.Namespace, scenarios: list[ScenarioArrays]) -> int:
+    """``--tokens``: :func:`token_diagnostics` per heading weight, as JSON and a Markdown table."""
+    space = ActionSpace.from_grid()
+    started = time.perf_counter()
+    rows = {}
+    for weight in args.heading_weights:
+        rows[f"{weight:g}"] = token_diagnostics(scenarios, space, weight, args.speed_weight)
+        rows[f"{weight:g}"].update(
+            {
+                f"anchor_{k}": v
+                for k, v in anchor_diagnostics(scenarios, space, weight, args.speed_weight).items()
+            }
+        )
+    out = Path(args.out)
+    stem = out.with_name(f"{out.name}_tokens_{args.label}")
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "command": "drope-bench kinematics " + " ".join(sys.argv[2:]),
+        "scenarios": len(scenarios),
+        "speed_weight": args.speed_weight,
+        "seconds": round(time.perf_counter() - started, 1),
+        "machine": platform.platform(),
+        "by_heading_weight": rows,
+    }
+    atomic_write_text(stem.with_suffix(".json"), json.dumps(payload, indent=1) + "\n")
+    lines = [
+        f"Command: `{payload['command']}` ({len(scenarios)} scenarios, moving vehicles).",
+        "",
+        "| heading weight | label = best from the token, straight / turn: log tokens (format 2) "
+        "| reconstruction tokens (format 3) | token + label = next token within 1 cm / 1 mrad: "
+        "log | reconstruction | yaw-residual lag-1 autocorrelation | replay drift 4 / 8 s, "
+        "feedback visible (m) | hidden (m) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for weight, r in rows.items():
+        lines.append(
+            f"| {weight} | {r['best_log_straight']:.1%} / {r['best_log_turn']:.1%} "
+            f"| {r['best_reconstruction_straight']:.1%} / {r['best_reconstruction_turn']:.1%} "
+            f"| {r['chained_log']:.1%} | {r['chained_reconstruction']:.1%} "
+            f"| {r['yaw_residual_lag1']:+.2f} "
+            f"| {r['drift_visible_4s']:.3f} / {r['drift_visible_8s']:.3f} "
+            f"| {r['drift_hidden_4s']:.3f} / {r['drift_hidden_8s']:.3f} |"
+        )
+    lines += [
+        "",
+        "The map anchor's lane for the valid tokens of moving vehicles (reconstruction / log):",
+        "",
+        "| heading weight | tokens | bike lane | other direction | mean abs lateral offset (m) "
+        "| mean abs heading error (rad) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for weight, r in rows.items():
+        cells = [
+            f"{r[f'anchor_{k}_reconstruction']:.{d}} / {r[f'anchor_{k}_log']:.{d}}"
+            for k, d in (
+                ("bike_lane", "2%"),
+                ("other_direction", "2%"),
+                ("abs_lateral_m", "3f"),
+                ("abs_heading_error_rad", "4f"),
+            )
+        ]
+        lines.append(f"| {weight} | {r['anchor_n_tokens']} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n"
+    atomic_write_text(stem.with_suffix(".md"), text)
+    print(text)
+    return 0
+
+
+#: WOMD ``LaneCenter.LaneType`` of bike lanes.
+_BIKE_LANE = 3
+
+
+def anchor_diagnostics(
+    scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float, speed_weight: float
+) -> dict[str, float]:
+    """Which lane the map anchor picks for moving vehicles' tokens, and what ``lane_error`` reads.
+
+    Over the valid tokens of moving vehicles: the share whose anchor lane is a bike lane, runs
+    the other way (direction more than 90 degrees off the token's heading), and the mean absolute
+    lateral offset and heading error against it (what ``model.net.lane_error`` feeds, before its
+    tanh), for the reconstruction tokens and for the log.
+    """
+    from drope_traj.data.collate import collate_scenes
+    from drope_traj.nn.encoders import MapInputs
+    from drope_traj.nn.map_anchor import MapPoints, nearest_lane
+
+    config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
+    sums: dict[str, list[float]] = {}
+    for sc in scenarios:
+        batch = collate_scenes([build_scene(sc, space, config, "", 0)])
+        mp = MapPoints.from_map_inputs(
+            MapInputs(
+                points=batch.map_points,
+                kind=batch.map_kind,
+                subtype=batch.map_subtype,
+                light=batch.map_light[:, :, 0],
+                pos=batch.map_pos,
+                heading=batch.map_heading,
+                mask=batch.map_mask,
+            )
+        )
+        valid = batch.agent_valid[0]  # [A, T]
+        log_pos = batch.agent_log_pos[0]
+        moved = (log_pos[:, -1] - log_pos[:, 0]).norm(dim=-1)
+        moving = (batch.agent_type[0] == ObjectType.VEHICLE) & (moved >= 2.0) & valid.all(-1)
+        if not moving.any():
+            continue
+        for name, pos, heading in (
+            ("reconstruction", batch.agent_pos[0], batch.agent_heading[0]),
+            ("log", log_pos, batch.agent_log_heading[0]),
+        ):
+            p, h = pos[moving].reshape(1, -1, 2), heading[moving].reshape(1, -1)
+            lane = nearest_lane(p, h, mp)
+            ok = lane.found[0]
+            own = torch.stack((torch.cos(h[0]), torch.sin(h[0])), -1)  # [Q, 2]
+            d = lane.direction[0]
+            lateral = d[:, 0] * (p[0, :, 1] - lane.point[0, :, 1]) - d[:, 1] * (
+                p[0, :, 0] - lane.point[0, :, 0]
+            )
+            turned = torch.atan2(d[:, 0] * own[:, 1] - d[:, 1] * own[:, 0], (d * own).sum(-1))
+            bike = batch.map_subtype[0].gather(0, lane.token[0]) == _BIKE_LANE
+            for key, v in (
+                ("bike_lane", bike.double()),
+                ("other_direction", ((d * own).sum(-1) < 0).double()),
+                ("abs_lateral_m", lateral.abs()),
+                ("abs_heading_error_rad", turned.abs()),
+            ):
+                sums.setdefault(f"{key}_{name}", []).extend(v[ok].tolist())
+    return {k: float(np.mean(v)) for k, v in sums.items()} | {
+        "n_tokens": len(sums.get("bike_lane_log", []))
+    }

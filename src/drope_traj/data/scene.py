@@ -46,7 +46,12 @@ import numpy as np
 import torch
 
 from drope_traj.data.schema import SCHEMA
-from drope_traj.kinematics import ActionSpace, infer_actions
+from drope_traj.kinematics import (
+    DEFAULT_HEADING_WEIGHT,
+    DEFAULT_SPEED_WEIGHT,
+    ActionSpace,
+    infer_actions,
+)
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS, TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
@@ -76,8 +81,8 @@ class SceneConfig:
     max_map_tokens: int = 1024
     segment_length: float = 25.0
     points_per_token: int = 11
-    heading_weight: float = 1.0
-    speed_weight: float = 0.01
+    heading_weight: float = DEFAULT_HEADING_WEIGHT
+    speed_weight: float = DEFAULT_SPEED_WEIGHT
 
     def __post_init__(self) -> None:
         if self.max_agents < 1 or self.max_map_tokens < 1 or self.points_per_token < 2:

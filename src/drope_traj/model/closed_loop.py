@@ -27,7 +27,12 @@ import torch
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
-from drope_traj.kinematics import ActionSpace, action_costs
+from drope_traj.kinematics import (
+    DEFAULT_HEADING_WEIGHT,
+    DEFAULT_SPEED_WEIGHT,
+    ActionSpace,
+    action_costs,
+)
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import logged_states, state_tokens
@@ -49,8 +54,8 @@ class ClosedLoopTraining:
     """
 
     top_k: int = 5
-    heading_weight: float = 1.0
-    speed_weight: float = 0.01
+    heading_weight: float = DEFAULT_HEADING_WEIGHT
+    speed_weight: float = DEFAULT_SPEED_WEIGHT
 
     def __post_init__(self) -> None:
         if self.top_k < 1:

@@ -31,7 +31,13 @@ import torch
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.errors import ConfigValueError
-from drope_traj.kinematics import ActionSpace, infer_actions, wrap_angle
+from drope_traj.kinematics import (
+    DEFAULT_HEADING_WEIGHT,
+    DEFAULT_SPEED_WEIGHT,
+    ActionSpace,
+    infer_actions,
+    wrap_angle,
+)
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT
 from drope_traj.womd.arrays import ObjectType
 
@@ -69,8 +75,8 @@ class _Recovery(ABC):
     min_recovery_steps: int = 4
     max_recovery_steps: int = 8
     min_speed_mps: float = 2.0
-    heading_weight: float = 1.0
-    speed_weight: float = 0.01
+    heading_weight: float = DEFAULT_HEADING_WEIGHT
+    speed_weight: float = DEFAULT_SPEED_WEIGHT
     label_weight: float = 1.0
     seed: int = 0
 
