@@ -12,6 +12,7 @@ import functools
 import logging
 import os
 import pickle
+import re
 import sys
 import warnings
 import zipfile
@@ -139,7 +140,11 @@ def classify(exc: BaseException) -> tuple[int, str] | None:
     if "Original Traceback" in text:  # a DataLoader worker's error of a kind classified above
         last = [ln.strip() for ln in text.splitlines() if ln.strip()][-1]
         if last.split(":", 1)[0].endswith(("ShardError", "TFRecordError", "SceneError")):
-            return EXIT_DATA, one_line(text)
+            # the worker's OSError survives only as text: "[Errno 13] Permission denied: ..."
+            found = re.search(r"\[Errno (\d+)\]", last)
+            if found is None:
+                return EXIT_DATA, one_line(text)
+            return (EXIT_IO if int(found[1]) in _IO_ERRNOS else EXIT_USAGE), one_line(text)
     return None
 
 

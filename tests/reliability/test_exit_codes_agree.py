@@ -70,3 +70,22 @@ def test_render_onto_a_read_only_file_system_is_usage(tmp_path: Path, capsys, mo
     [line] = capsys.readouterr().err.splitlines()
     assert line.startswith("drope-womd: error: ") and "Read-only file system" in line
     assert str(out) in line and list(out.parent.iterdir()) == []
+
+
+def test_a_loader_workers_unreadable_shard_is_usage_too() -> None:
+    """With ``data.num_workers > 0`` the worker's error arrives as text; its errno still rules."""
+    from drope_traj.errors import EXIT_DATA, EXIT_IO
+    from drope_traj.hydra_utils import classify
+
+    def wrapped(last: str) -> RuntimeError:
+        return RuntimeError(
+            "Caught ShardError in DataLoader worker process 0.\n"
+            "Original Traceback (most recent call last):\n"
+            '  File "x.py", line 1, in f\n    g()\n'
+            f"drope_traj.data.shards.ShardError: {last}\n"
+        )
+
+    denied = "cannot open shard a.tar: [Errno 13] Permission denied: 'a.tar'"
+    assert classify(wrapped(denied)) == (EXIT_USAGE, denied)
+    assert classify(wrapped("corrupt shard a.tar: [Errno 5] Input/output error"))[0] == EXIT_IO
+    assert classify(wrapped("corrupt shard a.tar: unexpected end of data"))[0] == EXIT_DATA
