@@ -62,17 +62,28 @@ def test_lightnings_logger_advert_is_dropped_and_its_other_lines_kept(caplog) ->
     log = logging.getLogger(ADVERT_LOGGERS[0])
     assert len(log.filters) == 1
     with caplog.at_level(logging.INFO, logger=ADVERT_LOGGERS[0]):
-        log.info("💡 Tip: For seamless cloud logging, try installing [litlogger](https://...)")
+        for tip in (
+            "💡 Tip: For seamless cloud logging and experiment tracking, try installing "
+            "[litlogger](https://pypi.org/project/litlogger/) to enable LitLogger, ...",
+            "💡 Tip: For seamless cloud uploads and versioning, try installing "
+            "[litmodels](https://pypi.org/project/litmodels/) to enable LitModelCheckpoint, ...",
+        ):
+            log.info(tip)
         log.info("GPU available: False, used: False")
-    assert [r.getMessage() for r in caplog.records] == ["GPU available: False, used: False"]
+        log.info("💡 Tip: a tip that is not an advert")
+    assert [r.getMessage() for r in caplog.records] == [
+        "GPU available: False, used: False",
+        "💡 Tip: a tip that is not an advert",
+    ]
 
 
 def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
     tmp_path: Path,
 ) -> None:
-    """``drope-train experiment=quickstart`` cut to tiny, output to a pipe as in ``> log 2>&1``:
-    progress lines with an ETA, no filtered warning or advert, and Lightning's warning about
-    the user's own settings (fewer batches than the logging interval) still there."""
+    """``drope-train`` then ``drope-eval``, ``experiment=quickstart`` cut to tiny, output to a
+    pipe as in ``make quickstart > log 2>&1``: progress lines with an ETA, no filtered warning or
+    advert, and Lightning's warning about the user's own settings (fewer batches than the
+    logging interval) still there."""
     node = OmegaConf.merge(
         OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
         OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
@@ -80,10 +91,7 @@ def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
     space = hydra.utils.instantiate(node)
     for split, n in (("train", 12), ("val", 4), ("test", 4)):
         make_split(tmp_path, split, n, space)
-    cmd = [
-        sys.executable,
-        "-m",
-        "drope_traj.train",
+    tiny = [
         "experiment=quickstart",
         f"paths.data_dir={tmp_path}",
         f"data.train_dir={tmp_path / 'train'}",
@@ -94,22 +102,38 @@ def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
         "model.net.dim=32",
         "model.net.num_layers=1",
         "model.num_eval_rollouts=2",
-        "trainer.max_steps=4",
-        "trainer.val_check_interval=4",
-        "test=true",
-        "callbacks.progress_log.first_after=1",
         "extras.print_config=false",
-        f"hydra.run.dir={tmp_path / 'run'}",
     ]
     env = {**os.environ, "PROJECT_ROOT": str(tmp_path), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out[-3000:]
-    for message, _, _ in WARNINGS:
-        assert not re.search(message, out), message
-    assert "litlogger" not in out
+
+    def run(app: str, *overrides: str) -> str:
+        cmd = [sys.executable, "-m", app, *tiny, *overrides]
+        proc = subprocess.run(
+            cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600
+        )
+        out = proc.stdout + proc.stderr
+        assert proc.returncode == 0, out[-3000:]
+        for message, _, _ in WARNINGS:
+            assert not re.search(message, out), message
+        assert "💡 Tip" not in out and "litlogger" not in out and "litmodels" not in out
+        return out
+
+    out = run(
+        "drope_traj.train",
+        "trainer.max_steps=4",
+        "trainer.val_check_interval=4",
+        "callbacks.progress_log.first_after=1",
+        f"hydra.run.dir={tmp_path / 'train'}",
+    )
     assert "smaller than the logging interval" in out  # the user's concern (log_every_n_steps)
     assert re.search(r"train: 2/4 steps \(50 %\), loss [\d.]+, .*ETA \d\d:\d\d", out), out[-3000:]
     assert re.search(r"train: 4/4 steps \(100 %\)", out)
-    assert re.search(r"test: 2/4 scenes \(50 %\), .*ETA", out)
+    out = run(
+        "drope_traj.eval",
+        f"ckpt_path={tmp_path / 'train' / 'checkpoints' / 'last.ckpt'}",
+        "num_pictures=0",
+        "gif=false",
+        f"hydra.run.dir={tmp_path / 'eval'}",
+    )
+    assert re.search(r"test: 2/4 scenes \(50 %\), .*ETA \d\d:\d\d", out), out[-3000:]
     assert re.search(r"test: 4/4 scenes \(100 %\)", out)

@@ -31,16 +31,19 @@ WARNINGS: tuple[tuple[str, type[Warning], str], ...] = (
     ),
 )
 
-#: Loggers whose advertisement lines are dropped (Lightning's "Tip: ... litlogger" at start-up).
+#: Loggers whose advertisement lines are dropped: Lightning's start-up tips to install its cloud
+#: logger (every training run) and its cloud checkpointing (every ``Trainer.test`` without fit).
 ADVERT_LOGGERS = ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero")
+#: The packages those tips advertise, as the tips link them.
+ADVERTISED = ("[litlogger](https://pypi.org/", "[litmodels](https://pypi.org/")
 
 
 class _DropAdverts(logging.Filter):
-    """Drop Lightning's tip that advertises its cloud logger."""
+    """Drop Lightning's tips that advertise its cloud services; keep its other lines."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
-        return not ("Tip:" in message and "litlogger" in message)
+        return not (message.startswith("💡 Tip:") and any(a in message for a in ADVERTISED))
 
 
 _ADVERTS = _DropAdverts()
@@ -56,4 +59,4 @@ def quiet_third_party() -> None:
             logger.addFilter(_ADVERTS)
 
 
-__all__ = ["ADVERT_LOGGERS", "WARNINGS", "quiet_third_party"]
+__all__ = ["ADVERTISED", "ADVERT_LOGGERS", "WARNINGS", "quiet_third_party"]
