@@ -24,7 +24,8 @@ $(VENV)/.installed: pyproject.toml
 	@# pip compiles the bytecode of its ~30 000 files one by one; compileall uses every core
 	@# (set-up 70 -> 59 s on 2 cores, results/quickstart_time.md). The few files that are not
 	@# Python 3.11 (torch's py312 test helpers) fail to compile, as under pip: hence "|| true".
-	$(PY) -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
+	@# SUMO's bundled contributed tools raise SyntaxWarnings ("is" with a literal) when compiled.
+	$(PY) -W ignore::SyntaxWarning -m compileall -q -j 0 $(VENV)/lib > /dev/null || true
 	touch $@
 
 # Main job: generate -> preprocess -> train -> closed-loop eval -> metrics table + pictures.
