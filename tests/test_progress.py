@@ -41,6 +41,14 @@ def test_plain_lines_at_the_first_update_then_at_most_every_every_s_and_at_the_e
             "preprocess train: 9/10 files (90 %)",  # close(): the state at the end
         ]
         caplog.clear()
+        with Progress(2, "preprocess val", "file", log=log, tty=False) as bar:
+            bar.update(extra="128 scenes written")
+        assert (
+            caplog.records[0]
+            .getMessage()
+            .startswith("preprocess val: 1/2 files (50 %), 128 scenes written, ")
+        )
+        caplog.clear()
         with Progress(3, "quiet", "file", log=log, tty=False, disable=True) as bar:
             bar.update(3)
         assert not caplog.records

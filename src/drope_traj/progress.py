@@ -94,6 +94,7 @@ class Progress:
         self.total, self.desc, self.unit, self.every_s = total, desc, unit, every_s
         self.log = log or logging.getLogger(__name__)
         self.done = 0
+        self.extra = ""
         self.disable = disable
         self._start = self._last = time.perf_counter()
         self._lines = 0
@@ -101,9 +102,16 @@ class Progress:
         use_bar = is_tty(sys.stderr) if tty is None else tty
         self._bar = tqdm(total=total, desc=desc, unit=unit) if use_bar and not disable else None
 
-    def update(self, n: int = 1) -> None:
-        """Count ``n`` more units done; write a line if one is due."""
+    def update(self, n: int = 1, extra: str | None = None) -> None:
+        """Count ``n`` more units done; write a line if one is due.
+
+        ``extra`` (e.g. ``"256 scenes"``) stands beside the count from now on.
+        """
         self.done += n
+        if extra is not None:
+            self.extra = extra
+            if self._bar is not None:
+                self._bar.set_postfix_str(extra, refresh=False)
         if self._bar is not None:
             self._bar.update(n)
             return
@@ -113,9 +121,8 @@ class Progress:
 
     def line(self) -> str:
         """The current plain line."""
-        return progress_line(
-            self.desc, self.done, self.total, time.perf_counter() - self._start, self.unit
-        )
+        elapsed = time.perf_counter() - self._start
+        return progress_line(self.desc, self.done, self.total, elapsed, self.unit, extra=self.extra)
 
     def _write(self, now: float) -> None:
         if self.disable:

@@ -403,13 +403,13 @@ def preprocess(
             results = []
             for task in tasks:
                 results.append(process_file(task))
-                bar.update()
+                bar.update(extra=f"{sum(r['written'] for r in results)} scenes written")
         else:
             with mp.get_context("spawn").Pool(min(num_workers, len(tasks))) as pool:
                 results = []
                 for res in pool.imap_unordered(process_file, tasks):
                     results.append(res)
-                    bar.update()
+                    bar.update(extra=f"{sum(r['written'] for r in results)} scenes written")
     finally:
         bar.close()
     written = sum(r["written"] for r in results)
