@@ -4,6 +4,9 @@
 apps exactly as a user would type them, so every step can also be re-run by hand: the commands are
 printed before they run. Generation and preprocessing resume, so a second run only trains and
 evaluates again. Outputs land under ``logs/quickstart/`` (checkpoints, metrics table, pictures).
+Without a terminal (``make quickstart > log 2>&1``) every long step writes plain progress lines
+(training's first, with its ETA, after 10 steps); the run ends with each stage's wall time and
+the total.
 """
 
 from __future__ import annotations
