@@ -228,9 +228,9 @@ def segment_softmax(scores: Tensor, segment: Tensor, num_segments: int) -> Tenso
     seg = segment[:, None].expand(-1, h)  # [E, H]
     top = scores.new_full((num_segments, h), -math.inf)  # [S, H]
     top = top.scatter_reduce(0, seg, scores.detach(), "amax", include_self=True)  # [S, H]
-    exp = torch.exp(scores - top[segment])  # [E, H]
+    exp = torch.exp(scores - top.index_select(0, segment))  # [E, H]
     total = exp.new_zeros(num_segments, h).index_add(0, segment, exp)  # [S, H]
-    return exp / total[segment]  # [E, H]
+    return exp / total.index_select(0, segment)  # [E, H]
 
 
 @dataclass
@@ -277,7 +277,9 @@ class RelativePoseEncoder(nn.Module):
         query, key = real_edges(
             pose_q[..., :2], pose_kv[..., :2], allowed, query_mask, self.k_neighbours
         )  # [E], [E]
-        rel = relative_pose(pose_q.flatten(0, 1)[query], pose_kv.flatten(0, 1)[key])  # [E, 3]
+        rel = relative_pose(
+            pose_q.flatten(0, 1).index_select(0, query), pose_kv.flatten(0, 1).index_select(0, key)
+        )  # [E, 3]
         embedding = None
         if self.embed is not None:
             r = self.embed(rel.to(self.embed.frequencies.dtype))  # [E, C]
@@ -372,11 +374,11 @@ class RPEAttention(PoseAttention):
         k = rearrange(k, "b h n d -> (b n) (h d)")  # [B*Nk, C]
         v = rearrange(v, "b h n d -> (b n) (h d)")  # [B*Nk, C]
         k_r, v_r = self.relative_kv(edges, q.dtype)  # [E, C] each
-        keys = rearrange(k[edges.key] + k_r, "e (h d) -> e h d", h=h)  # [E, H, D]
-        queries = rearrange(q[edges.query], "e (h d) -> e h d", h=h)  # [E, H, D]
+        keys = rearrange(k.index_select(0, edges.key) + k_r, "e (h d) -> e h d", h=h)  # [E, H, D]
+        queries = rearrange(q.index_select(0, edges.query), "e (h d) -> e h d", h=h)  # [E, H, D]
         scores = (queries * keys).sum(-1) / math.sqrt(d)  # [E, H]
         attn = self.attn_drop(segment_softmax(scores, edges.query, edges.num_queries))  # [E, H]
-        values = rearrange(v[edges.key] + v_r, "e (h d) -> e h d", h=h)  # [E, H, D]
+        values = rearrange(v.index_select(0, edges.key) + v_r, "e (h d) -> e h d", h=h)  # [E, H, D]
         out = q.new_zeros(edges.num_queries, h, d)  # [B*Nq, H, D]
         out = out.index_add(0, edges.query, attn[..., None] * values)  # [B*Nq, H, D]
         return rearrange(out, "(b n) h d -> b h n d", b=b)  # [B, H, Nq, D]
