@@ -1,0 +1,72 @@
+# @package _global_
+# Table 2 in the paper's setting: the paper's network (no map or neighbour anchor, no lane error),
+# rotary rows attending over every element (no attention radii), RPE over its 50 nearest keys,
+# on the converge setting's data (4 096 generated training scenes, 64 test scenes x 32 rollouts)
+# and batch; the paper's three rows x 3 seeds. The project's own setting (radii + anchors) is the
+# second table (experiment=converge with model/net/attention=...; results/ablation.md).
+# The same recipe for every row. Data (labelled with the default heading weight 10):
+#   drope-generate output_dir=data/converge/generated seed=100 splits.train.num_scenes=4096 \
+#     splits.val.num_scenes=64 splits.test.num_scenes=64
+#   for s in train val test; do drope-preprocess "input=data/converge/generated/$s/*.tfrecord*" \
+#     output_dir=data/converge/processed/$s num_workers=2; done
+#   drope-train experiment=paper_table2                    # all 9 jobs, one after the other
+#   drope-train experiment=paper_table2 'hydra.sweeper.params.model/net/attention=rpe' seed=0  # one job
+# Sized to finish a job inside one working session on 2 CPU cores (<= 2.5 h wall with its test):
+# RPE's step is several times head-by-head's on a CPU (results/train_step_rpe.md), so the schedule
+# is shorter than converge's 1 200 steps; the same for every row.
+defaults:
+  - override /data: generated
+  - override /model: head_by_head      # the backbone; the sweep swaps model/net/attention
+  - override /trainer: cpu
+  - override /logger: csv
+
+task_name: paper_table2
+tags: [paper, table2]
+test: true                             # score the best checkpoint (val/loss) on the test split
+
+paths:
+  data_dir: ${paths.root_dir}/data/converge
+
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      seed: 0,1,2                      # every row gets seed 0 before any gets seed 1
+      model/net/attention: rpe,intra_head,head_by_head
+
+data:
+  batch_size: 8
+  eval_batch_size: 8
+  num_workers: 1
+  val_subset: 32
+
+model:
+  net:
+    dim: 64                            # paper width
+    num_layers: 2
+    a2a_radius: null                   # the paper's attention: every element ...
+    a2m_radius: null
+    m2m_radius: null                   # ... and RPE's 50 nearest (model/net/attention/rpe.yaml)
+    map_anchor: false                  # the paper's network: the map only through attention
+    neighbour_anchor: false
+    lane_error: false
+  num_eval_rollouts: 32                # WOSAC's count
+  val_rollout_batches: 0               # teacher-forced validation; closed loop on the test split
+  realism:
+    _target_: drope_traj.metrics.SimAgentsRealism
+    config: "2025"
+    num_rollouts: ${model.num_eval_rollouts}
+
+callbacks:
+  model_checkpoint:
+    monitor: val/loss
+  rollout_pictures: null
+
+trainer:
+  max_epochs: -1
+  max_steps: 600
+  val_check_interval: 200
+  check_val_every_n_epoch: null
+  limit_val_batches: 4
+  log_every_n_steps: 20
+  limit_test_batches: 8                # 64 test scenes at eval_batch_size 8
