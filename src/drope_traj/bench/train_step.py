@@ -13,7 +13,9 @@ and the share of agent slots that hold an agent.
 Peak resident memory of the process only grows, so one process cannot tell the variants apart by
 it; ``--memory`` instead runs one more step under :class:`~drope_traj.bench.common.LiveBytes`
 and reports the peak of live tensor bytes that step creates (activations, saved tensors,
-gradients; parameters and optimiser state existed before it), on real tensors.
+gradients; parameters and optimiser state existed before it), on real tensors, beside the step's
+process CPU time (with one torch thread: the work done, which other processes' load on a shared
+machine stretches less than the wall time; the JSON always has it).
 
 A variant is a ``model/net/attention`` choice, or ``LABEL=CHOICE;OVERRIDE;...`` for a labelled
 row with extra train-config overrides of its own, e.g. a reference implementation beside the
@@ -109,12 +111,15 @@ def time_variant(
     loader = iter(datamodule.train_dataloader())
     batch = next(loader)
 
+    cpu_times: list[float] = []
+
     def step(b) -> float:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         optimizer.zero_grad(set_to_none=True)
         loss, _ = model.loss(b)
         loss.backward()
         optimizer.step()
+        cpu_times.append(time.process_time() - cpu_start)
         return time.perf_counter() - start
 
     step(batch)  # warm-up
@@ -123,6 +128,7 @@ def time_variant(
         times = [step(b) for b in timed]
     else:
         timed, times = [batch], [step(batch) for _ in range(repeats)]
+    cpu_times = cpu_times[1:]  # not the warm-up
     peak = None
     if memory:
         from drope_traj.bench.common import LiveBytes
@@ -139,6 +145,8 @@ def time_variant(
         "peak_bytes": peak,
         "step_s": statistics.median(times) if batches == 1 else statistics.fmean(times),
         "times_s": times,
+        "cpu_s": statistics.median(cpu_times) if batches == 1 else statistics.fmean(cpu_times),
+        "cpu_times_s": cpu_times,
         "batches": len(timed),
         "scene_s": sum(times) / scenes,
         "agent_fill": agents / slots,
@@ -193,13 +201,16 @@ def run(args: argparse.Namespace) -> int:
         ]
     elif args.memory:
         timing = "the first training batch of "
+        least_cpu = min(r["cpu_s"] for r in rows)
         header = [
-            "| variant | parameters | step (s) | vs fastest | peak step memory (MiB) |",
-            "|---|---|---|---|---|",
+            "| variant | parameters | step (s) | vs fastest | step CPU (s) | vs least CPU "
+            "| peak step memory (MiB) |",
+            "|---|---|---|---|---|---|---|",
         ]
         body = [
             f"| `{r['variant']}` | {r['parameters']:,} | {r['step_s']:.3f} "
-            f"| {r['step_s'] / fastest:.1f}x | {r['peak_bytes'] / 2**20:,.0f} |"
+            f"| {r['step_s'] / fastest:.1f}x | {r['cpu_s']:.3f} | {r['cpu_s'] / least_cpu:.1f}x "
+            f"| {r['peak_bytes'] / 2**20:,.0f} |"
             for r in rows
         ]
     else:
