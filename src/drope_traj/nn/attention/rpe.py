@@ -242,8 +242,7 @@ class Edges:
     key: Tensor  # [E] long, b * Nk + j
     num_queries: int  # B * Nq, the segments of the softmax
     pose: Tensor  # [E, 3] relative pose of each key seen from its query
-    embedding: Tensor | None  # [E, C] r_ij layer-normalised without affine; None = each layer
-    # embeds ``pose`` itself
+    embedding: Tensor | None  # [E, C] r_ij normalised (no affine), or None: layers embed pose
 
 
 class RelativePoseEncoder(nn.Module):
