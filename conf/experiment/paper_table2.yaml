@@ -1,19 +1,23 @@
 # @package _global_
 # Table 2 in the paper's setting: the paper's network (no map or neighbour anchor, no lane error),
 # rotary rows attending over every element (no attention radii), RPE over its 50 nearest keys,
-# on the converge setting's data (4 096 generated training scenes, 64 test scenes x 32 rollouts)
-# and batch; the paper's three rows x 3 seeds. The project's own setting (radii + anchors) is the
+# on the converge setting's scenes (4 096 generated training scenes, 64 test scenes x 32
+# rollouts); the paper's three rows x 3 seeds. The project's own setting (radii + anchors) is the
 # second table (experiment=converge with model/net/attention=...; results/ablation.md).
-# The same recipe for every row. Data (labelled with the default heading weight 10):
+# The same recipe for every row, sized so that an RPE job finishes inside one working session on
+# 2 CPU cores (<= 2.5 h wall with its test): without radii every real query fills its 50
+# neighbours, and RPE's step is 15.9x head-by-head's at 2 scenes x 256 map tokens (8.2 s on a
+# loaded host, results/train_step_dense.md; with the radii 4.2x). Hence 256 map tokens per scene
+# (as the paper's ablation scale of results/ablation_400.md), batch 4 and 600 steps (2 400 scenes
+# seen), not the converge setting's 1 024 tokens, batch 8 and 1 200 steps. Data (labelled with the
+# default heading weight 10):
 #   drope-generate output_dir=data/converge/generated seed=100 splits.train.num_scenes=4096 \
 #     splits.val.num_scenes=64 splits.test.num_scenes=64
 #   for s in train val test; do drope-preprocess "input=data/converge/generated/$s/*.tfrecord*" \
-#     output_dir=data/converge/processed/$s num_workers=2; done
+#     output_dir=data/converge_paper/processed/$s num_workers=2 scene.max_map_tokens=256; done
 #   drope-train experiment=paper_table2                    # all 9 jobs, one after the other
-#   drope-train experiment=paper_table2 'hydra.sweeper.params.model/net/attention=rpe' seed=0  # one job
-# Sized to finish a job inside one working session on 2 CPU cores (<= 2.5 h wall with its test):
-# RPE's step is several times head-by-head's on a CPU (results/train_step_rpe.md), so the schedule
-# is shorter than converge's 1 200 steps; the same for every row.
+#   drope-train experiment=paper_table2 'hydra.sweeper.params.model/net/attention=rpe' \
+#     hydra.sweeper.params.seed=0                          # one job
 defaults:
   - override /data: generated
   - override /model: head_by_head      # the backbone; the sweep swaps model/net/attention
@@ -25,7 +29,7 @@ tags: [paper, table2]
 test: true                             # score the best checkpoint (val/loss) on the test split
 
 paths:
-  data_dir: ${paths.root_dir}/data/converge
+  data_dir: ${paths.root_dir}/data/converge_paper
 
 hydra:
   mode: MULTIRUN
@@ -35,7 +39,7 @@ hydra:
       model/net/attention: rpe,intra_head,head_by_head
 
 data:
-  batch_size: 8
+  batch_size: 4
   eval_batch_size: 8
   num_workers: 1
   val_subset: 32
