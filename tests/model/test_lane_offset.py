@@ -143,3 +143,16 @@ def test_own_lane_offset_counts_a_lane_change_in_full_where_the_nearest_lane_sat
     nearest.update(pos, torch.zeros(b, 1, a, s), selected, _lanes(batch))
     assert float(nearest.compute()[-1]) < 1.0  # 4 m off its lane, 0.5 m from the next one
     assert set(OwnLaneOffset.at_horizons(own.compute())) == {"1s", "2s", "4s", "8s"}
+    # along the log's lane at another speed: no offset (the route, not the log's position)
+    slow = torch.stack((0.5 * x, torch.zeros_like(x)), -1)[:, None]
+    own.reset()
+    own.update(
+        slow,
+        selected,
+        _lanes(batch),
+        batch.map_feature,
+        log_pos,
+        torch.zeros(b, a, s),
+        torch.ones(b, a, s, dtype=torch.bool),
+    )
+    assert float(own.compute().abs().max()) < 1e-4

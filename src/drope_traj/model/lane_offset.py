@@ -3,9 +3,9 @@
 Two measures:
 
 * :class:`OwnLaneOffset` (``<stage>/own_lane_offset_<h>s``): the distance of each moving scored
-  vehicle, at every future step, to the lane its *logged* future position drives along at that
-  step (the whole lane polyline of that map feature, point-to-segment). The lane is fixed by the
-  log, so drifting into the neighbouring lane, a bike lane or the oncoming one counts in full, and
+  vehicle, at every future step, to the lanes its *logged* future drives along (the log's route:
+  whole lane polylines, point-to-segment). The lanes are fixed by the log, so drifting into the
+  neighbouring lane, a bike lane or the oncoming one, or turning elsewhere, counts in full, and
   nothing is clipped: it does not saturate.
 * :class:`LaneOffset` (``<stage>/lane_offset_<h>s``): the sideways distance to the nearest lane
   running the agent's own way, whichever lane that is. It saturates near half a lane width (a
@@ -36,8 +36,8 @@ __all__ = [
     "OWN_LANE_HORIZONS_S",
     "LaneOffset",
     "OwnLaneOffset",
+    "distance_to_lanes",
     "drifting_candidates",
-    "distance_to_feature",
 ]
 
 #: Horizons (seconds after the current step) that evaluation logs.
@@ -140,42 +140,40 @@ def _point_to_polyline(query: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
     return (q - foot).norm(dim=-1).flatten(-2).amin(-1)  # [...]
 
 
-def distance_to_feature(
-    pos: torch.Tensor,
-    feature: torch.Tensor,
-    mp: MapPoints,
-    map_feature: torch.Tensor,
-    num_candidates: int = 3,
+def distance_to_lanes(
+    pos: torch.Tensor, allowed: torch.Tensor, mp: MapPoints, num_candidates: int = 3
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Distance of ``pos [B, Q, 2]`` to the lane polyline of map feature ``feature [B, Q]``.
+    """Distance of ``pos [B, Q, 2]`` to the nearest polyline among the map tokens ``allowed
+    [B, Q, M]`` for each query.
 
-    Searched over the ``num_candidates`` tokens of that feature nearest by centre (tokens are at
-    most one segment long, so the nearest piece of the lane is among them).
+    Searched over the ``num_candidates`` allowed tokens nearest by centre (tokens are at most one
+    segment long, so the nearest piece of those lanes is among them).
 
     Returns:
-        ``(distance [B, Q] m, found [B, Q])``, found where the map holds a token of the feature.
+        ``(distance [B, Q] m, found [B, Q])``, found where some token is allowed.
     """
-    allowed = mp.is_lane[:, None, :] & (map_feature[:, None, :] == feature[..., None])  # [B, Q, M]
     d = torch.cdist(pos, mp.centre).masked_fill(~allowed, float("inf"))  # [B, Q, M]
     d, idx = d.topk(min(num_candidates, d.shape[-1]), dim=-1, largest=False)  # [B, Q, K]
     b, q, k = idx.shape
     p = mp.points.shape[2]
     pts = mp.points.reshape(b, -1, p * 2).gather(1, idx.reshape(b, q * k, 1).expand(-1, -1, p * 2))
     pts = pts.reshape(b, q, k, p, 2)
-    far = ~torch.isfinite(d)  # [B, Q, K], candidates that are not the feature's
+    far = ~torch.isfinite(d)  # [B, Q, K], candidates that are not allowed
     pts = torch.where(far[..., None, None], torch.full_like(pts, 1e9), pts)
     return _point_to_polyline(pos, pts), ~far[..., 0]
 
 
 class OwnLaneOffset(Metric):
-    """Mean distance (m) to the lane of the agent's own logged position, per future step.
+    """Mean distance (m) from the lanes of the agent's own logged future, per future step.
 
     ``update(pos [B, R, A, S, 2], selected [B, A], map_points, map_feature [B, M],
-    log_pos [B, A, S, 2], log_heading [B, A, S], log_valid [B, A, S])``: at each step the lane the
-    log drives along (:func:`~drope_traj.nn.map_anchor.nearest_lane` of the logged pose) names a
-    map feature, and each rollout's position is measured against that feature's whole polyline
-    (:func:`distance_to_feature`). Steps where the log is invalid or on no lane do not count.
-    ``compute()`` returns ``[S]``, NaN where nothing counted.
+    log_pos [B, A, S, 2], log_heading [B, A, S], log_valid [B, A, S])``: at each valid future step
+    the lane the log drives along (:func:`~drope_traj.nn.map_anchor.nearest_lane` of the logged
+    pose) names a map feature; together they are the log's route. Each rollout position is
+    measured against the whole polylines of that route (:func:`distance_to_lanes`), so driving
+    slower or faster along it costs nothing, while drifting into the neighbouring lane, a bike
+    lane or the oncoming one, or taking another turn, counts in full. Steps where the log is
+    invalid do not count. ``compute()`` returns ``[S]``, NaN where nothing counted.
     """
 
     full_state_update = False
@@ -204,18 +202,15 @@ class OwnLaneOffset(Metric):
         if a == 0:
             return  # no moving scored vehicle in these scenes
         lane = nearest_lane(log_pos.reshape(b, -1, 2), log_heading.reshape(b, -1), map_points)
-        feature = map_feature.gather(1, lane.token).reshape(b, 1, a, s)  # [B, 1, A', S]
-        dist, found = distance_to_feature(
-            pos.reshape(b, -1, 2),
-            feature.expand(b, r, a, s).reshape(b, -1),
-            map_points,
-            map_feature,
-        )  # [B, R * A' * S]
+        feature = map_feature.gather(1, lane.token).reshape(b, a, s)  # [B, A', S]
+        on_route = lane.found.reshape(b, a, s) & log_valid  # [B, A', S]
+        route = ((map_feature[:, None, None, :] == feature[..., None]) & on_route[..., None]).any(
+            2
+        ) & map_points.is_lane[:, None, :]  # [B, A', M], the log's lanes
+        allowed = route[:, None, :, None, :].expand(b, r, a, s, -1).reshape(b, r * a * s, -1)
+        dist, found = distance_to_lanes(pos.reshape(b, -1, 2), allowed, map_points)
         keep = (
-            selected[:, None, :, None]
-            & lane.found.reshape(b, 1, a, s)
-            & log_valid[:, None]
-            & found.reshape(b, r, a, s)
+            selected[:, None, :, None] & log_valid[:, None] & found.reshape(b, r, a, s)
         )  # [B, R, A', S]
         self.total += (dist.reshape(b, r, a, s) * keep).sum((0, 1, 2)).to(self.total.dtype)
         self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
