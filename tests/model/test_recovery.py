@@ -168,8 +168,9 @@ def test_a_drifting_straight_driver_reaches_t0_turned_away_and_is_labelled_back(
     assert torch.all(out.action[0, 0, :t0] == -1)  # the drift itself is never a label
     y, heading = out.agent_pos[0, 0, :, 1], out.agent_heading[0, 0]  # [T]
     side = math.copysign(1.0, float(heading[t0]))
-    # tokens are the labels' reconstruction of the drifted path: 6 degrees up to quantisation
-    assert float(heading[t0]) * side == pytest.approx(math.radians(6.0), rel=0.02)
+    # tokens are the labels' reconstruction of the drifted path: 6 degrees up to the yaw-rate
+    # bins' quantisation (the reconstruction's heading lags the drift by under half a degree)
+    assert float(heading[t0]) * side == pytest.approx(math.radians(6.0), abs=math.radians(0.5))
     assert float(y[t0]) * side > 0  # off the line on the side it is turned to
     torch.testing.assert_close(
         out.agent_pos[0, 0, :, 0], batch.agent_log_pos[0, 0, :, 0], atol=0.05, rtol=0
