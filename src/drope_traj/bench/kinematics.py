@@ -364,8 +364,16 @@ def _lag1(x: np.ndarray, pair: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
+def labelled_scenes(
+    scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float, speed_weight: float
+) -> list[dict[str, np.ndarray]]:
+    """``scenarios`` as preprocessing makes them (``build_scene``) with these label weights."""
+    config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
+    return [build_scene(sc, space, config, "", 0) for sc in scenarios]
+
+
 def token_diagnostics(
-    scenarios: list[ScenarioArrays],
+    scenes: list[dict[str, np.ndarray]],
     space: ActionSpace,
     heading_weight: float,
     speed_weight: float,
@@ -373,7 +381,7 @@ def token_diagnostics(
 ) -> dict[str, float]:
     """What the network's tokens say about its labels, on moving vehicles, for both contracts.
 
-    Scenes are built by preprocessing itself (``build_scene``). For the tokens of shard format 2
+    ``scenes`` are preprocessing's own (:func:`labelled_scenes`). For the tokens of shard format 2
     (the logged states) and of format 3 (the labels' reconstruction, ``agent_pos`` & co):
 
     * ``best_<tokens>_{straight,turn}``: share of labels that are the best action (the labeller's
@@ -387,7 +395,6 @@ def token_diagnostics(
     reads the reconstruction can reproduce) and with each agent's yaw residuals in a random order
     (the feedback hidden: what a policy that cannot see why a label turns samples).
     """
-    config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
     rng = np.random.default_rng(seed)
     counts: dict[str, list[float]] = {}
 
@@ -396,8 +403,7 @@ def token_diagnostics(
 
     residuals, pairs, visible, hidden = [], [], [], []
     c = TOKEN_CURRENT_STEP
-    for sc in scenarios:
-        s = build_scene(sc, space, config, "", 0)
+    for s in scenes:
         valid, label = s["agent_valid"], s["action"].astype(np.int64)  # [A, T]
         log_pos = s["agent_log_pos"].astype(np.float64)
         log_heading = s["agent_log_heading"].astype(np.float64)
@@ -477,12 +483,10 @@ def run_tokens(args: argparse.Namespace, scenarios: list[ScenarioArrays]) -> int
     started = time.perf_counter()
     rows = {}
     for weight in args.heading_weights:
-        rows[f"{weight:g}"] = token_diagnostics(scenarios, space, weight, args.speed_weight)
+        scenes = labelled_scenes(scenarios, space, weight, args.speed_weight)
+        rows[f"{weight:g}"] = token_diagnostics(scenes, space, weight, args.speed_weight)
         rows[f"{weight:g}"].update(
-            {
-                f"anchor_{k}": v
-                for k, v in anchor_diagnostics(scenarios, space, weight, args.speed_weight).items()
-            }
+            {f"anchor_{k}": v for k, v in anchor_diagnostics(scenes).items()}
         )
     out = Path(args.out)
     stem = out.with_name(f"{out.name}_tokens_{args.label}")
@@ -543,9 +547,7 @@ def run_tokens(args: argparse.Namespace, scenarios: list[ScenarioArrays]) -> int
 _BIKE_LANE = 3
 
 
-def anchor_diagnostics(
-    scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float, speed_weight: float
-) -> dict[str, float]:
+def anchor_diagnostics(scenes: list[dict[str, np.ndarray]]) -> dict[str, float]:
     """Which lane the map anchor picks for moving vehicles' tokens, and what ``lane_error`` reads.
 
     Over the valid tokens of moving vehicles: the share whose anchor lane is a bike lane, runs
@@ -557,10 +559,9 @@ def anchor_diagnostics(
     from drope_traj.nn.encoders import MapInputs
     from drope_traj.nn.map_anchor import MapPoints, nearest_lane
 
-    config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
     sums: dict[str, list[float]] = {}
-    for sc in scenarios:
-        batch = collate_scenes([build_scene(sc, space, config, "", 0)])
+    for scene in scenes:
+        batch = collate_scenes([scene])
         mp = MapPoints.from_map_inputs(
             MapInputs(
                 points=batch.map_points,

@@ -28,7 +28,7 @@ from torchmetrics import Metric
 
 from drope_traj.data.batch import SceneBatch
 from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
-from drope_traj.nn.map_anchor import MapPoints, map_anchor_features, nearest_lane
+from drope_traj.nn.map_anchor import MapPoints, gather_points, map_anchor_features, nearest_lane
 from drope_traj.womd.arrays import ObjectType
 
 __all__ = [
@@ -78,7 +78,34 @@ def _selected_first(
     return pos, heading, selected.gather(1, order), valid
 
 
-class LaneOffset(Metric):
+class _StepMean(Metric):
+    """A mean per future step over whatever counts (``total / count``), reported at
+    ``HORIZONS`` seconds; what the two lane offsets share."""
+
+    full_state_update = False
+    higher_is_better = False
+    HORIZONS: tuple[float, ...] = LANE_OFFSET_HORIZONS_S
+
+    def __init__(self, num_steps: int = TOKEN_NUM_FUTURE, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+
+    def _add(self, value: torch.Tensor, keep: torch.Tensor) -> None:
+        """Accumulate ``value [B, R, A, S]`` where ``keep [B, R, A, S]``, per step S."""
+        self.total += (value * keep).sum((0, 1, 2)).to(self.total.dtype)
+        self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
+
+    def compute(self) -> torch.Tensor:
+        return self.total / self.count  # [S], NaN where nothing counted
+
+    @classmethod
+    def at_horizons(cls, curve: torch.Tensor) -> dict[str, float]:
+        """The curve at ``HORIZONS``: ``{"1s": ..., ...}``."""
+        return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in cls.HORIZONS}
+
+
+class LaneOffset(_StepMean):
     """Mean |lateral offset| (m) to the nearest lane running the agent's way, per future step.
 
     ``update(pos [B, R, A, S, 2], heading [B, R, A, S], selected [B, A], map_points,
@@ -88,14 +115,6 @@ class LaneOffset(Metric):
     ``[S]``, NaN at a step no agent reached. Steps with no lane within the anchor's reach (20 m)
     do not count.
     """
-
-    full_state_update = False
-    higher_is_better = False
-
-    def __init__(self, num_steps: int = TOKEN_NUM_FUTURE, **kwargs) -> None:
-        super().__init__(**kwargs)
-        self.add_state("total", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
 
     def update(
         self,
@@ -118,16 +137,7 @@ class LaneOffset(Metric):
         keep = selected[:, None, :, None] & found  # [B, R, A, S]
         if valid is not None:
             keep = keep & valid[:, None]
-        self.total += (lateral * keep).sum((0, 1, 2)).to(self.total.dtype)
-        self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
-
-    def compute(self) -> torch.Tensor:
-        return self.total / self.count  # [S], NaN where nothing counted
-
-    @staticmethod
-    def at_horizons(curve: torch.Tensor) -> dict[str, float]:
-        """The curve at ``LANE_OFFSET_HORIZONS_S``: ``{"1s": ..., "4s": ..., "8s": ...}``."""
-        return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in LANE_OFFSET_HORIZONS_S}
+        self._add(lateral, keep)
 
 
 def _point_to_polyline(query: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
@@ -154,16 +164,13 @@ def distance_to_lanes(
     """
     d = torch.cdist(pos, mp.centre).masked_fill(~allowed, float("inf"))  # [B, Q, M]
     d, idx = d.topk(min(num_candidates, d.shape[-1]), dim=-1, largest=False)  # [B, Q, K]
-    b, q, k = idx.shape
-    p = mp.points.shape[2]
-    pts = mp.points.reshape(b, -1, p * 2).gather(1, idx.reshape(b, q * k, 1).expand(-1, -1, p * 2))
-    pts = pts.reshape(b, q, k, p, 2)
+    pts = gather_points(mp.points, idx)  # [B, Q, K, P, 2]
     far = ~torch.isfinite(d)  # [B, Q, K], candidates that are not allowed
     pts = torch.where(far[..., None, None], torch.full_like(pts, 1e9), pts)
     return _point_to_polyline(pos, pts), ~far[..., 0]
 
 
-class OwnLaneOffset(Metric):
+class OwnLaneOffset(_StepMean):
     """Mean distance (m) from the lanes of the agent's own logged future, per future step.
 
     ``update(pos [B, R, A, S, 2], selected [B, A], map_points, map_feature [B, M],
@@ -176,13 +183,7 @@ class OwnLaneOffset(Metric):
     invalid do not count. ``compute()`` returns ``[S]``, NaN where nothing counted.
     """
 
-    full_state_update = False
-    higher_is_better = False
-
-    def __init__(self, num_steps: int = TOKEN_NUM_FUTURE, **kwargs) -> None:
-        super().__init__(**kwargs)
-        self.add_state("total", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", torch.zeros(num_steps, dtype=torch.float64), dist_reduce_fx="sum")
+    HORIZONS = OWN_LANE_HORIZONS_S
 
     def update(
         self,
@@ -212,13 +213,4 @@ class OwnLaneOffset(Metric):
         keep = (
             selected[:, None, :, None] & log_valid[:, None] & found.reshape(b, r, a, s)
         )  # [B, R, A', S]
-        self.total += (dist.reshape(b, r, a, s) * keep).sum((0, 1, 2)).to(self.total.dtype)
-        self.count += keep.sum((0, 1, 2)).to(self.count.dtype)
-
-    def compute(self) -> torch.Tensor:
-        return self.total / self.count  # [S], NaN where nothing counted
-
-    @staticmethod
-    def at_horizons(curve: torch.Tensor) -> dict[str, float]:
-        """The curve at ``OWN_LANE_HORIZONS_S`` (``{"1s": ..., "8s": ...}``)."""
-        return {f"{h:g}s": float(curve[round(h / TOKEN_DT) - 1]) for h in OWN_LANE_HORIZONS_S}
+        self._add(dist.reshape(b, r, a, s), keep)

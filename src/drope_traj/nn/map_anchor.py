@@ -86,7 +86,7 @@ def _candidates(
     return idx, torch.isfinite(d)
 
 
-def _gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+def gather_points(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """``x [B, M, P, 2]`` at token indices ``idx [B, Q, K]`` -> ``[B, Q, K, P, 2]``."""
     b, q, k = idx.shape
     _, _, p, c = x.shape
@@ -133,8 +133,8 @@ def _nearest_lane(
     """:func:`nearest_lane` with the unit headings ``own [B, Q, 2]`` and the query-to-centre
     distances ``[B, Q, M]`` already at hand."""
     idx, ok = _candidates(centre_dist, mp.is_lane, num_candidates)  # [B, Q, K]
-    pts = _gather_points(mp.points, idx)  # [B, Q, K, P, 2]
-    tan = _gather_points(mp.tangent, idx)
+    pts = gather_points(mp.points, idx)  # [B, Q, K, P, 2]
+    tan = gather_points(mp.tangent, idx)
     dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
     misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
     cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
@@ -206,7 +206,7 @@ def map_anchor_features(
     )
 
     e_idx, e_ok = _candidates(centre_dist, mp.is_edge, num_candidates)
-    e_pts = _gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
+    e_pts = gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
     e_dist = (
         (e_pts - pos[:, :, None, None]).norm(dim=-1).masked_fill(~e_ok[..., None], float("inf"))
     )
@@ -265,6 +265,7 @@ __all__ = [
     "NUM_MAP_ANCHOR_FEATURES",
     "MapPoints",
     "NearestLane",
+    "gather_points",
     "map_anchor_features",
     "nearest_lane",
 ]
