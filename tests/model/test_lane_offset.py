@@ -18,17 +18,21 @@ from drope_traj.womd.arrays import MapKind
 from .conftest import synthetic_batch
 
 
-def _straight_road(space: ActionSpace) -> SceneBatch:
-    """Two scenes whose map is one lane along the x axis (y = 0), x from -45 to 55 m."""
-    batch = synthetic_batch(space, num_map=10)
+def _straight_road(space: ActionSpace, lane_y: tuple[float, ...] = (0.0,)) -> SceneBatch:
+    """Two scenes whose map is one lane along the x axis per ``lane_y`` (map feature = its index),
+    each of ten 10 m tokens, x from -45 to 55 m, all running +x."""
+    n = len(lane_y)
+    batch = synthetic_batch(space, num_map=10 * n)
     b, m = batch.map_mask.shape
-    pos = torch.stack((10.0 * torch.arange(m) - 40.0, torch.zeros(m)), dim=-1)  # [M, 2]
+    x = (10.0 * torch.arange(10) - 40.0).repeat(n)  # [M]
+    y = torch.tensor(lane_y).repeat_interleave(10)  # [M]
     return replace(
         batch,
         map_mask=torch.ones(b, m, dtype=torch.bool),
-        map_pos=pos.expand(b, m, 2).clone(),
+        map_pos=torch.stack((x, y), dim=-1).expand(b, m, 2).clone(),
         map_heading=torch.zeros(b, m),
         map_kind=torch.full((b, m), MapKind.LANE),
+        map_feature=torch.arange(n).repeat_interleave(10).expand(b, m).clone(),
     )
 
 
@@ -96,31 +100,12 @@ def test_only_selected_agents_count_wherever_they_sit_in_the_scene(space: Action
     assert nothing.compute().isnan().all()
 
 
-def _two_lanes(space: ActionSpace) -> SceneBatch:
-    """One lane along y = 0 (feature 0) and its neighbour along y = 3.5 (feature 1), x from -45
-    to 55 m, both running +x; 10 m tokens."""
-    batch = synthetic_batch(space, num_map=20)
-    b, m = batch.map_mask.shape
-    x = 10.0 * torch.arange(m // 2) - 40.0
-    pos = torch.cat(
-        (torch.stack((x, torch.zeros_like(x)), -1), torch.stack((x, torch.full_like(x, 3.5)), -1))
-    )  # [M, 2]
-    return replace(
-        batch,
-        map_mask=torch.ones(b, m, dtype=torch.bool),
-        map_pos=pos.expand(b, m, 2).clone(),
-        map_heading=torch.zeros(b, m),
-        map_kind=torch.full((b, m), MapKind.LANE),
-        map_feature=(torch.arange(m) >= m // 2).long().expand(b, m).clone(),
-    )
-
-
 def test_own_lane_offset_counts_a_lane_change_in_full_where_the_nearest_lane_saturates(
     space: ActionSpace,
 ) -> None:
     from drope_traj.model.lane_offset import OwnLaneOffset
 
-    batch = _two_lanes(space)
+    batch = _straight_road(space, (0.0, 3.5))  # a lane and its neighbour 3.5 m to the left
     b, a, s = 2, batch.agent_mask.shape[1], TOKEN_NUM_FUTURE
     x = torch.linspace(-20.0, 20.0, s).expand(b, a, s)
     log_pos = torch.stack((x, torch.zeros_like(x)), -1)  # the log keeps lane 0
