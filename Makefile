@@ -30,7 +30,7 @@ $(VENV)/.installed: pyproject.toml
 
 # Main job: generate -> preprocess -> train -> closed-loop eval -> metrics table + pictures.
 quickstart: setup
-	$(VENV)/bin/python -m drope_traj.quickstart
+	$(VENV)/bin/python -m drope_traj.apps.quickstart
 
 # Fast suite (what CI runs). `make test-all` adds the slow tests.
 test: setup

@@ -4,7 +4,7 @@
 #   drope-train -m model=rpe,intra_head,head_by_head          # one run dir + dashboard run per job
 #   drope-train ckpt_path=logs/train/runs/<run>/checkpoints/last.ckpt   # resume mid-epoch
 defaults:
-  - train_schema           # structured schema (drope_traj.schema): typos and wrong types fail early
+  - train_schema           # structured schema (drope_traj.apps.config): typos and wrong types fail early
   - _self_
   - data: generated
   - model: head_by_head

@@ -15,9 +15,9 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, open_dict
 
-from drope_traj import schema  # noqa: F401  (registers the schemas and resolvers)
+from drope_traj.apps.config import register as register_config
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.kinematics import ActionSpace
-from drope_traj.paths import CONF_DIR
 
 #: The kinematic model as an unbounded 10 Hz integrator (one 0.1 s sub-step per control), which
 #: turns random controls into the synthetic logs of the tests: ``LOG_10HZ.integrate(s0, a, w)``.
@@ -25,6 +25,7 @@ LOG_10HZ = ActionSpace(accel_bins=(0.0,), yaw_rate_bins=(0.0,), dt=0.1, substeps
 
 
 def pytest_configure(config: pytest.Config) -> None:
+    register_config()  # the schemas and resolvers every composed config names
     # Tests run on tiny tensors, often two xdist workers on two cores: one intra-op thread per
     # worker avoids oversubscription (measured ~10x faster rollouts than the default here).
     torch.set_num_threads(1)

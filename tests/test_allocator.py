@@ -1,4 +1,4 @@
-"""drope_traj.allocator: large tensors reuse malloc's heap instead of a fresh mmap each time."""
+"""drope_traj.core.allocator: large tensors reuse malloc's heap, not a fresh mmap each time."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from drope_traj.allocator import keep_large_blocks_in_heap
+from drope_traj.core.allocator import keep_large_blocks_in_heap
 
 GLIBC = sys.platform.startswith("linux") and os.confstr("CS_GNU_LIBC_VERSION") is not None
 
@@ -16,7 +16,7 @@ GLIBC = sys.platform.startswith("linux") and os.confstr("CS_GNU_LIBC_VERSION") i
 # the first few); prints the minor page faults those 20 cost.
 _FAULTS = """
 import resource, sys, torch
-from drope_traj.allocator import keep_large_blocks_in_heap
+from drope_traj.core.allocator import keep_large_blocks_in_heap
 print(keep_large_blocks_in_heap(), file=sys.stderr)
 for _ in range(10):
     torch.ones(16 * 2**20)

@@ -10,9 +10,9 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import OmegaConf
 from omegaconf.errors import ValidationError
 
+from drope_traj.apps.config import validate_targets
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.model.module import DRoPETrajModule
-from drope_traj.paths import CONF_DIR
-from drope_traj.schema import validate_targets
 
 MODEL_VARIANTS = sorted(p.stem for p in (CONF_DIR / "model").glob("*.yaml") if p.stem != "default")
 EXPERIMENTS = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
@@ -131,7 +131,7 @@ def test_an_option_a_variant_withholds_from_its_base_fails_validation(compose_cf
 
 
 def test_schema_rejects_unknown_top_level_key_from_a_file(tmp_path: Path) -> None:
-    from drope_traj.schema import TrainConfig
+    from drope_traj.apps.config import TrainConfig
 
     schema = OmegaConf.structured(TrainConfig)
     with pytest.raises(Exception) as info:

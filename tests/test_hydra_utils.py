@@ -10,21 +10,21 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.hydra_utils import write_metrics
+from drope_traj.apps.runtime import write_metrics
 
 
 def test_the_data_apps_start_without_lightning() -> None:
     """``drope-generate`` and ``drope-preprocess`` import the shared helpers but not Lightning
     (3-5 s of every start, three starts per quickstart); generation needs no torch either."""
     probe = (
-        "import sys, drope_traj.generate, drope_traj.preprocess\n"
+        "import sys, drope_traj.apps.generate, drope_traj.apps.preprocess\n"
         "print(sorted(m for m in ('lightning', 'lightning.pytorch') if m in sys.modules))"
     )
     out = subprocess.run(
         [sys.executable, "-c", probe], capture_output=True, text=True, check=True
     ).stdout
     assert out.strip() == "[]"
-    torch_probe = "import sys, drope_traj.generate; print('torch' in sys.modules)"
+    torch_probe = "import sys, drope_traj.apps.generate; print('torch' in sys.modules)"
     out = subprocess.run(
         [sys.executable, "-c", torch_probe], capture_output=True, text=True, check=True
     ).stdout

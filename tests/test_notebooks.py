@@ -21,8 +21,7 @@ from hydra.core.global_hydra import GlobalHydra
 from nbclient import NotebookClient
 from omegaconf import OmegaConf, open_dict
 
-from drope_traj import schema  # noqa: F401  (config resolvers)
-from drope_traj.paths import CONF_DIR, PROJECT_ROOT
+from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 from tests.bench.fake_sweep import write_fake_sweep
 
 NOTEBOOKS = PROJECT_ROOT / "notebooks"
@@ -72,7 +71,7 @@ def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     cmd = [
         sys.executable,
         "-m",
-        "drope_traj.generate",
+        "drope_traj.apps.generate",
         f"output_dir={out}",
         "num_scenes=3",
         "seed=11",

@@ -7,9 +7,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from drope_traj import progress
+from drope_traj.core import progress
+from drope_traj.core.progress import Progress, progress_line
 from drope_traj.model.callbacks import ProgressLog
-from drope_traj.progress import Progress, progress_line
 
 
 def test_a_line_says_done_of_total_rate_elapsed_and_eta() -> None:

@@ -1,4 +1,4 @@
-"""The quickstart chain (``python -m drope_traj.quickstart``): what each step is handed."""
+"""The quickstart chain (``python -m drope_traj.apps.quickstart``): what each step is handed."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj import quickstart
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.apps import quickstart
+from drope_traj.core.paths import PROJECT_ROOT
 
 
 def test_every_step_reads_and_writes_the_same_folders_wherever_it_is_started(

@@ -13,8 +13,8 @@ from pathlib import Path
 import hydra
 from omegaconf import OmegaConf
 
-from drope_traj.paths import CONF_DIR
-from drope_traj.quiet import ADVERT_LOGGERS, WARNINGS, quiet_third_party
+from drope_traj.core.paths import CONF_DIR
+from drope_traj.core.quiet import ADVERT_LOGGERS, WARNINGS, quiet_third_party
 from tests.model.scenarios import TINY_ACTION_SPACE, make_split
 
 #: Each filtered warning as its library raises it: (text, category, module it is attributed to).
@@ -119,7 +119,7 @@ def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
         return out
 
     out = run(
-        "drope_traj.train",
+        "drope_traj.apps.train",
         "trainer.max_steps=4",
         "trainer.val_check_interval=4",
         "callbacks.progress_log.first_after=1",
@@ -129,7 +129,7 @@ def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
     assert re.search(r"train: 2/4 steps \(50 %\), loss [\d.]+, .*ETA \d\d:\d\d", out), out[-3000:]
     assert re.search(r"train: 4/4 steps \(100 %\)", out)
     out = run(
-        "drope_traj.eval",
+        "drope_traj.apps.eval",
         f"ckpt_path={tmp_path / 'train' / 'checkpoints' / 'last.ckpt'}",
         "num_pictures=0",
         "gif=false",

@@ -19,10 +19,10 @@ import torch
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from drope_traj.errors import UsageError
-from drope_traj.eval import evaluate
-from drope_traj.paths import CONF_DIR, PROJECT_ROOT
-from drope_traj.train import label_weights_from_shards, train
+from drope_traj.apps.eval import evaluate
+from drope_traj.apps.train import label_weights_from_shards, train
+from drope_traj.core.errors import UsageError
+from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 from tests.model.scenarios import TINY_ACTION_SPACE, make_split, read_record
 
 VARIANTS = ["head_by_head", "intra_head", "rpe", "rope_only", "scene_centric"]
@@ -190,7 +190,7 @@ def test_two_job_multirun_in_process(
     """``-m model=rpe,head_by_head`` through the real ``@hydra.main`` entry (basic launcher)."""
     from hydra.core.global_hydra import GlobalHydra
 
-    from drope_traj.train import main
+    from drope_traj.apps.train import main
 
     sweep = tmp_path / "sweep"
     monkeypatch.setenv("PROJECT_ROOT", str(tmp_path))
@@ -222,7 +222,7 @@ def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_p
     cmd = [
         sys.executable,
         "-m",
-        "drope_traj.train",
+        "drope_traj.apps.train",
         "-m",
         "model=rpe,head_by_head",
         *tiny(data_root),

@@ -1,7 +1,7 @@
 """A regular install works outside the repository: wheel, fresh venv, apps from a temp folder.
 
 The wheel carries ``conf/`` as ``drope_traj/conf`` (pyproject ``[tool.hatch.build.targets.wheel]``)
-and :mod:`drope_traj.paths` picks that copy when the package does not run from a checkout. The
+and :mod:`drope_traj.core.paths` picks that copy when the package does not run from a checkout. The
 fresh venv gets only the wheel (``--no-deps``); its dependencies (torch, Lightning, SUMO, ...) come
 from this test's own environment through a ``.pth`` line, added after the install so that pip sees
 an empty venv. ``.ci/run`` runs this after the fast suite (``pytest -m slow -k wheel``).
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.core.paths import PROJECT_ROOT
 
 #: Small SUMO nets and few scenes (tests/sumo/conftest.py's TINY), one shard per split.
 GENERATE = [
@@ -100,7 +100,7 @@ def test_wheel_installed_in_a_fresh_venv_runs_the_apps_from_any_folder(tmp_path:
             [
                 str(python),
                 "-c",
-                "import json, drope_traj.paths as p; print(json.dumps("
+                "import json, drope_traj.core.paths as p; print(json.dumps("
                 "{'file': p.__file__, 'conf': str(p.CONF_DIR), 'root': str(p.PROJECT_ROOT), "
                 "'checkout': p.FROM_CHECKOUT}))",
             ],
@@ -145,7 +145,7 @@ def test_wheel_installed_in_a_fresh_venv_runs_the_apps_from_any_folder(tmp_path:
 
 def test_a_checkout_reads_the_repository_configs() -> None:
     """Editable installs and ``make`` runs edit ``conf/`` in place, never a packaged copy."""
-    from drope_traj import paths
+    from drope_traj.core import paths
 
     assert paths.FROM_CHECKOUT
     assert paths.PROJECT_ROOT == Path(paths.__file__).resolve().parents[2]

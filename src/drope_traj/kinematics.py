@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import torch
 
-from drope_traj.layout import TOKEN_DT, TOKEN_STRIDE
+from drope_traj.core.layout import TOKEN_DT, TOKEN_STRIDE
 
 _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
 

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import torch
 
+from drope_traj.apps.train import train
 from drope_traj.bench import learning_curve
-from drope_traj.train import train
 from tests.test_train import data_root, tiny  # noqa: F401  (fixture)
 
 

@@ -12,12 +12,12 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.datamodule import EpochLoader, SceneDataModule
 from drope_traj.data.dataset import SceneStream, batches_by_size, split_epoch
 from drope_traj.data.shards import read_manifest
 from drope_traj.kinematics import ActionSpace
-from drope_traj.paths import CONF_DIR
 
 from .conftest import small_space
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
+from drope_traj.apps.preprocess import run
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.data.dataset import SceneStream
 from drope_traj.data.shards import ShardError, read_manifest, read_shard
 from drope_traj.data.writing import preprocess
-from drope_traj.paths import CONF_DIR
-from drope_traj.preprocess import run
 
 from .conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 

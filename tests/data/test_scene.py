@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.scene import SCENE_FIELDS, SceneError, build_scene, split_polyline
 from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 

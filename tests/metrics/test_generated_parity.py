@@ -27,7 +27,7 @@ import pytest
 import torch
 
 from drope_traj.bench.wosac import generated_rollouts
-from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
+from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import METRIC_FIELDS, score_scenario
 from drope_traj.metrics import features as F
 from drope_traj.metrics.scene import build_scenes

@@ -7,8 +7,8 @@ import json
 import pytest
 import torch
 
+from drope_traj.apps.wosac import main
 from drope_traj.metrics import METRIC_FIELDS, SimAgentsRealism, score_scenario
-from drope_traj.wosac import main
 
 TOL = 1e-3
 

@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from drope_traj.apps.wosac import main
 from drope_traj.womd import protos
 from drope_traj.womd.submission import (
     SubmissionMetadata,
@@ -18,7 +19,6 @@ from drope_traj.womd.submission import (
     rollouts_to_proto,
     write_submission,
 )
-from drope_traj.wosac import main
 
 from .conftest import make_rollouts, make_scenario
 

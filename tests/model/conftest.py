@@ -11,9 +11,9 @@ import math
 import pytest
 import torch
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 
 
 def tiny_action_space() -> ActionSpace:

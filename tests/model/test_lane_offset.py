@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import torch
 
+from drope_traj.core.layout import TOKEN_NUM_FUTURE
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_NUM_FUTURE
 from drope_traj.model.inputs import map_inputs
 from drope_traj.model.lane_offset import LaneOffset
 from drope_traj.nn.map_anchor import MapPoints

@@ -85,7 +85,7 @@ def test_mismatched_action_space_fails_at_construction(compose_cfg) -> None:
 def test_label_smoothing_smooths_the_training_loss_only(compose_cfg, monkeypatch) -> None:
     import torch.nn.functional as F
 
-    from drope_traj.layout import TOKEN_NUM_STEPS
+    from drope_traj.core.layout import TOKEN_NUM_STEPS
 
     module = tiny_module(compose_cfg, "model.label_smoothing=0.2")
     module.net.eval()  # no dropout: the same logits for every call below

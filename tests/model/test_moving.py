@@ -7,7 +7,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from drope_traj.errors import ConfigValueError
+from drope_traj.core.errors import ConfigValueError
 from drope_traj.model.inputs import moving_agents, moving_vehicles
 from drope_traj.womd.arrays import ObjectType
 

@@ -7,9 +7,9 @@ import functools
 import pytest
 import torch
 
+from drope_traj.core.layout import TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
 from drope_traj.nn.network import DRoPETraj

@@ -8,8 +8,8 @@ import numpy as np
 import torch
 from PIL import Image, ImageSequence
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP
 from drope_traj.data.batch import SceneBatch
-from drope_traj.layout import TOKEN_CURRENT_STEP
 from drope_traj.model.plotting import draw_scene, rollout_gif
 from drope_traj.model.rollout import RolloutResult
 

@@ -8,10 +8,10 @@ from dataclasses import fields
 import pytest
 import torch
 
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
-from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_STEPS
 from drope_traj.model.recovery import (
     HeadingRecovery,
     LateralRecovery,

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE, WOMD_NUM_FUTURE
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE, WOMD_NUM_FUTURE
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.conversion import to_scenario_rollouts
 from drope_traj.model.module import DRoPETrajModule

@@ -19,8 +19,8 @@ import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.nn.attention import PoseAttention
-from drope_traj.paths import CONF_DIR
 
 ATTENTION_DIR = CONF_DIR / "model" / "net" / "attention"
 VARIANTS = sorted(path.stem for path in Path(ATTENTION_DIR).glob("*.yaml"))

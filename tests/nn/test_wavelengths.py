@@ -17,8 +17,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.nn.attention.rotary_attention import RotaryAttention
-from drope_traj.paths import CONF_DIR
 
 VARIANTS = sorted(
     path.stem for path in (Path(CONF_DIR) / "model" / "net" / "attention").glob("*.yaml")

@@ -9,7 +9,7 @@ import hydra
 import pytest
 from omegaconf import OmegaConf
 
-from drope_traj.paths import CONF_DIR
+from drope_traj.core.paths import CONF_DIR
 from tests.model.scenarios import TINY_ACTION_SPACE, make_split
 
 

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.errors import EXIT_IO
-from drope_traj.fileio import AtomicFile, temp_glob
+from drope_traj.apps.womd import main as womd_main
+from drope_traj.core.errors import EXIT_IO
+from drope_traj.core.fileio import AtomicFile, temp_glob
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from drope_traj.womd.cli import main as womd_main
 from tests.data.conftest import make_scenario
 
 

@@ -13,10 +13,10 @@ import pytest
 import torch
 from hydra.core.global_hydra import GlobalHydra
 
-from drope_traj import eval as eval_app
-from drope_traj import hydra_utils
-from drope_traj import train as train_app
-from drope_traj.errors import EXIT_DATA, EXIT_USAGE
+from drope_traj.apps import eval as eval_app
+from drope_traj.apps import runtime as hydra_utils
+from drope_traj.apps import train as train_app
+from drope_traj.core.errors import EXIT_DATA, EXIT_USAGE
 from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from drope_traj import preprocess as preprocess_app
-from drope_traj import train as train_app
-from drope_traj.errors import EXIT_USAGE
+from drope_traj.apps import preprocess as preprocess_app
+from drope_traj.apps import train as train_app
+from drope_traj.core.errors import EXIT_USAGE
 from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
 

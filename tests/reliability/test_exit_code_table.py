@@ -15,15 +15,16 @@ import pytest
 import torch
 from hydra.core.global_hydra import GlobalHydra
 
-from drope_traj import errors, wosac
-from drope_traj import eval as eval_app
-from drope_traj import generate as generate_app
-from drope_traj import preprocess as preprocess_app
-from drope_traj import train as train_app
+from drope_traj.apps import eval as eval_app
+from drope_traj.apps import generate as generate_app
+from drope_traj.apps import preprocess as preprocess_app
+from drope_traj.apps import train as train_app
+from drope_traj.apps import wosac
+from drope_traj.apps.womd import main as womd_main
+from drope_traj.core import errors
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
-from drope_traj.paths import PROJECT_ROOT
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from drope_traj.womd.cli import main as womd_main
 from tests.data.conftest import make_scenario
 from tests.reliability.test_atomic_abort import _FullDisk
 from tests.reliability.test_one_line_errors import _run

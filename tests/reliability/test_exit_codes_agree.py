@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj import train as train_app
+from drope_traj.apps import train as train_app
+from drope_traj.apps.womd import main as womd_main
+from drope_traj.core.errors import EXIT_USAGE
 from drope_traj.data import shards
-from drope_traj.errors import EXIT_USAGE
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from drope_traj.womd.cli import main as womd_main
 from tests.data.conftest import make_scenario
 from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
@@ -74,8 +74,8 @@ def test_render_onto_a_read_only_file_system_is_usage(tmp_path: Path, capsys, mo
 
 def test_a_loader_workers_unreadable_shard_is_usage_too() -> None:
     """With ``data.num_workers > 0`` the worker's error arrives as text; its errno still rules."""
-    from drope_traj.errors import EXIT_DATA, EXIT_IO
-    from drope_traj.hydra_utils import classify
+    from drope_traj.apps.runtime import classify
+    from drope_traj.core.errors import EXIT_DATA, EXIT_IO
 
     def wrapped(last: str) -> RuntimeError:
         return RuntimeError(

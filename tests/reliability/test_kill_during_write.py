@@ -30,11 +30,11 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from drope_traj.apps.generate import build_config
+from drope_traj.core.paths import CONF_DIR
 from drope_traj.data.writing import preprocess
-from drope_traj.generate import build_config
 from drope_traj.model.callbacks import StepCheckpoints
 from drope_traj.model.checkpoint_io import AtomicCheckpointIO
-from drope_traj.paths import CONF_DIR
 from drope_traj.sumo import generator
 from drope_traj.sumo.generator import generate_dataset
 from tests.data.conftest import make_scenario, small_config, small_space, write_tfrecord

@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from drope_traj.apps.train import train
 from drope_traj.model.module import NonFiniteError
-from drope_traj.train import train
 from tests.reliability import poison
 from tests.reliability.conftest import tiny_train
 

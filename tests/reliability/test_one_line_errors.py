@@ -1,6 +1,6 @@
 """Issue 15 item 5: a user error in a Hydra app is one line on stderr naming the key, file or path,
-with a documented exit code (``drope_traj.errors``): 64 usage, 65 data, 74 I/O; the traceback only
-with ``HYDRA_FULL_ERROR=1``."""
+with a documented exit code (``drope_traj.core.errors``): 64 usage, 65 data, 74 I/O; the traceback
+only with ``HYDRA_FULL_ERROR=1``."""
 
 from __future__ import annotations
 
@@ -15,14 +15,14 @@ import pytest
 import torch
 from hydra.core.global_hydra import GlobalHydra
 
-from drope_traj import eval as eval_app
-from drope_traj import generate as generate_app
-from drope_traj import preprocess as preprocess_app
-from drope_traj import train as train_app
+from drope_traj.apps import eval as eval_app
+from drope_traj.apps import generate as generate_app
+from drope_traj.apps import preprocess as preprocess_app
+from drope_traj.apps import train as train_app
+from drope_traj.apps.runtime import classify, one_line
+from drope_traj.core.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, ConfigValueError
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
-from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, ConfigValueError
-from drope_traj.hydra_utils import classify, one_line
-from drope_traj.paths import PROJECT_ROOT
 from tests.reliability.conftest import tiny_train
 
 
@@ -241,7 +241,7 @@ def test_composition_error_from_the_console_is_one_line(tmp_path) -> None:
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT / "src"), "PROJECT_ROOT": str(PROJECT_ROOT)}
     env.pop("HYDRA_FULL_ERROR", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "drope_traj.train", "foo=1", f"hydra.run.dir={tmp_path}"],
+        [sys.executable, "-m", "drope_traj.apps.train", "foo=1", f"hydra.run.dir={tmp_path}"],
         cwd=tmp_path,
         env=env,
         capture_output=True,

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj import fileio
+from drope_traj.core import fileio
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data.shards import MANIFEST, read_manifest
 from drope_traj.data.writing import NoScenesError, preprocess
-from drope_traj.paths import PROJECT_ROOT
 from drope_traj.womd import write_records
 from tests.data.conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 
@@ -169,7 +169,7 @@ def test_the_app_exits_65_with_one_line(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "drope_traj.preprocess",
+            "drope_traj.apps.preprocess",
             f"input={raw}/*.tfrecord",
             f"output_dir={tmp_path / 'out'}",
             f"hydra.run.dir={tmp_path / 'hydra'}",

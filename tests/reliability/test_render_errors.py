@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drope_traj.errors import EXIT_DATA
+from drope_traj.apps.womd import main
+from drope_traj.core.errors import EXIT_DATA
 from drope_traj.womd import arrays_to_scenario, write_records
-from drope_traj.womd.cli import main
 from tests.data.conftest import make_scenario
 
 

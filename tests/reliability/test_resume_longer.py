@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from drope_traj.train import train
+from drope_traj.apps.train import train
 from tests.reliability.conftest import tiny_train
 
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drope_traj import train as train_app
+from drope_traj.apps import train as train_app
+from drope_traj.core.errors import EXIT_DATA
 from drope_traj.data import dataset as dataset_module
 from drope_traj.data.dataset import SceneStream
 from drope_traj.data.shards import SUMS, _crc, iter_samples, read_manifest, read_shard, write_shard
-from drope_traj.errors import EXIT_DATA
 from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drope_traj import wosac
-from drope_traj.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.apps import wosac
+from drope_traj.core.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.womd.convert import arrays_to_scenario
 from drope_traj.womd.submission import MAX_EXTENT_M, write_submission
 from drope_traj.womd.tfrecord import TFRecordWriter
@@ -88,7 +88,7 @@ def test_stdout_on_a_full_disk_is_74_without_a_traceback(tmp_path: Path, json_fl
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT / "src")}
     with open("/dev/full", "w") as full:
         proc = subprocess.run(
-            [sys.executable, "-m", "drope_traj.wosac", *_args(record, shard), *json_flag],
+            [sys.executable, "-m", "drope_traj.apps.wosac", *_args(record, shard), *json_flag],
             stdout=full,
             stderr=subprocess.PIPE,
             text=True,

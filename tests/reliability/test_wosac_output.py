@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
+from drope_traj.apps.wosac import finite_json, main
 from drope_traj.womd import protos
 from drope_traj.womd.convert import arrays_to_scenario
 from drope_traj.womd.submission import rollouts_from_proto, rollouts_to_proto, write_submission
 from drope_traj.womd.tfrecord import TFRecordWriter
-from drope_traj.wosac import finite_json, main
 from tests.metrics.conftest import make_rollouts, make_scenario
 from tests.metrics.test_submission import META
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drope_traj.apps.wosac import main
 from drope_traj.womd.convert import arrays_to_scenario
 from drope_traj.womd.submission import (
     MAX_MAP_DISTANCE_M,
@@ -18,7 +19,6 @@ from drope_traj.womd.submission import (
     write_submission,
 )
 from drope_traj.womd.tfrecord import TFRecordWriter
-from drope_traj.wosac import main
 from tests.metrics.conftest import make_rollouts, make_scenario, womd_arrays, womd_pair  # noqa: F401  (fixtures)
 from tests.metrics.test_submission import META
 

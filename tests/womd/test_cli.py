@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.womd.cli import main
+from drope_traj.apps.womd import main
 
 
 def _damage(src: Path, dst: Path, offset: int) -> Path:
@@ -95,7 +95,7 @@ def test_truncated_file_exit_code_via_subprocess(scenario_path: Path, tmp_path: 
     bad = tmp_path / "truncated.tfrecord"
     bad.write_bytes(scenario_path.read_bytes()[:500_000])
     proc = subprocess.run(
-        [sys.executable, "-m", "drope_traj.womd.cli", "inspect", str(bad)],
+        [sys.executable, "-m", "drope_traj.apps.womd", "inspect", str(bad)],
         capture_output=True,
         text=True,
         timeout=120,

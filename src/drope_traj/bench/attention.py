@@ -54,9 +54,9 @@ from drope_traj.bench.common import (
     write_json_and_csv,
 )
 from drope_traj.bench.flops import flop_counter
-from drope_traj.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 from drope_traj.nn.attention import PoseAttention
-from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 
 log = logging.getLogger(__name__)
 

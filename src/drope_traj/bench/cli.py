@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from drope_traj.allocator import keep_large_blocks_in_heap
+from drope_traj.core.allocator import keep_large_blocks_in_heap
 
 SUITES = {
     "attention": "attention variants: time, memory, FLOPs vs tokens and width",

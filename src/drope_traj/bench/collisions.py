@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 from drope_traj.bench.common import machine_line, save_figure
-from drope_traj.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text
 
 SOURCES = ("model", "cv", "log")
 LABELS = {"model": "model", "cv": "constant velocity", "log": "logged future"}
@@ -131,8 +131,8 @@ def run(args: argparse.Namespace) -> int:
     import hydra
     from tqdm import tqdm
 
+    from drope_traj.apps.runtime import load_checkpoint
     from drope_traj.bench.train_step import compose_train
-    from drope_traj.hydra_utils import load_checkpoint
     from drope_traj.metrics.collisions import first_collisions
     from drope_traj.metrics.scene import build_scenes
     from drope_traj.model.baselines import constant_velocity

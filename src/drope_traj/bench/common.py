@@ -1,6 +1,6 @@
 """What the benchmarks share: who ran them, how their tables are written, how memory is counted.
 
-Every table and figure goes through :mod:`drope_traj.fileio`'s atomic writers, so a benchmark
+Every table and figure goes through :mod:`drope_traj.core.fileio`'s atomic writers, so a benchmark
 killed mid-write leaves the previous file in ``results/``, never half of one. The memory
 trackers live here so that the attention and whole-model suites count bytes the same way.
 """
@@ -25,7 +25,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils._pytree import tree_leaves
 
-from drope_traj.fileio import atomic_write_bytes, atomic_write_text, write_csv
+from drope_traj.core.fileio import atomic_write_bytes, atomic_write_text, write_csv
 
 __all__ = [
     "LiveBytes",

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from hydra import compose, initialize_config_dir
 
-from drope_traj.paths import CONF_DIR, PROJECT_ROOT
+from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 from drope_traj.womd.arrays import ObjectType
 from drope_traj.womd.convert import load_scenarios
 
@@ -64,7 +64,7 @@ def _overrides(num_scenes: int, workers: int, output_dir: Path, extra: list[str]
 
 def _run_size(overrides: list[str]) -> dict:
     """Generate in this (fresh) process; report wall time and peak memory."""
-    from drope_traj.generate import build_config
+    from drope_traj.apps.generate import build_config
     from drope_traj.sumo.generator import generate_dataset
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

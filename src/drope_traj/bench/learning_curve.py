@@ -30,8 +30,8 @@ from omegaconf import OmegaConf
 
 from drope_traj.bench import common
 from drope_traj.bench.common import machine_line, save_figure
-from drope_traj.fileio import atomic_write_text
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def eval_command(run: Path, ckpt: Path, out: Path, split: str, extra: list[str])
     return [
         sys.executable,
         "-m",
-        "drope_traj.eval",
+        "drope_traj.apps.eval",
         *overrides,
         f"ckpt_path={ckpt.resolve()}",
         f"split={split}",

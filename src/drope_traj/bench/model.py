@@ -52,13 +52,12 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch._subclasses.fake_tensor import DynamicOutputShapeException, FakeTensorMode
 from tqdm import tqdm
 
-from drope_traj import schema  # noqa: F401  (registers the config resolvers)
+from drope_traj.apps.config import compose
 from drope_traj.bench.common import (
     LiveBytes,
     run_meta,
@@ -67,9 +66,9 @@ from drope_traj.bench.common import (
     write_json_and_csv,
 )
 from drope_traj.bench.flops import flop_counter
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.nn.network import DRoPETraj
-from drope_traj.paths import CONF_DIR, PROJECT_ROOT
 
 log = logging.getLogger(__name__)
 
@@ -111,10 +110,7 @@ def network_config(variant: str, width: int) -> dict:
     Resolving builds the action space (for ``num_actions``), which reads tensor values, so it runs
     outside ``FakeTensorMode``; :func:`build_network` instantiates the result inside it.
     """
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose(
-            "train", overrides=[f"model/net/attention={variant}", f"model.net.dim={width}"]
-        )
+    cfg = compose("train", [f"model/net/attention={variant}", f"model.net.dim={width}"])
     return OmegaConf.to_container(cfg.model.net, resolve=True)
 
 

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from drope_traj.bench.common import emit_report
 from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT
-from drope_traj.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text
 
 #: ``(per_scenario.csv column, paper Table-2 key, label)``.
 METRICS = (

@@ -25,9 +25,9 @@ from pathlib import Path
 import torch
 
 from drope_traj.bench.common import machine_line
+from drope_traj.core.layout import TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_NUM_STEPS
 from drope_traj.model.rollout import rollout
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.attention.head_by_head import HeadByHeadAttention

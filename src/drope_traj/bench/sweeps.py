@@ -35,7 +35,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from drope_traj.bench.common import save_figure, write_csv
-from drope_traj.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text
 
 log = logging.getLogger(__name__)
 

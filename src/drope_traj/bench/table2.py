@@ -48,7 +48,7 @@ from drope_traj.bench.paired import COLUMNS
 from drope_traj.bench.paired import paired_rows as scene_paired
 from drope_traj.bench.power import Z_95, read_per_scenario, spreads
 from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
-from drope_traj.fileio import atomic_write_json, write_csv
+from drope_traj.core.fileio import atomic_write_json, write_csv
 from drope_traj.metrics.reference import gap_closed as place_between
 
 JOB_FILE = "job.json"

@@ -38,7 +38,7 @@ import torch
 
 from drope_traj.bench.common import machine_line
 from drope_traj.bench.sweeps import VARIANT_ORDER
-from drope_traj.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text
 
 DEFAULT_VARIANTS = list(VARIANT_ORDER)  # the paper's five
 
@@ -74,13 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def compose_train(overrides: list[str], config_name: str = "train"):
     """The ``drope-train`` config (or ``conf/<config_name>.yaml``) for ``overrides`` (no run
     directory is made)."""
-    from hydra import compose, initialize_config_dir
+    from drope_traj.apps.config import compose
 
-    from drope_traj import schema  # noqa: F401  (registers the schemas and resolvers)
-    from drope_traj.paths import CONF_DIR
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(config_name, overrides=overrides)
+    return compose(config_name, overrides)
 
 
 def parse_variant(variant: str) -> tuple[str, list[str]]:

@@ -31,8 +31,8 @@ import numpy as np
 from google.protobuf.internal import api_implementation
 
 from drope_traj.bench.common import cpu_models
-from drope_traj.fileio import atomic_write_text
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.womd import protos
 from drope_traj.womd.convert import scenario_to_arrays
 from drope_traj.womd.tfrecord import CRC_BACKEND, TFRecordWriter, iter_records

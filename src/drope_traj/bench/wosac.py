@@ -34,8 +34,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from drope_traj.fileio import atomic_write_text
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +89,7 @@ def _cli_timing(scenario: Path, rollouts: Path, threads: int) -> dict[str, float
     cmd = [
         sys.executable,
         "-m",
-        "drope_traj.wosac",
+        "drope_traj.apps.wosac",
         "--scenario",
         str(scenario),
         "--rollouts",
@@ -153,7 +153,7 @@ def _absurd_timing(path: Path, scenario, rollouts, threads: int) -> dict[str, fl
     )
     with tempfile.TemporaryDirectory() as tmp:
         [shard] = write_submission([(scenario, far)], tmp, meta, num_rollouts=rollouts.num_rollouts)
-        cmd = [sys.executable, "-m", "drope_traj.wosac", "--scenario", str(path)]
+        cmd = [sys.executable, "-m", "drope_traj.apps.wosac", "--scenario", str(path)]
         cmd += ["--rollouts", str(shard), "--threads", str(threads)]
         # a fresh child for the peak RSS: RUSAGE_CHILDREN's maximum is over every child so far
         probe = (
@@ -205,7 +205,7 @@ def generated_rollouts(scenario, num_rollouts: int = 32, seed: int = 0):
     """
     import numpy as np
 
-    from drope_traj.layout import WOMD_NUM_FUTURE
+    from drope_traj.core.layout import WOMD_NUM_FUTURE
     from drope_traj.womd.rollouts import ScenarioRolloutArrays
 
     rng = np.random.default_rng(seed)
@@ -263,7 +263,7 @@ def _generated_timing(args: argparse.Namespace, num_rollouts: int) -> dict:
                 [
                     sys.executable,
                     "-m",
-                    "drope_traj.generate",
+                    "drope_traj.apps.generate",
                     f"num_scenes={args.generated_scenes}",
                     f"seed={args.generated_seed}",
                     f"output_dir={folder}",

@@ -2,7 +2,7 @@
 
 Modules (import what you need; this package imports nothing heavy itself):
 
-* ``batch``: ``SceneBatch`` (padded, model-ready; its time axis is ``drope_traj.layout``'s 2 Hz
+* ``batch``: ``SceneBatch`` (padded, model-ready; its time axis is ``drope_traj.core.layout``'s 2 Hz
   tokens).
 * ``schema``: ``SCHEMA``, every shard member (dtype, shape symbols, group, finiteness),
   ``check_scene``.

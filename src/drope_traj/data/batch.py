@@ -1,8 +1,8 @@
 """``SceneBatch``: the padded, model-ready batch the DataModule yields.
 
-Time axis: the 2 Hz token layout of :mod:`drope_traj.layout`: WOMD's 10 Hz indices 0, 5, ..., 90,
-so T = ``TOKEN_NUM_STEPS`` = 19 with the current step at ``TOKEN_CURRENT_STEP`` = 2 (3 history
-steps incl. current, 16 future steps = 8 s).
+Time axis: the 2 Hz token layout of :mod:`drope_traj.core.layout`: WOMD's 10 Hz indices
+0, 5, ..., 90, so T = ``TOKEN_NUM_STEPS`` = 19 with the current step at ``TOKEN_CURRENT_STEP`` = 2
+(3 history steps incl. current, 16 future steps = 8 s).
 
 Positions are in a per-scene frame: the scenario frame translated by ``origin`` (the sdc's
 position at the current step) so that float32 keeps millimetre precision. No rotation is

@@ -32,12 +32,12 @@ from typing import Any
 import lightning as L
 from torchdata.stateful_dataloader import StatefulDataLoader
 
+from drope_traj.core.errors import ConfigValueError
 from drope_traj.data.batch import SceneBatch
 from drope_traj.data.dataset import SceneStream, as_is
 from drope_traj.data.schema import GROUPS
 from drope_traj.data.shards import check_first_scene, manifest_sizes, read_manifest
 from drope_traj.data.writing import space_hash
-from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
 
 log = logging.getLogger(__name__)

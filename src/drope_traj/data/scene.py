@@ -45,6 +45,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from drope_traj.core.layout import (
+    TOKEN_CURRENT_STEP,
+    TOKEN_NUM_STEPS,
+    TOKEN_STRIDE,
+    WOMD_CURRENT_INDEX,
+)
 from drope_traj.data.schema import SCHEMA
 from drope_traj.kinematics import (
     DEFAULT_HEADING_WEIGHT,
@@ -52,7 +58,6 @@ from drope_traj.kinematics import (
     ActionSpace,
     infer_actions,
 )
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS, TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
 
 log = logging.getLogger(__name__)

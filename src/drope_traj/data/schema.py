@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drope_traj.layout import TOKEN_NUM_STEPS
+from drope_traj.core.layout import TOKEN_NUM_STEPS
 
 #: Shard layout version; bump on any change to ``SCHEMA`` (a reader refuses other versions).
 FORMAT_VERSION = 4

@@ -39,6 +39,7 @@ import numpy as np
 from webdataset.gopen import gopen
 from webdataset.tariterators import tar_file_iterator
 
+from drope_traj.core.fileio import atomic_write_bytes
 from drope_traj.data.schema import (
     FORMAT_VERSION,
     GROUPS,
@@ -48,7 +49,6 @@ from drope_traj.data.schema import (
     check_scene,
     members_of,
 )
-from drope_traj.fileio import atomic_write_bytes
 
 MANIFEST = "manifest.json"
 _REWRITE = (

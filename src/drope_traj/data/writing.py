@@ -40,13 +40,13 @@ from pathlib import Path
 import torch
 from google.protobuf.message import DecodeError
 
+from drope_traj.core.errors import ConfigValueError, OutputConflictError
+from drope_traj.core.fileio import atomic_write_json, temp_glob
+from drope_traj.core.progress import Progress
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
 from drope_traj.data.schema import check_scene
 from drope_traj.data.shards import FORMAT_VERSION, MANIFEST, write_shard
-from drope_traj.errors import ConfigValueError, OutputConflictError
-from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.kinematics import ActionSpace
-from drope_traj.progress import Progress
 from drope_traj.womd import ReadStats, expand_paths, iter_records_with_offsets, protos
 from drope_traj.womd.convert import scenario_to_arrays
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from drope_traj.fileio import atomic_write_json
+from drope_traj.core.fileio import atomic_write_json
 
 log = logging.getLogger(__name__)
 
@@ -64,9 +64,9 @@ class ScoreCache:
     """Per-scenario score vectors keyed by a string, in memory and optionally in a JSON file.
 
     The file is read once at construction and rewritten atomically
-    (:func:`~drope_traj.fileio.atomic_write_json`) by :meth:`flush`, so a killed job leaves either
-    the old or the new cache, never a torn one. Values are plain lists of floats (JSON, non-finite
-    as null), never pickles.
+    (:func:`~drope_traj.core.fileio.atomic_write_json`) by :meth:`flush`, so a killed job leaves
+    either the old or the new cache, never a torn one. Values are plain lists of floats (JSON,
+    non-finite as null), never pickles.
 
     Args:
         path: the JSON file; None keeps the cache in memory only.

@@ -10,7 +10,7 @@ every feature at once (../shared/docs/wosac-metrics.md §1.3):
 * sim scenes are valid at every future step; the log scene keeps logged validity.
 
 The rollouts are first checked by ``drope_traj.womd.validation.check_rollouts`` (re-exported
-here); the WOMD layout the metrics assume is :mod:`drope_traj.layout`'s.
+here); the WOMD layout the metrics assume is :mod:`drope_traj.core.layout`'s.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from drope_traj.layout import WOMD_CURRENT_INDEX
+from drope_traj.core.layout import WOMD_CURRENT_INDEX
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 from drope_traj.womd.validation import (

@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT
+from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import features as F
 from drope_traj.metrics.config import BUCKETS, FEATURE_NAMES, MetricsConfig, load_config
 from drope_traj.metrics.estimators import (

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import torch
 
+from drope_traj.core.layout import TOKEN_NUM_FUTURE
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_NUM_FUTURE
 from drope_traj.model.rollout import RolloutResult, current_state
 
 

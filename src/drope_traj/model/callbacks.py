@@ -24,12 +24,12 @@ from lightning import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
+from drope_traj.core.fileio import atomic_write_json, temp_glob
+from drope_traj.core.progress import EVERY_S, is_tty, progress_line
 from drope_traj.data.batch import SceneBatch
-from drope_traj.fileio import atomic_write_json, temp_glob
 from drope_traj.model.plotting import draw_scene, rollout_gif
 from drope_traj.model.rollout import RolloutResult
 from drope_traj.model.rollout_callback import RolloutCallback
-from drope_traj.progress import EVERY_S, is_tty, progress_line
 
 log = logging.getLogger(__name__)
 

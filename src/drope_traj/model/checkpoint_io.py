@@ -6,7 +6,7 @@ checkpoint's name. When that folder is on another file system than the checkpoin
 ``/tmp``, a scratch or network disk for the run), the move is a copy, so a stop during it leaves
 a partial checkpoint under the final name (and a kill at any point leaves the temporary in
 ``/tmp``). Here a local checkpoint is written like a scene shard
-(:func:`drope_traj.fileio.atomic_write_bytes`): a hidden temporary next to it, fsync,
+(:func:`drope_traj.core.fileio.atomic_write_bytes`): a hidden temporary next to it, fsync,
 ``os.replace``; the temporary of an earlier, killed write of the same checkpoint is removed
 first. Remote URLs (``s3://`` and such) keep Lightning's path.
 """
@@ -23,7 +23,7 @@ import torch
 from lightning.fabric.utilities.cloud_io import get_filesystem
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from drope_traj.fileio import atomic_write_bytes, temp_glob
+from drope_traj.core.fileio import atomic_write_bytes, temp_glob
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

@@ -25,15 +25,15 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
-from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import (
     DEFAULT_HEADING_WEIGHT,
     DEFAULT_SPEED_WEIGHT,
     ActionSpace,
     action_costs,
 )
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.rollout import logged_states, state_tokens
 from drope_traj.nn.encoders import AgentInputs

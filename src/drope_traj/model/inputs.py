@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import torch
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP
 from drope_traj.data.batch import SceneBatch
-from drope_traj.layout import TOKEN_CURRENT_STEP
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.womd.arrays import ObjectType
 

@@ -26,8 +26,8 @@ from __future__ import annotations
 import torch
 from torchmetrics import Metric
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
 from drope_traj.data.batch import SceneBatch
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT, TOKEN_NUM_FUTURE
 from drope_traj.nn.map_anchor import MapPoints, gather_points, map_anchor_features, nearest_lane
 from drope_traj.womd.arrays import ObjectType
 

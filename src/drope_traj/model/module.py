@@ -30,10 +30,10 @@ import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
-from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.metrics import METRIC_FIELDS, MinADE, bucket_scores
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity

@@ -21,9 +21,9 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from PIL import Image  # noqa: E402
 
+from drope_traj.core.fileio import AtomicFile  # noqa: E402
+from drope_traj.core.layout import TOKEN_CURRENT_STEP  # noqa: E402
 from drope_traj.data.batch import SceneBatch  # noqa: E402
-from drope_traj.fileio import AtomicFile  # noqa: E402
-from drope_traj.layout import TOKEN_CURRENT_STEP  # noqa: E402
 from drope_traj.model.rollout import RolloutResult  # noqa: E402
 
 

@@ -29,8 +29,9 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_DT
 from drope_traj.data.batch import SceneBatch
-from drope_traj.errors import ConfigValueError
 from drope_traj.kinematics import (
     DEFAULT_HEADING_WEIGHT,
     DEFAULT_SPEED_WEIGHT,
@@ -38,7 +39,6 @@ from drope_traj.kinematics import (
     infer_actions,
     wrap_angle,
 )
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_DT
 from drope_traj.womd.arrays import ObjectType
 
 __all__ = [

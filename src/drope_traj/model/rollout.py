@@ -20,9 +20,9 @@ from dataclasses import dataclass
 
 import torch
 
+from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
 from drope_traj.data.batch import SceneBatch, rigid_motion
 from drope_traj.kinematics import ActionSpace
-from drope_traj.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_FUTURE
 from drope_traj.model.inputs import agent_inputs, map_inputs
 from drope_traj.model.sampling import Sampler
 from drope_traj.nn.encoders import AgentInputs

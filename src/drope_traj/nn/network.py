@@ -51,7 +51,7 @@ import torch
 from einops import rearrange
 from torch import nn
 
-from drope_traj.layout import TOKEN_NUM_STEPS
+from drope_traj.core.layout import TOKEN_NUM_STEPS
 from drope_traj.nn.attention.base import KeyValues
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.core.layout import WOMD_DT, WOMD_NUM_STEPS
 
 #: Network families understood by :mod:`drope_traj.sumo.network`.
 FAMILIES = ("grid", "spider", "random")

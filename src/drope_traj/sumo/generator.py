@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from drope_traj.fileio import atomic_write_json, temp_glob
-from drope_traj.layout import WOMD_DT, WOMD_NUM_STEPS
-from drope_traj.progress import Progress
+from drope_traj.core.fileio import atomic_write_json, temp_glob
+from drope_traj.core.layout import WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.core.progress import Progress
 from drope_traj.sumo.config import GenerateConfig
 from drope_traj.sumo.demand import DemandDraw, draw_demand, write_trips, write_vtypes
 from drope_traj.sumo.network import NetworkInfo, build_road_network

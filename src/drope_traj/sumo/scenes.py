@@ -32,7 +32,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_DT, WOMD_NUM_STEPS
+from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT, WOMD_NUM_STEPS
 from drope_traj.sumo.config import WindowConfig
 from drope_traj.sumo.demand import SDC_TYPES, VTYPES
 from drope_traj.sumo.roadmap import SIGNAL_CHARS, RoadMap, crop_map

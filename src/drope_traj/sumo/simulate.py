@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drope_traj.layout import WOMD_DT
+from drope_traj.core.layout import WOMD_DT
 from drope_traj.sumo.demand import VTYPES
 from drope_traj.sumo.tools import binary, run_tool
 

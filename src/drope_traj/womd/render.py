@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
-from drope_traj.fileio import AtomicFile
+from drope_traj.core.fileio import AtomicFile
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 
 __all__ = ["RenderError", "box_corners", "check_drawable", "draw_scenario", "render_scenario"]

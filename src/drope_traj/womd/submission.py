@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
-from drope_traj.errors import ConfigValueError
-from drope_traj.fileio import AtomicFile
-from drope_traj.layout import WOMD_NUM_FUTURE
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.fileio import AtomicFile
+from drope_traj.core.layout import WOMD_NUM_FUTURE
 from drope_traj.womd import protos
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Literal
 
-from drope_traj.fileio import AtomicFile
+from drope_traj.core.fileio import AtomicFile
 
 log = logging.getLogger(__name__)
 
@@ -563,7 +563,7 @@ def _frame(payload: bytes | bytearray | memoryview) -> tuple[bytes, bytes]:
 class TFRecordWriter:
     """Write a TFRecord file atomically: nothing appears under ``path`` unless ``close`` succeeds.
 
-    Records go to an :class:`~drope_traj.fileio.AtomicFile` (a temporary in the same
+    Records go to an :class:`~drope_traj.core.fileio.AtomicFile` (a temporary in the same
     directory), which ``close`` commits. Leaving the ``with`` block by an exception deletes the
     temporary file and leaves any previous ``path`` untouched.
 

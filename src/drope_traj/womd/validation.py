@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drope_traj.layout import WOMD_CURRENT_INDEX, WOMD_NUM_FUTURE, WOMD_NUM_STEPS
+from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_NUM_FUTURE, WOMD_NUM_STEPS
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
 

@@ -1,6 +1,6 @@
 """The error classes and exit codes every app shares: the Hydra apps (``drope-preprocess``,
-``-train``, ``-eval``, ``-generate``; :func:`drope_traj.hydra_utils.hydra_app` turns errors into one
-line) and the argparse ones (``drope-womd``, ``drope-wosac``; :func:`exit_code_of`).
+``-train``, ``-eval``, ``-generate``; :func:`drope_traj.apps.runtime.hydra_app` turns errors into
+one line) and the argparse ones (``drope-womd``, ``drope-wosac``; :func:`exit_code_of`).
 
 Exit codes (sysexits.h):
 
@@ -35,7 +35,7 @@ IO_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EFBIG})
 
 def exit_code_of(err: BaseException) -> int:
     """Exit code of a caught error for the argparse apps (``drope-womd``, ``drope-wosac``), by
-    the same rule as the Hydra apps' :func:`drope_traj.hydra_utils.classify`: an ``OSError`` of
+    the same rule as the Hydra apps' :func:`drope_traj.apps.runtime.classify`: an ``OSError`` of
     :data:`IO_ERRNOS` (disk full, device error) is I/O, any other ``OSError`` (a path that is
     missing, unreadable, read-only or of the wrong kind) and a :class:`UsageError` are usage, the
     rest (corrupt records, rollouts that do not fit) is data. A message that wraps an OS error

@@ -12,7 +12,7 @@ See ``conf/preprocess.yaml`` for every option and ``drope_traj.data.writing`` fo
 
 Exit codes: 0 done; 64 usage error (a bad key, override or path); 65 (``EX_DATAERR``) a data error,
 e.g. the input holds records but not one became a scene (one line on stderr counts the reasons;
-the manifest lists every skipped record); 74 I/O error (disk full). See ``drope_traj.errors``.
+the manifest lists every skipped record); 74 I/O error (disk full). See ``drope_traj.core.errors``.
 """
 
 from __future__ import annotations
@@ -23,10 +23,9 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from drope_traj import schema  # noqa: F401  (registers the resolvers the config tree uses)
+from drope_traj.apps.runtime import hydra_app
+from drope_traj.core.errors import EXIT_DATA, UsageError
 from drope_traj.data.writing import NoScenesError, build_manifest, preprocess
-from drope_traj.errors import EXIT_DATA, UsageError
-from drope_traj.hydra_utils import hydra_app
 
 log = logging.getLogger(__name__)
 

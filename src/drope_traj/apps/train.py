@@ -8,8 +8,9 @@ Thin app: compose, check, instantiate, call ``Trainer.fit``, return the metrics.
     drope-train experiment=converge_closed_loop \\
         init_from=<teacher-forced run>/checkpoints/curve/step_001000.ckpt
 
-See ``conf/train.yaml`` for the groups and ``drope_traj.schema`` for the start-up checks. A user
-error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
+See ``conf/train.yaml`` for the groups and ``drope_traj.apps.config`` for the start-up checks.
+A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see
+``drope_traj.core.errors``.
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig, open_dict
 
-from drope_traj import schema
-from drope_traj.errors import ConfigValueError, UsageError
-from drope_traj.hydra_utils import (
+from drope_traj.apps import config as schema
+from drope_traj.apps.runtime import (
     apply_extras,
     check_resume,
     finish_loggers,
@@ -34,6 +34,7 @@ from drope_traj.hydra_utils import (
     scalar_metrics,
     write_metrics,
 )
+from drope_traj.core.errors import ConfigValueError, UsageError
 
 log = logging.getLogger(__name__)
 

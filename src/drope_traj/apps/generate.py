@@ -9,7 +9,8 @@ Example::
     drope-generate output_dir=data/generated splits.train.num_scenes=1500 \\
         splits.val.num_scenes=64 splits.test.num_scenes=64
 
-A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
+A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see
+``drope_traj.core.errors``.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import logging
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from drope_traj.hydra_utils import hydra_app
+from drope_traj.apps.runtime import hydra_app
 from drope_traj.sumo.config import ConfigError, GenerateConfig, SplitConfig
 from drope_traj.sumo.generator import GenerateSummary, generate_dataset
 

@@ -1,12 +1,12 @@
 """The main job on the embedded data: generate -> preprocess -> train -> closed-loop eval.
 
-``python -m drope_traj.quickstart`` (what ``make quickstart`` runs) chains the project's own Hydra
-apps exactly as a user would type them, so every step can also be re-run by hand: the commands are
-printed before they run. Generation and preprocessing resume, so a second run only trains and
-evaluates again. Outputs land under ``logs/quickstart/`` (checkpoints, metrics table, pictures).
-Without a terminal (``make quickstart > log 2>&1``) every long step writes plain progress lines
-(training's first, with its ETA, after 10 steps); the run ends with each stage's wall time and
-the total.
+``python -m drope_traj.apps.quickstart`` (what ``make quickstart`` runs) chains the project's own
+Hydra apps exactly as a user would type them, so every step can also be re-run by hand: the
+commands are printed before they run. Generation and preprocessing resume, so a second run only
+trains and evaluates again. Outputs land under ``logs/quickstart/`` (checkpoints, metrics table,
+pictures). Without a terminal (``make quickstart > log 2>&1``) every long step writes plain
+progress lines (training's first, with its ETA, after 10 steps); the run ends with each stage's
+wall time and the total.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import sys
 import time
 from pathlib import Path
 
-from drope_traj.paths import PROJECT_ROOT
-from drope_traj.progress import clock
+from drope_traj.core.paths import PROJECT_ROOT
+from drope_traj.core.progress import clock
 
 SPLITS = ("train", "val", "test")
 
@@ -102,7 +102,7 @@ def _in_project(path: Path) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m drope_traj.quickstart", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m drope_traj.apps.quickstart", description=__doc__)
     p.add_argument(
         "--data-dir",
         default="data",
@@ -141,7 +141,7 @@ def _main(args: argparse.Namespace) -> None:
     data, out = (_in_project(Path(p)) for p in (args.data_dir, args.out))
     _run(
         "generate",
-        "drope_traj.generate",
+        "drope_traj.apps.generate",
         [
             f"output_dir={data / 'generated'}",
             f"seed={args.seed}",
@@ -154,7 +154,7 @@ def _main(args: argparse.Namespace) -> None:
         [
             (
                 f"preprocess {split}",
-                "drope_traj.preprocess",
+                "drope_traj.apps.preprocess",
                 [
                     f"input={data / 'generated' / split}/*.tfrecord*",
                     f"output_dir={data / 'processed' / split}",
@@ -167,11 +167,11 @@ def _main(args: argparse.Namespace) -> None:
     )
     common = ["experiment=quickstart", f"paths.data_dir={data}", *args.overrides]
     if not args.skip_train:
-        _run("train", "drope_traj.train", [*common, f"hydra.run.dir={out / 'train'}"])
+        _run("train", "drope_traj.apps.train", [*common, f"hydra.run.dir={out / 'train'}"])
     ckpt = out / "train" / "checkpoints" / "last.ckpt"
     _run(
         "closed-loop eval",
-        "drope_traj.eval",
+        "drope_traj.apps.eval",
         [*common, f"ckpt_path={ckpt}", f"hydra.run.dir={out / 'eval'}"],
     )
     print(summary(out / "eval" / "metrics.json"))

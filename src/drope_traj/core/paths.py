@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parents[1]  # drope_traj/core/paths.py -> drope_traj
 _CHECKOUT = _PACKAGE.parents[1]  # src/drope_traj -> the repository
 
 

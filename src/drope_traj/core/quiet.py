@@ -1,6 +1,6 @@
 """Silence the third-party messages a user of drope-traj cannot act on, and nothing else.
 
-Every app calls :func:`quiet_third_party` (through :func:`drope_traj.hydra_utils.hydra_app`).
+Every app calls :func:`quiet_third_party` (through :func:`drope_traj.apps.runtime.hydra_app`).
 Each filter names the message, its category and the module it is attributed to, so a new warning
 of the same library, or the same text from elsewhere, still shows; ``extras.ignore_warnings=true``
 silences every warning. Below every stage: any package may import this module, and it imports

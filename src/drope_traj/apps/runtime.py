@@ -3,7 +3,7 @@ line (:func:`hydra_app`), checkpoint checks, instantiate lists, log hyperparamet
 config.
 
 After the lightning-hydra-template's ``src/utils`` (ashleve/lightning-hydra-template), cut to
-what drope-traj's apps use. Exit codes: :mod:`drope_traj.errors`.
+what drope-traj's apps use. Exit codes: :mod:`drope_traj.core.errors`.
 """
 
 from __future__ import annotations
@@ -23,8 +23,9 @@ from typing import TYPE_CHECKING, Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from drope_traj.allocator import keep_large_blocks_in_heap
-from drope_traj.errors import (
+from drope_traj.apps import config
+from drope_traj.core.allocator import keep_large_blocks_in_heap
+from drope_traj.core.errors import (
     EXIT_DATA,
     EXIT_IO,
     EXIT_USAGE,
@@ -33,9 +34,9 @@ from drope_traj.errors import (
     DataError,
     UsageError,
 )
-from drope_traj.fileio import atomic_write_json
-from drope_traj.paths import CONF_DIR
-from drope_traj.quiet import quiet_third_party
+from drope_traj.core.fileio import atomic_write_json
+from drope_traj.core.paths import CONF_DIR
+from drope_traj.core.quiet import quiet_third_party
 
 if TYPE_CHECKING:
     from lightning import LightningModule, Trainer
@@ -177,7 +178,7 @@ def hydra_app(
     ``@hydra_app("train", "drope-train")`` composes ``conf/train.yaml``. A usage, data or I/O
     error (:func:`classify`), raised while Hydra composes the config or while the app runs,
     prints ``<prog>: error: <one line>`` on stderr and exits with the code of
-    :mod:`drope_traj.errors`; any other exception is a bug and keeps its full traceback. With
+    :mod:`drope_traj.core.errors`; any other exception is a bug and keeps its full traceback. With
     ``HYDRA_FULL_ERROR=1`` every error raises with its full traceback. Called with a config
     (``main(cfg)``) the task runs directly, as with ``hydra.main``.
     """
@@ -207,7 +208,8 @@ def hydra_app(
 
         @functools.wraps(task)
         def entry(cfg: DictConfig | None = None) -> Any:
-            keep_large_blocks_in_heap()  # before the first large tensor (drope_traj.allocator)
+            keep_large_blocks_in_heap()  # before the first large tensor (drope_traj.core.allocator)
+            config.register()  # the schemas and resolvers the config tree names
             if cfg is not None:
                 return hydra_main(cfg)
             if os.environ.get("HYDRA_FULL_ERROR") == "1":

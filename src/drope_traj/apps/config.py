@@ -12,8 +12,10 @@ Two layers catch a bad config at start-up, before any data is read:
 The second layer is derived from the code itself, so the schemas never drift from the classes
 they describe, whichever group (data, model, trainer, logger, ...) the node comes from.
 
-This module also registers the OmegaConf resolvers the configs use (``drope.project_root``,
-``drope.num_actions``).
+:func:`register` stores the schemas and the OmegaConf resolvers the configs use
+(``drope.project_root``, ``drope.num_actions``); the apps' runtime calls it before Hydra composes,
+and :func:`compose` (for benchmarks, notebooks and tests) calls it before composing. Importing this
+module registers nothing.
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ import hydra
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from drope_traj.errors import ConfigValueError
-from drope_traj.paths import PROJECT_ROOT
+from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 
 _HYDRA_KEYS = {"_target_", "_partial_", "_recursive_", "_convert_", "_args_"}
 
@@ -96,7 +98,7 @@ class EvalConfig:
 
 
 def register() -> None:
-    """Store the schemas and resolvers (idempotent; called on import)."""
+    """Store the schemas and resolvers (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConfig)
     cs.store(name="eval_schema", node=EvalConfig)
@@ -249,4 +251,15 @@ def validate_targets(cfg: DictConfig, prefix: str = "") -> None:
         raise ConfigValueError("invalid config:\n  " + "\n  ".join(errors))
 
 
-register()
+def compose(config_name: str | None = "train", overrides: list[str] | None = None) -> DictConfig:
+    """The project's config ``conf/<config_name>.yaml`` with ``overrides``, as an app would see it.
+
+    Outside an app (benchmarks, notebooks, tests): registers the schemas and resolvers, then
+    composes with Hydra's compose API from the project's config tree.
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return hydra_compose(config_name, overrides=list(overrides or []))

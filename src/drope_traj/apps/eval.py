@@ -7,8 +7,9 @@ GIF, and optionally a WOSAC submission. Example::
 
     drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
 
-Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with. A
-user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see ``drope_traj.errors``.
+Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with.
+A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see
+``drope_traj.core.errors``.
 """
 
 from __future__ import annotations
@@ -20,10 +21,8 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig
 
-from drope_traj import schema
-from drope_traj.errors import UsageError
-from drope_traj.fileio import write_csv
-from drope_traj.hydra_utils import (
+from drope_traj.apps import config as schema
+from drope_traj.apps.runtime import (
     apply_extras,
     finish_loggers,
     hydra_app,
@@ -33,6 +32,8 @@ from drope_traj.hydra_utils import (
     scalar_metrics,
     write_metrics,
 )
+from drope_traj.core.errors import UsageError
+from drope_traj.core.fileio import write_csv
 from drope_traj.model.callbacks import RolloutPictures
 from drope_traj.model.submission import SubmissionWriter
 

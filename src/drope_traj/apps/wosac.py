@@ -9,7 +9,7 @@ in the top-level ``non_finite`` field, e.g. ``"scenarios[0].min_average_displace
     drope-wosac --scenario validation.tfrecord-00000-of-00150 \\
         --rollouts submission.tar.gz --json
 
-Exit status (``drope_traj.errors``, the README's table): 0 done; 64 a bad option
+Exit status (``drope_traj.core.errors``, the README's table): 0 done; 64 a bad option
 (``--num-rollouts 0``, ``--device nope``), a missing or unreadable input, a submission glob that
 matches nothing; 65 a damaged or inconsistent input (a truncated ``.tar.gz``, rollouts that do
 not fit their scenario or lie beyond ``MAX_EXTENT_M``, a NaN in a logged valid state); 74 the
@@ -51,7 +51,7 @@ import torch
 from google.protobuf import text_format
 from tqdm import tqdm
 
-from drope_traj.errors import EXIT_IO, EXIT_USAGE, ConfigValueError, exit_code_of
+from drope_traj.core.errors import EXIT_IO, EXIT_USAGE, ConfigValueError, exit_code_of
 from drope_traj.metrics.config import load_config
 from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
 from drope_traj.womd import protos

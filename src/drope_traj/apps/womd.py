@@ -9,7 +9,7 @@ FILE may be a glob pattern (quote it). A damaged file ends the command with a on
 naming the file, record index and byte offset; ``--skip-corrupt`` skips damaged records instead
 and reports how many were skipped.
 
-Exit status (``drope_traj.errors``, the README's table): 0 done; 64 a missing or unreadable
+Exit status (``drope_traj.core.errors``, the README's table): 0 done; 64 a missing or unreadable
 input, a glob that matches nothing, an output that cannot be written (read-only file system, a
 file where a folder belongs); 65 a damaged record, a scenario that cannot be drawn, an index out
 of range; 74 the disk is full or a device failed (the line names the output); 2 argparse's
@@ -27,7 +27,7 @@ from collections import Counter
 
 from google.protobuf.message import Message
 
-from drope_traj.errors import EXIT_IO, IO_ERRNOS, exit_code_of
+from drope_traj.core.errors import EXIT_IO, IO_ERRNOS, exit_code_of
 from drope_traj.womd.arrays import MapKind
 from drope_traj.womd.convert import iter_located_scenarios, scenario_to_arrays
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError
