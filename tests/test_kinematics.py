@@ -7,13 +7,13 @@ import math
 import pytest
 import torch
 
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.kinematics import (
     ActionSpace,
     TypeDynamics,
     infer_actions,
     power_bins,
     speed_along_heading,
-    wrap_angle,
 )
 from tests.conftest import LOG_10HZ
 

@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import torch
 
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import TOKEN_DT, TOKEN_STRIDE
 
 _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
@@ -46,16 +47,6 @@ _TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
 #: -0.11 / -0.05 for 0.035 / 0.080 m replay error at 8 s (results/kinematics.md, "Tokens").
 DEFAULT_HEADING_WEIGHT = 10.0
 DEFAULT_SPEED_WEIGHT = 0.01
-
-
-def wrap_angle(angle: torch.Tensor, pi: float = math.pi) -> torch.Tensor:
-    """Wrap angles to ``[-pi, pi)`` with a floor-mod, as ``(a + pi) % 2pi - pi`` does.
-
-    The one wrap of the project. ``pi`` is a parameter for the WOSAC metrics, which pass float32
-    pi (``metrics.geometry.PI32``, what the official code's ``np.pi`` becomes inside float32
-    arithmetic) so that float64 scenes wrap exactly as float32 ones.
-    """
-    return torch.remainder(angle + pi, 2.0 * pi) - pi
 
 
 @dataclass(frozen=True)

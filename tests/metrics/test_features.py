@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from drope_traj.core.geometry import box_corners
 from drope_traj.metrics import features as F
 from drope_traj.womd.arrays import MapKind
 
@@ -130,7 +131,7 @@ def test_road_edge_uses_max_over_corners_and_invalid_value():
     road = F.RoadEdgeMap.from_scenario(sc, "cpu")
     x = torch.tensor([[0.0, 0.0]])
     y = torch.tensor([[-2.0, -4.5]])
-    cx, cy = F.box_corners(
+    cx, cy = box_corners(
         x, y, torch.zeros_like(x), torch.full_like(x, 4.5), torch.full_like(x, 2.0)
     )
     valid = torch.tensor([[True, True]])

@@ -27,6 +27,7 @@ import pytest
 import torch
 
 from drope_traj.bench.wosac import generated_rollouts
+from drope_traj.core.geometry import box_corners
 from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import METRIC_FIELDS, score_scenario
 from drope_traj.metrics import features as F
@@ -228,7 +229,7 @@ def test_road_edge_search_equals_brute_force_on_box_corners(scene_inputs) -> Non
     gen = torch.Generator().manual_seed(1)
     for scenario, scenes, maps in scene_inputs:
         ev = scenes.eval_index
-        cx, cy = F.box_corners(
+        cx, cy = box_corners(
             scenes.x[:, ev, fut],
             scenes.y[:, ev, fut],
             scenes.heading[:, ev, fut],

@@ -9,11 +9,10 @@ import pytest
 import torch
 from shapely.geometry import Polygon
 
-from drope_traj.kinematics import wrap_angle
+from drope_traj.core.geometry import box_corners, wrap_angle
 from drope_traj.metrics.geometry import (
     PI32,
     SegmentIndex,
-    box_corners,
     box_signed_distance,
     central_diff,
     nearest_segment,

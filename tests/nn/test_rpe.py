@@ -19,7 +19,7 @@ from einops import rearrange
 from torch import Tensor
 
 from drope_traj.bench.model import scene_inputs
-from drope_traj.kinematics import wrap_angle
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.nn.attention import RPEAttention
 from drope_traj.nn.attention import rpe as rpe_module
 from drope_traj.nn.attention.rpe import (

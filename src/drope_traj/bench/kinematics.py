@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_STRIDE, WOMD_CURRENT_INDEX
 from drope_traj.data.scene import SceneConfig, build_scene
 from drope_traj.kinematics import (
@@ -44,7 +45,6 @@ from drope_traj.kinematics import (
     action_costs,
     infer_actions,
     speed_along_heading,
-    wrap_angle,
 )
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays

@@ -18,7 +18,7 @@ from dataclasses import dataclass, fields, replace
 
 import torch
 
-from drope_traj.kinematics import wrap_angle
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.womd.arrays import ScenarioArrays
 
 

@@ -51,6 +51,7 @@ from drope_traj.core.layout import (
     TOKEN_STRIDE,
     WOMD_CURRENT_INDEX,
 )
+from drope_traj.core.rows import arc_length
 from drope_traj.data.schema import SCHEMA
 from drope_traj.kinematics import (
     DEFAULT_HEADING_WEIGHT,
@@ -246,7 +247,7 @@ def split_polyline(
     if len(points) < 2:
         return points[:1].copy(), np.zeros(1), np.zeros((1, num_points, 2))
     edges = np.diff(points, axis=0)  # [n-1, 2]
-    s = np.concatenate(([0.0], np.cumsum(np.hypot(edges[:, 0], edges[:, 1]))))  # [n]
+    s = arc_length(points)  # [n]
     pieces = max(1, math.ceil(s[-1] / segment_length - 1e-9))
     bounds = np.linspace(0.0, s[-1], pieces + 1)
     frac = np.linspace(0.0, 1.0, num_points)

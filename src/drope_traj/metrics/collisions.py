@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT
-from drope_traj.kinematics import wrap_angle
 from drope_traj.metrics.features import CORNER_ROUNDING_FACTOR, distance_to_nearest_object
 from drope_traj.metrics.geometry import box_signed_distance
 from drope_traj.metrics.scene import Scenes

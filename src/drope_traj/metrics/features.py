@@ -20,11 +20,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from drope_traj.kinematics import wrap_angle
+from drope_traj.core.geometry import wrap_angle
+from drope_traj.core.rows import index_in_row
 from drope_traj.metrics.geometry import (
     PI32,
     SegmentIndex,
-    box_corners,
     box_signed_distance,
     central_diff,
     nearest_segment,
@@ -288,8 +288,7 @@ def _polyline_segments(offsets: np.ndarray, keep: np.ndarray) -> tuple[np.ndarra
     counts = (offsets[1:] - offsets[:-1])[keep]
     m = counts - 1
     group = np.repeat(np.arange(counts.shape[0]), m)
-    seg_base = np.repeat(np.cumsum(m) - m, m)
-    local = np.arange(group.shape[0]) - seg_base
+    local = index_in_row(m)
     start_point = np.repeat(offsets[:-1][keep], m) + local
     return group, local, start_point, m
 
@@ -463,9 +462,7 @@ class TrafficLightMap:
         tight[start.shape[0] :, 1] = p_start
         padded = np.zeros((num_lanes, mx, 2), dtype=np.float32)
         lane_of_point = np.repeat(np.arange(num_lanes), n_points)
-        slot = np.arange(lane_of_point.shape[0]) - np.repeat(
-            np.cumsum(n_points) - n_points, n_points
-        )
+        slot = index_in_row(n_points)
         first_point = np.repeat(offsets[:-1][keep], n_points)
         padded[lane_of_point, slot] = points[first_point + slot]
         lane_ids = scenario.map_id[keep]
@@ -593,7 +590,6 @@ __all__ = [
     "Kinematics",
     "RoadEdgeMap",
     "TrafficLightMap",
-    "box_corners",
     "distance_to_nearest_object",
     "distance_to_road_edge",
     "kinematic_features",

@@ -29,6 +29,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from drope_traj.core.rows import index_in_row
+
 #: float32 pi, as the official code's ``np.pi`` becomes inside float32 arithmetic.
 PI32 = float(np.float32(math.pi))
 
@@ -40,25 +42,6 @@ def central_diff(values: Tensor) -> Tensor:
     """
     pad = torch.full_like(values[..., :1], float("nan"))
     return torch.cat([pad, (values[..., 2:] - values[..., :-2]) / 2, pad], dim=-1)
-
-
-def box_corners(
-    x: Tensor, y: Tensor, heading: Tensor, length: Tensor, width: Tensor
-) -> tuple[Tensor, Tensor]:
-    """Corners of oriented boxes, counter-clockwise from front-left.
-
-    Order: ``c + R(h)(+L/2, +W/2)``, ``(-L/2, +W/2)``, ``(-L/2, -W/2)``, ``(+L/2, -W/2)``.
-
-    Shapes: inputs broadcast to ``[...]``; returns ``(cx, cy)`` each ``[..., 4]``.
-    """
-    cos, sin = torch.cos(heading), torch.sin(heading)
-    sign_l = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=x.dtype, device=x.device)
-    sign_w = torch.tensor([1.0, 1.0, -1.0, -1.0], dtype=x.dtype, device=x.device)
-    half_l = (length / 2).unsqueeze(-1) * sign_l  # [..., 4]
-    half_w = (width / 2).unsqueeze(-1) * sign_w  # [..., 4]
-    cx = x.unsqueeze(-1) + cos.unsqueeze(-1) * half_l - sin.unsqueeze(-1) * half_w
-    cy = y.unsqueeze(-1) + sin.unsqueeze(-1) * half_l + cos.unsqueeze(-1) * half_w
-    return cx, cy
 
 
 def _point_to_box_distance(px: Tensor, py: Tensor, half_l: Tensor, half_w: Tensor) -> Tensor:
@@ -154,7 +137,7 @@ def _member_table(owner: np.ndarray, count: int) -> np.ndarray:
     order = np.argsort(owner, kind="stable")
     sizes = np.bincount(owner, minlength=count)
     width = max(int(sizes.max()) if sizes.size else 1, 1)
-    slot = np.arange(owner.shape[0]) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    slot = index_in_row(sizes)
     table = np.full((count, width), -1, dtype=np.int64)
     table[owner[order], slot] = order
     return table

@@ -29,6 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from drope_traj.core.geometry import box_corners
 from drope_traj.core.layout import WOMD_CURRENT_INDEX, WOMD_DT
 from drope_traj.metrics import features as F
 from drope_traj.metrics.config import BUCKETS, FEATURE_NAMES, MetricsConfig, load_config
@@ -107,7 +108,7 @@ def compute_features(scenes: Scenes, maps: ScenarioMaps) -> SceneFeatures:
     speed = F.speed_2d(scenes.x, scenes.y, WOMD_DT)[..., fut]  # [N, S, 80]
     ttc = F.time_to_collision(x, y, h, length, width, speed, valid, ev, offsets)
     del offsets
-    cx, cy = F.box_corners(x[:, ev], y[:, ev], h[:, ev], length[ev], width[ev])  # [N, E, 80, 4]
+    cx, cy = box_corners(x[:, ev], y[:, ev], h[:, ev], length[ev], width[ev])  # [N, E, 80, 4]
     bottom = scenes.z[:, ev, fut] - scenes.height[ev, fut] / 2  # [N, E, 80]
     road = F.distance_to_road_edge(
         cx, cy, bottom.unsqueeze(-1).expand_as(cx), valid[:, ev], maps.road_edges

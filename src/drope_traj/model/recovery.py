@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import torch
 
 from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_DT
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import (
@@ -37,7 +38,6 @@ from drope_traj.kinematics import (
     DEFAULT_SPEED_WEIGHT,
     ActionSpace,
     infer_actions,
-    wrap_angle,
 )
 from drope_traj.womd.arrays import ObjectType
 

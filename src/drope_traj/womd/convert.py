@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 from google.protobuf.message import DecodeError, Message
 
+from drope_traj.core.rows import index_in_row
 from drope_traj.womd import protos, wire
 from drope_traj.womd.arrays import MapKind, ScenarioArrays, csr_offsets
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError, iter_records_with_offsets
@@ -151,7 +152,7 @@ def _map_points(
         return points
     feature = np.array([m for m, _, _ in owners], dtype=np.int64)  # [F]
     counts = offsets[feature + 1] - offsets[feature]  # [F]
-    within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    within = index_in_row(counts)
     target = np.repeat(offsets[feature], counts) + within  # [Q] rows of ``points``
     decoded = _points_wire(owners, counts, within)
     if decoded is None:

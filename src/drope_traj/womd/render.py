@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+import torch
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PatchCollection
@@ -23,9 +24,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 
 from drope_traj.core.fileio import AtomicFile
+from drope_traj.core.geometry import box_corners
 from drope_traj.womd.arrays import MapKind, ObjectType, ScenarioArrays, SignalState
 
-__all__ = ["RenderError", "box_corners", "check_drawable", "draw_scenario", "render_scenario"]
+__all__ = ["RenderError", "check_drawable", "draw_scenario", "render_scenario"]
 
 
 class RenderError(ValueError):
@@ -137,22 +139,6 @@ _SIGNAL_NAMES = {
     SignalState.FLASHING_STOP: "flashing stop",
     SignalState.FLASHING_CAUTION: "flashing caution",
 }
-
-
-def box_corners(
-    x: np.ndarray, y: np.ndarray, heading: np.ndarray, length: np.ndarray, width: np.ndarray
-) -> np.ndarray:
-    """Corners of oriented boxes, counter-clockwise from front-left.
-
-    Shapes: inputs ``[N]``; output ``[N, 4, 2]``.
-    """
-    c, s = np.cos(heading), np.sin(heading)  # [N]
-    half = np.stack([length, width], axis=-1) / 2.0  # [N, 2]
-    signs = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]], dtype=np.float64)  # [4, 2]
-    local = signs[None] * half[:, None, :]  # [N, 4, 2]
-    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=-2)  # [N, 2, 2]
-    world = np.einsum("nij,nkj->nki", rot, local)  # [N, 4, 2]
-    return world + np.stack([x, y], axis=-1)[:, None, :]
 
 
 def _segments(arrays: ScenarioArrays, mask: np.ndarray, closed: bool = False) -> list[np.ndarray]:
@@ -307,13 +293,9 @@ def _draw_paths(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str])
 
 def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]) -> list:
     idx = np.flatnonzero(arrays.valid[:, step])  # [N]
-    corners = box_corners(
-        arrays.x[idx, step],
-        arrays.y[idx, step],
-        arrays.heading[idx, step].astype(np.float64),
-        arrays.length[idx, step].astype(np.float64),
-        arrays.width[idx, step].astype(np.float64),
-    )  # [N, 4, 2]
+    boxes = (arrays.x, arrays.y, arrays.heading, arrays.length, arrays.width)
+    cx, cy = box_corners(*(torch.from_numpy(v[idx, step].astype(np.float64)) for v in boxes))
+    corners = torch.stack((cx, cy), dim=-1).numpy()  # [N, 4, 2]
     scored = {int(i) for i in arrays.tracks_to_predict if 0 <= i < arrays.num_objects}
     edge = ["black" if a in scored else "white" for a in idx]
     width = [1.6 if a in scored else 0.6 for a in idx]

@@ -41,7 +41,7 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import Tensor, nn
 
-from drope_traj.kinematics import wrap_angle
+from drope_traj.core.geometry import wrap_angle
 from drope_traj.nn.attention.base import PoseAttention
 
 __all__ = [
