@@ -37,8 +37,6 @@ import torch
 from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import TOKEN_DT, TOKEN_STRIDE
 
-_TYPE_NAMES = ("unset", "vehicle", "pedestrian", "cyclist", "other")
-
 #: The labeller's cost weights, one home for every default (preprocessing's ``SceneConfig``,
 #: recovery and closed-loop relabelling, ``conf/preprocess.yaml``): ``|dp|^2 + w_h dh^2 +
 #: w_v dv^2`` in m^2, with w_h in m^2/rad^2 and w_v in m^2/(m/s)^2. At w_h = 1 the one-step

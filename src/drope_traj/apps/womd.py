@@ -28,22 +28,21 @@ from collections import Counter
 from google.protobuf.message import Message
 
 from drope_traj.core.errors import EXIT_IO, IO_ERRNOS, exit_code_of
-from drope_traj.womd.arrays import MapKind
+from drope_traj.womd.arrays import MapKind, ObjectType
 from drope_traj.womd.convert import iter_located_scenarios, scenario_to_arrays
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError
 
 log = logging.getLogger(__name__)
 
-_OBJECT_TYPE_NAMES = {0: "unset", 1: "vehicle", 2: "pedestrian", 3: "cyclist", 4: "other"}
 _DIFFICULTY_NAMES = {0: "none", 1: "level_1", 2: "level_2"}
 
 
 def summarize(scenario: Message) -> dict:
     """The numbers ``inspect`` shows for one scenario, as a JSON-ready dict."""
     tracks = scenario.tracks
-    by_type = Counter(_OBJECT_TYPE_NAMES.get(t.object_type, str(t.object_type)) for t in tracks)
+    by_type = Counter(ObjectType.label_of(t.object_type) for t in tracks)
     by_kind = Counter(f.WhichOneof("feature_data") or "unset" for f in scenario.map_features)
-    kind_order = [MapKind.NAMES[k] for k in sorted(MapKind.NAMES)]
+    kind_order = [kind.label for kind in MapKind]
     current = scenario.current_time_index
     return {
         "scenario_id": scenario.scenario_id,
@@ -51,7 +50,7 @@ def summarize(scenario: Message) -> dict:
         "current_time_index": current,
         "num_tracks": len(tracks),
         "tracks_by_type": {
-            name: by_type[name] for name in _OBJECT_TYPE_NAMES.values() if by_type[name]
+            name: by_type[name] for name in (t.label for t in ObjectType) if by_type[name]
         },
         "valid_at_current": sum(
             1 for t in tracks if current < len(t.states) and t.states[current].valid

@@ -52,12 +52,6 @@ MANIFEST_VERSION = 1
 #: 5-7.5 with 120 m SDC separation; ~4 here with 150 m); sets how long a shard's run lasts.
 YIELD_PER_LANE_KM_MIN = 3.0
 MAX_ATTEMPTS = 3
-TYPE_NAMES = {
-    ObjectType.VEHICLE: "vehicle",
-    ObjectType.PEDESTRIAN: "pedestrian",
-    ObjectType.CYCLIST: "cyclist",
-    ObjectType.OTHER: "other",
-}
 
 
 @dataclass(frozen=True)
@@ -228,8 +222,8 @@ def make_shard(spec: ShardSpec, cfg: GenerateConfig, out_path: Path) -> ShardRes
     with TFRecordWriter(out_path) as writer:
         for scene in scenes:
             writer.write(arrays_to_scenario(scene).SerializeToString(deterministic=True))
-            objects.update(TYPE_NAMES[int(t)] for t in scene.object_type)
-            features.update(MapKind.NAMES[int(k)] for k in scene.map_kind)
+            objects.update(ObjectType(int(t)).label for t in scene.object_type)
+            features.update(MapKind(int(k)).label for k in scene.map_kind)
     net, demand = sim.network, sim.demand
     network = {
         "family": net.family,

@@ -127,7 +127,7 @@ class RoadMap:
     def counts(self) -> dict[str, int]:
         """Feature counts by kind name."""
         kinds, n = np.unique(self.kind, return_counts=True)
-        return {MapKind.NAMES[int(k)]: int(c) for k, c in zip(kinds, n, strict=True)}
+        return {MapKind(int(k)).label: int(c) for k, c in zip(kinds, n, strict=True)}
 
 
 class _Builder:

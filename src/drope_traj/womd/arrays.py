@@ -10,6 +10,7 @@ Shapes: A objects, T timestamps (91), M map features, P map points, S signal-con
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -27,7 +28,24 @@ def csr_offsets(lengths: Sequence[int] | np.ndarray) -> np.ndarray:
     return offsets
 
 
-class ObjectType:
+class _ProtoEnum(enum.IntEnum):
+    """An integer enum of a proto field, whose lower-case member names are the project's labels."""
+
+    @property
+    def label(self) -> str:
+        """``ObjectType.VEHICLE.label == "vehicle"``."""
+        return self.name.lower()
+
+    @classmethod
+    def label_of(cls, value: int) -> str:
+        """The label of ``value``, or the number itself for a value outside the enum."""
+        try:
+            return cls(int(value)).label
+        except ValueError:
+            return str(value)
+
+
+class ObjectType(_ProtoEnum):
     """``Track.ObjectType`` values."""
 
     UNSET = 0
@@ -37,7 +55,7 @@ class ObjectType:
     OTHER = 4
 
 
-class MapKind:
+class MapKind(_ProtoEnum):
     """Which member of ``MapFeature.feature_data`` a feature holds (0 = none set)."""
 
     UNSET = 0
@@ -49,19 +67,8 @@ class MapKind:
     SPEED_BUMP = 6
     DRIVEWAY = 7
 
-    NAMES = {
-        0: "unset",
-        1: "lane",
-        2: "road_line",
-        3: "road_edge",
-        4: "stop_sign",
-        5: "crosswalk",
-        6: "speed_bump",
-        7: "driveway",
-    }
 
-
-class SignalState:
+class SignalState(_ProtoEnum):
     """``TrafficSignalLaneState.State`` values."""
 
     UNKNOWN = 0

@@ -109,12 +109,12 @@ _ROAD_LINE_STYLE = {
     7: ("#d9a400", False),  # solid double yellow
     8: ("#d9a400", True),  # passing double yellow
 }
-_OBJECT_STYLE = {  # ObjectType -> (face colour, legend label)
-    ObjectType.VEHICLE: ("#3b7dd8", "vehicle"),
-    ObjectType.PEDESTRIAN: ("#2ca02c", "pedestrian"),
-    ObjectType.CYCLIST: ("#ff8c00", "cyclist"),
-    ObjectType.OTHER: ("#8c564b", "other"),
-    ObjectType.UNSET: ("#7f7f7f", "unset"),
+_OBJECT_COLOUR = {  # ObjectType -> face colour (legend label: the type's label)
+    ObjectType.VEHICLE: "#3b7dd8",
+    ObjectType.PEDESTRIAN: "#2ca02c",
+    ObjectType.CYCLIST: "#ff8c00",
+    ObjectType.OTHER: "#8c564b",
+    ObjectType.UNSET: "#7f7f7f",
 }
 _SDC_COLOUR = "#d62728"
 _SIGNAL_STYLE = {  # SignalState -> (colour, marker)
@@ -127,17 +127,6 @@ _SIGNAL_STYLE = {  # SignalState -> (colour, marker)
     SignalState.GO: ("#1a9641", "o"),
     SignalState.FLASHING_STOP: ("#e31a1c", "s"),
     SignalState.FLASHING_CAUTION: ("#ffbf00", "s"),
-}
-_SIGNAL_NAMES = {
-    SignalState.UNKNOWN: "unknown",
-    SignalState.ARROW_STOP: "arrow stop",
-    SignalState.ARROW_CAUTION: "arrow caution",
-    SignalState.ARROW_GO: "arrow go",
-    SignalState.STOP: "stop",
-    SignalState.CAUTION: "caution",
-    SignalState.GO: "go",
-    SignalState.FLASHING_STOP: "flashing stop",
-    SignalState.FLASHING_CAUTION: "flashing caution",
 }
 
 
@@ -243,7 +232,7 @@ def _draw_signals(ax: Axes, arrays: ScenarioArrays, step: int) -> list:
             linewidths=0.6,
             zorder=7,
         )
-        label = f"signal: {_SIGNAL_NAMES.get(int(state), state)}"
+        label = f"signal: {SignalState.label_of(state).replace('_', ' ')}"
         handles.append(
             Line2D(
                 [],
@@ -315,9 +304,9 @@ def _draw_agents(ax: Axes, arrays: ScenarioArrays, step: int, colours: list[str]
     )
     handles = []
     types_present = set(arrays.object_type[idx].tolist())
-    for obj_type, (colour, label) in _OBJECT_STYLE.items():
+    for obj_type, colour in _OBJECT_COLOUR.items():
         if obj_type in types_present:
-            handles.append(Patch(facecolor=colour, edgecolor="white", label=label))
+            handles.append(Patch(facecolor=colour, edgecolor="white", label=obj_type.label))
     handles.append(Patch(facecolor=_SDC_COLOUR, edgecolor="white", label="AV (sdc)"))
     if scored:
         handles.append(
@@ -360,7 +349,7 @@ def draw_scenario(
         )
     check_drawable(arrays)
     colours = [
-        _OBJECT_STYLE.get(int(t), _OBJECT_STYLE[ObjectType.UNSET])[0] for t in arrays.object_type
+        _OBJECT_COLOUR.get(int(t), _OBJECT_COLOUR[ObjectType.UNSET]) for t in arrays.object_type
     ]
     if 0 <= arrays.sdc_index < arrays.num_objects:
         colours[arrays.sdc_index] = _SDC_COLOUR
