@@ -27,9 +27,12 @@ def straight_map(
     x = torch.linspace(-10.0, 10.0, num_points, dtype=torch.float64)
     pts = torch.stack((x, torch.zeros_like(x)), -1).expand(1, m, num_points, 2).clone()
     seg = torch.tensor(segments, dtype=torch.float64)
+    kind = seg[None, :, 3].long()
     return MapInputs(
         points=pts,
-        kind=seg[None, :, 3].long(),
+        kind=kind,
+        is_lane=kind == MapKind.LANE,
+        is_edge=kind == MapKind.ROAD_EDGE,
         subtype=torch.zeros(1, m, dtype=torch.long),
         light=torch.zeros(1, m, dtype=torch.long),
         pos=seg[None, :, :2].clone(),

@@ -556,23 +556,13 @@ def anchor_diagnostics(scenes: list[dict[str, np.ndarray]]) -> dict[str, float]:
     tanh), for the reconstruction tokens and for the log.
     """
     from drope_traj.data.collate import collate_scenes
-    from drope_traj.nn.encoders import MapInputs
+    from drope_traj.model.inputs import map_inputs
     from drope_traj.nn.map_anchor import MapPoints, nearest_lane
 
     sums: dict[str, list[float]] = {}
     for scene in scenes:
         batch = collate_scenes([scene])
-        mp = MapPoints.from_map_inputs(
-            MapInputs(
-                points=batch.map_points,
-                kind=batch.map_kind,
-                subtype=batch.map_subtype,
-                light=batch.map_light[:, :, 0],
-                pos=batch.map_pos,
-                heading=batch.map_heading,
-                mask=batch.map_mask,
-            )
-        )
+        mp = MapPoints.from_map_inputs(map_inputs(batch))
         valid = batch.agent_valid[0]  # [A, T]
         log_pos = batch.agent_log_pos[0]
         moved = (log_pos[:, -1] - log_pos[:, 0]).norm(dim=-1)

@@ -69,6 +69,7 @@ from drope_traj.bench.flops import flop_counter
 from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.nn.encoders import AgentInputs, MapInputs
 from drope_traj.nn.network import DRoPETraj
+from drope_traj.womd.arrays import MapKind
 
 log = logging.getLogger(__name__)
 
@@ -142,9 +143,12 @@ def scene_inputs(
         heading=(torch.rand(1, a, t, generator=g) * 2 - 1) * math.pi,
         valid=torch.ones(1, a, t, dtype=torch.bool),
     )
+    kind = torch.randint(1, 4, (1, m), generator=g)
     map_inputs = MapInputs(
         points=torch.rand(1, m, POINTS_PER_TOKEN, 2, generator=g) * 25,
-        kind=torch.randint(1, 4, (1, m), generator=g),
+        kind=kind,
+        is_lane=kind == MapKind.LANE,
+        is_edge=kind == MapKind.ROAD_EDGE,
         subtype=torch.randint(0, 3, (1, m), generator=g),
         light=torch.randint(0, 9, (1, m), generator=g),
         pos=torch.rand(1, m, 2, generator=g) * side * 1.5,

@@ -14,7 +14,7 @@ import torch
 from drope_traj.core.layout import TOKEN_CURRENT_STEP
 from drope_traj.data.batch import SceneBatch
 from drope_traj.nn.encoders import AgentInputs, MapInputs
-from drope_traj.womd.arrays import ObjectType
+from drope_traj.womd.arrays import MapKind, ObjectType
 
 
 def agent_inputs(batch: SceneBatch, steps: slice) -> AgentInputs:
@@ -38,6 +38,8 @@ def map_inputs(batch: SceneBatch) -> MapInputs:
     return MapInputs(
         points=batch.map_points,
         kind=batch.map_kind,
+        is_lane=batch.map_kind == MapKind.LANE,
+        is_edge=batch.map_kind == MapKind.ROAD_EDGE,
         subtype=batch.map_subtype,
         light=batch.map_light[:, :, TOKEN_CURRENT_STEP],
         pos=batch.map_pos,

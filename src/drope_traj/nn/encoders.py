@@ -64,7 +64,9 @@ class MapInputs(PosedInputs):
     by ``drope_traj.model.inputs.map_inputs``)."""
 
     points: torch.Tensor  # [B, M, P, 2] float, segment's own frame
-    kind: torch.Tensor  # [B, M] int64, MapKind
+    kind: torch.Tensor  # [B, M] int64, MapKind (embedded as a category)
+    is_lane: torch.Tensor  # [B, M] bool, a lane centre line (the map anchor's candidates)
+    is_edge: torch.Tensor  # [B, M] bool, a road edge (the map anchor's off-road distance)
     subtype: torch.Tensor  # [B, M] int64
     light: torch.Tensor  # [B, M] int64, SignalState
     pos: torch.Tensor  # [B, M, 2] float

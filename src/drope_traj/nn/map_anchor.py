@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import torch
 
 from drope_traj.nn.encoders import MapInputs
-from drope_traj.womd.arrays import MapKind
 
 #: Channels of :func:`map_anchor_features`.
 NUM_MAP_ANCHOR_FEATURES = 10
@@ -69,8 +68,8 @@ class MapPoints:
             points=pts,
             tangent=tangent,
             centre=m.pos,
-            is_lane=m.mask & (m.kind == MapKind.LANE),
-            is_edge=m.mask & (m.kind == MapKind.ROAD_EDGE),
+            is_lane=m.mask & m.is_lane,
+            is_edge=m.mask & m.is_edge,
         )
 
 
