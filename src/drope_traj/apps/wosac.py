@@ -53,7 +53,8 @@ from tqdm import tqdm
 
 from drope_traj.core.errors import EXIT_IO, EXIT_USAGE, ConfigValueError, exit_code_of
 from drope_traj.metrics.config import load_config
-from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
+from drope_traj.metrics.keys import BUCKET_FIELDS, METRIC_FIELDS
+from drope_traj.metrics.scoring import bucket_scores, score_scenario
 from drope_traj.womd import protos
 from drope_traj.womd.convert import load_scenarios
 from drope_traj.womd.submission import (

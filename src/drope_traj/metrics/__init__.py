@@ -18,7 +18,8 @@ from __future__ import annotations
 import importlib
 
 from drope_traj.metrics.config import MetricsConfig, load_config
-from drope_traj.metrics.scoring import BUCKET_FIELDS, METRIC_FIELDS, bucket_scores, score_scenario
+from drope_traj.metrics.keys import BUCKET_FIELDS, METRIC_FIELDS
+from drope_traj.metrics.scoring import bucket_scores, score_scenario
 
 _LAZY = {"SimAgentsRealism": "drope_traj.metrics.realism", "MinADE": "drope_traj.metrics.min_ade"}
 

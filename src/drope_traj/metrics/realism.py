@@ -18,21 +18,19 @@ from torch import Tensor
 from torchmetrics import Metric
 
 from drope_traj.metrics.config import load_config
+from drope_traj.metrics.keys import METRIC_FIELDS
 from drope_traj.metrics.reference import ScoreCache
 from drope_traj.metrics.scene import build_scenes
 from drope_traj.metrics.scoring import (
-    BUCKET_FIELDS,
-    METRIC_FIELDS,
     ScenarioMaps,
     bucket_scores,
     bucket_weights,
-    score_scenario,
     score_scenes,
 )
 from drope_traj.womd.arrays import ScenarioArrays
 from drope_traj.womd.rollouts import NUM_ROLLOUTS, ScenarioRolloutArrays
 
-__all__ = ["BUCKET_FIELDS", "METRIC_FIELDS", "SimAgentsRealism", "bucket_scores", "score_scenario"]
+__all__ = ["SimAgentsRealism"]
 
 
 class SimAgentsRealism(Metric):

@@ -23,22 +23,9 @@ import torch
 from torch import Tensor
 
 from drope_traj.core.fileio import atomic_write_json
+from drope_traj.metrics.keys import GAP_FIELDS
 
 log = logging.getLogger(__name__)
-
-#: Reference rollouts, in the order they are reported.
-REFERENCES = ("cv", "log")
-
-#: Realism fields that get a gap-closed value: the meta-metric, the buckets, the rates, minADE.
-GAP_FIELDS = (
-    "metametric",
-    "kinematic_metrics",
-    "interactive_metrics",
-    "map_based_metrics",
-    "simulated_collision_rate",
-    "simulated_offroad_rate",
-    "min_average_displacement_error",
-)
 
 
 def gap_closed(model: float, floor: float, ceiling: float) -> float:
@@ -110,4 +97,4 @@ class ScoreCache:
         self._dirty = False
 
 
-__all__ = ["GAP_FIELDS", "REFERENCES", "ScoreCache", "gap_closed", "gap_closed_table"]
+__all__ = ["ScoreCache", "gap_closed", "gap_closed_table"]

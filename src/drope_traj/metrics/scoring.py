@@ -38,23 +38,12 @@ from drope_traj.metrics.estimators import (
     histogram_log_likelihood,
     masked_likelihood,
 )
+from drope_traj.metrics.keys import METRIC_FIELDS
 from drope_traj.metrics.scene import Scenes, build_scenes
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 from drope_traj.womd.rollouts import NUM_ROLLOUTS, ScenarioRolloutArrays
 
 log = logging.getLogger(__name__)
-
-#: ``SimAgentMetrics`` fields, in the order of the official JSON output.
-METRIC_FIELDS = (
-    "metametric",
-    "average_displacement_error",
-    "min_average_displacement_error",
-    *(f"{name}_likelihood" for name in FEATURE_NAMES),
-    "simulated_collision_rate",
-    "simulated_offroad_rate",
-    "simulated_traffic_light_violation_rate",
-)
-BUCKET_FIELDS = tuple(BUCKETS)
 
 
 @dataclass

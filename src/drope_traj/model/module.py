@@ -34,7 +34,8 @@ from drope_traj.core.errors import ConfigValueError
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.metrics import METRIC_FIELDS, MinADE, bucket_scores
+from drope_traj.metrics import MinADE, bucket_scores
+from drope_traj.metrics.keys import METRIC_FIELDS, PER_SCENARIO_FIELDS
 from drope_traj.metrics.reference import ScoreCache, gap_closed_table
 from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
@@ -49,14 +50,6 @@ from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.rollouts import logged_rollouts
 
 log = logging.getLogger(__name__)
-
-#: WOSAC fields of the per-scenario table that ``drope-eval`` writes (``per_scenario.csv``).
-PER_SCENARIO_FIELDS = (
-    "metametric",
-    "min_average_displacement_error",
-    "simulated_collision_rate",
-    "simulated_offroad_rate",
-)
 
 #: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
