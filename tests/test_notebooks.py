@@ -1,7 +1,7 @@
 """The notebooks run end to end on tiny inputs made here (nbclient executes every cell).
 
 Inputs: three SUMO-generated scenes (``drope-generate``), a fabricated checkpoint in the layout
-of a ``drope-train`` run, and a fabricated multirun folder (``tests/bench/fake_sweep.py``). The
+of a ``drope-train`` run, and a fabricated multirun folder (``tests/analysis/fake_sweep.py``). The
 notebooks' first cell reads ``DROPE_NB_*`` environment variables, which the kernel inherits.
 The real WOMD scenario is drawn beside the generated ones when ``<repo>/../shared/womd`` exists.
 """
@@ -22,7 +22,7 @@ from nbclient import NotebookClient
 from omegaconf import OmegaConf, open_dict
 
 from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
-from tests.bench.fake_sweep import write_fake_sweep
+from tests.analysis.fake_sweep import write_fake_sweep
 
 NOTEBOOKS = PROJECT_ROOT / "notebooks"
 WOMD = PROJECT_ROOT.parent / "shared" / "womd" / "motion_data_one_scenario.tfrecord"
@@ -169,7 +169,7 @@ def test_03_sweeps_tables_and_curves_from_a_multirun(
         [0, 1],
         wandb_runs=(3,),
     )
-    from tests.bench.test_table2 import _job
+    from tests.analysis.test_table2 import _job
 
     runs = tmp_path / "table2"
     _job(runs, "head_by_head_s0", "head_by_head", 0, {}, frame_shift=-0.01)

@@ -6,7 +6,7 @@
 #   for s in train val test; do drope-preprocess "input=data/converge/generated/$s/*.tfrecord*" \
 #     output_dir=data/converge/processed/$s num_workers=2; done
 #   drope-train experiment=converge hydra.run.dir=logs/converge/train
-#   python -m drope_traj.bench.learning_curve logs/converge/train --out results/learning_curve
+#   python -m drope_traj.analysis.learning_curve logs/converge/train --out results/learning_curve
 # Training only computes the teacher-forced validation loss; the closed-loop curve points are
 # the log-spaced step checkpoints (callbacks.step_checkpoints), scored afterwards on 32
 # validation scenes against constant velocity and the logged future.

@@ -8,7 +8,7 @@
 # The teacher-forced control, same start and schedule:
 #   drope-train experiment=converge_closed_loop model.closed_loop=null task_name=converge_tf_finetune \
 #     hydra.run.dir=logs/converge/tf_finetune
-# and the curve points of either: python -m drope_traj.bench.learning_curve <run dir> --out <prefix>
+# and the curve points of either: python -m drope_traj.analysis.learning_curve <run dir> --out <prefix>
 defaults:
   - converge
 

@@ -2,8 +2,8 @@
 # Paper Table 2 on the SUMO-generated data: every attention variant x 3 seeds, same backbone,
 # data and schedule; one run dir + one CSV / TensorBoard / offline-W&B run per job. The best
 # checkpoint (val/minADE) of each job is scored closed loop on the test split (minADE, WOSAC
-# realism buckets and meta-metric), and `python -m drope_traj.bench.sweeps` turns the multirun
-# into results/ablation_400.md (the converged Table 2 is results/ablation.md, bench.table2).
+# realism buckets and meta-metric), and `python -m drope_traj.analysis.sweeps` turns the multirun
+# into results/ablation_400.md (the converged Table 2 is results/ablation.md, analysis.table2).
 #
 # Setting of results/ablation_400.md (there: all 7 rows x 3 seeds, ~3.5 h on two CPU cores with reruns; RPE:
 # ~65 CPU-minutes and 5-8 GB per job, a rotary one ~4 minutes and ~1 GB, so on a 24 GB machine

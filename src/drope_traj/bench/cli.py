@@ -28,9 +28,15 @@ SUITES = {
 }
 
 
+#: Suites whose module is one of the paper's statistics (``drope_traj.analysis``).
+ANALYSIS = ("collisions", "learning-curve")
+
+
 def module_name(suite: str) -> str:
-    """``train-step`` -> ``drope_traj.bench.train_step``."""
-    return f"drope_traj.bench.{suite.replace('-', '_')}"
+    """``train-step`` -> ``drope_traj.bench.train_step``; ``collisions`` ->
+    ``drope_traj.analysis.collisions``."""
+    room = "analysis" if suite in ANALYSIS else "bench"
+    return f"drope_traj.{room}.{suite.replace('-', '_')}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -107,7 +107,7 @@ class StepCheckpoints(Callback):
 
     Lightning's ``ModelCheckpoint`` saves every n steps; a learning curve wants few checkpoints
     spread over orders of magnitude (100, 200, 400, ...) that are then scored closed loop one by
-    one (``python -m drope_traj.bench.learning_curve``), so the expensive evaluation happens
+    one (``python -m drope_traj.analysis.learning_curve``), so the expensive evaluation happens
     after training and can be repeated with other metrics. Beside each ``step_<N>.ckpt`` a
     ``step_<N>.json`` records the scenes seen, the training wall time and the trainer process's
     CPU time up to that step (carried across a resume).

@@ -20,15 +20,15 @@ From those this builds, against the reference variant (head-by-head):
 - paired differences over the shared scenes, with a 95 % interval
   ``1.96 * sqrt(var_scene / N + sigma_seed^2 (1 / n_v + 1 / n_ref))``: ``var_scene`` from the
   per-scene differences of the seed-averaged scores, ``sigma_seed`` the reference's seed spread
-  (:func:`drope_traj.bench.power.spreads`, needs >= 2 reference seeds; with one the interval holds
-  scene noise only and the table says so); the paper's gap, scaled as in ``power``, is marked
+  (:func:`drope_traj.analysis.power.spreads`, needs >= 2 reference seeds; with one the interval
+  holds scene noise only and the table says so); the paper's gap, scaled as in ``power``, is marked
   inside or outside it;
 - the frame test per variant: frame-shifted minus plain, paired over scenes (same weights, so no
   seed term).
 
 Usage::
 
-    python -m drope_traj.bench.table2 results/table2/runs --out results/ablation \\
+    python -m drope_traj.analysis.table2 results/table2/runs --out results/ablation \\
         --notes results/table2/notes.md
 """
 
@@ -43,11 +43,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from drope_traj.analysis.paired import COLUMNS
+from drope_traj.analysis.paired import paired_rows as scene_paired
+from drope_traj.analysis.power import Z_95, read_per_scenario, spreads
+from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
 from drope_traj.bench.common import emit_report, save_figure
-from drope_traj.bench.paired import COLUMNS
-from drope_traj.bench.paired import paired_rows as scene_paired
-from drope_traj.bench.power import Z_95, read_per_scenario, spreads
-from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
 from drope_traj.core.fileio import atomic_write_json, write_csv
 from drope_traj.metrics.reference import gap_closed as place_between
 
@@ -366,7 +366,7 @@ def plot(variants: list[dict], paired: list[dict], frame: list[dict], path: Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.table2",
+        prog="python -m drope_traj.analysis.table2",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -378,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     jobs = load_jobs(args.runs)
     variants, paired, frame = variant_rows(jobs), paired_rows(jobs), frame_rows(jobs)
-    command = f"python -m drope_traj.bench.table2 {args.runs}"
+    command = f"python -m drope_traj.analysis.table2 {args.runs}"
     if args.out is not None:
         command += f" --out {args.out}"
     if args.notes is not None:

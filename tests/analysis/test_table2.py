@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.bench import table2
-from drope_traj.bench.paired import COLUMNS
+from drope_traj.analysis import table2
+from drope_traj.analysis.paired import COLUMNS
 
 SCENES = [f"scene{i:03d}" for i in range(40)]
 
@@ -72,7 +72,7 @@ def test_variants_get_gaps_closed_and_paired_differences_with_the_seed_term(
     assert row["sigma_seed"] > 0.005 and row["half_width"] > 1.96 * row["sigma_seed"]
     assert row["resolved"] and row["reference_seeds"] == 2
     # the paper's gap is taken as it is for the buckets and marked against the interval
-    from drope_traj.bench.sweeps import PAPER_TABLE2
+    from drope_traj.analysis.sweeps import PAPER_TABLE2
 
     kin = next(r for r in table2.paired_rows(jobs) if r["column"] == "kinematic_metrics")
     paper = PAPER_TABLE2["intra_head"]["kinematic_metrics"]

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from drope_traj.bench import sweeps
-from tests.bench.fake_sweep import final_values, write_fake_sweep
+from drope_traj.analysis import sweeps
+from tests.analysis.fake_sweep import final_values, write_fake_sweep
 
 
 @pytest.fixture

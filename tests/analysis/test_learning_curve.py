@@ -8,8 +8,8 @@ from pathlib import Path
 
 import torch
 
+from drope_traj.analysis import learning_curve
 from drope_traj.apps.train import train
-from drope_traj.bench import learning_curve
 from tests.test_train import data_root, tiny  # noqa: F401  (fixture)
 
 
@@ -69,7 +69,7 @@ def test_curve_writes_markdown_csv_and_figure(tmp_path: Path) -> None:
     learning_curve.write_csv(rows, tmp_path / "lc.csv")
     learning_curve.plot(rows, tmp_path / "lc.png")
     text = learning_curve.markdown(
-        rows, "python -m drope_traj.bench.learning_curve run", tmp_path, "val", "lc.png"
+        rows, "python -m drope_traj.analysis.learning_curve run", tmp_path, "val", "lc.png"
     )
     assert (tmp_path / "lc.png").stat().st_size > 10_000
     assert (

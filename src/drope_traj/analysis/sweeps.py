@@ -11,7 +11,7 @@ source is listed as failed or still running.
 
 The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
-    python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation_400
+    python -m drope_traj.analysis.sweeps logs/train/multiruns/<date_time> --out results/ablation_400
 
 which writes ``<out>.md`` (mean ± std over seeds per variant, differences to a reference
 variant paired by seed, the commands and seeds), ``<out>.csv`` (one row per job) and
@@ -429,7 +429,7 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     """CLI: collect multirun folders into ``<out>.md`` and ``<out>.csv``."""
     parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.sweeps", description=__doc__.splitlines()[0]
+        prog="python -m drope_traj.analysis.sweeps", description=__doc__.splitlines()[0]
     )
     parser.add_argument("sweeps", nargs="+", type=Path, help="multirun folder(s) of drope-train -m")
     parser.add_argument(

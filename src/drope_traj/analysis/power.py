@@ -17,7 +17,7 @@ term rests on one degree of freedom: the table says so.
 
 Usage::
 
-    python -m drope_traj.bench.power RUN_SEED0/per_scenario.csv RUN_SEED1/per_scenario.csv \\
+    python -m drope_traj.analysis.power RUN_SEED0/per_scenario.csv RUN_SEED1/per_scenario.csv \\
         --out results/power
 
 The paper's gaps (Table 2, WOMD validation): head-by-head vs RPE and vs intra-head. minADE gaps are
@@ -37,8 +37,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT
 from drope_traj.bench.common import emit_report
-from drope_traj.bench.sweeps import PAPER_TABLE2, REFERENCE_VARIANT
 from drope_traj.core.fileio import atomic_write_text
 
 #: ``(per_scenario.csv column, paper Table-2 key, label)``.
@@ -179,7 +179,7 @@ def markdown(rows: list[dict], sources: Sequence[Path], command: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.power",
+        prog="python -m drope_traj.analysis.power",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("needs the per_scenario.csv of at least two seeds")
     runs = [read_per_scenario(p) for p in args.per_scenario]
     rows = analyse(runs)
-    command = "python -m drope_traj.bench.power " + " ".join(str(p) for p in args.per_scenario)
+    command = "python -m drope_traj.analysis.power " + " ".join(str(p) for p in args.per_scenario)
     if args.out is not None:
         command += f" --out {args.out}"
     emit_report(markdown(rows, args.per_scenario, command), args.out)

@@ -1,4 +1,4 @@
-"""``python -m drope_traj.bench.learning_curve RUN``: closed-loop learning curve of one run.
+"""``python -m drope_traj.analysis.learning_curve RUN``: closed-loop learning curve of one run.
 
 Scores every step checkpoint that :class:`~drope_traj.model.callbacks.StepCheckpoints` left in
 ``RUN/checkpoints/curve/`` with ``drope-eval`` (same experiment and overrides as the run, read
@@ -10,7 +10,7 @@ its ``metrics.json`` exists, so an interrupted curve resumes.
 
 Example (``results/learning_curve.md``; under ``drope-bench`` give the options before RUN)::
 
-    python -m drope_traj.bench.learning_curve logs/converge/train --out results/learning_curve
+    python -m drope_traj.analysis.learning_curve logs/converge/train --out results/learning_curve
     drope-bench learning-curve --out results/learning_curve logs/converge/train
 """
 
@@ -279,14 +279,14 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.learning_curve",
+        prog="python -m drope_traj.analysis.learning_curve",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_arguments(parser)
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_intermixed_args(argv)
-    return run(args, shlex.join(["python", "-m", "drope_traj.bench.learning_curve", *argv]))
+    return run(args, shlex.join(["python", "-m", "drope_traj.analysis.learning_curve", *argv]))
 
 
 if __name__ == "__main__":

@@ -7,12 +7,12 @@ import math
 import random
 from pathlib import Path
 
-from drope_traj.bench import power
+from drope_traj.analysis import power
 
 
 def _write(path: Path, values: dict[str, float]) -> Path:
     with open(path, "w", newline="") as fh:
-        from drope_traj.bench.paired import COLUMNS
+        from drope_traj.analysis.paired import COLUMNS
 
         cols = sorted({c for c, _, _ in power.METRICS} | {c for c, _ in COLUMNS})
         w = csv.DictWriter(fh, fieldnames=["scenario_id", *cols])
@@ -56,7 +56,7 @@ def test_cli_writes_a_table(tmp_path: Path) -> None:
 
 
 def test_paired_differences_on_shared_scenes(tmp_path: Path) -> None:
-    from drope_traj.bench import paired
+    from drope_traj.analysis import paired
 
     a = _write(tmp_path / "a.csv", {f"s{i}": float(i) for i in range(10)})
     b = _write(tmp_path / "b.csv", {f"s{i}": float(i) + 0.5 + 0.01 * (i % 2) for i in range(1, 12)})

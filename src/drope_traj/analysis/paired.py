@@ -4,10 +4,11 @@
 without ``model.random_frame_shift``) give, over the scenes both scored, the mean of ``B - A`` per
 metric and a normal 95 % interval from the spread of the per-scene differences::
 
-    python -m drope_traj.bench.paired A/per_scenario.csv B/per_scenario.csv --out results/frame_test
+    python -m drope_traj.analysis.paired A/per_scenario.csv B/per_scenario.csv \\
+        --out results/frame_test
 
 The interval covers scene-to-scene and rollout-sampling noise of these two models; it says nothing
-about the training seed (``drope_traj.bench.power`` for that).
+about the training seed (``drope_traj.analysis.power`` for that).
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from drope_traj.analysis.power import Z_95, read_per_scenario
 from drope_traj.bench.common import emit_report
-from drope_traj.bench.power import Z_95, read_per_scenario
 
 #: ``(per_scenario.csv column, label)`` in table order.
 COLUMNS = (
@@ -80,7 +81,7 @@ def markdown(n: int, rows: list[dict], a: Path, b: Path, command: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.paired",
+        prog="python -m drope_traj.analysis.paired",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md")
     args = parser.parse_args(argv)
     n, rows = paired_rows(read_per_scenario(args.a), read_per_scenario(args.b))
-    command = f"python -m drope_traj.bench.paired {args.a} {args.b}"
+    command = f"python -m drope_traj.analysis.paired {args.a} {args.b}"
     if args.out is not None:
         command += f" --out {args.out}"
     emit_report(markdown(n, rows, args.a, args.b, command), args.out)
