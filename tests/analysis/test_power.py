@@ -8,6 +8,7 @@ import random
 from pathlib import Path
 
 from drope_traj.analysis import power
+from drope_traj.bench.cli import standalone
 
 
 def _write(path: Path, values: dict[str, float]) -> Path:
@@ -49,7 +50,7 @@ def test_cli_writes_a_table(tmp_path: Path) -> None:
     rng = random.Random(1)
     a = _write(tmp_path / "a.csv", {f"s{i}": 2 + rng.random() for i in range(40)})
     b = _write(tmp_path / "b.csv", {f"s{i}": 2 + rng.random() for i in range(40)})
-    assert power.main([str(a), str(b), "--out", str(tmp_path / "p")]) == 0
+    assert standalone(power, [str(a), str(b), "--out", str(tmp_path / "p")]) == 0
     text = (tmp_path / "p.md").read_text()
     assert "head-by-head vs" in text and "rpe" in text and "intra_head" in text
     assert (tmp_path / "p.json").is_file()
@@ -64,5 +65,5 @@ def test_paired_differences_on_shared_scenes(tmp_path: Path) -> None:
     assert n == 9  # s1..s9
     row = rows[0]
     assert abs(row["delta"] - (0.5 + 0.01 * 5 / 9)) < 1e-9 and row["resolved"]
-    assert paired.main([str(a), str(b), "--out", str(tmp_path / "p")]) == 0
+    assert standalone(paired, [str(a), str(b), "--out", str(tmp_path / "p")]) == 0
     assert "B − A" in (tmp_path / "p.md").read_text()

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from drope_traj.analysis import sweeps
+from drope_traj.bench.cli import standalone
 from tests.analysis.fake_sweep import final_values, write_fake_sweep
 
 
@@ -80,8 +81,9 @@ def test_cli_writes_markdown_and_csv(sweep: Path, tmp_path: Path) -> None:
     preamble = tmp_path / "pre.md"
     preamble.write_text("# Ablation\n\nCommand: `drope-train -m experiment=paper_ablation`\n")
     assert (
-        sweeps.main(
-            [str(sweep), "--out", str(tmp_path / "out" / "ablation"), "--preamble", str(preamble)]
+        standalone(
+            sweeps,
+            [str(sweep), "--out", str(tmp_path / "out" / "ablation"), "--preamble", str(preamble)],
         )
         == 0
     )

@@ -12,6 +12,7 @@ import pytest
 
 from drope_traj.analysis import table2
 from drope_traj.analysis.paired import COLUMNS
+from drope_traj.bench.cli import standalone
 
 SCENES = [f"scene{i:03d}" for i in range(40)]
 
@@ -107,7 +108,7 @@ def test_the_report_files_are_written(tmp_path: Path) -> None:
     out = tmp_path / "table2"
     notes = tmp_path / "notes.md"
     notes.write_text("## Reading\nby hand\n")
-    assert table2.main([str(runs), "--out", str(out), "--notes", str(notes)]) == 0
+    assert standalone(table2, [str(runs), "--out", str(out), "--notes", str(notes)]) == 0
     text = out.with_suffix(".md").read_text()
     assert "`rope_only`" in text and "scene noise only" in text
     assert text.endswith("## Reading\nby hand\n") and f"--notes {notes}" in text

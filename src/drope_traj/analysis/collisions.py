@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
                 scenes = build_scenes(scenario, rollouts, num_rollouts=None)
                 count(first_collisions(scenes), counts[src])
     table = rows(counts)
-    command = "drope-bench " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "drope-bench"
+    command = " ".join([args.program, *args.argv])
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / args.name
     report = {
@@ -187,3 +187,9 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(stem.with_suffix(".md"), text)
     print(text)
     return 0
+
+
+if __name__ == "__main__":
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

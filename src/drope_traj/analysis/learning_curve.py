@@ -8,7 +8,7 @@ constant-velocity and logged-future levels drawn on the same scenes, and the tra
 of each point. Each checkpoint's evaluation lands in ``RUN/curve/step_<N>/`` and is skipped when
 its ``metrics.json`` exists, so an interrupted curve resumes.
 
-Example (``results/learning_curve.md``; under ``drope-bench`` give the options before RUN)::
+Example (``results/learning_curve.md``; options and RUN in any order)::
 
     python -m drope_traj.analysis.learning_curve logs/converge/train --out results/learning_curve
     drope-bench learning-curve --out results/learning_curve logs/converge/train
@@ -254,7 +254,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace, command: str | None = None) -> int:
+def run(args: argparse.Namespace) -> int:
     """Score the run's step checkpoints and write ``args.out`` .md / .csv / .png."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     curve = args.run / "checkpoints" / "curve"
@@ -266,7 +266,7 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     rows = evaluate_curve(args.run, args.split, args.overrides)
     if not rows:
         raise SystemExit(f"learning_curve: {curve}: no step_*.ckpt")
-    command = command or shlex.join(["drope-bench", "learning-curve", *sys.argv[2:]])
+    command = shlex.join([*args.program.split(), *args.argv])
     write_csv(rows, args.out.with_suffix(".csv"))
     plot(rows, args.out.with_suffix(".png"))
     atomic_write_text(
@@ -277,17 +277,7 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.analysis.learning_curve",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    add_arguments(parser)
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_intermixed_args(argv)
-    return run(args, shlex.join(["python", "-m", "drope_traj.analysis.learning_curve", *argv]))
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

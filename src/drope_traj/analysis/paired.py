@@ -79,18 +79,15 @@ def markdown(n: int, rows: list[dict], a: Path, b: Path, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.analysis.paired",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("a", type=Path, help="per_scenario.csv of the reference evaluation")
     parser.add_argument("b", type=Path, help="per_scenario.csv of the compared evaluation")
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     n, rows = paired_rows(read_per_scenario(args.a), read_per_scenario(args.b))
-    command = f"python -m drope_traj.analysis.paired {args.a} {args.b}"
+    command = f"{args.program} {args.a} {args.b}"
     if args.out is not None:
         command += f" --out {args.out}"
     emit_report(markdown(n, rows, args.a, args.b, command), args.out)
@@ -98,4 +95,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

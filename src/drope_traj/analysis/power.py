@@ -177,20 +177,30 @@ def markdown(rows: list[dict], sources: Sequence[Path], command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.analysis.power",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+class _TwoOrMore(argparse.Action):
+    """A positional list of at least two per_scenario.csv files (argparse's error otherwise)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        if len(values) < 2:
+            parser.error("needs the per_scenario.csv of at least two seeds")
+        setattr(namespace, self.dest, values)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "per_scenario",
+        nargs="+",
+        type=Path,
+        action=_TwoOrMore,
+        help="per_scenario.csv of each seed",
     )
-    parser.add_argument("per_scenario", nargs="+", type=Path, help="per_scenario.csv of each seed")
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md and <out>.json")
-    args = parser.parse_args(argv)
-    if len(args.per_scenario) < 2:
-        parser.error("needs the per_scenario.csv of at least two seeds")
+
+
+def run(args: argparse.Namespace) -> int:
     runs = [read_per_scenario(p) for p in args.per_scenario]
     rows = analyse(runs)
-    command = "python -m drope_traj.analysis.power " + " ".join(str(p) for p in args.per_scenario)
+    command = f"{args.program} " + " ".join(str(p) for p in args.per_scenario)
     if args.out is not None:
         command += f" --out {args.out}"
     emit_report(markdown(rows, args.per_scenario, command), args.out)
@@ -202,4 +212,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

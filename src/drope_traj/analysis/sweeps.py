@@ -426,11 +426,7 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI: collect multirun folders into ``<out>.md`` and ``<out>.csv``."""
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.analysis.sweeps", description=__doc__.splitlines()[0]
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sweeps", nargs="+", type=Path, help="multirun folder(s) of drope-train -m")
     parser.add_argument(
         "--out", type=Path, required=True, help="output stem, e.g. results/ablation"
@@ -441,7 +437,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--preamble", type=Path, default=None, help="markdown file put above the table"
     )
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Collect multirun folders into ``<out>.md``, ``<out>.csv`` and ``<out>.png``."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     runs = load_sweep(args.sweeps)
     if not runs:
@@ -461,4 +460,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

@@ -364,21 +364,18 @@ def plot(variants: list[dict], paired: list[dict], frame: list[dict], path: Path
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.analysis.table2",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("runs", type=Path, help="folder of <variant>_s<seed>/ job folders")
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md, .csv, .png")
     parser.add_argument(
         "--notes", type=Path, default=None, help="Markdown appended to the report (the reading)"
     )
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     jobs = load_jobs(args.runs)
     variants, paired, frame = variant_rows(jobs), paired_rows(jobs), frame_rows(jobs)
-    command = f"python -m drope_traj.analysis.table2 {args.runs}"
+    command = f"{args.program} {args.runs}"
     if args.out is not None:
         command += f" --out {args.out}"
     if args.notes is not None:
@@ -404,4 +401,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

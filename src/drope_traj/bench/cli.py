@@ -1,56 +1,100 @@
-"""``drope-bench SUITE [options]``: benchmarks that write figures into ``results/``.
+"""``drope-bench SUITE [options]``: benchmarks and the paper's statistics, into ``results/``.
 
-Each suite is a module ``drope_traj.bench.<suite>`` (hyphens become underscores) exposing
-``add_arguments(parser)`` and ``run(args) -> int``; modules are imported only when their suite is
-chosen.
+One pattern for every suite, speed benchmark (``drope_traj.bench``) or statistics
+(``drope_traj.analysis``): its module exposes ``add_arguments(parser)`` and ``run(args) -> int``
+and is named in :data:`SUITES`; modules are imported only when their suite is chosen. A module
+run as ``python -m <module>`` (the analysis modules end in :func:`standalone`) takes the same
+arguments. Either way ``args.program`` is how the suite was called (``drope-bench table2``,
+``python -m drope_traj.analysis.table2``) and ``args.argv`` the words after it, for the command
+line a report records.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
+from importlib import import_module
+from types import ModuleType
 
 from drope_traj.core.allocator import keep_large_blocks_in_heap
 
+#: ``suite: (module, help)``; the speed benchmarks first, then the statistics over results.
 SUITES = {
-    "attention": "attention variants: time, memory, FLOPs vs tokens and width",
-    "model": "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
-    "womd": "TFRecord read + parse + convert throughput",
-    "generate": "SUMO scene generation rate",
-    "preprocess": "preprocessing and loader throughput",
-    "kinematics": "action-label reconstruction error table",
-    "rollout": "closed-loop rollout time and KV-cache speed-up",
-    "wosac": "WOSAC metric speed per scenario",
-    "train-step": "training step wall time per attention variant on real shards",
-    "collisions": "collision kinds of a checkpoint's rollouts (vs CV and the log)",
-    "learning-curve": "closed-loop learning curve of a run's step checkpoints (vs CV and the log)",
+    "attention": (
+        "drope_traj.bench.attention",
+        "attention variants: time, memory, FLOPs vs tokens and width",
+    ),
+    "model": (
+        "drope_traj.bench.model",
+        "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
+    ),
+    "womd": ("drope_traj.bench.womd", "TFRecord read + parse + convert throughput"),
+    "generate": ("drope_traj.bench.generate", "SUMO scene generation rate"),
+    "preprocess": ("drope_traj.bench.preprocess", "preprocessing and loader throughput"),
+    "kinematics": ("drope_traj.bench.kinematics", "action-label reconstruction error table"),
+    "rollout": ("drope_traj.bench.rollout", "closed-loop rollout time and KV-cache speed-up"),
+    "wosac": ("drope_traj.bench.wosac", "WOSAC metric speed per scenario"),
+    "train-step": (
+        "drope_traj.bench.train_step",
+        "training step wall time per attention variant on real shards",
+    ),
+    "collisions": (
+        "drope_traj.analysis.collisions",
+        "collision kinds of a checkpoint's rollouts (vs CV and the log)",
+    ),
+    "learning-curve": (
+        "drope_traj.analysis.learning_curve",
+        "closed-loop learning curve of a run's step checkpoints (vs CV and the log)",
+    ),
+    "sweeps": ("drope_traj.analysis.sweeps", "a drope-train multirun as Table 2"),
+    "table2": ("drope_traj.analysis.table2", "Table 2 from per-job folders of converged models"),
+    "power": ("drope_traj.analysis.power", "seeds and scenes that resolve Table 2's gaps"),
+    "paired": ("drope_traj.analysis.paired", "paired per-scene differences of two evaluations"),
 }
 
 
-#: Suites whose module is one of the paper's statistics (``drope_traj.analysis``).
-ANALYSIS = ("collisions", "learning-curve")
-
-
-def module_name(suite: str) -> str:
-    """``train-step`` -> ``drope_traj.bench.train_step``; ``collisions`` ->
-    ``drope_traj.analysis.collisions``."""
-    room = "analysis" if suite in ANALYSIS else "bench"
-    return f"drope_traj.{room}.{suite.replace('-', '_')}"
+def parse(
+    module: ModuleType, parser: argparse.ArgumentParser, argv: list[str], program: str
+) -> argparse.Namespace:
+    """``module``'s arguments parsed from ``argv`` (options and positionals in any order), with
+    ``program`` and ``argv`` kept on the namespace."""
+    module.add_arguments(parser)
+    parser.set_defaults(program=program, argv=list(argv))
+    return parser.parse_intermixed_args(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``drope-bench``: the suite named first, its arguments after it."""
     parser = argparse.ArgumentParser(prog="drope-bench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="suite", required=True, metavar="SUITE")
     argv = sys.argv[1:] if argv is None else argv
-    chosen = argv[0] if argv and argv[0] in SUITES else None
-    for name, help_text in SUITES.items():
-        p = sub.add_parser(name, help=help_text)
-        if name == chosen:
-            importlib.import_module(module_name(name)).add_arguments(p)
-    args = parser.parse_args(argv)
+    for name, (_, help_text) in SUITES.items():
+        sub.add_parser(name, help=help_text)
+    if not argv or argv[0] not in SUITES:
+        parser.parse_args(argv)  # the usage, the list of suites, or the error naming the choices
+        return 2
+    suite, rest = argv[0], argv[1:]
+    module = import_module(SUITES[suite][0])
+    args = parse(
+        module,
+        argparse.ArgumentParser(prog=f"drope-bench {suite}"),
+        rest,
+        f"drope-bench {suite}",
+    )
     keep_large_blocks_in_heap()  # as the apps do: timings of what a user runs
-    module = importlib.import_module(module_name(args.suite))
+    return int(module.run(args) or 0)
+
+
+def standalone(module: ModuleType, argv: list[str] | None = None) -> int:
+    """``python -m <module> [options]``: the suite of ``module`` (``sys.modules[__name__]``)."""
+    name = module.__spec__.name if module.__spec__ is not None else module.__name__
+    program = f"python -m {name}"
+    parser = argparse.ArgumentParser(
+        prog=program,
+        description=module.__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    args = parse(module, parser, sys.argv[1:] if argv is None else argv, program)
     return int(module.run(args) or 0)
 
 
