@@ -10,6 +10,7 @@ import torch
 
 from drope_traj.analysis import learning_curve
 from drope_traj.apps.train import train
+from drope_traj.core.fileio import write_csv
 from tests.test_train import data_root, tiny  # noqa: F401  (fixture)
 
 
@@ -66,7 +67,7 @@ def _row(step: int, meta: float) -> dict[str, float]:
 
 def test_curve_writes_markdown_csv_and_figure(tmp_path: Path) -> None:
     rows = [_row(100, 0.6), _row(200, 0.7)]
-    learning_curve.write_csv(rows, tmp_path / "lc.csv")
+    write_csv(tmp_path / "lc.csv", rows, list(rows[0]))
     learning_curve.plot(rows, tmp_path / "lc.png")
     text = learning_curve.markdown(
         rows, "python -m drope_traj.analysis.learning_curve run", tmp_path, "val", "lc.png"

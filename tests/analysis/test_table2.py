@@ -66,7 +66,7 @@ def test_variants_get_gaps_closed_and_paired_differences_with_the_seed_term(
     assert math.isclose(rows["head_by_head"]["gap_metametric"], 0.525, abs_tol=0.02)
     assert math.isclose(rows["intra_head"]["gap_metametric"], 0.25, abs_tol=0.02)
 
-    paired = [r for r in table2.paired_rows(jobs) if r["column"] == "metametric"]
+    paired = [r for r in table2.reference_rows(jobs) if r["column"] == "metametric"]
     (row,) = paired
     assert math.isclose(row["delta"], -0.11, abs_tol=0.01)
     # the two reference seeds differ by 0.02: a seed term is measured and widens the interval
@@ -75,14 +75,14 @@ def test_variants_get_gaps_closed_and_paired_differences_with_the_seed_term(
     # the paper's gap is taken as it is for the buckets and marked against the interval
     from drope_traj.analysis.sweeps import PAPER_TABLE2
 
-    kin = next(r for r in table2.paired_rows(jobs) if r["column"] == "kinematic_metrics")
+    kin = next(r for r in table2.reference_rows(jobs) if r["column"] == "kinematic_metrics")
     paper = PAPER_TABLE2["intra_head"]["kinematic_metrics"]
     paper -= PAPER_TABLE2["head_by_head"]["kinematic_metrics"]
     assert math.isclose(kin["paper_gap"], paper)
     assert kin["paper_inside"] is (abs(paper - kin["delta"]) <= kin["half_width"])
     # minADE: the paper's relative gap applied to this setting's level
     ade = next(
-        r for r in table2.paired_rows(jobs) if r["column"] == "min_average_displacement_error"
+        r for r in table2.reference_rows(jobs) if r["column"] == "min_average_displacement_error"
     )
     relative = PAPER_TABLE2["intra_head"]["minADE"] / PAPER_TABLE2["head_by_head"]["minADE"] - 1
     assert math.isclose(ade["paper_gap"], relative * 0.7, rel_tol=0.05)

@@ -7,11 +7,12 @@ from pathlib import Path
 import torch
 
 from drope_traj.bench import common
+from drope_traj.core.fileio import write_csv
 
 
 def test_csv_keeps_the_csv_dialect_and_leaves_no_temporary_file(tmp_path: Path) -> None:
     path = tmp_path / "t.csv"
-    common.write_csv(path, [{"a": 1, "b": None}, {"a": "x,y", "b": 2.5}], ["a", "b"])
+    write_csv(path, [{"a": 1, "b": None}, {"a": "x,y", "b": 2.5}], ["a", "b"])
     assert path.read_bytes() == b'a,b\r\n1,\r\n"x,y",2.5\r\n'
     assert [p.name for p in tmp_path.iterdir()] == ["t.csv"]
 

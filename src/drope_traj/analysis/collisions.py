@@ -131,15 +131,15 @@ def run(args: argparse.Namespace) -> int:
     import hydra
     from tqdm import tqdm
 
+    from drope_traj.apps.config import compose
     from drope_traj.apps.runtime import load_checkpoint
-    from drope_traj.bench.train_step import compose_train
     from drope_traj.metrics.collisions import first_collisions
     from drope_traj.metrics.scene import build_scenes
     from drope_traj.model.baselines import constant_velocity
     from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
     from drope_traj.womd.rollouts import logged_rollouts
 
-    cfg = compose_train([*args.overrides, "data.num_workers=0"], config_name="eval")
+    cfg = compose("eval", [*args.overrides, "data.num_workers=0"])
     datamodule = hydra.utils.instantiate(cfg.data)
     datamodule.setup("validate" if args.split == "val" else "test")
     model = hydra.utils.instantiate(cfg.model)

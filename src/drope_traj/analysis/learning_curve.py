@@ -28,9 +28,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from drope_traj.bench import common
 from drope_traj.bench.common import machine_line, save_figure
-from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text, write_csv
 from drope_traj.core.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
@@ -232,14 +231,6 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
-def write_csv(rows: list[dict[str, float]], path: Path) -> None:
-    """The curve as CSV, one row per checkpoint (an empty file for no rows)."""
-    if rows:
-        common.write_csv(path, rows, list(rows[0]))
-    else:
-        atomic_write_text(path, "")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="training run folder (holds checkpoints/curve/)")
     parser.add_argument(
@@ -267,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
     if not rows:
         raise SystemExit(f"learning_curve: {curve}: no step_*.ckpt")
     command = shlex.join([*args.program.split(), *args.argv])
-    write_csv(rows, args.out.with_suffix(".csv"))
+    write_csv(args.out.with_suffix(".csv"), rows, list(rows[0]))  # one row per checkpoint
     plot(rows, args.out.with_suffix(".png"))
     atomic_write_text(
         args.out.with_suffix(".md"),

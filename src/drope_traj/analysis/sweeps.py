@@ -34,8 +34,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from drope_traj.bench.common import save_figure, write_csv
-from drope_traj.core.fileio import atomic_write_text
+from drope_traj.bench.common import VARIANT_ORDER, save_figure
+from drope_traj.core.fileio import atomic_write_text, write_csv
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +50,6 @@ TABLE_METRICS = (
     ("metametric", "realism meta ↑"),
     ("cv_minADE", "const.-vel. minADE"),
 )
-#: Row order of the table: the paper's variants first, then whatever else the sweep ran.
-VARIANT_ORDER = ("rpe", "intra_head", "head_by_head", "rope_only", "scene_centric")
 #: The paper's best variant: the others are compared with it seed by seed.
 REFERENCE_VARIANT = "head_by_head"
 #: The paper's Table 2 (validation split of real WOMD), for the side-by-side rows.
@@ -215,10 +213,16 @@ class Summary:
         return f"{self.mean:.4f} ± {self.std:.4f}"
 
 
-def variants_in_order(runs: Sequence[Run]) -> list[str]:
-    """The sweep's variants, paper rows (:data:`VARIANT_ORDER`) first, others as they appear."""
-    seen = list(dict.fromkeys(r.variant for r in runs))
+def in_variant_order(variants: Iterable[str]) -> list[str]:
+    """The distinct ``variants``, paper rows (:data:`VARIANT_ORDER`) first, others as they
+    appear."""
+    seen = list(dict.fromkeys(variants))
     return [v for v in VARIANT_ORDER if v in seen] + [v for v in seen if v not in VARIANT_ORDER]
+
+
+def variants_in_order(runs: Sequence[Run]) -> list[str]:
+    """The sweep's variants in :func:`in_variant_order`."""
+    return in_variant_order(r.variant for r in runs)
 
 
 def summary_of(values: Sequence[float]) -> Summary:

@@ -43,13 +43,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from drope_traj.analysis.paired import COLUMNS
-from drope_traj.analysis.paired import paired_rows as scene_paired
+from drope_traj.analysis.paired import COLUMNS, paired_rows
 from drope_traj.analysis.power import Z_95, read_per_scenario, spreads
-from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, VARIANT_ORDER
+from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, in_variant_order
 from drope_traj.bench.common import emit_report, save_figure
 from drope_traj.core.fileio import atomic_write_json, write_csv
-from drope_traj.metrics.reference import gap_closed as place_between
+from drope_traj.metrics.reference import gap_closed
 
 JOB_FILE = "job.json"
 SCORES_FILE = "per_scenario.csv"
@@ -115,8 +114,7 @@ def load_jobs(root: Path) -> list[Job]:
 
 
 def variants_of(jobs: Sequence[Job]) -> list[str]:
-    seen = list(dict.fromkeys(j.variant for j in jobs))
-    return [v for v in VARIANT_ORDER if v in seen] + [v for v in seen if v not in VARIANT_ORDER]
+    return in_variant_order(j.variant for j in jobs)
 
 
 def _mean(scores: Scores, column: str) -> float:
@@ -124,9 +122,10 @@ def _mean(scores: Scores, column: str) -> float:
     return statistics.fmean(values) if values else math.nan
 
 
-def gap_closed(scores: Scores, column: str) -> float:
-    """(model - CV) / (log - CV) of the scene means of ``column``."""
-    return place_between(*(_mean(scores, p + column) for p in ("", "cv_", "log_")))
+def _gap_closed_of_means(scores: Scores, column: str) -> float:
+    """:func:`~drope_traj.metrics.reference.gap_closed`, (model - CV) / (log - CV), of the scene
+    means of ``column``."""
+    return gap_closed(*(_mean(scores, p + column) for p in ("", "cv_", "log_")))
 
 
 def variant_rows(jobs: Sequence[Job]) -> list[dict]:
@@ -140,7 +139,9 @@ def variant_rows(jobs: Sequence[Job]) -> list[dict]:
         for prefix in ("cv_", "log_"):
             row[prefix + "metametric"] = _mean_of(mine, prefix + "metametric")
         for column in GAP_COLUMNS:
-            row["gap_" + column] = statistics.fmean(gap_closed(j.scores, column) for j in mine)
+            row["gap_" + column] = statistics.fmean(
+                _gap_closed_of_means(j.scores, column) for j in mine
+            )
         for key in SUMMARY_KEYS:
             row[key] = _summary(mine, key)
         rows.append(row)
@@ -153,7 +154,7 @@ def _seed_averaged(tables: Sequence[Scores], scenes: Sequence[str]) -> Scores:
     return {s: {c: statistics.fmean(t[s][c] for t in tables) for c in columns} for s in scenes}
 
 
-def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list[dict]:
+def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list[dict]:
     """Every other variant minus ``reference``, paired over the scenes all their jobs scored."""
     ref = [j for j in jobs if j.variant == reference]
     if not ref:
@@ -166,7 +167,7 @@ def paired_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> list
         scenes = sorted(set.intersection(*(set(j.scores) for j in (*ref, *mine))))
         if len(scenes) < 2:
             raise SystemExit(f"table2: {variant} and {reference} share fewer than 2 scenes")
-        n, by_scene = scene_paired(
+        n, by_scene = paired_rows(
             _seed_averaged([j.scores for j in ref], scenes),
             _seed_averaged([j.scores for j in mine], scenes),
         )  # variant - reference, scene noise only
@@ -225,7 +226,7 @@ def frame_rows(jobs: Sequence[Job]) -> list[dict]:
         if not mine:
             continue
         scenes = sorted(set.intersection(*(set(j.scores) & set(j.frame) for j in mine)))
-        n, by_scene = scene_paired(
+        n, by_scene = paired_rows(
             _seed_averaged([j.scores for j in mine], scenes),
             _seed_averaged([j.frame for j in mine], scenes),
         )  # frame-shifted - plain
@@ -374,7 +375,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     jobs = load_jobs(args.runs)
-    variants, paired, frame = variant_rows(jobs), paired_rows(jobs), frame_rows(jobs)
+    variants, paired, frame = variant_rows(jobs), reference_rows(jobs), frame_rows(jobs)
     command = f"{args.program} {args.runs}"
     if args.out is not None:
         command += f" --out {args.out}"

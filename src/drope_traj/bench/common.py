@@ -28,6 +28,7 @@ from torch.utils._pytree import tree_leaves
 from drope_traj.core.fileio import atomic_write_bytes, atomic_write_text, write_csv
 
 __all__ = [
+    "VARIANT_ORDER",
     "LiveBytes",
     "cpu_models",
     "emit_report",
@@ -37,10 +38,13 @@ __all__ = [
     "save_figure",
     "saved_bytes",
     "storage_ids",
-    "write_csv",
     "write_dataclass_csv",
     "write_json_and_csv",
 ]
+
+#: The attention variants in the paper's row order: the tables of ``drope_traj.analysis`` list
+#: these first, then whatever else ran; ``drope-bench train-step`` times these by default.
+VARIANT_ORDER = ("rpe", "intra_head", "head_by_head", "rope_only", "scene_centric")
 
 
 # --- who ran it ---------------------------------------------------------------------------------

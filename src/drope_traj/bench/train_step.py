@@ -36,8 +36,7 @@ from pathlib import Path
 
 import torch
 
-from drope_traj.analysis.sweeps import VARIANT_ORDER
-from drope_traj.bench.common import machine_line
+from drope_traj.bench.common import VARIANT_ORDER, machine_line
 from drope_traj.core.fileio import atomic_write_text
 
 DEFAULT_VARIANTS = list(VARIANT_ORDER)  # the paper's five
