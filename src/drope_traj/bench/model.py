@@ -200,41 +200,29 @@ def measure_case(
     A variant whose tensor sizes depend on the data (RPE's edge list holds as many rows as there
     are real edges) cannot run on fake tensors; its case runs on real ones (``Row.fake`` False).
     """
-    if fake:
-        try:
-            return _measure_case(variant, width, agents, map_tokens, sweep, True, steps)
-        except DynamicOutputShapeException:
-            log.info("%s: data-dependent shapes, measured on real tensors", variant)
-    return _measure_case(variant, width, agents, map_tokens, sweep, False, steps)
-
-
-def _measure_case(
-    variant: str,
-    width: int,
-    agents: int,
-    map_tokens: int,
-    sweep: str,
-    fake: bool,
-    steps: int = TOKENS_PER_AGENT,
-) -> Row:
-    """:func:`measure_case` on fake or real tensors as asked."""
     net_cfg = network_config(variant, width)
-    mode = FakeTensorMode() if fake else contextlib.nullcontext()
-    with mode:
-        net = build_network(net_cfg)
-        agent_inputs, map_inputs = scene_inputs(agents, map_tokens, net.num_actions, steps)
-        existing = (  # parameters and inputs: not memory of the passes
-            *net.parameters(),
-            *net.buffers(),
-            *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
-            *(getattr(map_inputs, f.name) for f in fields(map_inputs)),
-        )
-        measured = eval_pass(net, agent_inputs, map_inputs)
-        measured |= train_pass(net, agent_inputs, map_inputs, existing)
-    # The case in Row's field order, then what the passes measured.
-    return Row(
-        sweep, variant, width, agents, map_tokens, steps, net.num_parameters, **measured, fake=fake
-    )
+    for on_fake in (True, False) if fake else (False,):
+        try:
+            with FakeTensorMode() if on_fake else contextlib.nullcontext():
+                net = build_network(net_cfg)
+                agent_inputs, map_inputs = scene_inputs(agents, map_tokens, net.num_actions, steps)
+                existing = (  # parameters and inputs: not memory of the passes
+                    *net.parameters(),
+                    *net.buffers(),
+                    *(getattr(agent_inputs, f.name) for f in fields(agent_inputs)),
+                    *(getattr(map_inputs, f.name) for f in fields(map_inputs)),
+                )
+                measured = eval_pass(net, agent_inputs, map_inputs)
+                measured |= train_pass(net, agent_inputs, map_inputs, existing)
+        except DynamicOutputShapeException:
+            if not on_fake:
+                raise
+            log.info("%s: data-dependent shapes, measured on real tensors", variant)
+            continue
+        # The case in Row's field order, then what the passes measured.
+        case = (sweep, variant, width, agents, map_tokens, steps)
+        return Row(*case, net.num_parameters, **measured, fake=on_fake)
+    raise AssertionError("unreachable: the pass on real tensors returns or raises")
 
 
 def cases(args: argparse.Namespace) -> list[tuple[str, int, int, int]]:
