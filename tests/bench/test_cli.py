@@ -14,10 +14,12 @@ from drope_traj.bench import cli
 
 
 def test_every_suite_module_has_the_two_functions() -> None:
-    for name, (module_name, help_text) in cli.SUITES.items():
-        module = import_module(module_name)
+    assert not set(cli.BENCHMARKS) & set(cli.ANALYSES)
+    for name in cli.SUITES:
+        module = import_module(cli.module_name(name))
         assert callable(module.add_arguments) and callable(module.run), name
-        assert module_name.startswith(("drope_traj.bench.", "drope_traj.analysis.")) and help_text
+    assert cli.module_name("train-step") == "drope_traj.bench.train_step"
+    assert cli.module_name("learning-curve") == "drope_traj.analysis.learning_curve"
 
 
 def _csv(path: Path, shift: float) -> Path:

@@ -2,11 +2,11 @@
 
 One pattern for every suite, speed benchmark (``drope_traj.bench``) or statistics
 (``drope_traj.analysis``): its module exposes ``add_arguments(parser)`` and ``run(args) -> int``
-and is named in :data:`SUITES`; modules are imported only when their suite is chosen. A module
-run as ``python -m <module>`` (the analysis modules end in :func:`standalone`) takes the same
-arguments. Either way ``args.program`` is how the suite was called (``drope-bench table2``,
-``python -m drope_traj.analysis.table2``) and ``args.argv`` the words after it, for the command
-line a report records.
+and is named in :data:`BENCHMARKS` or :data:`ANALYSES`; modules are imported only when their
+suite is chosen. A module run as ``python -m <module>`` (the analysis modules end in
+:func:`standalone`) takes the same arguments. Either way ``args.program`` is how the suite was
+called (``drope-bench table2``, ``python -m drope_traj.analysis.table2``) and ``args.argv`` the
+words after it, for the command line a report records.
 """
 
 from __future__ import annotations
@@ -18,39 +18,36 @@ from types import ModuleType
 
 from drope_traj.core.allocator import keep_large_blocks_in_heap
 
-#: ``suite: (module, help)``; the speed benchmarks first, then the statistics over results.
-SUITES = {
-    "attention": (
-        "drope_traj.bench.attention",
-        "attention variants: time, memory, FLOPs vs tokens and width",
-    ),
-    "model": (
-        "drope_traj.bench.model",
-        "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
-    ),
-    "womd": ("drope_traj.bench.womd", "TFRecord read + parse + convert throughput"),
-    "generate": ("drope_traj.bench.generate", "SUMO scene generation rate"),
-    "preprocess": ("drope_traj.bench.preprocess", "preprocessing and loader throughput"),
-    "kinematics": ("drope_traj.bench.kinematics", "action-label reconstruction error table"),
-    "rollout": ("drope_traj.bench.rollout", "closed-loop rollout time and KV-cache speed-up"),
-    "wosac": ("drope_traj.bench.wosac", "WOSAC metric speed per scenario"),
-    "train-step": (
-        "drope_traj.bench.train_step",
-        "training step wall time per attention variant on real shards",
-    ),
-    "collisions": (
-        "drope_traj.analysis.collisions",
-        "collision kinds of a checkpoint's rollouts (vs CV and the log)",
-    ),
-    "learning-curve": (
-        "drope_traj.analysis.learning_curve",
-        "closed-loop learning curve of a run's step checkpoints (vs CV and the log)",
-    ),
-    "sweeps": ("drope_traj.analysis.sweeps", "a drope-train multirun as Table 2"),
-    "table2": ("drope_traj.analysis.table2", "Table 2 from per-job folders of converged models"),
-    "power": ("drope_traj.analysis.power", "seeds and scenes that resolve Table 2's gaps"),
-    "paired": ("drope_traj.analysis.paired", "paired per-scene differences of two evaluations"),
+#: The speed benchmarks, ``suite: help``; the module is ``drope_traj.bench.<suite>`` (hyphens
+#: become underscores).
+BENCHMARKS = {
+    "attention": "attention variants: time, memory, FLOPs vs tokens and width",
+    "model": "whole-model efficiency figure (paper Fig.): memory and FLOPs vs width",
+    "womd": "TFRecord read + parse + convert throughput",
+    "generate": "SUMO scene generation rate",
+    "preprocess": "preprocessing and loader throughput",
+    "kinematics": "action-label reconstruction error table",
+    "rollout": "closed-loop rollout time and KV-cache speed-up",
+    "wosac": "WOSAC metric speed per scenario",
+    "train-step": "training step wall time per attention variant on real shards",
 }
+#: The paper's statistics over results; the module is ``drope_traj.analysis.<suite>``.
+ANALYSES = {
+    "collisions": "collision kinds of a checkpoint's rollouts (vs CV and the log)",
+    "learning-curve": "closed-loop learning curve of a run's step checkpoints (vs CV and the log)",
+    "sweeps": "a drope-train multirun as Table 2",
+    "table2": "Table 2 from per-job folders of converged models",
+    "power": "seeds and scenes that resolve Table 2's gaps",
+    "paired": "paired per-scene differences of two evaluations",
+}
+SUITES = {**BENCHMARKS, **ANALYSES}
+
+
+def module_name(suite: str) -> str:
+    """``train-step`` -> ``drope_traj.bench.train_step``, ``learning-curve`` ->
+    ``drope_traj.analysis.learning_curve``."""
+    room = "analysis" if suite in ANALYSES else "bench"
+    return f"drope_traj.{room}.{suite.replace('-', '_')}"
 
 
 def parse(
@@ -68,13 +65,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="drope-bench", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="suite", required=True, metavar="SUITE")
     argv = sys.argv[1:] if argv is None else argv
-    for name, (_, help_text) in SUITES.items():
+    for name, help_text in SUITES.items():
         sub.add_parser(name, help=help_text)
     if not argv or argv[0] not in SUITES:
         parser.parse_args(argv)  # the usage, the list of suites, or the error naming the choices
         return 2
     suite, rest = argv[0], argv[1:]
-    module = import_module(SUITES[suite][0])
+    module = import_module(module_name(suite))
     args = parse(
         module,
         argparse.ArgumentParser(prog=f"drope-bench {suite}"),
