@@ -1,4 +1,4 @@
-"""``python -m drope_traj.bench.learning_curve RUN``: closed-loop learning curve of one run.
+"""``python -m drope_traj.analysis.learning_curve RUN``: closed-loop learning curve of one run.
 
 Scores every step checkpoint that :class:`~drope_traj.model.callbacks.StepCheckpoints` left in
 ``RUN/checkpoints/curve/`` with ``drope-eval`` (same experiment and overrides as the run, read
@@ -8,9 +8,9 @@ constant-velocity and logged-future levels drawn on the same scenes, and the tra
 of each point. Each checkpoint's evaluation lands in ``RUN/curve/step_<N>/`` and is skipped when
 its ``metrics.json`` exists, so an interrupted curve resumes.
 
-Example (``results/learning_curve.md``; under ``drope-bench`` give the options before RUN)::
+Example (``results/learning_curve.md``; options and RUN in any order)::
 
-    python -m drope_traj.bench.learning_curve logs/converge/train --out results/learning_curve
+    python -m drope_traj.analysis.learning_curve logs/converge/train --out results/learning_curve
     drope-bench learning-curve --out results/learning_curve logs/converge/train
 """
 
@@ -28,9 +28,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from drope_traj.bench import common
 from drope_traj.bench.common import machine_line, save_figure
-from drope_traj.core.fileio import atomic_write_text
+from drope_traj.core.fileio import atomic_write_text, write_csv
 from drope_traj.core.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
@@ -232,14 +231,6 @@ def plot(rows: list[dict[str, float]], path: Path) -> None:
     plt.close(fig)
 
 
-def write_csv(rows: list[dict[str, float]], path: Path) -> None:
-    """The curve as CSV, one row per checkpoint (an empty file for no rows)."""
-    if rows:
-        common.write_csv(path, rows, list(rows[0]))
-    else:
-        atomic_write_text(path, "")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="training run folder (holds checkpoints/curve/)")
     parser.add_argument(
@@ -254,7 +245,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace, command: str | None = None) -> int:
+def run(args: argparse.Namespace) -> int:
     """Score the run's step checkpoints and write ``args.out`` .md / .csv / .png."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     curve = args.run / "checkpoints" / "curve"
@@ -266,8 +257,8 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     rows = evaluate_curve(args.run, args.split, args.overrides)
     if not rows:
         raise SystemExit(f"learning_curve: {curve}: no step_*.ckpt")
-    command = command or shlex.join(["drope-bench", "learning-curve", *sys.argv[2:]])
-    write_csv(rows, args.out.with_suffix(".csv"))
+    command = shlex.join([*args.program.split(), *args.argv])
+    write_csv(args.out.with_suffix(".csv"), rows, list(rows[0]))  # one row per checkpoint
     plot(rows, args.out.with_suffix(".png"))
     atomic_write_text(
         args.out.with_suffix(".md"),
@@ -277,17 +268,7 @@ def run(args: argparse.Namespace, command: str | None = None) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.learning_curve",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    add_arguments(parser)
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_intermixed_args(argv)
-    return run(args, shlex.join(["python", "-m", "drope_traj.bench.learning_curve", *argv]))
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

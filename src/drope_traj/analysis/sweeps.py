@@ -11,7 +11,7 @@ source is listed as failed or still running.
 
 The module is used by ``notebooks/03_sweeps.ipynb`` and by::
 
-    python -m drope_traj.bench.sweeps logs/train/multiruns/<date_time> --out results/ablation_400
+    python -m drope_traj.analysis.sweeps logs/train/multiruns/<date_time> --out results/ablation_400
 
 which writes ``<out>.md`` (mean ± std over seeds per variant, differences to a reference
 variant paired by seed, the commands and seeds), ``<out>.csv`` (one row per job) and
@@ -34,8 +34,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from drope_traj.bench.common import save_figure, write_csv
-from drope_traj.core.fileio import atomic_write_text
+from drope_traj.bench.common import VARIANT_ORDER, save_figure
+from drope_traj.core.fileio import atomic_write_text, write_csv
 
 log = logging.getLogger(__name__)
 
@@ -50,8 +50,6 @@ TABLE_METRICS = (
     ("metametric", "realism meta ↑"),
     ("cv_minADE", "const.-vel. minADE"),
 )
-#: Row order of the table: the paper's variants first, then whatever else the sweep ran.
-VARIANT_ORDER = ("rpe", "intra_head", "head_by_head", "rope_only", "scene_centric")
 #: The paper's best variant: the others are compared with it seed by seed.
 REFERENCE_VARIANT = "head_by_head"
 #: The paper's Table 2 (validation split of real WOMD), for the side-by-side rows.
@@ -215,10 +213,16 @@ class Summary:
         return f"{self.mean:.4f} ± {self.std:.4f}"
 
 
-def variants_in_order(runs: Sequence[Run]) -> list[str]:
-    """The sweep's variants, paper rows (:data:`VARIANT_ORDER`) first, others as they appear."""
-    seen = list(dict.fromkeys(r.variant for r in runs))
+def in_variant_order(variants: Iterable[str]) -> list[str]:
+    """The distinct ``variants``, paper rows (:data:`VARIANT_ORDER`) first, others as they
+    appear."""
+    seen = list(dict.fromkeys(variants))
     return [v for v in VARIANT_ORDER if v in seen] + [v for v in seen if v not in VARIANT_ORDER]
+
+
+def variants_in_order(runs: Sequence[Run]) -> list[str]:
+    """The sweep's variants in :func:`in_variant_order`."""
+    return in_variant_order(r.variant for r in runs)
 
 
 def summary_of(values: Sequence[float]) -> Summary:
@@ -426,11 +430,7 @@ def plot_ablation(runs: Sequence[Run], stage: str, path: Path) -> None:
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """CLI: collect multirun folders into ``<out>.md`` and ``<out>.csv``."""
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.sweeps", description=__doc__.splitlines()[0]
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("sweeps", nargs="+", type=Path, help="multirun folder(s) of drope-train -m")
     parser.add_argument(
         "--out", type=Path, required=True, help="output stem, e.g. results/ablation"
@@ -441,7 +441,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--preamble", type=Path, default=None, help="markdown file put above the table"
     )
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Collect multirun folders into ``<out>.md``, ``<out>.csv`` and ``<out>.png``."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     runs = load_sweep(args.sweeps)
     if not runs:
@@ -461,4 +464,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))

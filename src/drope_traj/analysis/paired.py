@@ -4,10 +4,11 @@
 without ``model.random_frame_shift``) give, over the scenes both scored, the mean of ``B - A`` per
 metric and a normal 95 % interval from the spread of the per-scene differences::
 
-    python -m drope_traj.bench.paired A/per_scenario.csv B/per_scenario.csv --out results/frame_test
+    python -m drope_traj.analysis.paired A/per_scenario.csv B/per_scenario.csv \\
+        --out results/frame_test
 
 The interval covers scene-to-scene and rollout-sampling noise of these two models; it says nothing
-about the training seed (``drope_traj.bench.power`` for that).
+about the training seed (``drope_traj.analysis.power`` for that).
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from drope_traj.analysis.power import Z_95, read_per_scenario
 from drope_traj.bench.common import emit_report
-from drope_traj.bench.power import Z_95, read_per_scenario
 
 #: ``(per_scenario.csv column, label)`` in table order.
 COLUMNS = (
@@ -78,18 +79,15 @@ def markdown(n: int, rows: list[dict], a: Path, b: Path, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m drope_traj.bench.paired",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("a", type=Path, help="per_scenario.csv of the reference evaluation")
     parser.add_argument("b", type=Path, help="per_scenario.csv of the compared evaluation")
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md")
-    args = parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
     n, rows = paired_rows(read_per_scenario(args.a), read_per_scenario(args.b))
-    command = f"python -m drope_traj.bench.paired {args.a} {args.b}"
+    command = f"{args.program} {args.a} {args.b}"
     if args.out is not None:
         command += f" --out {args.out}"
     emit_report(markdown(n, rows, args.a, args.b, command), args.out)
@@ -97,4 +95,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from drope_traj.bench.cli import standalone
+
+    sys.exit(standalone(sys.modules[__name__]))
