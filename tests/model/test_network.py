@@ -16,9 +16,12 @@ from drope_traj.nn.network import DRoPETraj
 
 from .conftest import synthetic_batch
 
+#: The paper's network (no attention radii, no map anchor): what these tests were written for.
+PAPER_NET = dict(a2a_radius=None, a2m_radius=None, m2m_radius=None, map_anchor=False)
+
 
 def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
-    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=TOKEN_NUM_STEPS - 1)
+    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=TOKEN_NUM_STEPS - 1, **PAPER_NET)
     kwargs.update(overrides)
     torch.manual_seed(0)
     return DRoPETraj(
@@ -83,6 +86,7 @@ def test_translation_changes_scene_centric_logits(space: ActionSpace) -> None:
             dim=32,
             num_heads=4,
             num_layers=2,
+            **PAPER_NET,
         )
         .double()
         .eval()

@@ -22,7 +22,7 @@ from drope_traj.nn.network import DRoPETraj
 from .conftest import synthetic_batch
 from .test_network import tiny_net
 
-DEFAULT_SAMPLER = Sampler()
+DEFAULT_SAMPLER = Sampler(top_p=None)
 
 
 def run(net, batch, space, seed, use_cache, r=3, sampler=DEFAULT_SAMPLER):
@@ -67,13 +67,15 @@ def test_rollout_states_follow_the_kinematic_model(space: ActionSpace, batch: Sc
 def test_sampler_top_k_top_p_and_greedy() -> None:
     logits = torch.log(torch.tensor([[0.5, 0.3, 0.15, 0.05]])).expand(2000, 4)
     g = torch.Generator().manual_seed(0)
-    assert set(Sampler(top_k=2)(logits, g).tolist()) == {0, 1}
+    assert set(Sampler(top_k=2, top_p=None)(logits, g).tolist()) == {0, 1}
     assert set(Sampler(top_p=0.7)(logits, g).tolist()) == {0, 1}  # 0.5 < 0.7 <= 0.8
     assert set(Sampler(top_p=0.85)(logits, g).tolist()) == {0, 1, 2}
-    assert (Sampler(temperature=0)(logits) == 0).all()
-    freq = torch.bincount(Sampler()(logits, g), minlength=4).float() / 2000
+    assert (Sampler(temperature=0, top_p=None)(logits) == 0).all()
+    freq = torch.bincount(Sampler(top_p=None)(logits, g), minlength=4).float() / 2000
     torch.testing.assert_close(freq, torch.tensor([0.5, 0.3, 0.15, 0.05]), atol=0.04, rtol=0)
-    cold = torch.bincount(Sampler(temperature=0.25)(logits, g), minlength=4).float() / 2000
+    cold = (
+        torch.bincount(Sampler(temperature=0.25, top_p=None)(logits, g), minlength=4).float() / 2000
+    )
     assert cold[0] > 0.85
 
 
@@ -121,7 +123,12 @@ def test_sampler_draws_only_the_rows_asked_for_and_leaves_the_others_unchanged()
     g = torch.Generator().manual_seed(5)
     logits = torch.randn(300, 1089, generator=g) * 3
     rows = torch.rand(300, generator=g) < 0.6
-    for sampler in (Sampler(), Sampler(top_p=0.9), Sampler(top_k=5), Sampler(temperature=0)):
+    for sampler in (
+        Sampler(top_p=None),
+        Sampler(top_p=0.9),
+        Sampler(top_k=5, top_p=None),
+        Sampler(temperature=0),
+    ):
         everything = sampler(logits, torch.Generator().manual_seed(0))
         some = sampler(logits, torch.Generator().manual_seed(0), rows=rows)
         assert torch.equal(some[rows], everything[rows])  # the same draw for each asked row
@@ -194,6 +201,9 @@ def _frame_module(space: ActionSpace, attention, shift: float | None) -> DRoPETr
         num_heads=2,
         num_layers=1,
         map_anchor=True,
+        a2a_radius=None,
+        a2m_radius=None,
+        m2m_radius=None,
     )
     return DRoPETrajModule(
         net.double().eval(),

@@ -201,7 +201,17 @@ def rpe_net(share_embedding: bool = True, num_layers: int = 3) -> DRoPETraj:
     )
     torch.manual_seed(0)
     return (
-        DRoPETraj(attention=attention, num_actions=9, dim=32, num_heads=4, num_layers=num_layers)
+        DRoPETraj(
+            attention=attention,
+            num_actions=9,
+            dim=32,
+            num_heads=4,
+            num_layers=num_layers,
+            a2a_radius=None,
+            a2m_radius=None,
+            m2m_radius=None,
+            map_anchor=False,
+        )
         .double()
         .eval()
     )
@@ -391,6 +401,7 @@ def twin_nets(dtype: torch.dtype, share_embedding: bool = True) -> tuple[DRoPETr
             a2a_radius=20.0,
             a2m_radius=15.0,
             m2m_radius=20.0,
+            map_anchor=False,
         ).to(dtype)
 
     new, ref = net(RPEAttention), net(PaddedRPEAttention)

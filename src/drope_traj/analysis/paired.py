@@ -21,16 +21,17 @@ from pathlib import Path
 
 from drope_traj.analysis.power import Z_95, read_per_scenario
 from drope_traj.bench.common import emit_report
+from drope_traj.metrics.keys import BUCKET_FIELDS, COLLISION_RATE, META, MIN_ADE, OFFROAD_RATE
 
 #: ``(per_scenario.csv column, label)`` in table order.
 COLUMNS = (
-    ("metametric", "realism meta-metric ↑"),
-    ("kinematic_metrics", "kinematic ↑"),
-    ("interactive_metrics", "interactive ↑"),
-    ("map_based_metrics", "map-based ↑"),
-    ("min_average_displacement_error", "WOSAC minADE (m) ↓"),
-    ("simulated_collision_rate", "collision rate ↓"),
-    ("simulated_offroad_rate", "off-road rate ↓"),
+    (META, "realism meta-metric ↑"),
+    (BUCKET_FIELDS[0], "kinematic ↑"),
+    (BUCKET_FIELDS[1], "interactive ↑"),
+    (BUCKET_FIELDS[2], "map-based ↑"),
+    (MIN_ADE, "WOSAC minADE (m) ↓"),
+    (COLLISION_RATE, "collision rate ↓"),
+    (OFFROAD_RATE, "off-road rate ↓"),
 )
 
 

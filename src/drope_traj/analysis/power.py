@@ -40,13 +40,15 @@ from pathlib import Path
 from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT
 from drope_traj.bench.common import emit_report
 from drope_traj.core.fileio import atomic_write_text
+from drope_traj.metrics.keys import BUCKET_FIELDS, MIN_ADE
 
 #: ``(per_scenario.csv column, paper Table-2 key, label)``.
 METRICS = (
-    ("min_average_displacement_error", "minADE", "WOSAC minADE (m)"),
-    ("kinematic_metrics", "kinematic_metrics", "kinematic"),
-    ("interactive_metrics", "interactive_metrics", "interactive"),
-    ("map_based_metrics", "map_based_metrics", "map-based"),
+    (MIN_ADE, "minADE", "WOSAC minADE (m)"),
+    *(
+        (bucket, bucket, bucket.removesuffix("_metrics").replace("_", "-"))
+        for bucket in BUCKET_FIELDS
+    ),
 )
 #: z for a two-sided 95 % test plus z for 80 % power.
 Z_95, Z_POWER = 1.959964, 0.841621

@@ -48,20 +48,16 @@ from drope_traj.analysis.power import Z_95, read_per_scenario, spreads
 from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, in_variant_order
 from drope_traj.bench.common import emit_report, save_figure
 from drope_traj.core.fileio import atomic_write_json, write_csv
+from drope_traj.metrics.keys import BUCKET_FIELDS, META, MIN_ADE
 from drope_traj.metrics.reference import gap_closed
 
 JOB_FILE = "job.json"
 SCORES_FILE = "per_scenario.csv"
 FRAME_FILE = "frame_per_scenario.csv"
 #: Buckets whose gap closed the variant table shows, beside the meta-metric's.
-GAP_COLUMNS = ("metametric", "kinematic_metrics", "interactive_metrics", "map_based_metrics")
+GAP_COLUMNS = (META, *BUCKET_FIELDS)
 #: ``per_scenario.csv`` column -> paper Table-2 key, for the paper's gaps.
-PAPER_KEYS = {
-    "min_average_displacement_error": "minADE",
-    "kinematic_metrics": "kinematic_metrics",
-    "interactive_metrics": "interactive_metrics",
-    "map_based_metrics": "map_based_metrics",
-}
+PAPER_KEYS = {MIN_ADE: "minADE", **{bucket: bucket for bucket in BUCKET_FIELDS}}
 
 #: Whole-split numbers a job folder may carry in ``job.json["summary"]`` (copied from the
 #: evaluation's ``metrics.json``, which has no per-scene rows for them): seed-averaged only.

@@ -54,11 +54,8 @@ log = logging.getLogger(__name__)
 #: Per-object figures of :func:`scenario_errors`, each summarised as a mean and a p95.
 ERROR_KEYS = ("ade2", "fde2", "ade10", "yaw_noise", "accel_noise")
 
-TYPE_NAMES = {
-    ObjectType.VEHICLE: "vehicle",
-    ObjectType.PEDESTRIAN: "pedestrian",
-    ObjectType.CYCLIST: "cyclist",
-}
+#: The object types with a kinematic model of their own, in table order.
+MODELLED_TYPES = (ObjectType.VEHICLE, ObjectType.PEDESTRIAN, ObjectType.CYCLIST)
 
 
 def scenario_errors(
@@ -136,21 +133,21 @@ def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> li
     """Quantiles of the logged 2 Hz controls (finite differences of speed and heading), and the
     share inside the type's bin range."""
     qs = (0.005, 0.025, 0.5, 0.975, 0.995)
-    acc: dict[int, list] = {k: [] for k in TYPE_NAMES}
-    yaw: dict[int, list] = {k: [] for k in TYPE_NAMES}
+    acc: dict[int, list] = {k: [] for k in MODELLED_TYPES}
+    yaw: dict[int, list] = {k: [] for k in MODELLED_TYPES}
     for sc in scenarios:
         idx = np.arange(0, sc.num_steps, TOKEN_STRIDE)
         h = sc.heading[:, idx].astype(np.float64)
         v = (sc.vx[:, idx] * np.cos(h) + sc.vy[:, idx] * np.sin(h)).astype(np.float64)
         ok = sc.valid[:, idx][:, 1:] & sc.valid[:, idx][:, :-1]
         dh = (np.diff(h, axis=1) + np.pi) % (2 * np.pi) - np.pi
-        for k in TYPE_NAMES:
+        for k in MODELLED_TYPES:
             sel = ok & (sc.object_type[:, None] == k)
             acc[k].append(np.diff(v, axis=1)[sel] / 0.5)
             yaw[k].append(dh[sel] / 0.5)
     rows = []
     dynamics = space.type_dynamics()
-    for k, name in TYPE_NAMES.items():
+    for k in MODELLED_TYPES:
         limits = {
             "accel": space.accel_bins[-1] * dynamics[k].accel_scale,
             "yaw_rate": space.yaw_rate_bins[-1] * dynamics[k].yaw_rate_scale,
@@ -160,7 +157,7 @@ def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> li
             if len(data):
                 rows.append(
                     {
-                        "type": name,
+                        "type": k.label,
                         "control": label,
                         "n": int(len(data)),
                         **{f"q{q}": float(np.quantile(data, q)) for q in qs},
@@ -181,7 +178,8 @@ def collect(
 def summarise(errors: dict[str, np.ndarray], moving_min_distance: float) -> list[dict]:
     """Rows of the table: per type, all objects and the moving ones."""
     rows = []
-    for code, name in TYPE_NAMES.items():
+    for code in MODELLED_TYPES:
+        name = code.label
         for subset in ("all", "moving"):
             sel = errors["type"] == code
             if subset == "moving":

@@ -124,8 +124,13 @@ def _time(fn, repeats: int, device: str) -> float:
 def run(args: argparse.Namespace) -> int:
     space = ActionSpace.from_grid()
     torch.manual_seed(0)
-    net = DRoPETraj(
-        attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions
+    net = DRoPETraj(  # the paper's network: no radii, no map anchor
+        attention=functools.partial(HeadByHeadAttention),
+        num_actions=space.num_actions,
+        a2a_radius=None,
+        a2m_radius=None,
+        m2m_radius=None,
+        map_anchor=False,
     ).to(args.device)
     net.eval()
     sampler = Sampler(top_p=args.top_p)

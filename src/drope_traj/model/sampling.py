@@ -28,7 +28,7 @@ class Sampler:
 
     temperature: float = 1.0
     top_k: int | None = None
-    top_p: float | None = None
+    top_p: float | None = 0.95
 
     def __post_init__(self) -> None:
         if self.temperature < 0:

@@ -285,7 +285,8 @@ class DRoPETraj(nn.Module):
         num_map_subtypes: subtypes per map kind.
         num_light_states: SignalState vocabulary size.
         a2a_radius: agents attend to agents within this many metres at the same step
-            (None: to all, as the paper's attention is written).
+            (None: to all, as the paper's attention is written). The defaults here and below
+            are ``conf/model/default.yaml``'s (tests/test_configs.py compares them).
         a2m_radius: agents attend to map tokens within this many metres (None: to all).
         m2m_radius: map tokens attend to map tokens within this many metres (None: to all).
         map_anchor: add to every agent token where its nearest lane and road edge lie in its own
@@ -316,10 +317,10 @@ class DRoPETraj(nn.Module):
         num_map_kinds: int = 8,
         num_map_subtypes: int = 16,
         num_light_states: int = 9,
-        a2a_radius: float | None = None,
-        a2m_radius: float | None = None,
-        m2m_radius: float | None = None,
-        map_anchor: bool = False,
+        a2a_radius: float | None = 50.0,
+        a2m_radius: float | None = 30.0,
+        m2m_radius: float | None = 50.0,
+        map_anchor: bool = True,
         prev_action_dropout: float = 0.0,
         neighbour_anchor: bool = False,
         lane_error: bool = False,
