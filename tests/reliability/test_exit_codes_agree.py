@@ -74,8 +74,7 @@ def test_render_onto_a_read_only_file_system_is_usage(tmp_path: Path, capsys, mo
 
 def test_a_loader_workers_unreadable_shard_is_usage_too() -> None:
     """With ``data.num_workers > 0`` the worker's error arrives as text; its errno still rules."""
-    from drope_traj.apps.runtime import classify
-    from drope_traj.core.errors import EXIT_DATA, EXIT_IO
+    from drope_traj.core.errors import EXIT_DATA, EXIT_IO, classify
 
     def wrapped(last: str) -> RuntimeError:
         return RuntimeError(

@@ -19,8 +19,14 @@ from drope_traj.apps import eval as eval_app
 from drope_traj.apps import generate as generate_app
 from drope_traj.apps import preprocess as preprocess_app
 from drope_traj.apps import train as train_app
-from drope_traj.apps.runtime import classify, one_line
-from drope_traj.core.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, ConfigValueError
+from drope_traj.core.errors import (
+    EXIT_DATA,
+    EXIT_IO,
+    EXIT_USAGE,
+    ConfigValueError,
+    classify,
+    one_line,
+)
 from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
 from tests.reliability.conftest import tiny_train

@@ -28,11 +28,10 @@ from drope_traj.apps.runtime import (
     hydra_app,
     instantiate_group,
     load_checkpoint,
-    one_line,
     scalar_metrics,
     write_metrics,
 )
-from drope_traj.core.errors import UsageError
+from drope_traj.core.errors import UsageError, one_line
 from drope_traj.core.fileio import write_csv
 from drope_traj.model.callbacks import RolloutPictures
 from drope_traj.model.submission import SubmissionWriter

@@ -12,7 +12,6 @@ import functools
 import logging
 import os
 import pickle
-import re
 import sys
 import warnings
 import zipfile
@@ -25,15 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.apps import config
 from drope_traj.core.allocator import keep_large_blocks_in_heap
-from drope_traj.core.errors import (
-    EXIT_DATA,
-    EXIT_IO,
-    EXIT_USAGE,
-    IO_ERRNOS,
-    ConfigValueError,
-    DataError,
-    UsageError,
-)
+from drope_traj.core.errors import ConfigValueError, DataError, UsageError, classify, one_line
 from drope_traj.core.fileio import atomic_write_json
 from drope_traj.core.paths import CONF_DIR
 from drope_traj.core.quiet import quiet_third_party
@@ -46,108 +37,6 @@ log = logging.getLogger(__name__)
 
 #: Where the running app writes (named in a "disk full" line whose OSError names no file).
 _OUTPUTS: list[str] = []
-#: Longest error line printed (a state-dict mismatch can list hundreds of keys).
-MAX_LINE = 800
-_IO_ERRNOS = IO_ERRNOS
-
-
-def one_line(message: str) -> str:
-    """``message`` as one line: stripped lines joined by "; ", a DataLoader worker's wrapped
-    traceback reduced to its last line, cut at :data:`MAX_LINE` characters."""
-    lines = [ln.strip() for ln in str(message).splitlines() if ln.strip()]
-    if len(lines) > 1 and "Original Traceback" in lines[1]:  # "Caught X in DataLoader worker ..."
-        last = lines[-1]
-        head, sep, rest = last.partition(": ")
-        lines = [rest if sep and " " not in head else last]
-    text = ""
-    for ln in lines:
-        text += (" " if text.endswith((".", ":", ";")) else "; " if text else "") + ln
-    text = text or "(no message)"
-    return text if len(text) <= MAX_LINE else text[: MAX_LINE - 1] + "…"
-
-
-def _os_line(exc: OSError) -> str:
-    where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f is not None)
-    what = exc.strerror or str(exc)
-    if isinstance(exc, FileExistsError):
-        what += " (expected a folder, or a path that does not exist yet)"
-    elif isinstance(exc, NotADirectoryError):
-        what += " (a part of the path is a file, expected a folder)"
-    if where:
-        return f"{where}: {what}"
-    if exc.errno in _IO_ERRNOS:  # e.g. ENOSPC from a write(): the OSError names no file
-        outputs = ", ".join(_OUTPUTS)
-        return f"{what} (errno {exc.errno}) while writing" + (
-            f" under {outputs}" if outputs else ""
-        )
-    return one_line(str(exc))
-
-
-def classify(exc: BaseException) -> tuple[int, str] | None:
-    """``(exit code, one line)`` for a user or data error, None for anything else (a bug)."""
-    from google.protobuf.message import DecodeError
-    from hydra.errors import HydraException, InstantiationException
-    from omegaconf.errors import OmegaConfBaseException
-
-    from drope_traj.data.scene import SceneError
-    from drope_traj.data.shards import ShardError
-    from drope_traj.data.writing import NoScenesError
-    from drope_traj.model.module import NonFiniteError
-    from drope_traj.sumo.config import ConfigError
-    from drope_traj.sumo.tools import SumoNotFoundError
-    from drope_traj.womd.tfrecord import TFRecordError
-
-    if isinstance(exc, InstantiationException) and exc.__cause__ is not None:
-        inner = classify(exc.__cause__)
-        if inner is not None and inner[0] != EXIT_USAGE:
-            return inner  # e.g. a DataModule that found a broken manifest while being built
-    if isinstance(
-        exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)
-    ):
-        return EXIT_USAGE, one_line(exc)
-    cause = exc.__cause__
-    if isinstance(exc, ShardError) and isinstance(cause, OSError) and cause.errno is not None:
-        # a shard folder that does not exist (never preprocessed), an unreadable manifest or
-        # shard (usage, as in every app), or a failed read (I/O)
-        return (EXIT_IO if cause.errno in _IO_ERRNOS else EXIT_USAGE), one_line(exc)
-    if isinstance(
-        exc,
-        (
-            DataError,
-            ShardError,
-            TFRecordError,
-            SceneError,
-            NoScenesError,
-            NonFiniteError,
-            DecodeError,
-        ),
-    ):
-        return EXIT_DATA, one_line(exc)
-    if isinstance(exc, OSError):
-        return (EXIT_IO if exc.errno in _IO_ERRNOS else EXIT_USAGE), _os_line(exc)
-    text = str(exc)
-    if isinstance(exc, RuntimeError) and "file write failed" in text:  # torch.save on a full disk
-        outputs = ", ".join(_OUTPUTS)
-        return (
-            EXIT_IO,
-            f"writing a checkpoint failed (disk full?) under {outputs or 'the output folder'}: "
-            + one_line(text),
-        )
-    if isinstance(exc, RuntimeError) and text.startswith("Error(s) in loading state_dict"):
-        return EXIT_USAGE, (
-            "the checkpoint does not fit the model config (pass the experiment/model overrides "
-            "it was trained with): " + one_line(text)
-        )
-    if "Original Traceback" in text:  # a DataLoader worker's error of a kind classified above
-        last = [ln.strip() for ln in text.splitlines() if ln.strip()][-1]
-        if last.split(":", 1)[0].endswith(("ShardError", "TFRecordError", "SceneError")):
-            # the worker's OSError survives only as text: "[Errno 13] Permission denied: ..."
-            found = re.search(r"\[Errno (\d+)\]", last)
-            if found is None:
-                return EXIT_DATA, one_line(text)
-            return (EXIT_IO if int(found[1]) in _IO_ERRNOS else EXIT_USAGE), one_line(text)
-    return None
-
 
 _REPORTING = "DROPE_ONE_LINE_ERRORS"  # set while an entry point reports errors itself
 
@@ -160,8 +49,9 @@ def _multirun() -> bool:
 
 
 def _report_and_exit(prog: str, exc: BaseException) -> None:
-    """Print ``exc`` in one line and exit with its code when :func:`classify` knows it."""
-    found = classify(exc)
+    """Print ``exc`` in one line and exit with its code when
+    :func:`drope_traj.core.errors.classify` knows it."""
+    found = classify(exc, _OUTPUTS)
     if found is None:
         return
     code, line = found
@@ -176,8 +66,8 @@ def hydra_app(
     """``@hydra.main`` for drope-traj's apps, reporting a user error in one line.
 
     ``@hydra_app("train", "drope-train")`` composes ``conf/train.yaml``. A usage, data or I/O
-    error (:func:`classify`), raised while Hydra composes the config or while the app runs,
-    prints ``<prog>: error: <one line>`` on stderr and exits with the code of
+    error (:func:`drope_traj.core.errors.classify`), raised while Hydra composes the config or
+    while the app runs, prints ``<prog>: error: <one line>`` on stderr and exits with the code of
     :mod:`drope_traj.core.errors`; any other exception is a bug and keeps its full traceback. With
     ``HYDRA_FULL_ERROR=1`` every error raises with its full traceback. Called with a config
     (``main(cfg)``) the task runs directly, as with ``hydra.main``.
@@ -513,10 +403,8 @@ __all__ = [
     "check_finite_weights",
     "check_resumable",
     "init_weights",
-    "classify",
     "hydra_app",
     "load_checkpoint",
-    "one_line",
     "finish_loggers",
     "instantiate_group",
     "log_hyperparameters",

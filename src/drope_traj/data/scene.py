@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from drope_traj.core.errors import DataError
 from drope_traj.core.layout import (
     TOKEN_CURRENT_STEP,
     TOKEN_NUM_STEPS,
@@ -99,7 +100,7 @@ class SceneConfig:
             raise ValueError(f"SceneConfig.segment_length must be > 0, got {self.segment_length}")
 
 
-class SceneError(ValueError):
+class SceneError(DataError, ValueError):
     """A scenario that cannot become a scene (the reason is the message)."""
 
 

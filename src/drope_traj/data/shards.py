@@ -39,6 +39,7 @@ import numpy as np
 from webdataset.gopen import gopen
 from webdataset.tariterators import tar_file_iterator
 
+from drope_traj.core.errors import ReadError
 from drope_traj.core.fileio import atomic_write_bytes
 from drope_traj.data.schema import (
     FORMAT_VERSION,
@@ -57,7 +58,7 @@ _REWRITE = (
 )
 
 
-class ShardError(RuntimeError):
+class ShardError(ReadError, RuntimeError):
     """A shard or manifest is unreadable or incomplete; the message names the file."""
 
 

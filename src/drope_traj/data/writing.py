@@ -40,7 +40,7 @@ from pathlib import Path
 import torch
 from google.protobuf.message import DecodeError
 
-from drope_traj.core.errors import ConfigValueError, OutputConflictError
+from drope_traj.core.errors import ConfigValueError, DataError, OutputConflictError
 from drope_traj.core.fileio import atomic_write_json, temp_glob
 from drope_traj.core.progress import Progress
 from drope_traj.data.scene import SceneConfig, SceneError, build_scene
@@ -75,7 +75,7 @@ def space_hash(space: ActionSpace) -> str:
     ).hexdigest()[:16]
 
 
-class NoScenesError(RuntimeError):
+class NoScenesError(DataError, RuntimeError):
     """A non-empty input yielded no scene at all (every record was skipped)."""
 
 

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
-from drope_traj.core.errors import ConfigValueError
+from drope_traj.core.errors import ConfigValueError, DataError
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
@@ -64,7 +64,7 @@ OptimizerFactory = Callable[..., torch.optim.Optimizer]
 NONFINITE_POLICIES = ("fail", "skip")
 
 
-class NonFiniteError(RuntimeError):
+class NonFiniteError(DataError, RuntimeError):
     """A training step's loss or gradient, or a parameter about to be saved, is not finite."""
 
 

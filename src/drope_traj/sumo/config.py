@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from drope_traj.core.errors import UsageError
 from drope_traj.core.layout import WOMD_DT, WOMD_NUM_STEPS
 
 #: Network families understood by :mod:`drope_traj.sumo.network`.
@@ -24,7 +25,7 @@ JUNCTION_TYPES = ("traffic_light", "priority", "priority_stop", "allway_stop", "
 MAX_CAR_DENSITY = 320.0
 
 
-class ConfigError(ValueError):
+class ConfigError(UsageError, ValueError):
     """A generator setting is invalid; the message names the key and what is allowed."""
 
 

@@ -14,13 +14,15 @@ from functools import cache
 from importlib import metadata
 from pathlib import Path
 
+from drope_traj.core.errors import UsageError
+
 INSTALL_HINT = (
     "SUMO was not found. Install it into this environment with "
     "`pip install eclipse-sumo sumolib` (or set SUMO_HOME to a SUMO installation)."
 )
 
 
-class SumoNotFoundError(RuntimeError):
+class SumoNotFoundError(UsageError, RuntimeError):
     """SUMO's binaries or tools are missing; the message says how to install them."""
 
 

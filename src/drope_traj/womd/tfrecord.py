@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Literal
 
+from drope_traj.core.errors import DataError
 from drope_traj.core.fileio import AtomicFile
 
 log = logging.getLogger(__name__)
@@ -134,7 +135,7 @@ def masked_crc32c(data: bytes | bytearray | memoryview) -> int:
 # ------------------------------------------------------------------------------------------------
 
 
-class TFRecordError(Exception):
+class TFRecordError(DataError):
     """A TFRecord file is corrupt, truncated, or not a TFRecord file at all.
 
     Attributes:
