@@ -7,11 +7,11 @@ import functools
 import pytest
 import torch
 
-from drope_traj.apps.runtime import init_weights
 from drope_traj.core.errors import ConfigValueError
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
+from drope_traj.model.checkpoint_io import init_weights
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
 from drope_traj.model.inputs import agent_inputs
 from drope_traj.model.module import DRoPETrajModule

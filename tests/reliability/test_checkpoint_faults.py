@@ -14,9 +14,9 @@ import torch
 from hydra.core.global_hydra import GlobalHydra
 
 from drope_traj.apps import eval as eval_app
-from drope_traj.apps import runtime as hydra_utils
 from drope_traj.apps import train as train_app
 from drope_traj.core.errors import EXIT_DATA, EXIT_USAGE
+from drope_traj.model import checkpoint_io
 from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
 
@@ -139,7 +139,7 @@ def test_an_unreadable_checkpoint_is_permission_denied(
             raise PermissionError(13, "Permission denied", str(file))
         return real_open(file, *a, **k)
 
-    monkeypatch.setattr(hydra_utils, "open", denying_open, raising=False)
+    monkeypatch.setattr(checkpoint_io, "open", denying_open, raising=False)
     try:
         for app, prog in ((train_app, "drope-train"), (eval_app, "drope-eval")):
             code, err = _run(

@@ -27,13 +27,13 @@ from drope_traj.apps.runtime import (
     finish_loggers,
     hydra_app,
     instantiate_group,
-    load_checkpoint,
     scalar_metrics,
     write_metrics,
 )
 from drope_traj.core.errors import UsageError, one_line
 from drope_traj.core.fileio import write_csv
 from drope_traj.model.callbacks import RolloutPictures
+from drope_traj.model.checkpoint_io import load_checkpoint
 from drope_traj.model.submission import SubmissionWriter
 
 log = logging.getLogger(__name__)

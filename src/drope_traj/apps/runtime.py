@@ -1,6 +1,6 @@
 """Helpers the thin Hydra apps share: the entry-point wrapper that reports a user error in one
-line (:func:`hydra_app`), checkpoint checks, instantiate lists, log hyperparameters, print the
-config.
+line (:func:`hydra_app`), instantiate lists, log hyperparameters, print the config. (The
+checkpoint checks: :mod:`drope_traj.model.checkpoint_io`.)
 
 After the lightning-hydra-template's ``src/utils`` (ashleve/lightning-hydra-template), cut to
 what drope-traj's apps use. Exit codes: :mod:`drope_traj.core.errors`.
@@ -11,10 +11,8 @@ from __future__ import annotations
 import functools
 import logging
 import os
-import pickle
 import sys
 import warnings
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -24,7 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.apps import config
 from drope_traj.core.allocator import keep_large_blocks_in_heap
-from drope_traj.core.errors import ConfigValueError, DataError, UsageError, classify, one_line
+from drope_traj.core.errors import classify
 from drope_traj.core.fileio import atomic_write_json
 from drope_traj.core.paths import CONF_DIR
 from drope_traj.core.quiet import quiet_third_party
@@ -118,180 +116,6 @@ def hydra_app(
         return entry
 
     return decorate
-
-
-_LIGHTNING_SPECIAL = {"last", "best", "hpc", "registry"}
-
-
-def check_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> Path:
-    """Check that ``path`` is a complete PyTorch checkpoint before anything loads it.
-
-    Raises:
-        UsageError: ``path`` does not exist or is a folder.
-        DataError: empty, truncated, damaged, or not a checkpoint (not a zip archive); the
-            message names ``key=path``.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise UsageError(f"{key}={path}: no such file (expected a .ckpt written by drope-train)")
-    if p.is_dir():
-        raise UsageError(
-            f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)"
-        )
-    try:
-        with open(p, "rb") as fh:  # zipfile.is_zipfile swallows an unreadable file's error
-            fh.read(4)
-    except PermissionError:
-        raise UsageError(
-            f"{key}={path}: permission denied (the file cannot be read by this user)"
-        ) from None
-    size = p.stat().st_size
-    if size == 0:
-        raise DataError(f"{key}={path}: empty file (0 bytes), expected a PyTorch checkpoint")
-    if not zipfile.is_zipfile(p):
-        raise DataError(
-            f"{key}={path}: not a PyTorch checkpoint ({size} bytes, no zip archive: truncated, "
-            "damaged or another kind of file)"
-        )
-    try:
-        with zipfile.ZipFile(p) as archive:
-            bad = archive.testzip()
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
-        raise DataError(f"{key}={path}: damaged checkpoint ({exc})") from None
-    if bad is not None:
-        raise DataError(f"{key}={path}: damaged checkpoint (member {bad} fails its CRC)")
-    return p
-
-
-def check_ckpt_path(cfg: DictConfig, key: str = "ckpt_path") -> None:
-    """:func:`check_checkpoint` on ``cfg[key]`` unless it is null or one of Lightning's names."""
-    value = cfg.get(key)
-    if value is not None and str(value) not in _LIGHTNING_SPECIAL:
-        check_checkpoint(str(value), key)
-
-
-def check_resume(cfg: DictConfig) -> None:
-    """``drope-train``'s start-up check of ``ckpt_path`` (resume): :func:`check_ckpt_path`, and
-    for a file :func:`check_resumable` against ``trainer.max_steps`` when the run trains."""
-    check_ckpt_path(cfg)
-    value = cfg.get("ckpt_path")
-    if value is not None and str(value) not in _LIGHTNING_SPECIAL and cfg.get("train", True):
-        trainer = cfg.get("trainer") or {}
-        check_resumable(str(value), trainer.get("max_steps"))
-
-
-def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path", mmap: bool = False) -> dict:
-    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (nothing less safe),
-    then :func:`check_finite_weights`.
-
-    Args:
-        mmap: map the tensors instead of reading them (a look at a checkpoint Lightning loads
-            again afterwards costs no second copy of the weights).
-
-    Raises:
-        UsageError, DataError: as :func:`check_checkpoint`; DataError also when the archive
-            does not unpickle as plain weights, holds no ``state_dict`` or a non-finite weight.
-    """
-    import torch
-
-    check_checkpoint(path, key)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, KeyError) as exc:
-        lines = [ln for ln in str(exc).splitlines() if "WeightsUnpickler error" in ln] or [str(exc)]
-        raise DataError(
-            f"{key}={path}: cannot be loaded as plain weights: {one_line(lines[0])}"
-        ) from None
-    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
-        raise DataError(
-            f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)"
-        )
-    check_finite_weights(checkpoint, f"{key}={path}")
-    return checkpoint
-
-
-def check_finite_weights(checkpoint: dict, where: str) -> None:
-    """Refuse a checkpoint whose ``state_dict`` holds a NaN / inf weight: scoring it would give
-    a full, silently wrong metrics table (a training run never writes one; a copied or damaged
-    file can hold one).
-
-    Raises:
-        DataError: naming ``where``, the first such parameter and how many there are.
-    """
-    import torch
-
-    state = checkpoint.get("state_dict")
-    if not isinstance(state, dict):
-        raise DataError(f"{where}: 'state_dict' is a {type(state).__name__}, expected a dict")
-    bad = [
-        name
-        for name, value in state.items()
-        if torch.is_tensor(value)
-        and value.is_floating_point()
-        and not bool(torch.isfinite(value).all())
-    ]
-    if bad:
-        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
-        raise DataError(f"{where}: parameter {bad[0]}{more} holds NaN or inf values")
-
-
-#: What Lightning's ``Trainer.fit(ckpt_path=...)`` reads from a checkpoint to resume a run.
-_RESUME_KEYS = ("pytorch-lightning_version", "global_step", "epoch", "optimizer_states")
-
-
-def check_resumable(path: str | os.PathLike, max_steps: int | None, key: str = "ckpt_path") -> int:
-    """Check that ``path`` is a Lightning training checkpoint that ``trainer.max_steps`` can
-    resume, before Lightning loads it (its own errors are tracebacks: ``KeyError:
-    'pytorch-lightning_version'`` for plain weights, a silent exit 0 for a finished run asked to
-    stop earlier). Returns the checkpoint's step.
-
-    Raises:
-        UsageError, DataError: as :func:`load_checkpoint`; DataError also when a key Lightning
-            resumes from is missing.
-        ConfigValueError: ``max_steps`` (>= 0) is below the checkpoint's step.
-    """
-    checkpoint = load_checkpoint(path, key, mmap=True)
-    missing = [k for k in _RESUME_KEYS if k not in checkpoint]
-    if missing:
-        raise DataError(
-            f"{key}={path}: not a Lightning training checkpoint (no {missing[0]!r}); resume only "
-            "from drope-train's checkpoints, or start a new run from plain weights with init_from="
-        )
-    step = checkpoint["global_step"]
-    if not isinstance(step, int) or isinstance(step, bool) or step < 0:
-        raise DataError(f"{key}={path}: global_step is {step!r}, expected an integer >= 0")
-    if max_steps is not None and 0 <= int(max_steps) < step:
-        raise ConfigValueError(
-            f"trainer.max_steps={max_steps} is below the step of {key}={path} ({step}): the run "
-            f"would end at once without training; pass trainer.max_steps >= {step}"
-        )
-    return step
-
-
-def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "init_from") -> None:
-    """Load only the weights of the checkpoint at ``path`` into ``model`` (a new run: fresh
-    optimizer, schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
-
-    Raises:
-        UsageError, DataError: as :func:`load_checkpoint`; ConfigValueError (a usage error, as
-            for ``ckpt_path=``) when the weights do not fit the model (another width, depth or
-            attention variant), naming ``key=path``.
-    """
-    checkpoint = load_checkpoint(path, key)
-    try:
-        model.load_state_dict(checkpoint["state_dict"], strict=True)
-    except RuntimeError as exc:
-        detail = one_line(str(exc).split("\n\t", 1)[-1])[:300]
-        raise ConfigValueError(
-            f"{key}={path}: its weights do not fit this model ({detail}); "
-            "train with the same model.net settings"
-        ) from None
-    log.info(
-        "initialised the weights from %s=%s (step %s of that run)",
-        key,
-        path,
-        checkpoint.get("global_step", "?"),
-    )
 
 
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
@@ -397,14 +221,7 @@ def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
 
 __all__ = [
     "apply_extras",
-    "check_checkpoint",
-    "check_ckpt_path",
-    "check_resume",
-    "check_finite_weights",
-    "check_resumable",
-    "init_weights",
     "hydra_app",
-    "load_checkpoint",
     "finish_loggers",
     "instantiate_group",
     "log_hyperparameters",

@@ -25,16 +25,15 @@ from omegaconf import DictConfig, open_dict
 from drope_traj.apps import config as schema
 from drope_traj.apps.runtime import (
     apply_extras,
-    check_resume,
     finish_loggers,
     hydra_app,
-    init_weights,
     instantiate_group,
     log_hyperparameters,
     scalar_metrics,
     write_metrics,
 )
 from drope_traj.core.errors import ConfigValueError, UsageError
+from drope_traj.model.checkpoint_io import check_resume, init_weights
 
 log = logging.getLogger(__name__)
 

@@ -131,11 +131,11 @@ def run(args: argparse.Namespace) -> int:
     import hydra
     from tqdm import tqdm
 
-    from drope_traj.apps.runtime import load_checkpoint
     from drope_traj.bench.train_step import compose_train
     from drope_traj.metrics.collisions import first_collisions
     from drope_traj.metrics.scene import build_scenes
     from drope_traj.model.baselines import constant_velocity
+    from drope_traj.model.checkpoint_io import load_checkpoint
     from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
     from drope_traj.womd.rollouts import logged_rollouts
 
