@@ -30,12 +30,12 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from drope_traj.apps.generate import build_config
 from drope_traj.core.paths import CONF_DIR
 from drope_traj.data.writing import preprocess
 from drope_traj.model.callbacks import StepCheckpoints
 from drope_traj.model.checkpoint_io import AtomicCheckpointIO
 from drope_traj.sumo import generator
+from drope_traj.sumo.config import build_config
 from drope_traj.sumo.generator import generate_dataset
 from tests.data.conftest import make_scenario, small_config, small_space, write_tfrecord
 from tests.reliability.conftest import tiny_train

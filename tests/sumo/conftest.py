@@ -15,9 +15,8 @@ from filelock import FileLock
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from drope_traj.apps.generate import build_config
 from drope_traj.core.paths import CONF_DIR
-from drope_traj.sumo.config import GenerateConfig
+from drope_traj.sumo.config import GenerateConfig, build_config
 from drope_traj.sumo.generator import generate_dataset
 
 #: Small nets, short warm-up, few scenes: the whole dataset takes a few seconds per shard.

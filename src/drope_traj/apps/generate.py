@@ -1,6 +1,7 @@
 """``drope-generate``: make the embedded SUMO dataset (WOMD Scenario TFRecords).
 
-A thin Hydra app: compose ``conf/generate.yaml``, build the typed config, run
+A thin Hydra app: compose ``conf/generate.yaml``, build the typed config
+(:func:`drope_traj.sumo.config.build_config`), run
 :func:`drope_traj.sumo.generator.generate_dataset` and print its summary.
 
 Example::
@@ -17,52 +18,13 @@ from __future__ import annotations
 
 import logging
 
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.apps.runtime import hydra_app
-from drope_traj.sumo.config import ConfigError, GenerateConfig, SplitConfig
+from drope_traj.sumo.config import build_config
 from drope_traj.sumo.generator import GenerateSummary, generate_dataset
 
 log = logging.getLogger(__name__)
-
-
-def _number(cfg: DictConfig, key: str, kind: type = int):
-    """``cfg[key]`` as ``kind``; a ``ConfigError`` naming the key when it is not one."""
-    value = OmegaConf.select(cfg, key)
-    try:
-        if kind is int and (isinstance(value, bool) or float(value) != int(float(value))):
-            raise ValueError
-        return kind(value)
-    except (TypeError, ValueError):
-        raise ConfigError(
-            f"{key}: expected {'an integer' if kind is int else 'a number'}, got {value!r}"
-        ) from None
-
-
-def build_config(cfg: DictConfig) -> GenerateConfig:
-    """Typed, validated settings from the composed Hydra config."""
-    splits = []
-    for name, split in cfg.splits.items():
-        unknown = set(split) - {"num_scenes", "fraction"}
-        if unknown:
-            raise ConfigError(
-                f"splits.{name}: unknown keys {sorted(unknown)}; allowed are "
-                "['fraction', 'num_scenes']"
-            )
-        count = None if split.num_scenes is None else _number(cfg, f"splits.{name}.num_scenes")
-        splits.append(SplitConfig(str(name), count, _number(cfg, f"splits.{name}.fraction", float)))
-    return GenerateConfig(
-        output_dir=str(cfg.output_dir),
-        seed=_number(cfg, "seed"),
-        num_scenes=_number(cfg, "num_scenes"),
-        scenes_per_shard=_number(cfg, "scenes_per_shard"),
-        workers=_number(cfg, "workers"),
-        splits=splits,
-        network=instantiate(cfg.network, _convert_="all"),
-        demand=instantiate(cfg.demand, _convert_="all"),
-        scenes=instantiate(cfg.scenes, _convert_="all"),
-    )
 
 
 def format_summary(summary: GenerateSummary) -> str:

@@ -64,7 +64,7 @@ def _overrides(num_scenes: int, workers: int, output_dir: Path, extra: list[str]
 
 def _run_size(overrides: list[str]) -> dict:
     """Generate in this (fresh) process; report wall time and peak memory."""
-    from drope_traj.apps.generate import build_config
+    from drope_traj.sumo.config import build_config
     from drope_traj.sumo.generator import generate_dataset
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

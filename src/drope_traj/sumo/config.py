@@ -1,8 +1,9 @@
 """Typed settings of the SUMO scene generator, validated where they are built.
 
 Every section of ``conf/generate.yaml`` is instantiated into one of these frozen dataclasses by
-Hydra (``_target_``), so a typo or an impossible value fails at start-up with a message that
-names the config key and the allowed values, instead of deep inside a SUMO run.
+Hydra (``_target_``; the whole file by :func:`build_config`), so a typo or an impossible value
+fails at start-up with a message that names the config key and the allowed values, instead of
+deep inside a SUMO run.
 
 Ranges are ``[low, high]`` pairs: each network draws its own value uniformly from the range,
 which is how the dataset varies density, geometry and driving style between simulations.
@@ -12,9 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from drope_traj.core.errors import UsageError
 from drope_traj.core.layout import WOMD_DT, WOMD_NUM_STEPS
+
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
 
 #: Network families understood by :mod:`drope_traj.sumo.network`.
 FAMILIES = ("grid", "spider", "random")
@@ -282,3 +287,46 @@ class GenerateConfig:
                 base[i] += 1
             counts.update({s.name: b for s, b in zip(free, base, strict=True)})
         return {s.name: counts[s.name] for s in self.splits}
+
+
+def _number(cfg: DictConfig, key: str, kind: type = int):
+    """``cfg[key]`` as ``kind``; a ``ConfigError`` naming the key when it is not one."""
+    from omegaconf import OmegaConf
+
+    value = OmegaConf.select(cfg, key)
+    try:
+        if kind is int and (isinstance(value, bool) or float(value) != int(float(value))):
+            raise ValueError
+        return kind(value)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"{key}: expected {'an integer' if kind is int else 'a number'}, got {value!r}"
+        ) from None
+
+
+def build_config(cfg: DictConfig) -> GenerateConfig:
+    """Typed, validated settings from the composed Hydra config (``conf/generate.yaml``), for
+    ``drope-generate``, ``drope-bench generate`` and the tests alike."""
+    from hydra.utils import instantiate
+
+    splits = []
+    for name, split in cfg.splits.items():
+        unknown = set(split) - {"num_scenes", "fraction"}
+        if unknown:
+            raise ConfigError(
+                f"splits.{name}: unknown keys {sorted(unknown)}; allowed are "
+                "['fraction', 'num_scenes']"
+            )
+        count = None if split.num_scenes is None else _number(cfg, f"splits.{name}.num_scenes")
+        splits.append(SplitConfig(str(name), count, _number(cfg, f"splits.{name}.fraction", float)))
+    return GenerateConfig(
+        output_dir=str(cfg.output_dir),
+        seed=_number(cfg, "seed"),
+        num_scenes=_number(cfg, "num_scenes"),
+        scenes_per_shard=_number(cfg, "scenes_per_shard"),
+        workers=_number(cfg, "workers"),
+        splits=splits,
+        network=instantiate(cfg.network, _convert_="all"),
+        demand=instantiate(cfg.demand, _convert_="all"),
+        scenes=instantiate(cfg.scenes, _convert_="all"),
+    )
