@@ -1,6 +1,6 @@
 """Helpers the thin Hydra apps share: the entry-point wrapper that reports a user error in one
-line (:func:`hydra_app`), checkpoint checks, instantiate lists, log hyperparameters, print the
-config.
+line (:func:`hydra_app`), instantiate lists, log hyperparameters, print the config. (The
+checkpoint checks: :mod:`drope_traj.model.checkpoint_io`.)
 
 After the lightning-hydra-template's ``src/utils`` (ashleve/lightning-hydra-template), cut to
 what drope-traj's apps use. Exit codes: :mod:`drope_traj.core.errors`.
@@ -11,11 +11,8 @@ from __future__ import annotations
 import functools
 import logging
 import os
-import pickle
-import re
 import sys
 import warnings
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,15 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from drope_traj.apps import config
 from drope_traj.core.allocator import keep_large_blocks_in_heap
-from drope_traj.core.errors import (
-    EXIT_DATA,
-    EXIT_IO,
-    EXIT_USAGE,
-    IO_ERRNOS,
-    ConfigValueError,
-    DataError,
-    UsageError,
-)
+from drope_traj.core.errors import classify
 from drope_traj.core.fileio import atomic_write_json
 from drope_traj.core.paths import CONF_DIR
 from drope_traj.core.quiet import quiet_third_party
@@ -46,108 +35,6 @@ log = logging.getLogger(__name__)
 
 #: Where the running app writes (named in a "disk full" line whose OSError names no file).
 _OUTPUTS: list[str] = []
-#: Longest error line printed (a state-dict mismatch can list hundreds of keys).
-MAX_LINE = 800
-_IO_ERRNOS = IO_ERRNOS
-
-
-def one_line(message: str) -> str:
-    """``message`` as one line: stripped lines joined by "; ", a DataLoader worker's wrapped
-    traceback reduced to its last line, cut at :data:`MAX_LINE` characters."""
-    lines = [ln.strip() for ln in str(message).splitlines() if ln.strip()]
-    if len(lines) > 1 and "Original Traceback" in lines[1]:  # "Caught X in DataLoader worker ..."
-        last = lines[-1]
-        head, sep, rest = last.partition(": ")
-        lines = [rest if sep and " " not in head else last]
-    text = ""
-    for ln in lines:
-        text += (" " if text.endswith((".", ":", ";")) else "; " if text else "") + ln
-    text = text or "(no message)"
-    return text if len(text) <= MAX_LINE else text[: MAX_LINE - 1] + "…"
-
-
-def _os_line(exc: OSError) -> str:
-    where = " -> ".join(repr(str(f)) for f in (exc.filename, exc.filename2) if f is not None)
-    what = exc.strerror or str(exc)
-    if isinstance(exc, FileExistsError):
-        what += " (expected a folder, or a path that does not exist yet)"
-    elif isinstance(exc, NotADirectoryError):
-        what += " (a part of the path is a file, expected a folder)"
-    if where:
-        return f"{where}: {what}"
-    if exc.errno in _IO_ERRNOS:  # e.g. ENOSPC from a write(): the OSError names no file
-        outputs = ", ".join(_OUTPUTS)
-        return f"{what} (errno {exc.errno}) while writing" + (
-            f" under {outputs}" if outputs else ""
-        )
-    return one_line(str(exc))
-
-
-def classify(exc: BaseException) -> tuple[int, str] | None:
-    """``(exit code, one line)`` for a user or data error, None for anything else (a bug)."""
-    from google.protobuf.message import DecodeError
-    from hydra.errors import HydraException, InstantiationException
-    from omegaconf.errors import OmegaConfBaseException
-
-    from drope_traj.data.scene import SceneError
-    from drope_traj.data.shards import ShardError
-    from drope_traj.data.writing import NoScenesError
-    from drope_traj.model.module import NonFiniteError
-    from drope_traj.sumo.config import ConfigError
-    from drope_traj.sumo.tools import SumoNotFoundError
-    from drope_traj.womd.tfrecord import TFRecordError
-
-    if isinstance(exc, InstantiationException) and exc.__cause__ is not None:
-        inner = classify(exc.__cause__)
-        if inner is not None and inner[0] != EXIT_USAGE:
-            return inner  # e.g. a DataModule that found a broken manifest while being built
-    if isinstance(
-        exc, (UsageError, HydraException, OmegaConfBaseException, ConfigError, SumoNotFoundError)
-    ):
-        return EXIT_USAGE, one_line(exc)
-    cause = exc.__cause__
-    if isinstance(exc, ShardError) and isinstance(cause, OSError) and cause.errno is not None:
-        # a shard folder that does not exist (never preprocessed), an unreadable manifest or
-        # shard (usage, as in every app), or a failed read (I/O)
-        return (EXIT_IO if cause.errno in _IO_ERRNOS else EXIT_USAGE), one_line(exc)
-    if isinstance(
-        exc,
-        (
-            DataError,
-            ShardError,
-            TFRecordError,
-            SceneError,
-            NoScenesError,
-            NonFiniteError,
-            DecodeError,
-        ),
-    ):
-        return EXIT_DATA, one_line(exc)
-    if isinstance(exc, OSError):
-        return (EXIT_IO if exc.errno in _IO_ERRNOS else EXIT_USAGE), _os_line(exc)
-    text = str(exc)
-    if isinstance(exc, RuntimeError) and "file write failed" in text:  # torch.save on a full disk
-        outputs = ", ".join(_OUTPUTS)
-        return (
-            EXIT_IO,
-            f"writing a checkpoint failed (disk full?) under {outputs or 'the output folder'}: "
-            + one_line(text),
-        )
-    if isinstance(exc, RuntimeError) and text.startswith("Error(s) in loading state_dict"):
-        return EXIT_USAGE, (
-            "the checkpoint does not fit the model config (pass the experiment/model overrides "
-            "it was trained with): " + one_line(text)
-        )
-    if "Original Traceback" in text:  # a DataLoader worker's error of a kind classified above
-        last = [ln.strip() for ln in text.splitlines() if ln.strip()][-1]
-        if last.split(":", 1)[0].endswith(("ShardError", "TFRecordError", "SceneError")):
-            # the worker's OSError survives only as text: "[Errno 13] Permission denied: ..."
-            found = re.search(r"\[Errno (\d+)\]", last)
-            if found is None:
-                return EXIT_DATA, one_line(text)
-            return (EXIT_IO if int(found[1]) in _IO_ERRNOS else EXIT_USAGE), one_line(text)
-    return None
-
 
 _REPORTING = "DROPE_ONE_LINE_ERRORS"  # set while an entry point reports errors itself
 
@@ -160,8 +47,9 @@ def _multirun() -> bool:
 
 
 def _report_and_exit(prog: str, exc: BaseException) -> None:
-    """Print ``exc`` in one line and exit with its code when :func:`classify` knows it."""
-    found = classify(exc)
+    """Print ``exc`` in one line and exit with its code when
+    :func:`drope_traj.core.errors.classify` knows it."""
+    found = classify(exc, _OUTPUTS)
     if found is None:
         return
     code, line = found
@@ -176,8 +64,8 @@ def hydra_app(
     """``@hydra.main`` for drope-traj's apps, reporting a user error in one line.
 
     ``@hydra_app("train", "drope-train")`` composes ``conf/train.yaml``. A usage, data or I/O
-    error (:func:`classify`), raised while Hydra composes the config or while the app runs,
-    prints ``<prog>: error: <one line>`` on stderr and exits with the code of
+    error (:func:`drope_traj.core.errors.classify`), raised while Hydra composes the config or
+    while the app runs, prints ``<prog>: error: <one line>`` on stderr and exits with the code of
     :mod:`drope_traj.core.errors`; any other exception is a bug and keeps its full traceback. With
     ``HYDRA_FULL_ERROR=1`` every error raises with its full traceback. Called with a config
     (``main(cfg)``) the task runs directly, as with ``hydra.main``.
@@ -228,180 +116,6 @@ def hydra_app(
         return entry
 
     return decorate
-
-
-_LIGHTNING_SPECIAL = {"last", "best", "hpc", "registry"}
-
-
-def check_checkpoint(path: str | os.PathLike, key: str = "ckpt_path") -> Path:
-    """Check that ``path`` is a complete PyTorch checkpoint before anything loads it.
-
-    Raises:
-        UsageError: ``path`` does not exist or is a folder.
-        DataError: empty, truncated, damaged, or not a checkpoint (not a zip archive); the
-            message names ``key=path``.
-    """
-    p = Path(path)
-    if not p.exists():
-        raise UsageError(f"{key}={path}: no such file (expected a .ckpt written by drope-train)")
-    if p.is_dir():
-        raise UsageError(
-            f"{key}={path}: is a folder, expected a .ckpt file (e.g. <run>/checkpoints/last.ckpt)"
-        )
-    try:
-        with open(p, "rb") as fh:  # zipfile.is_zipfile swallows an unreadable file's error
-            fh.read(4)
-    except PermissionError:
-        raise UsageError(
-            f"{key}={path}: permission denied (the file cannot be read by this user)"
-        ) from None
-    size = p.stat().st_size
-    if size == 0:
-        raise DataError(f"{key}={path}: empty file (0 bytes), expected a PyTorch checkpoint")
-    if not zipfile.is_zipfile(p):
-        raise DataError(
-            f"{key}={path}: not a PyTorch checkpoint ({size} bytes, no zip archive: truncated, "
-            "damaged or another kind of file)"
-        )
-    try:
-        with zipfile.ZipFile(p) as archive:
-            bad = archive.testzip()
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
-        raise DataError(f"{key}={path}: damaged checkpoint ({exc})") from None
-    if bad is not None:
-        raise DataError(f"{key}={path}: damaged checkpoint (member {bad} fails its CRC)")
-    return p
-
-
-def check_ckpt_path(cfg: DictConfig, key: str = "ckpt_path") -> None:
-    """:func:`check_checkpoint` on ``cfg[key]`` unless it is null or one of Lightning's names."""
-    value = cfg.get(key)
-    if value is not None and str(value) not in _LIGHTNING_SPECIAL:
-        check_checkpoint(str(value), key)
-
-
-def check_resume(cfg: DictConfig) -> None:
-    """``drope-train``'s start-up check of ``ckpt_path`` (resume): :func:`check_ckpt_path`, and
-    for a file :func:`check_resumable` against ``trainer.max_steps`` when the run trains."""
-    check_ckpt_path(cfg)
-    value = cfg.get("ckpt_path")
-    if value is not None and str(value) not in _LIGHTNING_SPECIAL and cfg.get("train", True):
-        trainer = cfg.get("trainer") or {}
-        check_resumable(str(value), trainer.get("max_steps"))
-
-
-def load_checkpoint(path: str | os.PathLike, key: str = "ckpt_path", mmap: bool = False) -> dict:
-    """:func:`check_checkpoint`, then ``torch.load(..., weights_only=True)`` (nothing less safe),
-    then :func:`check_finite_weights`.
-
-    Args:
-        mmap: map the tensors instead of reading them (a look at a checkpoint Lightning loads
-            again afterwards costs no second copy of the weights).
-
-    Raises:
-        UsageError, DataError: as :func:`check_checkpoint`; DataError also when the archive
-            does not unpickle as plain weights, holds no ``state_dict`` or a non-finite weight.
-    """
-    import torch
-
-    check_checkpoint(path, key)
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, KeyError) as exc:
-        lines = [ln for ln in str(exc).splitlines() if "WeightsUnpickler error" in ln] or [str(exc)]
-        raise DataError(
-            f"{key}={path}: cannot be loaded as plain weights: {one_line(lines[0])}"
-        ) from None
-    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
-        raise DataError(
-            f"{key}={path}: holds no 'state_dict' (expected a Lightning checkpoint of drope-train)"
-        )
-    check_finite_weights(checkpoint, f"{key}={path}")
-    return checkpoint
-
-
-def check_finite_weights(checkpoint: dict, where: str) -> None:
-    """Refuse a checkpoint whose ``state_dict`` holds a NaN / inf weight: scoring it would give
-    a full, silently wrong metrics table (a training run never writes one; a copied or damaged
-    file can hold one).
-
-    Raises:
-        DataError: naming ``where``, the first such parameter and how many there are.
-    """
-    import torch
-
-    state = checkpoint.get("state_dict")
-    if not isinstance(state, dict):
-        raise DataError(f"{where}: 'state_dict' is a {type(state).__name__}, expected a dict")
-    bad = [
-        name
-        for name, value in state.items()
-        if torch.is_tensor(value)
-        and value.is_floating_point()
-        and not bool(torch.isfinite(value).all())
-    ]
-    if bad:
-        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
-        raise DataError(f"{where}: parameter {bad[0]}{more} holds NaN or inf values")
-
-
-#: What Lightning's ``Trainer.fit(ckpt_path=...)`` reads from a checkpoint to resume a run.
-_RESUME_KEYS = ("pytorch-lightning_version", "global_step", "epoch", "optimizer_states")
-
-
-def check_resumable(path: str | os.PathLike, max_steps: int | None, key: str = "ckpt_path") -> int:
-    """Check that ``path`` is a Lightning training checkpoint that ``trainer.max_steps`` can
-    resume, before Lightning loads it (its own errors are tracebacks: ``KeyError:
-    'pytorch-lightning_version'`` for plain weights, a silent exit 0 for a finished run asked to
-    stop earlier). Returns the checkpoint's step.
-
-    Raises:
-        UsageError, DataError: as :func:`load_checkpoint`; DataError also when a key Lightning
-            resumes from is missing.
-        ConfigValueError: ``max_steps`` (>= 0) is below the checkpoint's step.
-    """
-    checkpoint = load_checkpoint(path, key, mmap=True)
-    missing = [k for k in _RESUME_KEYS if k not in checkpoint]
-    if missing:
-        raise DataError(
-            f"{key}={path}: not a Lightning training checkpoint (no {missing[0]!r}); resume only "
-            "from drope-train's checkpoints, or start a new run from plain weights with init_from="
-        )
-    step = checkpoint["global_step"]
-    if not isinstance(step, int) or isinstance(step, bool) or step < 0:
-        raise DataError(f"{key}={path}: global_step is {step!r}, expected an integer >= 0")
-    if max_steps is not None and 0 <= int(max_steps) < step:
-        raise ConfigValueError(
-            f"trainer.max_steps={max_steps} is below the step of {key}={path} ({step}): the run "
-            f"would end at once without training; pass trainer.max_steps >= {step}"
-        )
-    return step
-
-
-def init_weights(model: LightningModule, path: str | os.PathLike, key: str = "init_from") -> None:
-    """Load only the weights of the checkpoint at ``path`` into ``model`` (a new run: fresh
-    optimizer, schedule and step count), e.g. to fine-tune a teacher-forced policy closed-loop.
-
-    Raises:
-        UsageError, DataError: as :func:`load_checkpoint`; ConfigValueError (a usage error, as
-            for ``ckpt_path=``) when the weights do not fit the model (another width, depth or
-            attention variant), naming ``key=path``.
-    """
-    checkpoint = load_checkpoint(path, key)
-    try:
-        model.load_state_dict(checkpoint["state_dict"], strict=True)
-    except RuntimeError as exc:
-        detail = one_line(str(exc).split("\n\t", 1)[-1])[:300]
-        raise ConfigValueError(
-            f"{key}={path}: its weights do not fit this model ({detail}); "
-            "train with the same model.net settings"
-        ) from None
-    log.info(
-        "initialised the weights from %s=%s (step %s of that run)",
-        key,
-        path,
-        checkpoint.get("global_step", "?"),
-    )
 
 
 def instantiate_group(cfg: DictConfig | None, group: str) -> list[Any]:
@@ -507,16 +221,7 @@ def scalar_metrics(metrics: dict[str, Any]) -> dict[str, float]:
 
 __all__ = [
     "apply_extras",
-    "check_checkpoint",
-    "check_ckpt_path",
-    "check_resume",
-    "check_finite_weights",
-    "check_resumable",
-    "init_weights",
-    "classify",
     "hydra_app",
-    "load_checkpoint",
-    "one_line",
     "finish_loggers",
     "instantiate_group",
     "log_hyperparameters",
