@@ -33,6 +33,8 @@ from drope_traj.core.fileio import atomic_write_text, write_csv
 from drope_traj.core.paths import PROJECT_ROOT
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(message)s"
 
 #: (CSV column, metrics key without the split prefix) of every curve value.
 COLUMNS = (
@@ -247,7 +249,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Score the run's step checkpoints and write ``args.out`` .md / .csv / .png."""
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
     curve = args.run / "checkpoints" / "curve"
     if not curve.is_dir():
         raise SystemExit(

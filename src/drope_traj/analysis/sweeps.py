@@ -38,6 +38,8 @@ from drope_traj.bench.common import VARIANT_ORDER, save_figure
 from drope_traj.core.fileio import atomic_write_text, write_csv
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
 
 #: The choice key that names the attention variant of a job.
 VARIANT_CHOICE = "model/net/attention"
@@ -445,7 +447,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Collect multirun folders into ``<out>.md``, ``<out>.csv`` and ``<out>.png``."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     runs = load_sweep(args.sweeps)
     if not runs:
         raise SystemExit(

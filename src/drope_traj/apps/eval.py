@@ -21,7 +21,7 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig
 
-from drope_traj.apps import config as schema
+from drope_traj.apps.config import validate_targets
 from drope_traj.apps.runtime import (
     apply_extras,
     finish_loggers,
@@ -97,7 +97,7 @@ def evaluate(cfg: DictConfig) -> dict[str, float]:
     Returns:
         the metrics (also written to ``<output_dir>/metrics.json`` and ``metrics.md``).
     """
-    schema.validate_targets(cfg)
+    validate_targets(cfg)
     if cfg.split not in ("test", "val"):
         raise UsageError(f"split must be 'test' or 'val', got {cfg.split!r}")
     if cfg.ckpt_path is None:

@@ -22,7 +22,7 @@ import hydra
 import lightning as L
 from omegaconf import DictConfig, open_dict
 
-from drope_traj.apps import config as schema
+from drope_traj.apps.config import validate_targets
 from drope_traj.apps.runtime import (
     apply_extras,
     finish_loggers,
@@ -44,7 +44,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     Returns:
         the trainer's final logged metrics (also written to ``<output_dir>/metrics.json``).
     """
-    schema.validate_targets(cfg)
+    validate_targets(cfg)
     check_resume(cfg)  # a Lightning checkpoint, finite, not past trainer.max_steps
     if cfg.get("init_from") and cfg.ckpt_path:
         raise UsageError(

@@ -47,18 +47,15 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from tqdm import tqdm
 
-from drope_traj.bench.common import (
-    run_meta,
-    save_figure,
-    saved_bytes,
-    write_json_and_csv,
-)
+from drope_traj.bench.common import run_meta, save_figure, saved_bytes, write_json_and_csv
 from drope_traj.bench.flops import flop_counter
 from drope_traj.core.fileio import atomic_write_text
 from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
 from drope_traj.nn.attention import PoseAttention
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
 
 ATTENTION_DIR = CONF_DIR / "model" / "net" / "attention"
 BASELINE = "plain"
@@ -488,7 +485,6 @@ METHOD = (
 
 def run(args: argparse.Namespace) -> int:
     """Measure every case (or reload them), then write JSON, CSV, PNG and Markdown."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.from_json is not None:
         saved = json.loads(args.from_json.read_text())
         meta, rows = saved["meta"], [Row(**r) for r in saved["rows"]]

@@ -6,12 +6,14 @@ and is named in :data:`BENCHMARKS` or :data:`ANALYSES`; modules are imported onl
 suite is chosen. A module run as ``python -m <module>`` (the analysis modules end in
 :func:`standalone`) takes the same arguments. Either way ``args.program`` is how the suite was
 called (``drope-bench table2``, ``python -m drope_traj.analysis.table2``) and ``args.argv`` the
-words after it, for the command line a report records.
+words after it, for the command line a report records. A module that logs its progress names its
+line format in ``LOG_FORMAT``; the CLI then sets up INFO logging with it before ``run``.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from importlib import import_module
 from types import ModuleType
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         f"drope-bench {suite}",
     )
     keep_large_blocks_in_heap()  # as the apps do: timings of what a user runs
-    return int(module.run(args) or 0)
+    return run_suite(module, args)
 
 
 def standalone(module: ModuleType, argv: list[str] | None = None) -> int:
@@ -92,6 +94,14 @@ def standalone(module: ModuleType, argv: list[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     args = parse(module, parser, sys.argv[1:] if argv is None else argv, program)
+    return run_suite(module, args)
+
+
+def run_suite(module: ModuleType, args: argparse.Namespace) -> int:
+    """``module.run(args)``, after INFO logging in the module's ``LOG_FORMAT`` where it has one."""
+    log_format = getattr(module, "LOG_FORMAT", None)
+    if log_format is not None:
+        logging.basicConfig(level=logging.INFO, format=log_format)
     return int(module.run(args) or 0)
 
 

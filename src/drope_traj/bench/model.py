@@ -72,6 +72,8 @@ from drope_traj.nn.network import DRoPETraj
 from drope_traj.womd.arrays import MapKind
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(levelname)s %(name)s: %(message)s"
 
 DEFAULT_VARIANTS = ("scene_centric", "head_by_head", "intra_head", "rpe", "rpe_full")
 DEFAULT_WIDTHS = (32, 64, 128, 192, 256)
@@ -350,7 +352,6 @@ METHOD = (
 
 def run(args: argparse.Namespace) -> int:
     """Measure every case and write CSV, JSON and PNG into ``args.out``."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("drope_traj.nn.network").setLevel(logging.WARNING)
     started = time.perf_counter()
     rows = []

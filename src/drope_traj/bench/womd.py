@@ -38,6 +38,8 @@ from drope_traj.womd.convert import scenario_to_arrays
 from drope_traj.womd.tfrecord import CRC_BACKEND, TFRecordWriter, iter_records
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(message)s"
 
 DEFAULT_SOURCE = PROJECT_ROOT.parent / "shared" / "womd" / "motion_data_one_scenario.tfrecord"
 
@@ -118,7 +120,6 @@ def _stages(path: Path, record: bytes, copies: int) -> dict[str, Callable[[], in
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
     if not args.source.is_file():
         log.error("source file not found: %s (pass --source)", args.source)
         return 1
