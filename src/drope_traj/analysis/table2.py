@@ -44,11 +44,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from drope_traj.analysis.paired import COLUMNS, paired_rows
-from drope_traj.analysis.power import Z_95, read_per_scenario, spreads
+from drope_traj.analysis.power import Z_95, Z_POWER, read_per_scenario, spreads
 from drope_traj.analysis.sweeps import PAPER_TABLE2, REFERENCE_VARIANT, in_variant_order
 from drope_traj.bench.common import emit_report, save_figure
 from drope_traj.core.fileio import atomic_write_json, write_csv
-from drope_traj.metrics.keys import BUCKET_FIELDS, META, MIN_ADE
+from drope_traj.metrics.keys import BUCKET_FIELDS, COLLISION_RATE, META, MIN_ADE, OFFROAD_RATE
 from drope_traj.metrics.reference import gap_closed
 
 JOB_FILE = "job.json"
@@ -59,12 +59,32 @@ GAP_COLUMNS = (META, *BUCKET_FIELDS)
 #: ``per_scenario.csv`` column -> paper Table-2 key, for the paper's gaps.
 PAPER_KEYS = {MIN_ADE: "minADE", **{bucket: bucket for bucket in BUCKET_FIELDS}}
 
+#: Equivalence margins (TOST): a variant is "equivalent to the reference within ±margin" on a
+#: column when the 90 % interval of its paired difference lies inside ±margin (two one-sided
+#: tests at 5 %). Realism and its buckets: 0.01 (the size of the paper's largest bucket gap);
+#: WOSAC minADE: 0.1 m; the rates: 0.01 (one point).
+EQUIVALENCE_MARGINS = {
+    META: 0.01,
+    **dict.fromkeys(BUCKET_FIELDS, 0.01),
+    MIN_ADE: 0.1,
+    COLLISION_RATE: 0.01,
+    OFFROAD_RATE: 0.01,
+}
+#: z of a one-sided 5 % test: the 90 % interval of TOST.
+Z_90 = 1.644854
+#: Family-wise error rate of the frame test's Holm correction.
+FRAME_ALPHA = 0.05
+#: Efficiency figures a job folder may carry in ``job.json["efficiency"]`` (from
+#: ``drope-bench train-step --memory`` on the job's setting): seed-averaged only.
+EFFICIENCY_KEYS = ("step_s", "peak_train_mib")
+
 #: Whole-split numbers a job folder may carry in ``job.json["summary"]`` (copied from the
 #: evaluation's ``metrics.json``, which has no per-scene rows for them): seed-averaged only.
 SUMMARY_KEYS = {
     "agent_minADE": "test/agent_minADE",  # per-agent 2 Hz minimum, the second minADE column
     "cv_agent_minADE": "test/cv_agent_minADE",
     "lane_offset_8s": "test/lane_offset_8s",  # drift off the lane after 8 s (model.lane_offset)
+    "own_lane_offset_4s": "test/own_lane_offset_4s",  # from the log's own lanes (OwnLaneOffset)
 }
 
 Scores = dict[str, dict[str, float]]  # scenario id -> column -> value
@@ -138,6 +158,8 @@ def variant_rows(jobs: Sequence[Job]) -> list[dict]:
             row["gap_" + column] = statistics.fmean(
                 _gap_closed_of_means(j.scores, column) for j in mine
             )
+        for key in EFFICIENCY_KEYS:
+            row[key] = _efficiency(mine, key)
         for key in SUMMARY_KEYS:
             row[key] = _summary(mine, key)
         rows.append(row)
@@ -175,6 +197,7 @@ def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> l
             delta = r["delta"]
             half = Z_95 * math.sqrt((r["half_width"] / Z_95) ** 2 + seed_var)
             paper = _paper_gap(variant, reference, column, _mean_of(ref, column))
+            margin = EQUIVALENCE_MARGINS.get(column, math.nan)
             rows.append(
                 {
                     "variant": variant,
@@ -187,6 +210,10 @@ def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> l
                     "half_width": half,
                     "sigma_seed": sigma_seed,
                     "resolved": abs(delta) > half,
+                    # the smallest true difference this comparison finds 80 % of the time
+                    "mde": (Z_95 + Z_POWER) * half / Z_95,
+                    "margin": margin,
+                    "equivalent": abs(delta) + Z_90 * half / Z_95 <= margin,
                     "paper_gap": paper,
                     "paper_inside": abs(paper - delta) <= half if math.isfinite(paper) else None,
                 }
@@ -197,6 +224,12 @@ def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> l
 def _summary(jobs: Sequence[Job], key: str) -> float:
     """Seed mean of ``job.json["summary"][key]``; NaN if any job lacks it."""
     values = [float(j.meta.get("summary", {}).get(key, math.nan)) for j in jobs]
+    return statistics.fmean(values) if all(math.isfinite(v) for v in values) else math.nan
+
+
+def _efficiency(jobs: Sequence[Job], key: str) -> float:
+    """Seed mean of ``job.json["efficiency"][key]``; NaN if any job lacks it."""
+    values = [float(j.meta.get("efficiency", {}).get(key, math.nan)) for j in jobs]
     return statistics.fmean(values) if all(math.isfinite(v) for v in values) else math.nan
 
 
@@ -237,9 +270,51 @@ def frame_rows(jobs: Sequence[Job]) -> list[dict]:
                     "delta": r["delta"],
                     "half_width": r["half_width"],
                     "resolved": r["resolved"],
+                    "p": two_sided_p(r["delta"], r["half_width"]),
                 }
             )
+    for r, kept in zip(rows, holm([r["p"] for r in rows], FRAME_ALPHA), strict=True):
+        r["resolved_holm"] = kept
     return rows
+
+
+def two_sided_p(delta: float, half_width: float) -> float:
+    """Two-sided p-value of a normal difference with 95 % half-width ``half_width``."""
+    if not half_width > 0:
+        return 0.0 if delta != 0 else 1.0
+    return math.erfc(abs(delta) / (half_width / Z_95) / math.sqrt(2.0))
+
+
+def holm(p_values: Sequence[float], alpha: float) -> list[bool]:
+    """Holm's step-down rejections at family-wise error ``alpha``, in the input's order.
+
+    The frame test compares every variant on every column (~50 tests): a raw 95 % interval that
+    excludes 0 once in twenty is what chance gives; Holm's correction keeps the chance of any
+    false "resolved" at ``alpha``.
+    """
+    order = sorted(range(len(p_values)), key=lambda i: p_values[i])
+    rejected = [False] * len(p_values)
+    for rank, i in enumerate(order):
+        if p_values[i] > alpha / (len(p_values) - rank):
+            break
+        rejected[i] = True
+    return rejected
+
+
+def equivalence_lines(paired: Sequence[dict]) -> list[str]:
+    """One sentence per variant: where it is equivalent to the reference, where it differs."""
+    lines = []
+    for variant in dict.fromkeys(r["variant"] for r in paired):
+        mine = [r for r in paired if r["variant"] == variant]
+        same = [f"{r['metric']} (±{_f(r['margin'], 2)})" for r in mine if r["equivalent"]]
+        differs = [f"{r['metric']} ({r['delta']:+.4f})" for r in mine if r["resolved"]]
+        open_ = [r["metric"] for r in mine if not r["equivalent"] and not r["resolved"]]
+        text = f"- `{variant}` against `{REFERENCE_VARIANT}`:"
+        text += " equivalent within " + ", ".join(same) + ";" if same else ""
+        text += " different in " + ", ".join(differs) + ";" if differs else ""
+        text += " neither shown for " + ", ".join(open_) + "." if open_ else ""
+        lines.append(text.rstrip(";") + ("" if text.endswith(".") else "."))
+    return lines
 
 
 def _f(v: float, digits: int = 4) -> str:
@@ -263,19 +338,24 @@ def markdown(
         *([f"![gap closed per variant and the frame test]({figure})", ""] if figure else []),
         "## Variants (test scenes; realism between constant velocity and the log)",
         "",
-        "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map gap "
-        "| WOSAC minADE (m) | 2 Hz minADE (m) | collision | off-road | lane offset 8 s (m) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map "
+        "| kin. / inter. / map gap | WOSAC minADE (m) | 2 Hz minADE (m) | collision | off-road "
+        "| own-lane offset 4 s (m) | lane offset 8 s (m) | train step (s) | peak train memory "
+        "(MiB) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in variants:
         lines.append(
             f"| `{r['variant']}` | {r['seeds']} | {r['scenes']} | {_f(r['metametric'])} "
             f"({_f(r['cv_metametric'], 3)} / {_f(r['log_metametric'], 3)}) "
-            f"| {_f(r['gap_metametric'], 3)} | {_f(r['gap_kinematic_metrics'], 2)} / "
+            f"| {_f(r['gap_metametric'], 3)} | {_f(r['kinematic_metrics'], 3)} / "
+            f"{_f(r['interactive_metrics'], 3)} / {_f(r['map_based_metrics'], 3)} "
+            f"| {_f(r['gap_kinematic_metrics'], 2)} / "
             f"{_f(r['gap_interactive_metrics'], 2)} / {_f(r['gap_map_based_metrics'], 2)} "
             f"| {_f(r['min_average_displacement_error'], 3)} | {_f(r['agent_minADE'], 3)} "
             f"| {_f(r['simulated_collision_rate'], 3)} | {_f(r['simulated_offroad_rate'], 3)} "
-            f"| {_f(r['lane_offset_8s'], 2)} |"
+            f"| {_f(r['own_lane_offset_4s'], 2)} | {_f(r['lane_offset_8s'], 2)} "
+            f"| {_f(r['step_s'], 2)} | {_f(r['peak_train_mib'], 0)} |"
         )
     if paired:
         lines += [
@@ -285,32 +365,41 @@ def markdown(
             "Interval: scene noise of the seed-averaged per-scene differences plus the "
             "reference's seed spread for both sides (σ seed; 0 = one reference seed, scene "
             "noise only). Paper: the paper's gap in this setting's units (minADE scaled to "
-            "this level), inside or outside the interval.",
+            "this level), inside or outside the interval. MDE: the smallest true difference "
+            "this comparison resolves 80 % of the time (2.80 standard errors). Equivalent: the "
+            "90 % interval lies inside ±margin (TOST, two one-sided tests at 5 %).",
             "",
-            "| variant | metric | seeds (ref) | Δ ± 95 % | σ seed | resolved | paper Δ | paper "
-            "inside |",
-            "|---|---|---|---|---|---|---|---|",
+            "| variant | metric | seeds (ref) | Δ ± 95 % | σ seed | resolved | MDE | equivalent "
+            "(margin) | paper Δ | paper inside |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in paired:
             inside = {None: "—", True: "yes", False: "no"}[r["paper_inside"]]
             lines.append(
                 f"| `{r['variant']}` | {r['metric']} | {r['seeds']} ({r['reference_seeds']}) "
                 f"| {r['delta']:+.4f} ± {r['half_width']:.4f} | {_f(r['sigma_seed'])} "
-                f"| {'yes' if r['resolved'] else 'no'} | {_f(r['paper_gap'])} | {inside} |"
+                f"| {'yes' if r['resolved'] else 'no'} | {_f(r['mde'])} "
+                f"| {'yes' if r['equivalent'] else 'no'} (±{_f(r['margin'], 2)}) "
+                f"| {_f(r['paper_gap'])} | {inside} |"
             )
+        lines += ["", *equivalence_lines(paired)]
     if frame:
         lines += [
             "",
             "## Frame test: random global rotation + translation minus the data's frame",
             "",
-            "| variant | metric | seeds | scenes | Δ ± 95 % | resolved |",
-            "|---|---|---|---|---|---|",
+            f"Resolved (Holm): the difference stays resolved after Holm's correction over all "
+            f"{len(frame)} frame comparisons of this table (family-wise error "
+            f"{FRAME_ALPHA:.0%}); the raw 95 % intervals exclude 0 by chance once in twenty.",
+            "",
+            "| variant | metric | seeds | scenes | Δ ± 95 % | resolved | resolved (Holm) |",
+            "|---|---|---|---|---|---|---|",
         ]
         for r in frame:
             lines.append(
                 f"| `{r['variant']}` | {r['metric']} | {r['seeds']} | {r['scenes']} "
                 f"| {r['delta']:+.4f} ± {_f(r['half_width'])} "
-                f"| {'yes' if r['resolved'] else 'no'} |"
+                f"| {'yes' if r['resolved'] else 'no'} | {'yes' if r['resolved_holm'] else 'no'} |"
             )
     lines += [
         "",
