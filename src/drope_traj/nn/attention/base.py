@@ -1,13 +1,17 @@
 """``PoseAttention``: the one interface every attention variant of DRoPE-Traj implements.
 
 The base class owns what all variants share: the q/k/v/out projections, the masks, and the
-``torch.nn.functional.scaled_dot_product_attention`` call. A variant overrides at most three narrow
+``torch.nn.functional.scaled_dot_product_attention`` call. A variant overrides a few narrow
 hooks, each the identity by default:
 
 * ``embed_pose(x, pose)``: change tokens before projection (``scene_centric``);
 * ``rotate_queries(q, pose_q)`` / ``rotate_keys(k, pose_kv)``: rotate ``[B, H, N, D]`` queries
   and keys by their own poses (rotary family; ``rotate`` does both and may share one table);
-* ``attend(q, k, v, pose_q, pose_kv, mask, relation)``: replace the kernel (``rpe``).
+* ``transport_values(v, pose_kv)`` / ``transport_output(out, pose_q)``: move values into their
+  keys' frames before SDPA and outputs back into their queries' frames after it (the rotary
+  family's value transport);
+* ``attend(q, k, v, pose_q, pose_kv, mask, relation)``: replace the kernel, the two transport
+  hooks and SDPA together (``rpe``).
 
 What a variant derives from the poses alone can be shared by every layer of one relation
 (agent-agent, map-map, agent->map), as QCNet shares its relative-pose embeddings: the ``relate``
@@ -277,18 +281,30 @@ class PoseAttention(nn.Module):
         mask: Tensor | None,
         relation: object | None = None,
     ) -> Tensor:
-        """Hook: the attention kernel. Default: fused SDPA, NaN-safe for rows with no key.
+        """Hook: the attention kernel. Default: fused SDPA, NaN-safe for rows with no key, between
+        ``transport_values`` and ``transport_output``.
 
         Args:
             q: ``[B, H, Nq, D]``; k, v: ``[B, H, Nk, D]``.
-            pose_q, pose_kv: poses (unused here; kernels like RPE need them).
+            pose_q, pose_kv: poses (for the transport hooks; kernels like RPE need them too).
             mask: bool, broadcastable to ``[B, H, Nq, Nk]``, True = may attend; or None.
             relation: what ``relate`` gave for these poses (unused here).
 
         Returns:
             ``[B, H, Nq, D]``.
         """
-        return sdpa(q, k, v, mask, self.dropout_p)
+        v = self.transport_values(v, pose_kv)  # [B, H, Nk, D]
+        out = sdpa(q, k, v, mask, self.dropout_p)  # [B, H, Nq, D]
+        return self.transport_output(out, pose_q)  # [B, H, Nq, D]
+
+    def transport_values(self, v: Tensor, pose_kv: Tensor) -> Tensor:
+        """Hook: move values ``[B, H, Nk, D]`` into their keys' frames. Identity by default."""
+        return v
+
+    def transport_output(self, out: Tensor, pose_q: Tensor) -> Tensor:
+        """Hook: move outputs ``[B, H, Nq, D]`` back into their queries' frames. Identity by
+        default."""
+        return out
 
     @property
     def dropout_p(self) -> float:

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import once_differentiable
 
-from drope_traj.nn.attention.base import PoseAttention, sdpa
+from drope_traj.nn.attention.base import PoseAttention
 from drope_traj.nn.rotary import (
     apply_rotation,
     at_least_float32,
@@ -172,10 +172,14 @@ class RotaryAttention(PoseAttention):
         out = apply_rotation(x, cos[:, :, None], sin[:, :, None])  # [B, N, H/G, G, D]
         return out.flatten(2, 3).transpose(1, 2)  # [B, H, N, D]
 
+    def rotate_by(self, x: Tensor, pose: Tensor, inverse: bool = False) -> Tensor:
+        """Rotate one ``x [B, H, N, D]`` by its poses ``[B, N, 3]`` (backwards with ``inverse``)."""
+        (x,) = PoseRotation.apply(self, pose, inverse, x)
+        return x
+
     def rotate_queries(self, q: Tensor, pose_q: Tensor) -> Tensor:
         """Rotate ``q [B, H, Nq, D]`` by its poses."""
-        (q,) = PoseRotation.apply(self, pose_q, False, q)
-        return q
+        return self.rotate_by(q, pose_q)
 
     def rotate_keys(self, k: Tensor, pose_kv: Tensor) -> Tensor:
         """Rotate ``k [B, H, Nk, D]`` by its poses (the same rotation as the queries)."""
@@ -187,22 +191,12 @@ class RotaryAttention(PoseAttention):
         """Rotate queries and keys by their own poses (one table when the poses are shared)."""
         if pose_kv is pose_q:
             return PoseRotation.apply(self, pose_q, False, q, k)  # [B, H, N, D] x 2
-        return self.rotate_queries(q, pose_q), self.rotate_keys(k, pose_kv)
+        return super().rotate(q, k, pose_q, pose_kv)
 
-    def attend(
-        self,
-        q: Tensor,
-        k: Tensor,
-        v: Tensor,
-        pose_q: Tensor,
-        pose_kv: Tensor,
-        mask: Tensor | None,
-        relation: object | None = None,
-    ) -> Tensor:
-        """SDPA; with value transport, values and outputs are rotated around it."""
-        if not self.value_transport:
-            return sdpa(q, k, v, mask, self.dropout_p)  # [B, H, Nq, D]
-        (v,) = PoseRotation.apply(self, pose_kv, False, v)  # [B, H, Nk, D]
-        out = sdpa(q, k, v, mask, self.dropout_p)  # [B, H, Nq, D]
-        (out,) = PoseRotation.apply(self, pose_q, True, out)  # [B, H, Nq, D]
-        return out
+    def transport_values(self, v: Tensor, pose_kv: Tensor) -> Tensor:
+        """With value transport, rotate values ``[B, H, Nk, D]`` by their keys' poses."""
+        return self.rotate_by(v, pose_kv) if self.value_transport else v
+
+    def transport_output(self, out: Tensor, pose_q: Tensor) -> Tensor:
+        """With value transport, rotate outputs ``[B, H, Nq, D]`` back by their queries' poses."""
+        return self.rotate_by(out, pose_q, inverse=True) if self.value_transport else out
