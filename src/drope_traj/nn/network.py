@@ -52,7 +52,7 @@ from einops import rearrange
 from torch import nn
 
 from drope_traj.core.layout import TOKEN_NUM_STEPS
-from drope_traj.nn.attention.base import KeyValues
+from drope_traj.nn.attention.base import KeyValues, PoseAttention
 from drope_traj.nn.encoders import AgentEncoder, AgentInputs, MapEncoder, MapInputs
 from drope_traj.nn.layers import MLP, FeedForward, nonempty_key_mask
 from drope_traj.nn.map_anchor import (
@@ -117,6 +117,83 @@ def fold_rollouts(x: torch.Tensor, num_scenes: int) -> torch.Tensor:
     return rearrange(x, "(b r) a t c -> b (r a t) c", r=r)
 
 
+@dataclass(frozen=True)
+class RelationInputs:
+    """What one spatial relation's attention takes besides its tokens: poses and masks, the same
+    for :meth:`PoseAttention.encode_relation` and every layer's call."""
+
+    pose_q: torch.Tensor  # [B, Nq, 3]
+    pose_kv: torch.Tensor  # [B, Nk, 3], the keys' poses (KeyValues carry them too)
+    key_padding_mask: torch.Tensor  # [B, Nk], True = a key some query may read
+    attn_mask: torch.Tensor | None  # [B, Nq, Nk], True = may attend; None = every key
+    query_mask: torch.Tensor  # [B, Nq], True = a real query
+
+    def encode(self, attn: PoseAttention) -> object | None:
+        """``attn``'s relation of these poses and masks, for every layer of the relation."""
+        return attn.encode_relation(
+            self.pose_q,
+            self.pose_kv,
+            key_padding_mask=self.key_padding_mask,
+            attn_mask=self.attn_mask,
+            query_mask=self.query_mask,
+        )
+
+    def attend(
+        self,
+        attn: PoseAttention,
+        x_q: torch.Tensor,
+        x_kv: torch.Tensor | KeyValues,
+        relation: object | None,
+    ) -> torch.Tensor:
+        """``attn`` from ``x_q [B, Nq, C]`` to ``x_kv`` (``[B, Nk, C]`` or its KeyValues, whose
+        poses are ``pose_kv``) with ``relation`` from :meth:`encode` (None: the layer relates the
+        poses itself) -> ``[B, Nq, C]``."""
+        return attn(
+            x_q=x_q,
+            x_kv=x_kv,
+            pose_q=self.pose_q,
+            pose_kv=self.pose_kv,
+            key_padding_mask=self.key_padding_mask,
+            causal=False,
+            attn_mask=self.attn_mask,
+            relation=relation,
+            query_mask=self.query_mask,
+        )
+
+
+def map_map_inputs(
+    pose: torch.Tensor, mask: torch.Tensor, pair_mask: torch.Tensor | None
+) -> RelationInputs:
+    """Map-map self-attention of ``pose [B, M, 3]``, ``mask [B, M]``, ``pair_mask [B, M, M]``."""
+    readable = nonempty_key_mask(mask)  # [B, M]
+    return RelationInputs(pose, pose, readable, pair_mask, readable)
+
+
+def agent_agent_inputs(
+    pose: torch.Tensor, valid: torch.Tensor, pair_mask: torch.Tensor | None
+) -> RelationInputs:
+    """Agent-agent self-attention per step of ``pose [B, A, T, 3]``, ``valid [B, A, T]``,
+    ``pair_mask [B*T, A, A]``: queries and keys ``[B*T, A]``."""
+    p, key_mask = agents_per_step(pose, valid)  # [B*T, A, 3], [B*T, A]
+    return RelationInputs(p, p, key_mask, pair_mask, rearrange(valid, "b a t -> (b t) a"))
+
+
+def agent_map_inputs(
+    pose: torch.Tensor, valid: torch.Tensor, map_ctx: MapContext, pair_mask: torch.Tensor | None
+) -> RelationInputs:
+    """Agent->map cross-attention from ``pose [B, A, T, 3]``, ``valid [B, A, T]`` to one block's
+    ``map_ctx`` (mask ``[B', M]``, ``B = B' * R``), ``pair_mask [B', R*A*T, M]``: queries
+    ``[B', R*A*T]``."""
+    map_kv, m_mask = map_ctx
+    return RelationInputs(
+        fold_rollouts(pose, m_mask.shape[0]),  # [B', R*A*T, 3]
+        map_kv.pose,  # [B', M, 3]
+        nonempty_key_mask(m_mask),  # [B', M]
+        pair_mask,
+        fold_rollouts(valid[..., None], m_mask.shape[0])[..., 0],  # [B', R*A*T]
+    )
+
+
 class Block(nn.Module):
     """One layer of factorised attention (agent-agent, map-map, agent->map, time)."""
 
@@ -155,10 +232,7 @@ class Block(nn.Module):
     ) -> object | None:
         """Map-map relation, shared by every block. Shapes: pose ``[B, M, 3]``, mask ``[B, M]``,
         pair_mask ``[B, M, M]`` (True = may attend) or None."""
-        readable = nonempty_key_mask(mask)  # [B, M]
-        return self.map_attn.encode_relation(
-            pose, pose, key_padding_mask=readable, attn_mask=pair_mask, query_mask=readable
-        )
+        return map_map_inputs(pose, mask, pair_mask).encode(self.map_attn)
 
     def forward_map(
         self,
@@ -170,18 +244,8 @@ class Block(nn.Module):
     ) -> torch.Tensor:
         """Map-map self-attention. Shapes: m ``[B, M, C]``, pose ``[B, M, 3]``, mask ``[B, M]``,
         pair_mask ``[B, M, M]`` or None."""
-        h, readable = self.map_norm(m), nonempty_key_mask(mask)  # [B, M, C], [B, M]
-        m = m + self.map_attn(
-            x_q=h,
-            x_kv=h,
-            pose_q=pose,
-            pose_kv=pose,
-            key_padding_mask=readable,
-            causal=False,
-            attn_mask=pair_mask,
-            relation=relation,
-            query_mask=readable,
-        )
+        h = self.map_norm(m)  # [B, M, C]
+        m = m + map_map_inputs(pose, mask, pair_mask).attend(self.map_attn, h, h, relation)
         return self.map_ff(m)  # [B, M, C]
 
     def project_map(self, m: torch.Tensor, pose: torch.Tensor) -> KeyValues:
@@ -197,23 +261,8 @@ class Block(nn.Module):
     ) -> tuple[object | None, object | None]:
         """Agent-agent and agent->map relations, shared by every block (shapes as
         :meth:`forward_agents`)."""
-        p, key_mask = agents_per_step(pose, valid)
-        a2a = self.a2a_attn.encode_relation(
-            p,
-            p,
-            key_padding_mask=key_mask,
-            attn_mask=pair_masks[0],
-            query_mask=rearrange(valid, "b a t -> (b t) a"),
-        )
-        map_kv, m_mask = map_ctx
-        p_q = fold_rollouts(pose, m_mask.shape[0])
-        a2m = self.a2m_attn.encode_relation(
-            p_q,
-            map_kv.pose,
-            key_padding_mask=nonempty_key_mask(m_mask),
-            attn_mask=pair_masks[1],
-            query_mask=fold_rollouts(valid[..., None], m_mask.shape[0])[..., 0],
-        )
+        a2a = agent_agent_inputs(pose, valid, pair_masks[0]).encode(self.a2a_attn)
+        a2m = agent_map_inputs(pose, valid, map_ctx, pair_masks[1]).encode(self.a2m_attn)
         return a2a, a2m
 
     def forward_agents(
@@ -233,33 +282,15 @@ class Block(nn.Module):
         ``pair_masks`` from :meth:`DRoPETraj.agent_pair_masks` (None: every key)."""
         b, a, t, _ = x.shape
         h = rearrange(self.a2a_norm(x), "b a t c -> (b t) a c")
-        p, key_mask = agents_per_step(pose, valid)
-        y = self.a2a_attn(
-            x_q=h,
-            x_kv=h,
-            pose_q=p,
-            pose_kv=p,
-            key_padding_mask=key_mask,
-            causal=False,
-            attn_mask=pair_masks[0],
-            relation=relations[0],
-            query_mask=rearrange(valid, "b a t -> (b t) a"),  # [B*T, A]
-        )
+        a2a = agent_agent_inputs(pose, valid, pair_masks[0])  # queries [B*T, A]
+        y = a2a.attend(self.a2a_attn, h, h, relations[0])
         x = self.a2a_ff(x + rearrange(y, "(b t) a c -> b a t c", b=b))  # [B, A, T, C]
 
         map_kv, m_mask = map_ctx
         r = b // m_mask.shape[0]
         h = fold_rollouts(self.a2m_norm(x), m_mask.shape[0])
-        y = self.a2m_attn(
-            x_q=h,
-            x_kv=map_kv,
-            pose_q=fold_rollouts(pose, m_mask.shape[0]),
-            key_padding_mask=nonempty_key_mask(m_mask),
-            causal=False,
-            attn_mask=pair_masks[1],
-            relation=relations[1],
-            query_mask=fold_rollouts(valid[..., None], m_mask.shape[0])[..., 0],  # [B', R*A*T]
-        )
+        a2m = agent_map_inputs(pose, valid, map_ctx, pair_masks[1])  # queries [B', R*A*T]
+        y = a2m.attend(self.a2m_attn, h, map_kv, relations[1])
         x = self.a2m_ff(x + rearrange(y, "b (r a t) c -> (b r) a t c", r=r, a=a))  # [B, A, T, C]
 
         h = rearrange(self.time_norm(x), "b a t c -> (b a) t c")
