@@ -45,6 +45,24 @@ LANE_OFFSET_SCALE_M = 1.0
 LANE_HEADING_SCALE_RAD = 0.1
 
 
+@dataclass(frozen=True)
+class AnchorSearch:
+    """How the map anchor looks for a lane or road-edge point.
+
+    Among the ``num_candidates`` tokens of that kind nearest by centre, point by point. A lane
+    point's distance gains ``heading_weight`` metres for a lane pointing the opposite way, scaled
+    by ``(1 - cos) / 2`` (a crossing lane: half of it), so that the agent's own lane wins over a
+    crossing one at a junction.
+    """
+
+    num_candidates: int = 4
+    heading_weight: float = 4.0  # metres
+
+
+#: The map anchor's search: the default of :func:`nearest_lane` and :func:`map_anchor_features`.
+ANCHOR_SEARCH = AnchorSearch()
+
+
 @dataclass
 class MapPoints:
     """The map's points in the scene frame, split by what the anchor features look for."""
@@ -126,17 +144,16 @@ def _nearest_lane(
     own: torch.Tensor,
     mp: MapPoints,
     centre_dist: torch.Tensor,
-    num_candidates: int,
-    heading_weight: float,
+    search: AnchorSearch,
 ) -> NearestLane:
     """:func:`nearest_lane` with the unit headings ``own [B, Q, 2]`` and the query-to-centre
     distances ``[B, Q, M]`` already at hand."""
-    idx, ok = _candidates(centre_dist, mp.is_lane, num_candidates)  # [B, Q, K]
+    idx, ok = _candidates(centre_dist, mp.is_lane, search.num_candidates)  # [B, Q, K]
     pts = gather_points(mp.points, idx)  # [B, Q, K, P, 2]
     tan = gather_points(mp.tangent, idx)
     dist = (pts - pos[:, :, None, None]).norm(dim=-1)  # [B, Q, K, P]
     misalign = 1.0 - (tan * own[:, :, None, None]).sum(-1)  # [B, Q, K, P], 0 aligned .. 2 opposite
-    cost = (dist + 0.5 * heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
+    cost = (dist + 0.5 * search.heading_weight * misalign).masked_fill(~ok[..., None], float("inf"))
     best, found = _nearest(cost)  # [B, Q] over K * P
     k = best // pts.shape[3]  # [B, Q], the chosen candidate
     return NearestLane(
@@ -152,23 +169,19 @@ def nearest_lane(
     pos: torch.Tensor,
     heading: torch.Tensor,
     mp: MapPoints,
-    num_candidates: int = 4,
-    heading_weight: float = 4.0,
+    search: AnchorSearch = ANCHOR_SEARCH,
 ) -> NearestLane:
-    """The lane point that poses ``pos [B, Q, 2]``, ``heading [B, Q]`` drive along: the nearest
-    point of the ``num_candidates`` lane tokens nearest by centre, a point on a lane pointing the
-    other way costing ``heading_weight`` metres more (a crossing one half of it). The map anchor's
-    choice (:func:`map_anchor_features`)."""
+    """The lane point that poses ``pos [B, Q, 2]``, ``heading [B, Q]`` drive along, as ``search``
+    finds it (:class:`AnchorSearch`). The map anchor's choice (:func:`map_anchor_features`)."""
     own = torch.stack((torch.cos(heading), torch.sin(heading)), dim=-1)  # [B, Q, 2]
-    return _nearest_lane(pos, own, mp, torch.cdist(pos, mp.centre), num_candidates, heading_weight)
+    return _nearest_lane(pos, own, mp, torch.cdist(pos, mp.centre), search)
 
 
 def map_anchor_features(
     pos: torch.Tensor,
     heading: torch.Tensor,
     mp: MapPoints,
-    num_candidates: int = 4,
-    heading_weight: float = 4.0,
+    search: AnchorSearch = ANCHOR_SEARCH,
     reach: float = 20.0,
     lane_error: bool = False,
 ) -> torch.Tensor:
@@ -178,10 +191,7 @@ def map_anchor_features(
         pos: query positions ``[B, Q, 2]`` (scene frame).
         heading: query headings ``[B, Q]``.
         mp: the scenes' map points (:meth:`MapPoints.from_map_inputs`).
-        num_candidates: tokens (nearest by centre) searched point by point.
-        heading_weight: metres added to a lane point's distance for a lane pointing the opposite
-            way, scaled by ``(1 - cos) / 2`` (a crossing lane: half of it), so that the agent's
-            own lane wins over a crossing one at a junction.
+        search: how the lane and road-edge points are searched (:class:`AnchorSearch`).
         reach: offsets are clipped to this many metres ("no road in sight").
         lane_error: append the agent's signed lateral offset from the chosen lane (left of it
             positive) and its heading error against the lane's direction (turned left of it
@@ -196,7 +206,7 @@ def map_anchor_features(
     own = torch.stack((cos, sin), dim=-1)  # [B, Q, 2]
 
     centre_dist = torch.cdist(pos, mp.centre)  # [B, Q, M], shared by the lane and edge searches
-    lane = _nearest_lane(pos, own, mp, centre_dist, num_candidates, heading_weight)
+    lane = _nearest_lane(pos, own, mp, centre_dist, search)
     lane_pt, lane_dir, seg_end, lane_found = (
         lane.point,
         lane.direction,
@@ -204,7 +214,7 @@ def map_anchor_features(
         lane.found,
     )
 
-    e_idx, e_ok = _candidates(centre_dist, mp.is_edge, num_candidates)
+    e_idx, e_ok = _candidates(centre_dist, mp.is_edge, search.num_candidates)
     e_pts = gather_points(mp.points, e_idx)  # [B, Q, K, P, 2]
     e_dist = (
         (e_pts - pos[:, :, None, None]).norm(dim=-1).masked_fill(~e_ok[..., None], float("inf"))
@@ -260,8 +270,10 @@ def _lane_error(
 
 
 __all__ = [
+    "ANCHOR_SEARCH",
     "NUM_LANE_ERROR_FEATURES",
     "NUM_MAP_ANCHOR_FEATURES",
+    "AnchorSearch",
     "MapPoints",
     "NearestLane",
     "gather_points",
