@@ -15,7 +15,7 @@ from drope_traj.kinematics import (
     speed_along_heading,
     wrap_angle,
 )
-from tests.conftest import LOG_10HZ
+from tests.factories import LOG_10HZ
 
 VEHICLE, PEDESTRIAN, CYCLIST = 1, 2, 3
 #: No speed bounds (every type's dynamics default to unbounded), the default 0.5 s / 5 sub-steps.

@@ -22,7 +22,7 @@ import pytest
 
 from drope_traj.core.paths import PROJECT_ROOT
 
-#: Small SUMO nets and few scenes (tests/sumo/conftest.py's TINY), one shard per split.
+#: Small SUMO nets and few scenes (tests/factories.py's TINY_GENERATE), one shard per split.
 GENERATE = [
     "seed=7",
     "workers=2",

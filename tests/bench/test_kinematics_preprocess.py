@@ -11,7 +11,7 @@ import pytest
 from drope_traj.bench import kinematics as bench_kinematics
 from drope_traj.bench import preprocess as bench_preprocess
 from drope_traj.kinematics import ActionSpace
-from tests.data.conftest import make_scenario, write_tfrecord
+from tests.factories import make_scenario, write_tfrecord
 
 
 def test_reconstruction_errors_are_small_on_kinematic_scenes() -> None:

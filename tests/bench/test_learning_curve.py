@@ -10,12 +10,12 @@ import torch
 
 from drope_traj.apps.train import train
 from drope_traj.bench import learning_curve
-from tests.test_train import data_root, tiny  # noqa: F401  (fixture)
+from tests.tiny_run import tiny
 
 
 def test_step_checkpoints_record_scenes_seen_and_cpu_time(
     compose_cfg,
-    data_root: Path,  # noqa: F811  (pytest fixture imported above)
+    data_root: Path,
     tmp_path: Path,
 ) -> None:
     curve = tmp_path / "curve"

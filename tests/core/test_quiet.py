@@ -10,12 +10,8 @@ import sys
 import warnings
 from pathlib import Path
 
-import hydra
-from omegaconf import OmegaConf
-
-from drope_traj.core.paths import CONF_DIR
 from drope_traj.core.quiet import ADVERT_LOGGERS, WARNINGS, quiet_third_party
-from tests.model.scenarios import TINY_ACTION_SPACE, make_split
+from tests.tiny_run import TINY_ACTION_SPACE, data_dirs, make_tiny_data, tiny_space
 
 #: Each filtered warning as its library raises it: (text, category, module it is attributed to).
 RAISED = [
@@ -84,19 +80,11 @@ def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
     pipe as in ``make quickstart > log 2>&1``: progress lines with an ETA, no filtered warning or
     advert, and Lightning's warning about the user's own settings (fewer batches than the
     logging interval) still there."""
-    node = OmegaConf.merge(
-        OmegaConf.load(CONF_DIR / "action_space" / "default.yaml"),
-        OmegaConf.from_dotlist([o.removeprefix("data.action_space.") for o in TINY_ACTION_SPACE]),
-    )
-    space = hydra.utils.instantiate(node)
-    for split, n in (("train", 12), ("val", 4), ("test", 4)):
-        make_split(tmp_path, split, n, space)
+    make_tiny_data(tmp_path, tiny_space(), 12, 4, 4)
     tiny = [
         "experiment=quickstart",
         f"paths.data_dir={tmp_path}",
-        f"data.train_dir={tmp_path / 'train'}",
-        f"data.val_dir={tmp_path / 'val'}",
-        f"data.test_dir={tmp_path / 'test'}",
+        *data_dirs(tmp_path),
         "data.eval_batch_size=2",
         *TINY_ACTION_SPACE,
         "model.net.dim=32",

@@ -18,8 +18,7 @@ from drope_traj.data.datamodule import EpochLoader, SceneDataModule
 from drope_traj.data.dataset import SceneStream, batches_by_size, split_epoch
 from drope_traj.data.shards import read_manifest
 from drope_traj.kinematics import ActionSpace
-
-from .conftest import small_space
+from tests.factories import small_space
 
 ALL = {f"f{f}s{i}" for f in range(2) for i in range(12)}
 

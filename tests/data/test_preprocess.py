@@ -15,8 +15,7 @@ from drope_traj.core.paths import CONF_DIR
 from drope_traj.data.dataset import SceneStream
 from drope_traj.data.shards import ShardError, read_manifest, read_shard
 from drope_traj.data.writing import preprocess
-
-from .conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
+from tests.factories import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 
 
 def _raw(tmp_path: Path, files: int = 2, per_file: int = 5) -> Path:

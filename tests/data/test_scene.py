@@ -13,8 +13,7 @@ from drope_traj.data.schema import MODEL_MEMBERS
 from drope_traj.kinematics import ActionSpace
 from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import MapKind, ScenarioArrays
-
-from .conftest import make_scenario, small_config, small_space
+from tests.factories import make_scenario, small_config, small_space
 
 POSE_FIELDS = {"agent_pos", "map_pos", "origin"}
 
@@ -195,13 +194,13 @@ def test_bad_scenarios_raise_scene_error() -> None:
         build_scene(dataclasses.replace(sc, valid=valid), small_space(), small_config(), "f", 0)
 
 
-def test_real_womd_scenario_preprocesses(real_scenario_path) -> None:
-    sc = next(load_scenarios(real_scenario_path))
+def test_real_womd_scenario_preprocesses(scenario_path) -> None:
+    sc = next(load_scenarios(scenario_path))
     scene = build_scene(
         sc,
         ActionSpace.from_grid(),
         small_config(max_agents=128, max_map_tokens=1024, points_per_token=11),
-        str(real_scenario_path),
+        str(scenario_path),
         0,
     )
     assert str(scene["scenario_id"]) == "637f20cafde22ff8"
@@ -274,8 +273,8 @@ def test_stepping_a_token_with_its_label_gives_the_next_token(seed: int) -> None
     assert (off > 1e-4).any()  # ... but is not the log (labels are quantised)
 
 
-def test_real_womd_tokens_follow_labels(real_scenario_path) -> None:
+def test_real_womd_tokens_follow_labels(scenario_path) -> None:
     space = ActionSpace.from_grid()
-    sc = next(load_scenarios(real_scenario_path))
+    sc = next(load_scenarios(scenario_path))
     config = small_config(max_agents=128, max_map_tokens=1024, points_per_token=11)
     _assert_tokens_follow_labels(build_scene(sc, space, config, "f", 0), space)

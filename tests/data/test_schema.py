@@ -26,8 +26,7 @@ from drope_traj.data.shards import (
     write_shard,
 )
 from drope_traj.metrics.scene import eval_agent_indices, sim_agent_indices
-
-from .conftest import make_scenario, small_config, small_space
+from tests.factories import make_scenario, small_config, small_space
 
 
 def _copy(shard_dir: Path, tmp_path: Path) -> tuple[Path, Path]:
@@ -219,8 +218,7 @@ def test_log_payload_round_trips_what_the_metrics_read() -> None:
 
 def test_preprocess_skips_a_scenario_with_a_non_finite_valid_position(tmp_path: Path) -> None:
     from drope_traj.data.writing import preprocess
-
-    from .conftest import write_tfrecord
+    from tests.factories import write_tfrecord
 
     bad = make_scenario(1, scenario_id="nan")
     bad.x[2, 10] = np.nan  # object 2 is valid at the current step

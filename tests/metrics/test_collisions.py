@@ -12,7 +12,7 @@ from drope_traj.metrics.collisions import KINDS, first_collisions
 from drope_traj.metrics.scene import build_scenes, sim_agent_indices
 from drope_traj.metrics.scoring import score_scenario
 from drope_traj.womd.rollouts import ScenarioRolloutArrays
-from tests.metrics.conftest import make_rollouts, make_scenario
+from tests.factories import make_rollouts, road_scenario
 
 
 def staged(scenario, moves: dict[int, tuple[float, float, float, float]]) -> ScenarioRolloutArrays:
@@ -57,7 +57,7 @@ def classify(scenario, rollouts) -> dict[int, tuple[str, int, bool]]:
 @pytest.fixture
 def road():
     # Objects 0 (the SDC), 1 and 2 are scored; the last one is no sim agent.
-    return make_scenario(num_objects=4)
+    return road_scenario(num_objects=4)
 
 
 def test_a_car_driving_into_a_stopped_one_is_a_rear_end_for_it(road):
@@ -99,7 +99,7 @@ def test_only_the_first_collision_of_a_rollout_counts_and_no_contact_gives_none(
 
 
 def test_the_events_are_those_of_the_wosac_collision_rate():
-    scenario = make_scenario(num_objects=6, seed=3)
+    scenario = road_scenario(num_objects=6, seed=3)
     rollouts = make_rollouts(scenario, num_rollouts=8, noise=1.5, seed=2)
     col = int(np.nonzero(sim_agent_indices(scenario) == 1)[0][0])
     for r in range(8):  # 1 catches up on 0 by 0, 8, ..., 56 m: from r = 4 on it hits it

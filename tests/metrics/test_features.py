@@ -10,8 +10,7 @@ import torch
 
 from drope_traj.metrics import features as F
 from drope_traj.womd.arrays import MapKind
-
-from .conftest import make_scenario
+from tests.factories import road_scenario
 
 
 def test_kinematics_constant_velocity_and_wrapped_yaw_rate():
@@ -93,7 +92,7 @@ def test_time_to_collision_follows_leader_with_raw_headings():
 
 
 def _square_scenario(points):
-    sc = make_scenario()
+    sc = road_scenario()
     pts = np.asarray(points, dtype=np.float64)
     sc.map_kind = np.array([MapKind.ROAD_EDGE], np.int8)
     sc.map_subtype = np.zeros(1, np.int8)
@@ -126,7 +125,7 @@ def test_road_edge_open_polyline_ends_use_own_side():
 
 
 def test_road_edge_uses_max_over_corners_and_invalid_value():
-    sc = make_scenario()
+    sc = road_scenario()
     road = F.RoadEdgeMap.from_scenario(sc, "cpu")
     x = torch.tensor([[0.0, 0.0]])
     y = torch.tensor([[-2.0, -4.5]])
@@ -142,7 +141,7 @@ def test_road_edge_uses_max_over_corners_and_invalid_value():
 
 @pytest.mark.parametrize("red_from, expected", [(40, [True, False]), (50, [False, False])])
 def test_traffic_light_violation_crossing_on_red(red_from, expected):
-    sc = make_scenario()
+    sc = road_scenario()
     sc.signal_state[:, 0] = np.where(np.arange(91) >= red_from, 4, 6)
     tl = F.TrafficLightMap.from_scenario(sc, "cpu")
     x = torch.tensor([[[59.5, 60.5, 61.5]]])
@@ -156,7 +155,7 @@ def test_traffic_light_violation_crossing_on_red(red_from, expected):
 
 def test_traffic_light_lane_search_exact_far_from_map():
     """Queries near the origin and far off the map agree with brute force."""
-    sc = make_scenario()
+    sc = road_scenario()
     tl = F.TrafficLightMap.from_scenario(sc, "cpu")
     q = torch.tensor([[0.0, 0.0], [61.0, -2.0], [-150.0, -2.5], [500.0, 3.0]])
     lanes = tl.nearest_lane(q)

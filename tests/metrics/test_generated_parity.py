@@ -6,7 +6,7 @@ start-point bounds of the zero-padding pseudo-segments, pruned pair tensors) dif
 a dense evaluation. Two kinds of checks:
 
 * ``generated_parity.json`` holds every ``SimAgentMetrics`` field of the 6 scenes of the tiny
-  SUMO test dataset (``tests/sumo/conftest.py``) with 32 ``generated_rollouts`` each, recorded
+  SUMO test dataset (``tests/factories.py``) with 32 ``generated_rollouts`` each, recorded
   with the dense implementation before the speed work (commit ``f81d636``); they must agree
   within 1e-5. Generation is byte-reproducible; if the dataset's bytes differ from the recorded
   hashes (the generator changed), that test skips: re-record with
@@ -331,10 +331,10 @@ def _record(dataset: Path) -> None:
 if __name__ == "__main__":
     # Generates the tiny test dataset into argv[1] (if absent) and records the fixture.
     from drope_traj.sumo.generator import generate_dataset
-    from tests.sumo.conftest import tiny_config
+    from tests.factories import tiny_generate_config
 
     torch.set_num_threads(1)
     out = Path(sys.argv[1])
     if not (out / "manifest.json").exists():
-        generate_dataset(tiny_config(out), progress=False)
+        generate_dataset(tiny_generate_config(out), progress=False)
     _record(out)

@@ -17,8 +17,7 @@ from drope_traj.metrics import (
     SimAgentsRealism,
     score_scenario,
 )
-
-from .conftest import make_rollouts, make_scenario
+from tests.factories import make_rollouts, road_scenario
 
 
 def test_scores_are_probabilities_and_log_rollouts_have_zero_ade(synthetic):
@@ -127,7 +126,7 @@ def test_scenario_without_future_is_rejected(synthetic):
 
 
 def test_update_matches_by_id_and_never_adds_partially():
-    s1, s2 = make_scenario(scenario_id="a"), make_scenario(scenario_id="b", seed=3)
+    s1, s2 = road_scenario(scenario_id="a"), road_scenario(scenario_id="b", seed=3)
     r1, r2 = make_rollouts(s1), make_rollouts(s2, seed=5)
     metric = SimAgentsRealism(num_rollouts=4)
     with pytest.raises(ValueError, match=r"no rollouts for scenarios \['b'\]"):
@@ -146,7 +145,7 @@ def test_update_matches_by_id_and_never_adds_partially():
 
 
 def test_states_reduce_by_sum_like_ddp():
-    s1, s2 = make_scenario(scenario_id="a"), make_scenario(scenario_id="b", seed=3)
+    s1, s2 = road_scenario(scenario_id="a"), road_scenario(scenario_id="b", seed=3)
     r1, r2 = make_rollouts(s1), make_rollouts(s2, seed=5)
     rank0, rank1, both = (SimAgentsRealism(num_rollouts=4) for _ in range(3))
     rank0.update([s1], [r1])

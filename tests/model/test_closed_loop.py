@@ -17,9 +17,7 @@ from drope_traj.model.inputs import agent_inputs
 from drope_traj.model.module import DRoPETrajModule
 from drope_traj.model.rollout import rollout
 from drope_traj.model.sampling import Sampler
-
-from .conftest import synthetic_batch
-from .test_network import tiny_net
+from tests.factories import synthetic_batch, tiny_net
 
 TOKENS = slice(0, TOKEN_NUM_STEPS - 1)
 FUTURE_TOKENS = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS - 1)

@@ -14,8 +14,7 @@ from drope_traj.model.inputs import map_inputs
 from drope_traj.model.lane_offset import LaneOffset
 from drope_traj.nn.map_anchor import MapPoints
 from drope_traj.womd.arrays import MapKind
-
-from .conftest import synthetic_batch
+from tests.factories import synthetic_batch
 
 
 def _straight_road(space: ActionSpace, lane_y: tuple[float, ...] = (0.0,)) -> SceneBatch:

@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from drope_traj.model.module import DRoPETrajModule
-
-from .conftest import synthetic_batch, tiny_action_space
+from tests.factories import synthetic_batch, tiny_action_space
 
 TINY_SPACE = [
     "data.action_space.num_accel=5",

@@ -10,9 +10,7 @@ import torch
 from drope_traj.core.errors import ConfigValueError
 from drope_traj.model.inputs import moving_agents, moving_vehicles
 from drope_traj.womd.arrays import ObjectType
-
-from .conftest import synthetic_batch
-from .test_network import tiny_net
+from tests.factories import synthetic_batch, tiny_net
 
 
 def tiny_module(space, **kwargs):

@@ -20,8 +20,7 @@ from drope_traj.model.recovery import (
     recovery_profile,
 )
 from drope_traj.womd.arrays import ObjectType
-
-from .conftest import synthetic_batch
+from tests.factories import synthetic_batch
 
 CHANGED = {
     "agent_pos",
@@ -221,8 +220,7 @@ def test_a_module_with_recovery_perturbs_by_step_and_trains_on_the_shifted_batch
     import pytorch_optimizer
 
     from drope_traj.model.module import DRoPETrajModule
-
-    from .test_network import tiny_net
+    from tests.factories import tiny_net
 
     module = DRoPETrajModule(
         tiny_net(space).train(),
@@ -247,8 +245,7 @@ def test_label_weight_weighs_the_relabelled_tokens_in_the_training_loss(
     import torch.nn.functional as F
 
     from drope_traj.model.module import DRoPETrajModule
-
-    from .test_network import tiny_net
+    from tests.factories import tiny_net
 
     cfg = HeadingRecovery(probability=1.0, min_speed_mps=0.1, label_weight=5.0)
     module = DRoPETrajModule(

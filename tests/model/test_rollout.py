@@ -18,9 +18,7 @@ from drope_traj.model.module import DRoPETrajModule
 from drope_traj.model.rollout import RolloutResult, current_state, logged_states, rollout
 from drope_traj.model.sampling import Sampler, invert_cdf, outside_nucleus
 from drope_traj.nn.network import DRoPETraj
-
-from .conftest import synthetic_batch
-from .test_network import tiny_net
+from tests.factories import synthetic_batch, tiny_net
 
 DEFAULT_SAMPLER = Sampler()
 

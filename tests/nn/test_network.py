@@ -11,19 +11,8 @@ from drope_traj.core.layout import TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
 from drope_traj.model.inputs import agent_inputs, map_inputs
-from drope_traj.nn.attention.head_by_head import HeadByHeadAttention
 from drope_traj.nn.network import DRoPETraj
-
-from .conftest import synthetic_batch
-
-
-def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
-    kwargs = dict(dim=32, num_heads=4, num_layers=2, max_steps=TOKEN_NUM_STEPS - 1)
-    kwargs.update(overrides)
-    torch.manual_seed(0)
-    return DRoPETraj(
-        attention=functools.partial(HeadByHeadAttention), num_actions=space.num_actions, **kwargs
-    ).eval()
+from tests.factories import synthetic_batch, tiny_net
 
 
 def logits(net: DRoPETraj, batch: SceneBatch) -> torch.Tensor:

@@ -13,7 +13,7 @@ from drope_traj.apps.womd import main as womd_main
 from drope_traj.core.errors import EXIT_IO
 from drope_traj.core.fileio import AtomicFile, temp_glob
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from tests.data.conftest import make_scenario
+from tests.factories import make_scenario
 
 
 class _FullDisk:

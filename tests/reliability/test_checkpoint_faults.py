@@ -17,8 +17,8 @@ from drope_traj.apps import eval as eval_app
 from drope_traj.apps import runtime as hydra_utils
 from drope_traj.apps import train as train_app
 from drope_traj.core.errors import EXIT_DATA, EXIT_USAGE
-from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
+from tests.tiny_run import tiny_train
 
 
 class _Boom:

@@ -16,7 +16,7 @@ from drope_traj.data.shards import read_manifest
 from drope_traj.data.writing import preprocess
 from drope_traj.womd import arrays_to_scenario, write_records
 from drope_traj.womd.tfrecord import ReadStats, TFRecordError, iter_records
-from tests.data.conftest import make_scenario, small_config, small_space
+from tests.factories import make_scenario, small_config, small_space
 
 N = 6
 

@@ -9,8 +9,8 @@ from pathlib import Path
 from drope_traj.apps import preprocess as preprocess_app
 from drope_traj.apps import train as train_app
 from drope_traj.core.errors import EXIT_USAGE
-from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
+from tests.tiny_run import tiny_train
 
 
 def test_preprocess_scenes_per_shard_abc(tiny_root: Path, tmp_path, monkeypatch, capsys) -> None:

@@ -25,7 +25,7 @@ from drope_traj.core import errors
 from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from tests.data.conftest import make_scenario
+from tests.factories import make_scenario
 from tests.reliability.test_atomic_abort import _FullDisk
 from tests.reliability.test_one_line_errors import _run
 

@@ -17,9 +17,9 @@ from drope_traj.apps.womd import main as womd_main
 from drope_traj.core.errors import EXIT_USAGE
 from drope_traj.data import shards
 from drope_traj.womd import arrays_to_scenario, render, write_records
-from tests.data.conftest import make_scenario
-from tests.reliability.conftest import tiny_train
+from tests.factories import make_scenario
 from tests.reliability.test_one_line_errors import _run
+from tests.tiny_run import tiny_train
 
 
 @pytest.mark.parametrize("which", ["manifest.json", "shard"])

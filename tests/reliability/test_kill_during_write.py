@@ -37,9 +37,9 @@ from drope_traj.model.callbacks import StepCheckpoints
 from drope_traj.model.checkpoint_io import AtomicCheckpointIO
 from drope_traj.sumo import generator
 from drope_traj.sumo.generator import generate_dataset
-from tests.data.conftest import make_scenario, small_config, small_space, write_tfrecord
-from tests.reliability.conftest import tiny_train
+from tests.factories import make_scenario, small_config, small_space, write_tfrecord
 from tests.reliability.kill import run_killed
+from tests.tiny_run import tiny_train
 
 TRIALS = 20
 _TIMINGS = ("seconds", "process_seconds", "train_wall_s", "train_cpu_s")

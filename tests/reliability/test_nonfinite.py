@@ -10,7 +10,7 @@ import torch
 from drope_traj.apps.train import train
 from drope_traj.model.module import NonFiniteError
 from tests.reliability import poison
-from tests.reliability.conftest import tiny_train
+from tests.tiny_run import tiny_train
 
 
 def _all_finite(ckpt: Path) -> bool:

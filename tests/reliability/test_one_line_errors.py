@@ -23,7 +23,7 @@ from drope_traj.apps.runtime import classify, one_line
 from drope_traj.core.errors import EXIT_DATA, EXIT_IO, EXIT_USAGE, ConfigValueError
 from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
-from tests.reliability.conftest import tiny_train
+from tests.tiny_run import tiny_train
 
 
 def _run(app, argv: list[str], monkeypatch, capsys) -> tuple[int, str]:

@@ -9,7 +9,7 @@ import pytest
 
 from drope_traj.data.writing import preprocess
 from drope_traj.womd.submission import package_submission
-from tests.data.conftest import make_scenario, small_config, small_space, write_tfrecord
+from tests.factories import make_scenario, small_config, small_space, write_tfrecord
 
 
 @pytest.fixture(params=[0o022, 0o027])

@@ -18,7 +18,7 @@ from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data.shards import MANIFEST, read_manifest
 from drope_traj.data.writing import NoScenesError, preprocess
 from drope_traj.womd import write_records
-from tests.data.conftest import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
+from tests.factories import make_scenario, raw_inputs, small_config, small_space, write_tfrecord
 
 
 def _raw(tmp_path: Path, files: int = 2, per_file: int = 3) -> Path:

@@ -12,7 +12,7 @@ import pytest
 from drope_traj.apps.womd import main
 from drope_traj.core.errors import EXIT_DATA
 from drope_traj.womd import arrays_to_scenario, write_records
-from tests.data.conftest import make_scenario
+from tests.factories import make_scenario
 
 
 def _file(tmp_path: Path, **changes) -> Path:

@@ -8,7 +8,7 @@ from pathlib import Path
 import torch
 
 from drope_traj.apps.train import train
-from tests.reliability.conftest import tiny_train
+from tests.tiny_run import tiny_train
 
 
 def _lrs(ckpt: Path) -> tuple[int, int, float]:

@@ -21,8 +21,8 @@ from drope_traj.core.errors import EXIT_DATA
 from drope_traj.data import dataset as dataset_module
 from drope_traj.data.dataset import SceneStream
 from drope_traj.data.shards import SUMS, _crc, iter_samples, read_manifest, read_shard, write_shard
-from tests.reliability.conftest import tiny_train
 from tests.reliability.test_one_line_errors import _run
+from tests.tiny_run import tiny_train
 
 
 def _copy(tiny_root: Path, tmp_path: Path) -> tuple[Path, Path]:

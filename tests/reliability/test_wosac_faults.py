@@ -20,8 +20,9 @@ from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.womd.convert import arrays_to_scenario
 from drope_traj.womd.submission import MAX_EXTENT_M, write_submission
 from drope_traj.womd.tfrecord import TFRecordWriter
-from tests.metrics.conftest import make_rollouts, make_scenario
-from tests.metrics.test_submission import META
+from tests.factories import SUBMISSION_META as META
+from tests.factories import make_rollouts
+from tests.factories import road_scenario as make_scenario
 
 
 def _pair(tmp_path: Path, scenario=None, rollouts=None) -> tuple[Path, Path]:

@@ -12,8 +12,9 @@ from drope_traj.womd import protos
 from drope_traj.womd.convert import arrays_to_scenario
 from drope_traj.womd.submission import rollouts_from_proto, rollouts_to_proto, write_submission
 from drope_traj.womd.tfrecord import TFRecordWriter
-from tests.metrics.conftest import make_rollouts, make_scenario
-from tests.metrics.test_submission import META
+from tests.factories import SUBMISSION_META as META
+from tests.factories import make_rollouts
+from tests.factories import road_scenario as make_scenario
 
 
 def _strict(text: str) -> dict:

@@ -19,8 +19,9 @@ from drope_traj.womd.submission import (
     write_submission,
 )
 from drope_traj.womd.tfrecord import TFRecordWriter
-from tests.metrics.conftest import make_rollouts, make_scenario, womd_arrays, womd_pair  # noqa: F401  (fixtures)
-from tests.metrics.test_submission import META
+from tests.factories import SUBMISSION_META as META
+from tests.factories import make_rollouts
+from tests.factories import road_scenario as make_scenario
 
 
 def test_plausible_rollouts_get_no_warning() -> None:

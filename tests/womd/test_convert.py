@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from pathlib import Path
 
@@ -24,8 +25,28 @@ from drope_traj.womd import (
     scenario_to_arrays,
     write_records,
 )
+from drope_traj.womd.arrays import ScenarioArrays
+from tests.factories import make_arrays
 
-from .conftest import assert_arrays_equal, make_arrays
+
+def assert_arrays_equal(a: ScenarioArrays, b: ScenarioArrays) -> None:
+    """Every field equal, with the same dtype and shape (NaN equals NaN)."""
+    for f in dataclasses.fields(ScenarioArrays):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if f.name == "extras":
+            assert va.keys() == vb.keys(), f.name
+            for key in va:
+                _assert_array_equal(va[key], vb[key], f"extras[{key}]")
+        elif isinstance(va, np.ndarray):
+            _assert_array_equal(va, vb, f.name)
+        else:
+            assert va == vb, f.name
+
+
+def _assert_array_equal(va: np.ndarray, vb: np.ndarray, name: str) -> None:
+    assert va.dtype == vb.dtype, f"{name}: {va.dtype} != {vb.dtype}"
+    assert va.shape == vb.shape, f"{name}: {va.shape} != {vb.shape}"
+    assert np.array_equal(va, vb, equal_nan=va.dtype.kind == "f"), name
 
 
 @pytest.mark.parametrize("seed", range(8))

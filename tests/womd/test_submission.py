@@ -12,28 +12,13 @@ import pytest
 from drope_traj.apps.wosac import main
 from drope_traj.womd import protos
 from drope_traj.womd.submission import (
-    SubmissionMetadata,
     package_submission,
     read_submission,
     rollouts_from_proto,
     rollouts_to_proto,
     write_submission,
 )
-
-from .conftest import make_rollouts, make_scenario
-
-META = SubmissionMetadata(
-    account_name="me@example.com",
-    unique_method_name="drope-traj-test",
-    authors=("A. Author",),
-    affiliation="Lab",
-    uses_lidar_data=False,
-    uses_camera_data=False,
-    uses_public_model_pretraining=False,
-    num_model_parameters="3M",
-    acknowledge_complies_with_closed_loop_requirement=True,
-    description="test",
-)
+from tests.factories import SUBMISSION_META, make_rollouts, road_scenario
 
 
 def test_proto_round_trip_is_exact(synthetic):
@@ -50,11 +35,11 @@ def test_proto_round_trip_is_exact(synthetic):
 def test_shards_by_bytes_metadata_and_archive_root(tmp_path):
     pairs = [
         (s, make_rollouts(s, num_rollouts=32))
-        for s in (make_scenario(scenario_id=f"s{i}", seed=i) for i in range(3))
+        for s in (road_scenario(scenario_id=f"s{i}", seed=i) for i in range(3))
     ]
     one = len(rollouts_to_proto(pairs[0][1]).SerializeToString())
     shards = write_submission(
-        pairs, tmp_path / "out", META, shard_bytes=int(one * 1.5), num_rollouts=32
+        pairs, tmp_path / "out", SUBMISSION_META, shard_bytes=int(one * 1.5), num_rollouts=32
     )
     assert [p.name for p in shards] == [f"submission.binproto-0000{i}-of-00003" for i in range(3)]
     for path in shards:
@@ -80,11 +65,11 @@ def test_write_validates_before_writing(tmp_path, synthetic):
     bad = replace(rollouts, object_id=rollouts.object_id[::-1].copy())
     bad.object_id[0] = 999
     with pytest.raises(ValueError, match=r"objects \[999\] are not sim agents"):
-        write_submission([(scenario, bad)], tmp_path, META, num_rollouts=4)
+        write_submission([(scenario, bad)], tmp_path, SUBMISSION_META, num_rollouts=4)
     with pytest.raises(ValueError, match="expected: 32"):
-        write_submission([(scenario, rollouts)], tmp_path, META)
+        write_submission([(scenario, rollouts)], tmp_path, SUBMISSION_META)
     with pytest.raises(ValueError, match="given twice"):
-        write_submission([(scenario, rollouts)] * 2, tmp_path, META, num_rollouts=4)
+        write_submission([(scenario, rollouts)] * 2, tmp_path, SUBMISSION_META, num_rollouts=4)
     assert not list(tmp_path.iterdir())
 
 
@@ -100,7 +85,9 @@ def test_write_validates_before_writing(tmp_path, synthetic):
 def test_metadata_rules(tmp_path, synthetic, change, match):
     scenario, rollouts = synthetic
     with pytest.raises(ValueError, match=match):
-        write_submission([(scenario, rollouts)], tmp_path, replace(META, **change), num_rollouts=4)
+        write_submission(
+            [(scenario, rollouts)], tmp_path, replace(SUBMISSION_META, **change), num_rollouts=4
+        )
 
 
 def test_reader_rejects_bad_files(tmp_path):
@@ -129,7 +116,7 @@ def test_export_of_real_pair_scores_like_the_original(tmp_path, womd_pair, womd_
     """Closes the loop: our shards + tar.gz of the real rollouts score as the official pair."""
     scenario_file, _, official = womd_pair
     scenario, rollouts = womd_arrays
-    shards = write_submission([(scenario, rollouts)], tmp_path / "shards", META)
+    shards = write_submission([(scenario, rollouts)], tmp_path / "shards", SUBMISSION_META)
     archive = package_submission(shards, tmp_path / "submission.tar.gz")
     assert main(["--scenario", str(scenario_file), "--rollouts", str(archive), "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)["scenarios"]
@@ -138,8 +125,8 @@ def test_export_of_real_pair_scores_like_the_original(tmp_path, womd_pair, womd_
 
 
 def test_failure_after_streamed_shards_leaves_nothing(tmp_path):
-    good = make_scenario(scenario_id="good")
-    bad_s = make_scenario(scenario_id="bad", seed=2)
+    good = road_scenario(scenario_id="good")
+    bad_s = road_scenario(scenario_id="bad", seed=2)
     bad_r = make_rollouts(bad_s)
     bad_r.x[0, 0, 0] = np.inf
 
@@ -148,7 +135,7 @@ def test_failure_after_streamed_shards_leaves_nothing(tmp_path):
         yield bad_s, bad_r
 
     with pytest.raises(ValueError, match="non-finite rollouts.x"):
-        write_submission(pairs(), tmp_path, META, shard_bytes=1, num_rollouts=4)
+        write_submission(pairs(), tmp_path, SUBMISSION_META, shard_bytes=1, num_rollouts=4)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -158,14 +145,14 @@ def test_cli_end_to_end_on_a_synthetic_scenario(tmp_path, capsys):
     from drope_traj.womd.convert import arrays_to_scenario
     from drope_traj.womd.tfrecord import TFRecordWriter
 
-    scenarios = [make_scenario(scenario_id=f"syn{i}", seed=i) for i in range(2)]
+    scenarios = [road_scenario(scenario_id=f"syn{i}", seed=i) for i in range(2)]
     rollouts = [make_rollouts(s, num_rollouts=32, seed=10 + i) for i, s in enumerate(scenarios)]
     record = tmp_path / "scenarios.tfrecord"
     with TFRecordWriter(record) as writer:
         for s in scenarios:
             writer.write(arrays_to_scenario(s).SerializeToString())
     shards = write_submission(
-        zip(scenarios, rollouts, strict=True), tmp_path / "sub", META, shard_bytes=1
+        zip(scenarios, rollouts, strict=True), tmp_path / "sub", SUBMISSION_META, shard_bytes=1
     )
     archive = package_submission(shards, tmp_path / "submission.tar.gz")
     assert main(["--scenario", str(record), "--rollouts", str(archive), "--json"]) == 0
