@@ -32,7 +32,7 @@ $(VENV)/.installed: pyproject.toml
 quickstart: setup
 	$(VENV)/bin/python -m drope_traj.apps.quickstart
 
-# Fast suite (what CI runs). `make test-all` adds the slow tests.
+# Fast suite (CI's first step; .ci/run then runs the slow ones). `make test-all` adds the slow tests.
 test: setup
 	$(VENV)/bin/pytest -q -m "not slow" -n 2
 

@@ -83,6 +83,7 @@ def generated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.sumo
 def test_01_data_draws_and_counts_generated_scenes(
     generated: Path, monkeypatch: pytest.MonkeyPatch
@@ -134,6 +135,7 @@ def fake_checkpoint(root: Path, variant: str) -> Path:
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.sumo
 def test_02_rollouts_per_variant_from_checkpoint_or_fresh(
     generated: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
@@ -160,6 +162,7 @@ def test_02_rollouts_per_variant_from_checkpoint_or_fresh(
     assert table[0] == "head_by_head" and float(table[1]) > 0 and table[3] == "rpe"
 
 
+@pytest.mark.slow
 def test_03_sweeps_tables_and_curves_from_a_multirun(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

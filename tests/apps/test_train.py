@@ -210,6 +210,7 @@ def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "experiment", sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
 )

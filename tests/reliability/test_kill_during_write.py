@@ -41,6 +41,9 @@ from tests.factories import make_scenario, small_config, small_space, write_tfre
 from tests.reliability.kill import run_killed
 from tests.tiny_run import tiny_train
 
+#: Every trial forks a child and kills it inside a write: the module runs minutes, hence slow.
+pytestmark = pytest.mark.slow
+
 TRIALS = 20
 _TIMINGS = ("seconds", "process_seconds", "train_wall_s", "train_cpu_s")
 
