@@ -1,1 +1,1 @@
-"""Tests of drope_traj.model and the DRoPE-Traj network."""
+"""Tests of drope_traj.model."""
