@@ -124,10 +124,11 @@ def build_attention_mask(
 class PoseAttention(nn.Module):
     """Multi-head attention whose queries and keys carry a pose ``(x, y, heading)``.
 
-    Subclasses declare what they claim (checked by ``tests/nn/test_attention_contract.py``):
-    ``translation_invariant`` (output unchanged when all positions shift by one vector),
-    ``heading_periodic`` (unchanged when any heading moves by a multiple of 2*pi) and ``memory``
-    (how activation memory grows with the token count).
+    Subclasses declare what they claim (checked by
+    ``tests/nn/attention/test_attention_contract.py``): ``translation_invariant`` (output
+    unchanged when all positions shift by one vector), ``heading_periodic`` (unchanged when any
+    heading moves by a multiple of 2*pi) and ``memory`` (how activation memory grows with the
+    token count).
 
     Args:
         dim: token width ``C``; supplied by the network.

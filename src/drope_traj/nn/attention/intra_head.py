@@ -12,7 +12,7 @@ distinct tables: ``G`` head groups (head ``h`` in group ``h mod G``) share one g
 ``G * Fr`` wavelengths, group ``g`` taking every ``G``-th rung from rung ``g`` (each head still
 spans short to long). ``G`` is the smallest divisor of ``H`` with ``G * Fr >= P / 2``, so at the
 default split the layer holds head-by-head's wavelengths, each in as many pairs per axis
-(``tests/nn/test_wavelengths.py`` prints and pins both).
+(``tests/nn/attention/test_wavelengths.py`` prints and pins both).
 """
 
 from __future__ import annotations

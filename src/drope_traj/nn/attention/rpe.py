@@ -14,8 +14,8 @@ as QCNet's radius graph does; a padded ``[B, Nq, K]`` layout would embed and att
 slot (on a converge batch about a third of the slots are real edges). Each layer's ``LayerNorm``
 of ``r`` is folded into its key / value weights: the relation normalises ``r`` once (no affine),
 and ``W [LN(r)] = (W diag(gamma)) n + W beta`` gives the layer's key and value terms in one
-matmul. Same function and parameters as the padded form (``tests/nn/test_rpe.py`` keeps that one
-as the reference).
+matmul. Same function and parameters as the padded form (``tests/nn/attention/test_rpe.py`` keeps
+that one as the reference).
 
 As QCNet builds it, ``r_ij`` belongs to the *relation* (agent-agent, map-map, agent->map), not to
 a layer: the edges, the relative poses and their embedding are computed once per forward
