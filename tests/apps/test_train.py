@@ -126,6 +126,20 @@ def test_resume_continues_at_saved_step_with_same_data_order(
     assert {**head, **tail} == full, "resumed run must see the remaining scenes in the same order"
 
 
+def _two_job_sweep(root: Path, sweep: Path) -> list[str]:
+    """``-m model=rpe,head_by_head`` on the tiny data, one epoch of 2 batches, into ``sweep``."""
+    return [
+        "-m",
+        "model=rpe,head_by_head",
+        *tiny(root),
+        "trainer.max_epochs=1",
+        "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1",
+        "callbacks=none",
+        f"hydra.sweep.dir={sweep}",
+    ]
+
+
 def _check_sweep(sweep: Path) -> None:
     runs = sorted(p.parent for p in sweep.glob("*/metrics.json"))
     assert len(runs) == 2, list(sweep.iterdir())
@@ -146,21 +160,7 @@ def test_two_job_multirun_in_process(
 
     sweep = tmp_path / "sweep"
     monkeypatch.setenv("PROJECT_ROOT", str(tmp_path))
-    monkeypatch.setattr(
-        sys,
-        "argv",
-        [
-            "drope-train",
-            "-m",
-            "model=rpe,head_by_head",
-            *tiny(data_root),
-            "trainer.max_epochs=1",
-            "trainer.limit_train_batches=2",
-            "trainer.limit_val_batches=1",
-            "callbacks=none",
-            f"hydra.sweep.dir={sweep}",
-        ],
-    )
+    monkeypatch.setattr(sys, "argv", ["drope-train", *_two_job_sweep(data_root, sweep)])
     GlobalHydra.instance().clear()
     main()
     GlobalHydra.instance().clear()
@@ -171,19 +171,7 @@ def test_two_job_multirun_in_process(
 def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_path: Path) -> None:
     """The same sweep as a user types it, in a fresh interpreter."""
     sweep = tmp_path / "sweep"
-    cmd = [
-        sys.executable,
-        "-m",
-        "drope_traj.apps.train",
-        "-m",
-        "model=rpe,head_by_head",
-        *tiny(data_root),
-        "trainer.max_epochs=1",
-        "trainer.limit_train_batches=2",
-        "trainer.limit_val_batches=1",
-        "callbacks=none",
-        f"hydra.sweep.dir={sweep}",
-    ]
+    cmd = [sys.executable, "-m", "drope_traj.apps.train", *_two_job_sweep(data_root, sweep)]
     env = {**os.environ, "PROJECT_ROOT": str(tmp_path)}
     proc = subprocess.run(
         cmd, cwd=PROJECT_ROOT, env=env, capture_output=True, text=True, timeout=600
