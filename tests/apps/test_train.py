@@ -180,6 +180,7 @@ def test_two_job_multirun_gives_two_run_dirs_with_metrics(data_root: Path, tmp_p
     _check_sweep(sweep)
 
 
+@pytest.mark.slow
 def test_ddp_sim_two_processes(compose_cfg, data_root: Path) -> None:
     """trainer=ddp_sim: 2 gloo processes split the shards, metrics are reduced across them."""
     cfg = compose_cfg(

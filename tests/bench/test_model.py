@@ -53,6 +53,7 @@ def test_live_bytes_matches_torch_mem_tracker_on_a_forward_pass() -> None:
     assert live.peak == pytest.approx(peak["Total"] - static, rel=0.01)
 
 
+@pytest.mark.slow
 def test_rpe_costs_more_than_drope_and_full_rpe_grows_fastest_with_agents(tmp_path: Path) -> None:
     args = argparse.Namespace(
         variants=["scene_centric", "head_by_head", "rpe_full"],

@@ -10,6 +10,8 @@ import sys
 import warnings
 from pathlib import Path
 
+import pytest
+
 from drope_traj.core.quiet import ADVERT_LOGGERS, WARNINGS, quiet_third_party
 from tests.tiny_run import TINY_ACTION_SPACE, data_dirs, make_tiny_data, tiny_space
 
@@ -73,6 +75,7 @@ def test_lightnings_logger_advert_is_dropped_and_its_other_lines_kept(caplog) ->
     ]
 
 
+@pytest.mark.slow
 def test_a_quickstart_sized_run_prints_progress_but_none_of_the_filtered_noise(
     tmp_path: Path,
 ) -> None:

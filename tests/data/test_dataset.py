@@ -178,6 +178,7 @@ def _trainer(tmp_path: Path, **kw) -> L.Trainer:
     )
 
 
+@pytest.mark.slow
 def test_lightning_checkpoint_resumes_mid_epoch(shard_dir: Path, tmp_path: Path) -> None:
     def dm() -> SceneDataModule:
         return SceneDataModule(
