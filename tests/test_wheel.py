@@ -22,7 +22,7 @@ import pytest
 
 from drope_traj.core.paths import PROJECT_ROOT
 
-#: Small SUMO nets and few scenes (tests/sumo/conftest.py's TINY), one shard per split.
+#: Small SUMO nets and few scenes (tests/factories.py's TINY_GENERATE), one shard per split.
 GENERATE = [
     "seed=7",
     "workers=2",
@@ -148,6 +148,6 @@ def test_a_checkout_reads_the_repository_configs() -> None:
     from drope_traj.core import paths
 
     assert paths.FROM_CHECKOUT
-    assert paths.PROJECT_ROOT == Path(paths.__file__).resolve().parents[2]
+    assert paths.PROJECT_ROOT == Path(paths.__file__).resolve().parents[3]
     if "DROPE_CONF_DIR" not in os.environ:
         assert paths.CONF_DIR == paths.PROJECT_ROOT / "conf"

@@ -29,7 +29,7 @@ from drope_traj.core.errors import (
 )
 from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.data import writing
-from tests.reliability.conftest import tiny_train
+from tests.tiny_run import tiny_train
 
 
 def _run(app, argv: list[str], monkeypatch, capsys) -> tuple[int, str]:
