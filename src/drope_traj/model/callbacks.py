@@ -16,6 +16,7 @@ import math
 import resource
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -197,6 +198,30 @@ class _Count:
     loss_count: int = 0
 
 
+def _eval_hooks(stage: str) -> tuple[Callable[..., None], ...]:
+    """:class:`ProgressLog`'s epoch-start, batch-end and epoch-end hooks of one evaluation loop
+    (``"test"`` or ``"val"``): the two loops count their scenes alike."""
+
+    def epoch_start(self: ProgressLog, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._eval_start(trainer, stage)
+
+    def batch_end(
+        self: ProgressLog,
+        trainer: Trainer,
+        pl_module: LightningModule,
+        outputs: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
+        self._eval_batch(trainer, stage, batch)
+
+    def epoch_end(self: ProgressLog, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._eval_end(trainer, stage)
+
+    return epoch_start, batch_end, epoch_end
+
+
 class ProgressLog(Callback):
     """Plain progress lines of training and evaluation, for output that is no terminal.
 
@@ -302,7 +327,10 @@ class ProgressLog(Callback):
 
     # -- evaluation (drope-eval's test split, and validation during training) ----------------
 
-    def _eval_start(self, batches: list[int] | int | float, loaders: Any) -> None:
+    def _eval_start(self, trainer: Trainer, stage: str) -> None:
+        """Start counting ``stage``'s scenes (of ``trainer.num_<stage>_batches`` batches)."""
+        batches = getattr(trainer, f"num_{stage}_batches")
+        loaders = getattr(trainer, f"{stage}_dataloaders")
         now = time.perf_counter()
         self._eval = _Count(start=now, last_time=now)
         num = sum(batches) if isinstance(batches, list) else batches
@@ -315,54 +343,23 @@ class ProgressLog(Callback):
         if size and math.isfinite(num):
             self._eval.total = int(num) * int(size)  # at most: the last batch may be short
 
-    def _eval_batch(self, stage: str, batch: Any) -> None:
+    def _eval_batch(self, trainer: Trainer, stage: str, batch: Any) -> None:
+        if not self._active(trainer):
+            return
         c, now = self._eval, time.perf_counter()
         c.done += int(getattr(batch, "batch_size", 1))
         if c.lines == 0 or self._due(c, None, now) or c.done == c.total:
             line = progress_line(stage, c.done, c.total, now - c.start, "scene")
             self._write(c, line, c.done, now)
 
-    def _eval_end(self, stage: str) -> None:
+    def _eval_end(self, trainer: Trainer, stage: str) -> None:
+        if not self._active(trainer):
+            return
         c, now = self._eval, time.perf_counter()
         if c.done and (c.last_step != c.done or c.total != c.done):  # a short last batch
             self._write(
                 c, progress_line(stage, c.done, c.done, now - c.start, "scene"), c.done, now
             )
 
-    def on_test_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._eval_start(trainer.num_test_batches, trainer.test_dataloaders)
-
-    def on_test_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        if self._active(trainer):
-            self._eval_batch("test", batch)
-
-    def on_test_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self._active(trainer):
-            self._eval_end("test")
-
-    def on_validation_epoch_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        self._eval_start(trainer.num_val_batches, trainer.val_dataloaders)
-
-    def on_validation_batch_end(
-        self,
-        trainer: Trainer,
-        pl_module: LightningModule,
-        outputs: Any,
-        batch: Any,
-        batch_idx: int,
-        dataloader_idx: int = 0,
-    ) -> None:
-        if self._active(trainer):
-            self._eval_batch("val", batch)
-
-    def on_validation_epoch_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
-        if self._active(trainer):
-            self._eval_end("val")
+    on_test_epoch_start, on_test_batch_end, on_test_epoch_end = _eval_hooks("test")
+    on_validation_epoch_start, on_validation_batch_end, on_validation_epoch_end = _eval_hooks("val")
