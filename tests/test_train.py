@@ -401,7 +401,7 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(
     every realism number (model, constant velocity, log) equals the metric computed on the raw
     scenarios."""
 
-    import drope_traj.model.module as module
+    import drope_traj.model.evaluation as evaluation
     from drope_traj.metrics import SimAgentsRealism
     from drope_traj.womd import iter_records_with_offsets, protos, scenario_to_arrays
     from drope_traj.womd.rollouts import logged_rollouts
@@ -429,8 +429,8 @@ def test_eval_from_shards_alone_scores_as_the_raw_tfrecords_do(
         calls.append(out := convert(*args, **kwargs))
         return out
 
-    convert = module.to_scenario_rollouts
-    monkeypatch.setattr(module, "to_scenario_rollouts", recording)
+    convert = evaluation.to_scenario_rollouts
+    monkeypatch.setattr(evaluation, "to_scenario_rollouts", recording)
     realism = [
         "model.realism={_target_:drope_traj.metrics.SimAgentsRealism,num_rollouts:2}",
         f"model.reference_cache={tmp_path / 'reference.json'}",

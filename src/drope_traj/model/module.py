@@ -11,15 +11,14 @@ constant-velocity and logged-future references with the gap the model closes bet
 Testing rolls out every batch.
 
 This module only orchestrates: the network is ``drope_traj.nn.network``, the rollout
-``drope_traj.model.rollout``, the metrics ``drope_traj.metrics``.
+``drope_traj.model.rollout``, what evaluation scores and logs ``drope_traj.model.evaluation``
+(the metrics ``drope_traj.metrics``).
 
 Shapes: B scenes, A agents, T steps, R rollouts, V actions.
 """
 
 from __future__ import annotations
 
-import copy
-import hashlib
 import logging
 import math
 from collections.abc import Callable
@@ -31,23 +30,16 @@ from lightning import LightningModule
 from torch import nn
 
 from drope_traj.core.errors import ConfigValueError, DataError
-from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
+from drope_traj.core.layout import TOKEN_NUM_STEPS
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.metrics import MinADE, bucket_scores
-from drope_traj.metrics.keys import METRIC_FIELDS, PER_SCENARIO_FIELDS
-from drope_traj.metrics.reference import ScoreCache, gap_closed_table
-from drope_traj.model.baselines import constant_velocity
 from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
-from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
+from drope_traj.model.evaluation import RolloutScores, log_evaluation_loss
 from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents, moving_vehicles
-from drope_traj.model.lane_offset import LaneOffset, OwnLaneOffset, drifting_candidates
 from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
-from drope_traj.nn.map_anchor import MapPoints
 from drope_traj.nn.network import DRoPETraj
-from drope_traj.womd.rollouts import logged_rollouts
 
 log = logging.getLogger(__name__)
 
@@ -183,32 +175,13 @@ class DRoPETrajModule(LightningModule):
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
-        self.realism = realism
         self.closed_loop = closed_loop
         self.recovery = recovery
-        # Floor and ceiling on the same scenes; their scores depend on no weight.
-        self.realism_cv = copy.deepcopy(realism) if realism is not None else None
-        self.realism_log = copy.deepcopy(realism) if realism is not None else None
-        self.reference_cache = ScoreCache(reference_cache)
-        space_id = hashlib.sha1(repr(action_space).encode()).hexdigest()[:12]
-        self._cv_tag = f"cv-{space_id}"
-        self.min_ade = nn.ModuleDict(
-            {f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")}
-        )
-        #: Lateral drift from the lane of moving scored vehicles: the model, CV and the log.
-        self.lane_offset = nn.ModuleDict(
-            {f"{s}_{k}": LaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
-        )
-        #: Distance from the lane of the agent's own logged position: does not saturate.
-        self.own_lane_offset = nn.ModuleDict(
-            {f"{s}_{k}": OwnLaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
-        )
+        self.scores = RolloutScores(action_space, num_eval_rollouts, realism, reference_cache)
         self.skipped_steps = (
             0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
         )
         self._step_ids: list[str] = []  # scenario ids of the current training batch
-        #: Per-scenario scores of the last realism epoch of each stage (``_per_scenario_rows``).
-        self.per_scenario: dict[str, list[dict[str, Any]]] = {}
         self._loss_finite = True
 
     # --- training ----------------------------------------------------------------------------
@@ -455,55 +428,13 @@ class DRoPETrajModule(LightningModule):
     def _evaluate(
         self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool
     ) -> dict[str, Any]:
-        loss, acc, moving = self._evaluation_loss(batch)
-        self.log_dict(
-            {f"{stage}/loss": loss, f"{stage}/acc": acc},
-            batch_size=batch.batch_size,
-            sync_dist=True,
-        )
-        if moving is not None:  # weighted by their token count, not by the batch's scenes
-            self.log(f"{stage}/moving_loss", moving[0], batch_size=int(moving[1]), sync_dist=True)
+        log_evaluation_loss(self, batch, stage, self._evaluation_loss(batch))
         if not with_rollout:
             return {}
         result = self.simulate(
             batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx
         )
-        cv = constant_velocity(batch, self.action_space)
-        future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
-        target, valid = (
-            batch.agent_log_pos[:, :, future],
-            batch.agent_valid[:, :, future],
-        )  # [B, A, S, 2], [B, A, S]
-        scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
-        for name, res in (("model", result), ("cv", cv)):
-            metric = self.min_ade[f"{stage}_{name}"]
-            metric.update(res.pos, target, valid, scored)
-            key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
-            self.log(key, metric, batch_size=batch.batch_size)
-        drifting = drifting_candidates(batch) & result.sim_mask  # [B, A]
-        lanes = MapPoints.from_map_inputs(map_inputs(batch))
-        for name, res in (("model", result), ("cv", cv)):
-            self.lane_offset[f"{stage}_{name}"].update(
-                res.state[..., :2], res.state[..., 2], drifting, lanes
-            )
-        log_heading = batch.agent_log_heading[:, :, future]  # [B, A, S]
-        self.lane_offset[f"{stage}_log"].update(
-            target[:, None], log_heading[:, None], drifting, lanes, valid
-        )
-        for name, pos in (("model", result.pos), ("cv", cv.pos), ("log", target[:, None])):
-            self.own_lane_offset[f"{stage}_{name}"].update(
-                pos, drifting, lanes, batch.map_feature, target, log_heading, valid
-            )
-        if self.realism is not None:
-            scenarios = logged_scenarios(batch)
-            r = self.hparams.num_eval_rollouts
-            self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
-            cv_rollouts = [
-                ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)
-            ]
-            self.realism_cv.update(scenarios, cv_rollouts, self.reference_cache, self._cv_tag)
-            logged = [logged_rollouts(sc, r) for sc in scenarios]
-            self.realism_log.update(scenarios, logged, self.reference_cache, "log")
+        self.scores.update(self, batch, result, stage)
         return {"rollout": result}
 
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
@@ -512,80 +443,16 @@ class DRoPETrajModule(LightningModule):
     def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
         return self._evaluate(batch, batch_idx, "test", True)
 
-    def _log_realism(self, stage: str) -> None:
-        if self.realism is None or not self.realism.update_count:
-            return
-        model = {k: float(v) for k, v in self.realism.compute().items()}
-        cv = {k: float(v) for k, v in self.realism_cv.compute().items()}
-        logged = {k: float(v) for k, v in self.realism_log.compute().items()}
-        values = {f"{stage}/{k}": v for k, v in model.items()}
-        values[f"{stage}/wosac_minADE"] = model["min_average_displacement_error"]
-        values.update({f"{stage}/cv/{k}": v for k, v in cv.items()})
-        values.update({f"{stage}/log/{k}": v for k, v in logged.items()})
-        values.update(
-            {f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()}
-        )
-        self.log_dict(values, sync_dist=False)
-        self.per_scenario[stage] = self._per_scenario_rows()
-        for metric in (self.realism, self.realism_cv, self.realism_log):
-            metric.reset()
-        if self.trainer.is_global_zero:
-            self.reference_cache.flush()
-
-    def _per_scenario_rows(self) -> list[dict[str, Any]]:
-        """One row per scored scenario: the model's, constant velocity's and the log's scores
-        (meta-metric, WOSAC minADE, collision / off-road rates, the three buckets), for spreads
-        and paired tests."""
-        ids, model = self.realism.per_scenario()
-        columns = {name: i for i, name in enumerate(METRIC_FIELDS)}
-        tables = {
-            "": model,
-            "cv_": self.realism_cv.per_scenario()[1],
-            "log_": self.realism_log.per_scenario()[1],
-        }
-        columns_of = {
-            prefix: {
-                **{name: scores[:, columns[name]] for name in PER_SCENARIO_FIELDS},
-                **bucket_scores(
-                    {name: scores[:, i] for name, i in columns.items()}, self.realism.config
-                ),
-            }
-            for prefix, scores in tables.items()
-        }
-        rows = []
-        for n, scenario_id in enumerate(ids):
-            row: dict[str, Any] = {"scenario_id": scenario_id}
-            for prefix, values in columns_of.items():
-                row.update({prefix + name: float(v[n]) for name, v in values.items()})
-            rows.append(row)
-        return rows
-
-    def _log_lane_offset(self, stage: str) -> None:
-        """``<stage>/lane_offset_<h>s`` and ``<stage>/own_lane_offset_<h>s`` for the model,
-        ``/cv/`` and ``/log/`` (metres)."""
-        values = {}
-        for key, metrics in (
-            ("lane_offset", self.lane_offset),
-            ("own_lane_offset", self.own_lane_offset),
-        ):
-            for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
-                metric = metrics[f"{stage}_{name}"]
-                if metric.update_count:  # as for realism: only epochs with rollouts
-                    curve = metric.compute()  # synced; NaN at a step no agent reached
-                    for h, v in metric.at_horizons(curve).items():
-                        if math.isfinite(v):
-                            values[f"{stage}/{prefix}{key}_{h}"] = v
-                metric.reset()
-        if values:
-            self.log_dict(values, sync_dist=False)
-
     def on_validation_epoch_end(self) -> None:
-        self._log_realism("val")
-        self._log_lane_offset("val")
+        self.scores.log_epoch(self, "val")
 
     def on_test_epoch_end(self) -> None:
-        self._log_realism("test")
-        self._log_lane_offset("test")
+        self.scores.log_epoch(self, "test")
+
+    @property
+    def per_scenario(self) -> dict[str, list[dict[str, Any]]]:
+        """Per-scenario scores of the last realism epoch of each stage (``per_scenario.csv``)."""
+        return self.scores.per_scenario
 
     # --- optimisation ------------------------------------------------------------------------
     def configure_optimizers(self) -> dict[str, Any]:
