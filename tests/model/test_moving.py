@@ -9,6 +9,7 @@ import torch
 
 from drope_traj.core.errors import ConfigValueError
 from drope_traj.model.inputs import moving_agents, moving_vehicles
+from drope_traj.model.losses import evaluation_loss
 from drope_traj.womd.arrays import ObjectType
 
 from .conftest import synthetic_batch
@@ -64,7 +65,7 @@ def test_static_weight_zero_drops_the_parked_tokens_from_the_loss(space) -> None
 def test_moving_loss_is_the_cross_entropy_of_moving_vehicles(space) -> None:
     batch = synthetic_batch(space)
     module = tiny_module(space).eval()
-    loss, _, moving = module._evaluation_loss(batch)
+    loss, _, moving = evaluation_loss(module.net, batch)
     full, _ = module.loss(batch)
     torch.testing.assert_close(loss, full)
     assert moving is not None and moving[1] > 0
@@ -73,4 +74,4 @@ def test_moving_loss_is_the_cross_entropy_of_moving_vehicles(space) -> None:
         agent_log_pos=batch.agent_log_pos[:, :, :1].expand_as(batch.agent_log_pos).clone(),
         agent_log_speed=torch.zeros_like(batch.agent_log_speed),
     )
-    assert module._evaluation_loss(parked)[2] is None
+    assert evaluation_loss(module.net, parked)[2] is None

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from drope_traj.apps.train import train
-from drope_traj.model.module import NonFiniteError
+from drope_traj.model.nonfinite import NonFiniteError
 from tests.reliability import poison
 from tests.reliability.conftest import tiny_train
 

@@ -19,7 +19,7 @@ Exit codes (sysexits.h):
 Every stage's error subclasses :class:`UsageError` (a bad setting: ``sumo.config.ConfigError``,
 ``sumo.tools.SumoNotFoundError``), :class:`DataError` (a damaged input or a failed run:
 ``data.scene.SceneError``, ``data.writing.NoScenesError``, ``womd.tfrecord.TFRecordError``,
-``model.module.NonFiniteError``) or :class:`ReadError` (a data error that may be the system's:
+``model.nonfinite.NonFiniteError``) or :class:`ReadError` (a data error that may be the system's:
 ``data.shards.ShardError``, classified by the ``OSError`` it was raised from), keeping the builtin
 base it had (a ``ValueError``, a ``RuntimeError``); an ``OSError`` is classified by its errno. So
 :func:`classify` knows the project's errors by their base class alone and imports nothing of the

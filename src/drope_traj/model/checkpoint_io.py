@@ -37,10 +37,13 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from drope_traj.core.errors import ConfigValueError, DataError, UsageError, one_line
 from drope_traj.core.fileio import atomic_write_bytes, temp_glob
+from drope_traj.model.nonfinite import nonfinite_tensors
 
 if TYPE_CHECKING:
     from lightning import LightningModule
     from omegaconf import DictConfig
+
+    from drope_traj.nn.network import DRoPETraj
 
 log = logging.getLogger(__name__)
 
@@ -163,16 +166,36 @@ def check_finite_weights(checkpoint: dict, where: str) -> None:
     state = checkpoint.get("state_dict")
     if not isinstance(state, dict):
         raise DataError(f"{where}: 'state_dict' is a {type(state).__name__}, expected a dict")
-    bad = [
-        name
-        for name, value in state.items()
-        if torch.is_tensor(value)
-        and value.is_floating_point()
-        and not bool(torch.isfinite(value).all())
-    ]
+    bad = nonfinite_tensors(state)
     if bad:
         more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
         raise DataError(f"{where}: parameter {bad[0]}{more} holds NaN or inf values")
+
+
+def check_network_settings(net: DRoPETraj, checkpoint: dict[str, Any], key: str) -> None:
+    """Refuse weights trained with another network setting than ``net``'s.
+
+    The attention radii are in no weight, so a state dict loads either way and would silently
+    compute something else; the anchor switches add weights, and a mismatch would fail with
+    a list of missing keys instead of its cause. Checkpoints from before a setting existed
+    were trained without it (no radii, no anchors).
+
+    Raises:
+        ConfigValueError: naming ``key``, the ``model.net`` key, both values and the override to
+            pass.
+    """
+    trained = {
+        **checkpoint.get("attention_radii", dict.fromkeys(net.attention_radii)),
+        **{name: checkpoint.get(name, False) for name in net.anchors},
+    }
+    for name, value in {**net.attention_radii, **net.anchors}.items():
+        if trained.get(name) != value:
+            was = "null" if trained.get(name) is None else trained.get(name)
+            was = str(was).lower() if isinstance(was, bool) else was
+            raise ConfigValueError(
+                f"{key}: the checkpoint was trained with model.net.{name}={was} but the config "
+                f"has {value}; pass model.net.{name}={was}"
+            )
 
 
 #: What Lightning's ``Trainer.fit(ckpt_path=...)`` reads from a checkpoint to resume a run.
@@ -239,6 +262,7 @@ __all__ = [
     "check_checkpoint",
     "check_ckpt_path",
     "check_finite_weights",
+    "check_network_settings",
     "check_resumable",
     "check_resume",
     "init_weights",

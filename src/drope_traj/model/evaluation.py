@@ -57,7 +57,7 @@ def log_evaluation_loss(
     loss: tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, int] | None],
 ) -> None:
     """``<stage>/loss``, ``<stage>/acc`` and ``<stage>/moving_loss`` of the teacher-forced
-    ``loss`` (the module's ``_evaluation_loss``), logged on every batch."""
+    ``loss`` (:func:`drope_traj.model.losses.evaluation_loss`), logged on every batch."""
     ce, acc, moving = loss
     module.log_dict(
         {f"{stage}/loss": ce, f"{stage}/acc": acc}, batch_size=batch.batch_size, sync_dist=True

@@ -10,9 +10,10 @@ WOSAC's own minADE (10 Hz, best whole rollout: ``wosac_minADE``) and the same me
 constant-velocity and logged-future references with the gap the model closes between them.
 Testing rolls out every batch.
 
-This module only orchestrates: the network is ``drope_traj.nn.network``, the rollout
-``drope_traj.model.rollout``, what evaluation scores and logs ``drope_traj.model.evaluation``
-(the metrics ``drope_traj.metrics``).
+This module only orchestrates: the network is ``drope_traj.nn.network``, the losses
+``drope_traj.model.losses``, the rollout ``drope_traj.model.rollout``, what evaluation scores and
+logs ``drope_traj.model.evaluation`` (the metrics ``drope_traj.metrics``), the non-finite guard
+``drope_traj.model.nonfinite`` and the LR schedule ``drope_traj.model.schedule``.
 
 Shapes: B scenes, A agents, T steps, R rollouts, V actions.
 """
@@ -25,40 +26,36 @@ from collections.abc import Callable
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
-from drope_traj.core.errors import ConfigValueError, DataError
-from drope_traj.core.layout import TOKEN_NUM_STEPS
+from drope_traj.core.errors import ConfigValueError
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
+from drope_traj.model import losses
+from drope_traj.model.checkpoint_io import check_network_settings
+from drope_traj.model.closed_loop import ClosedLoopTraining
 from drope_traj.model.evaluation import RolloutScores, log_evaluation_loss
-from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents, moving_vehicles
+from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents
+from drope_traj.model.nonfinite import (
+    NONFINITE_POLICIES,
+    SKIP_HINT,
+    NonFiniteError,
+    SkipStep,
+    check_finite_checkpoint,
+    describe_step,
+    nonfinite_step,
+)
 from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
+from drope_traj.model.schedule import SchedulerFactory, extended_schedule, schedule_kwargs
 from drope_traj.nn.network import DRoPETraj
 
 log = logging.getLogger(__name__)
 
 #: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
-#: What a non-finite training step does (``on_nonfinite``).
-NONFINITE_POLICIES = ("fail", "skip")
-
-
-class NonFiniteError(DataError, RuntimeError):
-    """A training step's loss or gradient, or a parameter about to be saved, is not finite."""
-
-
-class _SkipStep(Exception):
-    """Raised inside the optimizer's closure to skip the update (caught in ``optimizer_step``)."""
-
-
-#: Builds the LR scheduler as ``scheduler(optimizer, total_steps=...)``.
-SchedulerFactory = Callable[..., torch.optim.lr_scheduler.LRScheduler]
 
 
 class DRoPETrajModule(LightningModule):
@@ -187,8 +184,7 @@ class DRoPETrajModule(LightningModule):
     # --- training ----------------------------------------------------------------------------
     def forward(self, batch: SceneBatch) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        return self.net(agent_inputs(batch, steps), map_inputs(batch))
+        return self.net(agent_inputs(batch, losses.PREDICTED_STEPS), map_inputs(batch))
 
     def loss(
         self, batch: SceneBatch, weight: torch.Tensor | None = None, smoothing: float = 0.0
@@ -196,66 +192,16 @@ class DRoPETrajModule(LightningModule):
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing);
         ``weight [B, A, T]`` (optional) weighs each token's cross-entropy in the mean,
         ``smoothing`` is the label smoothing of the targets."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
-        known = self._labelled(labels, batch)  # [B, A, T - 1]
-        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
-        w = None if weight is None else weight[:, :, steps][known]  # [N]
-        return self._cross_entropy(logits, labels[known], w, smoothing)
+        return losses.teacher_forced_loss(self.net, batch, weight, smoothing)
 
     def closed_loop_loss(
         self, batch: SceneBatch, smoothing: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift;
         ``smoothing`` as in :meth:`loss`."""
-        targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
-        known = self._labelled(targets.labels, batch)  # [B, A, T - 1]
-        logits = self.net(targets.agents, map_inputs(batch), select=known)  # [N, V]
-        ce, acc = self._cross_entropy(logits, targets.labels[known], None, smoothing)
-        return ce, acc, targets.drift
-
-    def _evaluation_loss(
-        self, batch: SceneBatch
-    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, int] | None]:
-        """Teacher-forced loss and accuracy over every labelled token, and ``(loss, tokens)`` over
-        the tokens of moving vehicles alone (None when the batch holds none): model selection
-        should not be blind to the few tokens that drive."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
-        known = self._labelled(labels, batch)  # [B, A, T - 1]
-        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
-        ce = F.cross_entropy(logits.float(), labels[known], reduction="none")  # [N]
-        acc = (logits.argmax(-1) == labels[known]).float().mean()
-        moving = moving_vehicles(batch)[:, :, None].expand_as(known)[known]  # [N]
-        count = int(moving.sum())
-        return ce.mean(), acc, ((ce * moving).sum() / count, count) if count else None
-
-    @staticmethod
-    def _labelled(labels: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
-        """Tokens with an action label (``labels >= 0``); a batch without any is an error."""
-        known = labels >= 0
-        if not bool(known.any()):
-            raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
-        return known
-
-    @staticmethod
-    def _cross_entropy(
-        logits: torch.Tensor,
-        labels: torch.Tensor,
-        weight: torch.Tensor | None = None,
-        smoothing: float = 0.0,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean (``weight [N]``-weighted, ``smoothing``-smoothed) cross-entropy and top-1
-        accuracy of ``logits [N, V]`` against ``labels [N]``."""
-        if weight is None:
-            loss = F.cross_entropy(logits.float(), labels, label_smoothing=smoothing)
-        else:
-            ce = F.cross_entropy(
-                logits.float(), labels, reduction="none", label_smoothing=smoothing
-            )  # [N]
-            loss = (ce * weight).sum() / weight.sum()
-        acc = (logits.detach().argmax(-1) == labels).float().mean()
-        return loss, acc
+        return losses.closed_loop_loss(
+            self.net, batch, self.action_space, self.closed_loop, smoothing
+        )
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         extra = {}
@@ -278,7 +224,7 @@ class DRoPETrajModule(LightningModule):
         self._step_ids = list(batch.scenario_id)
         self._loss_finite = bool(torch.isfinite(loss))
         if not self._loss_finite and self.hparams.on_nonfinite == "fail":
-            raise NonFiniteError(self._describe(f"loss is {float(loss)}"))
+            raise NonFiniteError(self._describe(f"loss is {float(loss)}") + SKIP_HINT)
         if self._loss_finite:
             self.log_dict(
                 {"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True
@@ -303,42 +249,21 @@ class DRoPETrajModule(LightningModule):
 
     # --- non-finite guard --------------------------------------------------------------------
     def _describe(self, what: str) -> str:
-        ids = ", ".join(self._step_ids) if self._step_ids else "?"
-        return (
-            f"non-finite training step {self.global_step}: {what} on the batch of scenarios "
-            f"[{ids}] "
-            f"(model.on_nonfinite=skip skips such steps instead)"
-        )
+        return describe_step(self.global_step, self._step_ids, what)
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """After backward (and the DDP all-reduce), before clipping and update: check finiteness."""
         grads = [(n, p.grad) for n, p in self.named_parameters() if p.grad is not None]
-        finite = self._loss_finite
         # fp16 AMP: the grad scaler itself skips steps with inf gradients and lowers its scale
         scaler = getattr(self.trainer.precision_plugin, "scaler", None)
-        if finite and grads and scaler is None:
-            norms = torch._foreach_norm([g for _, g in grads])
-            finite = bool(torch.isfinite(torch.stack(norms)).all())
-        if finite:
+        what = nonfinite_step(grads, self._loss_finite, check_gradients=scaler is None)
+        if what is None:
             return
-        if self._loss_finite:
-            bad = [n for n, g in grads if not bool(torch.isfinite(g).all())]
-            what = f"gradient of {bad[0]}" + (
-                f" (and {len(bad) - 1} more parameters)" if len(bad) > 1 else ""
-            )
-            what += " is not finite"
-        else:
-            what = "loss is not finite"
         if self.hparams.on_nonfinite == "fail":
-            raise NonFiniteError(self._describe(what))
+            raise NonFiniteError(self._describe(what) + SKIP_HINT)
         self.skipped_steps += 1
-        log.warning(
-            "skipped %s",
-            self._describe(what).removesuffix(
-                " (model.on_nonfinite=skip skips such steps instead)"
-            ),
-        )
-        raise _SkipStep
+        log.warning("skipped %s", self._describe(what))
+        raise SkipStep
 
     def optimizer_step(
         self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None
@@ -347,24 +272,13 @@ class DRoPETrajModule(LightningModule):
         state alone."""
         try:
             optimizer.step(closure=optimizer_closure)
-        except _SkipStep:
+        except SkipStep:
             optimizer.zero_grad(set_to_none=True)
         if self.hparams.on_nonfinite == "skip":
             self.log("train/skipped_steps", float(self.skipped_steps), batch_size=1)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        bad = [
-            k
-            for k, v in checkpoint["state_dict"].items()
-            if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
-        ]
-        if bad:
-            raise NonFiniteError(
-                "refusing to write a checkpoint at step "
-                f"{checkpoint.get('global_step', '?')}: parameter {bad[0]}"
-                + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
-                + " is not finite"
-            )
+        check_finite_checkpoint(checkpoint)
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
         checkpoint["attention_radii"] = self.net.attention_radii
         checkpoint.update(self.net.anchors)  # map_anchor, neighbour_anchor, lane_error
@@ -374,28 +288,9 @@ class DRoPETrajModule(LightningModule):
         self.skipped_steps = int(checkpoint.get("nonfinite_skipped_steps", 0))
 
     def check_checkpoint_settings(self, checkpoint: dict[str, Any], key: str) -> None:
-        """Refuse weights trained with another network setting than the configured one.
-
-        The attention radii are in no weight, so a state dict loads either way and would silently
-        compute something else; the anchor switches add weights, and a mismatch would fail with
-        a list of missing keys instead of its cause. Checkpoints from before a setting existed
-        were trained without it (no radii, no anchors).
-
-        Raises:
-            ConfigValueError: naming the ``model.net`` key, both values and the override to pass.
-        """
-        trained = {
-            **checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii)),
-            **{name: checkpoint.get(name, False) for name in self.net.anchors},
-        }
-        for name, value in {**self.net.attention_radii, **self.net.anchors}.items():
-            if trained.get(name) != value:
-                was = "null" if trained.get(name) is None else trained.get(name)
-                was = str(was).lower() if isinstance(was, bool) else was
-                raise ConfigValueError(
-                    f"{key}: the checkpoint was trained with model.net.{name}={was} but the config "
-                    f"has {value}; pass model.net.{name}={was}"
-                )
+        """Refuse weights trained with another network setting than the configured one
+        (:func:`~drope_traj.model.checkpoint_io.check_network_settings`)."""
+        check_network_settings(self.net, checkpoint, key)
 
     # --- evaluation --------------------------------------------------------------------------
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
@@ -428,7 +323,7 @@ class DRoPETrajModule(LightningModule):
     def _evaluate(
         self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool
     ) -> dict[str, Any]:
-        log_evaluation_loss(self, batch, stage, self._evaluation_loss(batch))
+        log_evaluation_loss(self, batch, stage, losses.evaluation_loss(self.net, batch))
         if not with_rollout:
             return {}
         result = self.simulate(
@@ -471,56 +366,34 @@ class DRoPETrajModule(LightningModule):
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ConfigValueError("the LR schedule needs a finite length: set trainer.max_steps")
-        scheduler = self.scheduler_factory(optimizer, **self._schedule_kwargs(int(total)))
+        scheduler = self.scheduler_factory(
+            optimizer, **schedule_kwargs(self.scheduler_factory, int(total))
+        )
         return {
             "optimizer": optimizer,
             "lr_scheduler": {"scheduler": scheduler, "interval": "step"},
         }
 
-    def _schedule_kwargs(self, total: int) -> dict[str, Any]:
-        kwargs: dict[str, Any] = {"total_steps": total}
-        pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
-        if pct_start is not None and float(pct_start * total) == 1.0:
-            # OneCycleLR divides by (pct_start * total - 1): a one-step warm-up is a 0/0 in torch.
-            kwargs["pct_start"] = 2.0 / total
-        return kwargs
-
     def on_train_start(self) -> None:
-        """Extend a restored step schedule to this run's length (resume, larger ``max_steps``).
-
-        Lightning restores the scheduler's state, ``total_steps`` included, after
-        :meth:`configure_optimizers`; a one-cycle schedule of the old run would then fail at its old
-        end ("Tried to step N times"). When the restored ``total_steps`` differs from this run's
-        total, the scheduler is rebuilt for the new total and moved to the restored step: from there
-        on the learning rate is the one a run planned with the new ``max_steps`` would have had.
-        A run resumed with the same ``max_steps`` keeps its restored scheduler untouched (bitwise
-        resume). Restarting the schedule instead (a new warm-up) would need a weights-only load,
-        which the train app does not offer yet.
-        """
+        """Extend a restored step schedule to this run's length (resume, larger ``max_steps``):
+        from the restored step on, the learning rate is the one a run planned with the new
+        ``max_steps`` would have had (:func:`~drope_traj.model.schedule.extended_schedule`)."""
         if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
             return
         total = int(self.trainer.estimated_stepping_batches)
         config = self.trainer.lr_scheduler_configs[0]
         old = config.scheduler
-        old_total = getattr(old, "total_steps", None)
-        if old_total is None or old_total == total:
+        new = extended_schedule(old, self.scheduler_factory, total)
+        if new is None:
             return
-        done = int(old.last_epoch)
-        if done > total:
-            raise ConfigValueError(
-                f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
-                f"set trainer.max_steps to at least {done}"
-            )
-        new = self.scheduler_factory(old.optimizer, **self._schedule_kwargs(total))
-        new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
-        new.step()  # sets every group's lr to the new schedule's value at step ``done``
         config.scheduler = new
+        done = int(old.last_epoch)
         log.info(
             "resumed at step %d with a schedule of %d steps (the checkpoint's had %d): "
             "rebuilt it for %d steps and continued at step %d, lr %s",
             done,
             total,
-            old_total,
+            old.total_steps,
             total,
             done,
             [f"{g['lr']:.3g}" for g in new.optimizer.param_groups],
