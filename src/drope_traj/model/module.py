@@ -10,63 +10,52 @@ WOSAC's own minADE (10 Hz, best whole rollout: ``wosac_minADE``) and the same me
 constant-velocity and logged-future references with the gap the model closes between them.
 Testing rolls out every batch.
 
-This module only orchestrates: the network is ``drope_traj.nn.network``, the rollout
-``drope_traj.model.rollout``, the metrics ``drope_traj.metrics``.
+This module only orchestrates: the network is ``drope_traj.nn.network``, the losses
+``drope_traj.model.losses``, the rollout ``drope_traj.model.rollout``, what evaluation scores and
+logs ``drope_traj.model.evaluation`` (the metrics ``drope_traj.metrics``), the non-finite guard
+``drope_traj.model.nonfinite`` and the LR schedule ``drope_traj.model.schedule``.
 
 Shapes: B scenes, A agents, T steps, R rollouts, V actions.
 """
 
 from __future__ import annotations
 
-import copy
-import hashlib
 import logging
 import math
 from collections.abc import Callable
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from lightning import LightningModule
 from torch import nn
 
-from drope_traj.core.errors import ConfigValueError, DataError
-from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_NUM_STEPS
+from drope_traj.core.errors import ConfigValueError
 from drope_traj.data.batch import SceneBatch
 from drope_traj.kinematics import ActionSpace
-from drope_traj.metrics import MinADE, bucket_scores
-from drope_traj.metrics.keys import METRIC_FIELDS, PER_SCENARIO_FIELDS
-from drope_traj.metrics.reference import ScoreCache, gap_closed_table
-from drope_traj.model.baselines import constant_velocity
-from drope_traj.model.closed_loop import ClosedLoopTraining, closed_loop_targets
-from drope_traj.model.conversion import logged_scenarios, to_scenario_rollouts
-from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents, moving_vehicles
-from drope_traj.model.lane_offset import LaneOffset, OwnLaneOffset, drifting_candidates
+from drope_traj.model import losses
+from drope_traj.model.checkpoint_io import check_network_settings
+from drope_traj.model.closed_loop import ClosedLoopTraining
+from drope_traj.model.evaluation import RolloutScores, log_evaluation_loss
+from drope_traj.model.inputs import agent_inputs, map_inputs, moving_agents
+from drope_traj.model.nonfinite import (
+    NONFINITE_POLICIES,
+    SKIP_HINT,
+    NonFiniteError,
+    SkipStep,
+    check_finite_checkpoint,
+    describe_step,
+    nonfinite_step,
+)
 from drope_traj.model.recovery import HeadingRecovery, LateralRecovery, perturb_lateral
 from drope_traj.model.rollout import RolloutResult, rollout
 from drope_traj.model.sampling import Sampler
-from drope_traj.nn.map_anchor import MapPoints
+from drope_traj.model.schedule import SchedulerFactory, extended_schedule, schedule_kwargs
 from drope_traj.nn.network import DRoPETraj
-from drope_traj.womd.rollouts import logged_rollouts
 
 log = logging.getLogger(__name__)
 
 #: Builds the optimizer from parameter groups (``_partial_: true`` in the config).
 OptimizerFactory = Callable[..., torch.optim.Optimizer]
-#: What a non-finite training step does (``on_nonfinite``).
-NONFINITE_POLICIES = ("fail", "skip")
-
-
-class NonFiniteError(DataError, RuntimeError):
-    """A training step's loss or gradient, or a parameter about to be saved, is not finite."""
-
-
-class _SkipStep(Exception):
-    """Raised inside the optimizer's closure to skip the update (caught in ``optimizer_step``)."""
-
-
-#: Builds the LR scheduler as ``scheduler(optimizer, total_steps=...)``.
-SchedulerFactory = Callable[..., torch.optim.lr_scheduler.LRScheduler]
 
 
 class DRoPETrajModule(LightningModule):
@@ -183,39 +172,19 @@ class DRoPETrajModule(LightningModule):
         self.net, self.action_space = net, action_space
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.sampler = sampler if sampler is not None else Sampler()
-        self.realism = realism
         self.closed_loop = closed_loop
         self.recovery = recovery
-        # Floor and ceiling on the same scenes; their scores depend on no weight.
-        self.realism_cv = copy.deepcopy(realism) if realism is not None else None
-        self.realism_log = copy.deepcopy(realism) if realism is not None else None
-        self.reference_cache = ScoreCache(reference_cache)
-        space_id = hashlib.sha1(repr(action_space).encode()).hexdigest()[:12]
-        self._cv_tag = f"cv-{space_id}"
-        self.min_ade = nn.ModuleDict(
-            {f"{s}_{k}": MinADE() for s in ("val", "test") for k in ("model", "cv")}
-        )
-        #: Lateral drift from the lane of moving scored vehicles: the model, CV and the log.
-        self.lane_offset = nn.ModuleDict(
-            {f"{s}_{k}": LaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
-        )
-        #: Distance from the lane of the agent's own logged position: does not saturate.
-        self.own_lane_offset = nn.ModuleDict(
-            {f"{s}_{k}": OwnLaneOffset() for s in ("val", "test") for k in ("model", "cv", "log")}
-        )
+        self.scores = RolloutScores(action_space, num_eval_rollouts, realism, reference_cache)
         self.skipped_steps = (
             0  # non-finite steps skipped (on_nonfinite="skip"), kept in checkpoints
         )
         self._step_ids: list[str] = []  # scenario ids of the current training batch
-        #: Per-scenario scores of the last realism epoch of each stage (``_per_scenario_rows``).
-        self.per_scenario: dict[str, list[dict[str, Any]]] = {}
         self._loss_finite = True
 
     # --- training ----------------------------------------------------------------------------
     def forward(self, batch: SceneBatch) -> torch.Tensor:
         """Teacher-forced logits ``[B, A, T - 1, V]`` for steps 0..T-2."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        return self.net(agent_inputs(batch, steps), map_inputs(batch))
+        return self.net(agent_inputs(batch, losses.PREDICTED_STEPS), map_inputs(batch))
 
     def loss(
         self, batch: SceneBatch, weight: torch.Tensor | None = None, smoothing: float = 0.0
@@ -223,66 +192,16 @@ class DRoPETrajModule(LightningModule):
         """Masked cross-entropy and top-1 accuracy of next-action prediction (teacher forcing);
         ``weight [B, A, T]`` (optional) weighs each token's cross-entropy in the mean,
         ``smoothing`` is the label smoothing of the targets."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
-        known = self._labelled(labels, batch)  # [B, A, T - 1]
-        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
-        w = None if weight is None else weight[:, :, steps][known]  # [N]
-        return self._cross_entropy(logits, labels[known], w, smoothing)
+        return losses.teacher_forced_loss(self.net, batch, weight, smoothing)
 
     def closed_loop_loss(
         self, batch: SceneBatch, smoothing: float = 0.0
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Loss and accuracy on closed-loop tokens and labels (``closed_loop``), and the drift;
         ``smoothing`` as in :meth:`loss`."""
-        targets = closed_loop_targets(self.net, batch, self.action_space, self.closed_loop)
-        known = self._labelled(targets.labels, batch)  # [B, A, T - 1]
-        logits = self.net(targets.agents, map_inputs(batch), select=known)  # [N, V]
-        ce, acc = self._cross_entropy(logits, targets.labels[known], None, smoothing)
-        return ce, acc, targets.drift
-
-    def _evaluation_loss(
-        self, batch: SceneBatch
-    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, int] | None]:
-        """Teacher-forced loss and accuracy over every labelled token, and ``(loss, tokens)`` over
-        the tokens of moving vehicles alone (None when the batch holds none): model selection
-        should not be blind to the few tokens that drive."""
-        steps = slice(0, TOKEN_NUM_STEPS - 1)
-        labels = batch.action[:, :, steps].masked_fill(~batch.agent_mask[:, :, None], -1)
-        known = self._labelled(labels, batch)  # [B, A, T - 1]
-        logits = self.net(agent_inputs(batch, steps), map_inputs(batch), select=known)  # [N, V]
-        ce = F.cross_entropy(logits.float(), labels[known], reduction="none")  # [N]
-        acc = (logits.argmax(-1) == labels[known]).float().mean()
-        moving = moving_vehicles(batch)[:, :, None].expand_as(known)[known]  # [N]
-        count = int(moving.sum())
-        return ce.mean(), acc, ((ce * moving).sum() / count, count) if count else None
-
-    @staticmethod
-    def _labelled(labels: torch.Tensor, batch: SceneBatch) -> torch.Tensor:
-        """Tokens with an action label (``labels >= 0``); a batch without any is an error."""
-        known = labels >= 0
-        if not bool(known.any()):
-            raise ValueError(f"batch of scenarios {batch.scenario_id} holds no action label")
-        return known
-
-    @staticmethod
-    def _cross_entropy(
-        logits: torch.Tensor,
-        labels: torch.Tensor,
-        weight: torch.Tensor | None = None,
-        smoothing: float = 0.0,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean (``weight [N]``-weighted, ``smoothing``-smoothed) cross-entropy and top-1
-        accuracy of ``logits [N, V]`` against ``labels [N]``."""
-        if weight is None:
-            loss = F.cross_entropy(logits.float(), labels, label_smoothing=smoothing)
-        else:
-            ce = F.cross_entropy(
-                logits.float(), labels, reduction="none", label_smoothing=smoothing
-            )  # [N]
-            loss = (ce * weight).sum() / weight.sum()
-        acc = (logits.detach().argmax(-1) == labels).float().mean()
-        return loss, acc
+        return losses.closed_loop_loss(
+            self.net, batch, self.action_space, self.closed_loop, smoothing
+        )
 
     def training_step(self, batch: SceneBatch, batch_idx: int) -> torch.Tensor:
         extra = {}
@@ -305,7 +224,7 @@ class DRoPETrajModule(LightningModule):
         self._step_ids = list(batch.scenario_id)
         self._loss_finite = bool(torch.isfinite(loss))
         if not self._loss_finite and self.hparams.on_nonfinite == "fail":
-            raise NonFiniteError(self._describe(f"loss is {float(loss)}"))
+            raise NonFiniteError(self._describe(f"loss is {float(loss)}") + SKIP_HINT)
         if self._loss_finite:
             self.log_dict(
                 {"train/loss": loss, "train/acc": acc}, batch_size=batch.batch_size, prog_bar=True
@@ -330,42 +249,21 @@ class DRoPETrajModule(LightningModule):
 
     # --- non-finite guard --------------------------------------------------------------------
     def _describe(self, what: str) -> str:
-        ids = ", ".join(self._step_ids) if self._step_ids else "?"
-        return (
-            f"non-finite training step {self.global_step}: {what} on the batch of scenarios "
-            f"[{ids}] "
-            f"(model.on_nonfinite=skip skips such steps instead)"
-        )
+        return describe_step(self.global_step, self._step_ids, what)
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         """After backward (and the DDP all-reduce), before clipping and update: check finiteness."""
         grads = [(n, p.grad) for n, p in self.named_parameters() if p.grad is not None]
-        finite = self._loss_finite
         # fp16 AMP: the grad scaler itself skips steps with inf gradients and lowers its scale
         scaler = getattr(self.trainer.precision_plugin, "scaler", None)
-        if finite and grads and scaler is None:
-            norms = torch._foreach_norm([g for _, g in grads])
-            finite = bool(torch.isfinite(torch.stack(norms)).all())
-        if finite:
+        what = nonfinite_step(grads, self._loss_finite, check_gradients=scaler is None)
+        if what is None:
             return
-        if self._loss_finite:
-            bad = [n for n, g in grads if not bool(torch.isfinite(g).all())]
-            what = f"gradient of {bad[0]}" + (
-                f" (and {len(bad) - 1} more parameters)" if len(bad) > 1 else ""
-            )
-            what += " is not finite"
-        else:
-            what = "loss is not finite"
         if self.hparams.on_nonfinite == "fail":
-            raise NonFiniteError(self._describe(what))
+            raise NonFiniteError(self._describe(what) + SKIP_HINT)
         self.skipped_steps += 1
-        log.warning(
-            "skipped %s",
-            self._describe(what).removesuffix(
-                " (model.on_nonfinite=skip skips such steps instead)"
-            ),
-        )
-        raise _SkipStep
+        log.warning("skipped %s", self._describe(what))
+        raise SkipStep
 
     def optimizer_step(
         self, epoch: int, batch_idx: int, optimizer: Any, optimizer_closure: Any = None
@@ -374,24 +272,13 @@ class DRoPETrajModule(LightningModule):
         state alone."""
         try:
             optimizer.step(closure=optimizer_closure)
-        except _SkipStep:
+        except SkipStep:
             optimizer.zero_grad(set_to_none=True)
         if self.hparams.on_nonfinite == "skip":
             self.log("train/skipped_steps", float(self.skipped_steps), batch_size=1)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        bad = [
-            k
-            for k, v in checkpoint["state_dict"].items()
-            if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
-        ]
-        if bad:
-            raise NonFiniteError(
-                "refusing to write a checkpoint at step "
-                f"{checkpoint.get('global_step', '?')}: parameter {bad[0]}"
-                + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
-                + " is not finite"
-            )
+        check_finite_checkpoint(checkpoint)
         checkpoint["nonfinite_skipped_steps"] = self.skipped_steps
         checkpoint["attention_radii"] = self.net.attention_radii
         checkpoint.update(self.net.anchors)  # map_anchor, neighbour_anchor, lane_error
@@ -401,28 +288,9 @@ class DRoPETrajModule(LightningModule):
         self.skipped_steps = int(checkpoint.get("nonfinite_skipped_steps", 0))
 
     def check_checkpoint_settings(self, checkpoint: dict[str, Any], key: str) -> None:
-        """Refuse weights trained with another network setting than the configured one.
-
-        The attention radii are in no weight, so a state dict loads either way and would silently
-        compute something else; the anchor switches add weights, and a mismatch would fail with
-        a list of missing keys instead of its cause. Checkpoints from before a setting existed
-        were trained without it (no radii, no anchors).
-
-        Raises:
-            ConfigValueError: naming the ``model.net`` key, both values and the override to pass.
-        """
-        trained = {
-            **checkpoint.get("attention_radii", dict.fromkeys(self.net.attention_radii)),
-            **{name: checkpoint.get(name, False) for name in self.net.anchors},
-        }
-        for name, value in {**self.net.attention_radii, **self.net.anchors}.items():
-            if trained.get(name) != value:
-                was = "null" if trained.get(name) is None else trained.get(name)
-                was = str(was).lower() if isinstance(was, bool) else was
-                raise ConfigValueError(
-                    f"{key}: the checkpoint was trained with model.net.{name}={was} but the config "
-                    f"has {value}; pass model.net.{name}={was}"
-                )
+        """Refuse weights trained with another network setting than the configured one
+        (:func:`~drope_traj.model.checkpoint_io.check_network_settings`)."""
+        check_network_settings(self.net, checkpoint, key)
 
     # --- evaluation --------------------------------------------------------------------------
     def simulate(self, batch: SceneBatch, num_rollouts: int, seed: int) -> RolloutResult:
@@ -455,55 +323,13 @@ class DRoPETrajModule(LightningModule):
     def _evaluate(
         self, batch: SceneBatch, batch_idx: int, stage: str, with_rollout: bool
     ) -> dict[str, Any]:
-        loss, acc, moving = self._evaluation_loss(batch)
-        self.log_dict(
-            {f"{stage}/loss": loss, f"{stage}/acc": acc},
-            batch_size=batch.batch_size,
-            sync_dist=True,
-        )
-        if moving is not None:  # weighted by their token count, not by the batch's scenes
-            self.log(f"{stage}/moving_loss", moving[0], batch_size=int(moving[1]), sync_dist=True)
+        log_evaluation_loss(self, batch, stage, losses.evaluation_loss(self.net, batch))
         if not with_rollout:
             return {}
         result = self.simulate(
             batch, self.hparams.num_eval_rollouts, self.hparams.rollout_seed + batch_idx
         )
-        cv = constant_velocity(batch, self.action_space)
-        future = slice(TOKEN_CURRENT_STEP + 1, TOKEN_NUM_STEPS)
-        target, valid = (
-            batch.agent_log_pos[:, :, future],
-            batch.agent_valid[:, :, future],
-        )  # [B, A, S, 2], [B, A, S]
-        scored = batch.agent_eval_mask & result.sim_mask  # [B, A]
-        for name, res in (("model", result), ("cv", cv)):
-            metric = self.min_ade[f"{stage}_{name}"]
-            metric.update(res.pos, target, valid, scored)
-            key = f"{stage}/agent_minADE" if name == "model" else f"{stage}/cv_agent_minADE"
-            self.log(key, metric, batch_size=batch.batch_size)
-        drifting = drifting_candidates(batch) & result.sim_mask  # [B, A]
-        lanes = MapPoints.from_map_inputs(map_inputs(batch))
-        for name, res in (("model", result), ("cv", cv)):
-            self.lane_offset[f"{stage}_{name}"].update(
-                res.state[..., :2], res.state[..., 2], drifting, lanes
-            )
-        log_heading = batch.agent_log_heading[:, :, future]  # [B, A, S]
-        self.lane_offset[f"{stage}_log"].update(
-            target[:, None], log_heading[:, None], drifting, lanes, valid
-        )
-        for name, pos in (("model", result.pos), ("cv", cv.pos), ("log", target[:, None])):
-            self.own_lane_offset[f"{stage}_{name}"].update(
-                pos, drifting, lanes, batch.map_feature, target, log_heading, valid
-            )
-        if self.realism is not None:
-            scenarios = logged_scenarios(batch)
-            r = self.hparams.num_eval_rollouts
-            self.realism.update(scenarios, to_scenario_rollouts(batch, result, self.action_space))
-            cv_rollouts = [
-                ro.repeat(r) for ro in to_scenario_rollouts(batch, cv, self.action_space)
-            ]
-            self.realism_cv.update(scenarios, cv_rollouts, self.reference_cache, self._cv_tag)
-            logged = [logged_rollouts(sc, r) for sc in scenarios]
-            self.realism_log.update(scenarios, logged, self.reference_cache, "log")
+        self.scores.update(self, batch, result, stage)
         return {"rollout": result}
 
     def validation_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
@@ -512,80 +338,16 @@ class DRoPETrajModule(LightningModule):
     def test_step(self, batch: SceneBatch, batch_idx: int) -> dict[str, Any]:
         return self._evaluate(batch, batch_idx, "test", True)
 
-    def _log_realism(self, stage: str) -> None:
-        if self.realism is None or not self.realism.update_count:
-            return
-        model = {k: float(v) for k, v in self.realism.compute().items()}
-        cv = {k: float(v) for k, v in self.realism_cv.compute().items()}
-        logged = {k: float(v) for k, v in self.realism_log.compute().items()}
-        values = {f"{stage}/{k}": v for k, v in model.items()}
-        values[f"{stage}/wosac_minADE"] = model["min_average_displacement_error"]
-        values.update({f"{stage}/cv/{k}": v for k, v in cv.items()})
-        values.update({f"{stage}/log/{k}": v for k, v in logged.items()})
-        values.update(
-            {f"{stage}/gap_closed/{k}": v for k, v in gap_closed_table(model, cv, logged).items()}
-        )
-        self.log_dict(values, sync_dist=False)
-        self.per_scenario[stage] = self._per_scenario_rows()
-        for metric in (self.realism, self.realism_cv, self.realism_log):
-            metric.reset()
-        if self.trainer.is_global_zero:
-            self.reference_cache.flush()
-
-    def _per_scenario_rows(self) -> list[dict[str, Any]]:
-        """One row per scored scenario: the model's, constant velocity's and the log's scores
-        (meta-metric, WOSAC minADE, collision / off-road rates, the three buckets), for spreads
-        and paired tests."""
-        ids, model = self.realism.per_scenario()
-        columns = {name: i for i, name in enumerate(METRIC_FIELDS)}
-        tables = {
-            "": model,
-            "cv_": self.realism_cv.per_scenario()[1],
-            "log_": self.realism_log.per_scenario()[1],
-        }
-        columns_of = {
-            prefix: {
-                **{name: scores[:, columns[name]] for name in PER_SCENARIO_FIELDS},
-                **bucket_scores(
-                    {name: scores[:, i] for name, i in columns.items()}, self.realism.config
-                ),
-            }
-            for prefix, scores in tables.items()
-        }
-        rows = []
-        for n, scenario_id in enumerate(ids):
-            row: dict[str, Any] = {"scenario_id": scenario_id}
-            for prefix, values in columns_of.items():
-                row.update({prefix + name: float(v[n]) for name, v in values.items()})
-            rows.append(row)
-        return rows
-
-    def _log_lane_offset(self, stage: str) -> None:
-        """``<stage>/lane_offset_<h>s`` and ``<stage>/own_lane_offset_<h>s`` for the model,
-        ``/cv/`` and ``/log/`` (metres)."""
-        values = {}
-        for key, metrics in (
-            ("lane_offset", self.lane_offset),
-            ("own_lane_offset", self.own_lane_offset),
-        ):
-            for name, prefix in (("model", ""), ("cv", "cv/"), ("log", "log/")):
-                metric = metrics[f"{stage}_{name}"]
-                if metric.update_count:  # as for realism: only epochs with rollouts
-                    curve = metric.compute()  # synced; NaN at a step no agent reached
-                    for h, v in metric.at_horizons(curve).items():
-                        if math.isfinite(v):
-                            values[f"{stage}/{prefix}{key}_{h}"] = v
-                metric.reset()
-        if values:
-            self.log_dict(values, sync_dist=False)
-
     def on_validation_epoch_end(self) -> None:
-        self._log_realism("val")
-        self._log_lane_offset("val")
+        self.scores.log_epoch(self, "val")
 
     def on_test_epoch_end(self) -> None:
-        self._log_realism("test")
-        self._log_lane_offset("test")
+        self.scores.log_epoch(self, "test")
+
+    @property
+    def per_scenario(self) -> dict[str, list[dict[str, Any]]]:
+        """Per-scenario scores of the last realism epoch of each stage (``per_scenario.csv``)."""
+        return self.scores.per_scenario
 
     # --- optimisation ------------------------------------------------------------------------
     def configure_optimizers(self) -> dict[str, Any]:
@@ -604,56 +366,34 @@ class DRoPETrajModule(LightningModule):
         total = self.trainer.estimated_stepping_batches
         if total == float("inf"):
             raise ConfigValueError("the LR schedule needs a finite length: set trainer.max_steps")
-        scheduler = self.scheduler_factory(optimizer, **self._schedule_kwargs(int(total)))
+        scheduler = self.scheduler_factory(
+            optimizer, **schedule_kwargs(self.scheduler_factory, int(total))
+        )
         return {
             "optimizer": optimizer,
             "lr_scheduler": {"scheduler": scheduler, "interval": "step"},
         }
 
-    def _schedule_kwargs(self, total: int) -> dict[str, Any]:
-        kwargs: dict[str, Any] = {"total_steps": total}
-        pct_start = getattr(self.scheduler_factory, "keywords", {}).get("pct_start")
-        if pct_start is not None and float(pct_start * total) == 1.0:
-            # OneCycleLR divides by (pct_start * total - 1): a one-step warm-up is a 0/0 in torch.
-            kwargs["pct_start"] = 2.0 / total
-        return kwargs
-
     def on_train_start(self) -> None:
-        """Extend a restored step schedule to this run's length (resume, larger ``max_steps``).
-
-        Lightning restores the scheduler's state, ``total_steps`` included, after
-        :meth:`configure_optimizers`; a one-cycle schedule of the old run would then fail at its old
-        end ("Tried to step N times"). When the restored ``total_steps`` differs from this run's
-        total, the scheduler is rebuilt for the new total and moved to the restored step: from there
-        on the learning rate is the one a run planned with the new ``max_steps`` would have had.
-        A run resumed with the same ``max_steps`` keeps its restored scheduler untouched (bitwise
-        resume). Restarting the schedule instead (a new warm-up) would need a weights-only load,
-        which the train app does not offer yet.
-        """
+        """Extend a restored step schedule to this run's length (resume, larger ``max_steps``):
+        from the restored step on, the learning rate is the one a run planned with the new
+        ``max_steps`` would have had (:func:`~drope_traj.model.schedule.extended_schedule`)."""
         if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
             return
         total = int(self.trainer.estimated_stepping_batches)
         config = self.trainer.lr_scheduler_configs[0]
         old = config.scheduler
-        old_total = getattr(old, "total_steps", None)
-        if old_total is None or old_total == total:
+        new = extended_schedule(old, self.scheduler_factory, total)
+        if new is None:
             return
-        done = int(old.last_epoch)
-        if done > total:
-            raise ConfigValueError(
-                f"the checkpoint has done {done} scheduler steps, more than this run's {total}: "
-                f"set trainer.max_steps to at least {done}"
-            )
-        new = self.scheduler_factory(old.optimizer, **self._schedule_kwargs(total))
-        new.last_epoch, new._step_count = done - 1, max(int(getattr(old, "_step_count", 1)), 2)
-        new.step()  # sets every group's lr to the new schedule's value at step ``done``
         config.scheduler = new
+        done = int(old.last_epoch)
         log.info(
             "resumed at step %d with a schedule of %d steps (the checkpoint's had %d): "
             "rebuilt it for %d steps and continued at step %d, lr %s",
             done,
             total,
-            old_total,
+            old.total_steps,
             total,
             done,
             [f"{g['lr']:.3g}" for g in new.optimizer.param_groups],
