@@ -7,9 +7,8 @@ GIF, and optionally a WOSAC submission. Example::
 
     drope-eval experiment=quickstart ckpt_path=logs/quickstart/runs/<run>/checkpoints/last.ckpt
 
-Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with.
-A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see
-``drope_traj.core.errors``.
+Pass the same ``experiment`` / ``model`` / ``data`` overrides the checkpoint was trained with;
+one-line errors and exit codes as every app's (``drope_traj.core.errors``).
 """
 
 from __future__ import annotations

@@ -8,9 +8,8 @@ Thin app: compose, check, instantiate, call ``Trainer.fit``, return the metrics.
     drope-train experiment=converge_closed_loop \\
         init_from=<teacher-forced run>/checkpoints/curve/step_001000.ckpt
 
-See ``conf/train.yaml`` for the groups and ``drope_traj.apps.config`` for the start-up checks.
-A user error prints one line and exits 64 (usage), 65 (data) or 74 (I/O); see
-``drope_traj.core.errors``.
+See ``conf/train.yaml`` for the groups, ``drope_traj.apps.config`` for the start-up checks and
+``drope_traj.core.errors`` for the one-line errors and exit codes.
 """
 
 from __future__ import annotations
