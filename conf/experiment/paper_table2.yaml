@@ -16,8 +16,14 @@
 #   for s in train val test; do drope-preprocess "input=data/converge/generated/$s/*.tfrecord*" \
 #     output_dir=data/converge_paper/processed/$s num_workers=2 scene.max_map_tokens=256; done
 #   drope-train experiment=paper_table2                    # all 9 jobs, one after the other
-#   drope-train experiment=paper_table2 'hydra.sweeper.params.model/net/attention=rpe' \
-#     hydra.sweeper.params.seed=0                          # one job
+#   drope-train experiment=paper_table2 hydra.mode=RUN model/net/attention=rpe seed=0 \
+#     hydra.run.dir=logs/paper_table2/rpe_s0               # one job
+# Each job is scored at the end of its schedule (last.ckpt, step 600), as the project's table is,
+# on the 64 test scenes x 32 rollouts, then again in a random frame (the frame test):
+#   drope-eval experiment=paper_table2 hydra.mode=RUN model/net/attention=rpe seed=0 \
+#     ckpt_path=logs/paper_table2/rpe_s0/checkpoints/last.ckpt split=test \
+#     model.num_eval_rollouts=32 trainer.limit_test_batches=8 [model.random_frame_shift=1000]
+# and collected into results/table2_paper/runs/<variant>_s<seed>/ for drope-bench table2.
 defaults:
   - override /data: generated
   - override /model: head_by_head      # the backbone; the sweep swaps model/net/attention
@@ -26,7 +32,7 @@ defaults:
 
 task_name: paper_table2
 tags: [paper, table2]
-test: true                             # score the best checkpoint (val/loss) on the test split
+test: false                            # every job is scored by drope-eval (below), not in training
 
 paths:
   data_dir: ${paths.root_dir}/data/converge_paper

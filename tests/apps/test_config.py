@@ -62,9 +62,10 @@ def test_every_experiment_composes(compose_cfg, experiment: str) -> None:
         hydra.utils.instantiate(cfg.trainer, logger=False)
 
 
-@pytest.mark.parametrize("experiment", ["converge", "converge_closed_loop"])
-def test_learning_curve_experiments_compose_for_eval_too(compose_cfg, experiment: str) -> None:
-    """The learning curve scores a run's checkpoints with drope-eval and the run's own overrides."""
+@pytest.mark.parametrize("experiment", EXPERIMENTS)
+def test_every_experiment_composes_for_eval_too(compose_cfg, experiment: str) -> None:
+    """A run's checkpoints are scored with drope-eval and the run's own overrides (the learning
+    curve, the Table 2 jobs): every experiment composes for drope-eval as for drope-train."""
     cfg = compose_cfg("eval", [f"experiment={experiment}", "ckpt_path=some.ckpt"])
     validate_targets(cfg)
 

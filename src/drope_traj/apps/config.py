@@ -89,10 +89,12 @@ class EvalConfig:
     model: Any = None
     trainer: Any = None
     logger: Any = None
-    # Training callbacks and the weights a fine-tuning experiment starts from (init_from);
-    # drope-eval ignores them, so that one experiment composes for both apps.
+    # Training callbacks, the weights a fine-tuning experiment starts from (init_from) and
+    # whether drope-train tests after fitting (test); drope-eval ignores them, so that one
+    # experiment composes for both apps.
     callbacks: Any = None
     init_from: str | None = None
+    test: bool = False
     paths: PathsConfig = field(default_factory=PathsConfig)
     extras: ExtrasConfig = field(default_factory=ExtrasConfig)
 
