@@ -109,7 +109,7 @@ def test_wheel_installed_in_a_fresh_venv_runs_the_apps_from_any_folder(tmp_path:
         )  # fmt: skip
     )
     assert where["file"].startswith(str(venv)) and not where["checkout"]
-    assert Path(where["conf"]) == Path(where["file"]).parent / "conf"
+    assert Path(where["conf"]) == Path(where["file"]).parents[1] / "conf"  # drope_traj/conf
     assert (Path(where["conf"]) / "callbacks" / "progress_log.yaml").is_file()
     assert Path(where["root"]) == work
 
