@@ -68,3 +68,13 @@ def test_table_marks_equivalence_mde_and_holm(tmp_path: Path) -> None:
         in text
     )
     assert "resolved (Holm)" in text and "| MDE |" in text
+
+
+def test_one_reference_seed_judges_no_equivalence(tmp_path: Path) -> None:
+    _job(tmp_path, "head_by_head_s0", "head_by_head", 0, {"metametric": 0.70}, noise=0.002)
+    _job(tmp_path, "intra_head_s0", "intra_head", 0, {"metametric": 0.701}, noise=0.002)
+    jobs = table2.load_jobs(tmp_path)
+    paired = table2.reference_rows(jobs)
+    assert all(r["equivalent"] is None for r in paired)
+    (line,) = table2.equivalence_lines(paired)
+    assert "not judged" in line and "one seed" in line

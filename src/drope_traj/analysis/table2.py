@@ -213,7 +213,10 @@ def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> l
                     # the smallest true difference this comparison finds 80 % of the time
                     "mde": (Z_95 + Z_POWER) * half / Z_95,
                     "margin": margin,
-                    "equivalent": abs(delta) + Z_90 * half / Z_95 <= margin,
+                    # a claim of sameness needs the seed spread in the interval: >= 2 ref seeds
+                    "equivalent": (
+                        abs(delta) + Z_90 * half / Z_95 <= margin if len(ref) > 1 else None
+                    ),
                     "paper_gap": paper,
                     "paper_inside": abs(paper - delta) <= half if math.isfinite(paper) else None,
                 }
@@ -301,14 +304,23 @@ def holm(p_values: Sequence[float], alpha: float) -> list[bool]:
     return rejected
 
 
+def _verdict(value: bool | None) -> str:
+    return {None: "—", True: "yes", False: "no"}[value]
+
+
 def equivalence_lines(paired: Sequence[dict]) -> list[str]:
     """One sentence per variant: where it is equivalent to the reference, where it differs."""
+    if paired and all(r["equivalent"] is None for r in paired):
+        return [
+            f"Equivalence is not judged: `{REFERENCE_VARIANT}` has one seed, so the intervals "
+            "hold scene noise only and say nothing of how much a second seed would move."
+        ]
     lines = []
     for variant in dict.fromkeys(r["variant"] for r in paired):
         mine = [r for r in paired if r["variant"] == variant]
         same = [f"{r['metric']} (±{_f(r['margin'], 2)})" for r in mine if r["equivalent"]]
         differs = [f"{r['metric']} ({r['delta']:+.4f})" for r in mine if r["resolved"]]
-        open_ = [r["metric"] for r in mine if not r["equivalent"] and not r["resolved"]]
+        open_ = [r["metric"] for r in mine if r["equivalent"] is False and not r["resolved"]]
         text = f"- `{variant}` against `{REFERENCE_VARIANT}`:"
         text += " equivalent within " + ", ".join(same) + ";" if same else ""
         text += " different in " + ", ".join(differs) + ";" if differs else ""
@@ -379,7 +391,7 @@ def markdown(
                 f"| `{r['variant']}` | {r['metric']} | {r['seeds']} ({r['reference_seeds']}) "
                 f"| {r['delta']:+.4f} ± {r['half_width']:.4f} | {_f(r['sigma_seed'])} "
                 f"| {'yes' if r['resolved'] else 'no'} | {_f(r['mde'])} "
-                f"| {'yes' if r['equivalent'] else 'no'} (±{_f(r['margin'], 2)}) "
+                f"| {_verdict(r['equivalent'])} (±{_f(r['margin'], 2)}) "
                 f"| {_f(r['paper_gap'])} | {inside} |"
             )
         lines += ["", *equivalence_lines(paired)]
