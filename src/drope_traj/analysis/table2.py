@@ -455,6 +455,9 @@ def plot(variants: list[dict], paired: list[dict], frame: list[dict], path: Path
             capsize=4,
         )
         ax.axhline(0.0, color="0.5", lw=0.8)
+        margin = EQUIVALENCE_MARGINS[META]
+        ax.axhspan(-margin, margin, color="C2", alpha=0.12, label=f"equivalence ±{margin:g}")
+        ax.legend(fontsize=7)
         ax.set_title(title)
     for ax in axes:
         ax.tick_params(axis="x", labelrotation=30, labelsize=8)
