@@ -630,12 +630,8 @@ def tiny_net(space: ActionSpace, **overrides) -> DRoPETraj:
 # ------------------------------------------------------------------------------------------------
 
 
-#: Small nets, short warm-up, few scenes: the whole dataset takes a few seconds per shard.
-TINY_GENERATE = [
-    "num_scenes=6",
-    "scenes_per_shard=4",
-    "seed=7",
-    "workers=2",
+#: Small SUMO nets and a short warm-up (generate.yaml overrides; the wheel test uses them too).
+TINY_SUMO = [
     "network.families=[grid,spider]",
     "network.family_weights=[0.6,0.4]",
     "network.grid_junctions=[3,4]",
@@ -646,6 +642,8 @@ TINY_GENERATE = [
     "scenes.warmup_s=100",
     "scenes.max_sdcs_per_window=3",
 ]
+#: Small nets, short warm-up, few scenes: the whole dataset takes a few seconds per shard.
+TINY_GENERATE = ["num_scenes=6", "scenes_per_shard=4", "seed=7", "workers=2", *TINY_SUMO]
 
 
 def tiny_generate_config(output_dir: Path, overrides: list[str] | None = None) -> GenerateConfig:

@@ -21,8 +21,9 @@ from pathlib import Path
 import pytest
 
 from drope_traj.core.paths import PROJECT_ROOT
+from tests.factories import TINY_SUMO
 
-#: Small SUMO nets and few scenes (tests/factories.py's TINY_GENERATE), one shard per split.
+#: Small SUMO nets and few scenes (tests/factories.py's TINY_SUMO), one shard per split.
 GENERATE = [
     "seed=7",
     "workers=2",
@@ -30,15 +31,7 @@ GENERATE = [
     "splits.train.num_scenes=4",
     "splits.val.num_scenes=2",
     "splits.test.num_scenes=2",
-    "network.families=[grid,spider]",
-    "network.family_weights=[0.6,0.4]",
-    "network.grid_junctions=[3,4]",
-    "network.grid_attach_m=[0,0]",
-    "network.spider_arms=[4,5]",
-    "network.spider_circles=[2,2]",
-    "network.max_car_lane_km=12",
-    "scenes.warmup_s=100",
-    "scenes.max_sdcs_per_window=3",
+    *TINY_SUMO,
 ]
 #: The quickstart's experiment, cut to seconds.
 TINY = [

@@ -18,7 +18,7 @@ from drope_traj.model.module import DRoPETrajModule
 from drope_traj.model.rollout import RolloutResult, current_state, logged_states, rollout
 from drope_traj.model.sampling import Sampler, invert_cdf, outside_nucleus
 from drope_traj.nn.network import DRoPETraj
-from tests.factories import synthetic_batch, tiny_net
+from tests.factories import PAPER_NET, synthetic_batch, tiny_net
 
 DEFAULT_SAMPLER = Sampler(top_p=None)
 
@@ -198,10 +198,7 @@ def _frame_module(space: ActionSpace, attention, shift: float | None) -> DRoPETr
         dim=16,
         num_heads=2,
         num_layers=1,
-        map_anchor=True,
-        a2a_radius=None,
-        a2m_radius=None,
-        m2m_radius=None,
+        **{**PAPER_NET, "map_anchor": True},
     )
     return DRoPETrajModule(
         net.double().eval(),

@@ -30,6 +30,7 @@ from drope_traj.nn.attention.rpe import (
     segment_softmax,
 )
 from drope_traj.nn.network import Block, DRoPETraj
+from tests.factories import PAPER_NET
 
 # --- the reference: the padded implementation before issue 31 ----------------------------------
 
@@ -207,10 +208,7 @@ def rpe_net(share_embedding: bool = True, num_layers: int = 3) -> DRoPETraj:
             dim=32,
             num_heads=4,
             num_layers=num_layers,
-            a2a_radius=None,
-            a2m_radius=None,
-            m2m_radius=None,
-            map_anchor=False,
+            **PAPER_NET,
         )
         .double()
         .eval()
