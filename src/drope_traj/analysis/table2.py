@@ -159,9 +159,9 @@ def variant_rows(jobs: Sequence[Job]) -> list[dict]:
                 _gap_closed_of_means(j.scores, column) for j in mine
             )
         for key in EFFICIENCY_KEYS:
-            row[key] = _efficiency(mine, key)
+            row[key] = _meta_mean(mine, "efficiency", key)
         for key in SUMMARY_KEYS:
-            row[key] = _summary(mine, key)
+            row[key] = _meta_mean(mine, "summary", key)
         rows.append(row)
     return rows
 
@@ -224,15 +224,9 @@ def reference_rows(jobs: Sequence[Job], reference: str = REFERENCE_VARIANT) -> l
     return rows
 
 
-def _summary(jobs: Sequence[Job], key: str) -> float:
-    """Seed mean of ``job.json["summary"][key]``; NaN if any job lacks it."""
-    values = [float(j.meta.get("summary", {}).get(key, math.nan)) for j in jobs]
-    return statistics.fmean(values) if all(math.isfinite(v) for v in values) else math.nan
-
-
-def _efficiency(jobs: Sequence[Job], key: str) -> float:
-    """Seed mean of ``job.json["efficiency"][key]``; NaN if any job lacks it."""
-    values = [float(j.meta.get("efficiency", {}).get(key, math.nan)) for j in jobs]
+def _meta_mean(jobs: Sequence[Job], section: str, key: str) -> float:
+    """Seed mean of ``job.json[section][key]``; NaN if any job lacks it."""
+    values = [float(j.meta.get(section, {}).get(key, math.nan)) for j in jobs]
     return statistics.fmean(values) if all(math.isfinite(v) for v in values) else math.nan
 
 

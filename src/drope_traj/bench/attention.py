@@ -43,10 +43,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from tqdm import tqdm
 
+from drope_traj.apps.config import compose
 from drope_traj.bench.common import run_meta, save_figure, saved_bytes, write_json_and_csv
 from drope_traj.bench.flops import flop_counter
 from drope_traj.core.fileio import atomic_write_text
@@ -139,10 +139,9 @@ def load_variants(names: list[str] | None) -> dict[str, Callable[..., PoseAttent
     if BASELINE not in chosen:
         chosen = [BASELINE, *chosen]
     partials = {}
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        for name in chosen:
-            cfg = compose(config_name=None, overrides=[f"+model/net/attention={name}"])
-            partials[name] = instantiate(cfg.model.net.attention)
+    for name in chosen:
+        cfg = compose(None, [f"+model/net/attention={name}"])
+        partials[name] = instantiate(cfg.model.net.attention)
     return partials
 
 

@@ -24,9 +24,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from hydra import compose, initialize_config_dir
 
-from drope_traj.core.paths import CONF_DIR, PROJECT_ROOT
+from drope_traj.apps.config import compose
+from drope_traj.core.paths import PROJECT_ROOT
 from drope_traj.womd.arrays import ObjectType
 from drope_traj.womd.convert import load_scenarios
 
@@ -67,8 +67,7 @@ def _run_size(overrides: list[str]) -> dict:
     from drope_traj.sumo.config import build_config
     from drope_traj.sumo.generator import generate_dataset
 
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = build_config(compose("generate", overrides=overrides))
+    cfg = build_config(compose("generate", overrides))
     t0 = time.perf_counter()
     summary = generate_dataset(cfg, progress=False)
     wall = time.perf_counter() - t0
