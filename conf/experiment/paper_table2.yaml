@@ -2,8 +2,8 @@
 # Table 2 in the paper's setting: the paper's network (no map or neighbour anchor, no lane error),
 # rotary rows attending over every element (no attention radii), RPE over its 50 nearest keys,
 # on the converge setting's scenes (4 096 generated training scenes, 64 test scenes x 32
-# rollouts); the paper's three rows x 3 seeds. The project's own setting (radii + anchors) is the
-# second table (experiment=converge with model/net/attention=...; results/ablation.md).
+# rollouts); the paper's three rows x 3 seeds. The project's own setting (radii + map anchor) is
+# the second table, on the same recipe: experiment=project_table2.
 # The same recipe for every row, sized so that an RPE job finishes inside one working session on
 # 2 CPU cores (<= 2.5 h wall with its test): without radii every real query fills its 50
 # neighbours, and RPE's step is 15.9x head-by-head's at 2 scenes x 256 map tokens (8.2 s on a
