@@ -60,9 +60,7 @@ def test_table_marks_equivalence_mde_and_holm(tmp_path: Path) -> None:
     assert sum(r["resolved_holm"] for r in frame.values()) <= sum(
         r["resolved"] for r in frame.values()
     )  # Holm only ever takes a raw "resolved" back
-    text = table2.markdown(
-        jobs, table2.variant_rows(jobs), list(paired.values()), list(frame.values()), "cmd"
-    )
+    text = table2.markdown([table2.Setting.from_folder(None, tmp_path)], "cmd")
     assert (
         "- `intra_head` against `head_by_head`: equivalent within realism meta-metric ↑ (±0.01)"
         in text

@@ -118,6 +118,40 @@ def test_the_report_files_are_written(tmp_path: Path) -> None:
     assert tables == {"variant", "paired", "frame"}
 
 
+def test_two_settings_make_one_report_with_a_section_and_a_figure_row_each(
+    tmp_path: Path,
+) -> None:
+    for setting, level in (("paper", 0.68), ("project", 0.72)):
+        _job(tmp_path / setting, "head_by_head_s0", "head_by_head", 0, {"metametric": level})
+        _job(tmp_path / setting, "head_by_head_s1", "head_by_head", 1, {"metametric": level})
+        _job(tmp_path / setting, "rpe_s0", "rpe", 0, {"metametric": level - 0.05}, frame_shift=0)
+    out = tmp_path / "ablation"
+    specs = [f"{s}={tmp_path / s}" for s in ("paper", "project")]
+    assert standalone(table2, [*specs, "--out", str(out)]) == 0
+    text = out.with_suffix(".md").read_text()
+    assert "Settings: `paper`, `project`" in text
+    paper, project = text.index("## Setting `paper`"), text.index("## Setting `project`")
+    assert paper < project and text.count("### Paired against `head_by_head`") == 2
+    with open(out.with_suffix(".csv"), newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    gaps = {
+        r["setting"]: float(r["gap_metametric"])
+        for r in rows
+        if r["table"] == "variant" and r["variant"] == "head_by_head"
+    }
+    assert math.isclose(gaps["paper"], 0.45, abs_tol=0.02)
+    assert math.isclose(gaps["project"], 0.55, abs_tol=0.02)
+    payload = json.loads(out.with_suffix(".json").read_text())
+    assert set(payload["settings"]) == {"paper", "project"}
+    assert len(payload["settings"]["paper"]["frame"]) > 0
+    from PIL import Image
+
+    with Image.open(out.with_suffix(".png")) as png:
+        assert png.height > png.width / 2  # two rows of panels
+    with pytest.raises(SystemExit, match="distinct labels"):
+        standalone(table2, [str(tmp_path / "paper"), f"b={tmp_path / 'project'}"])
+
+
 def test_summary_numbers_are_seed_averaged_and_missing_ones_stay_empty(tmp_path: Path) -> None:
     for seed, ade in ((0, 1.0), (1, 1.2)):
         _job(tmp_path, f"head_by_head_s{seed}", "head_by_head", seed, {})
@@ -130,7 +164,8 @@ def test_summary_numbers_are_seed_averaged_and_missing_ones_stay_empty(tmp_path:
     rows = {r["variant"]: r for r in table2.variant_rows(jobs)}
     assert math.isclose(rows["head_by_head"]["agent_minADE"], 1.1)
     assert math.isnan(rows["rope_only"]["agent_minADE"])
-    text = table2.markdown(jobs, list(rows.values()), [], [], "cmd")
+    setting = table2.Setting(None, tmp_path, jobs, list(rows.values()), [], [])
+    text = table2.markdown([setting], "cmd")
     assert "| 1.100 |" in text and "| 2.00 |" in text and "| — |" in text
 
 

@@ -26,10 +26,12 @@ From those this builds, against the reference variant (head-by-head):
 - the frame test per variant: frame-shifted minus plain, paired over scenes (same weights, so no
   seed term).
 
-Usage::
+Usage (one table, or one per setting with ``LABEL=PATH``)::
 
     python -m drope_traj.analysis.table2 results/table2/runs --out results/ablation \\
         --notes results/table2/notes.md
+    python -m drope_traj.analysis.table2 paper=results/table2_paper/runs \\
+        project=results/table2_project/runs --out results/ablation
 """
 
 from __future__ import annotations
@@ -327,22 +329,40 @@ def _f(v: float, digits: int = 4) -> str:
     return "—" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
 
 
-def markdown(
-    jobs: Sequence[Job],
-    variants: list[dict],
-    paired: list[dict],
-    frame: list[dict],
-    command: str,
-    figure: str | None = None,
-) -> str:
+@dataclass
+class Setting:
+    """One table: the jobs of one runs folder (one training setting) and its three row lists."""
+
+    label: str | None  # None: the only table of the report, no setting heading
+    runs: Path
+    jobs: list[Job]
+    variants: list[dict]
+    paired: list[dict]
+    frame: list[dict]
+
+    @classmethod
+    def from_folder(cls, label: str | None, runs: Path) -> Setting:
+        jobs = load_jobs(runs)
+        return cls(label, runs, jobs, variant_rows(jobs), reference_rows(jobs), frame_rows(jobs))
+
+
+def parse_runs(spec: str) -> tuple[str | None, Path]:
+    """``LABEL=PATH`` (a named table) or ``PATH`` (the report's only table)."""
+    label, sep, path = spec.partition("=")
+    if not sep:
+        return None, Path(spec)
+    if not label or not path:
+        raise SystemExit(f"table2: runs {spec!r} must be PATH or LABEL=PATH")
+    return label, Path(path)
+
+
+def table_lines(setting: Setting, level: str = "##") -> list[str]:
+    """The variant, paired, frame and job tables of one setting, headed at ``level``."""
+    jobs, variants, paired, frame = setting.jobs, setting.variants, setting.paired, setting.frame
     lines = [
-        "# Table 2 from converged models",
-        "",
-        f"Command: `{command}`  ",
         "Jobs: " + ", ".join(f"`{j.name}` (step {j.meta.get('step', '?')})" for j in jobs),
         "",
-        *([f"![gap closed per variant and the frame test]({figure})", ""] if figure else []),
-        "## Variants (test scenes; realism between constant velocity and the log)",
+        f"{level} Variants (test scenes; realism between constant velocity and the log)",
         "",
         "| variant | seeds | scenes | realism (CV / log) | gap closed | kin. / inter. / map "
         "| kin. / inter. / map gap | WOSAC minADE (m) | 2 Hz minADE (m) | collision | off-road "
@@ -366,7 +386,7 @@ def markdown(
     if paired:
         lines += [
             "",
-            f"## Paired against `{REFERENCE_VARIANT}`: variant − reference, 95 % interval",
+            f"{level} Paired against `{REFERENCE_VARIANT}`: variant − reference, 95 % interval",
             "",
             "Interval: scene noise of the seed-averaged per-scene differences plus the "
             "reference's seed spread for both sides (σ seed; 0 = one reference seed, scene "
@@ -392,7 +412,7 @@ def markdown(
     if frame:
         lines += [
             "",
-            "## Frame test: random global rotation + translation minus the data's frame",
+            f"{level} Frame test: random global rotation + translation minus the data's frame",
             "",
             f"Resolved (Holm): the difference stays resolved after Holm's correction over all "
             f"{len(frame)} frame comparisons of this table (family-wise error "
@@ -409,7 +429,7 @@ def markdown(
             )
     lines += [
         "",
-        "## Jobs",
+        f"{level} Jobs",
         "",
         "| job | variant | seed | step | commands |",
         "|---|---|---|---|---|",
@@ -419,48 +439,79 @@ def markdown(
         lines.append(
             f"| `{j.name}` | `{j.variant}` | {j.seed} | {j.meta.get('step', '?')} | {cmds} |"
         )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
-def plot(variants: list[dict], paired: list[dict], frame: list[dict], path: Path) -> None:
-    """Gap closed per variant; realism difference to the reference; the frame test's cost."""
+def markdown(settings: Sequence[Setting], command: str, figure: str | None = None) -> str:
+    """The whole report: one table, or one section per named setting."""
+    labels = ", ".join(f"`{s.label}`" for s in settings if s.label is not None)
+    lines = [
+        "# Table 2 from converged models",
+        "",
+        f"Command: `{command}`  ",
+        *([f"Settings: {labels}"] if labels else []),
+        "",
+        *([f"![gap closed per variant and the frame test]({figure})", ""] if figure else []),
+    ]
+    for setting in settings:
+        if setting.label is None:
+            lines += table_lines(setting)
+        else:
+            lines += [f"## Setting `{setting.label}` (`{setting.runs}`)", ""]
+            lines += [*table_lines(setting, "###"), ""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def plot(settings: Sequence[Setting], path: Path) -> None:
+    """Per setting: gap closed per variant; realism difference to the reference; the frame
+    test's cost. One row of panels per setting, gaps on one scale."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
-    names = [r["variant"] for r in variants]
-    axes[0].bar(names, [r["gap_metametric"] for r in variants], color="C0")
-    axes[0].axhline(0.0, color="C3", ls="--", label="constant velocity")
-    axes[0].axhline(1.0, color="C2", ls=":", label="logged future")
-    axes[0].set_title("gap closed (realism) ↑")
-    axes[0].legend(fontsize=7)
-    for ax, rows, title in (
-        (axes[1], paired, f"realism − {REFERENCE_VARIANT}, 95 %"),
-        (axes[2], frame, "realism, random frame − data frame, 95 %"),
-    ):
-        mine = [r for r in rows if r["column"] == "metametric"]
-        ax.errorbar(
-            [r["variant"] for r in mine],
-            [r["delta"] for r in mine],
-            yerr=[r["half_width"] for r in mine],
-            fmt="o",
-            capsize=4,
-        )
-        ax.axhline(0.0, color="0.5", lw=0.8)
-        margin = EQUIVALENCE_MARGINS[META]
-        ax.axhspan(-margin, margin, color="C2", alpha=0.12, label=f"equivalence ±{margin:g}")
-        ax.legend(fontsize=7)
-        ax.set_title(title)
-    for ax in axes:
-        ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+    fig, grid = plt.subplots(
+        len(settings), 3, figsize=(14, 4 * len(settings)), squeeze=False, constrained_layout=True
+    )
+    for setting, axes in zip(settings, grid, strict=True):
+        prefix = "" if setting.label is None else f"{setting.label}: "
+        names = [r["variant"] for r in setting.variants]
+        axes[0].bar(names, [r["gap_metametric"] for r in setting.variants], color="C0")
+        axes[0].axhline(0.0, color="C3", ls="--", label="constant velocity")
+        axes[0].axhline(1.0, color="C2", ls=":", label="logged future")
+        axes[0].set_ylim(min(0.0, *(r["gap_metametric"] for r in setting.variants)) - 0.05, 1.05)
+        axes[0].set_title(prefix + "gap closed (realism) ↑")
+        axes[0].legend(fontsize=7)
+        for ax, rows, title in (
+            (axes[1], setting.paired, f"realism − {REFERENCE_VARIANT}, 95 %"),
+            (axes[2], setting.frame, "realism, random frame − data frame, 95 %"),
+        ):
+            mine = [r for r in rows if r["column"] == "metametric"]
+            ax.errorbar(
+                [r["variant"] for r in mine],
+                [r["delta"] for r in mine],
+                yerr=[r["half_width"] for r in mine],
+                fmt="o",
+                capsize=4,
+            )
+            ax.axhline(0.0, color="0.5", lw=0.8)
+            margin = EQUIVALENCE_MARGINS[META]
+            ax.axhspan(-margin, margin, color="C2", alpha=0.12, label=f"equivalence ±{margin:g}")
+            ax.legend(fontsize=7)
+            ax.set_title(prefix + title)
+        for ax in axes:
+            ax.tick_params(axis="x", labelrotation=30, labelsize=8)
     save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("runs", type=Path, help="folder of <variant>_s<seed>/ job folders")
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        help="folder of <variant>_s<seed>/ job folders; several as LABEL=PATH, one table each "
+        "(e.g. paper=results/table2_paper/runs project=results/table2_project/runs)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="write <out>.md, .csv, .png")
     parser.add_argument(
         "--notes", type=Path, default=None, help="Markdown appended to the report (the reading)"
@@ -468,30 +519,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    jobs = load_jobs(args.runs)
-    variants, paired, frame = variant_rows(jobs), reference_rows(jobs), frame_rows(jobs)
-    command = f"{args.program} {args.runs}"
+    specs = [parse_runs(spec) for spec in args.runs]
+    labels = [label for label, _ in specs]
+    if len(specs) > 1 and (None in labels or len(set(labels)) < len(labels)):
+        raise SystemExit("table2: several runs folders need distinct labels: LABEL=PATH each")
+    settings = [Setting.from_folder(label, runs) for label, runs in specs]
+    command = " ".join([args.program, *args.runs])
     if args.out is not None:
         command += f" --out {args.out}"
     if args.notes is not None:
         command += f" --notes {args.notes}"
     figure = None if args.out is None else args.out.with_suffix(".png").name
-    text = markdown(jobs, variants, paired, frame, command, figure)
+    text = markdown(settings, command, figure)
     if args.notes is not None:
         text += "\n" + args.notes.read_text()
     emit_report(text, args.out)
     if args.out is not None:
+        named = settings[0].label is not None
         tables = [
-            *({"table": "variant", **r} for r in variants),
-            *({"table": "paired", **r} for r in paired),
-            *({"table": "frame", **r} for r in frame),
+            {**({"setting": s.label} if named else {}), "table": name, **r}
+            for s in settings
+            for name, rows in (("variant", s.variants), ("paired", s.paired), ("frame", s.frame))
+            for r in rows
         ]
         columns = list(dict.fromkeys(k for r in tables for k in r))
         write_csv(args.out.with_suffix(".csv"), tables, columns)
+        payloads = {
+            s.label: {"variants": s.variants, "paired": s.paired, "frame": s.frame}
+            for s in settings
+        }
         atomic_write_json(
-            args.out.with_suffix(".json"), {"variants": variants, "paired": paired, "frame": frame}
+            args.out.with_suffix(".json"), {"settings": payloads} if named else payloads[None]
         )
-        plot(variants, paired, frame, args.out.with_suffix(".png"))
+        plot(settings, args.out.with_suffix(".png"))
     return 0
 
 
