@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from drope_traj.core.allocator import keep_large_blocks_in_heap
+from drope_traj.core.allocator import keep_large_blocks_in_heap, release_free_memory
 
 GLIBC = sys.platform.startswith("linux") and os.confstr("CS_GNU_LIBC_VERSION") is not None
 
@@ -27,13 +27,38 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-def _faults(**env: str) -> tuple[int, str]:
+# Frees 24 blocks of 32 MiB that sit between small live tensors (holes in the middle of the heap,
+# as batches of changing sizes leave them), then trims; prints the resident MiB before and after.
+_HOLES = """
+import os, torch
+from drope_traj.core.allocator import keep_large_blocks_in_heap, release_free_memory
+def resident_mib():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+keep_large_blocks_in_heap()
+big, small = [], []
+for _ in range(24):
+    big.append(torch.ones(8 * 2**20))
+    small.append(torch.ones(1024))
+del big
+before = resident_mib()
+release_free_memory()
+print(before, resident_mib())
+"""
+
+
+def _run(script: str, **env: str) -> tuple[str, str]:
     clean = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
     clean.pop("DROPE_TRAJ_MALLOC", None)
     out = subprocess.run(
-        [sys.executable, "-c", _FAULTS], env=clean | env, capture_output=True, text=True, check=True
+        [sys.executable, "-c", script], env=clean | env, capture_output=True, text=True, check=True
     )
-    return int(out.stdout), out.stderr.strip()
+    return out.stdout, out.stderr.strip()
+
+
+def _faults(**env: str) -> tuple[int, str]:
+    stdout, stderr = _run(_FAULTS, **env)
+    return int(stdout), stderr
 
 
 @pytest.mark.skipif(not GLIBC, reason="mallopt is glibc's")
@@ -52,3 +77,16 @@ def test_the_users_own_malloc_settings_win(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
     monkeypatch.setenv("DROPE_TRAJ_MALLOC", "system")
     assert keep_large_blocks_in_heap() is False
+
+
+@pytest.mark.skipif(not GLIBC, reason="malloc_trim is glibc's")
+def test_freed_holes_stay_resident_until_trimmed() -> None:
+    """The training loop's periodic trim (model.callbacks.ReleaseFreeMemory) is what bounds RSS
+    when the heap keeps large blocks: freed blocks between live ones are not returned otherwise."""
+    before, after = map(float, _run(_HOLES)[0].split())
+    assert before - after > 0.75 * 24 * 32  # the freed blocks' pages went back to the kernel
+
+
+def test_nothing_is_trimmed_when_malloc_is_left_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("DROPE_TRAJ_MALLOC", "system")
+    assert release_free_memory() is False

@@ -1,4 +1,4 @@
-"""Training callbacks on tiny runs: the EMA callback's checkpoints."""
+"""Training callbacks on tiny runs: the EMA callback's checkpoints, the periodic heap trim."""
 
 from __future__ import annotations
 
@@ -44,3 +44,19 @@ def test_ema_callback_saves_the_averaged_weights_and_eval_scores_them(
     assert resumed["global_step"] == 4
     for name, value in one_step.items():  # the average resumed where it was, not from the raw ones
         assert torch.equal(resumed["state_dict"][name], value), name
+
+
+def test_release_free_memory_trims_every_n_optimiser_steps(monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    from drope_traj.model import callbacks
+
+    calls = []
+    monkeypatch.setattr(callbacks, "release_free_memory", lambda: calls.append(1) or True)
+    cb = callbacks.ReleaseFreeMemory(every_n_steps=20)
+    for step in range(1, 61):
+        cb.on_train_batch_end(SimpleNamespace(global_step=step), None, None, None, step)
+    assert len(calls) == cb.trims == 3  # steps 20, 40, 60
+    off = callbacks.ReleaseFreeMemory(every_n_steps=0)
+    off.on_train_batch_end(SimpleNamespace(global_step=20), None, None, None, 0)
+    assert off.trims == 0

@@ -36,9 +36,7 @@ def keep_large_blocks_in_heap() -> bool:
     Returns whether malloc was tuned. Call it once at start-up, before large tensors exist; it
     is safe to call again.
     """
-    if not sys.platform.startswith("linux") or os.environ.get("DROPE_TRAJ_MALLOC") == "system":
-        return False
-    if any(name in os.environ for name in _USER_SETTINGS):
+    if not _tuned():
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
@@ -49,3 +47,29 @@ def keep_large_blocks_in_heap() -> bool:
     return bool(mallopt(M_MMAP_THRESHOLD, _HEAP_UP_TO)) and bool(
         mallopt(M_TRIM_THRESHOLD, _HEAP_UP_TO)
     )
+
+
+def release_free_memory() -> bool:
+    """Hand the heap's free pages back to the kernel (glibc's ``malloc_trim(0)``).
+
+    With large blocks kept in the heap, a job whose block sizes change from step to step (RPE's
+    edge lists follow each batch's real edges) fragments it: freed holes too small for the next
+    step's tensors stay resident while the heap grows. An RPE training job of the paper table
+    reached 12.6 GB of RSS by step 91, and climbing, for a live peak of 4.4 GiB. Trimming every
+    few steps (``model.callbacks.ReleaseFreeMemory``) bounds RSS and costs the page faults of
+    the freed pages when they are used again.
+    Returns whether malloc was asked (glibc only; nothing when malloc was left alone).
+    """
+    if not _tuned():
+        return False
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    libc.malloc_trim.argtypes, libc.malloc_trim.restype = (ctypes.c_size_t,), ctypes.c_int
+    libc.malloc_trim(0)
+    return True
+
+
+def _tuned() -> bool:
+    """Whether :func:`keep_large_blocks_in_heap` would tune (and so has tuned) this process."""
+    if not sys.platform.startswith("linux") or os.environ.get("DROPE_TRAJ_MALLOC") == "system":
+        return False
+    return not any(name in os.environ for name in _USER_SETTINGS)

@@ -25,6 +25,7 @@ from lightning import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
+from drope_traj.core.allocator import release_free_memory
 from drope_traj.core.fileio import atomic_write_json, temp_glob
 from drope_traj.core.progress import EVERY_S, is_tty, progress_line
 from drope_traj.data.batch import SceneBatch
@@ -363,3 +364,27 @@ class ProgressLog(Callback):
 
     on_test_epoch_start, on_test_batch_end, on_test_epoch_end = _eval_hooks("test")
     on_validation_epoch_start, on_validation_batch_end, on_validation_epoch_end = _eval_hooks("val")
+
+
+class ReleaseFreeMemory(Callback):
+    """Every ``every_n_steps`` optimiser steps, return malloc's free pages to the kernel.
+
+    The apps keep large blocks in malloc's heap (:mod:`drope_traj.core.allocator`), which saves
+    a step's page faults; when block sizes vary between batches the heap fragments and RSS grows
+    without bound (RPE: 12.6 GB at step 91 for a 4.4 GiB live peak, then the OOM killer). One
+    trim per ``every_n_steps`` bounds it at the cost of one step's faults
+    (``conf/callbacks/release_free_memory.yaml`` has the numbers). 0 turns it off.
+    """
+
+    def __init__(self, every_n_steps: int = 5) -> None:
+        if every_n_steps < 0:
+            raise ValueError(f"every_n_steps must be >= 0, got {every_n_steps}")
+        self.every_n_steps = every_n_steps
+        self.trims = 0
+
+    def on_train_batch_end(
+        self, trainer: Trainer, pl_module: LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        step = trainer.global_step
+        if self.every_n_steps and step % self.every_n_steps == 0 and release_free_memory():
+            self.trims += 1
