@@ -55,7 +55,7 @@ def release_free_memory() -> bool:
     With large blocks kept in the heap, a job whose block sizes change from step to step (RPE's
     edge lists follow each batch's real edges) fragments it: freed holes too small for the next
     step's tensors stay resident while the heap grows. An RPE training job of the paper table
-    reached 12.6 GB of RSS by step 91, and climbing, for a live peak of 4.4 GiB. Trimming every
+    reached 15.7 GB of RSS by step 104, and climbing, for a live peak of 4.4 GiB. Trimming every
     few steps (``model.callbacks.ReleaseFreeMemory``) bounds RSS and costs the page faults of
     the freed pages when they are used again.
     Returns whether malloc was asked (glibc only; nothing when malloc was left alone).

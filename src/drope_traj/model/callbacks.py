@@ -371,7 +371,7 @@ class ReleaseFreeMemory(Callback):
 
     The apps keep large blocks in malloc's heap (:mod:`drope_traj.core.allocator`), which saves
     a step's page faults; when block sizes vary between batches the heap fragments and RSS grows
-    without bound (RPE: 12.6 GB at step 91 for a 4.4 GiB live peak, then the OOM killer). One
+    without bound (RPE: 15.7 GB by step 104 and climbing, for a 4.4 GiB live peak). One
     trim per ``every_n_steps`` bounds it at the cost of one step's faults
     (``conf/callbacks/release_free_memory.yaml`` has the numbers). 0 turns it off.
     """
