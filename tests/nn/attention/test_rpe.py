@@ -24,6 +24,7 @@ from drope_traj.nn.attention import RPEAttention
 from drope_traj.nn.attention import rpe as rpe_module
 from drope_traj.nn.attention.rpe import (
     FourierEmbedding,
+    edge_blocks,
     nearest_keys,
     real_edges,
     relative_pose,
@@ -295,6 +296,44 @@ def test_rpe_network_cached_decoding_matches_full_sequence():
     pieces = [net.decode(window(0, 2), map_ctx, caches)]
     pieces += [net.decode(window(t, t + 1), map_ctx, caches) for t in range(2, 5)]
     torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("max_edges", [1, 3, 4, 7, 100])
+def test_edge_blocks_partition_edges_into_whole_queries(max_edges):
+    query = torch.tensor([0, 0, 0, 2, 2, 3, 5, 5, 5, 5, 6])  # queries 1 and 4 have no edges
+    blocks = edge_blocks(query, 8, max_edges)
+    assert blocks[0][0] == 0 and blocks[0][2] == 0 and blocks[-1][3] == query.numel()
+    for (q0, q1, e0, e1), nxt in zip(blocks, [*blocks[1:], None], strict=True):
+        assert ((query[e0:e1] >= q0) & (query[e0:e1] < q1)).all()  # a block owns its queries
+        assert e1 - e0 <= max_edges or len(set(query[e0:e1].tolist())) == 1  # one big query
+        if nxt is not None:
+            assert (nxt[0], nxt[2]) == (q1, e1)  # contiguous: no edge lost or repeated
+
+
+@pytest.mark.parametrize("share_embedding", [True, False])
+def test_blocked_inference_equals_one_block(monkeypatch, share_embedding):
+    """Without gradients RPE embeds and attends in edge blocks (bounded rollout memory); the
+    output is the one-block kernel's, in full decoding and with the rollout's KV cache."""
+    net, (agents, maps) = rpe_net(share_embedding), net_inputs(agents=9, map_tokens=13, steps=4)
+    with torch.no_grad():
+        whole = net.decode(agents, net.encode_map(maps))  # [B, A, T, V]
+        monkeypatch.setattr(rpe_module, "_EDGE_BLOCK", 7)
+        blocked = net.decode(agents, net.encode_map(maps))
+        caches = net.empty_caches()
+        map_ctx = net.encode_map(maps)
+        fields = ("speed", "vel_local", "prev_action", "pos", "heading", "valid")
+        steps = [
+            net.decode(
+                dataclasses.replace(
+                    agents, **{f: getattr(agents, f)[:, :, t : t + 1] for f in fields}
+                ),
+                map_ctx,
+                caches,
+            )
+            for t in range(4)
+        ]
+    torch.testing.assert_close(blocked, whole, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(torch.cat(steps, dim=2), whole, rtol=1e-10, atol=1e-10)
 
 
 # --- the edge-list kernel against the padded reference -----------------------------------------

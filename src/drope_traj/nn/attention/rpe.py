@@ -15,7 +15,9 @@ slot (on a converge batch about a third of the slots are real edges). Each layer
 of ``r`` is folded into its key / value weights: the relation normalises ``r`` once (no affine),
 and ``W [LN(r)] = (W diag(gamma)) n + W beta`` gives the layer's key and value terms in one
 matmul. Same function and parameters as the padded form (``tests/nn/attention/test_rpe.py`` keeps
-that one as the reference).
+that one as the reference). Without gradients (closed-loop rollouts) the embedding and the
+kernel run over blocks of whole queries' edges (:func:`edge_blocks`), so a rollout's memory holds
+one block's intermediates, not every edge's.
 
 As QCNet builds it, ``r_ij`` belongs to the *relation* (agent-agent, map-map, agent->map), not to
 a layer: the edges, the relative poses and their embedding are computed once per forward
@@ -58,6 +60,32 @@ __all__ = [
 
 #: Entries of the [chunk, Nk] distance block scanned at once when picking neighbours.
 _KNN_BLOCK = 1 << 22
+#: Edges embedded and attended at once when no gradient is taken (closed-loop rollouts): every
+#: per-edge intermediate (Fourier features ``[3, E, 2F+1]``, keys, values, scores) is then held
+#: for one block only. A rollout of 8 scenes x 32 rollouts without radii has ~10^6 edges per
+#: relation, and its per-edge intermediates (~5 kB each) passed 17 GB (issue 31).
+_EDGE_BLOCK = 1 << 16
+
+
+def edge_blocks(query: Tensor, num_queries: int, max_edges: int) -> list[tuple[int, int, int, int]]:
+    """Split edges sorted by query into blocks of whole queries, about ``max_edges`` each.
+
+    Returns ``(q0, q1, e0, e1)`` per block: queries ``[q0, q1)`` own exactly edges ``[e0, e1)``
+    (a query's edges are never split, so each block's softmax is the full one). A single query
+    with more than ``max_edges`` edges is a block of its own.
+    """
+    num_edges = query.numel()
+    blocks, q0, e0 = [], 0, 0
+    while e0 < num_edges:
+        if e0 + max_edges >= num_edges:
+            blocks.append((q0, num_queries, e0, num_edges))
+            break
+        first_out = int(query[e0 + max_edges])  # the query of the first edge past the block
+        q1 = first_out if first_out > int(query[e0]) else first_out + 1  # whole queries only
+        e1 = int(torch.searchsorted(query, q1))
+        blocks.append((q0, q1, e0, e1))
+        q0, e0 = q1, e1
+    return blocks
 
 
 def relative_pose(pose_q: Tensor, pose_k: Tensor) -> Tensor:
@@ -281,9 +309,21 @@ class RelativePoseEncoder(nn.Module):
         )  # [E, 3]
         embedding = None
         if self.embed is not None:
-            r = self.embed(rel.to(self.embed.frequencies.dtype))  # [E, C]
-            embedding = F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)  # [E, C]
+            embedding = self._embed(rel.to(self.embed.frequencies.dtype))  # [E, C]
         return Edges(query, key, pose_q.shape[0] * pose_q.shape[1], rel, embedding)
+
+    def _embed(self, rel: Tensor) -> Tensor:
+        """Normalised embedding ``[E, C]`` of relative poses ``[E, 3]``; without gradients in
+        blocks of :data:`_EDGE_BLOCK` edges (each row is embedded on its own, so the blocks give
+        the same rows)."""
+        if torch.is_grad_enabled() or rel.shape[0] <= _EDGE_BLOCK:
+            r = self.embed(rel)  # [E, C]
+            return F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)
+        out = rel.new_empty(rel.shape[0], self.embed.b1.shape[-1])  # [E, C]
+        for start in range(0, rel.shape[0], _EDGE_BLOCK):
+            r = self.embed(rel[start : start + _EDGE_BLOCK])  # [e, C]
+            out[start : start + _EDGE_BLOCK] = F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)
+        return out
 
 
 class RPEAttention(PoseAttention):
@@ -372,12 +412,36 @@ class RPEAttention(PoseAttention):
         q = rearrange(q, "b h n d -> (b n) (h d)")  # [B*Nq, C]
         k = rearrange(k, "b h n d -> (b n) (h d)")  # [B*Nk, C]
         v = rearrange(v, "b h n d -> (b n) (h d)")  # [B*Nk, C]
+        if torch.is_grad_enabled():
+            blocks = [(0, edges.num_queries, 0, edges.query.numel())]
+        else:  # whole queries per block: the same softmax and sums, a block's memory at a time
+            blocks = edge_blocks(edges.query, edges.num_queries, _EDGE_BLOCK)
+        if len(blocks) == 1:
+            out = self._attend_edges(q, k, v, edges)  # [B*Nq, H, D]
+        else:
+            out = q.new_zeros(edges.num_queries, h, d)  # [B*Nq, H, D]
+            for q0, q1, e0, e1 in blocks:
+                part = _edge_slice(edges, q0, q1, e0, e1)
+                out[q0:q1] = self._attend_edges(q[q0:q1], k, v, part)  # [q, H, D]
+        return rearrange(out, "(b n) h d -> b h n d", b=b)  # [B, H, Nq, D]
+
+    def _attend_edges(self, q: Tensor, k: Tensor, v: Tensor, edges: Edges) -> Tensor:
+        """The kernel on one edge list: q ``[Nq, C]`` (the list's queries), k / v ``[Nk, C]``
+        -> ``[Nq, H, D]``."""
+        h = self.num_heads
+        d = q.shape[-1] // h
         k_r, v_r = self.relative_kv(edges, q.dtype)  # [E, C] each
         keys = rearrange(k.index_select(0, edges.key) + k_r, "e (h d) -> e h d", h=h)  # [E, H, D]
         queries = rearrange(q.index_select(0, edges.query), "e (h d) -> e h d", h=h)  # [E, H, D]
         scores = (queries * keys).sum(-1) / math.sqrt(d)  # [E, H]
         attn = self.attn_drop(segment_softmax(scores, edges.query, edges.num_queries))  # [E, H]
         values = rearrange(v.index_select(0, edges.key) + v_r, "e (h d) -> e h d", h=h)  # [E, H, D]
-        out = q.new_zeros(edges.num_queries, h, d)  # [B*Nq, H, D]
-        out = out.index_add(0, edges.query, attn[..., None] * values)  # [B*Nq, H, D]
-        return rearrange(out, "(b n) h d -> b h n d", b=b)  # [B, H, Nq, D]
+        out = q.new_zeros(edges.num_queries, h, d)  # [Nq, H, D]
+        return out.index_add(0, edges.query, attn[..., None] * values)  # [Nq, H, D]
+
+
+def _edge_slice(edges: Edges, q0: int, q1: int, e0: int, e1: int) -> Edges:
+    """Edges ``[e0, e1)``, owned by queries ``[q0, q1)``, as a list of their own (queries
+    renumbered from 0)."""
+    embedding = None if edges.embedding is None else edges.embedding[e0:e1]
+    return Edges(edges.query[e0:e1] - q0, edges.key[e0:e1], q1 - q0, edges.pose[e0:e1], embedding)
