@@ -24,6 +24,9 @@
 #     ckpt_path=logs/paper_table2/rpe_s0/checkpoints/last.ckpt split=test \
 #     model.num_eval_rollouts=32 trainer.limit_test_batches=8 [model.random_frame_shift=1000]
 # and collected into results/table2_paper/runs/<variant>_s<seed>/ for drope-bench table2.
+# RPE's evaluation of 8 scenes x 32 rollouts took 3.3 GB of RSS once RPE ran its no-gradient path
+# in edge blocks (f8e976a; beyond 17 GB and OOM-killed before); the table's RPE jobs were scored
+# one scene per batch (data.eval_batch_size=1 trainer.limit_test_batches=64: the same 64 scenes).
 defaults:
   - override /data: generated
   - override /model: head_by_head      # the backbone; the sweep swaps model/net/attention
