@@ -316,13 +316,16 @@ class RelativePoseEncoder(nn.Module):
         """Normalised embedding ``[E, C]`` of relative poses ``[E, 3]``; without gradients in
         blocks of :data:`_EDGE_BLOCK` edges (each row is embedded on its own, so the blocks give
         the same rows)."""
-        if torch.is_grad_enabled() or rel.shape[0] <= _EDGE_BLOCK:
-            r = self.embed(rel)  # [E, C]
+
+        def embed(x: Tensor) -> Tensor:
+            r = self.embed(x)  # [e, C]
             return F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)
+
+        if torch.is_grad_enabled() or rel.shape[0] <= _EDGE_BLOCK:
+            return embed(rel)  # [E, C]
         out = rel.new_empty(rel.shape[0], self.embed.b1.shape[-1])  # [E, C]
         for start in range(0, rel.shape[0], _EDGE_BLOCK):
-            r = self.embed(rel[start : start + _EDGE_BLOCK])  # [e, C]
-            out[start : start + _EDGE_BLOCK] = F.layer_norm(r, r.shape[-1:], eps=self.norm_eps)
+            out[start : start + _EDGE_BLOCK] = embed(rel[start : start + _EDGE_BLOCK])
         return out
 
 
