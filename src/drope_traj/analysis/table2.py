@@ -44,6 +44,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from drope_traj.analysis.paired import COLUMNS, paired_rows
 from drope_traj.analysis.power import Z_95, Z_POWER, read_per_scenario, spreads
@@ -52,6 +53,9 @@ from drope_traj.bench.common import emit_report, save_figure
 from drope_traj.core.fileio import atomic_write_json, write_csv
 from drope_traj.metrics.keys import BUCKET_FIELDS, COLLISION_RATE, META, MIN_ADE, OFFROAD_RATE
 from drope_traj.metrics.reference import gap_closed
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 JOB_FILE = "job.json"
 SCORES_FILE = "per_scenario.csv"
@@ -462,12 +466,10 @@ def markdown(settings: Sequence[Setting], command: str, figure: str | None = Non
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
-def plot(settings: Sequence[Setting], path: Path) -> None:
+def figure(settings: Sequence[Setting]) -> Figure:
     """Per setting: gap closed per variant; realism difference to the reference; the frame
-    test's cost. One row of panels per setting, gaps on one scale."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    test's cost. One row of panels per setting, gaps on one scale. The caller shows or saves it
+    (the notebook shows it inline, ``plot`` writes the report's PNG)."""
     import matplotlib.pyplot as plt
 
     fig, grid = plt.subplots(
@@ -501,6 +503,17 @@ def plot(settings: Sequence[Setting], path: Path) -> None:
             ax.set_title(prefix + title)
         for ax in axes:
             ax.tick_params(axis="x", labelrotation=30, labelsize=8)
+    return fig
+
+
+def plot(settings: Sequence[Setting], path: Path) -> None:
+    """Write ``figure(settings)`` to ``path`` without a display."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = figure(settings)
     save_figure(fig, path, dpi=110)
     plt.close(fig)
 
