@@ -75,3 +75,27 @@ def test_preprocess_bench_writes_tables(tmp_path: Path) -> None:
     assert bench_preprocess.run(args) == 0
     result = json.loads((tmp_path / "res" / "preprocess.json").read_text())
     assert result["loader"][0]["scenes"] >= 4 and result["preprocess"][0]["scenes_per_s"] > 0
+
+
+def test_token_diagnostics_through_the_cli_report_the_contract_and_their_progress(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``drope-bench kinematics --tokens``: the reconstruction tokens chain with their labels
+    (shard format 3's contract), the table and JSON are written, and every pass over the scenes
+    logs a progress line (a 128-scene run used to print nothing for minutes)."""
+    from drope_traj.bench import cli
+
+    source = tmp_path / "k.tfrecord"
+    write_tfrecord(source, [make_scenario(s, scenario_id=f"k{s}") for s in range(3)])
+    out = tmp_path / "kin"
+    argv = ["kinematics", "--tokens", "--input", str(source), "--label", "tiny"]
+    argv += ["--heading-weights", "10", "--out", str(out)]
+    with caplog.at_level("INFO", logger="drope_traj.bench.kinematics"):
+        assert cli.main(argv) == 0
+    row = json.loads((tmp_path / "kin_tokens_tiny.json").read_text())["by_heading_weight"]["10"]
+    assert row["n_chained_reconstruction"] > 0 and row["chained_reconstruction"] == 1.0
+    assert row["best_reconstruction_straight"] == 1.0
+    assert "| 10 |" in (tmp_path / "kin_tokens_tiny.md").read_text()
+    lines = [r.getMessage() for r in caplog.records]
+    for desc in ("read", "label scenes", "token diagnostics", "map anchor"):
+        assert any(m.startswith(f"kinematics: {desc}") and " 3" in m for m in lines), desc

@@ -29,8 +29,10 @@ import math
 import platform
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
@@ -38,6 +40,7 @@ import torch
 from drope_traj.core.fileio import atomic_write_text
 from drope_traj.core.geometry import wrap_angle
 from drope_traj.core.layout import TOKEN_CURRENT_STEP, TOKEN_STRIDE, WOMD_CURRENT_INDEX
+from drope_traj.core.progress import Progress
 from drope_traj.data.scene import SceneConfig, build_scene
 from drope_traj.kinematics import (
     ActionSpace,
@@ -50,6 +53,20 @@ from drope_traj.womd import load_scenarios
 from drope_traj.womd.arrays import ObjectType, ScenarioArrays
 
 log = logging.getLogger(__name__)
+#: Progress lines of this suite (set up by drope_traj.bench.cli).
+LOG_FORMAT = "%(message)s"
+
+_T = TypeVar("_T")
+
+
+def _each(items: Sequence[_T], desc: str) -> Iterator[_T]:
+    """``items`` with a progress line (done / total, rate, ETA) every 30 s: a pass over 128
+    scenes takes minutes."""
+    with Progress(len(items), desc, "scene", log=log) as bar:
+        for item in items:
+            yield item
+            bar.update()
+
 
 #: Per-object figures of :func:`scenario_errors`, each summarised as a mean and a p95.
 ERROR_KEYS = ("ade2", "fde2", "ade10", "yaw_noise", "accel_noise")
@@ -171,7 +188,10 @@ def control_quantiles(scenarios: list[ScenarioArrays], space: ActionSpace) -> li
 def collect(
     scenarios: list[ScenarioArrays], space: ActionSpace, heading_weight: float, speed_weight: float
 ) -> dict[str, np.ndarray]:
-    parts = [scenario_errors(sc, space, heading_weight, speed_weight) for sc in scenarios]
+    parts = [
+        scenario_errors(sc, space, heading_weight, speed_weight)
+        for sc in _each(scenarios, f"kinematics: label errors, heading weight {heading_weight:g}")
+    ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -282,10 +302,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     space = ActionSpace.from_grid()
     scenarios = []
-    for sc in load_scenarios(args.input):
-        scenarios.append(sc)
-        if len(scenarios) >= args.max_scenarios:
-            break
+    with Progress(None, "kinematics: read", "scenario", log=log) as bar:
+        for sc in load_scenarios(args.input):
+            scenarios.append(sc)
+            bar.update()
+            if len(scenarios) >= args.max_scenarios:
+                break
     if args.tokens:
         return run_tokens(args, scenarios)
     t0 = time.perf_counter()
@@ -367,7 +389,8 @@ def labelled_scenes(
 ) -> list[dict[str, np.ndarray]]:
     """``scenarios`` as preprocessing makes them (``build_scene``) with these label weights."""
     config = SceneConfig(heading_weight=heading_weight, speed_weight=speed_weight)
-    return [build_scene(sc, space, config, "", 0) for sc in scenarios]
+    desc = f"kinematics: label scenes, heading weight {heading_weight:g}"
+    return [build_scene(sc, space, config, "", 0) for sc in _each(scenarios, desc)]
 
 
 def token_diagnostics(
@@ -401,7 +424,7 @@ def token_diagnostics(
 
     residuals, pairs, visible, hidden = [], [], [], []
     c = TOKEN_CURRENT_STEP
-    for s in scenes:
+    for s in _each(scenes, f"kinematics: token diagnostics, heading weight {heading_weight:g}"):
         valid, label = s["agent_valid"], s["action"].astype(np.int64)  # [A, T]
         log_pos = s["agent_log_pos"].astype(np.float64)
         log_heading = s["agent_log_heading"].astype(np.float64)
@@ -558,7 +581,7 @@ def anchor_diagnostics(scenes: list[dict[str, np.ndarray]]) -> dict[str, float]:
     from drope_traj.nn.map_anchor import MapPoints, nearest_lane
 
     sums: dict[str, list[float]] = {}
-    for scene in scenes:
+    for scene in _each(scenes, "kinematics: map anchor"):
         batch = collate_scenes([scene])
         mp = MapPoints.from_map_inputs(map_inputs(batch))
         valid = batch.agent_valid[0]  # [A, T]
