@@ -8,7 +8,7 @@
 # stays at 3.0-4.3 GB at 5.0 s/step (a lighter setting; results/heap_trim.md). The rotary rows
 # allocate the same sizes each step and barely notice. The paper table's RPE job (no radii, every
 # query fills its 50 nearest) outgrows every 5 steps: 13.9 GB, OOM-killed beside a second job; the
-# Table 2 experiments trim every step (10.7 GiB at most).
+# Table 2 experiments trim every step (10.3-11.3 GiB at most).
 # 0 turns it off.
 release_free_memory:
   _target_: drope_traj.model.callbacks.ReleaseFreeMemory

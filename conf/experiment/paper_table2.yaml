@@ -76,7 +76,7 @@ callbacks:
   rollout_pictures: null
   # RPE's edge lists change size with every batch and fragment malloc's heap within a step: its
   # job here peaked at 13.9 GB of RSS trimmed every 5 steps and was OOM-killed at step 201 beside
-  # a second RPE job (23.5 GiB machine); trimmed every step, 10.7 GiB at most (results/heap_trim.md).
+  # a second RPE job (23.5 GiB machine); trimmed every step, 10.3-11.3 GiB at most (results/heap_trim.md).
   # Trimming changes no number, so every row of the table gets it.
   release_free_memory:
     every_n_steps: 1
