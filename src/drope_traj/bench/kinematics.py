@@ -60,8 +60,8 @@ _T = TypeVar("_T")
 
 
 def _each(items: Sequence[_T], desc: str) -> Iterator[_T]:
-    """``items`` with a progress line (done / total, rate, ETA) every 30 s: a pass over 128
-    scenes takes minutes."""
+    """``items`` with a progress line (done / total, rate, ETA) at the start, every 30 s and at
+    the end: a pass over a few hundred scenes takes a minute or more."""
     with Progress(len(items), desc, "scene", log=log) as bar:
         for item in items:
             yield item
