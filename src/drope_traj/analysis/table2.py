@@ -360,8 +360,9 @@ def parse_runs(spec: str) -> tuple[str | None, Path]:
     return label, Path(path)
 
 
-def table_lines(setting: Setting, level: str = "##") -> list[str]:
-    """The variant, paired, frame and job tables of one setting, headed at ``level``."""
+def table_lines(setting: Setting, level: str = "##", with_jobs: bool = True) -> list[str]:
+    """The variant, paired, frame and (``with_jobs``) job tables of one setting, headed at
+    ``level``."""
     jobs, variants, paired, frame = setting.jobs, setting.variants, setting.paired, setting.frame
     lines = [
         "Jobs: " + ", ".join(f"`{j.name}` (step {j.meta.get('step', '?')})" for j in jobs),
@@ -431,6 +432,8 @@ def table_lines(setting: Setting, level: str = "##") -> list[str]:
                 f"| {r['delta']:+.4f} ± {_f(r['half_width'])} "
                 f"| {'yes' if r['resolved'] else 'no'} | {'yes' if r['resolved_holm'] else 'no'} |"
             )
+    if not with_jobs:
+        return lines
     lines += [
         "",
         f"{level} Jobs",

@@ -91,7 +91,7 @@ def _overwrite_future(
 
     return replace(
         logged,
-        **{n: merge(n) for n in ("speed", "vel_local", "prev_action", "pos", "heading", "valid")},
+        **{n: merge(n) for n in AgentInputs.STEP_FIELDS},
     )
 
 

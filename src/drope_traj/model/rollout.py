@@ -16,7 +16,7 @@ Shapes: B scenes, R rollouts, A agents, S simulated steps (16), V actions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -108,15 +108,8 @@ def state_tokens(
 
 def _cat_steps(a: AgentInputs, b: AgentInputs) -> AgentInputs:
     """Append the steps of ``b`` to ``a`` (static fields from ``a``)."""
-    return AgentInputs(
-        agent_type=a.agent_type,
-        size=a.size,
-        speed=torch.cat((a.speed, b.speed), 2),
-        vel_local=torch.cat((a.vel_local, b.vel_local), 2),
-        prev_action=torch.cat((a.prev_action, b.prev_action), 2),
-        pos=torch.cat((a.pos, b.pos), 2),
-        heading=torch.cat((a.heading, b.heading), 2),
-        valid=torch.cat((a.valid, b.valid), 2),
+    return replace(
+        a, **{f: torch.cat((getattr(a, f), getattr(b, f)), 2) for f in AgentInputs.STEP_FIELDS}
     )
 
 

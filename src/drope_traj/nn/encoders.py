@@ -57,6 +57,13 @@ class AgentInputs(PosedInputs):
     heading: torch.Tensor  # [B, A, T] float
     valid: torch.Tensor  # [B, A, T] bool
 
+    #: The fields with a step axis (T); ``agent_type`` and ``size`` hold for the whole window.
+    STEP_FIELDS = ("speed", "vel_local", "prev_action", "pos", "heading", "valid")
+
+    def steps(self, t0: int, t1: int) -> AgentInputs:
+        """The inputs of steps ``[t0, t1)`` (what one cached decoding call reads)."""
+        return replace(self, **{f: getattr(self, f)[:, :, t0:t1] for f in self.STEP_FIELDS})
+
 
 @dataclass
 class MapInputs(PosedInputs):

@@ -283,19 +283,13 @@ def test_shared_parameters_are_counted_once_and_survive_a_checkpoint():
     assert all(layer.relation is layers[0].relation for layer in layers)
 
 
-def time_window(agents, t0: int, t1: int):
-    """The agent inputs of steps ``[t0, t1)`` (what one cached decoding call reads)."""
-    fields = ("speed", "vel_local", "prev_action", "pos", "heading", "valid")
-    return dataclasses.replace(agents, **{f: getattr(agents, f)[:, :, t0:t1] for f in fields})
-
-
 def test_rpe_network_cached_decoding_matches_full_sequence():
     net, (agents, maps) = rpe_net(), net_inputs(steps=5)
     map_ctx = net.encode_map(maps)
     full = net.decode(agents, map_ctx)  # [B, A, T, V]
     caches = net.empty_caches()
-    pieces = [net.decode(time_window(agents, 0, 2), map_ctx, caches)]
-    pieces += [net.decode(time_window(agents, t, t + 1), map_ctx, caches) for t in range(2, 5)]
+    pieces = [net.decode(agents.steps(0, 2), map_ctx, caches)]
+    pieces += [net.decode(agents.steps(t, t + 1), map_ctx, caches) for t in range(2, 5)]
     torch.testing.assert_close(torch.cat(pieces, dim=2), full, rtol=1e-10, atol=1e-10)
 
 
@@ -321,7 +315,7 @@ def test_blocked_inference_equals_one_block(monkeypatch, share_embedding):
         monkeypatch.setattr(rpe_module, "_EDGE_BLOCK", 7)
         blocked = net.decode(agents, net.encode_map(maps))
         caches, map_ctx = net.empty_caches(), net.encode_map(maps)
-        steps = [net.decode(time_window(agents, t, t + 1), map_ctx, caches) for t in range(4)]
+        steps = [net.decode(agents.steps(t, t + 1), map_ctx, caches) for t in range(4)]
     torch.testing.assert_close(blocked, whole, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(torch.cat(steps, dim=2), whole, rtol=1e-10, atol=1e-10)
 
